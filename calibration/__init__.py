@@ -1,0 +1,1 @@
+"""Servo-offset and camera/arena calibration."""

@@ -1,0 +1,1 @@
+"""The robot side: the CPG that the simulator runs too, and the controller file it executes."""

@@ -1,0 +1,85 @@
+"""The directed-locomotion fitness (paper section 3.4, equations 5-9): one implementation for simulated
+and real trials, plus the interpretable metrics.
+
+The target direction beta0 is relative to the robot's heading at the start, positive counter-clockwise
+(seen from above): +40 degrees is ahead and to the robot's left. Positions are sampled at every 10 % of the
+trial (11 points: start, 10 %, ..., end); L sums the 10 segments between them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .trajectory import Trajectory
+
+OMEGA = 0.01  # penalty factor of equation 7
+EPSILON = 1e-10  # the "infinitesimal constant" of equation 9
+SEGMENTS = 10
+
+
+@dataclass(frozen=True)
+class Score:
+    fitness: float
+    speed_m_per_min: float  # signed distance D along the target per minute
+    deviation_deg: float  # delta
+    distance_m: float  # D, signed projection of the displacement on the target line
+    penalty: float  # P = omega * distance from the end point to the target line
+    path_length_m: float  # L over the sampled positions
+    displacement_m: float  # |p1 - p0|
+    duration_s: float
+    heading_deg: float  # the start heading the target is relative to
+    direction_deg: float  # the target, relative to that heading
+    samples: list[list[float]]  # [t, x, y] at every 10 % of the trial
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def directed_fitness(points: np.ndarray, target_rad: float, omega: float = OMEGA) -> tuple[float, float, float, float, float]:
+    """Equations 5-9 for sampled positions (first = start, last = end) and an absolute target angle.
+
+    Returns (F, delta, D, P, L).
+    """
+    p0, p1 = points[0], points[-1]
+    d = p1 - p0
+    beta1 = math.atan2(d[1], d[0])
+    gap = abs(beta1 - target_rad) % (2 * math.pi)
+    delta = 2 * math.pi - gap if gap > math.pi else gap  # equation 5
+    u = np.array([math.cos(target_rad), math.sin(target_rad)])
+    along = float(d @ u)
+    distance = math.copysign(abs(along), 1.0 if delta < math.pi / 2 else -1.0)  # equation 6
+    penalty = omega * abs(float(d[0] * u[1] - d[1] * u[0]))  # equation 7
+    length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+    fitness = abs(distance) / (length + EPSILON) * (distance / (delta + 1.0) - penalty) + 0.0  # eq. 9 (+0.0: no -0)
+    return fitness, delta, distance, penalty, length
+
+
+def score(trajectory: Trajectory, direction_deg: float, heading_rad: float | None = None) -> Score:
+    """Score a trajectory for a target `direction_deg` relative to the start heading.
+
+    The start heading is `heading_rad` if given, else the trajectory's first yaw, else 0 (the +x axis).
+    """
+    if heading_rad is None:
+        heading_rad = float(trajectory.yaw[0]) if trajectory.yaw is not None else 0.0
+    duration = trajectory.duration
+    if not duration > 0:
+        raise ValueError("a trajectory must span a positive time to be scored")
+    times = trajectory.t[0] + duration * np.arange(SEGMENTS + 1) / SEGMENTS
+    points = trajectory.positions_at(times)
+    fitness, delta, distance, penalty, length = directed_fitness(points, heading_rad + math.radians(direction_deg))
+    return Score(
+        fitness=fitness,
+        speed_m_per_min=distance / duration * 60.0,
+        deviation_deg=math.degrees(delta),
+        distance_m=distance,
+        penalty=penalty,
+        path_length_m=length,
+        displacement_m=float(np.linalg.norm(points[-1] - points[0])),
+        duration_s=duration,
+        heading_deg=math.degrees(heading_rad),
+        direction_deg=float(direction_deg),
+        samples=[[float(t), float(x), float(y)] for t, (x, y) in zip(times, points)],
+    )

@@ -1,0 +1,199 @@
+"""A body's 3-D shape in the neutral pose: module poses, rigid links, joints, masses and inertias.
+
+Frames: the core frame has +y through slot 1 ("front"), +x through slot 2, +z up. A child's frame is its
+parent's frame turned so that +y points out of the parent's slot, then rotated by the child's orientation
+about that +y axis (so rotations accumulate along a chain). A hinge's joint axis is its local +x: with
+accumulated orientation 0 the axis is horizontal (pitch, the hinge lifts), at +-90 vertical (yaw, it swings).
+Positive joint angles turn the child right-handedly about that axis.
+
+Rigid links: the core and every brick or hinge frame reachable from it without crossing a joint form the
+base link; each hinge starts a new link (its servo side and everything rigidly behind it). The simulator
+and the URDF export both build from these links.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .body import BRICK, CORE, HINGE, Body, BodyError
+from .modules import ModuleSet
+
+SLOT_NORMAL = {0: (0, -1, 0), 1: (0, 1, 0), 2: (1, 0, 0), 3: (-1, 0, 0)}
+SLOT_YAW_DEG = {0: 180, 1: 0, 2: -90, 3: 90}  # rotation about z that takes +y to the slot normal
+OVERLAP_TOLERANCE = 1e-3  # boxes of non-adjacent modules may touch or interpenetrate this much (m)
+
+
+def rot_z(deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_y(deg: float) -> np.ndarray:
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+@dataclass
+class Box:
+    module_id: str
+    size: np.ndarray  # extents along the box's own axes
+    rotation: np.ndarray  # box axes in the frame it is expressed in
+    position: np.ndarray
+    mass: float
+
+    def aabb(self) -> tuple[np.ndarray, np.ndarray]:
+        half = np.abs(self.rotation) @ (self.size / 2)
+        return self.position - half, self.position + half
+
+
+@dataclass
+class Link:
+    name: str
+    hinge_id: str | None  # None for the base link
+    rotation: np.ndarray  # link frame in the core frame (neutral pose)
+    position: np.ndarray
+    boxes: list[Box] = field(default_factory=list)  # in the link frame
+
+    @property
+    def mass(self) -> float:
+        return sum(b.mass for b in self.boxes)
+
+    def com(self) -> np.ndarray:
+        return sum(b.mass * b.position for b in self.boxes) / self.mass
+
+    def inertia(self) -> np.ndarray:
+        """Inertia tensor about the link's centre of mass, in the link frame (solid boxes)."""
+        com = self.com()
+        total = np.zeros((3, 3))
+        for b in self.boxes:
+            a, c, d = b.size
+            local = b.mass / 12.0 * np.diag([c * c + d * d, a * a + d * d, a * a + c * c])
+            r = b.position - com
+            total += b.rotation @ local @ b.rotation.T + b.mass * (r @ r * np.eye(3) - np.outer(r, r))
+        return total
+
+
+@dataclass
+class Joint:
+    hinge_id: str
+    parent: str  # link names
+    child: str
+    rotation: np.ndarray  # joint frame relative to the parent link frame; the axis is the joint frame's +x
+    position: np.ndarray
+    kind: str  # "yaw" or "pitch"
+    lower: float
+    upper: float
+    torque: float
+    speed: float
+
+
+@dataclass
+class Geometry:
+    body: Body
+    modules: ModuleSet
+    links: list[Link]
+    joints: list[Joint]  # in hinge order
+    boxes: list[Box]  # every box in the core frame, neutral pose
+
+    @property
+    def mass(self) -> float:
+        return sum(link.mass for link in self.links)
+
+    @property
+    def lowest_point(self) -> float:
+        return min(b.aabb()[0][2] for b in self.boxes)
+
+    def joint_kinds(self) -> dict[str, str]:
+        return {j.hinge_id: j.kind for j in self.joints}
+
+
+def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
+    """Place every module, group them into links and check that no two modules' boxes overlap."""
+    spec = modules
+    # Per module: its rotation, the point its child slots are measured from and their distance from it.
+    slots: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+    link_of: dict[str, str] = {}  # module id -> name of the link that carries it (hinge: its frame side)
+    links: dict[str, Link] = {}
+    joints: list[Joint] = []
+    world_boxes: list[Box] = []
+
+    def add_box(link: Link, module_id: str, size, rotation, position, mass) -> None:
+        """Add a box given in the core frame to a link (stored in the link frame)."""
+        size = np.asarray(size, dtype=float)
+        world_boxes.append(Box(module_id, size, rotation, position, mass))
+        local_r = link.rotation.T @ rotation
+        local_p = link.rotation.T @ (position - link.position)
+        link.boxes.append(Box(module_id, size, local_r, local_p, mass))
+
+    for m in body.modules:
+        if m.kind == CORE:
+            rotation, origin = np.eye(3), np.zeros(3)
+            link = Link(m.id, None, rotation, origin)
+            links[link.name] = link
+            link_of[m.id] = link.name
+        else:
+            p_rot, p_centre, distance = slots[m.parent]
+            parent = body.module(m.parent)
+            origin = p_centre + p_rot @ (np.array(SLOT_NORMAL[m.slot], dtype=float) * distance)
+            rotation = p_rot @ rot_z(SLOT_YAW_DEG[m.slot]) @ rot_y(m.orientation)
+            link_of[m.id] = link_of[m.parent] if parent.kind != HINGE else _hinge_link_name(parent.id)
+        if m.kind == CORE:
+            slots[m.id] = (rotation, origin, spec.core.slot_distance)
+            add_box(links[m.id], m.id, spec.core.size, rotation, origin, spec.core.mass)
+        elif m.kind == BRICK:
+            centre = origin + rotation @ np.array([0.0, spec.brick.slot_distance, 0.0])
+            slots[m.id] = (rotation, centre, spec.brick.slot_distance)
+            add_box(links[link_of[m.id]], m.id, spec.brick.size, rotation, centre, spec.brick.mass)
+        else:
+            slots[m.id] = (rotation, origin, spec.hinge.child_offset)
+            axis_point = origin + rotation @ np.array([0.0, spec.hinge.axis_offset, 0.0])
+            child_link = Link(_hinge_link_name(m.id), m.id, rotation, axis_point)
+            links[child_link.name] = child_link
+            for hb in spec.hinge.boxes:
+                length, width, height = hb.size
+                centre = origin + rotation @ np.array([0.0, hb.center, 0.0])
+                target = links[link_of[m.id]] if hb.side == "frame" else child_link
+                add_box(target, m.id, (width, length, height), rotation, centre, hb.mass)
+            parent_link = links[link_of[m.id]]
+            axis = rotation @ np.array([1.0, 0.0, 0.0])
+            joints.append(
+                Joint(
+                    hinge_id=m.id,
+                    parent=parent_link.name,
+                    child=child_link.name,
+                    rotation=parent_link.rotation.T @ rotation,
+                    position=parent_link.rotation.T @ (axis_point - parent_link.position),
+                    kind="yaw" if abs(axis[2]) > 0.5 else "pitch",
+                    lower=-spec.hinge.range_rad,
+                    upper=spec.hinge.range_rad,
+                    torque=spec.hinge.torque,
+                    speed=spec.hinge.speed,
+                )
+            )
+    geometry = Geometry(body, modules, list(links.values()), joints, world_boxes)
+    _check_overlaps(geometry)
+    return geometry
+
+
+def _hinge_link_name(hinge_id: str) -> str:
+    return f"{hinge_id}_link"
+
+
+def _check_overlaps(geometry: Geometry) -> None:
+    body = geometry.body
+    adjacent = {frozenset((m.id, m.parent)) for m in body.modules if m.parent}
+    boxes = geometry.boxes
+    bounds = [b.aabb() for b in boxes]
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            a, b = boxes[i].module_id, boxes[j].module_id
+            if a == b or frozenset((a, b)) in adjacent:
+                continue
+            depth = np.minimum(bounds[i][1], bounds[j][1]) - np.maximum(bounds[i][0], bounds[j][0])
+            if np.all(depth > OVERLAP_TOLERANCE):
+                raise BodyError(
+                    f"{body.source}: module {b!r} overlaps module {a!r} "
+                    f"(by {1000 * depth.min():.1f} mm with the {geometry.modules.name} module set)"
+                )

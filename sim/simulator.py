@@ -1,0 +1,249 @@
+"""The PyBullet simulator: build a body, run a controller on it, return the trajectory and its score.
+
+Servo model: each tick of the controller (its own rate, 50 Hz by default) sets position targets that are held
+until the next tick (the zero-order hold the robot has); PyBullet's position motors reach them within the
+module set's torque and speed limits. The physics step divides the control period exactly.
+
+Timeline of an evaluation: the robot is placed at rest just above the ground with its joints at zero, ramps
+its joints at a limited speed to the CPG's first targets, settles, and only then does the trial start
+(t = 0, the start pose): settling is not counted, as on the robot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from ..firmware.controller import Controller
+from .body import Body
+from .fitness import Score, score
+from .geometry import Geometry, build_geometry
+from .modules import load_module_set
+from .topology import topology
+from .trajectory import Trajectory
+
+
+@contextlib.contextmanager
+def _stdout_silenced() -> Iterator[None]:
+    """PyBullet's C code prints banners to file descriptor 1; keep them off stdout (it may carry --json)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+with _stdout_silenced():
+    import pybullet
+    import pybullet_data
+
+
+class SimulationError(RuntimeError):
+    """The physics broke (NaN, the robot flew off or fell through the floor): never a valid result."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    physics_hz: float = 250.0  # physics steps per second; must be a whole multiple of the control rate
+    solver_iterations: int = 30
+    modules: str | None = None  # module set name; None = the default (physical V1)
+    ramp_speed_rad_s: float = 1.0  # joint speed limit of the ramp to the first targets before t = 0
+    rest_s: float = 0.5  # rest after the ramp, before t = 0
+    target_noise_rad: float = 0.0  # Gaussian noise on every joint target (seeded), for robustness studies
+    max_core_height: float = 0.5
+    floor_tolerance: float = 0.02  # a link more than this below the floor has fallen through it
+    gui: bool = False
+
+
+@dataclass
+class Evaluation:
+    trajectory: Trajectory  # the core at every control tick, from t = 0 to the end
+    score: Score
+    config: SimConfig
+
+    def to_dict(self) -> dict:
+        data = self.score.to_dict()
+        data["trajectory"] = [
+            [float(t), float(x), float(y), float(h)]
+            for t, x, y, h in zip(self.trajectory.t, self.trajectory.x, self.trajectory.y, self.trajectory.yaw)
+        ]
+        return data
+
+
+class World:
+    """One PyBullet world holding one robot on a flat floor."""
+
+    FORWARD_YAW = -math.pi / 2  # core yaw that points the robot's forward axis (core +y) along world +x
+
+    def __init__(self, geometry: Geometry, config: SimConfig, control_dt: float) -> None:
+        substeps = config.physics_hz * control_dt
+        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
+            raise ValueError(f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s")
+        self.geometry, self.config = geometry, config
+        self.substeps = int(round(substeps))
+        with _stdout_silenced():
+            self.cid = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
+        c = _Client(self.cid)
+        self.client = c
+        c.setAdditionalSearchPath(pybullet_data.getDataPath())
+        c.setGravity(0, 0, -9.81)
+        c.setPhysicsEngineParameter(fixedTimeStep=1.0 / config.physics_hz, numSolverIterations=config.solver_iterations, deterministicOverlappingPairs=1)
+        friction = geometry.modules.friction
+        self.floor = c.loadURDF("plane.urdf")
+        c.changeDynamics(self.floor, -1, lateralFriction=friction)
+        self.robot = self._load_robot()
+        for link in range(-1, c.getNumJoints(self.robot)):
+            c.changeDynamics(self.robot, link, lateralFriction=friction)
+        names = {c.getJointInfo(self.robot, j)[1].decode(): j for j in range(c.getNumJoints(self.robot))}
+        self.joints = [names[j.hinge_id] for j in geometry.joints]  # PyBullet index of each hinge, hinge order
+        self.torque = np.array([j.torque for j in geometry.joints])
+        self.speed = np.array([j.speed for j in geometry.joints])
+        self._check_mass()
+
+    def _load_robot(self) -> int:
+        from .urdf import to_urdf
+
+        spawn_z = -self.geometry.lowest_point + 0.002
+        with tempfile.TemporaryDirectory() as folder:
+            path = os.path.join(folder, "robot.urdf")
+            with open(path, "w") as f:
+                f.write(to_urdf(self.geometry))
+            flags = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+            orientation = self.client.getQuaternionFromEuler([0, 0, self.FORWARD_YAW])
+            return self.client.loadURDF(path, [0, 0, spawn_z], orientation, flags=flags)
+
+    def _check_mass(self) -> None:
+        c = self.client
+        built = sum(c.getDynamicsInfo(self.robot, link)[0] for link in range(-1, c.getNumJoints(self.robot)))
+        if abs(built - self.geometry.mass) > 1e-6 * max(1.0, self.geometry.mass):
+            raise SimulationError(f"built robot weighs {built:.6f} kg, the module spec says {self.geometry.mass:.6f} kg")
+
+    def set_targets(self, targets: np.ndarray) -> None:
+        c = self.client
+        for joint, target, torque, speed in zip(self.joints, targets, self.torque, self.speed):
+            c.setJointMotorControl2(
+                self.robot, joint, pybullet.POSITION_CONTROL, targetPosition=float(target), force=float(torque), maxVelocity=float(speed)
+            )
+
+    def advance(self) -> None:
+        """One control period of physics."""
+        for _ in range(self.substeps):
+            self.client.stepSimulation()
+
+    def core_pose(self) -> tuple[float, float, float, float]:
+        """Core x, y, z and heading (direction of the forward axis, counter-clockwise from +x)."""
+        position, orientation = self.client.getBasePositionAndOrientation(self.robot)
+        r = np.array(self.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        return position[0], position[1], position[2], math.atan2(r[1, 1], r[0, 1])
+
+    def joint_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and applied motor torques of the hinges, in hinge order."""
+        states = self.client.getJointStates(self.robot, self.joints)
+        return tuple(np.array([s[k] for s in states]) for k in (0, 1, 3))
+
+    def check(self, t: float) -> None:
+        x, y, z, heading = self.core_pose()
+        if not all(math.isfinite(v) for v in (x, y, z, heading)):
+            raise SimulationError(f"physics produced a non-finite core pose at t = {t:.3f} s")
+        if z > self.config.max_core_height:
+            raise SimulationError(f"the core is {z:.3f} m above the floor at t = {t:.3f} s (limit {self.config.max_core_height} m)")
+        c = self.client
+        for link in range(-1, c.getNumJoints(self.robot)):
+            low = c.getAABB(self.robot, link)[0][2]
+            if low < -self.config.floor_tolerance:
+                raise SimulationError(f"link {link} is {-low:.3f} m below the floor at t = {t:.3f} s")
+
+    def close(self) -> None:
+        self.client.disconnect()
+
+
+class _Client:
+    """The pybullet module bound to one physics server (cheaper per call than pybullet_utils' BulletClient)."""
+
+    def __init__(self, cid: int) -> None:
+        self.cid = cid
+
+    def __getattr__(self, name: str):
+        bound = partial(getattr(pybullet, name), physicsClientId=self.cid)
+        setattr(self, name, bound)  # resolve each function once
+        return bound
+
+
+Observer = Callable[[World, float], None]
+
+
+def evaluate(
+    body: Body,
+    controller: Controller,
+    direction: float | None = None,
+    duration: float = 60.0,
+    seed: int = 0,
+    config: SimConfig = SimConfig(),
+    observer: Observer | None = None,
+) -> Evaluation:
+    """Run `controller` on `body` for `duration` seconds and score it for `direction` (degrees; default:
+    the controller's own). Deterministic: the same inputs and seed give the same trajectory.
+
+    `observer(world, t)` is called at every control tick (for video or inspection).
+    """
+    controller.check_body(topology(body))
+    geometry = build_geometry(body, load_module_set(config.modules))
+    limit = geometry.joints[0].upper
+    if controller.amplitude_rad > limit + 1e-9:
+        raise ValueError(
+            f"controller amplitude {math.degrees(controller.amplitude_rad):.1f} deg exceeds the joint range "
+            f"+-{math.degrees(limit):.1f} deg of the {geometry.modules.name} modules"
+        )
+    direction = controller.direction_deg if direction is None else float(direction)
+    dt = 1.0 / controller.rate_hz
+    ticks = int(round(duration * controller.rate_hz))
+    rng = np.random.default_rng(seed)
+    cpg = controller.cpg()
+    world = World(geometry, config, dt)
+    try:
+        _settle(world, cpg.outputs().copy(), dt)
+        samples = np.empty((ticks + 1, 4))
+        for k in range(ticks + 1):
+            t = k * dt
+            x, y, _, heading = world.core_pose()
+            samples[k] = (t, x, y, heading)
+            if k % 10 == 0 or k == ticks:
+                world.check(t)
+            if observer is not None:
+                observer(world, t)
+            if k == ticks:
+                break
+            targets = cpg.outputs()
+            if config.target_noise_rad > 0:
+                targets = targets + rng.normal(0.0, config.target_noise_rad, targets.shape)
+            world.set_targets(targets)
+            world.advance()
+            cpg.step(dt)
+    finally:
+        world.close()
+    trajectory = Trajectory(samples[:, 0], samples[:, 1], samples[:, 2], np.unwrap(samples[:, 3]))
+    return Evaluation(trajectory, score(trajectory, direction), config)
+
+
+def _settle(world: World, first_targets: np.ndarray, dt: float) -> None:
+    """Ramp from zero to the first targets at a limited joint speed, then rest: the pre-trial period."""
+    step = world.config.ramp_speed_rad_s * dt
+    ramp_ticks = int(math.ceil(np.max(np.abs(first_targets)) / step))
+    targets = np.zeros_like(first_targets)
+    for _ in range(ramp_ticks + int(round(world.config.rest_s / dt))):
+        targets += np.clip(first_targets - targets, -step, step)
+        world.set_targets(targets)
+        world.advance()
+    world.check(-dt)
