@@ -32,20 +32,24 @@ from .trajectory import Trajectory
 
 
 @contextlib.contextmanager
-def _stdout_silenced() -> Iterator[None]:
-    """PyBullet's C code prints banners to file descriptor 1; keep them off stdout (it may carry --json)."""
+def _quiet() -> Iterator[None]:
+    """PyBullet's C code prints banners to file descriptors 1 and 2; keep them off stdout (it may carry
+    --json) and stderr (progress and messages)."""
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
     try:
         with open(os.devnull, "w") as devnull:
             os.dup2(devnull.fileno(), 1)
+            os.dup2(devnull.fileno(), 2)
             yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
 
 
-with _stdout_silenced():
+with _quiet():
     import pybullet
     import pybullet_data
 
@@ -93,7 +97,7 @@ class World:
             raise ValueError(f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s")
         self.geometry, self.config = geometry, config
         self.substeps = int(round(substeps))
-        with _stdout_silenced():
+        with _quiet():
             self.cid = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
         c = _Client(self.cid)
         self.client = c
@@ -108,6 +112,14 @@ class World:
             c.changeDynamics(self.robot, link, lateralFriction=friction)
         names = {c.getJointInfo(self.robot, j)[1].decode(): j for j in range(c.getNumJoints(self.robot))}
         self.joints = [names[j.hinge_id] for j in geometry.joints]  # PyBullet index of each hinge, hinge order
+        # The base's pose is reported at its centre of mass; the core sits at its link frame.
+        dynamics = c.getDynamicsInfo(self.robot, -1)
+        self._com_to_core = c.invertTransform(dynamics[3], dynamics[4])
+        # Box corners per link (geometry order: base, then one link per hinge), in the link frame.
+        self._corners = [
+            np.vstack([b.position + b.rotation @ (np.array(signs) * b.size / 2) for b in link.boxes for signs in _CORNER_SIGNS])
+            for link in geometry.links
+        ]
         self.torque = np.array([j.torque for j in geometry.joints])
         self.speed = np.array([j.speed for j in geometry.joints])
         self._check_mass()
@@ -142,11 +154,25 @@ class World:
         for _ in range(self.substeps):
             self.client.stepSimulation()
 
+    def _core_frame(self) -> tuple[tuple, tuple]:
+        c = self.client
+        return c.multiplyTransforms(*c.getBasePositionAndOrientation(self.robot), *self._com_to_core)
+
     def core_pose(self) -> tuple[float, float, float, float]:
-        """Core x, y, z and heading (direction of the forward axis, counter-clockwise from +x)."""
-        position, orientation = self.client.getBasePositionAndOrientation(self.robot)
-        r = np.array(self.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-        return position[0], position[1], position[2], math.atan2(r[1, 1], r[0, 1])
+        """Core centre x, y, z and heading (direction of the forward axis, counter-clockwise from +x)."""
+        position, orientation = self._core_frame()
+        r = self.client.getMatrixFromQuaternion(orientation)  # row-major; column 1 is the core's +y
+        return position[0], position[1], position[2], math.atan2(r[4], r[1])
+
+    def lowest_point(self) -> float:
+        """Height of the lowest box corner of the whole robot."""
+        c = self.client
+        frames = [self._core_frame()] + [(s[4], s[5]) for s in c.getLinkStates(self.robot, self.joints)]
+        low = math.inf
+        for (position, orientation), corners in zip(frames, self._corners):
+            r = np.array(c.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+            low = min(low, float(np.min(corners @ r[2]) + position[2]))
+        return low
 
     def joint_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions, velocities and applied motor torques of the hinges, in hinge order."""
@@ -159,14 +185,15 @@ class World:
             raise SimulationError(f"physics produced a non-finite core pose at t = {t:.3f} s")
         if z > self.config.max_core_height:
             raise SimulationError(f"the core is {z:.3f} m above the floor at t = {t:.3f} s (limit {self.config.max_core_height} m)")
-        c = self.client
-        for link in range(-1, c.getNumJoints(self.robot)):
-            low = c.getAABB(self.robot, link)[0][2]
-            if low < -self.config.floor_tolerance:
-                raise SimulationError(f"link {link} is {-low:.3f} m below the floor at t = {t:.3f} s")
+        low = self.lowest_point()
+        if low < -self.config.floor_tolerance:
+            raise SimulationError(f"part of the robot is {-low:.3f} m below the floor at t = {t:.3f} s")
 
     def close(self) -> None:
         self.client.disconnect()
+
+
+_CORNER_SIGNS = [(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
 
 
 class _Client:

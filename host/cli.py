@@ -1,0 +1,39 @@
+"""`robotctl`: a thin command line over the library. Each command group lives in `host/commands/`."""
+
+from __future__ import annotations
+
+import click
+
+from ..firmware.controller import ControllerError
+from ..sim.body import BodyError
+from ..sim.trajectory import TrajectoryError
+from .commands import bodies, controller, fitness, sim
+
+USER_ERRORS = (BodyError, ControllerError, TrajectoryError, ValueError, OSError)
+
+
+class _Group(click.Group):
+    """Turns the library's input errors into one-line messages instead of tracebacks."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except USER_ERRORS as exc:
+            raise click.ClickException(str(exc)) from exc
+
+
+@click.group(cls=_Group)
+@click.version_option(package_name="robotctl")
+def cli() -> None:
+    """Directed locomotion for modular robots: bodies, CPG controllers, simulation and scoring."""
+
+
+cli.add_command(bodies.robots)
+cli.add_command(bodies.inspect)
+cli.add_command(controller.controller)
+cli.add_command(fitness.fitness)
+cli.add_command(sim.sim)
+
+
+def main() -> None:
+    cli()

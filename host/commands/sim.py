@@ -1,0 +1,54 @@
+"""`robotctl sim eval`: one simulated evaluation, optionally filmed from above."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from ...firmware.controller import load_controller
+from ...sim.body import load_body
+from .common import echo_json, modules_option
+from .fitness import print_score
+
+
+@click.group()
+def sim() -> None:
+    """The PyBullet simulator."""
+
+
+@sim.command("eval")
+@click.argument("body")
+@click.argument("controller_file", metavar="CONTROLLER.json", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--direction", type=float, help="Target direction in degrees (default: the controller's).")
+@click.option("--duration", type=float, default=60.0, show_default=True, help="Trial length in seconds.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed for simulated noise (if any).")
+@modules_option
+@click.option("--physics-hz", type=float, help="Physics steps per second (default: the simulator's).")
+@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="Write a top-down movie (.mp4 or .gif).")
+@click.option("--gui", is_flag=True, help="Show PyBullet's window.")
+@click.option("--json", "as_json", is_flag=True, help="Print the documented JSON result, with the sampled trajectory.")
+def evaluate_command(body, controller_file, direction, duration, seed, modules, physics_hz, video, gui, as_json) -> None:
+    """Run CONTROLLER.json on BODY (suite name or YAML path) and score it."""
+    from ...sim.simulator import SimConfig, evaluate
+
+    if duration <= 0:
+        raise click.BadParameter(f"{duration} is not a positive number of seconds", param_hint="--duration")
+    config = SimConfig(modules=modules, gui=gui, **({"physics_hz": physics_hz} if physics_hz else {}))
+    loaded = load_controller(controller_file)
+    direction = loaded.direction_deg if direction is None else direction
+    recorder = None
+    if video is not None:
+        from ...sim.video import TopDownRecorder
+
+        recorder = TopDownRecorder(video, direction)
+    result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=recorder)
+    if recorder is not None:
+        recorder.close()
+        click.echo(f"video written to {video} ({recorder.frames} frames)", err=True)
+    if as_json:
+        echo_json(result.to_dict())
+    else:
+        print_score(result.score)
+    sys.stdout.flush()
