@@ -78,8 +78,8 @@ class Cpg:
         return self._outputs
 
     def step(self, dt: float) -> np.ndarray:
-        if not dt > 0.0:
-            raise ValueError(f"CPG step must be positive, got dt={dt!r}")
+        if not 0.0 < dt < math.inf:
+            raise ValueError(f"CPG step must be positive and finite, got dt={dt!r}")
         h = self._h
         h[0] = dt
         h[1] = dt * dt

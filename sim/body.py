@@ -129,7 +129,9 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
     if isinstance(orientation, bool) or not isinstance(orientation, (int, float)) or orientation % 90 != 0:
         raise BodyError(f"{where}: field 'orientation': {orientation!r} is not a multiple of 90 degrees")
     if cell in seen_cells:
-        raise BodyError(f"{where}: grid cell {cell} is already taken by module {seen_cells[cell]!r}")
+        raise BodyError(
+            f"{where}: field 'children' of {parent!r}, slot {slot}: grid cell {cell} is already taken by module {seen_cells[cell]!r}"
+        )
     seen_cells[cell] = module_id
     children = node.get("children") or {}
     if not isinstance(children, dict):
@@ -142,8 +144,10 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
                 f"{where}: field 'children': slot {key!r} does not exist on a {type_name} "
                 f"(child slots: {', '.join(map(str, CHILD_SLOTS[kind]))})"
             )
+        if any(child_slot == taken for taken, _ in slots):
+            raise BodyError(f"{where}: field 'children': slot {child_slot} is given twice")
         slots.append((child_slot, key))
-    slots.sort()
+    slots.sort(key=lambda pair: pair[0])
     index = len(out)
     out.append(None)  # placeholder keeps pre-order while children are walked
     child_ids = []

@@ -50,7 +50,7 @@ def directed_fitness(points: np.ndarray, target_rad: float, omega: float = OMEGA
     delta = 2 * math.pi - gap if gap > math.pi else gap  # equation 5
     u = np.array([math.cos(target_rad), math.sin(target_rad)])
     along = float(d @ u)
-    distance = math.copysign(abs(along), 1.0 if delta < math.pi / 2 else -1.0)  # equation 6
+    distance = (abs(along) if delta < math.pi / 2 else -abs(along)) + 0.0  # equation 6 (+0.0: no -0)
     penalty = omega * abs(float(d[0] * u[1] - d[1] * u[0]))  # equation 7
     length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
     fitness = abs(distance) / (length + EPSILON) * (distance / (delta + 1.0) - penalty) + 0.0  # eq. 9 (+0.0: no -0)

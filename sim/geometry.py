@@ -22,7 +22,9 @@ from .modules import ModuleSet
 
 SLOT_NORMAL = {0: (0, -1, 0), 1: (0, 1, 0), 2: (1, 0, 0), 3: (-1, 0, 0)}
 SLOT_YAW_DEG = {0: 180, 1: 0, 2: -90, 3: 90}  # rotation about z that takes +y to the slot normal
-OVERLAP_TOLERANCE = 1e-3  # boxes of non-adjacent modules may touch or interpenetrate this much (m)
+# Boxes of modules not attached to each other may interpenetrate this much (m): the paper-era bricks overlap
+# each neighbour by 1.5 mm per face by design (0.041 m boxes 0.038 m apart), so two diagonal neighbours 3 mm.
+OVERLAP_TOLERANCE = 3.5e-3
 
 
 def rot_z(deg: float) -> np.ndarray:

@@ -73,7 +73,7 @@ def parse_trajectory_csv(text: str, source: str = "<string>") -> Trajectory:
         raise TrajectoryError(f"{source}: header {','.join(header) or '(empty)'!r} lacks column(s) {', '.join(missing)} (expected t,x,y[,yaw])")
     columns = ["t", "x", "y"] + (["yaw"] if "yaw" in header else [])
     index = [header.index(c) for c in columns]
-    rows = []
+    rows, lines = [], []
     for line_no, row in enumerate(reader, start=2):
         if not row or all(not cell.strip() for cell in row):
             continue
@@ -88,11 +88,12 @@ def parse_trajectory_csv(text: str, source: str = "<string>") -> Trajectory:
                 raise TrajectoryError(f"{source}: line {line_no}, column {name!r}: {cell!r} is not finite")
             values.append(value)
         rows.append(values)
+        lines.append(line_no)
     if len(rows) < 2:
         raise TrajectoryError(f"{source}: needs at least two rows of data, found {len(rows)}")
     data = np.array(rows)
     steps = np.diff(data[:, 0])
     if np.any(steps <= 0):
-        bad = int(np.argmax(steps <= 0)) + 3
+        bad = lines[int(np.argmax(steps <= 0)) + 1]
         raise TrajectoryError(f"{source}: line {bad}, column 't': time must increase from row to row")
     return Trajectory(data[:, 0], data[:, 1], data[:, 2], data[:, 3] if "yaw" in columns else None)
