@@ -60,8 +60,9 @@ class SimulationError(RuntimeError):
 
 @dataclass(frozen=True)
 class SimConfig:
-    physics_hz: float = 250.0  # physics steps per second; must be a whole multiple of the control rate
-    solver_iterations: int = 30
+    physics_hz: float = 200.0  # physics steps per second; must be a whole multiple of the control rate
+    solver_iterations: int = 20  # fewer let a robot holding a static pose creep (10: 12 mm in 20 s, 20: 4 mm)
+    servo_bandwidth: float = 30.0  # 1/s: servo speed = bandwidth * position error, up to the speed limit
     modules: str | None = None  # module set name; None = the default (physical V1)
     ramp_speed_rad_s: float = 1.0  # joint speed limit of the ramp to the first targets before t = 0
     rest_s: float = 0.5  # rest after the ramp, before t = 0
@@ -120,8 +121,13 @@ class World:
             np.vstack([b.position + b.rotation @ (np.array(signs) * b.size / 2) for b in link.boxes for signs in _CORNER_SIGNS])
             for link in geometry.links
         ]
-        self.torque = np.array([j.torque for j in geometry.joints])
-        self.speed = np.array([j.speed for j in geometry.joints])
+        # PyBullet's motor asks for joint speed positionGain * error / step: scale the gain with the step so
+        # that the servo's response (its bandwidth) does not change with the physics step.
+        self.torque = [j.torque for j in geometry.joints]
+        self.speed = [j.speed for j in geometry.joints]
+        self._gains = [config.servo_bandwidth / config.physics_hz] * len(self.joints)
+        self._ones = [1.0] * len(self.joints)
+        self._limit_speeds()
         self._check_mass()
 
     def _load_robot(self) -> int:
@@ -142,37 +148,58 @@ class World:
         if abs(built - self.geometry.mass) > 1e-6 * max(1.0, self.geometry.mass):
             raise SimulationError(f"built robot weighs {built:.6f} kg, the module spec says {self.geometry.mass:.6f} kg")
 
-    def set_targets(self, targets: np.ndarray) -> None:
-        c = self.client
-        for joint, target, torque, speed in zip(self.joints, targets, self.torque, self.speed):
-            c.setJointMotorControl2(
-                self.robot, joint, pybullet.POSITION_CONTROL, targetPosition=float(target), force=float(torque), maxVelocity=float(speed)
+    def _limit_speeds(self) -> None:
+        """Set each motor's speed limit once: PyBullet keeps it, and the per-tick array call cannot set it."""
+        for joint, speed in zip(self.joints, self.speed):
+            pybullet.setJointMotorControl2(
+                self.robot, joint, pybullet.POSITION_CONTROL, targetPosition=0.0, force=0.0, maxVelocity=float(speed), physicsClientId=self.cid
             )
+
+    def set_targets(self, targets: np.ndarray) -> None:
+        pybullet.setJointMotorControlArray(
+            self.robot, self.joints, pybullet.POSITION_CONTROL, targetPositions=targets, forces=self.torque,
+            positionGains=self._gains, velocityGains=self._ones, physicsClientId=self.cid,
+        )
 
     def advance(self) -> None:
         """One control period of physics."""
+        step, cid = pybullet.stepSimulation, self.cid
         for _ in range(self.substeps):
-            self.client.stepSimulation()
+            step(physicsClientId=cid)
 
-    def _core_frame(self) -> tuple[tuple, tuple]:
-        c = self.client
-        return c.multiplyTransforms(*c.getBasePositionAndOrientation(self.robot), *self._com_to_core)
+    def base_pose(self) -> tuple[tuple, tuple]:
+        """The base link's reported pose (centre of mass position, quaternion): cheap, for every tick."""
+        return pybullet.getBasePositionAndOrientation(self.robot, physicsClientId=self.cid)
+
+    def _core_frames(self, base_poses: np.ndarray):
+        """Core frame positions and rotations for base poses (rows: position xyz, quaternion xyzw)."""
+        from scipy.spatial.transform import Rotation
+
+        rotation = Rotation.from_quat(base_poses[:, 3:7])
+        offset, turn = self._com_to_core
+        return base_poses[:, :3] + rotation.apply(offset), rotation * Rotation.from_quat(turn)
+
+    def core_poses(self, base_poses: np.ndarray) -> np.ndarray:
+        """Core x, y, z and heading for an array of base poses (see `_core_frames`)."""
+        position, rotation = self._core_frames(base_poses)
+        forward = rotation.apply([0.0, 1.0, 0.0])  # the core's +y
+        return np.column_stack([position, np.arctan2(forward[:, 1], forward[:, 0])])
 
     def core_pose(self) -> tuple[float, float, float, float]:
         """Core centre x, y, z and heading (direction of the forward axis, counter-clockwise from +x)."""
-        position, orientation = self._core_frame()
-        r = self.client.getMatrixFromQuaternion(orientation)  # row-major; column 1 is the core's +y
-        return position[0], position[1], position[2], math.atan2(r[4], r[1])
+        position, orientation = self.base_pose()
+        return tuple(float(v) for v in self.core_poses(np.array([[*position, *orientation]]))[0])
 
     def lowest_point(self) -> float:
         """Height of the lowest box corner of the whole robot."""
         c = self.client
-        frames = [self._core_frame()] + [(s[4], s[5]) for s in c.getLinkStates(self.robot, self.joints)]
-        low = math.inf
+        frames = [c.multiplyTransforms(*self.base_pose(), *self._com_to_core)]
+        frames += [(state[4], state[5]) for state in c.getLinkStates(self.robot, self.joints)]
+        lowest = math.inf
         for (position, orientation), corners in zip(frames, self._corners):
-            r = np.array(c.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-            low = min(low, float(np.min(corners @ r[2]) + position[2]))
-        return low
+            z_row = np.array(c.getMatrixFromQuaternion(orientation)[6:9])  # world z of each link axis
+            lowest = min(lowest, float(np.min(corners @ z_row)) + position[2])
+        return lowest
 
     def joint_states(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions, velocities and applied motor torques of the hinges, in hinge order."""
@@ -241,11 +268,11 @@ def evaluate(
     world = World(geometry, config, dt)
     try:
         _settle(world, cpg.outputs().copy(), dt)
-        samples = np.empty((ticks + 1, 4))
+        poses = np.empty((ticks + 1, 7))
         for k in range(ticks + 1):
             t = k * dt
-            x, y, _, heading = world.core_pose()
-            samples[k] = (t, x, y, heading)
+            position, orientation = world.base_pose()
+            poses[k, :3], poses[k, 3:] = position, orientation
             if k % 10 == 0 or k == ticks:
                 world.check(t)
             if observer is not None:
@@ -258,9 +285,10 @@ def evaluate(
             world.set_targets(targets)
             world.advance()
             cpg.step(dt)
+        core = world.core_poses(poses)
     finally:
         world.close()
-    trajectory = Trajectory(samples[:, 0], samples[:, 1], samples[:, 2], np.unwrap(samples[:, 3]))
+    trajectory = Trajectory(np.arange(ticks + 1) * dt, core[:, 0], core[:, 1], np.unwrap(core[:, 3]))
     return Evaluation(trajectory, score(trajectory, direction), config)
 
 

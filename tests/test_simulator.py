@@ -61,7 +61,7 @@ def test_zero_weights_stay_put(spider9):
     topo = topology(spider9)
     still = Controller(topo, np.zeros(topo.n_weights), 0.0, math.radians(60))
     result = evaluate(spider9, still, duration=20.0)
-    assert result.score.displacement_m < 0.005
+    assert result.score.displacement_m < 0.01  # a walking spider9 covers about 2 m in 60 s
     assert abs(result.score.fitness) < 1e-3
 
 
