@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..firmware.controller import Controller
 from .body import Body
@@ -29,6 +30,7 @@ from .geometry import Geometry, build_geometry
 from .modules import load_module_set
 from .topology import topology
 from .trajectory import Trajectory
+from .urdf import to_urdf
 
 
 @contextlib.contextmanager
@@ -68,7 +70,7 @@ class SimConfig:
     rest_s: float = 0.5  # rest after the ramp, before t = 0
     target_noise_rad: float = 0.0  # Gaussian noise on every joint target (seeded), for robustness studies
     max_core_height: float = 0.5
-    floor_tolerance: float = 0.02  # a link more than this below the floor has fallen through it
+    floor_tolerance: float = 0.02  # a box corner more than this below the floor has fallen through it
     gui: bool = False
 
 
@@ -121,18 +123,16 @@ class World:
             np.vstack([b.position + b.rotation @ (np.array(signs) * b.size / 2) for b in link.boxes for signs in _CORNER_SIGNS])
             for link in geometry.links
         ]
-        # PyBullet's motor asks for joint speed positionGain * error / step: scale the gain with the step so
-        # that the servo's response (its bandwidth) does not change with the physics step.
         self.torque = [j.torque for j in geometry.joints]
         self.speed = [j.speed for j in geometry.joints]
+        # PyBullet's motor asks for joint speed positionGain * error / step: scale the gain with the step so
+        # that the servo's response (its bandwidth) does not change with the physics step.
         self._gains = [config.servo_bandwidth / config.physics_hz] * len(self.joints)
         self._ones = [1.0] * len(self.joints)
         self._limit_speeds()
         self._check_mass()
 
     def _load_robot(self) -> int:
-        from .urdf import to_urdf
-
         spawn_z = -self.geometry.lowest_point + 0.002
         with tempfile.TemporaryDirectory() as folder:
             path = os.path.join(folder, "robot.urdf")
@@ -155,6 +155,7 @@ class World:
                 self.robot, joint, pybullet.POSITION_CONTROL, targetPosition=0.0, force=0.0, maxVelocity=float(speed), physicsClientId=self.cid
             )
 
+    # set_targets, advance and base_pose run every tick: they call pybullet directly, without keywords to merge.
     def set_targets(self, targets: np.ndarray) -> None:
         pybullet.setJointMotorControlArray(
             self.robot, self.joints, pybullet.POSITION_CONTROL, targetPositions=targets, forces=self.torque,
@@ -173,8 +174,6 @@ class World:
 
     def _core_frames(self, base_poses: np.ndarray):
         """Core frame positions and rotations for base poses (rows: position xyz, quaternion xyzw)."""
-        from scipy.spatial.transform import Rotation
-
         rotation = Rotation.from_quat(base_poses[:, 3:7])
         offset, turn = self._com_to_core
         return base_poses[:, :3] + rotation.apply(offset), rotation * Rotation.from_quat(turn)
