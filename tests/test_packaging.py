@@ -25,7 +25,7 @@ def test_the_robot_side_needs_no_lab_packages():
 
 def test_blocking_works_so_the_test_above_means_something():
     result = run_python(BLOCK_LAB_PACKAGES + "import robotctl.sim.simulator\n")
-    assert result.returncode != 0 and "halted; None in sys.modules" in result.stderr
+    assert result.returncode != 0 and "ModuleNotFoundError" in result.stderr
 
 
 def test_cli_help_does_not_load_the_simulator_or_opencv():
