@@ -7,7 +7,7 @@ import click
 from ..firmware.controller import ControllerError
 from ..sim.body import BodyError
 from ..sim.trajectory import TrajectoryError
-from .commands import bodies, controller, fitness, sim
+from .commands import bodies, controller, fitness, learning, sim
 
 USER_ERRORS = (BodyError, ControllerError, TrajectoryError, ValueError, OSError)
 
@@ -33,6 +33,9 @@ cli.add_command(bodies.inspect)
 cli.add_command(controller.controller)
 cli.add_command(fitness.fitness)
 cli.add_command(sim.sim)
+cli.add_command(learning.learn)
+cli.add_command(learning.experiment)
+cli.add_command(learning.report)
 
 
 def main() -> None:

@@ -1,0 +1,169 @@
+"""`robotctl learn`, `robotctl experiment` and `robotctl report`: offline learning in simulation."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from ...sim.learners import LEARNERS
+from .common import echo_json, modules_option
+
+
+def _settings(pairs: tuple[str, ...]) -> dict:
+    """`--set name=value` pairs; values are read as JSON where they parse (numbers, true, strings)."""
+    settings = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise click.BadParameter(f"{pair!r} is not name=value", param_hint="--set")
+        try:
+            settings[name] = json.loads(value)
+        except json.JSONDecodeError:
+            settings[name] = value
+    return settings
+
+
+class _Bar:
+    """A progress bar on stderr: evaluations done, best fitness so far, evaluations per second."""
+
+    def __init__(self, total: int, label: str) -> None:
+        self.started = time.monotonic()
+        self.first_done: int | None = None
+        self.best = float("-inf")
+        self.bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True, item_show_func=self._show)
+
+    def _show(self, _item) -> str:
+        elapsed = time.monotonic() - self.started
+        rate = (self.bar.pos - (self.first_done or 0)) / elapsed if elapsed > 0 else 0.0
+        return f"best {self.best:.4f}, {rate:.2f} eval/s" if self.best > float("-inf") else ""
+
+    def __call__(self, progress) -> None:
+        self.best = progress.best
+        self.bar.update(progress.done - self.bar.pos, current_item=progress.done)
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.bar.__exit__(*exc)
+
+
+def _save(controller, output: Path) -> None:
+    partial = output.with_name(output.name + ".part")
+    controller.save(partial)
+    os.replace(partial, output)
+
+
+def _common_options(f):
+    f = click.option("--cluster", help="Dask scheduler address, or 'local' for a LocalCluster (default: local processes).")(f)
+    f = click.option("--workers", type=int, default=os.cpu_count() or 1, show_default=True, help="Worker processes.")(f)
+    f = click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True, help="Results database (SQLite).")(f)
+    f = click.option("--duration", type=float, default=60.0, show_default=True, help="Seconds per evaluation.")(f)
+    return modules_option(f)
+
+
+@click.command()
+@click.argument("body")
+@click.option("--direction", type=float, required=True, help="Target direction in degrees.")
+@click.option("--learner", type=click.Choice(LEARNERS), required=True)
+@click.option("--evaluations", type=int, default=1500, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--set", "settings", multiple=True, metavar="NAME=VALUE", help="Override a learner setting (repeatable), e.g. alpha=2.")
+@_common_options
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True, help="Best controller file.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def learn(body, direction, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, as_json) -> None:
+    """Learn a controller for BODY and a target direction; resumes the same run if it was interrupted."""
+    from ...sim.learning.executors import executor
+    from ...sim.learning.run import Progress, RunSpec, learn as learn_run
+    from ...sim.learning.store import Store
+
+    if evaluations < 1:
+        raise click.BadParameter(f"{evaluations} is not a positive number of evaluations", param_hint="--evaluations")
+    spec = RunSpec(body, direction, learner, seed, evaluations, duration, modules, _settings(settings))
+    store = Store(db)
+    with _Bar(evaluations, spec.label()) as bar, executor(workers, cluster) as pool:
+        best = learn_run(spec, store, pool, Progress(on_update=bar))
+    _save(best, output)
+    p = best.provenance
+    summary = {"run_id": spec.run_id, "controller": str(output), "db": str(db), "evaluation": p["evaluation"],
+               "fitness": p["sim_fitness"], "speed_m_per_min": p["sim_speed_m_per_min"], "deviation_deg": p["sim_deviation_deg"]}
+    if as_json:
+        echo_json(summary)
+    else:
+        click.echo(f"best of {evaluations}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} m/min, "
+                   f"deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote {output}")
+
+
+def _csv(kind):
+    def parse(ctx, param, value):
+        if value is None:
+            return None
+        try:
+            return [kind(v) for v in value.split(",") if v.strip()]
+        except ValueError:
+            raise click.BadParameter(f"{value!r} is not a comma-separated list of {kind.__name__}s") from None
+    return parse
+
+
+@click.command()
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="Grid as TOML (flags override it).")
+@click.option("--bodies", callback=_csv(str), help="Comma-separated bodies, or 'suite'.")
+@click.option("--directions", callback=_csv(float), help="Comma-separated directions in degrees.")
+@click.option("--learners", callback=_csv(str), help=f"Comma-separated learners ({', '.join(LEARNERS)}).")
+@click.option("--repetitions", type=int)
+@click.option("--evaluations", type=int)
+@click.option("--first-seed", type=int)
+@_common_options
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller here.")
+def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, out) -> None:
+    """Run a grid of learning runs (resumable); the paper's protocol is
+    --bodies suite --directions 40,20,0,-20,-40 --learners bo,hyperneat --repetitions 10 --evaluations 1500."""
+    from ...sim.learning.executors import executor
+    from ...sim.learning.experiment import Grid, load_grid, run_experiment
+    from ...sim.learning.run import Progress
+    from ...sim.learning.store import Store
+
+    flags = {"bodies": bodies, "directions": directions, "learners": learners, "repetitions": repetitions,
+             "evaluations": evaluations, "first_seed": first_seed, "modules": modules}
+    if config_file:
+        grid = load_grid(config_file, duration=duration, **flags)
+    else:
+        missing = [f"--{k}" for k in ("bodies", "directions", "learners") if not flags[k]]
+        if missing:
+            raise click.UsageError(f"give {', '.join(missing)} (or --config GRID.toml)")
+        grid = Grid(duration=duration, **{k: v for k, v in flags.items() if v is not None})
+    runs = grid.runs()
+    store = Store(db)
+    with _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs") as bar, executor(workers, cluster) as pool:
+        best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2)
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        for spec in runs:
+            _save(best[spec.run_id], out / f"{load_name(spec)}.json")
+    click.echo(f"{len(runs)} runs done; results in {db}")
+
+
+def load_name(spec) -> str:
+    from ...sim.body import load_body
+
+    return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}_s{spec.seed}"
+
+
+@click.command()
+@click.option("--db", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True)
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True)
+def report(db, output) -> None:
+    """Draw the paper's figures and tables from the stored runs."""
+    from ...sim.learning.report import write_report
+    from ...sim.learning.store import Store
+
+    written = write_report(Store(db), output)
+    for path in written:
+        click.echo(str(path))

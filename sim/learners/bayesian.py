@@ -1,0 +1,95 @@
+"""The paper's Bayesian optimisation (Table 3): a Matern 5/2 GP and the UCB acquisition.
+
+50 Latin-hypercube samples first (one batch, evaluated in parallel), then one proposal per evaluation:
+the maximiser of UCB(x) = mu(x) + alpha * sigma(x) over [0, 1]^D.
+
+Acquisition maximisation. The original used DIRECT-L (NLopt); `optimizer="direct"` runs scipy's DIRECT-L.
+The default, `optimizer="batched"`, exploits the acquisition's shape at these settings: with length scale
+0.2 in 13-34 dimensions the GP is uninformative away from the data (UCB is flat at mean + alpha there), and
+the maximum lies a short distance from the best observations. It scores batches of candidates with one
+GP prediction each - uniform points, then Gaussian steps around the best observations and, in later
+rounds, around the best candidates with shrinking radii - and returns the best. `benchmarks/bo_overhead.py`
+compares the acquisition values both find.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import direct
+from scipy.stats import qmc
+
+from .base import Learner
+from .gp import GaussianProcess
+
+
+class BayesianOptimisation(Learner):
+    name = "bo"
+
+    def __init__(
+        self,
+        dim: int,
+        seed: int,
+        initial_samples: int = 50,
+        variance: float = 1.0,
+        length_scale: float = 0.2,
+        noise: float = 0.001,
+        alpha: float = 3.0,
+        optimizer: str = "batched",
+        candidates: int = 256,
+        rounds: int = 3,
+        direct_maxfun: int = 2000,
+    ) -> None:
+        super().__init__(dim, seed)
+        if optimizer not in ("batched", "direct"):
+            raise ValueError(f"bo: unknown optimizer {optimizer!r} (expected 'batched' or 'direct')")
+        self.initial_samples, self.alpha, self.optimizer = initial_samples, alpha, optimizer
+        self.candidates, self.rounds, self.direct_maxfun = candidates, rounds, direct_maxfun
+        self.gp = GaussianProcess(dim, variance, length_scale, noise)
+
+    def _rng(self) -> np.random.Generator:
+        """A generator per proposal, so that replaying history needs no proposals."""
+        return np.random.default_rng([self.seed, self.gp.n])
+
+    @property
+    def batch_size(self) -> int:
+        return self.initial_samples - self.gp.n if self.gp.n < self.initial_samples else 1
+
+    def ask(self) -> np.ndarray:
+        if self.gp.n < self.initial_samples:
+            return qmc.LatinHypercube(d=self.dim, seed=np.random.default_rng([self.seed, 0])).random(self.initial_samples)[self.gp.n :]
+        return self.maximise_acquisition()[None, :]
+
+    def tell(self, points: np.ndarray, values: np.ndarray) -> None:
+        for x, y in zip(points, values):
+            self.gp.add(np.asarray(x, dtype=float), float(y))
+
+    def replay(self, points: np.ndarray, values: np.ndarray) -> None:
+        self.tell(points, values)
+
+    def acquisition(self, points: np.ndarray) -> np.ndarray:
+        mean, std = self.gp.predict(np.atleast_2d(points))
+        return mean + self.alpha * std
+
+    def maximise_acquisition(self) -> np.ndarray:
+        if self.optimizer == "direct":
+            result = direct(
+                lambda x: -float(self.acquisition(x)[0]), [(0.0, 1.0)] * self.dim,
+                locally_biased=True, maxfun=self.direct_maxfun, maxiter=500,
+            )
+            return np.clip(result.x, 0.0, 1.0)
+        rng = self._rng()
+        m = self.candidates
+        order = np.argsort(self.gp.y)[::-1]
+        seeds = self.gp.x[order[: max(1, m // 32)]]
+        radii = np.exp(rng.uniform(np.log(0.01), np.log(0.3), (m // 2, 1)))
+        around = seeds[rng.integers(len(seeds), size=m // 2)] + radii * rng.standard_normal((m // 2, self.dim))
+        batch = np.vstack([rng.random((m - m // 2, self.dim)), np.clip(around, 0.0, 1.0)])
+        scores = self.acquisition(batch)
+        best, best_score = batch, scores
+        for round_ in range(1, self.rounds):
+            top = best[np.argsort(best_score)[::-1][: max(1, m // 16)]]
+            radius = 0.1 / 3**round_
+            batch = np.clip(top[rng.integers(len(top), size=m // 2)] + radius * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
+            scores = self.acquisition(batch)
+            best, best_score = np.vstack([best, batch]), np.concatenate([best_score, scores])
+        return best[int(np.argmax(best_score))]

@@ -1,0 +1,81 @@
+"""An experiment: a grid of bodies x directions x learners x repetitions, run as independent learning runs.
+
+Runs share one executor (local processes or a Dask cluster). Each run is driven by a thread of this process
+that asks its learner and submits the batch's evaluations, so evaluations of different runs and of one batch
+fill the workers together. Every evaluation is stored as it finishes; running the same experiment again
+resumes every unfinished run.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from concurrent.futures import Executor, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ...firmware.controller import Controller
+from ..body import SUITE, load_body
+from ..learners import LEARNERS
+from .run import Progress, RunSpec, learn
+from .store import Store
+
+PAPER_DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
+
+
+@dataclass
+class Grid:
+    bodies: list[str]
+    directions: list[float]
+    learners: list[str]
+    repetitions: int = 1
+    evaluations: int = 1500
+    duration: float = 60.0
+    first_seed: int = 0
+    modules: str | None = None
+    settings: dict[str, dict] = field(default_factory=dict)  # learner name -> settings
+
+    def __post_init__(self) -> None:
+        if self.bodies == ["suite"]:
+            self.bodies = list(SUITE)
+        for body in self.bodies:
+            load_body(body)  # a clear error for an unknown body, before anything runs
+        for learner in self.learners:
+            if learner not in LEARNERS:
+                raise ValueError(f"unknown learner {learner!r} (expected one of: {', '.join(LEARNERS)})")
+        unknown = set(self.settings) - set(self.learners)
+        if unknown:
+            raise ValueError(f"settings given for learners not in the grid: {', '.join(sorted(unknown))}")
+        if self.repetitions < 1 or self.evaluations < 1 or self.duration <= 0:
+            raise ValueError("repetitions and evaluations must be at least 1 and the duration positive")
+
+    def runs(self) -> list[RunSpec]:
+        return [
+            RunSpec(body, float(direction), learner, self.first_seed + r, self.evaluations, self.duration, self.modules, self.settings.get(learner, {}))
+            for body in self.bodies
+            for direction in self.directions
+            for learner in self.learners
+            for r in range(self.repetitions)
+        ]
+
+
+def load_grid(path: str | Path, **overrides) -> Grid:
+    """A grid from a TOML file (keys as `Grid`'s fields, `[settings.bo]` tables for learner settings)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    unknown = set(data) - set(Grid.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"{path}: unknown field(s) {', '.join(sorted(unknown))} (expected {', '.join(Grid.__dataclass_fields__)})")
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return Grid(**data)
+
+
+def run_experiment(grid: Grid, store: Store, pool: Executor, progress: Progress | None = None, parallel_runs: int = 8) -> dict[str, Controller]:
+    """Run every run of the grid to its budget; returns the best controller of each run by run id."""
+    progress = progress or Progress()
+    runs = grid.runs()
+    with ThreadPoolExecutor(max_workers=max(1, min(parallel_runs, len(runs)))) as drivers:
+        futures = {spec.run_id: drivers.submit(learn, spec, store, pool, progress) for spec in runs}
+        return {run_id: future.result() for run_id, future in futures.items()}

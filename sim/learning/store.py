@@ -1,0 +1,101 @@
+"""The results database (SQLite): runs and every evaluation, committed one by one.
+
+Tables:
+  runs(id, body, fingerprint, direction, learner, seed, duration, budget, config, created, finished)
+  evaluations(run_id, idx, params, weights, fitness, speed, deviation, distance, path_length, heading,
+              trajectory, error, wall_s, worker, created)
+`params` (unit cube), `weights` and `trajectory` ([t, x, y, heading] at 2 Hz) are JSON arrays; `config`
+is the run's whole configuration as JSON. A failed evaluation has NULL fitness and its error text.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id TEXT PRIMARY KEY, body TEXT, fingerprint TEXT, direction REAL, learner TEXT, seed INTEGER,
+    duration REAL, budget INTEGER, config TEXT, created REAL, finished REAL
+);
+CREATE TABLE IF NOT EXISTS evaluations (
+    run_id TEXT REFERENCES runs(id), idx INTEGER, params TEXT, weights TEXT, fitness REAL, speed REAL,
+    deviation REAL, distance REAL, path_length REAL, heading REAL, trajectory TEXT, error TEXT,
+    wall_s REAL, worker TEXT, created REAL, PRIMARY KEY (run_id, idx)
+);
+"""
+
+
+class StoreError(OSError):
+    """The database cannot be opened or written."""
+
+
+class Store:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self.db = sqlite3.connect(self.path, check_same_thread=False, timeout=30)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.executescript(SCHEMA)
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot open the results database: {exc}") from None
+        self.lock = threading.Lock()
+
+    def close(self) -> None:
+        self.db.close()
+
+    def ensure_run(self, run_id: str, config: dict, budget: int) -> None:
+        with self.lock, self.db:
+            self.db.execute(
+                "INSERT OR IGNORE INTO runs (id, body, fingerprint, direction, learner, seed, duration, budget, config, created)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, config["body"], config["fingerprint"], config["direction"], config["learner"], config["seed"],
+                 config["duration"], budget, json.dumps(config, sort_keys=True), time.time()),
+            )
+            self.db.execute("UPDATE runs SET budget = MAX(budget, ?) WHERE id = ?", (budget, run_id))
+
+    def finish_run(self, run_id: str) -> None:
+        with self.lock, self.db:
+            self.db.execute("UPDATE runs SET finished = ? WHERE id = ?", (time.time(), run_id))
+
+    def add_evaluation(self, run_id: str, idx: int, params, result: dict) -> None:
+        with self.lock, self.db:
+            self.db.execute(
+                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, idx, json.dumps([float(p) for p in params]), json.dumps(result["weights"]), result.get("fitness"),
+                 result.get("speed"), result.get("deviation"), result.get("distance"), result.get("path_length"),
+                 result.get("heading"), json.dumps(result.get("trajectory")), result.get("error"), result["wall_s"],
+                 result["worker"], time.time()),
+            )
+
+    def evaluations(self, run_id: str) -> dict[int, dict]:
+        """Stored evaluations of a run by index."""
+        with self.lock:
+            rows = self.db.execute(
+                "SELECT idx, params, fitness, speed, deviation, error FROM evaluations WHERE run_id = ? ORDER BY idx", (run_id,)
+            ).fetchall()
+        return {r[0]: {"params": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "error": r[5]} for r in rows}
+
+    def runs(self) -> list[dict]:
+        with self.lock:
+            rows = self.db.execute("SELECT id, config, budget, finished FROM runs ORDER BY created").fetchall()
+        return [{"id": r[0], "config": json.loads(r[1]), "budget": r[2], "finished": r[3]} for r in rows]
+
+    def best(self, run_id: str, limit: int = 1) -> list[dict]:
+        """The run's best evaluations, highest fitness first (ties: earliest)."""
+        with self.lock:
+            rows = self.db.execute(
+                "SELECT idx, weights, fitness, speed, deviation, trajectory FROM evaluations"
+                " WHERE run_id = ? AND fitness IS NOT NULL ORDER BY fitness DESC, idx LIMIT ?", (run_id, limit),
+            ).fetchall()
+        return [{"idx": r[0], "weights": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "trajectory": json.loads(r[5])} for r in rows]
+
+    def series(self, run_id: str) -> list[tuple]:
+        """(idx, fitness, speed, deviation) of every evaluation in order."""
+        with self.lock:
+            return self.db.execute(
+                "SELECT idx, fitness, speed, deviation FROM evaluations WHERE run_id = ? ORDER BY idx", (run_id,)
+            ).fetchall()

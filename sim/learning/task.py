@@ -1,0 +1,56 @@
+"""One evaluation as a picklable task: what a worker process or a Dask worker runs."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...firmware.controller import Controller
+from ..body import Body
+from ..learners.base import to_weights
+from ..topology import topology
+
+TRAJECTORY_HZ = 2.0  # stored trajectory rate (the fitness itself uses every control tick)
+
+
+@dataclass(frozen=True)
+class EvaluationTask:
+    body: Body
+    point: tuple[float, ...]  # unit-cube parameters
+    direction: float
+    duration: float
+    amplitude_rad: float
+    modules: str | None = None
+    seed: int = 0
+
+
+def run_task(task: EvaluationTask) -> dict:
+    """Evaluate one point; a broken simulation is reported, never scored."""
+    from ..simulator import SimConfig, SimulationError, evaluate
+
+    started = time.perf_counter()
+    weights = to_weights(np.array(task.point))
+    controller = Controller(topology(task.body), weights, task.direction, task.amplitude_rad)
+    result = {"weights": [float(w) for w in weights], "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        evaluation = evaluate(task.body, controller, task.direction, task.duration, task.seed, SimConfig(modules=task.modules))
+    except SimulationError as exc:
+        result.update(error=str(exc), wall_s=time.perf_counter() - started)
+        return result
+    s, traj = evaluation.score, evaluation.trajectory
+    step = max(1, int(round(controller.rate_hz / TRAJECTORY_HZ)))
+    result.update(
+        fitness=s.fitness,
+        speed=s.speed_m_per_min,
+        deviation=s.deviation_deg,
+        distance=s.distance_m,
+        path_length=s.path_length_m,
+        heading=s.heading_deg,
+        trajectory=[[round(float(v), 5) for v in row] for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])],
+        wall_s=time.perf_counter() - started,
+    )
+    return result
