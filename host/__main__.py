@@ -1,0 +1,6 @@
+"""`python -m robotctl.host` is `robotctl`."""
+
+from .cli import main
+
+if __name__ == "__main__":
+    main()
