@@ -3,13 +3,29 @@
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
 import threading
+import time
 from collections.abc import Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+
+
+log = logging.getLogger(__name__)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: a worker whose driver died (even by kill -9) exits instead of lingering."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 class LocalPool(Executor):
@@ -28,7 +44,10 @@ class LocalPool(Executor):
         self._pool = self._new_pool()
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_exit_with_parent, initargs=(os.getpid(),),
+        )
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
         outer: Future = Future()
@@ -45,6 +64,8 @@ class LocalPool(Executor):
             if isinstance(error, BrokenProcessPool) and retries > 0:
                 with self._lock:
                     if self._pool is pool:  # the first to notice replaces the broken pool
+                        log.warning("a worker process died (%s); restarting the workers", error)
+                        pool.shutdown(wait=False, cancel_futures=True)
                         self._pool = self._new_pool()
                 self._submit(outer, retries - 1, fn, args, kwargs)
             elif error is not None:
