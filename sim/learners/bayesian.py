@@ -8,14 +8,15 @@ The default, `optimizer="batched"`, exploits the acquisition's shape at these se
 0.2 in 13-34 dimensions the GP is uninformative away from the data (UCB is flat at mean + alpha there), and
 the maximum lies a short distance from the best observations. It scores batches of candidates with one
 GP prediction each - uniform points, then Gaussian steps around the best observations and, in later
-rounds, around the best candidates with shrinking radii - and returns the best. `benchmarks/bo_overhead.py`
-compares the acquisition values both find.
+rounds, around the best candidates with shrinking radii - then refines the best `local_starts` of them by L-BFGS-B on the UCB with its analytic gradient (on the GP
+of the nearest `local_size` observations when there are more; the result is re-scored on the full GP).
+`benchmarks/bo_overhead.py` compares the acquisition values both find.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import direct
+from scipy.optimize import direct, minimize
 from scipy.stats import qmc
 
 from .base import Learner
@@ -35,8 +36,11 @@ class BayesianOptimisation(Learner):
         noise: float = 0.001,
         alpha: float = 3.0,
         optimizer: str = "batched",
-        candidates: int = 256,
-        rounds: int = 3,
+        candidates: int = 192,
+        rounds: int = 2,
+        local_starts: int = 3,
+        local_iterations: int = 15,
+        local_size: int = 300,
         direct_maxfun: int = 2000,
     ) -> None:
         super().__init__(dim, seed)
@@ -44,6 +48,7 @@ class BayesianOptimisation(Learner):
             raise ValueError(f"bo: unknown optimizer {optimizer!r} (expected 'batched' or 'direct')")
         self.initial_samples, self.alpha, self.optimizer = initial_samples, alpha, optimizer
         self.candidates, self.rounds, self.direct_maxfun = candidates, rounds, direct_maxfun
+        self.local_starts, self.local_iterations, self.local_size = local_starts, local_iterations, local_size
         self.gp = GaussianProcess(dim, variance, length_scale, noise)
 
     def _rng(self) -> np.random.Generator:
@@ -92,4 +97,22 @@ class BayesianOptimisation(Learner):
             batch = np.clip(top[rng.integers(len(top), size=m // 2)] + radius * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
             scores = self.acquisition(batch)
             best, best_score = np.vstack([best, batch]), np.concatenate([best_score, scores])
-        return best[int(np.argmax(best_score))]
+        return self._refine(best[np.argsort(best_score)[::-1][: self.local_starts]], best[int(np.argmax(best_score))])
+
+    def _refine(self, starts: np.ndarray, best: np.ndarray) -> np.ndarray:
+        """L-BFGS-B on the UCB (analytic gradient) from the best candidates. Beyond `local_size`
+        observations the search runs on the GP of the nearest ones (cheap per step); the results are
+        re-scored on the full GP and only an improvement replaces the best candidate."""
+        refined = [best]
+        for start in starts:
+            gp = self.gp if self.gp.n <= self.local_size else self.gp.subset(start, self.local_size)
+
+            def negative_ucb(x: np.ndarray, gp=gp) -> tuple[float, np.ndarray]:
+                mean, std, dmean, dstd = gp.predict_with_gradient(x)
+                return -(mean + self.alpha * std), -(dmean + self.alpha * dstd)
+
+            result = minimize(negative_ucb, start, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * self.dim,
+                              options={"maxiter": self.local_iterations})
+            refined.append(np.clip(result.x, 0.0, 1.0))
+        refined = np.array(refined)
+        return refined[int(np.argmax(self.acquisition(refined)))]

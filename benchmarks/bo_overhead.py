@@ -1,0 +1,102 @@
+"""BO overhead per proposal: GP update plus acquisition maximisation, at n = 50, 300 and 1500 observations
+for D = 18 and 34, against the original's approach (the GP refactored from scratch every step) measured
+side by side, and the acquisition value the batched maximiser finds against scipy's DIRECT-L.
+
+    python benchmarks/bo_overhead.py [--repeats 5] [--json]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, like a learning driver beside its workers
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+from scipy.linalg import cho_factor
+
+from robotctl.sim.learners.bayesian import BayesianOptimisation
+from robotctl.sim.learners.gp import _sq_dist, matern52
+
+
+def history(dim: int, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Observations shaped like a BO run's: 50 space-filling points, then local steps around the best ones,
+    scored by a smooth objective with its optimum inside the cube."""
+    rng = np.random.default_rng(seed)
+    centre = rng.uniform(0.3, 0.7, dim)
+    objective = lambda x: 2.0 * np.exp(-np.sum((x - centre) ** 2, axis=-1) / 0.5) - 0.2  # noqa: E731
+    x = list(rng.random((min(n, 50), dim)))
+    y = [objective(p) for p in x]
+    while len(x) < n:
+        best = x[int(np.argmax(y))]
+        point = np.clip(best + 0.1 * rng.standard_normal(dim), 0, 1)
+        x.append(point)
+        y.append(objective(point))
+    return np.array(x), np.array(y)
+
+
+def bo_with(dim: int, x: np.ndarray, y: np.ndarray, **settings) -> BayesianOptimisation:
+    bo = BayesianOptimisation(dim, seed=1, **settings)
+    bo.tell(x, y)
+    return bo
+
+
+def time_proposal(bo: BayesianOptimisation, new_x: np.ndarray, new_y: float) -> float:
+    """One BO step as the learner does it: add the last observation, then maximise the acquisition."""
+    start = time.perf_counter()
+    bo.tell(new_x[None, :], np.array([new_y]))
+    bo.maximise_acquisition()
+    return time.perf_counter() - start
+
+
+def time_refactor(x: np.ndarray, bo: BayesianOptimisation) -> float:
+    """The original's GP update: the kernel matrix rebuilt and factorised from scratch (no acquisition)."""
+    start = time.perf_counter()
+    k = matern52(_sq_dist(x, x), bo.gp.variance, bo.gp.length_scale) + bo.gp.noise * np.eye(len(x))
+    cho_factor(k, lower=True, check_finite=False)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    rows = []
+    for dim in (18, 34):
+        for n in (50, 300, 1500):
+            x, y = history(dim, n + args.repeats)
+            bo = bo_with(dim, x[:n], y[:n])
+            proposal = statistics.median(time_proposal(bo, x[n + k], y[n + k]) for k in range(args.repeats))
+            refactor = statistics.median(time_refactor(x[: n + k + 1], bo) for k in range(args.repeats))
+            rows.append({"dim": dim, "n": n, "proposal_ms": 1000 * proposal, "refactor_only_ms": 1000 * refactor})
+            print(f"D={dim:2d} n={n:5d}  proposal {1000 * proposal:7.1f} ms (incremental GP + batched acquisition)   "
+                  f"GP refactored from scratch alone {1000 * refactor:7.1f} ms", flush=True)
+    comparison = []
+    for dim, n in ((18, 50), (34, 50), (18, 300), (34, 300), (18, 1500)):
+        for seed in range(3):
+            x, y = history(dim, n, seed)
+            batched, direct = bo_with(dim, x, y), bo_with(dim, x, y, optimizer="direct")
+            start = time.perf_counter()
+            point_b = batched.maximise_acquisition()
+            time_b = time.perf_counter() - start
+            start = time.perf_counter()
+            point_d = direct.maximise_acquisition()
+            time_d = time.perf_counter() - start
+            value_b, value_d = float(batched.acquisition(point_b)[0]), float(batched.acquisition(point_d)[0])
+            comparison.append({"dim": dim, "n": n, "seed": seed, "batched": value_b, "direct_l": value_d, "batched_s": time_b, "direct_l_s": time_d})
+            print(f"D={dim:2d} n={n:5d} data {seed}  max UCB found: batched {value_b:.5f} in {time_b:.3f} s, "
+                  f"DIRECT-L {value_d:.5f} in {time_d:.2f} s  ({100 * (value_b - value_d) / abs(value_d):+.3f} %)", flush=True)
+    wins = sum(c["batched"] >= c["direct_l"] for c in comparison)
+    worst = min(100 * (c["batched"] - c["direct_l"]) / abs(c["direct_l"]) for c in comparison)
+    print(f"batched >= DIRECT-L in {wins} of {len(comparison)} cases; worst shortfall {worst:+.3f} %")
+    if args.json:
+        print(json.dumps({"overhead": rows, "acquisition": comparison}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
