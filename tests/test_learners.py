@@ -2,8 +2,9 @@
 the GP behind BO and the HyperNEAT substrate query. No simulation: every objective here is a formula.
 
 Measured with spider9 (18 weights) on f(x) = -||x - c||^2, c fixed inside the cube (values from seeds 0-4):
-  random search, best after  200: about -0.8;  after 1000: -0.50 .. -0.74
-  BO,            best after  200: -0.063 .. -0.100
+  random search, best after 1000: -0.50 .. -0.74
+  random search, best after  120: -0.70 .. -1.04
+  BO,            best after  120: -0.047 .. -0.098
   CMA-ES,        best after 1000: -0.004 .. -0.00006
   HyperNEAT,     best after 1000: -0.40 .. -0.46 (after 300 it is still behind random search on 9 of 10 seeds:
                  its first generation of CPPNs, saturated at the cube's faces, scores about -3)
@@ -19,7 +20,7 @@ import pytest
 
 from robotctl.sim.body import load_body
 from robotctl.sim.learners import LEARNERS, make_learner
-from robotctl.sim.learners.base import ReplayMismatch
+from robotctl.sim.learners.base import GlobalRandomState, ReplayMismatch
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import GaussianProcess, matern52
 from robotctl.sim.learners.hyperneat import HyperNeat
@@ -29,6 +30,16 @@ TOPOLOGY = topology(load_body("spider9"))
 DIM = TOPOLOGY.n_weights
 OPTIMUM = 0.2 + 0.6 * np.random.default_rng(12345).random(DIM)  # inside the cube, away from its faces
 EXPECTED_BATCH = {"hyperneat": 20, "cmaes": 4 + int(3 * math.log(DIM)), "random": 10}  # bo: 50, then 1
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded_blas():
+    """BO's many small linear-algebra calls run several times slower with OpenBLAS's worker threads on a
+    busy machine; one thread for this module, as `robotctl learn` does for its driver."""
+    from robotctl.host.commands.learning import one_blas_thread
+
+    with one_blas_thread():
+        yield
 
 
 def objective(points: np.ndarray, optimum: np.ndarray = OPTIMUM) -> np.ndarray:
@@ -66,10 +77,10 @@ def rounds_for(name: str) -> int:
 
 
 def test_bo_beats_random_search_and_gets_close_to_the_optimum():
-    bo = best_after(make_learner("bo", TOPOLOGY, 0), 200)
-    rs = best_after(make_learner("random", TOPOLOGY, 0), 200)
+    bo = best_after(make_learner("bo", TOPOLOGY, 0), 120)
+    rs = best_after(make_learner("random", TOPOLOGY, 0), 120)
     assert bo > rs
-    assert bo > -0.15  # measured -0.063 .. -0.100 over seeds 0-4; random search: about -0.8
+    assert bo > -0.15  # measured -0.047 .. -0.098 over seeds 0-4; random search -0.70 .. -1.04
     assert rs < -0.5
 
 
@@ -106,7 +117,7 @@ def test_bo_finds_the_optimum_of_a_2d_quadratic_precisely():
         bo = BayesianOptimisation(2, seed, initial_samples=10, alpha=0.1, length_scale=0.5)
         best = best_after(bo, 30, lambda x: objective(x, optimum))
         x = bo.gp.x[int(np.argmax(bo.gp.y))]
-        assert best > -1e-4  # measured worst -2.2e-5 after 25 evaluations
+        assert best > -1e-4  # measured -2.9e-6 .. -2.2e-5 (0.002 .. 0.005 from the optimum), seeds 0-5
         assert np.linalg.norm(x - optimum) < 0.01
         assert best > max(objective(bo.gp.x[:10], optimum)) + 1e-3  # beyond the 10 LHS samples
 
@@ -153,61 +164,106 @@ def test_learner_calls_leave_the_global_generators_alone(name):
     assert np.array_equal(np.concatenate([[head[1]], rest[1]]), expected[1])
 
 
+@pytest.fixture
+def frequent_thread_switches():
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)  # many thread switches inside the learners' calls
+    yield
+    sys.setswitchinterval(interval)
+
+
+def run_threads(*targets, timeout: float = 120) -> None:
+    errors: list[BaseException] = []
+
+    def guarded(target):
+        def run():
+            try:
+                target()
+            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+                errors.append(exc)
+        return run
+
+    threads = [threading.Thread(target=guarded(t)) for t in targets]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout)
+    assert not any(t.is_alive() for t in threads), "a thread did not finish"
+    assert not errors, errors
+
+
 @pytest.mark.parametrize("name", ["hyperneat", "cmaes"])
-def test_concurrent_learners_with_one_seed_match_an_undisturbed_one(name):
-    """Two learners with the same seed in two threads, each thread also drawing from and reseeding the
+def test_concurrent_learners_with_one_seed_match_an_undisturbed_one(name, frequent_thread_switches):
+    """Two learners with the same seed in two threads, each thread also reseeding and drawing from the
     global `random` and `numpy.random` generators between its learner's calls, propose exactly what a single
     undisturbed learner proposes.
 
-    The threads alternate phases (a barrier): "other code" in one thread never runs while the other
+    The threads alternate phases (a barrier): the "other code" of one thread never runs while the other
     thread's learner is inside a call. GlobalRandomState cannot protect against that case - a draw from
     the global generators in another thread during a learner's call takes a number from the learner's
     swapped-in state (tried: 5 of 5 such runs diverged) - only against draws between calls and against
-    other learners, which take the same lock."""
+    other learners' calls, which take the same lock."""
     rounds = 8
     reference = trace(make_learner(name, TOPOLOGY, 7), rounds)
+    learners = [make_learner(name, TOPOLOGY, 7) for _ in range(2)]
     barrier = threading.Barrier(2, timeout=60)
     results: dict[int, list] = {}
-    errors: list[BaseException] = []
-
-    def disturb(k: int, r: int) -> None:
-        random.seed(1000 * k + r)
-        np.random.seed(2000 * k + r)
-        for _ in range(25):
-            random.random()
-            np.random.random()
 
     def work(k: int) -> None:
+        proposals = []
         try:
-            learner = make_learner(name, TOPOLOGY, 7)  # inside the thread: construction draws too
-            proposals = []
             for r in range(rounds):
                 barrier.wait()
-                disturb(k, r)
+                random.seed(1000 * k + r)  # other code, between the learner's calls
+                np.random.seed(2000 * k + r)
+                for _ in range(25):
+                    random.random()
+                    np.random.random()
                 barrier.wait()
-                points = learner.ask()
+                points = learners[k].ask()
                 proposals.append(points)
-                learner.tell(points, objective(points))
-            results[k] = proposals
-        except BaseException as exc:  # noqa: BLE001 - reported by the main thread
-            errors.append(exc)
+                learners[k].tell(points, objective(points))
+        except BaseException:
             barrier.abort()
+            raise
+        results[k] = proposals
 
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-5)  # many thread switches inside the learners' calls
-    try:
-        threads = [threading.Thread(target=work, args=(k,)) for k in range(2)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(120)
-    finally:
-        sys.setswitchinterval(interval)
-    assert not errors, errors
+    run_threads(lambda: work(0), lambda: work(1))
     for k in range(2):
         assert len(results[k]) == rounds
         for a, b in zip(reference, results[k]):
             assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("creator", ["make_learner", "GlobalRandomState"])
+@pytest.mark.parametrize("name", ["hyperneat", "cmaes"])
+def test_a_learner_is_undisturbed_by_learners_created_in_another_thread(name, creator, frequent_thread_switches):
+    """What `run_experiment` does: its driver threads create learners (`learn` -> `make_learner`) while
+    other runs' learners are inside `tell`. Creating a learner (or the GlobalRandomState of one) must not
+    touch the state of a running learner. A race: each trial may or may not hit it."""
+    rounds = {"hyperneat": 40, "cmaes": 120}[name]  # about 0.3 s a trial each
+    reference = trace(make_learner(name, TOPOLOGY, 7), rounds)
+    create_one = {"make_learner": lambda seed: make_learner(name, TOPOLOGY, seed), "GlobalRandomState": GlobalRandomState}[creator]
+    for trial in range(3):
+        learner = make_learner(name, TOPOLOGY, 7)
+        done = threading.Event()
+        results: list[np.ndarray] = []
+
+        def run() -> None:
+            try:
+                results.extend(trace(learner, rounds))
+            finally:
+                done.set()
+
+        def create() -> None:
+            seed = 100
+            while not done.is_set():
+                create_one(seed)
+                seed += 1
+
+        run_threads(run, create)
+        for a, b in zip(reference, results, strict=True):
+            assert np.array_equal(a, b), f"trial {trial}: a {creator} created in another thread changed a running learner's proposals"
 
 
 # --- batches -----------------------------------------------------------------------------------------

@@ -54,6 +54,14 @@ class _Bar:
         self.bar.__exit__(*exc)
 
 
+def one_blas_thread():
+    """The driver's BLAS on one thread: the cores belong to the workers (a threaded BLAS beside them made
+    BO's proposals several times slower)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
+
+
 def _save(controller, output: Path) -> None:
     partial = output.with_name(output.name + ".part")
     controller.save(partial)
@@ -73,7 +81,7 @@ def _common_options(f):
 @click.option("--direction", type=float, required=True, help="Target direction in degrees.")
 @click.option("--learner", type=click.Choice(LEARNERS), required=True)
 @click.option("--evaluations", type=int, default=1500, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--set", "settings", multiple=True, metavar="NAME=VALUE", help="Override a learner setting (repeatable), e.g. alpha=2.")
 @_common_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True, help="Best controller file.")
@@ -87,8 +95,9 @@ def learn(body, direction, learner, evaluations, seed, settings, modules, durati
     if evaluations < 1:
         raise click.BadParameter(f"{evaluations} is not a positive number of evaluations", param_hint="--evaluations")
     spec = RunSpec(body, direction, learner, seed, evaluations, duration, modules, _settings(settings))
+    spec.config()  # refuses an unknown body before anything is written
     store = Store(db)
-    with _Bar(evaluations, spec.label()) as bar, executor(workers, cluster) as pool:
+    with _Bar(evaluations, spec.label()) as bar, executor(workers, cluster) as pool, one_blas_thread():
         best = learn_run(spec, store, pool, Progress(on_update=bar))
     _save(best, output)
     p = best.provenance
@@ -119,7 +128,7 @@ def _csv(kind):
 @click.option("--learners", callback=_csv(str), help=f"Comma-separated learners ({', '.join(LEARNERS)}).")
 @click.option("--repetitions", type=int)
 @click.option("--evaluations", type=int)
-@click.option("--first-seed", type=int)
+@click.option("--first-seed", type=click.IntRange(min=0))
 @_common_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller here.")
 def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, out) -> None:
@@ -141,7 +150,7 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
         grid = Grid(duration=duration, **{k: v for k, v in flags.items() if v is not None})
     runs = grid.runs()
     store = Store(db)
-    with _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs") as bar, executor(workers, cluster) as pool:
+    with _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs") as bar, executor(workers, cluster) as pool, one_blas_thread():
         best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2)
     if out:
         out.mkdir(parents=True, exist_ok=True)

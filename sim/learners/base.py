@@ -31,6 +31,8 @@ class Learner(ABC):
     name: str
 
     def __init__(self, dim: int, seed: int) -> None:
+        if seed < 0:
+            raise ValueError(f"a learner's seed must be a non-negative integer, got {seed}")
         self.dim, self.seed = dim, seed
 
     @property
@@ -62,12 +64,13 @@ class GlobalRandomState:
     (neat-python, cma): swapped in around each call, under a lock, so concurrent runs stay deterministic."""
 
     def __init__(self, seed: int) -> None:
-        saved = random.getstate(), np.random.get_state()
-        random.seed(seed)
-        np.random.seed(seed % 2**32)
-        self._state = random.getstate(), np.random.get_state()
-        random.setstate(saved[0])
-        np.random.set_state(saved[1])
+        with _GLOBAL_RNG_LOCK:
+            saved = random.getstate(), np.random.get_state()
+            random.seed(seed)
+            np.random.seed(seed % 2**32)
+            self._state = random.getstate(), np.random.get_state()
+            random.setstate(saved[0])
+            np.random.set_state(saved[1])
 
     @contextmanager
     def active(self) -> Iterator[None]:

@@ -33,11 +33,12 @@ def _colour(direction: float) -> str:
 
 
 def group_runs(store: Store) -> dict[tuple[str, float, str], list[dict]]:
-    """Runs with at least one evaluation, grouped by (body, direction, learner), repetitions in seed order."""
+    """Runs with at least one successful evaluation, grouped by (body, direction, learner), repetitions in
+    seed order."""
     groups: dict[tuple[str, float, str], list[dict]] = defaultdict(list)
     for run in store.runs():
         series = store.series(run["id"])
-        if series:
+        if any(fitness is not None for _, fitness, _, _ in series):
             c = run["config"]
             groups[(c["body"], float(c["direction"]), c["learner"])].append({**run, "series": series})
     for runs in groups.values():
