@@ -1,0 +1,68 @@
+"""Joint angle -> calibrated servo pulse width, clamped to the servo's safe limits.
+
+Per hinge the daemon's configuration gives the servo's pulse mapping (neutral, min and max pulse in
+microseconds, degrees per microsecond); the calibration file (written by the calibration wizard) gives an
+offset, a direction and safe limits. Clamping happens here and only here, every tick:
+    pulse = neutral + offset + direction * clip(angle, -range, +range) / degrees_per_us
+    pulse = clip(pulse, max(min, safe_min), min(max, safe_max))
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ServoMapping:
+    neutral_us: float = 1500.0
+    min_us: float = 500.0
+    max_us: float = 2500.0
+    degrees_per_us: float = 0.096  # +-60 deg over +-625 us, as Revolve2's V1 HAT
+
+    def __post_init__(self) -> None:
+        if not (self.min_us < self.neutral_us < self.max_us) or self.degrees_per_us <= 0:
+            raise ValueError(f"servo mapping needs min < neutral < max and degrees_per_us > 0, got {self}")
+
+
+@dataclass(frozen=True)
+class ServoCalibration:
+    offset_us: float = 0.0
+    direction: int = 1  # +1 or -1
+    safe_min_us: float = -math.inf
+    safe_max_us: float = math.inf
+
+    def __post_init__(self) -> None:
+        if self.direction not in (1, -1) or not self.safe_min_us < self.safe_max_us:
+            raise ValueError(f"calibration needs direction +1 or -1 and safe_min < safe_max, got {self}")
+
+
+class PulseMap:
+    """Vectorised angle -> pulse conversion for all hinges, in hinge order."""
+
+    def __init__(self, mappings: Sequence[ServoMapping], calibrations: Sequence[ServoCalibration], joint_range_rad: float) -> None:
+        if len(mappings) != len(calibrations):
+            raise ValueError(f"{len(mappings)} servo mappings but {len(calibrations)} calibrations")
+        self.joint_range_deg = math.degrees(joint_range_rad)
+        self._centre = np.array([m.neutral_us + c.offset_us for m, c in zip(mappings, calibrations)])
+        self._scale = np.array([c.direction / m.degrees_per_us for m, c in zip(mappings, calibrations)])
+        self.low = np.array([max(m.min_us, c.safe_min_us) for m, c in zip(mappings, calibrations)])
+        self.high = np.array([min(m.max_us, c.safe_max_us) for m, c in zip(mappings, calibrations)])
+        self._out = np.empty(len(mappings))
+
+    @property
+    def neutral(self) -> np.ndarray:
+        """The calibrated neutral pulses (angle 0), clamped like any other."""
+        return np.clip(self._centre, self.low, self.high)
+
+    def pulses(self, angles_rad: np.ndarray) -> np.ndarray:
+        """Pulse widths for joint angles (a buffer reused by every call)."""
+        np.degrees(angles_rad, out=self._out)
+        np.clip(self._out, -self.joint_range_deg, self.joint_range_deg, out=self._out)
+        self._out *= self._scale
+        self._out += self._centre
+        np.clip(self._out, self.low, self.high, out=self._out)
+        return self._out

@@ -1,0 +1,1 @@
+"""Servo outputs: one interface (`ServoBank`), one small module per backend, chosen by configuration."""

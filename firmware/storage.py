@@ -1,0 +1,39 @@
+"""Atomic files: a kill -9 or a power loss at any instant leaves the old or the new file, never a mix.
+
+The new content goes to a temporary file in the same directory, is flushed and fsynced, renamed over the
+old name (atomic on POSIX), and the directory is fsynced so the rename itself survives a power loss.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def write_atomic(path: str | Path, data: bytes) -> None:
+    path = Path(path)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)
+    finally:
+        os.close(directory)
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Temporary files left by an interrupted write (they never replaced anything): safe to delete."""
+    stale = sorted(Path(folder).glob(".*.tmp"))
+    for path in stale:
+        path.unlink()
+    return stale
