@@ -170,7 +170,7 @@ def test_a_small_grid_on_a_dask_local_cluster(tmp_path):
                 duration=2.0, settings={"random": {"batch": 2}})
     db = tmp_path / "grid.sqlite"
     with executor(2, "local") as pool:
-        best = run_experiment(grid, Store(db), pool)
+        best = run_experiment(grid, Store(db), pool, workers=2)  # runs share the two workers fairly
     assert len(best) == 4
     with sqlite3.connect(db) as con:
         per_run = con.execute("SELECT run_id, COUNT(*) FROM evaluations GROUP BY run_id").fetchall()
@@ -193,3 +193,26 @@ def test_experiment_command_from_a_toml_grid(tmp_path):
     seeds = {load_controller(tmp_path / "best" / f).provenance["seed"] for f in files}
     assert seeds == {0, 1}
     assert np.array_equal(sorted(r[0] for r in stored(tmp_path / "e.sqlite")), [0, 0, 1, 1, 2, 2])
+
+
+def test_fair_share_keeps_at_most_one_task_per_slot_in_flight():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from robotctl.sim.learning.executors import FairShare
+
+    running, peak, lock = [0], [0], threading.Lock()
+
+    def task(_):
+        with lock:
+            running[0] += 1
+            peak[0] = max(peak[0], running[0])
+        time.sleep(0.01)
+        with lock:
+            running[0] -= 1
+        return _
+
+    with ThreadPoolExecutor(8) as threads:
+        shared = FairShare(threads, 2)
+        futures = [shared.submit(task, k) for k in range(20)]
+        assert [f.result() for f in futures] == list(range(20))
+    assert peak[0] == 2

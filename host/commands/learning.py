@@ -151,7 +151,7 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
     runs = grid.runs()
     store = Store(db)
     with _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs") as bar, executor(workers, cluster) as pool, one_blas_thread():
-        best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2)
+        best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2, workers=workers)
     if out:
         out.mkdir(parents=True, exist_ok=True)
         for spec in runs:

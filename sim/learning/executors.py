@@ -79,6 +79,32 @@ class LocalPool(Executor):
         self._pool.shutdown(wait=wait, cancel_futures=cancel_futures)
 
 
+class FairShare(Executor):
+    """At most `slots` tasks in the underlying executor at once; `submit` waits for a free slot.
+
+    Runs of an experiment share one executor. Its queue is first-in first-out, so a learner that submits one
+    evaluation at a time (BO) would wait behind whole batches of the others; with a slot per worker, every
+    run's next evaluation competes for the next free worker instead.
+    """
+
+    def __init__(self, executor: Executor, slots: int) -> None:
+        self.executor = executor
+        self._slots = threading.BoundedSemaphore(slots)
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        self._slots.acquire()
+        try:
+            future = self.executor.submit(fn, *args, **kwargs)
+        except BaseException:
+            self._slots.release()
+            raise
+        future.add_done_callback(lambda _: self._slots.release())
+        return future
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self.executor.shutdown(wait=wait, cancel_futures=cancel_futures)
+
+
 @contextmanager
 def local_processes(workers: int) -> Iterator[Executor]:
     pool = LocalPool(workers)

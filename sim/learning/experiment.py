@@ -16,6 +16,7 @@ from pathlib import Path
 from ...firmware.controller import Controller
 from ..body import SUITE, load_body
 from ..learners import LEARNERS
+from .executors import FairShare
 from .run import Progress, RunSpec, learn
 from .store import Store
 
@@ -72,10 +73,15 @@ def load_grid(path: str | Path, **overrides) -> Grid:
     return Grid(**data)
 
 
-def run_experiment(grid: Grid, store: Store, pool: Executor, progress: Progress | None = None, parallel_runs: int = 8) -> dict[str, Controller]:
-    """Run every run of the grid to its budget; returns the best controller of each run by run id."""
+def run_experiment(
+    grid: Grid, store: Store, pool: Executor, progress: Progress | None = None, parallel_runs: int = 8, workers: int | None = None
+) -> dict[str, Controller]:
+    """Run every run of the grid to its budget; returns the best controller of each run by run id.
+    With `workers`, the runs share the executor's workers fairly (`FairShare`)."""
     progress = progress or Progress()
     runs = grid.runs()
+    if workers:
+        pool = FairShare(pool, workers)
     with ThreadPoolExecutor(max_workers=max(1, min(parallel_runs, len(runs)))) as drivers:
         futures = {spec.run_id: drivers.submit(learn, spec, store, pool, progress) for spec in runs}
         return {run_id: future.result() for run_id, future in futures.items()}
