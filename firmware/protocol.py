@@ -1,0 +1,102 @@
+"""The host <-> robot wire format: framed JSON messages over any byte stream (docs/protocol.md).
+
+    frame = MAGIC "RB" | version u8 | kind u8 | length u32 LE | payload (length bytes, UTF-8 JSON) | crc32 u32 LE
+
+The CRC32 (zlib) covers version, kind, length and payload. The decoder is incremental and never raises on
+input: bytes before a magic are skipped, and a frame with a bad CRC, an unknown version or kind, an
+oversized length or a payload that is not a JSON object is reported as a `BadFrame` and decoding resumes at
+the next magic after its start. A truncated frame waits for more bytes; when the link has been idle with a
+partial frame pending (a corrupted length can make a frame look longer than it is), `expire` drops it and
+decodes what follows.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+MAGIC = b"RB"
+VERSION = 1
+HEADER = struct.Struct("<2sBBI")  # magic, version, kind, payload length
+CRC = struct.Struct("<I")
+MAX_PAYLOAD = 256 * 1024
+REQUEST, REPLY = 1, 2
+KINDS = (REQUEST, REPLY)
+
+
+@dataclass(frozen=True)
+class Frame:
+    kind: int
+    message: dict
+
+
+@dataclass(frozen=True)
+class BadFrame:
+    reason: str
+
+
+def encode(kind: int, message: dict) -> bytes:
+    payload = json.dumps(message, separators=(",", ":")).encode()
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"message of {len(payload)} bytes exceeds the {MAX_PAYLOAD}-byte frame limit")
+    header = HEADER.pack(MAGIC, VERSION, kind, len(payload))
+    return header + payload + CRC.pack(zlib.crc32(header[2:] + payload))
+
+
+class Decoder:
+    def __init__(self) -> None:
+        self._buffer = bytearray()
+
+    def feed(self, data: bytes) -> Iterator[Frame | BadFrame]:
+        """Add bytes; yield every complete frame (or bad frame) they finish."""
+        self._buffer += data
+        while True:
+            start = self._buffer.find(MAGIC)
+            if start < 0:
+                del self._buffer[: max(0, len(self._buffer) - len(MAGIC) + 1)]  # keep a possible half magic
+                return
+            del self._buffer[:start]
+            if len(self._buffer) < HEADER.size:
+                return
+            _, version, kind, length = HEADER.unpack_from(self._buffer)
+            if length > MAX_PAYLOAD:
+                yield self._skip(f"frame length {length} exceeds the {MAX_PAYLOAD}-byte limit")
+                continue
+            end = HEADER.size + length + CRC.size
+            if len(self._buffer) < end:
+                return  # truncated so far: wait for the rest
+            body = bytes(self._buffer[2 : HEADER.size + length])
+            (crc,) = CRC.unpack_from(self._buffer, HEADER.size + length)
+            if zlib.crc32(body) != crc:
+                yield self._skip("bad CRC")
+                continue
+            payload = bytes(self._buffer[HEADER.size : HEADER.size + length])
+            del self._buffer[:end]
+            if version != VERSION:
+                yield BadFrame(f"protocol version {version} (this robot speaks {VERSION})")
+            elif kind not in KINDS:
+                yield BadFrame(f"unknown frame kind {kind}")
+            else:
+                try:
+                    message = json.loads(payload)
+                except (UnicodeDecodeError, json.JSONDecodeError):
+                    message = None
+                yield Frame(kind, message) if isinstance(message, dict) else BadFrame("payload is not a JSON object")
+
+    @property
+    def pending(self) -> bool:
+        """Bytes of an unfinished frame are waiting."""
+        return self._buffer.startswith(MAGIC)
+
+    def expire(self) -> list[Frame | BadFrame]:
+        """Give up on a pending partial frame (the link went idle) and decode the bytes after its magic."""
+        if not self.pending:
+            return []
+        return [self._skip("truncated frame")] + list(self.feed(b""))
+
+    def _skip(self, reason: str) -> BadFrame:
+        del self._buffer[: len(MAGIC)]  # resynchronise at the next magic after this one
+        return BadFrame(reason)
