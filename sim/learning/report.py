@@ -70,14 +70,31 @@ def _curves(runs: list[dict], key: str) -> np.ndarray:
     return np.array([c[:length] for c in curves])
 
 
-def _plot_metric(groups, key: str, ylabel: str, path: Path) -> Path:
+def _figure(groups, width: float, height: float):
+    """A figure with one panel per body (three to a row); returns it and the panels by body."""
     import matplotlib.pyplot as plt
 
     bodies = sorted({body for body, _, _ in groups})
     cols = min(3, len(bodies))
     rows = math.ceil(len(bodies) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
-    for ax, body in zip(axes.flat, bodies):
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False)
+    for ax in list(axes.flat)[len(bodies):]:
+        ax.axis("off")
+    return fig, dict(zip(bodies, axes.flat))
+
+
+def _save_figure(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _plot_metric(groups, key: str, ylabel: str, path: Path) -> Path:
+    fig, panels = _figure(groups, 5, 3.6)
+    for body, ax in panels.items():
         for (b, direction, learner), runs in groups.items():
             if b != body:
                 continue
@@ -91,12 +108,7 @@ def _plot_metric(groups, key: str, ylabel: str, path: Path) -> Path:
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    for ax in list(axes.flat)[len(bodies):]:
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_figure(fig, path)
 
 
 def _start_frame(trajectory: list[list[float]]) -> np.ndarray:
@@ -109,13 +121,8 @@ def _start_frame(trajectory: list[list[float]]) -> np.ndarray:
 
 
 def _plot_trajectories(store: Store, groups, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    bodies = sorted({body for body, _, _ in groups})
-    cols = min(3, len(bodies))
-    rows = math.ceil(len(bodies) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 4.5 * rows), squeeze=False)
-    for ax, body in zip(axes.flat, bodies):
+    fig, panels = _figure(groups, 4.5, 4.5)
+    for body, ax in panels.items():
         reach = 0.5
         for (b, direction, learner), runs in groups.items():
             if b != body:
@@ -137,12 +144,7 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
         ax.set_xlabel("m")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    for ax in list(axes.flat)[len(bodies):]:
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_figure(fig, path)
 
 
 def _write_table(rows: list[dict], stem: Path) -> list[Path]:
