@@ -1,0 +1,73 @@
+"""The robot's configuration: the shipped example loads, builds a working servo bank, bad files are refused
+with the field named."""
+
+from pathlib import Path
+
+import pytest
+
+from robotctl.firmware.config import ConfigError, load_config
+from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
+
+
+def test_the_example_configuration_loads():
+    config = load_config(EXAMPLE)
+    assert config.name == "spider9-a" and config.body.name == "spider9" and config.modules == "v1"
+    assert config.driver.channels == tuple(range(8)) and config.driver.address == 0x40
+    assert config.mappings[0].neutral_us == 1533.0 and config.mappings[1].neutral_us == 1510.0
+    assert config.calibration_file == Path("/var/lib/robotd/calibration.json")
+    assert config.link.tcp_port == 7531 and config.link.serial == "/dev/ttyGS0"
+
+
+def test_the_configured_bank_drives_a_chip_through_the_pulse_map():
+    config = load_config(EXAMPLE)
+    chip = FakePCA9685()
+    servos = config.servo_bank(FakeI2C(chip))
+    pulse_map = config.pulse_map()
+    servos.write(pulse_map.neutral)
+    period = 1e6 / chip.frequency
+    assert chip.pulse_width(0) == pytest.approx(1533.0, abs=period / 4096)
+    assert chip.pulse_width(1) == pytest.approx(1510.0, abs=period / 4096)
+
+
+def write(tmp_path, text: str) -> Path:
+    path = tmp_path / "robotd.toml"
+    path.write_text(text)
+    return path
+
+
+GOOD = EXAMPLE.read_text()
+
+
+@pytest.mark.parametrize("change, message", [
+    (('body = "spider9"', 'body = "spider99"'), "body"),
+    (('type = "pca9685"', 'type = "servoblaster"'), "driver.type"),
+    (("channels = [0, 1, 2, 3, 4, 5, 6, 7]", "channels = [0, 1, 2]"), "3 given, but body spider9 has 8 hinges"),
+    (("[servo.Leg01Joint]", "[servo.Leg99Joint]"), "no hinge named Leg99Joint"),
+    (("neutral_us = 1510.0", "neutral_us = 3000.0"), "servo.Leg01Joint"),
+    (("degrees_per_us = 0.096", 'degrees_per_us = "fast"'), "servo.degrees_per_us"),
+    (('name = "spider9-a"', ""), "name: missing"),
+    (('modules = "v1"', 'modules = "v9"'), "modules"),
+    (("baud = 115200", "baud = 115200\nstray = 1\n[bad"), "not valid TOML"),
+])
+def test_bad_configurations_name_the_field(tmp_path, change, message):
+    text = GOOD.replace(*change)
+    assert text != GOOD
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")) as info:
+        load_config(write(tmp_path, text))
+    assert "robotd.toml" in str(info.value)
+
+
+def test_a_robot_needs_a_link(tmp_path):
+    text = GOOD[: GOOD.index("[link]")]
+    with pytest.raises(ConfigError, match="serial device, a tcp_port"):
+        load_config(write(tmp_path, text))
+
+
+def test_the_fake_driver_needs_no_hardware(tmp_path):
+    config = load_config(write(tmp_path, GOOD.replace('type = "pca9685"', 'type = "fake"')))
+    bank = config.servo_bank()
+    bank.write(config.pulse_map().neutral)
+    chip = next(iter(bank.pca.i2c_device.i2c.chips.values()))
+    assert chip.pulse_width(7) > 1000
