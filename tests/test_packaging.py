@@ -47,3 +47,21 @@ def test_everything_lives_under_one_namespace(tmp_path):
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
+
+
+def test_every_source_package_is_in_the_distribution():
+    """pyproject.toml lists the packages explicitly (the folders map onto robotctl.*): a new folder that is
+    not listed would import in a development install but be missing from a wheel."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    config = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(config["packages"])
+    folders = {name: root / path for name, path in config["package-dir"].items()}
+    found = set()
+    for name, folder in folders.items():
+        for directory in [folder, *folder.rglob("*")]:
+            if directory.is_dir() and "__pycache__" not in directory.parts and any(directory.iterdir()):
+                found.add(".".join([name, *directory.relative_to(folder).parts]))
+    assert found == listed
