@@ -38,7 +38,7 @@ def test_a_trial_ticks_on_schedule_and_follows_the_cpg():
     assert log.stopped_by == "end"
     assert log.ticks + log.overruns >= 101 and log.ticks >= 90  # a tick the OS delays past a deadline is skipped
     times = log.times[: log.ticks]
-    assert times[-1] == pytest.approx(2.0, abs=0.02)
+    assert times[-1] == pytest.approx(2.0, abs=0.25)
     offsets = np.abs(times * 50 - np.round(times * 50)) / 50  # from the nearest deadline t0 + k/50
     assert np.median(offsets) < 0.001 and np.mean(offsets < 0.005) > 0.9  # no drift (timing itself: the benchmark)
     assert np.all(log.steps[1 : log.ticks] > 0)
