@@ -5,11 +5,13 @@ the maximiser of UCB(x) = mu(x) + alpha * sigma(x) over [0, 1]^D.
 
 Acquisition maximisation. The original used DIRECT-L (NLopt); `optimizer="direct"` runs scipy's DIRECT-L.
 The default, `optimizer="batched"`, exploits the acquisition's shape at these settings: with length scale
-0.2 in 13-34 dimensions the GP is uninformative away from the data (UCB is flat at mean + alpha there), and
-the maximum lies a short distance from the best observations. It scores batches of candidates with one
-GP prediction each - uniform points, then Gaussian steps around the best observations and, in later
-rounds, around the best candidates with shrinking radii - then refines the best `local_starts` of them by L-BFGS-B on the UCB with its analytic gradient (on the GP
-of the nearest `local_size` observations when there are more; the result is re-scored on the full GP).
+0.2 in 13-34 dimensions the GP is uninformative away from the data, so UCB is a plateau at about
+mean + alpha there, and it rises above the plateau only a short distance from the best observations. Half
+of `candidates` uniform points find the plateau; the other half are Gaussian steps around the best
+observations, followed by `rounds - 1` batches of steps around the best of those with shrinking radii (one
+GP prediction per batch); the best `local_starts` near the data are refined by L-BFGS-B on the UCB with its
+analytic gradient (on the GP of the nearest `local_size` observations when there are more), and the best
+point on the full GP is proposed.
 `benchmarks/bo_overhead.py` compares the acquisition values both find.
 """
 
@@ -84,26 +86,25 @@ class BayesianOptimisation(Learner):
             return np.clip(result.x, 0.0, 1.0)
         rng = self._rng()
         m = self.candidates
-        order = np.argsort(self.gp.y)[::-1]
-        seeds = self.gp.x[order[: max(1, m // 32)]]
+        # Far from the data UCB is a plateau at about mean + alpha: the best of uniform points finds it.
+        uniform = rng.random((m - m // 2, self.dim))
+        plateau = uniform[int(np.argmax(self.acquisition(uniform)))]
+        # Near the best observations it can rise above the plateau: search there, in shrinking steps.
+        seeds = self.gp.x[np.argsort(self.gp.y)[::-1][: max(1, m // 32)]]
         radii = np.exp(rng.uniform(np.log(0.01), np.log(0.3), (m // 2, 1)))
-        around = seeds[rng.integers(len(seeds), size=m // 2)] + radii * rng.standard_normal((m // 2, self.dim))
-        batch = np.vstack([rng.random((m - m // 2, self.dim)), np.clip(around, 0.0, 1.0)])
-        scores = self.acquisition(batch)
-        best, best_score = batch, scores
+        near = np.clip(seeds[rng.integers(len(seeds), size=m // 2)] + radii * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
+        scores = self.acquisition(near)
         for round_ in range(1, self.rounds):
-            top = best[np.argsort(best_score)[::-1][: max(1, m // 16)]]
-            radius = 0.1 / 3**round_
-            batch = np.clip(top[rng.integers(len(top), size=m // 2)] + radius * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
-            scores = self.acquisition(batch)
-            best, best_score = np.vstack([best, batch]), np.concatenate([best_score, scores])
-        return self._refine(best[np.argsort(best_score)[::-1][: self.local_starts]], best[int(np.argmax(best_score))])
+            top = near[np.argsort(scores)[::-1][: max(1, m // 16)]]
+            steps = np.clip(top[rng.integers(len(top), size=m // 2)] + 0.1 / 3**round_ * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
+            near, scores = np.vstack([near, steps]), np.concatenate([scores, self.acquisition(steps)])
+        return self._refine(near[np.argsort(scores)[::-1][: self.local_starts]], plateau)
 
-    def _refine(self, starts: np.ndarray, best: np.ndarray) -> np.ndarray:
-        """L-BFGS-B on the UCB (analytic gradient) from the best candidates. Beyond `local_size`
-        observations the search runs on the GP of the nearest ones (cheap per step); the results are
-        re-scored on the full GP and only an improvement replaces the best candidate."""
-        refined = [best]
+    def _refine(self, starts: np.ndarray, plateau: np.ndarray) -> np.ndarray:
+        """L-BFGS-B on the UCB (analytic gradient) from the best candidates near the data. Beyond
+        `local_size` observations the search runs on the GP of the nearest ones (cheap per step); the
+        results and the best plateau point are scored on the full GP and the best is returned."""
+        refined = [plateau]
         for start in starts:
             gp = self.gp if self.gp.n <= self.local_size else self.gp.subset(start, self.local_size)
 
