@@ -1,0 +1,270 @@
+"""The robot's state and commands: stored controllers and calibration, trials on the control loop.
+
+`Robot.handle(request)` answers one request of the link protocol (docs/protocol.md) with a reply dict; it
+never raises for bad input (the reply says what was wrong). Controllers are validated against the robot's
+own body before they are stored, and stored atomically, so a bad or interrupted upload leaves the previous
+controller in place.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import re
+import threading
+import time
+from importlib.metadata import version
+
+from ..sim.topology import topology
+from .config import RobotConfig
+from .controller import ControllerError, parse_controller
+from .loop import ControlLoop, TrialLog
+from .protocol import VERSION
+from .pulses import ServoCalibration
+from .servos.base import ServoBank
+from .storage import remove_stale_temporaries, write_atomic
+
+NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")
+MAX_UPLOAD = 1024 * 1024
+
+
+class CommandError(ValueError):
+    """A request that cannot be carried out; its message goes back to the host."""
+
+
+class Robot:
+    def __init__(self, config: RobotConfig, servos: ServoBank | None = None) -> None:
+        self.config = config
+        self.topology = topology(config.body)
+        self.controllers_dir = config.state_dir / "controllers"
+        self.controllers_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(self.controllers_dir)
+        remove_stale_temporaries(config.state_dir)
+        self.servos = servos or config.servo_bank()
+        self.calibration = self._load_calibration()
+        self.loop = ControlLoop(config.pulse_map(self.calibration), self.servos)
+        self._uploads: dict[str, dict] = {}
+        self._trial: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.last_log: TrialLog | None = None
+        self.last_error = ""
+        self.started_at = 0.0
+        self.heartbeat_at = time.monotonic()
+
+    # --- state ----------------------------------------------------------------------------------------
+
+    def _load_calibration(self) -> list[ServoCalibration]:
+        path = self.config.calibration_file
+        if not path.exists():
+            return [ServoCalibration()] * len(self.topology.oscillators)
+        data = json.loads(path.read_text())
+        return [ServoCalibration(**data["servos"][o.hinge_id]) for o in self.topology.oscillators]
+
+    def controllers(self) -> dict[str, dict]:
+        out = {}
+        for path in sorted(self.controllers_dir.glob("*.json")):
+            controller = parse_controller(path.read_text(), str(path))
+            out[path.stem] = {
+                "direction_deg": controller.direction_deg,
+                "weights_sha256": hashlib.sha256(json.dumps(controller.weights.tolist()).encode()).hexdigest()[:16],
+                "sim_fitness": controller.provenance.get("sim_fitness"),
+            }
+        return out
+
+    @property
+    def running(self) -> bool:
+        return self._trial is not None and self._trial.is_alive()
+
+    # --- commands -------------------------------------------------------------------------------------
+
+    def handle(self, request: dict) -> dict:
+        reply = {"id": request.get("id")}
+        command = request.get("cmd")
+        method = getattr(self, f"cmd_{command}", None) if isinstance(command, str) else None
+        if method is None:
+            return {**reply, "ok": False, "error": f"unknown command {command!r}"}
+        try:
+            return {**reply, "ok": True, **(method(request) or {})}
+        except (CommandError, ControllerError) as exc:
+            return {**reply, "ok": False, "error": str(exc)}
+
+    def cmd_hello(self, request: dict) -> dict:
+        return {
+            "protocol": VERSION,
+            "firmware": version("robotctl"),
+            "robot": self.config.name,
+            "body": self.config.body.name,
+            "fingerprint": self.topology.fingerprint,
+            "controllers": self.controllers(),
+            "calibrated": self.config.calibration_file.exists(),
+        }
+
+    def cmd_heartbeat(self, request: dict) -> dict:
+        self.heartbeat_at = time.monotonic()
+        return {}
+
+    def cmd_upload(self, request: dict) -> dict:
+        """Chunked upload: {name, sha256, index, data (base64), last}; stored only when whole and valid."""
+        name = _name(request)
+        index, last = request.get("index"), bool(request.get("last"))
+        try:
+            chunk = base64.b64decode(request.get("data", ""), validate=True)
+        except ValueError:
+            raise CommandError("upload: 'data' is not base64") from None
+        upload = self._uploads.setdefault(name, {"next": 0, "data": bytearray()})
+        if index != upload["next"]:
+            self._uploads.pop(name, None)
+            raise CommandError(f"upload {name}: chunk {index} out of order (expected {upload['next']}); start again")
+        upload["data"] += chunk
+        upload["next"] += 1
+        if len(upload["data"]) > MAX_UPLOAD:
+            self._uploads.pop(name, None)
+            raise CommandError(f"upload {name}: larger than {MAX_UPLOAD} bytes")
+        if not last:
+            return {"received": len(upload["data"])}
+        data = bytes(self._uploads.pop(name)["data"])
+        if hashlib.sha256(data).hexdigest() != request.get("sha256"):
+            raise CommandError(f"upload {name}: SHA-256 mismatch; nothing was stored")
+        controller = parse_controller(data.decode("utf-8", errors="replace"), f"upload {name}")
+        controller.check_body(self.topology, f"upload {name}")
+        write_atomic(self.controllers_dir / f"{name}.json", data)
+        return {"stored": name, "direction_deg": controller.direction_deg}
+
+    def cmd_list(self, request: dict) -> dict:
+        return {"controllers": self.controllers()}
+
+    def cmd_delete(self, request: dict) -> dict:
+        path = self.controllers_dir / f"{_name(request)}.json"
+        if not path.exists():
+            raise CommandError(f"no controller named {path.stem!r}")
+        path.unlink()
+        return {}
+
+    def _find(self, request: dict):
+        if "name" in request:
+            path = self.controllers_dir / f"{_name(request)}.json"
+            if not path.exists():
+                raise CommandError(f"no controller named {path.stem!r}")
+            return parse_controller(path.read_text(), str(path))
+        direction = request.get("direction")
+        if isinstance(direction, bool) or not isinstance(direction, (int, float)):
+            raise CommandError("start: give a controller 'name' or a target 'direction' in degrees")
+        for path in sorted(self.controllers_dir.glob("*.json")):
+            controller = parse_controller(path.read_text(), str(path))
+            if abs(controller.direction_deg - direction) < 1e-9:
+                return controller
+        raise CommandError(f"no stored controller for direction {direction:g} deg (stored: {', '.join(self.controllers()) or 'none'})")
+
+    def cmd_start(self, request: dict) -> dict:
+        controller = self._find(request)
+        duration = request.get("duration", 60.0)
+        delay = request.get("delay", 0.0)
+        heartbeat = bool(request.get("heartbeat", False))
+        if not isinstance(duration, (int, float)) or not 0 < duration <= 3600 or not isinstance(delay, (int, float)) or not 0 <= delay <= 60:
+            raise CommandError("start: duration must be in (0, 3600] s and delay in [0, 60] s")
+        with self._lock:
+            if self.running:
+                raise CommandError("a trial is already running; stop it first")
+            self._stop.clear()
+            self.heartbeat_at = time.monotonic()
+            self.started_at = time.time() + delay
+            cpg = controller.cpg()
+            alive = (lambda: time.monotonic() - self.heartbeat_at < self.config.link.heartbeat_s) if heartbeat else None
+
+            def trial() -> None:
+                if self._stop.wait(delay):
+                    return
+                try:
+                    self.last_log = self.loop.run(cpg, controller.rate_hz, float(duration), self._stop, alive)
+                    self.last_error = ""
+                except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
+                    self.last_error = f"{type(exc).__name__}: {exc}"
+
+            self._trial = threading.Thread(target=trial, name="trial", daemon=True)
+            self._trial.start()
+        return {"start_time": self.started_at, "direction_deg": controller.direction_deg}
+
+    def cmd_stop(self, request: dict) -> dict:
+        self._stop.set()
+        if self._trial is not None:
+            self._trial.join(timeout=10)
+        return {"stopped_by": self.last_log.stopped_by if self.last_log else ""}
+
+    def cmd_status(self, request: dict) -> dict:
+        log = self.last_log
+        return {
+            "running": self.running,
+            "elapsed_s": max(0.0, time.time() - self.started_at) if self.running else 0.0,
+            "overruns": log.overruns if log else 0,
+            "stopped_by": log.stopped_by if log and not self.running else "",
+            "last_error": self.last_error,
+        }
+
+    def cmd_log(self, request: dict) -> dict:
+        if self.last_log is None:
+            raise CommandError("no trial has run yet")
+        return {"log": self.last_log.to_dict()}
+
+    def cmd_get_calibration(self, request: dict) -> dict:
+        return {"calibration": self._calibration_document(self.calibration), "calibrated": self.config.calibration_file.exists()}
+
+    def cmd_set_calibration(self, request: dict) -> dict:
+        """{calibration: {"servos": {hinge id: {offset_us, direction, safe_min_us, safe_max_us}}}}: all hinges."""
+        self._idle("set_calibration")
+        servos = (request.get("calibration") or {}).get("servos")
+        hinges = [o.hinge_id for o in self.topology.oscillators]
+        if not isinstance(servos, dict) or set(servos) != set(hinges):
+            raise CommandError(f"set_calibration: 'calibration.servos' must give every hinge: {', '.join(hinges)}")
+        try:
+            calibration = [ServoCalibration(**servos[h]) for h in hinges]
+        except (TypeError, ValueError) as exc:
+            raise CommandError(f"set_calibration: {exc}") from None
+        write_atomic(self.config.calibration_file, json.dumps(self._calibration_document(calibration), indent=2).encode())
+        self.calibration = calibration
+        self.loop = ControlLoop(self.config.pulse_map(calibration), self.servos)
+        return {}
+
+    def _calibration_document(self, calibration: list[ServoCalibration]) -> dict:
+        return {"servos": {o.hinge_id: vars(c) for o, c in zip(self.topology.oscillators, calibration)}}
+
+    def cmd_set_pulse(self, request: dict) -> dict:
+        """One servo to a pulse width (the calibration wizard), the others at neutral; within the servo's
+        configured min and max."""
+        self._idle("set_pulse")
+        hinges = [o.hinge_id for o in self.topology.oscillators]
+        hinge, pulse = request.get("hinge"), request.get("pulse_us")
+        if hinge not in hinges or isinstance(pulse, bool) or not isinstance(pulse, (int, float)):
+            raise CommandError(f"set_pulse: give 'hinge' (one of {', '.join(hinges)}) and 'pulse_us'")
+        mapping = self.config.mappings[hinges.index(hinge)]
+        pulses = self.loop.pulse_map.neutral.copy()
+        pulses[hinges.index(hinge)] = min(max(float(pulse), mapping.min_us), mapping.max_us)
+        self.servos.write(pulses)
+        return {"pulse_us": float(pulses[hinges.index(hinge)])}
+
+    def cmd_neutral(self, request: dict) -> dict:
+        self._idle("neutral")
+        self.servos.write(self.loop.pulse_map.neutral)
+        return {}
+
+    def cmd_relax(self, request: dict) -> dict:
+        self._idle("relax")
+        self.servos.relax()
+        return {}
+
+    def _idle(self, command: str) -> None:
+        if self.running:
+            raise CommandError(f"{command}: a trial is running; stop it first")
+
+    def shutdown(self) -> None:
+        """Stop any trial (neutral, then relaxed) and release the servos: SIGTERM, SIGINT, exit."""
+        self.cmd_stop({})
+        self.servos.relax()
+
+
+def _name(request: dict) -> str:
+    name = request.get("name")
+    if not isinstance(name, str) or not NAME.match(name):
+        raise CommandError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
+    return name

@@ -1,0 +1,167 @@
+"""The robot's commands on the fake PCA9685: uploads validated and atomic, trials, status, log, safety."""
+
+import base64
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robotctl.firmware.config import load_config
+from robotctl.firmware.controller import Controller
+from robotctl.firmware.robot import Robot
+from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
+from robotctl.sim.body import load_body
+from robotctl.sim.topology import topology
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
+
+
+@pytest.fixture
+def robot(tmp_path):
+    text = EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    path = tmp_path / "robotd.toml"
+    path.write_text(text)
+    config = load_config(path)
+    chip = FakePCA9685()
+    robot = Robot(config, config.servo_bank(FakeI2C(chip)))
+    robot.chip = chip
+    yield robot
+    robot.shutdown()
+
+
+def controller_bytes(body="spider9", direction=-20.0, seed=1) -> bytes:
+    topo = topology(load_body(body))
+    weights = np.random.default_rng(seed).uniform(-1.5, 1.5, topo.n_weights)
+    return Controller(topo, weights, direction, np.radians(60), provenance={"sim_fitness": 0.5}).dumps().encode()
+
+
+def upload(robot, name, data, chunk=700, sha=None):
+    sha = sha or hashlib.sha256(data).hexdigest()
+    pieces = [data[i : i + chunk] for i in range(0, len(data), chunk)] or [b""]
+    reply = None
+    for index, piece in enumerate(pieces):
+        reply = robot.handle({"id": index, "cmd": "upload", "name": name, "sha256": sha, "index": index,
+                              "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1})
+    return reply
+
+
+def test_hello_names_the_robot_and_its_body(robot):
+    reply = robot.handle({"id": 1, "cmd": "hello"})
+    assert reply["ok"] and reply["id"] == 1
+    assert reply["robot"] == "spider9-a" and reply["body"] == "spider9" and reply["protocol"] == 1
+    assert reply["fingerprint"] == topology(load_body("spider9")).fingerprint
+    assert reply["controllers"] == {} and reply["calibrated"] is False
+
+
+def test_a_chunked_upload_is_stored_and_listed(robot):
+    data = controller_bytes()
+    reply = upload(robot, "minus20", data)
+    assert reply["ok"] and reply["stored"] == "minus20"
+    listed = robot.handle({"cmd": "list"})["controllers"]
+    assert listed["minus20"]["direction_deg"] == -20.0 and listed["minus20"]["sim_fitness"] == 0.5
+    assert (robot.controllers_dir / "minus20.json").read_bytes() == data
+
+
+@pytest.mark.parametrize("data, sha, message", [
+    (controller_bytes("gecko7"), None, "gecko7"),  # made for another body
+    (controller_bytes().replace(b'"version": 1', b'"version": 7'), None, "version"),
+    (controller_bytes(), "0" * 64, "SHA-256 mismatch"),
+    (b"\x00\xff not json", None, "not valid JSON"),
+])
+def test_a_bad_upload_is_refused_and_the_previous_controller_stays(robot, data, sha, message):
+    good = controller_bytes(seed=2)
+    upload(robot, "minus20", good)
+    reply = upload(robot, "minus20", data, sha=sha)
+    assert not reply["ok"] and message in reply["error"]
+    assert (robot.controllers_dir / "minus20.json").read_bytes() == good
+
+
+def test_chunks_out_of_order_are_refused(robot):
+    data = controller_bytes()
+    robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
+    reply = robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 2, "data": "", "last": True})
+    assert not reply["ok"] and "out of order" in reply["error"]
+    assert not (robot.controllers_dir / "x.json").exists()
+
+
+@pytest.mark.parametrize("request_, message", [
+    ({"cmd": "fly"}, "unknown command"),
+    ({"cmd": 3}, "unknown command"),
+    ({"cmd": "start", "direction": 40}, "no stored controller for direction 40"),
+    ({"cmd": "start"}, "give a controller 'name'"),
+    ({"cmd": "delete", "name": "../etc/passwd"}, "must be 1-64"),
+    ({"cmd": "set_pulse", "hinge": "Nope", "pulse_us": 1500}, "give 'hinge'"),
+    ({"cmd": "log"}, "no trial has run yet"),
+])
+def test_bad_requests_get_an_error_reply_and_move_nothing(robot, request_, message):
+    robot.chip.history.clear()
+    reply = robot.handle(request_)
+    assert reply["ok"] is False and message in reply["error"]
+    assert robot.chip.history == []
+
+
+def test_a_trial_by_direction_runs_reports_and_ends_relaxed(robot):
+    upload(robot, "minus20", controller_bytes())
+    reply = robot.handle({"cmd": "start", "direction": -20, "duration": 1.0})
+    assert reply["ok"] and abs(reply["start_time"] - time.time()) < 5
+    time.sleep(0.3)
+    status = robot.handle({"cmd": "status"})
+    assert status["running"] is True
+    assert not robot.handle({"cmd": "start", "direction": -20})["ok"]  # one trial at a time
+    robot._trial.join(timeout=20)
+    status = robot.handle({"cmd": "status"})
+    assert status["running"] is False and status["stopped_by"] == "end" and status["last_error"] == ""
+    log = robot.handle({"cmd": "log"})["log"]
+    assert log["ticks"] >= 45 and len(log["pulses"][0]) == 8
+    assert robot.chip.pulse_widths()[:8] == [0.0] * 8
+
+
+def test_stop_mid_trial_goes_to_neutral_then_relaxes(robot):
+    upload(robot, "a", controller_bytes(direction=0.0))
+    robot.handle({"cmd": "start", "name": "a", "duration": 30})
+    time.sleep(0.5)
+    assert robot.handle({"cmd": "stop"})["stopped_by"] == "stop"
+    widths = [w for _, c, w in robot.chip.history if c == 0]
+    period = 1e6 / robot.chip.frequency
+    assert widths[-1] == 0.0 and widths[-2] == pytest.approx(1533.0, abs=period / 4096)
+
+
+def test_a_heartbeat_trial_stops_when_the_host_goes_quiet(robot):
+    upload(robot, "a", controller_bytes(direction=0.0))
+    robot.handle({"cmd": "start", "name": "a", "duration": 30, "heartbeat": True})
+    for _ in range(3):
+        time.sleep(0.3)
+        robot.handle({"cmd": "heartbeat"})
+    robot._trial.join(timeout=10)
+    assert robot.handle({"cmd": "status"})["stopped_by"] == "heartbeat"
+
+
+def test_calibration_is_stored_atomically_and_applied(robot):
+    hinges = [o.hinge_id for o in robot.topology.oscillators]
+    servos = {h: {"offset_us": 10.0, "direction": 1, "safe_min_us": 1000.0, "safe_max_us": 2000.0} for h in hinges}
+    servos[hinges[0]]["direction"] = -1
+    assert robot.handle({"cmd": "set_calibration", "calibration": {"servos": servos}})["ok"]
+    stored = json.loads(robot.config.calibration_file.read_text())
+    assert stored["servos"][hinges[0]]["direction"] == -1
+    assert robot.handle({"cmd": "hello"})["calibrated"] is True
+    robot.handle({"cmd": "neutral"})
+    period = 1e6 / robot.chip.frequency
+    assert robot.chip.pulse_width(0) == pytest.approx(1543.0, abs=period / 4096)
+    bad = dict(servos)
+    del bad[hinges[1]]
+    reply = robot.handle({"cmd": "set_calibration", "calibration": {"servos": bad}})
+    assert not reply["ok"] and hinges[1] in reply["error"]
+    assert json.loads(robot.config.calibration_file.read_text()) == stored
+
+
+def test_set_pulse_moves_one_servo_within_its_limits(robot):
+    reply = robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 5000})
+    assert reply["ok"] and reply["pulse_us"] == 2160.0  # the configured max
+    period = 1e6 / robot.chip.frequency
+    assert robot.chip.pulse_width(2) == pytest.approx(2160.0, abs=period / 4096)
+    assert robot.chip.pulse_width(0) == pytest.approx(1533.0, abs=period / 4096)
+    robot.handle({"cmd": "relax"})
+    assert robot.chip.pulse_width(2) == 0.0
