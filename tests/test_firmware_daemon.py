@@ -1,0 +1,138 @@
+"""The real robotd process with the fake servo driver, over localhost TCP and a pty serial line."""
+
+import base64
+import hashlib
+import os
+import select
+import socket
+import subprocess
+import sys
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+from robotctl.firmware.controller import Controller
+from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.sim.body import load_body
+from robotctl.sim.topology import topology
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Client:
+    """A host-side link through pyserial's one open call: socket://host:port or a device path."""
+
+    def __init__(self, url: str):
+        self.line = serial.serial_for_url(url, timeout=5)
+        self.decoder = Decoder()
+        self.next_id = 0
+
+    def call(self, cmd: str, **args) -> dict:
+        self.next_id += 1
+        self.line.write(encode(REQUEST, {"id": self.next_id, "cmd": cmd, **args}))
+        return self.reply()
+
+    def reply(self) -> dict:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            for item in self.decoder.feed(self.line.read(self.line.in_waiting or 1)):
+                assert isinstance(item, Frame) and item.kind == REPLY
+                return item.message
+        raise TimeoutError("no reply")
+
+
+@pytest.fixture
+def daemon(tmp_path):
+    port = free_port()
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    text = EXAMPLE.read_text()
+    text = text.replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = text.replace('tcp_port = 7531', f"tcp_port = {port}").replace('tcp_interface = "0.0.0.0"', 'tcp_interface = "127.0.0.1"')
+    text = text.replace('serial = "/dev/ttyGS0"', f'serial = "{os.ttyname(slave)}"')
+    config = tmp_path / "robotd.toml"
+    config.write_text(text)
+    process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "robotd ready" in process.stdout.readline()
+    yield {"process": process, "port": port, "master": master}
+    if process.poll() is None:
+        process.terminate()
+        process.wait(timeout=10)
+    os.close(master)
+    os.close(slave)
+
+
+def controller_bytes(direction=-20.0) -> bytes:
+    topo = topology(load_body("spider9"))
+    weights = np.random.default_rng(1).uniform(-1.5, 1.5, topo.n_weights)
+    return Controller(topo, weights, direction, np.radians(60)).dumps().encode()
+
+
+def test_a_full_cycle_over_tcp_and_a_clean_sigterm(daemon):
+    host = Client(f"socket://127.0.0.1:{daemon['port']}")
+    hello = host.call("hello")
+    assert hello["ok"] and hello["robot"] == "spider9-a" and hello["controllers"] == {}
+    data = controller_bytes()
+    for index in range(0, 3):
+        piece = data[index * len(data) // 3 : (index + 1) * len(data) // 3]
+        reply = host.call("upload", name="m20", sha256=hashlib.sha256(data).hexdigest(), index=index,
+                          data=base64.b64encode(piece).decode(), last=index == 2)
+    assert reply["ok"] and reply["stored"] == "m20"
+    started = host.call("start", direction=-20, duration=1.0)
+    assert started["ok"]
+    assert host.call("status")["running"] is True
+    deadline = time.monotonic() + 15  # ramp out, 1 s of trial, ramp back
+    while (status := host.call("status"))["running"] and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert status["running"] is False and status["stopped_by"] == "end"
+    log = host.call("log")["log"]
+    assert log["ticks"] > 40 and abs(log["start_wall"] - started["start_time"]) < 1.0
+    host.call("start", name="m20", duration=30)
+    time.sleep(0.3)
+    daemon["process"].send_signal(15)  # SIGTERM mid-trial
+    assert daemon["process"].wait(timeout=15) == 0
+    assert "neutral, then relaxed" in daemon["process"].stderr.read()
+
+
+def test_garbage_gets_an_error_reply_and_the_daemon_keeps_answering(daemon):
+    host = Client(f"socket://127.0.0.1:{daemon['port']}")
+    good = encode(REQUEST, {"id": 1, "cmd": "status"})
+    broken = bytearray(good)
+    broken[9] ^= 0xFF
+    host.line.write(b"\x00garbage" + bytes(broken))
+    assert "bad frame" in host.reply()["error"]
+    assert host.call("hello")["ok"]
+    assert "unknown command" in host.call("launch")["error"]
+
+
+def test_the_serial_link_over_a_pty(daemon):
+    """robotd opens the pty's device path like a real serial port; the host end is the master side."""
+    master = daemon["master"]
+    os.write(master, encode(REQUEST, {"id": 5, "cmd": "hello"}))
+    decoder, deadline = Decoder(), time.monotonic() + 10
+    replies = []
+    while not replies and time.monotonic() < deadline:
+        ready, _, _ = select.select([master], [], [], 0.5)
+        if ready:
+            replies = list(decoder.feed(os.read(master, 4096)))
+    assert replies and replies[0].message["id"] == 5 and replies[0].message["body"] == "spider9"
+
+
+def test_an_open_tcp_interface_is_refused_until_tokens_exist(tmp_path):
+    text = EXAMPLE.read_text().replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    config = tmp_path / "robotd.toml"
+    config.write_text(text)  # tcp_interface = "0.0.0.0"
+    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "not loopback" in result.stderr
