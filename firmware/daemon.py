@@ -23,7 +23,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_config(args.config)
         robot = Robot(config)
-        server = tcp_server(robot, config.link.tcp_interface, config.link.tcp_port) if config.link.tcp_port is not None else None
+        server = (
+            tcp_server(robot, config.link.tcp_interface, config.link.tcp_port, config.link.token_file)
+            if config.link.tcp_port is not None else None
+        )
     except (ConfigError, ValueError, OSError) as exc:
         print(f"robotd: {exc}", file=sys.stderr)
         return 2

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import ipaddress
 import logging
+import secrets
 import socket
 import socketserver
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 from .protocol import REPLY, REQUEST, BadFrame, Decoder, encode
 from .robot import Robot
@@ -16,9 +20,48 @@ log = logging.getLogger("robotd")
 IDLE_S = 0.5  # a partial frame pending this long on a quiet line is given up
 
 
-def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes], None], closed: threading.Event, peer: str) -> None:
+class Session:
+    """One connection's authentication: with a token, nothing but `challenge` and `auth` is answered until
+    the host proves it holds the token: auth.hmac = HMAC-SHA256(token, challenge nonce), hex."""
+
+    def __init__(self, token: bytes | None, peer: str) -> None:
+        self.token, self.peer = token, peer
+        self.authenticated = token is None
+        self.nonce: bytes | None = None
+
+    def handle(self, robot: Robot, message: dict) -> dict:
+        command, reply = message.get("cmd"), {"id": message.get("id")}
+        if command == "challenge":
+            self.nonce = secrets.token_bytes(32)
+            return {**reply, "ok": True, "nonce": self.nonce.hex()}
+        if command == "auth":
+            expected = hmac.new(self.token or b"", self.nonce or b"", hashlib.sha256).hexdigest() if self.nonce else None
+            given = message.get("hmac")
+            self.nonce = None  # one try per challenge
+            if expected is None or not isinstance(given, str) or not hmac.compare_digest(expected, given):
+                log.warning("%s: authentication refused (wrong token or no challenge)", self.peer)
+                return {**reply, "ok": False, "error": "authentication refused"}
+            self.authenticated = True
+            return {**reply, "ok": True}
+        if not self.authenticated:
+            return {**reply, "ok": False, "error": "authentication required: send challenge, then auth"}
+        return robot.handle(message)
+
+
+def read_token(path: str | None) -> bytes | None:
+    if path is None:
+        return None
+    token = Path(path).read_bytes().strip()
+    if len(token) < 16:
+        raise ValueError(f"{path}: the token must be at least 16 bytes")
+    return token
+
+
+def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes], None], closed: threading.Event, peer: str,
+                 token: bytes | None = None) -> None:
     """Answer requests from one byte stream until it closes; `read` returns b"" after IDLE_S of silence."""
     decoder = Decoder()
+    session = Session(token, peer)
     while not closed.is_set():
         data = read()
         items = list(decoder.feed(data)) if data else decoder.expire()
@@ -29,7 +72,7 @@ def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes
             elif item.kind != REQUEST:
                 reply = {"id": item.message.get("id"), "ok": False, "error": "expected a request frame"}
             else:
-                reply = robot.handle(item.message)
+                reply = session.handle(robot, item.message)
             write(encode(REPLY, reply))
 
 
@@ -40,10 +83,11 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def tcp_server(robot: Robot, host: str, port: int) -> socketserver.ThreadingTCPServer:
-    if not is_loopback(host):
-        raise ValueError(f"link.tcp_interface {host!r} is not loopback: token authentication is not implemented yet, so "
-                         "robotd only listens on 127.0.0.1 (use the serial link or an SSH tunnel)")
+def tcp_server(robot: Robot, host: str, port: int, token_file: str | None = None) -> socketserver.ThreadingTCPServer:
+    """TCP off loopback requires the shared token (HMAC challenge-response); on loopback it is optional."""
+    token = read_token(token_file)
+    if token is None and not is_loopback(host):
+        raise ValueError(f"link.tcp_interface {host!r} is not loopback: give link.token_file (a shared secret) to listen there")
 
     class Handler(socketserver.BaseRequestHandler):
         def handle(self) -> None:
@@ -59,7 +103,7 @@ def tcp_server(robot: Robot, host: str, port: int) -> socketserver.ThreadingTCPS
                     closed.set()
                 return data
 
-            serve_stream(robot, read, self.request.sendall, closed, f"tcp {self.client_address[0]}")
+            serve_stream(robot, read, self.request.sendall, closed, f"tcp {self.client_address[0]}", token)
 
     socketserver.ThreadingTCPServer.allow_reuse_address = True
     server = socketserver.ThreadingTCPServer((host, port), Handler)

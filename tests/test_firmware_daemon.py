@@ -2,6 +2,7 @@
 
 import base64
 import hashlib
+import hmac
 import os
 import select
 import socket
@@ -21,6 +22,7 @@ from robotctl.sim.body import load_body
 from robotctl.sim.topology import topology
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
+TOKEN = "a-shared-secret-of-the-lab-1234"
 
 
 def free_port() -> int:
@@ -36,6 +38,10 @@ class Client:
         self.line = serial.serial_for_url(url, timeout=5)
         self.decoder = Decoder()
         self.next_id = 0
+
+    def authenticate(self, token: str) -> dict:
+        nonce = bytes.fromhex(self.call("challenge")["nonce"])
+        return self.call("auth", hmac=hmac.new(token.encode(), nonce, hashlib.sha256).hexdigest())
 
     def call(self, cmd: str, **args) -> dict:
         self.next_id += 1
@@ -61,6 +67,9 @@ def daemon(tmp_path):
     text = text.replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
     text = text.replace('tcp_port = 7531', f"tcp_port = {port}").replace('tcp_interface = "0.0.0.0"', 'tcp_interface = "127.0.0.1"')
     text = text.replace('serial = "/dev/ttyGS0"', f'serial = "{os.ttyname(slave)}"')
+    token = tmp_path / "robotd.token"
+    token.write_text(TOKEN)
+    text = text.replace('token_file = "/etc/robotd.token"', f'token_file = "{token}"')
     config = tmp_path / "robotd.toml"
     config.write_text(text)
     process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
@@ -80,8 +89,24 @@ def controller_bytes(direction=-20.0) -> bytes:
     return Controller(topo, weights, direction, np.radians(60)).dumps().encode()
 
 
+def test_tcp_needs_the_token(daemon):
+    host = Client(f"socket://127.0.0.1:{daemon['port']}")
+    assert "authentication required" in host.call("hello")["error"]
+    assert host.call("auth", hmac="00" * 32)["ok"] is False  # no challenge yet
+    assert host.authenticate("the-wrong-secret-entirely-0000")["ok"] is False
+    assert "authentication required" in host.call("start", direction=0)["error"]
+    assert host.authenticate(TOKEN)["ok"] is True
+    assert host.call("hello")["ok"] is True
+    other = Client(f"socket://127.0.0.1:{daemon['port']}")  # authentication is per connection
+    assert "authentication required" in other.call("hello")["error"]
+    daemon["process"].terminate()
+    daemon["process"].wait(timeout=15)
+    assert "authentication refused" in daemon["process"].stderr.read()
+
+
 def test_a_full_cycle_over_tcp_and_a_clean_sigterm(daemon):
     host = Client(f"socket://127.0.0.1:{daemon['port']}")
+    assert host.authenticate(TOKEN)["ok"]
     hello = host.call("hello")
     assert hello["ok"] and hello["robot"] == "spider9-a" and hello["controllers"] == {}
     data = controller_bytes()
@@ -111,6 +136,7 @@ def test_garbage_gets_an_error_reply_and_the_daemon_keeps_answering(daemon):
     good = encode(REQUEST, {"id": 1, "cmd": "status"})
     broken = bytearray(good)
     broken[9] ^= 0xFF
+    assert host.authenticate(TOKEN)["ok"]
     host.line.write(b"\x00garbage" + bytes(broken))
     assert "bad frame" in host.reply()["error"]
     assert host.call("hello")["ok"]
@@ -130,9 +156,10 @@ def test_the_serial_link_over_a_pty(daemon):
     assert replies and replies[0].message["id"] == 5 and replies[0].message["body"] == "spider9"
 
 
-def test_an_open_tcp_interface_is_refused_until_tokens_exist(tmp_path):
+def test_an_open_tcp_interface_needs_a_token_file(tmp_path):
     text = EXAMPLE.read_text().replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = text.replace('token_file = "/etc/robotd.token"\n', "")
     config = tmp_path / "robotd.toml"
-    config.write_text(text)  # tcp_interface = "0.0.0.0"
+    config.write_text(text)  # tcp_interface = "0.0.0.0", no token
     result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2 and "not loopback" in result.stderr
+    assert result.returncode == 2 and "not loopback" in result.stderr and "token_file" in result.stderr
