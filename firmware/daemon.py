@@ -27,10 +27,12 @@ def main(argv: list[str] | None = None) -> int:
             tcp_server(robot, config.link.tcp_interface, config.link.tcp_port, config.link.token_file)
             if config.link.tcp_port is not None else None
         )
-    except (ConfigError, ValueError, OSError) as exc:
+        closed = threading.Event()
+        if config.link.serial:
+            serial_link(robot, config.link.serial, config.link.baud, closed)
+    except (ConfigError, ValueError, OSError) as exc:  # pyserial's SerialException is an OSError
         print(f"robotd: {exc}", file=sys.stderr)
         return 2
-    closed = threading.Event()
 
     def terminate(signum, frame) -> None:
         closed.set()
@@ -41,7 +43,6 @@ def main(argv: list[str] | None = None) -> int:
         threading.Thread(target=server.serve_forever, daemon=True).start()
         log.info("listening on %s:%d", *server.server_address)
     if config.link.serial:
-        serial_link(robot, config.link.serial, config.link.baud, closed)
         log.info("serving %s at %d baud", config.link.serial, config.link.baud)
     print(f"robotd ready: {config.name} ({config.body.name})", flush=True)
     closed.wait()

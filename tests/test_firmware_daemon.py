@@ -4,6 +4,7 @@ import base64
 import hashlib
 import hmac
 import os
+import re
 import select
 import socket
 import subprocess
@@ -156,6 +157,15 @@ def test_the_serial_link_over_a_pty(daemon):
     assert replies and replies[0].message["id"] == 5 and replies[0].message["body"] == "spider9"
 
 
+def test_a_serial_device_that_cannot_be_opened_is_a_clear_error(tmp_path):
+    text = EXAMPLE.read_text().replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = re.sub(r"\ntcp_port = .*", "", text).replace('"/dev/ttyGS0"', '"/dev/ttyNOPE9"')
+    config = tmp_path / "robotd.toml"
+    config.write_text(text)
+    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "/dev/ttyNOPE9" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_an_open_tcp_interface_needs_a_token_file(tmp_path):
     text = EXAMPLE.read_text().replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
     text = text.replace('token_file = "/etc/robotd.token"\n', "")
@@ -163,3 +173,46 @@ def test_an_open_tcp_interface_needs_a_token_file(tmp_path):
     config.write_text(text)  # tcp_interface = "0.0.0.0", no token
     result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "not loopback" in result.stderr and "token_file" in result.stderr
+
+
+def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path):
+    """50 times: start robotd, upload a new version in small chunks, kill -9 it at a random moment. The
+    stored controller is always a whole, valid file: the previous version or the new one."""
+    import random
+
+    from robotctl.firmware.controller import parse_controller
+
+    port = free_port()
+    token = tmp_path / "robotd.token"
+    token.write_text(TOKEN)
+    text = EXAMPLE.read_text().replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = text.replace('tcp_port = 7531', f"tcp_port = {port}").replace('tcp_interface = "0.0.0.0"', 'tcp_interface = "127.0.0.1"')
+    text = re.sub(r'\nserial = "/dev/ttyGS0".*', "", text).replace('token_file = "/etc/robotd.token"', f'token_file = "{token}"')
+    config = tmp_path / "robotd.toml"
+    config.write_text(text)
+    topo = topology(load_body("spider9"))
+    versions = {}
+    rng = random.Random(5)
+    stored = tmp_path / "controllers" / "c.json"
+    for attempt in range(51):
+        process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        assert "robotd ready" in process.stdout.readline()
+        weights = np.random.default_rng(attempt).uniform(-1.5, 1.5, topo.n_weights)
+        data = Controller(topo, weights, 0.0, np.radians(60), provenance={"attempt": attempt}).dumps().encode()
+        versions[attempt] = data
+        host = Client(f"socket://127.0.0.1:{port}")
+        host.authenticate(TOKEN)
+        pieces = [data[i : i + 64] for i in range(0, len(data), 64)]
+        kill_after = len(pieces) + 1 if attempt == 0 else rng.randint(1, len(pieces) + 1)  # the first upload completes
+        for index, piece in enumerate(pieces[:kill_after]):
+            host.line.write(encode(REQUEST, {"id": index, "cmd": "upload", "name": "c", "sha256": hashlib.sha256(data).hexdigest(),
+                                             "index": index, "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1}))
+        if kill_after > len(pieces):
+            time.sleep(rng.uniform(0.0, 0.05))  # the last chunk is in: validation and the atomic write are under way
+        process.kill()
+        process.wait()
+        content = stored.read_bytes()
+        parse_controller(content.decode(), str(stored))  # whole and valid
+        assert content in versions.values()
+        assert [p.name for p in stored.parent.iterdir() if p.name.startswith(".")] in ([], [p.name for p in stored.parent.glob(".*.tmp")])
