@@ -33,8 +33,30 @@ class CommandError(ValueError):
     """A request that cannot be carried out; its message goes back to the host."""
 
 
+class Panel:
+    """The optional status LED (lit while a trial runs) and start/stop button (stops a running trial, or
+    starts the last trial again), through gpiozero."""
+
+    def __init__(self, led_pin, button_pin, on_press, pin_factory=None) -> None:
+        from gpiozero import LED, Button
+
+        self.led = LED(led_pin, pin_factory=pin_factory) if led_pin is not None else None
+        self.button = Button(button_pin, pin_factory=pin_factory) if button_pin is not None else None
+        if self.button is not None:
+            self.button.when_pressed = lambda: on_press()
+
+    def show(self, running: bool) -> None:
+        if self.led is not None:
+            self.led.value = running
+
+    def close(self) -> None:
+        for device in (self.led, self.button):
+            if device is not None:
+                device.close()
+
+
 class Robot:
-    def __init__(self, config: RobotConfig, servos: ServoBank | None = None) -> None:
+    def __init__(self, config: RobotConfig, servos: ServoBank | None = None, pin_factory=None) -> None:
         self.config = config
         self.topology = topology(config.body)
         self.controllers_dir = config.state_dir / "controllers"
@@ -52,6 +74,18 @@ class Robot:
         self.last_error = ""
         self.started_at = 0.0
         self.heartbeat_at = time.monotonic()
+        self._last_start: dict | None = None
+        if pin_factory is None and config.driver.type == "fake":  # a robot of fakes: no GPIO either
+            from gpiozero.pins.mock import MockFactory
+
+            pin_factory = MockFactory()
+        self.panel = Panel(config.led_pin, config.button_pin, self.button_pressed, pin_factory) if (config.led_pin, config.button_pin) != (None, None) else None
+
+    def button_pressed(self) -> None:
+        if self.running:
+            self.cmd_stop({})
+        elif self._last_start is not None:
+            self.handle(self._last_start)
 
     # --- state ----------------------------------------------------------------------------------------
 
@@ -176,12 +210,18 @@ class Robot:
             def trial() -> None:
                 if self._stop.wait(delay):
                     return
+                if self.panel:
+                    self.panel.show(True)
                 try:
                     self.last_log = self.loop.run(cpg, controller.rate_hz, float(duration), self._stop, alive)
                     self.last_error = ""
                 except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
                     self.last_error = f"{type(exc).__name__}: {exc}"
+                finally:
+                    if self.panel:
+                        self.panel.show(False)
 
+            self._last_start = {"cmd": "start", **{k: v for k, v in request.items() if k not in ("id", "cmd")}}
             self._trial = threading.Thread(target=trial, name="trial", daemon=True)
             self._trial.start()
         return {"start_time": self.started_at, "direction_deg": controller.direction_deg}
@@ -261,6 +301,8 @@ class Robot:
         """Stop any trial (neutral, then relaxed) and release the servos: SIGTERM, SIGINT, exit."""
         self.cmd_stop({})
         self.servos.relax()
+        if self.panel:
+            self.panel.close()
 
 
 def _name(request: dict) -> str:

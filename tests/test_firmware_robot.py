@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gpiozero.pins.mock import MockFactory
 
 from robotctl.firmware.config import load_config
 from robotctl.firmware.controller import Controller
@@ -26,10 +27,12 @@ def robot(tmp_path):
     path.write_text(text)
     config = load_config(path)
     chip = FakePCA9685()
-    robot = Robot(config, config.servo_bank(FakeI2C(chip)))
-    robot.chip = chip
+    pins = MockFactory()
+    robot = Robot(config, config.servo_bank(FakeI2C(chip)), pin_factory=pins)
+    robot.chip, robot.pins = chip, pins
     yield robot
     robot.shutdown()
+    pins.close()
 
 
 def controller_bytes(body="spider9", direction=-20.0, seed=1) -> bytes:
@@ -165,3 +168,24 @@ def test_set_pulse_moves_one_servo_within_its_limits(robot):
     assert robot.chip.pulse_width(0) == pytest.approx(1533.0, abs=period / 4096)
     robot.handle({"cmd": "relax"})
     assert robot.chip.pulse_width(2) == 0.0
+
+
+def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot):
+    upload(robot, "a", controller_bytes(direction=0.0))
+    led, button = robot.pins.pin(4), robot.pins.pin(17)
+    assert led.state is False
+    robot.handle({"cmd": "start", "name": "a", "duration": 30})
+    deadline = time.monotonic() + 5
+    while not led.state and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert led.state is True  # lit while the trial runs
+    button.drive_low()  # pressed (the button pulls up; pressing grounds it)
+    button.drive_high()
+    robot._trial.join(timeout=10)
+    assert robot.handle({"cmd": "status"})["stopped_by"] == "stop" and led.state is False
+    button.drive_low()  # pressed again: the same trial starts again
+    button.drive_high()
+    deadline = time.monotonic() + 5
+    while not robot.running and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert robot.running
