@@ -30,6 +30,7 @@ class DriverConfig:
     i2c_bus: int = 1
     address: int = 0x40
     frequency: float = 50.0
+    record: str | None = None  # fake: write every recorded pulse here when the daemon stops
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,9 @@ class RobotConfig:
                 from .servos.fake_pca9685 import FakeI2C, FakePCA9685
 
                 i2c = FakeI2C(FakePCA9685(address=d.address))
+                bank = Pca9685Servos(i2c, d.channels, address=d.address, frequency=d.frequency)
+                bank.fake_bus = i2c  # for `record`
+                return bank
             else:
                 import board  # Adafruit Blinka: the Pi's I2C bus
 
@@ -141,6 +145,7 @@ def load_config(path: str | Path) -> RobotConfig:
         i2c_bus=_typed(driver_table, "i2c_bus", int, f"{src}.driver", 1),
         address=_typed(driver_table, "address", int, f"{src}.driver", 0x40),
         frequency=float(_typed(driver_table, "frequency", (int, float), f"{src}.driver", 50.0)),
+        record=_typed(driver_table, "record", str, f"{src}.driver"),
     )
     servo_table = dict(_typed(data, "servo", dict, src, {}))
     per_hinge = {k: servo_table.pop(k) for k in list(servo_table) if isinstance(servo_table[k], dict)}

@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     robot.shutdown()
     if server is not None:
         server.shutdown()
+    if config.driver.record and hasattr(robot.servos, "fake_bus"):
+        robot.servos.fake_bus.save_history(config.driver.record)
     return 0
 
 

@@ -2,6 +2,7 @@
 
 import base64
 import hashlib
+import json
 import hmac
 import os
 import re
@@ -65,7 +66,8 @@ def daemon(tmp_path):
     tty.setraw(master)
     tty.setraw(slave)
     text = EXAMPLE.read_text()
-    text = text.replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = text.replace('type = "pca9685"', f'type = "fake"\nrecord = "{tmp_path / "pulses.json"}"')
+    text = text.replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
     text = text.replace('tcp_port = 7531', f"tcp_port = {port}").replace('tcp_interface = "0.0.0.0"', 'tcp_interface = "127.0.0.1"')
     text = text.replace('serial = "/dev/ttyGS0"', f'serial = "{os.ttyname(slave)}"')
     token = tmp_path / "robotd.token"
@@ -76,7 +78,7 @@ def daemon(tmp_path):
     process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert "robotd ready" in process.stdout.readline()
-    yield {"process": process, "port": port, "master": master}
+    yield {"process": process, "port": port, "master": master, "record": tmp_path / "pulses.json"}
     if process.poll() is None:
         process.terminate()
         process.wait(timeout=10)
@@ -130,6 +132,11 @@ def test_a_full_cycle_over_tcp_and_a_clean_sigterm(daemon):
     daemon["process"].send_signal(15)  # SIGTERM mid-trial
     assert daemon["process"].wait(timeout=15) == 0
     assert "neutral, then relaxed" in daemon["process"].stderr.read()
+    history = json.loads(daemon["record"].read_text())["0x40"]
+    for channel in range(8):
+        widths = [w for _, c, w in history if c == channel]
+        assert widths[-1] == 0.0  # relaxed last
+        assert widths[-2] == pytest.approx(1510.0 if channel == 1 else 1533.0, abs=5.0)  # after neutral
 
 
 def test_garbage_gets_an_error_reply_and_the_daemon_keeps_answering(daemon):

@@ -101,6 +101,13 @@ class FakeI2C:
             raise OSError(121, f"no I2C device at address 0x{address:02x}")  # EREMOTEIO, as Linux reports it
         return self.chips[address]
 
+    def save_history(self, path) -> None:
+        """Every recorded pulse of every chip, as JSON {address: [[time, channel, pulse_us], ...]}."""
+        import json
+
+        with open(path, "w") as f:
+            json.dump({f"0x{a:02x}": chip.history for a, chip in self.chips.items()}, f)
+
     def try_lock(self) -> bool:
         return self._lock.acquire(blocking=False)
 
