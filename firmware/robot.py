@@ -17,7 +17,7 @@ import time
 from importlib.metadata import version
 
 from ..sim.topology import topology
-from .config import RobotConfig
+from .config import ConfigError, RobotConfig
 from .controller import ControllerError, parse_controller
 from .loop import ControlLoop, TrialLog
 from .protocol import VERSION
@@ -93,8 +93,11 @@ class Robot:
         path = self.config.calibration_file
         if not path.exists():
             return [ServoCalibration()] * len(self.topology.oscillators)
-        data = json.loads(path.read_text())
-        return [ServoCalibration(**data["servos"][o.hinge_id]) for o in self.topology.oscillators]
+        try:
+            data = json.loads(path.read_text())
+            return [ServoCalibration(**data["servos"][o.hinge_id]) for o in self.topology.oscillators]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"{path}: not a calibration for body {self.config.body.name}: {exc!r}") from None
 
     def controllers(self) -> dict[str, dict]:
         out = {}

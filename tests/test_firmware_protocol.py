@@ -1,6 +1,5 @@
 """The wire format: round trips, resynchronisation after garbage, and a fuzz that never breaks the decoder."""
 
-import json
 import random
 import struct
 import zlib

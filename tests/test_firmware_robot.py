@@ -189,3 +189,15 @@ def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot
     while not robot.running and time.monotonic() < deadline:
         time.sleep(0.02)
     assert robot.running
+
+
+def test_a_calibration_for_another_body_is_a_clear_error_at_start(tmp_path):
+    from robotctl.firmware.config import ConfigError
+
+    text = EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    path = tmp_path / "robotd.toml"
+    path.write_text(text)
+    (tmp_path / "calibration.json").write_text('{"servos": {"SomeOtherJoint": {}}}')
+    config = load_config(path)
+    with pytest.raises(ConfigError, match="calibration.json: not a calibration for body spider9"):
+        Robot(config, config.servo_bank(FakeI2C(FakePCA9685())), pin_factory=MockFactory())
