@@ -215,7 +215,10 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path):
         for index, piece in enumerate(pieces[:kill_after]):
             host.line.write(encode(REQUEST, {"id": index, "cmd": "upload", "name": "c", "sha256": hashlib.sha256(data).hexdigest(),
                                              "index": index, "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1}))
-        if kill_after > len(pieces):
+        if attempt == 0:  # the first version must be stored whole: wait for every reply
+            replies = [host.reply() for _ in pieces]
+            assert replies[-1]["ok"] and replies[-1]["stored"] == "c"
+        elif kill_after > len(pieces):
             time.sleep(rng.uniform(0.0, 0.05))  # the last chunk is in: validation and the atomic write are under way
         process.kill()
         process.wait()
