@@ -92,10 +92,13 @@ class Decoder:
         return self._buffer.startswith(MAGIC)
 
     def expire(self) -> list[Frame | BadFrame]:
-        """Give up on a pending partial frame (the link went idle) and decode the bytes after its magic."""
-        if not self.pending:
-            return []
-        return [self._skip("truncated frame")] + list(self.feed(b""))
+        """The link went idle: give up on every pending partial frame (one can hide another behind its
+        magic) and decode the frames that the bytes after them hold."""
+        results: list[Frame | BadFrame] = []
+        while self.pending:
+            results.append(self._skip("truncated frame"))
+            results += self.feed(b"")
+        return results
 
     def _skip(self, reason: str) -> BadFrame:
         del self._buffer[: len(MAGIC)]  # resynchronise at the next magic after this one

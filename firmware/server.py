@@ -10,6 +10,7 @@ import secrets
 import socket
 import socketserver
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -62,12 +63,16 @@ def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes
     """Answer requests from one byte stream until it closes; `read` returns b"" after IDLE_S of silence."""
     decoder = Decoder()
     session = Session(token, peer)
+    dropped, logged_at = 0, 0.0
     while not closed.is_set():
         data = read()
         items = list(decoder.feed(data)) if data else decoder.expire()
         for item in items:
             if isinstance(item, BadFrame):
-                log.warning("%s: dropped a frame: %s", peer, item.reason)
+                dropped += 1
+                if time.monotonic() - logged_at >= 1.0:  # a flood of garbage must not flood the log
+                    log.warning("%s: dropped %d bad frame(s), the last: %s", peer, dropped, item.reason)
+                    dropped, logged_at = 0, time.monotonic()
                 reply = {"id": None, "ok": False, "error": f"bad frame: {item.reason}"}
             elif item.kind != REQUEST:
                 reply = {"id": item.message.get("id"), "ok": False, "error": "expected a request frame"}

@@ -48,14 +48,16 @@ class Client:
     def call(self, cmd: str, **args) -> dict:
         self.next_id += 1
         self.line.write(encode(REQUEST, {"id": self.next_id, "cmd": cmd, **args}))
-        return self.reply()
+        return self.reply(self.next_id)
 
-    def reply(self) -> dict:
+    def reply(self, wanted=None) -> dict:
+        """The next reply (with id `wanted`, if given: earlier replies still in flight are skipped)."""
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
             for item in self.decoder.feed(self.line.read(self.line.in_waiting or 1)):
                 assert isinstance(item, Frame) and item.kind == REPLY
-                return item.message
+                if wanted is None or item.message.get("id") == wanted:
+                    return item.message
         raise TimeoutError("no reply")
 
 
@@ -226,3 +228,34 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path):
         parse_controller(content.decode(), str(stored))  # whole and valid
         assert content in versions.values()
         assert [p.name for p in stored.parent.iterdir() if p.name.startswith(".")] in ([], [p.name for p in stored.parent.glob(".*.tmp")])
+
+
+def test_the_daemon_process_survives_a_fuzz_and_moves_no_servo(daemon):
+    """Thousands of random and mutated frames into the running robotd over TCP (authenticated, so they reach
+    the command handler): it keeps answering, and its fake chip records not one pulse."""
+    import random
+
+    host = Client(f"socket://127.0.0.1:{daemon['port']}")
+    assert host.authenticate(TOKEN)["ok"]
+    rng = random.Random(11)
+    templates = [encode(REQUEST, {"id": k, "cmd": c}) for k, c in enumerate(["status", "hello", "list", "get_calibration"])]
+    for k in range(3000):
+        if rng.random() < 0.4:
+            data = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
+        else:
+            frame = bytearray(rng.choice(templates))
+            for _ in range(rng.randint(1, 4)):
+                frame[rng.randrange(len(frame))] = rng.getrandbits(8)
+            data = bytes(frame)
+        host.line.write(data)
+        if k % 50 == 0:
+            host.line.read(host.line.in_waiting)  # a host reads its replies, so neither side blocks
+    time.sleep(1.0)  # the line goes idle: partial frames are given up
+    host.line.read(host.line.in_waiting)
+    assert daemon["process"].poll() is None
+    host.line.write(b"\x00" * 8)
+    reply = host.call("hello")
+    assert reply["ok"] and reply["robot"] == "spider9-a"
+    daemon["process"].terminate()
+    assert daemon["process"].wait(timeout=15) == 0
+    assert json.loads(daemon["record"].read_text())["0x40"] == []  # no servo moved

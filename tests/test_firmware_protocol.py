@@ -110,8 +110,8 @@ def test_fuzz_random_and_mutated_frames_never_raise_and_good_frames_survive():
         data = b"".join(pieces)
         decoder = Decoder()
         results = list(decoder.feed(data)) + list(decoder.feed(encode(REQUEST, {"id": "sentinel"})))
-        while decoder.pending:  # the link goes idle: a frame whose length was corrupted is given up
-            results += decoder.expire()
+        results += decoder.expire()  # the link goes idle: frames whose length was corrupted are given up
+        assert not decoder.pending
         assert results[-1] == Frame(REQUEST, {"id": "sentinel"}) or any(
             isinstance(r, Frame) and r.message == {"id": "sentinel"} for r in results
         ), f"trial {trial}: the decoder did not recover"
