@@ -66,18 +66,14 @@ class RobotConfig:
             return GpioServos(d.pins, frame_width_s=1.0 / d.frequency)
         from .servos.pca9685 import Pca9685Servos
 
-        if i2c is None:
-            if d.type == "fake":
-                from .servos.fake_pca9685 import FakeI2C, FakePCA9685
+        if i2c is None and d.type == "fake":
+            from .servos.fake_pca9685 import FakeI2C, FakePCA9685
 
-                i2c = FakeI2C(FakePCA9685(address=d.address))
-                bank = Pca9685Servos(i2c, d.channels, address=d.address, frequency=d.frequency)
-                bank.fake_bus = i2c  # for `record`
-                return bank
-            else:
-                import board  # Adafruit Blinka: the Pi's I2C bus
+            i2c = FakeI2C(FakePCA9685(address=d.address))
+        elif i2c is None:
+            import board  # Adafruit Blinka: the Pi's I2C bus
 
-                i2c = board.I2C()
+            i2c = board.I2C()
         return Pca9685Servos(i2c, d.channels, address=d.address, frequency=d.frequency)
 
     def pulse_map(self, calibrations: list[ServoCalibration] | None = None) -> PulseMap:

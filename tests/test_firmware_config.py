@@ -69,5 +69,5 @@ def test_the_fake_driver_needs_no_hardware(tmp_path):
     config = load_config(write(tmp_path, GOOD.replace('type = "pca9685"', 'type = "fake"')))
     bank = config.servo_bank()
     bank.write(config.pulse_map().neutral)
-    chip = next(iter(bank.pca.i2c_device.i2c.chips.values()))
+    chip = next(iter(bank.i2c.chips.values()))
     assert chip.pulse_width(7) > 1000

@@ -23,6 +23,7 @@ class Pca9685Servos(ServoBank):
             raise ValueError(f"PCA9685 channels must be distinct and in 0..15, got {list(channels)}")
         self.channels = list(channels)
         self.count = len(self.channels)
+        self.i2c = i2c
         self.pca = PCA9685(i2c, address=address)
         self.pca.frequency = frequency  # before any duty cycle: it also switches auto-increment on
         self.period_us = 1e6 / self.pca.frequency  # the frequency the prescaler really gives
