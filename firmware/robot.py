@@ -136,6 +136,7 @@ class Robot:
             "fingerprint": self.topology.fingerprint,
             "controllers": self.controllers(),
             "calibrated": self.config.calibration_file.exists(),
+            "time": time.time(),  # the robot's clock: the host estimates its offset over the round trip
         }
 
     def cmd_heartbeat(self, request: dict) -> dict:
@@ -143,13 +144,16 @@ class Robot:
         return {}
 
     def cmd_upload(self, request: dict) -> dict:
-        """Chunked upload: {name, sha256, index, data (base64), last}; stored only when whole and valid."""
+        """Chunked upload: {name, sha256, index, data (base64), last}; stored only when whole and valid.
+        Chunk 0 discards any unfinished upload of that name."""
         name = _name(request)
         index, last = request.get("index"), bool(request.get("last"))
         try:
             chunk = base64.b64decode(request.get("data", ""), validate=True)
         except ValueError:
             raise CommandError("upload: 'data' is not base64") from None
+        if index == 0:  # a first chunk always starts afresh: a host that lost a reply simply uploads again
+            self._uploads.pop(name, None)
         upload = self._uploads.setdefault(name, {"next": 0, "data": bytearray()})
         if index != upload["next"]:
             self._uploads.pop(name, None)
@@ -243,6 +247,7 @@ class Robot:
             "overruns": log.overruns if log else 0,
             "stopped_by": log.stopped_by if log and not self.running else "",
             "last_error": self.last_error,
+            "time": time.time(),
         }
 
     def cmd_log(self, request: dict) -> dict:

@@ -90,6 +90,24 @@ def test_chunks_out_of_order_are_refused(robot):
     assert not (robot.controllers_dir / "x.json").exists()
 
 
+def test_chunk_0_starts_the_upload_afresh(robot):
+    """A host that lost a reply mid-upload sends the whole file again from chunk 0; the half-sent first
+    attempt is discarded, not prepended."""
+    data = controller_bytes()
+    robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
+    robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 1, "data": base64.b64encode(data[10:20]).decode(), "last": False})
+    reply = upload(robot, "x", data)
+    assert reply["ok"] and reply["stored"] == "x"
+    assert (robot.controllers_dir / "x.json").read_bytes() == data
+
+
+@pytest.mark.parametrize("command", ["hello", "status"])
+def test_hello_and_status_carry_the_robots_clock(robot, command):
+    before = time.time()
+    reply = robot.handle({"cmd": command})
+    assert before <= reply["time"] <= time.time()
+
+
 @pytest.mark.parametrize("request_, message", [
     ({"cmd": "fly"}, "unknown command"),
     ({"cmd": 3}, "unknown command"),
