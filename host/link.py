@@ -1,0 +1,163 @@
+"""The host side of the link protocol (docs/protocol.md) over pyserial: a serial device or socket://host:port.
+
+`Link.call` sends one request and waits for the reply with its id. A timeout or a corrupted reply frame
+fails the attempt; an idempotent request is then sent again with a new id (a late reply to an earlier
+attempt of the same call is still accepted). A request that must not run twice (`start`) is sent with
+`retry=False`. `connect` opens a registry entry's link, authenticates when the robot asks for it, and
+refuses a robot whose body is not the registry's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import time
+from typing import Self
+
+import serial
+
+from ..firmware.protocol import REPLY, REQUEST, BadFrame, Decoder, encode
+from ..firmware.server import IDLE_S, read_token
+from ..sim.topology import topology
+from .registry import RegistryError, RobotEntry
+
+AUTH_REQUIRED = "authentication required"  # the robot's refusal before a token-protected session is opened
+
+
+class LinkError(OSError):
+    """The link cannot be opened, was lost, or the robot does not answer; names the URL and what to check."""
+
+
+class NoReply(LinkError):
+    """No good reply within the timeout, after any retries: the request may or may not have been carried out."""
+
+
+class RobotRefused(RuntimeError):
+    """The robot answered `ok: false`; `error` is its own explanation."""
+
+    def __init__(self, message: str, error: str) -> None:
+        super().__init__(message)
+        self.error = error
+
+
+def _check(url: str) -> str:
+    """What a person should check when `url` does not work."""
+    if url.startswith("socket://"):
+        return "check that the robot is on the network and robotd is running and listening on that port"
+    return "check the cable, the device path and that robotd serves this serial line"
+
+
+class Link:
+    def __init__(self, url: str, baudrate: int = 115200, timeout: float = 5.0, retries: int = 3, name: str | None = None) -> None:
+        self.url, self.timeout, self.retries = url, timeout, retries
+        self.name = name or url
+        self.hello: dict | None = None
+        self._decoder = Decoder()
+        self._next_id = 0
+        try:
+            self.line = serial.serial_for_url(url, baudrate=baudrate, timeout=min(IDLE_S, timeout))
+        except (OSError, ValueError) as exc:  # pyserial's SerialException is an OSError
+            raise LinkError(f"{self.name}: cannot open the link {url}: {exc}; {_check(url)}") from None
+
+    def call(self, cmd: str, retry: bool = True, **args) -> dict:
+        """One request; its reply (ok) or RobotRefused (not ok) or NoReply."""
+        attempts, ids = 1 + (self.retries if retry else 0), set()
+        for _ in range(attempts):
+            self._next_id += 1
+            ids.add(self._next_id)
+            self._write(encode(REQUEST, {"id": self._next_id, "cmd": cmd, **args}))
+            reply = self._receive(ids)
+            if reply is not None:
+                if reply.get("ok") is not True:
+                    error = str(reply.get("error", ""))
+                    raise RobotRefused(f"{self.name} refused {cmd!r}: {error}", error)
+                return reply
+        outcome = "" if retry else f"; {cmd!r} may or may not have been carried out"
+        raise NoReply(f"{self.name} at {self.url} does not answer {cmd!r} ({attempts} attempt(s) of {self.timeout:g} s){outcome}; {_check(self.url)}")
+
+    def authenticate(self, token: bytes) -> None:
+        """Challenge-response (HMAC-SHA256 of the robot's nonce). `auth` is not retried (a nonce allows one
+        try); a lost auth reply repeats the whole exchange with a fresh challenge."""
+        for attempt in range(1 + self.retries):
+            nonce = bytes.fromhex(self.call("challenge")["nonce"])
+            try:
+                self.call("auth", retry=False, hmac=hmac.new(token, nonce, hashlib.sha256).hexdigest())
+                return
+            except NoReply:
+                if attempt == self.retries:
+                    raise
+            except RobotRefused as exc:
+                raise RobotRefused(f"wrong token for {self.name}: the robot refused authentication", exc.error) from None
+
+    def _write(self, frame: bytes) -> None:
+        try:
+            self.line.write(frame)
+        except OSError as exc:
+            raise LinkError(f"{self.name}: lost the link {self.url}: {exc}; {_check(self.url)}") from None
+
+    def _receive(self, ids: set[int]) -> dict | None:
+        """The reply to one of `ids`, or None on a timeout or a bad frame. Other replies (late answers to
+        earlier calls, errors about garbage) are skipped."""
+        deadline = time.monotonic() + self.timeout
+        while (left := deadline - time.monotonic()) > 0:
+            self.line.timeout = min(IDLE_S, left)
+            try:
+                data = self.line.read(max(1, self.line.in_waiting))
+            except OSError as exc:
+                raise LinkError(f"{self.name}: lost the link {self.url}: {exc}; {_check(self.url)}") from None
+            for item in self._decoder.feed(data) if data else self._decoder.expire():
+                if isinstance(item, BadFrame):
+                    return None
+                if item.kind == REPLY and item.message.get("id") in ids:
+                    return item.message
+        return None
+
+    def close(self) -> None:
+        self.line.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def connect(entry: RobotEntry, timeout: float = 5.0, retries: int = 3) -> Link:
+    """The entry's link, authenticated if the robot asks for it, after `hello` (kept as `link.hello`) has
+    shown that the robot runs the registry's body."""
+    token = None
+    if entry.token_file is not None:
+        try:
+            token = read_token(str(entry.token_file))
+        except (OSError, ValueError) as exc:
+            raise RegistryError(f"{entry.source}: field 'robots.{entry.name}.token_file': cannot use {entry.token_file}: {exc}") from None
+    link = Link(entry.link, baudrate=entry.baud, timeout=timeout, retries=retries, name=f"robot {entry.name}")
+    try:
+        link.hello = _hello(link, entry, token)
+        expected = topology(entry.body).fingerprint
+        if link.hello["fingerprint"] != expected:
+            raise RegistryError(
+                f"robot {entry.name} at {entry.link} runs body {link.hello['body']!r} ({link.hello['fingerprint']}), but "
+                f"{entry.source} field 'robots.{entry.name}.body' gives {entry.body.name!r} ({expected}); fix the registry "
+                f"or the robot's robotd.toml"
+            )
+    except BaseException:
+        link.close()
+        raise
+    return link
+
+
+def _hello(link: Link, entry: RobotEntry, token: bytes | None) -> dict:
+    """`hello`, authenticating first if the robot requires it (TCP with a token; the serial line never does)."""
+    try:
+        return link.call("hello")
+    except RobotRefused as exc:
+        if not exc.error.startswith(AUTH_REQUIRED):
+            raise
+    if token is None:
+        raise RobotRefused(f"robot {entry.name} requires a token: set robots.{entry.name}.token_file in {entry.source}", AUTH_REQUIRED)
+    try:
+        link.authenticate(token)
+    except RobotRefused as exc:
+        raise RobotRefused(f"wrong token for robot {entry.name} (token file {entry.token_file}): the robot refused authentication", exc.error) from None
+    return link.call("hello")

@@ -1,0 +1,120 @@
+"""The real robotd process with the fake servo driver, for the firmware's process tests and the host tools'
+end-to-end tests: a localhost TCP port with a token, and a serial line over ptys."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import select
+import socket
+import subprocess
+import sys
+import threading
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
+TOKEN = "a-shared-secret-of-the-lab-1234"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def robotd_config(state_dir: Path, tcp_port: int | None = None, serial: str | None = None, token: str | None = TOKEN,
+                  interface: str = "127.0.0.1") -> Path:
+    """robotd.toml from the example config: the fake driver (its pulses recorded to state_dir/pulses.json on
+    exit), state in state_dir, and only the links asked for."""
+    state_dir.mkdir(parents=True, exist_ok=True)
+    text = EXAMPLE.read_text().replace('type = "pca9685"', f'type = "fake"\nrecord = "{state_dir / "pulses.json"}"')
+    text = text.replace('state_dir = "/var/lib/robotd"', f'state_dir = "{state_dir}"')
+    text = re.sub(r"\ntcp_port = .*", "" if tcp_port is None else f"\ntcp_port = {tcp_port}", text)
+    text = text.replace('tcp_interface = "0.0.0.0"', f'tcp_interface = "{interface}"')
+    text = re.sub(r"\nserial = .*", "" if serial is None else f'\nserial = "{serial}"', text)
+    token_line = ""
+    if token is not None:
+        (state_dir / "robotd.token").write_text(token)
+        token_line = f'\ntoken_file = "{state_dir / "robotd.token"}"'
+    text = re.sub(r"\ntoken_file = .*", token_line, text)
+    config = state_dir / "robotd.toml"
+    config.write_text(text)
+    return config
+
+
+def start_robotd(config: Path, log: Path) -> subprocess.Popen:
+    """The daemon process, once it says it is ready; its log (stderr) goes to `log`."""
+    with log.open("w") as stderr:
+        process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+                                   stdout=subprocess.PIPE, stderr=stderr, text=True)
+    line = process.stdout.readline()
+    assert "robotd ready" in line, log.read_text()
+    return process
+
+
+class NullModem:
+    """Two ptys joined like a null-modem cable: robotd opens one slave's path, the host the other's (each
+    side opens a real tty device, as on the robot and the lab machine)."""
+
+    def __init__(self) -> None:
+        self.fds = [os.openpty(), os.openpty()]
+        for master, slave in self.fds:
+            tty.setraw(master)
+            tty.setraw(slave)
+        self.robot_end, self.host_end = (os.ttyname(slave) for _, slave in self.fds)
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._relay, daemon=True)
+        self._thread.start()
+
+    def _relay(self) -> None:
+        (a, _), (b, _) = self.fds
+        other = {a: b, b: a}
+        while not self._closed.is_set():
+            ready, _, _ = select.select([a, b], [], [], 0.2)
+            for fd in ready:
+                os.write(other[fd], os.read(fd, 65536))
+
+    def close(self) -> None:
+        self._closed.set()
+        self._thread.join(timeout=5)
+        for pair in self.fds:
+            for fd in pair:
+                os.close(fd)
+
+
+@dataclass
+class Robotd:
+    tcp_url: str
+    serial_url: str  # the host's end of the null modem; the serial line needs no token
+    token_file: Path
+    state_dir: Path
+    process: subprocess.Popen
+    record: Path  # the fake chip's pulses, written when robotd stops
+    log: Path
+
+    def registry(self, directory: Path, link: str | None = None, **fields) -> Path:
+        """A robots.toml naming this robot (spider9-a, the default) on `link` (default: TCP), with its token
+        file; `fields` override entry fields (None leaves one out)."""
+        entry = {"body": "spider9", "link": link or self.tcp_url, "token_file": str(self.token_file), "marker_id": 7, **fields}
+        lines = ['default = "spider9-a"', "[robots.spider9-a]"]
+        lines += [f"{key} = {json.dumps(value)}" for key, value in entry.items() if value is not None]
+        path = directory / "robots.toml"
+        path.write_text("\n".join(lines) + "\n")
+        return path
+
+
+@pytest.fixture
+def robotd(tmp_path):
+    port, modem, state = free_port(), NullModem(), tmp_path / "robot"
+    config = robotd_config(state, tcp_port=port, serial=modem.robot_end)
+    process = start_robotd(config, state / "robotd.log")
+    yield Robotd(f"socket://127.0.0.1:{port}", modem.host_end, state / "robotd.token", state, process, state / "pulses.json", state / "robotd.log")
+    if process.poll() is None:
+        process.terminate()
+        process.wait(timeout=15)
+    modem.close()
