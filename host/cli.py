@@ -7,9 +7,11 @@ import click
 from ..firmware.controller import ControllerError
 from ..sim.body import BodyError
 from ..sim.trajectory import TrajectoryError
-from .commands import bodies, controller, fitness, learning, sim
+from .commands import bodies, controller, fitness, learning, robot, sim
+from .link import LinkError, RobotRefused
+from .registry import RegistryError
 
-USER_ERRORS = (BodyError, ControllerError, TrajectoryError, ValueError, OSError)
+USER_ERRORS = (BodyError, ControllerError, TrajectoryError, RegistryError, LinkError, RobotRefused, ValueError, OSError)
 
 
 class _Group(click.Group):
@@ -36,6 +38,9 @@ cli.add_command(sim.sim)
 cli.add_command(learning.learn)
 cli.add_command(learning.experiment)
 cli.add_command(learning.report)
+cli.add_command(robot.status)
+cli.add_command(robot.stop)
+cli.add_command(robot.upload)
 
 
 def main() -> None:

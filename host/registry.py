@@ -109,9 +109,13 @@ def _entry(path: Path, name: str, table: dict) -> RobotEntry:
             raise fail(key, f"{value!r} is not {expected}")
         return value
 
-    body_spec = get("body", str, f"a suite robot ({', '.join(SUITE)}) or a body YAML path", required=True)
+    body_expected = f"a suite robot ({', '.join(SUITE)}) or a body YAML path"
+    body_spec = get("body", str, body_expected, required=True)
+    body_path = path.parent / body_spec
+    if body_spec not in SUITE and not body_path.is_file():
+        raise fail("body", f"{body_spec!r} is not {body_expected}: there is no file {body_path}")
     try:
-        body = load_body(body_spec if body_spec in SUITE else path.parent / body_spec)
+        body = load_body(body_spec if body_spec in SUITE else body_path)
     except BodyError as exc:
         raise fail("body", f"{body_spec!r}: {exc}") from None
     link_expected = "a serial device path (e.g. /dev/ttyACM0) or socket://HOST:PORT"

@@ -52,7 +52,7 @@ def test_one_bad_entry_does_not_block_the_others(tmp_path):
     with pytest.raises(RegistryError) as bad:
         registry.robot("b")
     message = str(bad.value)
-    assert str(tmp_path / "robots.toml") in message and "robots.b.body" in message and "'spider99'" in message and "spider9, spider13" in message
+    assert message.startswith(f"{tmp_path / 'robots.toml'}: field 'robots.b.body': 'spider99' is not a suite robot (spider9, spider13")
 
 
 def test_unknown_robots_and_no_default(tmp_path):
@@ -81,7 +81,7 @@ def test_a_bad_registry_file_is_refused_naming_the_field(tmp_path, text, field, 
     ('body = "spider9"\n', "robots.a.link': missing", "a serial device path (e.g. /dev/ttyACM0) or socket://HOST:PORT"),
     ('link = "/dev/ttyACM0"\n', "robots.a.body': missing", "a suite robot (spider9, spider13"),
     ('body = 9\nlink = "/dev/ttyACM0"\n', "robots.a.body': 9", "is not a suite robot"),
-    ('body = "nope.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'nope.yaml'", "no such body file, and not a suite robot (expected one of: spider9"),
+    ('body = "nope.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'nope.yaml' is not a suite robot (spider9, spider13", "there is no file"),
     ('body = "bad.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'bad.yaml'", "field 'type': unknown module type 'Wheel'"),
     ('body = "spider9"\nlink = "http://robot:80"\n', "robots.a.link': 'http://robot:80'", "is not a serial device path"),
     ('body = "spider9"\nlink = "socket://robot:99999"\n', "robots.a.link': 'socket://robot:99999'", "socket://HOST:PORT"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 
@@ -20,4 +21,13 @@ def modules_option(f):
         type=click.Choice(module_set_names()),
         default=None,
         help="Module set: 'v1' (the physical modules, default) or 'revolve2019' (the paper-era simulator).",
+    )(f)
+
+
+def registry_option(f):
+    return click.option(
+        "--registry",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        help="Robot registry (default: ./robots.toml, else robots.toml in the user's config directory).",
     )(f)

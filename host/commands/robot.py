@@ -1,0 +1,90 @@
+"""`robotctl status`, `robotctl stop` and `robotctl upload`: a robot of the registry, over its link."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..link import Link, connect
+from ..registry import RobotEntry, load_registry, registry_path
+from ..upload import upload_controllers
+from .common import echo_json, registry_option
+
+
+def _connect(robot: str | None, registry: Path | None) -> tuple[RobotEntry, Link]:
+    entry = load_registry(registry_path(registry)).robot(robot)
+    return entry, connect(entry)
+
+
+def _print_controllers(controllers: dict[str, dict]) -> None:
+    if not controllers:
+        click.echo("  controllers: none")
+        return
+    click.echo(f"  {'controller':<16}{'direction':>10}  {'weights sha256':<18}{'sim fitness':>12}")
+    for name, c in controllers.items():
+        fitness = "-" if c.get("sim_fitness") is None else f"{c['sim_fitness']:.4f}"
+        click.echo(f"  {name:<16}{c['direction_deg']:>6g} deg  {c['weights_sha256']:<18}{fitness:>12}")
+
+
+@click.command()
+@click.argument("robot", required=False)
+@registry_option
+@click.option("--json", "as_json", is_flag=True, help="Print the robot's state as JSON.")
+def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
+    """Show ROBOT (default: the registry's default robot): body, firmware, calibration, controllers, trial."""
+    entry, link = _connect(robot, registry)
+    with link:
+        hello, state = link.hello, link.call("status")
+    info = {
+        "robot": hello["robot"], "registry_name": entry.name, "link": entry.link, "body": hello["body"],
+        "fingerprint": hello["fingerprint"], "firmware": hello["firmware"], "calibrated": hello["calibrated"],
+        "controllers": hello["controllers"],
+        **{k: state[k] for k in ("running", "elapsed_s", "overruns", "stopped_by", "last_error")},
+    }
+    if as_json:
+        echo_json(info)
+        return
+    alias = "" if info["robot"] == entry.name else f" (robotd calls itself {info['robot']!r})"
+    click.echo(f"{entry.name}{alias} at {entry.link}: body {info['body']} {info['fingerprint']}, firmware {info['firmware']}")
+    click.echo(f"  calibrated: {'yes' if info['calibrated'] else 'no (neutral pulses from robotd.toml)'}")
+    _print_controllers(info["controllers"])
+    if info["running"]:
+        click.echo(f"  trial: running, {info['elapsed_s']:.1f} s elapsed, {info['overruns']} overruns")
+    else:
+        last = f"last trial ended by {info['stopped_by']}" if info["stopped_by"] else "no trial has run since robotd started"
+        click.echo(f"  trial: idle; {last}" + (f" ({info['last_error']})" if info["last_error"] else ""))
+
+
+@click.command()
+@click.argument("robot", required=False)
+@registry_option
+def stop(robot: str | None, registry: Path | None) -> None:
+    """Stop ROBOT's trial (default robot if none is named): servos to neutral, then relaxed."""
+    entry, link = _connect(robot, registry)
+    with link:
+        running = link.call("status")["running"]
+        link.call("stop")
+    click.echo(f"{entry.name}: {'trial stopped' if running else 'no trial was running'}")
+
+
+@click.command()
+@click.argument("robot")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--name", "names", multiple=True, help="Store under this name instead of d<direction> (once per FILE).")
+@registry_option
+@click.option("--json", "as_json", is_flag=True, help="Print what the robot holds as JSON.")
+def upload(robot: str, files: tuple[Path, ...], names: tuple[str, ...], registry: Path | None, as_json: bool) -> None:
+    """Check controller FILEs against ROBOT's body, upload them (each replaces the one for its direction) and
+    show what the robot holds."""
+    if names and len(names) != len(files):
+        raise click.UsageError(f"give --name once per FILE ({len(files)} file(s), {len(names)} name(s))")
+    entry, link = _connect(robot, registry)
+    with link:
+        held = upload_controllers(link, entry, list(files), list(names) or None)["controllers"]
+    if as_json:
+        echo_json({"robot": entry.name, "controllers": held})
+        return
+    click.echo(f"{entry.name} now holds:")
+    _print_controllers(held)
+

@@ -1,0 +1,79 @@
+"""Uploading controller files to a robot: all checked against its body first, then sent in chunks with a
+SHA-256. The robot stores a file only when it is whole and valid, so a failed upload leaves its previous
+controller in place; a lost reply restarts that file's upload from chunk 0 (which the robot takes as a
+fresh start).
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+from pathlib import Path
+
+from ..firmware.controller import ControllerError, parse_controller
+from ..firmware.robot import MAX_UPLOAD, NAME
+from ..sim.topology import topology
+from .link import Link, NoReply, RobotRefused
+from .registry import RobotEntry
+
+CHUNK = 4096  # bytes of file per frame: well under a second at 115200 baud
+
+
+def direction_name(direction_deg: float) -> str:
+    """The stored name of a direction's controller (`d-20`, `d40`, `d0`): a new one replaces the old."""
+    return f"d{direction_deg + 0.0:g}"  # + 0.0: -0.0 is d0
+
+
+def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> list[tuple[Path, str, bytes]]:
+    """Every file read once and validated against the entry's body: the bytes sent are the bytes checked."""
+    if names is not None and len(names) != len(paths):
+        raise ValueError(f"{len(names)} name(s) for {len(paths)} controller file(s): give one name per file")
+    body = topology(entry.body)
+    files, directions = [], {}
+    for k, path in enumerate(paths):
+        try:
+            data = Path(path).read_bytes()
+        except OSError as exc:
+            raise ControllerError(f"{path}: cannot read controller file: {exc.strerror}") from None
+        if len(data) > MAX_UPLOAD:
+            raise ControllerError(f"{path}: {len(data)} bytes is more than a robot stores ({MAX_UPLOAD})")
+        controller = parse_controller(data.decode("utf-8", errors="replace"), str(path))
+        controller.check_body(body, str(path))
+        direction = controller.direction_deg
+        if direction in directions:
+            raise ControllerError(f"{directions[direction]} and {path} are both for direction {direction:g} deg: upload one of them")
+        directions[direction] = path
+        name = direction_name(direction) if names is None else names[k]
+        if not NAME.match(name):
+            raise ValueError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
+        if name in (n for _, n, _ in files):
+            raise ValueError(f"two files would be stored as {name!r}")
+        files.append((path, name, data))
+    return files
+
+
+def _send(link: Link, name: str, data: bytes) -> dict:
+    """One file in chunks; the last chunk's reply says it was stored. Chunks are not retried one by one (a
+    repeated chunk is out of order): a lost reply restarts the whole file."""
+    sha = hashlib.sha256(data).hexdigest()
+    pieces = [data[i : i + CHUNK] for i in range(0, len(data), CHUNK)] or [b""]
+    for attempt in range(1 + link.retries):
+        try:
+            for index, piece in enumerate(pieces):
+                reply = link.call("upload", retry=False, name=name, sha256=sha, index=index,
+                                  data=base64.b64encode(piece).decode(), last=index == len(pieces) - 1)
+            return reply
+        except NoReply:
+            if attempt == link.retries:
+                raise
+
+
+def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], names: list[str] | None = None) -> dict:
+    """Validate all files (nothing is sent if any is bad), store each as `d<direction>` (or the name given)
+    and return the robot's `list` reply."""
+    for path, name, data in _checked(entry, [Path(p) for p in paths], names):
+        try:
+            _send(link, name, data)
+        except RobotRefused as exc:
+            raise RobotRefused(f"{path}: {exc}", exc.error) from None
+    return link.call("list")
