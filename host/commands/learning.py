@@ -165,14 +165,19 @@ def load_name(spec) -> str:
     return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}_s{spec.seed}"
 
 
-@click.command()
-@click.option("--db", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True)
+@click.group(invoke_without_command=True)
+@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True)
 @click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True)
-def report(db, output) -> None:
-    """Draw the paper's figures and tables from the stored runs."""
+@click.pass_context
+def report(ctx, db, output) -> None:
+    """Draw the paper's figures and tables from the stored runs (`report trials`: from the real trials)."""
+    if ctx.invoked_subcommand is not None:
+        return
     from ...sim.learning.report import write_report
     from ...sim.learning.store import Store
 
+    if not db.is_file():
+        raise click.BadParameter(f"{db}: no such results database", param_hint="--db")
     written = write_report(Store(db), output)
     for path in written:
         click.echo(str(path))

@@ -28,7 +28,7 @@ DIRECTION_COLOURS = {40.0: "tab:red", 20.0: "tab:green", 0.0: "black", -20.0: "t
 LEARNER_STYLES = {"bo": "-", "hyperneat": "--", "cmaes": ":", "random": "-."}
 
 
-def _colour(direction: float) -> str:
+def colour(direction: float) -> str:
     return DIRECTION_COLOURS.get(direction, "tab:gray")
 
 
@@ -101,8 +101,8 @@ def _plot_metric(groups, key: str, ylabel: str, path: Path) -> Path:
             curves = _curves(runs, key)
             x = np.arange(1, curves.shape[1] + 1)
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
-            ax.plot(x, mean, LEARNER_STYLES.get(learner, "-"), color=_colour(direction), label=f"{direction:+g} deg {learner} (n={len(runs)})")
-            ax.fill_between(x, mean - std, mean + std, color=_colour(direction), alpha=0.12, linewidth=0)
+            ax.plot(x, mean, LEARNER_STYLES.get(learner, "-"), color=colour(direction), label=f"{direction:+g} deg {learner} (n={len(runs)})")
+            ax.fill_between(x, mean - std, mean + std, color=colour(direction), alpha=0.12, linewidth=0)
         ax.set_title(body)
         ax.set_xlabel("evaluations")
         ax.set_ylabel(ylabel)
@@ -111,7 +111,7 @@ def _plot_metric(groups, key: str, ylabel: str, path: Path) -> Path:
     return _save_figure(fig, path)
 
 
-def _start_frame(trajectory: list[list[float]]) -> np.ndarray:
+def start_frame(trajectory: list[list[float]]) -> np.ndarray:
     """Positions relative to the start pose, rotated so that the start heading points up (+y)."""
     data = np.array(trajectory)
     turn = math.pi / 2 - data[0, 3]
@@ -128,11 +128,11 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
             if b != body:
                 continue
             top = sorted((e for r in runs for e in store.best(r["id"], 3)), key=lambda e: -e["fitness"])[:3]
-            paths = [_start_frame(e["trajectory"]) for e in top]
+            paths = [start_frame(e["trajectory"]) for e in top]
             length = min(len(p) for p in paths)
             mean = np.mean([p[:length] for p in paths], axis=0)
             reach = max(reach, float(np.abs(mean).max()))
-            ax.plot(mean[:, 0], mean[:, 1], LEARNER_STYLES.get(learner, "-"), color=_colour(direction), label=f"{direction:+g} deg {learner}")
+            ax.plot(mean[:, 0], mean[:, 1], LEARNER_STYLES.get(learner, "-"), color=colour(direction), label=f"{direction:+g} deg {learner}")
         for direction in sorted({d for b, d, _ in groups if b == body}):
             angle = math.radians(90 + direction)
             ax.annotate("", xy=(0.9 * reach * math.cos(angle), 0.9 * reach * math.sin(angle)), xytext=(0, 0),
@@ -147,7 +147,7 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
     return _save_figure(fig, path)
 
 
-def _write_table(rows: list[dict], stem: Path) -> list[Path]:
+def write_table(rows: list[dict], stem: Path) -> list[Path]:
     columns = list(rows[0])
     with open(stem.with_suffix(".csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, columns)
@@ -209,6 +209,6 @@ def write_report(store: Store, folder: str | Path) -> list[Path]:
         _plot_metric(groups, "deviation", "deviation of best (deg)", folder / "deviation.png"),
         _plot_trajectories(store, groups, folder / "trajectories.png"),
     ]
-    written += _write_table(direction_rows(store, groups), folder / "directions")
-    written += _write_table(summary_rows(groups), folder / "summary")
+    written += write_table(direction_rows(store, groups), folder / "directions")
+    written += write_table(summary_rows(groups), folder / "summary")
     return written

@@ -1,0 +1,153 @@
+"""The arena file (TOML): what the overhead tracker needs to know about the floor and the robot's marker.
+
+    dictionary = "DICT_APRILTAG_36h11"   # any cv2.aruco predefined dictionary name (the default)
+    size_m = [4.0, 3.0]                  # optional: the floor's extent, for plots and marker sheets
+    camera = "camera.toml"               # optional: intrinsics from `robotctl calibrate camera`
+    max_speed_m_s = 0.5                  # optional: faster apparent motion is rejected as a false detection
+
+    [robot_marker]
+    id = 0                               # the registry's marker_id overrides it
+    size_m = 0.08                        # the black square's side
+    height_m = 0.062                     # its top face above the floor
+
+    [[floor_marker]]                     # at least four, spread over the floor, flat on it
+    id = 10
+    x = 0.0                              # the square's centre, metres, in the arena frame (z up)
+    y = 0.0
+    size_m = 0.20
+    yaw_deg = 0.0                        # optional: 0 = the marker's top edge faces +y
+
+Paths are relative to the arena file. Errors name the file, the field, the value and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import Intrinsics, load_intrinsics
+
+DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
+
+
+class ArenaError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Marker:
+    id: int
+    size_m: float
+    x: float = 0.0
+    y: float = 0.0
+    height_m: float = 0.0
+    yaw_deg: float = 0.0
+
+    def corners(self) -> np.ndarray:
+        """Arena coordinates (4, 3) of the corners in ArUco order: top-left, top-right, bottom-right,
+        bottom-left, seen from above with the marker's top edge toward its yaw + 90 degrees."""
+        return marker_corners(self.x, self.y, math.radians(self.yaw_deg) + math.pi / 2, self.size_m, self.height_m)
+
+
+def marker_corners(x: float, y: float, heading_rad: float, size_m: float, height_m: float) -> np.ndarray:
+    """The corners of a square marker whose top edge faces `heading_rad` (its "up" = the robot's forward)."""
+    f = np.array([math.cos(heading_rad), math.sin(heading_rad)]) * size_m / 2  # toward the top edge
+    r = np.array([f[1], -f[0]])  # toward the right edge (clockwise from forward, seen from above)
+    centre = np.array([x, y])
+    corners = [centre + f - r, centre + f + r, centre - f + r, centre - f - r]
+    return np.column_stack([np.array(corners), np.full(4, height_m)])
+
+
+@dataclass(frozen=True)
+class Arena:
+    source: str
+    dictionary: str
+    floor: tuple[Marker, ...]
+    robot: Marker
+    size_m: tuple[float, float] | None = None
+    intrinsics: Intrinsics | None = None
+    max_speed_m_s: float = 0.5
+
+    def aruco_dictionary(self) -> cv2.aruco.Dictionary:
+        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+
+    def floor_marker(self, marker_id: int) -> Marker | None:
+        return next((m for m in self.floor if m.id == marker_id), None)
+
+    def with_robot_id(self, marker_id: int | None) -> Arena:
+        if marker_id is None or marker_id == self.robot.id:
+            return self
+        if self.floor_marker(marker_id):
+            raise ArenaError(f"{self.source}: robot marker id {marker_id} is also a floor marker")
+        return Arena(self.source, self.dictionary, self.floor, Marker(marker_id, self.robot.size_m, height_m=self.robot.height_m),
+                     self.size_m, self.intrinsics, self.max_speed_m_s)
+
+
+def _number(table: dict, key: str, where: str, default: float | None = None, positive: bool = False) -> float:
+    if key not in table:
+        if default is None:
+            raise ArenaError(f"{where}.{key}: missing")
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ArenaError(f"{where}.{key}: {value!r} is not a number")
+    if positive and value <= 0:
+        raise ArenaError(f"{where}.{key}: {value!r} must be positive")
+    return float(value)
+
+
+def _id(table: dict, where: str) -> int:
+    value = table.get("id")
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ArenaError(f"{where}.id: {value!r} is not a marker id (a non-negative integer)")
+    return value
+
+
+def load_arena(path: str | Path) -> Arena:
+    path = Path(path)
+    src = str(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ArenaError(f"{path}: cannot read arena file: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ArenaError(f"{path}: not valid TOML: {exc}") from None
+    dictionary = data.get("dictionary", DEFAULT_DICTIONARY)
+    if not isinstance(dictionary, str) or not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
+        raise ArenaError(f"{src}.dictionary: {dictionary!r} is not an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})")
+    robot_table = data.get("robot_marker")
+    if not isinstance(robot_table, dict):
+        raise ArenaError(f"{src}.robot_marker: missing (a table with id, size_m, height_m)")
+    where = f"{src}.robot_marker"
+    robot = Marker(_id(robot_table, where), _number(robot_table, "size_m", where, positive=True), height_m=_number(robot_table, "height_m", where))
+    floor_tables = data.get("floor_marker", [])
+    if not isinstance(floor_tables, list):
+        raise ArenaError(f"{src}.floor_marker: must be an array of tables ([[floor_marker]])")
+    floor = []
+    for i, table in enumerate(floor_tables):
+        where = f"{src}.floor_marker[{i}]"
+        floor.append(Marker(_id(table, where), _number(table, "size_m", where, positive=True), _number(table, "x", where),
+                            _number(table, "y", where), 0.0, _number(table, "yaw_deg", where, 0.0)))
+    ids = [m.id for m in floor]
+    duplicates = sorted({i for i in ids if ids.count(i) > 1})
+    if duplicates:
+        raise ArenaError(f"{src}.floor_marker: id(s) {', '.join(map(str, duplicates))} used more than once")
+    if robot.id in ids:
+        raise ArenaError(f"{src}.robot_marker.id: {robot.id} is also a floor marker")
+    if len(floor) < 4:
+        raise ArenaError(f"{src}.floor_marker: {len(floor)} given; the camera pose needs at least 4 floor markers spread over the floor")
+    size = data.get("size_m")
+    if size is not None and (not isinstance(size, list) or len(size) != 2 or not all(isinstance(v, (int, float)) and v > 0 for v in size)):
+        raise ArenaError(f"{src}.size_m: {size!r} is not [width, depth] in metres")
+    intrinsics = None
+    if "camera" in data:
+        if not isinstance(data["camera"], str):
+            raise ArenaError(f"{src}.camera: {data['camera']!r} is not a path")
+        intrinsics = load_intrinsics(path.parent / data["camera"])
+    return Arena(src, dictionary, tuple(floor), robot, tuple(size) if size else None, intrinsics,
+                 _number(data, "max_speed_m_s", src, 0.5, positive=True))

@@ -1,0 +1,218 @@
+"""Synthetic camera views with exact ground truth, for the tracker's and the calibration's tests and
+benchmarks: textured planes (the floor, a robot's marker plate, a calibration board) seen by a camera with
+known intrinsics, distortion and pose.
+
+Each output pixel is supersampled: the viewing ray of every sub-pixel (through the lens distortion, by
+OpenCV's undistortPoints) is intersected with each plane and the texture sampled there (cv2.remap), then
+the sub-pixels are averaged (cv2.resize INTER_AREA). No homography shortcut, so distortion and the parallax
+of a raised marker are rendered as a real camera would see them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .arena import Arena, marker_corners
+from .camera import CameraPose, Intrinsics, project
+
+
+@dataclass(frozen=True)
+class TexturedPlane:
+    """A planar texture: texture pixel (u, v) lies at origin + u * axis_u + v * axis_v (arena frame, metres;
+    the axes orthogonal); `alpha` (same shape, 0-1) makes parts transparent."""
+
+    texture: np.ndarray  # float32 grey levels 0-255
+    origin: np.ndarray
+    axis_u: np.ndarray
+    axis_v: np.ndarray
+    alpha: np.ndarray | None = None
+
+
+def horizontal_plane(texture: np.ndarray, centre_xy, heading_rad: float, metres_per_px: float, height_m: float,
+                     alpha: np.ndarray | None = None) -> TexturedPlane:
+    """A texture lying flat at `height_m`, centred on `centre_xy`, its top (row 0) toward `heading_rad`."""
+    h, w = texture.shape
+    up = np.array([math.cos(heading_rad), math.sin(heading_rad), 0.0])
+    right = np.array([up[1], -up[0], 0.0])
+    axis_u, axis_v = right * metres_per_px, -up * metres_per_px
+    origin = np.array([*centre_xy, height_m]) - axis_u * (w - 1) / 2 - axis_v * (h - 1) / 2
+    return TexturedPlane(texture.astype(np.float32), origin, axis_u, axis_v, None if alpha is None else alpha.astype(np.float32))
+
+
+def marker_texture(arena: Arena, marker_id: int, size_m: float, margin_m: float, metres_per_px: float) -> np.ndarray:
+    """A marker with a white margin (the quiet zone a detector needs), `size_m` the black square's side."""
+    side = int(round(size_m / metres_per_px))
+    marker = cv2.aruco.generateImageMarker(arena.aruco_dictionary(), marker_id, side, borderBits=1)
+    pad = int(round(margin_m / metres_per_px))
+    return cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255).astype(np.float32)
+
+
+class Renderer:
+    """Renders planes for one camera; the sub-pixel rays depend on the intrinsics only and are cached."""
+
+    def __init__(self, intrinsics: Intrinsics, supersample: int = 3) -> None:
+        self.intrinsics, self.ss = intrinsics, supersample
+        w, h = intrinsics.image_size
+        offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+        xs = (np.arange(w)[:, None] + offsets).ravel()
+        ys = (np.arange(h)[:, None] + offsets).ravel()
+        grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+        self._rays = intrinsics.normalized(grid).reshape(len(ys), len(xs), 2).astype(np.float32)
+
+    def render(self, planes: list[TexturedPlane], pose: CameraPose, background: float = 0.0) -> np.ndarray:
+        """Planes are painted in order (later ones in front); grey uint8 image."""
+        return self.downsample(self.supersampled(planes, pose, background))
+
+    def supersampled(self, planes: list[TexturedPlane], pose: CameraPose, background: float = 0.0) -> np.ndarray:
+        w, h = self.intrinsics.image_size
+        canvas = np.full((h * self.ss, w * self.ss), background, np.float32)
+        for plane in planes:
+            self._paint(canvas, plane, pose, (0, 0, canvas.shape[1], canvas.shape[0]))
+        return canvas
+
+    def render_over(self, base: np.ndarray, base_ss: np.ndarray, planes: list[TexturedPlane], pose: CameraPose) -> np.ndarray:
+        """`base` (= downsample(base_ss), an earlier render) with planes painted on top, redrawing only the
+        box they project into."""
+        boxes = np.array([self._footprint(plane, pose) for plane in planes])
+        x0, y0 = boxes[:, :2].min(axis=0)
+        x1, y1 = boxes[:, 2:].max(axis=0)
+        out = base.copy()
+        if x1 <= x0 or y1 <= y0:
+            return out
+        s = self.ss
+        region = base_ss[y0 * s:y1 * s, x0 * s:x1 * s].copy()
+        for plane in planes:
+            self._paint(region, plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
+        out[y0:y1, x0:x1] = self.downsample(region)
+        return out
+
+    def _footprint(self, plane: TexturedPlane, pose: CameraPose) -> tuple[int, int, int, int]:
+        h, w = plane.texture.shape
+        corners = np.array([plane.origin + plane.axis_u * u + plane.axis_v * v for u, v in ((0, 0), (w, 0), (w, h), (0, h))])
+        px = project(corners, self.intrinsics, pose)
+        width, height = self.intrinsics.image_size
+        x0, y0 = np.floor(px.min(axis=0)).astype(int) - 3
+        x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 3
+        return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+
+    def _paint(self, canvas: np.ndarray, plane: TexturedPlane, pose: CameraPose, box: tuple[int, int, int, int]) -> None:
+        x0, y0, x1, y1 = box
+        rays = self._rays[y0:y1, x0:x1].reshape(-1, 2)
+        rotation = pose.rotation
+        centre = -rotation.T @ np.asarray(pose.tvec, float).ravel()
+        directions = np.column_stack([rays, np.ones(len(rays), np.float32)]) @ rotation  # arena-frame rays
+        normal = np.cross(plane.axis_u, plane.axis_v)
+        denominator = directions @ normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = ((plane.origin - centre) @ normal) / denominator
+        points = centre + s[:, None] * directions - plane.origin
+        u = points @ plane.axis_u / (plane.axis_u @ plane.axis_u)
+        v = points @ plane.axis_v / (plane.axis_v @ plane.axis_v)
+        behind = ~(s > 0)
+        u[behind] = v[behind] = -1e6
+        shape = (y1 - y0, x1 - x0)
+        map_u, map_v = u.reshape(shape).astype(np.float32), v.reshape(shape).astype(np.float32)
+        alpha = plane.alpha if plane.alpha is not None else np.ones_like(plane.texture)
+        colour = cv2.remap(plane.texture, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cover = cv2.remap(alpha, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        canvas *= 1 - cover  # the canvas covers exactly the box
+        canvas += cover * colour
+
+    def downsample(self, canvas: np.ndarray) -> np.ndarray:
+        h, w = canvas.shape[0] // self.ss, canvas.shape[1] // self.ss
+        return np.clip(cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA), 0, 255).astype(np.uint8)
+
+
+def floor_planes(arena: Arena, extent_m: tuple[float, float, float, float], metres_per_px: float, seed: int = 0) -> list[TexturedPlane]:
+    """A mottled floor over (x0, y0, x1, y1) with the arena's floor markers printed on it."""
+    rng = np.random.default_rng(seed)
+    x0, y0, x1, y1 = extent_m
+    w, h = int((x1 - x0) / metres_per_px), int((y1 - y0) / metres_per_px)
+    noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w)).astype(np.float32), (0, 0), 0.02 / metres_per_px)
+    floor = 135 + 35 * noise / (noise.std() + 1e-9)
+    planes = [horizontal_plane(floor, ((x0 + x1) / 2, (y0 + y1) / 2), math.pi / 2, metres_per_px, 0.0)]
+    for m in arena.floor:
+        texture = marker_texture(arena, m.id, m.size_m, m.size_m / 6, metres_per_px)
+        planes.append(horizontal_plane(texture, (m.x, m.y), math.radians(m.yaw_deg) + math.pi / 2, metres_per_px, 0.0))
+    return planes
+
+
+def robot_planes(arena: Arena, x: float, y: float, heading_rad: float, metres_per_px: float = 0.001) -> list[TexturedPlane]:
+    """A robot seen from above: four grey limbs below the core and the marker on the core's white top."""
+    limb = np.full((int(0.04 / metres_per_px), int(0.30 / metres_per_px)), 70, np.float32)
+    limbs = [horizontal_plane(limb, (x, y), heading_rad + k * math.pi / 2, metres_per_px, 0.02) for k in range(2)]
+    m = arena.robot
+    top = marker_texture(arena, m.id, m.size_m, m.size_m / 8, metres_per_px)
+    return limbs + [horizontal_plane(top, (x, y), heading_rad, metres_per_px, m.height_m)]
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    t: np.ndarray  # seconds from the trial's start (negative while resting)
+    x: np.ndarray
+    y: np.ndarray
+    heading: np.ndarray  # radians
+    visible: np.ndarray  # False where the marker is occluded
+
+
+def walk(rest_s: float, duration_s: float, fps: float, start=(0.0, 0.0), heading0: float = 0.3,
+         speed_m_s: float = 0.04, turn_rad_s: float = 0.02, wobble_rad: float = 0.08, period_s: float = 2.5) -> GroundTruth:
+    """A robot resting `rest_s`, then walking a gentle curve with a gait's heading wobble; frames at `fps`."""
+    t = np.arange(-rest_s, duration_s + 1e-9, 1.0 / fps)
+    moving = np.clip(t, 0, None)
+    heading = heading0 + turn_rad_s * moving + wobble_rad * np.sin(2 * np.pi * moving / period_s)
+    direction = heading0 + 0.3 + turn_rad_s * moving  # the body crabs: it walks 0.3 rad left of its heading
+    dt = np.diff(moving, prepend=0.0)
+    x = start[0] + np.cumsum(speed_m_s * dt * np.cos(direction))
+    y = start[1] + np.cumsum(speed_m_s * dt * np.sin(direction))
+    return GroundTruth(t, x, y, heading, np.ones(len(t), bool))
+
+
+def overhead_frames(arena: Arena, intrinsics: Intrinsics, pose: CameraPose, truth: GroundTruth, seed: int = 0,
+                    blur_px: float = 0.7, noise: float = 3.0, occluded: tuple[int, ...] = ()) -> Iterator[np.ndarray]:
+    """BGR frames of the robot following `truth`, with defocus blur, sensor noise and, in the `occluded`
+    frames, a dark cable lying across the marker."""
+    renderer = Renderer(intrinsics, supersample=2)
+    extent = arena.size_m or (4.0, 3.0)
+    xs = [m.x for m in arena.floor]
+    ys = [m.y for m in arena.floor]
+    pad = 0.5
+    box = (min(xs) - pad, min(ys) - pad, max(xs) + pad, max(ys) + pad) if xs else (-extent[0] / 2, -extent[1] / 2, extent[0] / 2, extent[1] / 2)
+    floor_ss = renderer.supersampled(floor_planes(arena, box, 0.002, seed), pose, background=40.0)
+    floor = renderer.downsample(floor_ss)
+    rng = np.random.default_rng(seed + 1)
+    for i in range(len(truth.t)):
+        image = renderer.render_over(floor, floor_ss, robot_planes(arena, truth.x[i], truth.y[i], truth.heading[i]), pose)
+        if i in occluded:
+            m = arena.robot
+            corners = project(marker_corners(truth.x[i], truth.y[i], truth.heading[i], m.size_m, m.height_m), intrinsics, pose)
+            side = float(np.linalg.norm(corners[1] - corners[0]))
+            cv2.line(image, tuple(int(v) for v in corners[0]), tuple(int(v) for v in corners[2]), 20, max(3, int(side / 3)))
+        if blur_px > 0:
+            image = cv2.GaussianBlur(image, (0, 0), blur_px)
+        if noise > 0:
+            image = np.clip(image + rng.normal(0, noise, image.shape), 0, 255).astype(np.uint8)
+        yield cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+
+
+def write_video(path, frames: Iterator[np.ndarray], fps: float) -> int:
+    """Write BGR frames to an mp4 (mp4v) or avi (MJPG) file; returns the frame count."""
+    writer = None
+    count = 0
+    for frame in frames:
+        if writer is None:
+            fourcc = cv2.VideoWriter_fourcc(*("MJPG" if str(path).endswith(".avi") else "mp4v"))
+            writer = cv2.VideoWriter(str(path), fourcc, fps, (frame.shape[1], frame.shape[0]))
+            if not writer.isOpened():
+                raise OSError(f"{path}: OpenCV cannot write this video")
+        writer.write(frame)
+        count += 1
+    if writer is not None:
+        writer.release()
+    return count
+

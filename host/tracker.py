@@ -1,0 +1,216 @@
+"""The overhead tracker: the camera's pose from the floor markers, then per frame the robot marker's
+position and heading in the arena frame.
+
+The robot's marker lies flat on the core's top, its top edge toward the robot's forward axis. Its corners
+are found with sub-pixel refinement, undistorted, and their viewing rays intersected with the plane at the
+marker's height (`camera.rays_to_plane`); the centre is the mean of the four points, the heading the
+direction from the bottom edge to the top edge. A frame without the marker is reported as missing; a fix
+that would need an impossible speed or turn since the last good fix is reported as rejected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .arena import Arena
+from .camera import CameraPose, Intrinsics, project, rays_to_plane
+
+MAX_FOCAL_UNCERTAINTY = 0.05  # relative; beyond it the view is too close to straight down to self-calibrate
+JUMP_TOLERANCE_M = 0.02
+MAX_TURN_RAD_S = math.pi
+TURN_TOLERANCE_RAD = math.radians(30)
+
+
+class TrackingError(ValueError):
+    """The video or arena does not allow tracking: too few floor markers, an unreadable source..."""
+
+
+def detector(arena: Arena) -> cv2.aruco.ArucoDetector:
+    parameters = cv2.aruco.DetectorParameters()
+    parameters.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    parameters.relativeCornerRefinmentWinSize = 0.5  # half a marker cell: 5x less heading error than 0.3 here
+    parameters.cornerRefinementMaxIterations = 50
+    parameters.cornerRefinementMinAccuracy = 0.01
+    return cv2.aruco.ArucoDetector(arena.aruco_dictionary(), parameters)
+
+
+def grey(frame: np.ndarray) -> np.ndarray:
+    return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+
+
+def detect(markers: cv2.aruco.ArucoDetector, image: np.ndarray, offset=(0, 0)) -> dict[int, np.ndarray]:
+    """Marker id -> its four corners in pixels (ArUco order), in the coordinates of the full frame."""
+    corners, ids, _ = markers.detectMarkers(image)
+    if ids is None:
+        return {}
+    return {int(i): c.reshape(4, 2).astype(np.float64) + offset for i, c in zip(ids.ravel(), corners)}
+
+
+@dataclass(frozen=True)
+class CameraSolution:
+    intrinsics: Intrinsics
+    pose: CameraPose
+    residuals_mm: dict[int, float]  # per floor marker: mean corner distance, measured on the floor
+    self_calibrated: bool  # the focal length was estimated from the floor markers
+    focal_uncertainty: float = 0.0  # relative standard deviation of that estimate
+
+    def to_dict(self) -> dict:
+        return {
+            "image_size": list(self.intrinsics.image_size), "matrix": self.intrinsics.matrix.tolist(),
+            "distortion": self.intrinsics.distortion.ravel().tolist(), "rvec": np.ravel(self.pose.rvec).tolist(),
+            "tvec": np.ravel(self.pose.tvec).tolist(), "camera_centre_m": self.pose.centre.tolist(),
+            "residuals_mm": {str(k): v for k, v in self.residuals_mm.items()}, "self_calibrated": self.self_calibrated,
+            "focal_uncertainty": self.focal_uncertainty,
+        }
+
+
+def solve_camera(arena: Arena, views: list[dict[int, np.ndarray]], image_size: tuple[int, int],
+                 intrinsics: Intrinsics | None = None) -> CameraSolution:
+    """The camera pose from floor-marker detections in one or more frames of a fixed camera.
+
+    Each floor marker's corners are averaged over the frames that saw it. With no intrinsics the focal
+    length is estimated too (principal point at the centre, square pixels, no distortion), which needs a
+    camera tilted away from straight down; a fronto-parallel view is refused with the reason."""
+    seen: dict[int, list[np.ndarray]] = {}
+    for view in views:
+        for marker_id, corners in view.items():
+            if arena.floor_marker(marker_id) is not None:
+                seen.setdefault(marker_id, []).append(corners)
+    needed = 3 if intrinsics is not None else 4
+    if len(seen) < needed:
+        missing = [m.id for m in arena.floor if m.id not in seen]
+        raise TrackingError(
+            f"{arena.source}: {len(seen)} floor marker(s) in view ({', '.join(map(str, sorted(seen))) or 'none'}); the camera pose "
+            f"needs at least {needed}{'' if intrinsics else ' without camera intrinsics'}. Not seen: {', '.join(map(str, missing))}"
+        )
+    ids = sorted(seen)
+    image_points = np.vstack([np.mean(seen[i], axis=0) for i in ids])
+    object_points = np.vstack([arena.floor_marker(i).corners() for i in ids])
+    uncertainty, self_calibrated = 0.0, intrinsics is None
+    if intrinsics is None:
+        intrinsics, uncertainty = _self_calibrate(object_points, image_points, image_size)
+    elif tuple(intrinsics.image_size) != tuple(image_size):
+        intrinsics = intrinsics.scaled_to(*image_size)
+    ok, rvec, tvec = cv2.solvePnP(object_points, image_points, intrinsics.matrix, intrinsics.distortion, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise TrackingError(f"{arena.source}: the floor markers in view do not give a camera pose")
+    rvec, tvec = cv2.solvePnPRefineLM(object_points, image_points, intrinsics.matrix, intrinsics.distortion, rvec, tvec)
+    pose = CameraPose(rvec.ravel(), tvec.ravel())
+    on_floor = rays_to_plane(intrinsics.normalized(image_points), pose, 0.0)
+    errors = np.linalg.norm(on_floor - object_points[:, :2], axis=1).reshape(-1, 4).mean(axis=1)
+    residuals = {i: float(e * 1000) for i, e in zip(ids, errors)}
+    return CameraSolution(intrinsics, pose, residuals, self_calibrated, uncertainty)
+
+
+def _self_calibrate(object_points: np.ndarray, image_points: np.ndarray, image_size: tuple[int, int]) -> tuple[Intrinsics, float]:
+    """The focal length that best reprojects the floor markers, and its relative uncertainty.
+
+    The uncertainty is measured on the profile of the reprojection error (the pose re-solved at focal
+    lengths 2 % either side), not taken from calibrateCamera's covariance, which reports a tiny deviation
+    exactly when the focal length is unobservable (a view straight down)."""
+    guess = Intrinsics.guess(*image_size)
+    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
+             | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
+    _, matrix, *_ = cv2.calibrateCamera([object_points.astype(np.float32)], [image_points.astype(np.float32)], image_size,
+                                        guess.matrix.copy(), np.zeros(5), flags=flags)
+    focal = float(matrix[0, 0])
+    uncertainty = math.inf
+    if 0.3 < focal / max(image_size) < 5.0:  # a straight-down view drifts to absurd focal lengths
+        at = {scale: _squared_error(object_points, image_points, matrix, scale) for scale in (1.0, 0.98, 1.02)}
+        noise = max(at[1.0] / len(image_points), 0.1**2)  # per-point squared error, at least (0.1 px)^2
+        rise = (at[0.98] + at[1.02]) / 2 - at[1.0]
+        uncertainty = 0.02 * math.sqrt(noise / rise) if rise > 0 else math.inf
+    if not uncertainty < MAX_FOCAL_UNCERTAINTY:
+        raise TrackingError(
+            f"the focal length cannot be recovered from the floor markers (estimate {focal:.0f} px, uncertainty "
+            f"{uncertainty:.0%}): the camera looks almost straight down. Calibrate it (robotctl calibrate camera) and "
+            f"name the file in the arena's 'camera' field"
+        )
+    return Intrinsics(matrix, np.zeros(5), image_size), uncertainty
+
+
+def _squared_error(object_points: np.ndarray, image_points: np.ndarray, matrix: np.ndarray, scale: float) -> float:
+    """Sum of squared reprojection errors (px^2) with the focal length scaled and the pose re-solved."""
+    m = matrix.copy()
+    m[0, 0] *= scale
+    m[1, 1] *= scale
+    _, rvec, tvec = cv2.solvePnP(object_points, image_points, m, np.zeros(5), flags=cv2.SOLVEPNP_IPPE)
+    rvec, tvec = cv2.solvePnPRefineLM(object_points, image_points, m, np.zeros(5), rvec, tvec)
+    projected, _ = cv2.projectPoints(object_points, rvec, tvec, m, np.zeros(5))
+    return float(np.sum((projected.reshape(-1, 2) - image_points) ** 2))
+
+
+@dataclass(frozen=True)
+class Fix:
+    """One frame's result: status 'ok' (with a pose), 'missing' (marker not found) or 'rejected'."""
+
+    t: float
+    status: str
+    x: float = math.nan
+    y: float = math.nan
+    heading: float = math.nan  # radians, counter-clockwise from the arena's +x
+    marker_px: float = math.nan  # the marker's mean side in pixels
+
+
+@dataclass
+class Tracker:
+    arena: Arena
+    camera: CameraSolution
+    markers: cv2.aruco.ArucoDetector = field(init=False)
+    _last: Fix | None = field(default=None, init=False)
+    _last_px: np.ndarray | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        self.markers = detector(self.arena)
+
+    def locate(self, t: float, frame: np.ndarray) -> Fix:
+        image = grey(frame)
+        corners = self._find(image)
+        if corners is None:
+            return Fix(t, "missing")
+        fix = self.pose_of(t, corners)
+        if self._last is not None and not self._plausible(fix):
+            return Fix(t, "rejected", fix.x, fix.y, fix.heading, fix.marker_px)
+        self._last, self._last_px = fix, corners.mean(axis=0)
+        return fix
+
+    def pose_of(self, t: float, corners: np.ndarray) -> Fix:
+        m = self.arena.robot
+        points = rays_to_plane(self.camera.intrinsics.normalized(corners), self.camera.pose, m.height_m)
+        x, y = points.mean(axis=0)
+        forward = (points[0] - points[3]) + (points[1] - points[2])  # bottom edge -> top edge
+        side = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
+        return Fix(t, "ok", float(x), float(y), math.atan2(forward[1], forward[0]), side)
+
+    def _find(self, image: np.ndarray) -> np.ndarray | None:
+        """The robot marker's corners: first in a window around its last place, then in the whole frame."""
+        wanted = self.arena.robot.id
+        if self._last_px is not None and self._last is not None:
+            half = int(6 * self._last.marker_px + 40)
+            cx, cy = (int(v) for v in self._last_px)
+            x0, y0 = max(cx - half, 0), max(cy - half, 0)
+            window = image[y0:cy + half, x0:cx + half]
+            if window.size:
+                found = detect(self.markers, window, (x0, y0)).get(wanted)
+                if found is not None:
+                    return found
+        return detect(self.markers, image).get(wanted)
+
+    def _plausible(self, fix: Fix) -> bool:
+        last = self._last
+        dt = max(fix.t - last.t, 0.0)
+        jump = math.hypot(fix.x - last.x, fix.y - last.y)
+        turn = abs((fix.heading - last.heading + math.pi) % (2 * math.pi) - math.pi)
+        return jump <= self.arena.max_speed_m_s * dt + JUMP_TOLERANCE_M and turn <= MAX_TURN_RAD_S * dt + TURN_TOLERANCE_RAD
+
+
+def project_marker(arena: Arena, camera: CameraSolution, x: float, y: float, heading: float) -> np.ndarray:
+    """Where the robot marker at this pose appears in the image (for drawing and for tests)."""
+    from .arena import marker_corners
+
+    m = arena.robot
+    return project(marker_corners(x, y, heading, m.size_m, m.height_m), camera.intrinsics, camera.pose)

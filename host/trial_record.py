@@ -1,0 +1,103 @@
+"""A finished trial on disk: a folder with `trajectory.csv` (what was scored; `robotctl fitness` reads it and
+gets the same score), `frames.csv` (every camera frame, missing and rejected ones included),
+`summary.json`, `trajectory.png` and the video, plus a row in the trials database.
+
+The folder is assembled under a hidden temporary name and renamed into place only when complete, so an
+interrupted or failed trial never looks like a finished one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..sim.fitness import Score, score
+from ..sim.trajectory import Trajectory
+from .track import StartPose, TrialTrack
+
+SCHEMA = "robotctl/trial"
+
+
+@dataclass
+class TrialResult:
+    direction_deg: float
+    duration_s: float
+    trajectory: Trajectory
+    score: Score
+    start: StartPose
+    frames: dict[str, int]
+    camera: dict
+    info: dict = field(default_factory=dict)  # robot, controller, repetition, clock, video...
+
+    @classmethod
+    def from_track(cls, track: TrialTrack, direction_deg: float, duration_s: float, info: dict | None = None) -> TrialResult:
+        trajectory = track.trajectory(duration_s)
+        return cls(direction_deg, duration_s, trajectory, score(trajectory, direction_deg), track.start(), track.counts(),
+                   track.camera.to_dict(), dict(info or {}))
+
+    def summary(self) -> dict:
+        s = self.score
+        return {
+            "schema": SCHEMA, "version": 1, **self.info, "direction_deg": self.direction_deg, "duration_s": self.duration_s,
+            "fitness": s.fitness, "speed_m_per_min": s.speed_m_per_min, "deviation_deg": s.deviation_deg,
+            "score": s.to_dict(), "start_pose": self.start.to_dict(), "frames": self.frames, "camera": self.camera,
+        }
+
+
+def plot_trajectory(result: TrialResult, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = result.trajectory
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.plot(t.x, t.y, color="tab:blue", lw=1.2, label="tracked path")
+    samples = result.score.samples
+    ax.plot([p[1] for p in samples], [p[2] for p in samples], "o", color="tab:blue", ms=3, label="10 % samples")
+    target = result.start.heading + math.radians(result.direction_deg)
+    reach = max(result.score.displacement_m, 0.2) * 1.2
+    x0, y0 = t.x[0], t.y[0]
+    ax.plot([x0, x0 + reach * math.cos(target)], [y0, y0 + reach * math.sin(target)], "--", color="tab:red",
+            label=f"target {result.direction_deg:g} deg")
+    ax.annotate("", (x0 + 0.08 * reach * math.cos(result.start.heading), y0 + 0.08 * reach * math.sin(result.start.heading)), (x0, y0),
+                arrowprops={"arrowstyle": "->", "color": "k"})
+    ax.set_aspect("equal")
+    ax.set_xlabel("arena x (m)")
+    ax.set_ylabel("arena y (m)")
+    ax.set_title(f"F = {result.score.fitness:.3f}, {result.score.speed_m_per_min:.2f} m/min, deviation {result.score.deviation_deg:.1f} deg")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None) -> dict:
+    """Write the trial folder atomically (a temporary sibling renamed into place); `video`, if given, is
+    moved into it. Refuses to overwrite an existing trial. Returns the summary written."""
+    folder = Path(folder)
+    if folder.exists():
+        raise FileExistsError(f"{folder}: a trial folder of that name exists already")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    temporary = folder.parent / f".{folder.name}.partial"
+    shutil.rmtree(temporary, ignore_errors=True)
+    temporary.mkdir()
+    try:
+        result.trajectory.save_csv(temporary / "trajectory.csv")
+        (temporary / "frames.csv").write_text(track.frames_csv())
+        summary = result.summary()
+        if video is not None:
+            shutil.move(str(video), temporary / video.name)
+            summary["video"] = video.name
+        (temporary / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        plot_trajectory(result, temporary / "trajectory.png")
+        os.replace(temporary, folder)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
+    return summary

@@ -1,0 +1,174 @@
+"""The overhead tracker on synthetic videos with exact ground truth (a tilted pinhole camera over a textured
+floor with floor markers; the robot's marker 62 mm above the floor; blur, noise and occluded frames)."""
+
+import math
+
+import numpy as np
+import pytest
+from scene import INTRINSICS, POSE, arena, heading_error_deg, median, truth_walk, write_arena, write_video
+
+from robotctl.host import synthetic
+from robotctl.host.arena import ArenaError, load_arena
+from robotctl.host.camera import CameraError, CameraPose, Intrinsics, project, rays_to_plane
+from robotctl.host.capture import CaptureError, open_source
+from robotctl.host.score_video import score_video
+from robotctl.host.tracker import Fix, Tracker, TrackingError, detect, detector, grey, solve_camera
+from robotctl.sim.fitness import score
+from robotctl.sim.trajectory import Trajectory
+
+OCCLUDED = (50, 51, 52, 90)
+REST_S, DURATION_S, FPS = 3.0, 12.0, 10.0
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scene")
+    scene = arena(folder)
+    truth = truth_walk(REST_S, DURATION_S, FPS)
+    video = write_video(folder / "walk.mp4", scene, truth, FPS, OCCLUDED)
+    return folder, scene, truth, video
+
+
+def true_score(truth, direction):
+    moving = truth.t >= -1e-9
+    return score(Trajectory(truth.t[moving], truth.x[moving], truth.y[moving], truth.heading[moving]), direction)
+
+
+@pytest.mark.parametrize("calibrated", [False, True], ids=["self-calibrated", "with intrinsics"])
+def test_tracked_video_matches_the_ground_truth(recorded, tmp_path, calibrated):
+    folder, scene, truth, video = recorded
+    if calibrated:
+        scene = arena(tmp_path, camera=INTRINSICS)
+        assert scene.intrinsics is not None
+    result, track = score_video(video, -20.0, scene, start_s=REST_S)
+    assert track.camera.self_calibrated is not calibrated
+    assert max(track.camera.residuals_mm.values()) < 3.0
+    np.testing.assert_allclose(track.camera.pose.centre, (0.4, -0.6, 2.4), atol=0.01)
+    fixes = track.fixes
+    assert len(fixes) == len(truth.t)
+    missing = [i for i, f in enumerate(fixes) if f.status == "missing"]
+    assert missing == list(OCCLUDED)  # reported as missing, never invented
+    ok = [i for i, f in enumerate(fixes) if f.status == "ok"]
+    assert len(ok) == len(fixes) - len(OCCLUDED)
+    position = [math.hypot(fixes[i].x - truth.x[i], fixes[i].y - truth.y[i]) for i in ok]
+    heading = [heading_error_deg(fixes[i].heading, truth.heading[i]) for i in ok]
+    assert median(position) <= 0.005
+    assert median(heading) <= 2.0
+    assert heading_error_deg(result.start.heading, truth.heading[0]) < 0.5
+    assert result.start.frames == int(REST_S * FPS)
+    assert result.start.heading_sem_deg < 0.5
+    expected = true_score(truth, -20.0)
+    assert result.score.fitness == pytest.approx(expected.fitness, rel=0.02)
+    assert result.score.fitness > 0.1  # a real walk, not a degenerate comparison
+
+
+def test_a_raised_marker_needs_the_ray_to_its_own_plane():
+    """Near the edge of the view a floor homography puts a 62-mm-high marker centimetres off; the ray to the
+    marker's plane does not."""
+    point = np.array([[1.1, 0.8, 0.062]])
+    pixel = project(point, INTRINSICS, POSE)
+    rays = INTRINSICS.normalized(pixel)
+    np.testing.assert_allclose(rays_to_plane(rays, POSE, 0.062)[0], point[0, :2], atol=1e-9)
+    on_floor = rays_to_plane(rays, POSE, 0.0)[0]  # what a floor-plane homography computes
+    assert np.linalg.norm(on_floor - point[0, :2]) > 0.03
+
+
+def test_rays_through_distortion_round_trip():
+    distorted = Intrinsics(INTRINSICS.matrix, np.array([-0.2, 0.05, 0.001, -0.001, 0.0]), INTRINSICS.image_size)
+    points = np.array([[x, y, 0.062] for x in (-1.0, 0.0, 1.0) for y in (-0.7, 0.7)])
+    back = rays_to_plane(distorted.normalized(project(points, distorted, POSE)), POSE, 0.062)
+    np.testing.assert_allclose(back, points[:, :2], atol=1e-6)
+
+
+def test_a_jump_no_robot_can_make_is_rejected(tmp_path):
+    scene = arena(tmp_path)
+    image = synthetic.Renderer(INTRINSICS, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004), POSE, 40.0)
+    camera = solve_camera(scene, [detect(detector(scene), image)], INTRINSICS.image_size, INTRINSICS)
+    tracker = Tracker(scene, camera)
+    base = synthetic.Renderer(INTRINSICS, 2)
+
+    def frame(x, y):
+        planes = synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004) + synthetic.robot_planes(scene, x, y, 0.5)
+        return base.render(planes, POSE, 40.0)
+
+    assert tracker.locate(0.0, frame(0.0, 0.0)).status == "ok"
+    jumped = tracker.locate(0.1, frame(0.8, 0.0))  # 8 m/s
+    assert jumped.status == "rejected" and jumped.x == pytest.approx(0.8, abs=0.01)
+    assert tracker.locate(0.2, frame(0.005, 0.0)).status == "ok"  # the last good fix is still the reference
+
+
+def test_too_few_floor_markers_in_view_is_a_clear_error(tmp_path):
+    scene = arena(tmp_path)
+    narrow = CameraPose.looking_at((-1.0, -0.6, 1.0), (-1.1, -0.7, 0.0))  # sees marker 10 only
+    image = synthetic.Renderer(INTRINSICS, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004), narrow, 40.0)
+    views = [detect(detector(scene), image)]
+    with pytest.raises(TrackingError, match=r"1 floor marker\(s\) in view \(10\).*at least 4.*Not seen: 11, 12"):
+        solve_camera(scene, views, INTRINSICS.image_size)
+
+
+def test_a_camera_looking_straight_down_cannot_self_calibrate(tmp_path):
+    scene = arena(tmp_path)
+    down = CameraPose.looking_at((0.0, 0.0, 2.4), (0.0, 0.0, 0.0))
+    image = synthetic.Renderer(INTRINSICS, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004), down, 40.0)
+    views = [detect(detector(scene), image)]
+    with pytest.raises(TrackingError, match="straight down.*calibrate camera"):
+        solve_camera(scene, views, INTRINSICS.image_size)
+    solved = solve_camera(scene, views, INTRINSICS.image_size, INTRINSICS)  # with intrinsics it is fine
+    np.testing.assert_allclose(solved.pose.centre, (0.0, 0.0, 2.4), atol=0.01)
+
+
+def test_unreadable_videos_are_refused(tmp_path):
+    with pytest.raises(CaptureError, match="no such video file"):
+        open_source(video=tmp_path / "none.mp4")
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"\x00not a video" * 100)
+    with pytest.raises(CaptureError, match="junk.mp4: (OpenCV cannot open|no frame could be read)"):
+        with open_source(video=junk) as source:
+            next(source.frames())
+
+
+def test_a_video_that_ends_before_the_trial_is_refused(recorded):
+    folder, scene, truth, video = recorded
+    with pytest.raises(TrackingError, match="before the trial's end"):
+        score_video(video, 0.0, scene, start_s=REST_S, duration_s=60.0)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda t: t.replace('dictionary = "DICT_APRILTAG_36h11"', 'dictionary = "DICT_NOPE"'), r"\.dictionary: 'DICT_NOPE' is not an OpenCV ArUco"),
+        (lambda t: t.replace("[robot_marker]\nid = 0\nsize_m = 0.08\nheight_m = 0.062\n", ""), r"\.robot_marker: missing"),
+        (lambda t: t.replace("size_m = 0.08", "size_m = -1"), r"robot_marker\.size_m: -1 must be positive"),
+        (lambda t: t.replace("id = 11\n", "id = 10\n"), r"floor_marker: id\(s\) 10 used more than once"),
+        (lambda t: t.replace("id = 11\n", "id = 0\n"), r"robot_marker\.id: 0 is also a floor marker"),
+        (lambda t: t.replace("x = 0.0\n", 'x = "middle"\n', 1), r"floor_marker\[2\]\.x: 'middle' is not a number"),
+    ],
+)
+def test_bad_arena_files_name_the_field(tmp_path, edit, message):
+    path = write_arena(tmp_path)
+    path.write_text(edit(path.read_text()))
+    with pytest.raises(ArenaError, match=message):
+        load_arena(path)
+
+
+def test_an_arena_needs_four_floor_markers_and_a_readable_camera_file(tmp_path):
+    with pytest.raises(ArenaError, match="3 given; the camera pose needs at least 4"):
+        arena(tmp_path, floor=[(10, 0, 0), (11, 1, 0), (12, 0, 1)])
+    path = write_arena(tmp_path)
+    path.write_text('camera = "nowhere.toml"\n' + path.read_text())
+    with pytest.raises(CameraError, match="nowhere.toml: cannot read camera file"):
+        load_arena(path)
+    (tmp_path / "bad.toml").write_text("image_size = [640, 480]\nmatrix = [[1, 0], [0, 1]]\n")
+    path.write_text(path.read_text().replace("nowhere.toml", "bad.toml"))
+    with pytest.raises(CameraError, match="'matrix' must be a 3 x 3"):
+        load_arena(path)
+
+
+def test_a_fix_reports_the_marker_size_in_pixels(recorded):
+    folder, scene, truth, video = recorded
+    with open_source(video=video) as source:
+        frames = [grey(f) for _, f in zip(range(10), (frame for _, frame in source.frames()))]
+    camera = solve_camera(scene, [detect(detector(scene), f) for f in frames], INTRINSICS.image_size)
+    fix = Tracker(scene, camera).locate(0.0, frames[0])
+    assert isinstance(fix, Fix) and fix.status == "ok"
+    assert 25 < fix.marker_px < 45  # 8 cm at about 2.4 m with f = 1000 px
