@@ -38,12 +38,13 @@ class TrialLog:
     outputs: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # joint targets (rad)
     pulses: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # written pulse widths (us)
 
-    def to_dict(self) -> dict:
-        n = self.ticks
+    def to_dict(self, start: int = 0, end: int | None = None) -> dict:
+        """The header and the arrays of ticks [start, end) (all of them by default)."""
+        end = self.ticks if end is None else min(end, self.ticks)
         return {
-            "rate_hz": self.rate_hz, "start_wall": self.start_wall, "ticks": n, "overruns": self.overruns,
-            "stopped_by": self.stopped_by, "times": self.times[:n].tolist(), "steps": self.steps[:n].tolist(),
-            "outputs": self.outputs[:n].tolist(), "pulses": self.pulses[:n].tolist(),
+            "rate_hz": self.rate_hz, "start_wall": self.start_wall, "ticks": self.ticks, "overruns": self.overruns,
+            "stopped_by": self.stopped_by, "times": self.times[start:end].tolist(), "steps": self.steps[start:end].tolist(),
+            "outputs": self.outputs[start:end].tolist(), "pulses": self.pulses[start:end].tolist(),
         }
 
 

@@ -20,7 +20,7 @@ from ..sim.topology import topology
 from .config import ConfigError, RobotConfig
 from .controller import ControllerError, parse_controller
 from .loop import ControlLoop, TrialLog
-from .protocol import VERSION
+from .protocol import MAX_PAYLOAD, VERSION
 from .pulses import ServoCalibration
 from .servos.base import ServoBank
 from .storage import remove_stale_temporaries, write_atomic
@@ -251,9 +251,19 @@ class Robot:
         }
 
     def cmd_log(self, request: dict) -> dict:
+        """The last trial's log in pages that fit a frame: a 60-s trial's arrays are about 1 MB of JSON.
+        {offset, arrays}: ticks from `offset` on; `next_offset` is null on the last page."""
         if self.last_log is None:
             raise CommandError("no trial has run yet")
-        return {"log": self.last_log.to_dict()}
+        offset = request.get("offset", 0)
+        if isinstance(offset, bool) or not isinstance(offset, int) or offset < 0:
+            raise CommandError(f"log: 'offset' {offset!r} must be a tick index >= 0")
+        log = self.last_log
+        if not request.get("arrays", True):
+            return {"log": {k: v for k, v in log.to_dict(0, 0).items() if not isinstance(v, list)}}
+        page = max(1, MAX_PAYLOAD // 2 // ((2 + 2 * self.servos.count) * 24))  # 24 characters per number, at most
+        end = min(offset + page, log.ticks)
+        return {"log": log.to_dict(offset, end), "offset": offset, "next_offset": end if end < log.ticks else None}
 
     def cmd_get_calibration(self, request: dict) -> dict:
         return {"calibration": self._calibration_document(self.calibration), "calibrated": self.config.calibration_file.exists()}

@@ -219,3 +219,24 @@ def test_a_calibration_for_another_body_is_a_clear_error_at_start(tmp_path):
     config = load_config(path)
     with pytest.raises(ConfigError, match="calibration.json: not a calibration for body spider9"):
         Robot(config, config.servo_bank(FakeI2C(FakePCA9685())), pin_factory=MockFactory())
+
+
+def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
+    from robotctl.firmware.loop import TrialLog
+    from robotctl.firmware.protocol import REPLY, encode
+
+    ticks = 3001  # 60 s at 50 Hz
+    rng = np.random.default_rng(0)
+    robot.last_log = TrialLog(50.0, start_wall=1.5e9, ticks=ticks, stopped_by="end", times=np.arange(ticks) / 50.0,
+                              steps=np.full(ticks, 0.02), outputs=rng.uniform(-1, 1, (ticks, 8)), pulses=rng.uniform(900, 2100, (ticks, 8)))
+    header = robot.handle({"cmd": "log", "arrays": False})["log"]
+    assert header == {"rate_hz": 50.0, "start_wall": 1.5e9, "ticks": ticks, "overruns": 0, "stopped_by": "end"}
+    offset, pulses, pages = 0, [], 0
+    while offset is not None:
+        reply = robot.handle({"cmd": "log", "offset": offset})
+        encode(REPLY, reply)  # raises if a page exceeds the frame limit
+        pulses += reply["log"]["pulses"]
+        offset, pages = reply["next_offset"], pages + 1
+    assert pages > 1
+    np.testing.assert_array_equal(np.array(pulses), robot.last_log.pulses)
+    assert "must be a tick index" in robot.handle({"cmd": "log", "offset": -3})["error"]
