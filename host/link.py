@@ -55,7 +55,7 @@ class Link:
         self._decoder = Decoder()
         self._next_id = 0
         try:
-            self.line = serial.serial_for_url(url, baudrate=baudrate, timeout=min(IDLE_S, timeout))
+            self.line = serial.serial_for_url(url, baudrate=baudrate, timeout=min(IDLE_S, timeout))  # one read's wait
         except (OSError, ValueError) as exc:  # pyserial's SerialException is an OSError
             raise LinkError(f"{self.name}: cannot open the link {url}: {exc}; {_check(url)}") from None
 
@@ -99,8 +99,7 @@ class Link:
         """The reply to one of `ids`, or None on a timeout or a bad frame. Other replies (late answers to
         earlier calls, errors about garbage) are skipped."""
         deadline = time.monotonic() + self.timeout
-        while (left := deadline - time.monotonic()) > 0:
-            self.line.timeout = min(IDLE_S, left)
+        while time.monotonic() < deadline:  # each read waits at most the line's poll timeout
             try:
                 data = self.line.read(max(1, self.line.in_waiting))
             except OSError as exc:

@@ -52,17 +52,17 @@ def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> l
     return files
 
 
-def _send(link: Link, name: str, data: bytes) -> dict:
-    """One file in chunks; the last chunk's reply says it was stored. Chunks are not retried one by one (a
-    repeated chunk is out of order): a lost reply restarts the whole file."""
+def _send(link: Link, name: str, data: bytes) -> None:
+    """One file in chunks. Chunks are not retried one by one (a repeated chunk is out of order): a lost
+    reply restarts the whole file."""
     sha = hashlib.sha256(data).hexdigest()
     pieces = [data[i : i + CHUNK] for i in range(0, len(data), CHUNK)] or [b""]
     for attempt in range(1 + link.retries):
         try:
             for index, piece in enumerate(pieces):
-                reply = link.call("upload", retry=False, name=name, sha256=sha, index=index,
-                                  data=base64.b64encode(piece).decode(), last=index == len(pieces) - 1)
-            return reply
+                link.call("upload", retry=False, name=name, sha256=sha, index=index,
+                          data=base64.b64encode(piece).decode(), last=index == len(pieces) - 1)
+            return
         except NoReply:
             if attempt == link.retries:
                 raise

@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 from conftest import TOKEN, free_port, robotd_config, start_robotd
+
 from robotctl.firmware.controller import Controller
 from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.host.link import Link, RobotRefused

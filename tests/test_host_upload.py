@@ -246,11 +246,9 @@ def test_a_start_is_not_sent_twice(robotd, tmp_path, stored):
 def test_the_errors_are_the_documented_types(robotd, tmp_path):
     assert issubclass(NoReply, LinkError) and issubclass(LinkError, OSError)
     assert issubclass(RegistryError, ValueError) and issubclass(RobotRefused, RuntimeError)
-    with Link(robotd.serial_url, timeout=5) as link:
-        with pytest.raises(RobotRefused) as refusal:
-            link.call("delete", name="nothing-here")
+    with Link(robotd.serial_url, timeout=5) as link, pytest.raises(RobotRefused) as refusal:
+        link.call("delete", name="nothing-here")
     assert refusal.value.error == "no controller named 'nothing-here'" and "refused 'delete'" in str(refusal.value)
-    with pytest.raises(ControllerError, match="cannot read controller file"):
-        entry = load_registry(robotd.registry(tmp_path)).robot(None)
-        with connect(entry) as link:
-            upload_controllers(link, entry, [tmp_path / "missing.json"])
+    entry = load_registry(robotd.registry(tmp_path)).robot(None)
+    with connect(entry) as link, pytest.raises(ControllerError, match="cannot read controller file"):
+        upload_controllers(link, entry, [tmp_path / "missing.json"])
