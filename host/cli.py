@@ -7,7 +7,7 @@ import click
 from ..firmware.controller import ControllerError
 from ..sim.body import BodyError
 from ..sim.trajectory import TrajectoryError
-from .commands import bodies, controller, fitness, learning, robot, sim
+from .commands import bodies, controller, fitness, learning, robot, sim, trial
 from .link import LinkError, RobotRefused
 from .registry import RegistryError
 
@@ -41,6 +41,9 @@ cli.add_command(learning.report)
 cli.add_command(robot.status)
 cli.add_command(robot.stop)
 cli.add_command(robot.upload)
+cli.add_command(trial.trial)
+cli.add_command(trial.score)
+learning.report.add_command(trial.report_trials)
 
 
 def main() -> None:

@@ -79,7 +79,8 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
 
 def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None) -> dict:
     """Write the trial folder atomically (a temporary sibling renamed into place); `video`, if given, is
-    moved into it. Refuses to overwrite an existing trial. Returns the summary written."""
+    moved into it as video.mp4 (and named in the result). Refuses to overwrite an existing trial. Returns the
+    summary written."""
     folder = Path(folder)
     if folder.exists():
         raise FileExistsError(f"{folder}: a trial folder of that name exists already")
@@ -90,10 +91,10 @@ def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Pat
     try:
         result.trajectory.save_csv(temporary / "trajectory.csv")
         (temporary / "frames.csv").write_text(track.frames_csv())
-        summary = result.summary()
         if video is not None:
-            shutil.move(str(video), temporary / video.name)
-            summary["video"] = video.name
+            result.info["video"] = f"video{video.suffix}"
+            shutil.move(str(video), temporary / result.info["video"])
+        summary = result.summary()
         (temporary / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         plot_trajectory(result, temporary / "trajectory.png")
         os.replace(temporary, folder)

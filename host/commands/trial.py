@@ -1,0 +1,156 @@
+"""`robotctl trial`, `robotctl score` and `robotctl report trials`: real trials, tracked by the overhead camera
+and scored with the learning fitness."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from .common import echo_json, registry_option
+
+
+class _Status:
+    """One live status line on stderr: phase, time, the robot's tracked pose, frames lost so far."""
+
+    def __init__(self, total_s: float | None = None) -> None:
+        self.total_s, self.lost, self.shown_at = total_s, 0, 0.0
+
+    def __call__(self, phase: str, elapsed: float, fix) -> None:
+        if fix is not None and fix.status != "ok":
+            self.lost += 1
+        if time.monotonic() - self.shown_at < 0.2 or not sys.stderr.isatty():
+            return
+        self.shown_at = time.monotonic()
+        pose = f"x {fix.x:+.3f} y {fix.y:+.3f} m, heading {math.degrees(fix.heading):+6.1f} deg" if fix is not None and fix.status == "ok" else "marker not in view"
+        of = f"/{self.total_s:g}" if self.total_s else ""
+        click.echo(f"\r{phase:5s} {elapsed:6.1f}{of} s | {pose} | {self.lost} frame(s) lost ", nl=False, err=True)
+
+    def done(self) -> None:
+        if sys.stderr.isatty():
+            click.echo("", err=True)
+
+
+def _print_result(summary: dict, folder: Path) -> None:
+    click.echo(f"{folder}")
+    click.echo(f"  fitness    {summary['fitness']:.4f}" + (f"   (simulated {summary['controller']['sim_fitness']:.4f})"
+                                                           if (summary.get("controller") or {}).get("sim_fitness") is not None else ""))
+    click.echo(f"  speed      {summary['speed_m_per_min']:.3f} m/min toward {summary['direction_deg']:g} deg")
+    click.echo(f"  deviation  {summary['deviation_deg']:.1f} deg")
+    start = summary["start_pose"]
+    click.echo(f"  start      heading {start['heading_deg']:.2f} +- {start['heading_sem_deg']:.2f} deg over {start['frames']} rest frame(s)")
+    frames = summary["frames"]
+    click.echo(f"  frames     {frames['ok']} tracked, {frames['missing']} missing, {frames['rejected']} rejected")
+
+
+def _arena(path: Path, camera_file: Path | None):
+    from ..arena import load_arena
+    from ..camera import load_intrinsics
+
+    arena = load_arena(path)
+    if camera_file is not None:
+        from dataclasses import replace
+
+        arena = replace(arena, intrinsics=load_intrinsics(camera_file))
+    return arena
+
+
+arena_option = click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("arena.toml"),
+                            show_default=True, help="The arena file: floor markers and the robot marker.")
+camera_file_option = click.option("--intrinsics", type=click.Path(dir_okay=False, path_type=Path),
+                                  help="Camera intrinsics (from `robotctl calibrate camera`), if the arena file names none.")
+
+
+@click.command()
+@click.option("--direction", type=float, required=True, help="Target direction in degrees; the robot must hold a controller for it.")
+@click.option("--robot", "robot_name", help="Robot name in the registry (default: the registry's default robot).")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True, help="Seconds.")
+@click.option("--repeat", type=click.IntRange(min=1), default=1, show_default=True, help="Trials in a row (you reposition the robot between them).")
+@click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before the start (the start pose).")
+@click.option("--camera", help="Camera index or URL.")
+@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video file played as the camera.")
+@arena_option
+@camera_file_option
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("trials"), show_default=True)
+@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUT/trials.sqlite).")
+@click.option("--yes", is_flag=True, help="Do not wait for Enter between repetitions.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summaries as JSON.")
+@registry_option
+def trial(direction, robot_name, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry) -> None:
+    """Run the robot toward DIRECTION, track it with the overhead camera, score it; writes a trial folder."""
+    from ..capture import open_source
+    from ..link import connect
+    from ..registry import load_registry, registry_path
+    from ..trial import TrialPlan, held_controller, run_trial
+    from ..trials_db import TrialsDB
+
+    entry = load_registry(registry_path(registry)).robot(robot_name)
+    arena = _arena(arena_path, intrinsics)
+    trials = TrialsDB(db or out / "trials.sqlite")
+    summaries = []
+    with connect(entry) as link:
+        held_controller(link, direction)  # refuse before the camera is opened
+        for repetition in range(repeat):
+            if repetition and not yes:
+                click.pause(f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...", err=True)
+            folder = out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}"
+            status = _Status(duration)
+            with open_source(camera=camera, video=video, live=True) as source:
+                try:
+                    result = run_trial(link, entry, source, arena, TrialPlan(direction, duration, rest), folder, trials, status)
+                finally:
+                    status.done()
+            summary = result.summary()
+            summaries.append({"folder": str(folder), **summary})
+            if not as_json:
+                _print_result(summary, folder)
+    if as_json:
+        echo_json(summaries)
+
+
+@click.command()
+@click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--direction", type=float, required=True, help="Target direction in degrees.")
+@arena_option
+@camera_file_option
+@click.option("--start", "start_s", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Seconds into the video where the trial starts; the frames before are the rest period.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), help="Seconds (default: to the video's end).")
+@click.option("--robot-marker", type=int, help="The robot's marker id, if not the arena file's.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("trials"), show_default=True)
+@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUT/trials.sqlite).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def score(video, direction, arena_path, intrinsics, start_s, duration, robot_marker, out, db, as_json) -> None:
+    """Score a recorded overhead VIDEO offline, with the same outputs as a live trial."""
+    from ..score_video import score_video
+    from ..trial_record import write_trial
+    from ..trials_db import TrialsDB
+
+    arena = _arena(arena_path, intrinsics).with_robot_id(robot_marker)
+    status = _Status()
+    try:
+        result, track = score_video(video, direction, arena, start_s, duration, lambda fix, t: status("video", t, fix))
+    finally:
+        status.done()
+    folder = out / f"{video.stem}_{direction:+g}"
+    summary = write_trial(folder, result, track)
+    TrialsDB(db or out / "trials.sqlite").add(folder, summary, result.trajectory)
+    if as_json:
+        echo_json({"folder": str(folder), **summary})
+    else:
+        _print_result(summary, folder)
+
+
+@click.command("trials")
+@click.option("--db", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("trials/trials.sqlite"), show_default=True)
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True)
+def report_trials(db, output) -> None:
+    """Real trials: simulated vs real fitness (Fig 13), mean trajectories (Fig 14) and Table 5."""
+    from ..trial_report import write_trial_report
+    from ..trials_db import TrialsDB
+
+    for path in write_trial_report(TrialsDB(db).trials(), output):
+        click.echo(str(path))

@@ -1,0 +1,131 @@
+"""A real trial: the robot rests in the camera's view, walks its controller for a direction, is tracked
+live, and is scored with the same fitness as in simulation.
+
+Clocks: frames are stamped on the host's clock, the robot logs tick 0 (`start_wall`) on its own. Before the
+start the host asks the robot's time a few times and keeps the reply with the shortest round trip: the
+offset between the clocks is known to half that round trip, which the summary reports. The trial is started
+with a heartbeat, so a host that dies mid-trial stops the robot; any failure on the host stops it too.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+
+from .arena import Arena
+from .capture import FrameSource
+from .link import Link, RobotRefused
+from .registry import RobotEntry
+from .track import TrialTrack
+from .tracker import Fix, TrackingError
+from .trial_record import TrialResult, write_trial
+from .trials_db import TrialsDB
+
+HEARTBEAT_S = 0.25
+CLOCK_PINGS = 7
+
+
+class TrialError(ValueError):
+    """A trial that cannot be run or scored as asked (the command line reports it in one line)."""
+
+
+@dataclass(frozen=True)
+class TrialPlan:
+    direction_deg: float
+    duration_s: float = 60.0
+    rest_s: float = 3.0  # in view and still before the start: the start-pose estimate
+    tail_s: float = 1.0  # captured after the trial's end
+
+
+def held_controller(link: Link, direction_deg: float) -> tuple[str, dict]:
+    """The controller the robot holds for a direction, or a refusal naming what it does hold."""
+    held = link.call("list")["controllers"]
+    for name, info in held.items():
+        if abs(info["direction_deg"] - direction_deg) < 1e-9:
+            return name, info
+    holds = ", ".join(f"{n} ({i['direction_deg']:g} deg)" for n, i in held.items()) or "none"
+    raise TrialError(f"robot {link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
+                     f"upload one with `robotctl upload`")
+
+
+def clock_offset(link: Link) -> tuple[float, float]:
+    """(robot clock - host clock, its uncertainty) in seconds, from the quickest of a few round trips."""
+    best = None
+    for _ in range(CLOCK_PINGS):
+        sent = time.time()
+        robot_time = link.call("status")["time"]
+        received = time.time()
+        if best is None or received - sent < best[1]:
+            best = (robot_time - (sent + received) / 2, received - sent)
+    return best[0], best[1] / 2
+
+
+def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, plan: TrialPlan, folder: Path, db: TrialsDB,
+              progress: Callable[[str, float, Fix | None], None] | None = None) -> TrialResult:
+    name, controller = held_controller(link, plan.direction_deg)
+    offset, offset_uncertainty = clock_offset(link)
+    track = TrialTrack(arena.with_robot_id(entry.marker_id))
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    video_path = folder.parent / f".{folder.name}.video.mp4"
+    writer = None
+    started_at = None  # host time of the start command
+    try:
+        first = last_beat = ended_at = None
+        for stamp, frame in source.frames():
+            if writer is None:
+                writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (frame.shape[1], frame.shape[0]))
+                first = stamp
+            writer.write(frame)
+            fix = track.add(stamp, frame)
+            if started_at is None and stamp - first >= plan.rest_s:
+                link.call("start", retry=False, direction=plan.direction_deg, duration=plan.duration_s, heartbeat=True)
+                started_at = last_beat = time.time()
+                track.rest_until = stamp
+            elif started_at is not None and ended_at is None and time.time() - last_beat >= HEARTBEAT_S:
+                link.call("heartbeat")
+                last_beat = time.time()
+                if time.time() - started_at >= plan.duration_s and not link.call("status")["running"]:
+                    ended_at = stamp  # the robot is back at neutral, relaxed
+            if progress:
+                progress(*(("trial", stamp - started_at) if started_at is not None else ("rest", stamp - first)), fix)
+            if ended_at is not None and stamp - ended_at >= plan.tail_s:
+                break
+        else:
+            raise TrialError(f"{source.name}: the frames ended before the trial did")
+        writer.release()
+        writer = None
+        log = link.call("log", arrays=False)["log"]
+        if log["stopped_by"] != "end":
+            raise TrialError(f"robot {link.name} stopped the trial early (stopped by: {log['stopped_by']}); it is not scored")
+        track.finish()
+        track.t0 = log["start_wall"] - offset
+        info = {
+            "robot": entry.name, "body": entry.body.name, "repetition": db.next_repetition(entry.name, controller["weights_sha256"], plan.direction_deg),
+            "controller": {"name": name, **controller}, "started_at": track.t0, "stopped_by": log["stopped_by"],
+            "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty}, "camera_source": source.name,
+        }
+        try:
+            result = TrialResult.from_track(track, plan.direction_deg, plan.duration_s, info)
+        except TrackingError as exc:
+            raise TrialError(f"the trial cannot be scored: {exc}") from None
+        db.add(folder, write_trial(folder, result, track, video_path), result.trajectory)
+        return result
+    except BaseException:
+        if started_at is not None:
+            _stop_quietly(link)
+        raise
+    finally:
+        if writer is not None:
+            writer.release()
+        video_path.unlink(missing_ok=True)
+
+
+def _stop_quietly(link: Link) -> None:
+    try:
+        link.call("stop")
+    except (OSError, RobotRefused):
+        pass

@@ -1,0 +1,141 @@
+"""`robotctl upload` and `robotctl trial` end to end against the real robotd process (fake servo driver) over
+localhost TCP, a synthetic overhead video standing in for the camera; `robotctl score`; the trial report."""
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from scene import arena, truth_walk, write_arena, write_video
+
+from robotctl.host.cli import cli
+from robotctl.host.link import connect
+from robotctl.host.registry import load_registry
+from robotctl.host.trials_db import TrialsDB
+from robotctl.sim.fitness import score
+from robotctl.sim.trajectory import read_trajectory_csv
+
+GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
+FPS = 10.0
+
+
+@pytest.fixture(scope="module")
+def camera_video(tmp_path_factory):
+    """15 s of overhead video: the robot rests 3 s, then walks 12 s."""
+    folder = tmp_path_factory.mktemp("camera")
+    scene = arena(folder)
+    truth = truth_walk(3.0, 12.0, FPS)
+    return write_video(folder / "camera.mp4", scene, truth, FPS), truth
+
+
+def run(*args):
+    result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+    return result.exit_code, result.output
+
+
+def uploaded(robotd, tmp_path) -> Path:
+    registry = robotd.registry(tmp_path, marker_id=0)
+    code, out = run("upload", "spider9-a", GAIT, "--registry", registry)
+    assert code == 0, out
+    return registry
+
+
+def leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) if folder.exists() else []
+
+
+def test_trial_end_to_end(robotd, tmp_path, camera_video):
+    video, truth = camera_video
+    registry = uploaded(robotd, tmp_path)
+    arena_file = write_arena(tmp_path)
+    out = tmp_path / "trials"
+    code, text = run("trial", "--direction", 0, "--duration", 4, "--rest", 2, "--video", video, "--arena", arena_file,
+                     "--out", out, "--registry", registry, "--json")
+    assert code == 0, text
+    (summary,) = json.loads(text)
+    folder = Path(summary["folder"])
+    assert {"frames.csv", "summary.json", "trajectory.csv", "trajectory.png", summary["video"]} == {p.name for p in folder.iterdir()}
+    assert leftovers(out) == []
+    # What the robot held for 0 deg, with the simulated fitness from the controller's provenance.
+    entry = load_registry(registry).robot("spider9-a")
+    with connect(entry) as link:
+        held = link.call("list")["controllers"]["d0"]
+        assert link.call("status")["running"] is False
+    assert summary["controller"]["weights_sha256"] == held["weights_sha256"]
+    assert summary["controller"]["sim_fitness"] == pytest.approx(json.loads(GAIT.read_text())["provenance"]["sim_fitness"])
+    assert summary["robot"] == "spider9-a" and summary["repetition"] == 1 and summary["stopped_by"] == "end"
+    assert 0 <= summary["clock"]["uncertainty_s"] < 0.05 and abs(summary["clock"]["offset_s"]) < 0.05  # one machine
+    assert summary["start_pose"]["frames"] >= 15  # the rest period (2 s at 10 fps, less the camera-solve window)
+    assert summary["frames"]["missing"] == 0 and summary["frames"]["ok"] > 60
+    # The scored trajectory re-scores to the same fitness, and every tracked frame lies on the true path.
+    trajectory = read_trajectory_csv(folder / "trajectory.csv")
+    assert trajectory.t[0] == 0.0 and trajectory.t[-1] == pytest.approx(4.0, abs=0.11)
+    assert score(trajectory, 0.0).fitness == pytest.approx(summary["fitness"], abs=1e-4)
+    with open(folder / "frames.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["status"] == "ok"]
+    for r in rows[:: max(1, len(rows) // 20)]:
+        nearest = min(math.hypot(float(r["x"]) - x, float(r["y"]) - y) for x, y in zip(truth.x, truth.y))
+        assert nearest < 0.005
+    (row,) = TrialsDB(out / "trials.sqlite").trials()
+    assert row["fitness"] == summary["fitness"] and row["folder"] == str(folder)
+    code, text = run("report", "trials", "--db", out / "trials.sqlite", "-o", tmp_path / "report")
+    assert code == 0, text
+    table = (tmp_path / "report" / "real_directions.csv").read_text().splitlines()
+    assert len(table) == 2 and float(table[1].split(",")[6]) == pytest.approx(summary["fitness"], abs=1e-9)  # scored_for_+0
+    assert (tmp_path / "report" / "real_vs_sim.png").stat().st_size > 10_000
+
+
+def test_a_direction_without_a_controller_is_refused_before_anything_runs(robotd, tmp_path, camera_video):
+    video, _ = camera_video
+    registry = uploaded(robotd, tmp_path)
+    out = tmp_path / "trials"
+    code, text = run("trial", "--direction", -20, "--duration", 4, "--video", video, "--arena", write_arena(tmp_path),
+                     "--out", out, "--registry", registry)
+    assert code != 0
+    assert "holds no controller for direction -20 deg (it holds: d0 (0 deg))" in text and "robotctl upload" in text
+    assert not out.exists() or [p.name for p in out.iterdir()] == ["trials.sqlite"]
+
+
+def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robotd, tmp_path):
+    short = write_video(tmp_path / "short.mp4", arena(tmp_path), truth_walk(2.0, 2.0, FPS), FPS)
+    registry = uploaded(robotd, tmp_path)
+    out = tmp_path / "trials"
+    code, text = run("trial", "--direction", 0, "--duration", 20, "--rest", 1, "--video", short, "--arena", write_arena(tmp_path),
+                     "--out", out, "--registry", registry)
+    assert code != 0 and "the frames ended before the trial did" in text
+    with connect(load_registry(registry).robot(None)) as link:
+        status = link.call("status")
+    assert status["running"] is False and status["stopped_by"] == "stop"
+    assert [p.name for p in out.iterdir()] == ["trials.sqlite"] and TrialsDB(out / "trials.sqlite").trials() == []
+
+
+def test_score_writes_the_same_outputs_and_refuses_to_overwrite(tmp_path, camera_video):
+    video, truth = camera_video
+    arena_file = write_arena(tmp_path)
+    out = tmp_path / "scored"
+    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--out", out, "--json")
+    assert code == 0, text
+    summary = json.loads(text)
+    folder = Path(summary["folder"])
+    assert {p.name for p in folder.iterdir()} == {"frames.csv", "summary.json", "trajectory.csv", "trajectory.png"}
+    assert summary["duration_s"] == pytest.approx(12.0, abs=0.11) and summary["start_pose"]["frames"] == 30
+    code, text = run("fitness", folder / "trajectory.csv", "--direction", 20, "--json")
+    assert json.loads(text)["fitness"] == pytest.approx(summary["fitness"], abs=1e-4)
+    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--out", out)
+    assert code != 0 and "exists already" in text
+    assert len(TrialsDB(out / "trials.sqlite").trials()) == 1
+
+
+def test_repetitions_count_per_robot_controller_and_direction(tmp_path):
+    from robotctl.sim.trajectory import Trajectory
+
+    db = TrialsDB(tmp_path / "t.sqlite")
+    path = Trajectory([0, 1], [0, 1], [0, 0], [0, 0])
+    summary = {"robot": "a", "direction_deg": 0.0, "controller": {"weights_sha256": "abc"}, "fitness": 1.0, "speed_m_per_min": 1.0, "deviation_deg": 0.0}
+    assert db.next_repetition("a", "abc", 0.0) == 1
+    db.add(tmp_path, summary, path)
+    db.add(tmp_path, summary, path)
+    assert db.next_repetition("a", "abc", 0.0) == 3
+    assert db.next_repetition("a", "abc", 20.0) == 1 and db.next_repetition("b", "abc", 0.0) == 1
