@@ -192,10 +192,15 @@ class Robot:
         direction = request.get("direction")
         if isinstance(direction, bool) or not isinstance(direction, (int, float)):
             raise CommandError("start: give a controller 'name' or a target 'direction' in degrees")
+        matches = {}
         for path in sorted(self.controllers_dir.glob("*.json")):
             controller = parse_controller(path.read_text(), str(path))
             if abs(controller.direction_deg - direction) < 1e-9:
-                return controller
+                matches[path.stem] = controller
+        if len(matches) > 1:
+            raise CommandError(f"stored controllers {', '.join(matches)} are all for direction {direction:g} deg: start one by name, or delete the others")
+        if matches:
+            return next(iter(matches.values()))
         raise CommandError(f"no stored controller for direction {direction:g} deg (stored: {', '.join(self.controllers()) or 'none'})")
 
     def cmd_start(self, request: dict) -> dict:

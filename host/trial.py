@@ -44,9 +44,12 @@ class TrialPlan:
 def held_controller(link: Link, direction_deg: float) -> tuple[str, dict]:
     """The controller the robot holds for a direction, or a refusal naming what it does hold."""
     held = link.call("list")["controllers"]
-    for name, info in held.items():
-        if abs(info["direction_deg"] - direction_deg) < 1e-9:
-            return name, info
+    matches = [(name, info) for name, info in held.items() if abs(info["direction_deg"] - direction_deg) < 1e-9]
+    if len(matches) > 1:
+        raise TrialError(f"robot {link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
+                         f"({', '.join(n for n, _ in matches)}): delete all but one")
+    if matches:
+        return matches[0]
     holds = ", ".join(f"{n} ({i['direction_deg']:g} deg)" for n, i in held.items()) or "none"
     raise TrialError(f"robot {link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
                      f"upload one with `robotctl upload`")

@@ -240,3 +240,11 @@ def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
     assert pages > 1
     np.testing.assert_array_equal(np.array(pulses), robot.last_log.pulses)
     assert "must be a tick index" in robot.handle({"cmd": "log", "offset": -3})["error"]
+
+
+def test_start_by_direction_refuses_when_two_stored_controllers_share_it(robot):
+    upload(robot, "old", controller_bytes(direction=-20.0, seed=1))
+    upload(robot, "d-20", controller_bytes(direction=-20.0, seed=2))
+    reply = robot.handle({"cmd": "start", "direction": -20, "duration": 1})
+    assert not reply["ok"] and "d-20, old are all for direction -20 deg" in reply["error"]
+    assert not robot.running

@@ -139,3 +139,27 @@ def test_repetitions_count_per_robot_controller_and_direction(tmp_path):
     db.add(tmp_path, summary, path)
     assert db.next_repetition("a", "abc", 0.0) == 3
     assert db.next_repetition("a", "abc", 20.0) == 1 and db.next_repetition("b", "abc", 0.0) == 1
+
+
+def test_repeated_trials_count_their_repetitions(robotd, tmp_path, camera_video):
+    video, _ = camera_video
+    registry = uploaded(robotd, tmp_path)
+    out = tmp_path / "trials"
+    code, text = run("trial", "--direction", 0, "--duration", 2, "--rest", 1, "--repeat", 2, "--yes", "--video", video,
+                     "--arena", write_arena(tmp_path), "--out", out, "--registry", registry, "--json")
+    assert code == 0, text
+    summaries = json.loads(text)
+    assert [s["repetition"] for s in summaries] == [1, 2]
+    assert len({s["folder"] for s in summaries}) == 2 and all(Path(s["folder"], "summary.json").is_file() for s in summaries)
+
+
+def test_a_camera_url_is_stamped_on_the_wall_clock(camera_video):
+    import time
+
+    from robotctl.host.capture import open_source
+
+    video, _ = camera_video
+    with open_source(camera=str(video)) as source:  # OpenCV opens a file path given as a camera URL too
+        assert not source.is_file and source.live
+        stamps = [stamp for _, (stamp, _) in zip(range(3), source.frames())]
+    assert all(abs(s - time.time()) < 10 for s in stamps) and stamps == sorted(stamps)

@@ -177,7 +177,7 @@ def report(ctx, db, output) -> None:
     from ...sim.learning.store import Store
 
     if not db.is_file():
-        raise click.BadParameter(f"{db}: no such results database", param_hint="--db")
+        raise click.BadParameter(f"{db} does not exist (no results database there)", param_hint="--db")
     written = write_report(Store(db), output)
     for path in written:
         click.echo(str(path))

@@ -58,6 +58,15 @@ def _arena(path: Path, camera_file: Path | None):
     return arena
 
 
+def _fresh(folder: Path) -> Path:
+    """The folder name, or with -2, -3... appended if taken: a trial is never lost to a name clash."""
+    candidate, k = folder, 1
+    while candidate.exists():
+        k += 1
+        candidate = folder.with_name(f"{folder.name}-{k}")
+    return candidate
+
+
 arena_option = click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("arena.toml"),
                             show_default=True, help="The arena file: floor markers and the robot marker.")
 camera_file_option = click.option("--intrinsics", type=click.Path(dir_okay=False, path_type=Path),
@@ -96,7 +105,7 @@ def trial(direction, robot_name, duration, repeat, rest, camera, video, arena_pa
         for repetition in range(repeat):
             if repetition and not yes:
                 click.pause(f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...", err=True)
-            folder = out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}"
+            folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")
             status = _Status(duration)
             with open_source(camera=camera, video=video, live=True) as source:
                 try:
