@@ -14,12 +14,14 @@ import json
 import re
 import threading
 import time
+from datetime import UTC, datetime
 from importlib.metadata import version
 
 from ..sim.topology import topology
 from .config import ConfigError, RobotConfig
 from .controller import ControllerError, parse_controller
 from .loop import ControlLoop, TrialLog
+from .pose_hold import PoseHold
 from .protocol import MAX_PAYLOAD, VERSION
 from .pulses import ServoCalibration
 from .servos.base import ServoBank
@@ -64,8 +66,9 @@ class Robot:
         remove_stale_temporaries(self.controllers_dir)
         remove_stale_temporaries(config.state_dir)
         self.servos = servos or config.servo_bank()
-        self.calibration = self._load_calibration()
+        self.calibration, self.calibrated_at = self._load_calibration()
         self.loop = ControlLoop(config.pulse_map(self.calibration), self.servos)
+        self.pose_hold = PoseHold(config.link.heartbeat_s, self.servos.relax)
         self._uploads: dict[str, dict] = {}
         self._trial: threading.Thread | None = None
         self._stop = threading.Event()
@@ -89,15 +92,18 @@ class Robot:
 
     # --- state ----------------------------------------------------------------------------------------
 
-    def _load_calibration(self) -> list[ServoCalibration]:
+    def _load_calibration(self) -> tuple[list[ServoCalibration], str | None]:
+        """The stored calibration and when it was written (ISO UTC; a file without `written_at`, not
+        written by `set_calibration`, dates from its modification time); none: defaults and None."""
         path = self.config.calibration_file
         if not path.exists():
-            return [ServoCalibration()] * len(self.topology.oscillators)
+            return [ServoCalibration()] * len(self.topology.oscillators), None
         try:
             data = json.loads(path.read_text())
-            return [ServoCalibration(**data["servos"][o.hinge_id]) for o in self.topology.oscillators]
+            calibration = [ServoCalibration(**data["servos"][o.hinge_id]) for o in self.topology.oscillators]
         except (ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"{path}: not a calibration for body {self.config.body.name}: {exc!r}") from None
+        return calibration, data.get("written_at") or _iso_utc(path.stat().st_mtime)
 
     def controllers(self) -> dict[str, dict]:
         out = {}
@@ -135,12 +141,14 @@ class Robot:
             "body": self.config.body.name,
             "fingerprint": self.topology.fingerprint,
             "controllers": self.controllers(),
-            "calibrated": self.config.calibration_file.exists(),
+            "calibrated": self.calibrated_at is not None,
+            "calibrated_at": self.calibrated_at,
             "time": time.time(),  # the robot's clock: the host estimates its offset over the round trip
         }
 
     def cmd_heartbeat(self, request: dict) -> dict:
         self.heartbeat_at = time.monotonic()
+        self.pose_hold.renew()
         return {}
 
     def cmd_upload(self, request: dict) -> dict:
@@ -235,7 +243,7 @@ class Robot:
 
             self._last_start = {"cmd": "start", **{k: v for k, v in request.items() if k not in ("id", "cmd")}}
             self._trial = threading.Thread(target=trial, name="trial", daemon=True)
-            self._trial.start()
+            self.pose_hold.cancel(then=self._trial.start)  # the trial owns the servos now
         return {"start_time": self.started_at, "direction_deg": controller.direction_deg}
 
     def cmd_stop(self, request: dict) -> dict:
@@ -252,6 +260,8 @@ class Robot:
             "overruns": log.overruns if log else 0,
             "stopped_by": log.stopped_by if log and not self.running else "",
             "last_error": self.last_error,
+            "calibrated": self.calibrated_at is not None,
+            "calibrated_at": self.calibrated_at,
             "time": time.time(),
         }
 
@@ -271,10 +281,19 @@ class Robot:
         return {"log": log.to_dict(offset, end), "offset": offset, "next_offset": end if end < log.ticks else None}
 
     def cmd_get_calibration(self, request: dict) -> dict:
-        return {"calibration": self._calibration_document(self.calibration), "calibrated": self.config.calibration_file.exists()}
+        """The calibration in force, and each hinge's servo mapping from robotd.toml, so the host can turn
+        pulse widths into offsets and degrees."""
+        hinges = [o.hinge_id for o in self.topology.oscillators]
+        return {
+            "calibration": self._calibration_document(self.calibration, self.calibrated_at),
+            "calibrated": self.calibrated_at is not None,
+            "calibrated_at": self.calibrated_at,
+            "mappings": {h: vars(m) for h, m in zip(hinges, self.config.mappings)},
+        }
 
     def cmd_set_calibration(self, request: dict) -> dict:
-        """{calibration: {"servos": {hinge id: {offset_us, direction, safe_min_us, safe_max_us}}}}: all hinges."""
+        """{calibration: {"servos": {hinge id: {offset_us, direction, safe_min_us, safe_max_us}}}}: all hinges;
+        stored with `written_at` (now, ISO UTC)."""
         self._idle("set_calibration")
         servos = (request.get("calibration") or {}).get("servos")
         hinges = [o.hinge_id for o in self.topology.oscillators]
@@ -284,18 +303,18 @@ class Robot:
             calibration = [ServoCalibration(**servos[h]) for h in hinges]
         except (TypeError, ValueError) as exc:
             raise CommandError(f"set_calibration: {exc}") from None
-        write_atomic(self.config.calibration_file, json.dumps(self._calibration_document(calibration), indent=2).encode())
-        self.calibration = calibration
+        written_at = _iso_utc(time.time())
+        write_atomic(self.config.calibration_file, json.dumps(self._calibration_document(calibration, written_at), indent=2).encode())
+        self.calibration, self.calibrated_at = calibration, written_at
         self.loop = ControlLoop(self.config.pulse_map(calibration), self.servos)
-        return {}
+        return {"calibrated_at": written_at}
 
-    def _calibration_document(self, calibration: list[ServoCalibration]) -> dict:
-        return {"servos": {o.hinge_id: vars(c) for o, c in zip(self.topology.oscillators, calibration)}}
+    def _calibration_document(self, calibration: list[ServoCalibration], written_at: str | None) -> dict:
+        return {"servos": {o.hinge_id: vars(c) for o, c in zip(self.topology.oscillators, calibration)}, "written_at": written_at}
 
     def cmd_set_pulse(self, request: dict) -> dict:
         """One servo to a pulse width (the calibration wizard), the others at neutral; within the servo's
-        configured min and max."""
-        self._idle("set_pulse")
+        configured min and max. Held for `hold_s` unless renewed (the pose-hold watchdog)."""
         hinges = [o.hinge_id for o in self.topology.oscillators]
         hinge, pulse = request.get("hinge"), request.get("pulse_us")
         if hinge not in hinges or isinstance(pulse, bool) or not isinstance(pulse, (int, float)):
@@ -303,18 +322,29 @@ class Robot:
         mapping = self.config.mappings[hinges.index(hinge)]
         pulses = self.loop.pulse_map.neutral.copy()
         pulses[hinges.index(hinge)] = min(max(float(pulse), mapping.min_us), mapping.max_us)
-        self.servos.write(pulses)
-        return {"pulse_us": float(pulses[hinges.index(hinge)])}
+        self._held("set_pulse", lambda: self.servos.write(pulses))
+        return {"pulse_us": float(pulses[hinges.index(hinge)]), "hold_s": self.pose_hold.timeout_s}
 
     def cmd_neutral(self, request: dict) -> dict:
-        self._idle("neutral")
-        self.servos.write(self.loop.pulse_map.neutral)
-        return {}
+        self._held("neutral", lambda: self.servos.write(self.loop.pulse_map.neutral))
+        return {"hold_s": self.pose_hold.timeout_s}
 
     def cmd_relax(self, request: dict) -> dict:
-        self._idle("relax")
-        self.servos.relax()
+        def relax() -> None:
+            self._idle("relax")
+            self.servos.relax()
+
+        self.pose_hold.cancel(then=relax)
         return {}
+
+    def _held(self, command: str, move) -> None:
+        """A move outside trials, held by the watchdog; idleness is checked under the hold's lock, which
+        `start` takes too, so no held pose outlives the start of a trial."""
+        def idle_move() -> None:
+            self._idle(command)
+            move()
+
+        self.pose_hold.hold(idle_move)
 
     def _idle(self, command: str) -> None:
         if self.running:
@@ -323,9 +353,14 @@ class Robot:
     def shutdown(self) -> None:
         """Stop any trial (neutral, then relaxed) and release the servos: SIGTERM, SIGINT, exit."""
         self.cmd_stop({})
+        self.pose_hold.close()
         self.servos.relax()
         if self.panel:
             self.panel.close()
+
+
+def _iso_utc(seconds: float) -> str:
+    return datetime.fromtimestamp(seconds, UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def _name(request: dict) -> str:

@@ -3,7 +3,9 @@
 import base64
 import hashlib
 import json
+import os
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -187,6 +189,75 @@ def test_set_pulse_moves_one_servo_within_its_limits(robot):
     robot.handle({"cmd": "relax"})
     assert robot.chip.pulse_width(2) == 0.0
 
+
+def wait_until(condition, timeout=10.0) -> bool:
+    """Polls `condition` until it holds or `timeout` (generous: these tests are not about timing) runs out."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def test_a_held_pose_is_relaxed_when_the_host_goes_quiet(robot):
+    """The pose-hold watchdog: a set_pulse with no set_pulse, neutral or heartbeat after it (a dead host, a
+    lost link) ends with every servo relaxed."""
+    robot.pose_hold.timeout_s = 0.2
+    assert robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 1700})["hold_s"] == 0.2
+    assert robot.chip.pulse_width(2) > 1600
+    assert wait_until(lambda: robot.chip.pulse_widths()[:8] == [0.0] * 8)
+    assert not robot.pose_hold.held
+    assert robot.handle({"cmd": "neutral"})["hold_s"] == 0.2  # neutral is held the same way
+    assert wait_until(lambda: robot.chip.pulse_widths()[:8] == [0.0] * 8)
+
+
+def test_heartbeats_keep_a_held_pose_and_relax_ends_the_hold(robot):
+    robot.pose_hold.timeout_s = 1.5
+    robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 1700})
+    for _ in range(25):  # 2.5 s: longer than the hold, renewed every 0.1 s
+        time.sleep(0.1)
+        assert robot.handle({"cmd": "heartbeat"})["ok"]
+    assert robot.chip.pulse_width(2) > 1600 and robot.pose_hold.held
+    robot.handle({"cmd": "relax"})
+    assert robot.chip.pulse_width(2) == 0.0 and not robot.pose_hold.held
+
+
+def test_a_trial_cancels_the_held_pose(robot):
+    """A pose held before `start` must not run out (and relax the servos) in the middle of the trial."""
+    upload(robot, "a", controller_bytes(direction=0.0))
+    robot.pose_hold.timeout_s = 0.2
+    robot.handle({"cmd": "set_pulse", "hinge": "Leg00Joint", "pulse_us": 1600})
+    robot.chip.history.clear()
+    robot.handle({"cmd": "start", "name": "a", "duration": 1.0})
+    robot._trial.join(timeout=20)
+    widths = [w for _, c, w in robot.chip.history if c == 0]
+    assert widths.count(0.0) == 1 and widths[-1] == 0.0  # relaxed once: by the trial's end
+
+
+def test_calibration_reports_when_it_was_written_and_the_servo_mappings(robot):
+    reply = robot.handle({"cmd": "get_calibration"})
+    assert reply["calibrated"] is False and reply["calibrated_at"] is None
+    assert reply["mappings"]["Leg01Joint"] == {"neutral_us": 1510.0, "min_us": 900.0, "max_us": 2160.0, "degrees_per_us": 0.096}
+    assert reply["mappings"]["Leg00Joint"]["neutral_us"] == 1533.0
+    servos = {h: {**c, "offset_us": 5.0} for h, c in reply["calibration"]["servos"].items()}
+    before = time.time()
+    written_at = robot.handle({"cmd": "set_calibration", "calibration": {"servos": servos}})["calibrated_at"]
+    stamp = datetime.strptime(written_at, "%Y-%m-%dT%H:%M:%SZ").replace(tzinfo=UTC).timestamp()
+    assert before - 1 <= stamp <= time.time()
+    assert json.loads(robot.config.calibration_file.read_text())["written_at"] == written_at
+    for command in ("hello", "status", "get_calibration"):
+        reply = robot.handle({"cmd": command})
+        assert reply["calibrated"] is True and reply["calibrated_at"] == written_at
+    again = Robot(robot.config, robot.servos, pin_factory=MockFactory())  # robotd restarted: read back
+    again.pose_hold.close()
+    assert again.calibrated_at == written_at and again.calibration[0].offset_us == 5.0
+    path = robot.config.calibration_file  # written by hand, without written_at: dated by the file
+    path.write_text(json.dumps({"servos": servos}))
+    os.utime(path, (1.7e9, 1.7e9))
+    again = Robot(robot.config, robot.servos, pin_factory=MockFactory())
+    again.pose_hold.close()
+    assert again.calibrated_at == "2023-11-14T22:13:20Z"
 
 def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot):
     upload(robot, "a", controller_bytes(direction=0.0))
