@@ -16,6 +16,7 @@ import statistics
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -25,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from scene import POSE, arena  # noqa: E402  (the tests' scene: the same arena and camera)
 
 from robotctl.host import synthetic  # noqa: E402
+from robotctl.host.arena import Marker  # noqa: E402
 from robotctl.host.camera import CameraPose, Intrinsics  # noqa: E402
 from robotctl.host.tracker import Tracker, detect, detector, grey, solve_camera  # noqa: E402
 
@@ -74,7 +76,7 @@ def main() -> None:
     intrinsics = Intrinsics.guess(1280, 960, 1000.0)
     for size in (0.03, 0.04, 0.05, 0.065, 0.08, 0.10, 0.12):
         scene = arena(folder)
-        scene = type(scene)(scene.source, scene.dictionary, scene.floor, type(scene.robot)(0, size, height_m=0.062), scene.size_m)
+        scene = replace(scene, robot=Marker(0, size, height_m=0.062))
         frames, truth = frames_and_truth(scene, intrinsics, POSE, args.frames)
         _, position, heading, sizes = track(scene, intrinsics, frames, truth)
         if not position:

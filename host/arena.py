@@ -3,6 +3,8 @@
     dictionary = "DICT_APRILTAG_36h11"   # any cv2.aruco predefined dictionary name (the default)
     size_m = [4.0, 3.0]                  # optional: the floor's extent, for plots and marker sheets
     camera = "camera.toml"               # optional: intrinsics from `robotctl calibrate camera`
+    pose = "arena.pose.toml"             # optional: the camera's pose from `robotctl calibrate arena`
+                                         # (default: ARENA.pose.toml beside this file, if it exists)
     max_speed_m_s = 0.5                  # optional: faster apparent motion is rejected as a false detection
 
     [robot_marker]
@@ -24,13 +26,13 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .camera import Intrinsics, load_intrinsics
+from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
 
@@ -72,6 +74,7 @@ class Arena:
     size_m: tuple[float, float] | None = None
     intrinsics: Intrinsics | None = None
     max_speed_m_s: float = 0.5
+    saved_camera: CameraSolution | None = None
 
     def aruco_dictionary(self) -> cv2.aruco.Dictionary:
         return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
@@ -84,8 +87,7 @@ class Arena:
             return self
         if self.floor_marker(marker_id):
             raise ArenaError(f"{self.source}: robot marker id {marker_id} is also a floor marker")
-        return Arena(self.source, self.dictionary, self.floor, Marker(marker_id, self.robot.size_m, height_m=self.robot.height_m),
-                     self.size_m, self.intrinsics, self.max_speed_m_s)
+        return replace(self, robot=Marker(marker_id, self.robot.size_m, height_m=self.robot.height_m))
 
 
 def _number(table: dict, key: str, where: str, default: float | None = None, positive: bool = False) -> float:
@@ -149,5 +151,16 @@ def load_arena(path: str | Path) -> Arena:
         if not isinstance(data["camera"], str):
             raise ArenaError(f"{src}.camera: {data['camera']!r} is not a path")
         intrinsics = load_intrinsics(path.parent / data["camera"])
+    pose = data.get("pose")
+    if pose is not None and not isinstance(pose, str):
+        raise ArenaError(f"{src}.pose: {pose!r} is not a path")
+    pose_file = path.parent / pose if pose else pose_path(path)
+    saved = load_solution(pose_file) if pose or pose_file.exists() else None
     return Arena(src, dictionary, tuple(floor), robot, tuple(size) if size else None, intrinsics,
-                 _number(data, "max_speed_m_s", src, 0.5, positive=True))
+                 _number(data, "max_speed_m_s", src, 0.5, positive=True), saved)
+
+
+def pose_path(arena_path: str | Path) -> Path:
+    """Where `robotctl calibrate arena` saves the camera's pose for an arena file: ARENA.pose.toml beside it."""
+    arena_path = Path(arena_path)
+    return arena_path.with_name(f"{arena_path.stem}.pose.toml")

@@ -130,3 +130,48 @@ def rays_to_plane(normalized: np.ndarray, pose: CameraPose, height: float) -> np
     rays = np.column_stack([normalized, np.ones(len(normalized))]) @ rotation  # = (R^T d)^T per row
     s = (height - centre[2]) / rays[:, 2]
     return centre[:2] + s[:, None] * rays[:, :2]
+
+
+@dataclass(frozen=True)
+class CameraSolution:
+    """A camera placed over the arena: intrinsics, pose, and how well the floor markers fit it. The TOML form
+    (`robotctl calibrate arena` writes it next to the arena file) lets the tracker reuse it."""
+
+    intrinsics: Intrinsics
+    pose: CameraPose
+    residuals_mm: dict[int, float]  # per floor marker: mean corner distance, measured on the floor
+    self_calibrated: bool  # the focal length was estimated from the floor markers
+    focal_uncertainty: float = 0.0  # relative standard deviation of that estimate
+    source: str = "solved from the floor markers"
+
+    def to_dict(self) -> dict:
+        return {
+            "source": self.source, "image_size": list(self.intrinsics.image_size), "matrix": self.intrinsics.matrix.tolist(),
+            "distortion": self.intrinsics.distortion.ravel().tolist(), "rvec": np.ravel(self.pose.rvec).tolist(),
+            "tvec": np.ravel(self.pose.tvec).tolist(), "camera_centre_m": self.pose.centre.tolist(),
+            "residuals_mm": {str(k): v for k, v in self.residuals_mm.items()}, "self_calibrated": self.self_calibrated,
+            "focal_uncertainty": self.focal_uncertainty,
+        }
+
+    def to_toml(self, extra: dict | None = None) -> str:
+        pose = [f"rvec = [{', '.join(f'{v:.9f}' for v in np.ravel(self.pose.rvec))}]",
+                f"tvec = [{', '.join(f'{v:.9f}' for v in np.ravel(self.pose.tvec))}]",
+                f"self_calibrated = {str(self.self_calibrated).lower()}", f"focal_uncertainty = {self.focal_uncertainty:.6f}"]
+        residuals = ["[residuals_mm]"] + [f'"{k}" = {v:.3f}' for k, v in sorted(self.residuals_mm.items())]
+        return self.intrinsics.to_toml(extra) + "\n".join(pose + residuals) + "\n"
+
+
+def load_solution(path: str | Path) -> CameraSolution:
+    intrinsics = load_intrinsics(path)
+    data = tomllib.loads(Path(path).read_text())
+    try:
+        rvec, tvec = np.array(data["rvec"], dtype=float), np.array(data["tvec"], dtype=float)
+        residuals = {int(k): float(v) for k, v in data.get("residuals_mm", {}).items()}
+    except KeyError as exc:
+        raise CameraError(f"{path}: missing field {exc.args[0]!r} (a camera pose file from `robotctl calibrate arena`)") from None
+    except (TypeError, ValueError) as exc:
+        raise CameraError(f"{path}: malformed field: {exc}") from None
+    if rvec.shape != (3,) or tvec.shape != (3,):
+        raise CameraError(f"{path}: fields 'rvec' and 'tvec' must hold three numbers each")
+    return CameraSolution(intrinsics, CameraPose(rvec, tvec), residuals, bool(data.get("self_calibrated", False)),
+                          float(data.get("focal_uncertainty", 0.0)), f"saved in {path}")

@@ -1,8 +1,8 @@
 """A tracked trial: frames in, fixes out, and from them the start pose and the trajectory that is scored.
 
 Frames arrive stamped on the capture clock; `t0` (the trial's tick 0 on that clock) and `rest_until` (when
-the robot was told to start) are set once known, and the trial's times are relative to t0. The camera pose is solved once from the first frames (the camera is fixed); every frame then gets
-a fix. The start pose is the average over the rest frames - one frame's heading from a small marker is
+the robot was told to start) are set once known, and the trial's times are relative to t0. The camera pose is solved once from the first frames (the camera is fixed), or taken from the
+arena's saved calibration; every frame then gets a fix. The start pose is the average over the rest frames - one frame's heading from a small marker is
 only good to a degree or two, and the fitness moves by about 1-2 % per degree of start heading - with its
 spread and standard error. The scored trajectory starts with that pose at t = 0, followed by every good fix
 of the trial proper; missing and rejected frames are kept in the frame log, never interpolated into it.
@@ -20,8 +20,8 @@ import numpy as np
 from ..sim.fitness import SEGMENTS
 from ..sim.trajectory import Trajectory
 from .arena import Arena
-from .camera import Intrinsics
-from .tracker import CameraSolution, Fix, Tracker, TrackingError, detect, detector, grey, solve_camera
+from .camera import CameraSolution, Intrinsics
+from .tracker import Fix, Tracker, TrackingError, check_saved_camera, detect, detector, grey, solve_camera
 
 SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the camera pose
 MAX_GAP_S = 1.0  # a 10 % sample point may not fall in a longer gap between good fixes
@@ -94,9 +94,16 @@ class TrialTrack:
             self._solve()
 
     def _solve(self) -> None:
+        """The arena's saved camera if it has one (checked against the floor markers in view), else a pose
+        solved from the floor markers."""
         views = [detect(self.markers, image) for _, image in self._pending]
         h, w = self._pending[0][1].shape
-        self.tracker = Tracker(self.arena, solve_camera(self.arena, views, (w, h), self.intrinsics))
+        saved = self.arena.saved_camera
+        if saved is not None and tuple(saved.intrinsics.image_size) != (w, h):
+            raise TrackingError(f"{saved.source}: calibrated for {saved.intrinsics.image_size[0]}x{saved.intrinsics.image_size[1]} images, "
+                                f"these are {w}x{h}; calibrate the arena at this resolution")
+        camera = check_saved_camera(self.arena, views, saved) if saved is not None else solve_camera(self.arena, views, (w, h), self.intrinsics)
+        self.tracker = Tracker(self.arena, camera)
         for t, image in self._pending:
             self.fixes.append(self.tracker.locate(t, image))
         self._pending = []

@@ -17,12 +17,14 @@ import cv2
 import numpy as np
 
 from .arena import Arena
-from .camera import CameraPose, Intrinsics, project, rays_to_plane
+from .camera import CameraPose, CameraSolution, Intrinsics, project, rays_to_plane
 
 MAX_FOCAL_UNCERTAINTY = 0.05  # relative; beyond it the view is too close to straight down to self-calibrate
+MAX_PINHOLE_RMS_PX = 1.0  # floor markers fitting worse than this need a calibrated (distortion) model
 JUMP_TOLERANCE_M = 0.02
 MAX_TURN_RAD_S = math.pi
 TURN_TOLERANCE_RAD = math.radians(30)
+MOVED_MM = 15.0  # a floor marker this far off under a saved camera pose: the camera was moved
 
 
 class TrackingError(ValueError):
@@ -50,46 +52,42 @@ def detect(markers: cv2.aruco.ArucoDetector, image: np.ndarray, offset=(0, 0)) -
     return {int(i): c.reshape(4, 2).astype(np.float64) + offset for i, c in zip(ids.ravel(), corners)}
 
 
-@dataclass(frozen=True)
-class CameraSolution:
-    intrinsics: Intrinsics
-    pose: CameraPose
-    residuals_mm: dict[int, float]  # per floor marker: mean corner distance, measured on the floor
-    self_calibrated: bool  # the focal length was estimated from the floor markers
-    focal_uncertainty: float = 0.0  # relative standard deviation of that estimate
+def floor_corners(arena: Arena, views: list[dict[int, np.ndarray]]) -> dict[int, np.ndarray]:
+    """Each floor marker seen: its image corners averaged over the frames (of a fixed camera) that saw it."""
+    seen: dict[int, list[np.ndarray]] = {}
+    for view in views:
+        for marker_id, corners in view.items():
+            if arena.floor_marker(marker_id) is not None:
+                seen.setdefault(marker_id, []).append(corners)
+    return {i: np.mean(seen[i], axis=0) for i in sorted(seen)}
 
-    def to_dict(self) -> dict:
-        return {
-            "image_size": list(self.intrinsics.image_size), "matrix": self.intrinsics.matrix.tolist(),
-            "distortion": self.intrinsics.distortion.ravel().tolist(), "rvec": np.ravel(self.pose.rvec).tolist(),
-            "tvec": np.ravel(self.pose.tvec).tolist(), "camera_centre_m": self.pose.centre.tolist(),
-            "residuals_mm": {str(k): v for k, v in self.residuals_mm.items()}, "self_calibrated": self.self_calibrated,
-            "focal_uncertainty": self.focal_uncertainty,
-        }
+
+def floor_residuals(arena: Arena, corners: dict[int, np.ndarray], intrinsics: Intrinsics, pose: CameraPose) -> dict[int, float]:
+    """Per floor marker, millimetres between where its corners' rays meet the floor and where they are."""
+    residuals = {}
+    for marker_id, image_points in corners.items():
+        on_floor = rays_to_plane(intrinsics.normalized(image_points), pose, 0.0)
+        residuals[marker_id] = float(np.linalg.norm(on_floor - arena.floor_marker(marker_id).corners()[:, :2], axis=1).mean() * 1000)
+    return residuals
 
 
 def solve_camera(arena: Arena, views: list[dict[int, np.ndarray]], image_size: tuple[int, int],
                  intrinsics: Intrinsics | None = None) -> CameraSolution:
     """The camera pose from floor-marker detections in one or more frames of a fixed camera.
 
-    Each floor marker's corners are averaged over the frames that saw it. With no intrinsics the focal
-    length is estimated too (principal point at the centre, square pixels, no distortion), which needs a
-    camera tilted away from straight down; a fronto-parallel view is refused with the reason."""
-    seen: dict[int, list[np.ndarray]] = {}
-    for view in views:
-        for marker_id, corners in view.items():
-            if arena.floor_marker(marker_id) is not None:
-                seen.setdefault(marker_id, []).append(corners)
+    With no intrinsics the focal length is estimated too (principal point at the centre, square pixels, no
+    distortion), which needs a camera tilted away from straight down; a fronto-parallel view is refused
+    with the reason."""
+    seen = floor_corners(arena, views)
     needed = 3 if intrinsics is not None else 4
     if len(seen) < needed:
         missing = [m.id for m in arena.floor if m.id not in seen]
         raise TrackingError(
-            f"{arena.source}: {len(seen)} floor marker(s) in view ({', '.join(map(str, sorted(seen))) or 'none'}); the camera pose "
+            f"{arena.source}: {len(seen)} floor marker(s) in view ({', '.join(map(str, seen)) or 'none'}); the camera pose "
             f"needs at least {needed}{'' if intrinsics else ' without camera intrinsics'}. Not seen: {', '.join(map(str, missing))}"
         )
-    ids = sorted(seen)
-    image_points = np.vstack([np.mean(seen[i], axis=0) for i in ids])
-    object_points = np.vstack([arena.floor_marker(i).corners() for i in ids])
+    image_points = np.vstack(list(seen.values()))
+    object_points = np.vstack([arena.floor_marker(i).corners() for i in seen])
     uncertainty, self_calibrated = 0.0, intrinsics is None
     if intrinsics is None:
         intrinsics, uncertainty = _self_calibrate(object_points, image_points, image_size)
@@ -100,10 +98,20 @@ def solve_camera(arena: Arena, views: list[dict[int, np.ndarray]], image_size: t
         raise TrackingError(f"{arena.source}: the floor markers in view do not give a camera pose")
     rvec, tvec = cv2.solvePnPRefineLM(object_points, image_points, intrinsics.matrix, intrinsics.distortion, rvec, tvec)
     pose = CameraPose(rvec.ravel(), tvec.ravel())
-    on_floor = rays_to_plane(intrinsics.normalized(image_points), pose, 0.0)
-    errors = np.linalg.norm(on_floor - object_points[:, :2], axis=1).reshape(-1, 4).mean(axis=1)
-    residuals = {i: float(e * 1000) for i, e in zip(ids, errors)}
-    return CameraSolution(intrinsics, pose, residuals, self_calibrated, uncertainty)
+    return CameraSolution(intrinsics, pose, floor_residuals(arena, seen, intrinsics, pose), self_calibrated, uncertainty)
+
+
+def check_saved_camera(arena: Arena, views: list[dict[int, np.ndarray]], saved: CameraSolution) -> CameraSolution:
+    """The saved camera (from `robotctl calibrate arena`), with residuals of the floor markers now in view;
+    refused when they show the camera has moved since."""
+    seen = floor_corners(arena, views)
+    residuals = floor_residuals(arena, seen, saved.intrinsics, saved.pose)
+    moved = {i: r for i, r in residuals.items() if r > MOVED_MM}
+    if moved:
+        worst = ", ".join(f"{i}: {r:.0f} mm" for i, r in moved.items())
+        raise TrackingError(f"{arena.source}: the camera has moved since it was calibrated ({saved.source}): floor markers off by {worst}; "
+                            f"run `robotctl calibrate arena` again")
+    return CameraSolution(saved.intrinsics, saved.pose, residuals, saved.self_calibrated, saved.focal_uncertainty, saved.source)
 
 
 def _self_calibrate(object_points: np.ndarray, image_points: np.ndarray, image_size: tuple[int, int]) -> tuple[Intrinsics, float]:
@@ -118,12 +126,18 @@ def _self_calibrate(object_points: np.ndarray, image_points: np.ndarray, image_s
     _, matrix, *_ = cv2.calibrateCamera([object_points.astype(np.float32)], [image_points.astype(np.float32)], image_size,
                                         guess.matrix.copy(), np.zeros(5), flags=flags)
     focal = float(matrix[0, 0])
-    uncertainty = math.inf
+    uncertainty = rms = math.inf
     if 0.3 < focal / max(image_size) < 5.0:  # a straight-down view drifts to absurd focal lengths
         at = {scale: _squared_error(object_points, image_points, matrix, scale) for scale in (1.0, 0.98, 1.02)}
-        noise = max(at[1.0] / len(image_points), 0.1**2)  # per-point squared error, at least (0.1 px)^2
+        rms = math.sqrt(at[1.0] / len(image_points))
+        noise = max(rms, 0.1) ** 2  # per-point squared error, at least (0.1 px)^2
         rise = (at[0.98] + at[1.02]) / 2 - at[1.0]
         uncertainty = 0.02 * math.sqrt(noise / rise) if rise > 0 else math.inf
+    if rms > MAX_PINHOLE_RMS_PX and math.isfinite(rms):
+        raise TrackingError(
+            f"the floor markers fit a distortion-free camera only to {rms:.1f} px RMS: the lens distorts. Calibrate it "
+            f"(robotctl calibrate camera) and name the file in the arena's 'camera' field"
+        )
     if not uncertainty < MAX_FOCAL_UNCERTAINTY:
         raise TrackingError(
             f"the focal length cannot be recovered from the floor markers (estimate {focal:.0f} px, uncertainty "
