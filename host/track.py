@@ -25,7 +25,6 @@ from .tracker import Fix, Tracker, TrackingError, check_saved_camera, detect, de
 
 SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the camera pose
 MAX_GAP_S = 1.0  # a 10 % sample point may not fall in a longer gap between good fixes
-RESTLESS_M = 0.01  # a start-pose spread above this means the robot did not rest
 
 
 @dataclass(frozen=True)

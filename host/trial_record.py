@@ -20,6 +20,7 @@ from ..sim.trajectory import Trajectory
 from .track import StartPose, TrialTrack
 
 SCHEMA = "robotctl/trial"
+RESTLESS_MM = 10.0  # a start-pose spread above this means the robot did not rest
 
 
 @dataclass
@@ -36,8 +37,11 @@ class TrialResult:
     @classmethod
     def from_track(cls, track: TrialTrack, direction_deg: float, duration_s: float, info: dict | None = None) -> TrialResult:
         trajectory = track.trajectory(duration_s)
-        return cls(direction_deg, duration_s, trajectory, score(trajectory, direction_deg), track.start(), track.counts(),
-                   track.camera.to_dict(), dict(info or {}))
+        start = track.start()
+        info = dict(info or {})
+        if start.spread_mm > RESTLESS_MM:
+            info["warnings"] = [f"the robot moved during the rest period (position spread {start.spread_mm:.0f} mm): the start pose is uncertain"]
+        return cls(direction_deg, duration_s, trajectory, score(trajectory, direction_deg), start, track.counts(), track.camera.to_dict(), info)
 
     def summary(self) -> dict:
         s = self.score

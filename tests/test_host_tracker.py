@@ -172,3 +172,14 @@ def test_a_fix_reports_the_marker_size_in_pixels(recorded):
     fix = Tracker(scene, camera).locate(0.0, frames[0])
     assert isinstance(fix, Fix) and fix.status == "ok"
     assert 25 < fix.marker_px < 45  # 8 cm at about 2.4 m with f = 1000 px
+
+
+def test_a_robot_that_moved_before_the_start_is_warned_about(recorded):
+    from robotctl.host.trial_record import TrialResult
+
+    folder, scene, truth, video = recorded
+    result, track = score_video(video, 0.0, scene, start_s=REST_S + 2.0)  # "rest" frames include 2 s of walking
+    assert result.start.spread_mm > 10
+    assert "the robot moved during the rest period" in result.summary()["warnings"][0]
+    still, _ = score_video(video, 0.0, scene, start_s=REST_S)
+    assert "warnings" not in still.summary() and isinstance(still, TrialResult)

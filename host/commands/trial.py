@@ -44,6 +44,8 @@ def _print_result(summary: dict, folder: Path) -> None:
     click.echo(f"  start      heading {start['heading_deg']:.2f} +- {start['heading_sem_deg']:.2f} deg over {start['frames']} rest frame(s)")
     frames = summary["frames"]
     click.echo(f"  frames     {frames['ok']} tracked, {frames['missing']} missing, {frames['rejected']} rejected")
+    for warning in summary.get("warnings", []):
+        click.echo(f"  warning    {warning}", err=True)
 
 
 def _arena(path: Path, camera_file: Path | None):
