@@ -216,3 +216,75 @@ def write_video(path, frames: Iterator[np.ndarray], fps: float) -> int:
         writer.release()
     return count
 
+
+
+def charuco_plane(board: cv2.aruco.CharucoBoard, pose: CameraPose, metres_per_px: float = 0.0002,
+                  margin_m: float = 0.01) -> TexturedPlane:
+    """A ChArUco board (`board.generateImage`, on white paper `margin_m` wide) at `pose`, which maps board
+    coordinates (origin at the board's top-left corner, x along its rows, y down its columns, metres) into
+    the frame the scene is rendered in; render with the camera at the identity pose for `pose` to be the
+    board's pose in the camera's frame, as calibration sees it."""
+    squares_x, squares_y = board.getChessboardSize()
+    square = board.getSquareLength()
+    side = round(square / metres_per_px)
+    pad = round(margin_m / metres_per_px)
+    image = board.generateImage((squares_x * side, squares_y * side), marginSize=0, borderBits=1)
+    texture = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255).astype(np.float32)
+    scale = square / side  # metres per texture pixel, exactly
+    rotation = pose.rotation
+    # texture pixel (u, v) is centred on board point ((u + 0.5) * scale - margin, (v + 0.5) * scale - margin)
+    corner = np.array([(0.5 - pad) * scale, (0.5 - pad) * scale, 0.0])
+    origin = rotation @ corner + np.asarray(pose.tvec, float).ravel()
+    return TexturedPlane(texture, origin, rotation[:, 0] * scale, rotation[:, 1] * scale)
+
+
+def board_poses(intrinsics: Intrinsics, board_size_m: tuple[float, float], count: int, seed: int = 0,
+                max_tilt_deg: float = 40.0, fill: tuple[float, float] = (0.3, 0.5), spread: float = 1.0) -> list[CameraPose]:
+    """`count` varied poses (board -> camera) of a board of `board_size_m` wholly in view: the first four
+    near the image's corners, the rest spread over it; tilted up to `max_tilt_deg` about a random axis in
+    the board's plane, turned up to 30 degrees in it, at a distance where the board spans a `fill` fraction
+    of the image's width. `spread` < 1 pulls all of them toward the image centre."""
+    rng = np.random.default_rng(seed)
+    width, height = intrinsics.image_size
+    corners = [(0.1, 0.1), (0.9, 0.1), (0.1, 0.9), (0.9, 0.9)]
+    targets = corners + [tuple(rng.uniform(0.15, 0.85, 2)) for _ in range(max(0, count - 4))]
+    board_w, board_h = board_size_m
+    outline = np.array([[0, 0, 0], [board_w, 0, 0], [board_w, board_h, 0], [0, board_h, 0]], float)
+    poses = []
+    for fx, fy in targets[:count]:
+        tilt_axis = rng.uniform(0, 2 * np.pi)
+        tilt = math.radians(rng.uniform(0, max_tilt_deg))
+        spin = math.radians(rng.uniform(-30, 30))
+        rotation = cv2.Rodrigues(np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0]) * tilt)[0] @ \
+            cv2.Rodrigues(np.array([0.0, 0.0, spin]))[0]
+        depth = intrinsics.focal_px * board_w / (rng.uniform(*fill) * width)
+        target = np.array([0.5 + (fx - 0.5) * spread, 0.5 + (fy - 0.5) * spread])
+        for _ in range(50):  # move toward the centre until the whole board is in view
+            ray = intrinsics.normalized(target * (width, height))[0]
+            centre = np.array([ray[0] * depth, ray[1] * depth, depth])
+            pose = CameraPose(cv2.Rodrigues(rotation)[0].ravel(), centre - rotation @ np.array([board_w / 2, board_h / 2, 0.0]))
+            px = project(outline, intrinsics, pose)
+            if np.all(px >= 2) and np.all(px < (width - 2, height - 2)):
+                break
+            target = 0.5 + (target - 0.5) * 0.95
+        poses.append(pose)
+    return poses
+
+
+def charuco_views(board: cv2.aruco.CharucoBoard, intrinsics: Intrinsics, poses: list[CameraPose], seed: int = 0,
+                  blur_px: float = 0.6, noise: float = 2.0, background: float = 70.0) -> Iterator[np.ndarray]:
+    """Grey views of the board at each pose (board -> camera) over a plain background, with defocus blur
+    and sensor noise."""
+    renderer = Renderer(intrinsics, supersample=2)
+    width, height = intrinsics.image_size
+    base_ss = np.full((height * renderer.ss, width * renderer.ss), background, np.float32)
+    base = renderer.downsample(base_ss)
+    camera = CameraPose(np.zeros(3), np.zeros(3))
+    rng = np.random.default_rng(seed)
+    for pose in poses:
+        image = renderer.render_over(base, base_ss, [charuco_plane(board, pose)], camera)
+        if blur_px > 0:
+            image = cv2.GaussianBlur(image, (0, 0), blur_px)
+        if noise > 0:
+            image = np.clip(image + rng.normal(0, noise, image.shape), 0, 255).astype(np.uint8)
+        yield image
