@@ -8,6 +8,7 @@ from ..firmware.controller import ControllerError
 from ..sim.body import BodyError
 from ..sim.trajectory import TrajectoryError
 from .commands import bodies, controller, fitness, learning, robot, sim, trial
+from .commands import calibrate
 from .link import LinkError, RobotRefused
 from .registry import RegistryError
 
@@ -43,6 +44,7 @@ cli.add_command(robot.stop)
 cli.add_command(robot.upload)
 cli.add_command(trial.trial)
 cli.add_command(trial.score)
+cli.add_command(calibrate.calibrate)
 learning.report.add_command(trial.report_trials)
 
 

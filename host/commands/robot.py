@@ -39,7 +39,7 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     info = {
         "robot": hello["robot"], "registry_name": entry.name, "link": entry.link, "body": hello["body"],
         "fingerprint": hello["fingerprint"], "firmware": hello["firmware"], "calibrated": hello["calibrated"],
-        "controllers": hello["controllers"],
+        "calibrated_at": hello.get("calibrated_at"), "controllers": hello["controllers"],
         **{k: state[k] for k in ("running", "elapsed_s", "overruns", "stopped_by", "last_error")},
     }
     if as_json:
@@ -47,7 +47,8 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
         return
     alias = "" if info["robot"] == entry.name else f" (robotd calls itself {info['robot']!r})"
     click.echo(f"{entry.name}{alias} at {entry.link}: body {info['body']} {info['fingerprint']}, firmware {info['firmware']}")
-    click.echo(f"  calibrated: {'yes' if info['calibrated'] else 'no (neutral pulses from robotd.toml)'}")
+    when = f", written {info['calibrated_at']}" if info["calibrated_at"] else ""  # an older robotd does not say when
+    click.echo(f"  calibrated: {'yes' + when if info['calibrated'] else 'no (neutral pulses from robotd.toml)'}")
     _print_controllers(info["controllers"])
     if info["running"]:
         click.echo(f"  trial: running, {info['elapsed_s']:.1f} s elapsed, {info['overruns']} overruns")
