@@ -47,7 +47,9 @@ class Intrinsics:
     def normalized(self, pixels: np.ndarray) -> np.ndarray:
         """Undistorted normalised image coordinates (x/z, y/z) of pixels, shape (n, 2)."""
         points = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
-        return cv2.undistortPoints(points, self.matrix, self.distortion).reshape(-1, 2)
+        # Iterated to 1e-10: the default 5 iterations leave about 0.05 px for a strong lens.
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+        return cv2.undistortPoints(points, self.matrix, self.distortion, None, None, None, criteria).reshape(-1, 2)
 
     def to_toml(self, extra: dict | None = None) -> str:
         lines = [f"{k} = {_toml_value(v)}" for k, v in (extra or {}).items()]
