@@ -31,7 +31,6 @@ ROLES = ("hip", "knee", "ankle")
 
 @dataclass(frozen=True)
 class HingePlace:
-    index: int  # in hinge order
     id: str
     joint: str  # "yaw" or "pitch"
     role: str  # "spine", "hip", "knee", "ankle" or "joint N"
@@ -53,17 +52,17 @@ def hinge_places(body: Body) -> list[HingePlace]:
     joints = {j.hinge_id: j for j in geometry.joints}
     carries_hinges = _carries_hinges(body)
     places = []
-    for index, oscillator in enumerate(topology(body).oscillators):
+    for oscillator in topology(body).oscillators:
         hinge = body.module(oscillator.hinge_id)
         path = _path_from_branch(body, hinge, carries_hinges)
         first, base = path[0], body.module(path[0].parent)
         ordinal = sum(m.kind == HINGE for m in path)
-        spine = any(_branches(body, m, carries_hinges) for m in _subtree(body, hinge))
+        spine = any(_branches(m, carries_hinges) for m in _subtree(body, hinge))
         joint = joints[hinge.id]
         rotation = links[joint.parent].rotation @ joint.rotation  # the hinge frame in the core frame
         chain = "spine" if spine else "limb"
         places.append(HingePlace(
-            index=index, id=hinge.id, joint=joint.kind,
+            id=hinge.id, joint=joint.kind,
             role="spine" if spine else (ROLES[ordinal - 1] if ordinal <= len(ROLES) else f"joint {ordinal}"),
             ordinal=ordinal, chain=chain,
             base=f"{f'core slot {first.slot}' if base.kind == CORE else f'slot {first.slot} of {base.kind} {base.id}'} ({SIDES[first.direction]})",
@@ -104,7 +103,7 @@ def _carries_hinges(body: Body) -> dict[str, bool]:
     return out
 
 
-def _branches(body: Body, module: Module, carries_hinges: dict[str, bool]) -> bool:
+def _branches(module: Module, carries_hinges: dict[str, bool]) -> bool:
     return module.kind in (CORE, BRICK) and sum(carries_hinges[child] for _, child in module.children) >= 2
 
 
@@ -113,7 +112,7 @@ def _path_from_branch(body: Body, module: Module, carries_hinges: dict[str, bool
     path = [module]
     while True:
         parent = body.module(path[0].parent)
-        if parent.kind == CORE or _branches(body, parent, carries_hinges):
+        if parent.kind == CORE or _branches(parent, carries_hinges):
             return path
         path.insert(0, parent)
 

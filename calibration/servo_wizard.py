@@ -29,6 +29,7 @@ import sys
 import termios
 import threading
 import tty
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Protocol
@@ -75,7 +76,7 @@ class HeldLink:
     the robot's hold time (`hold_s` in the replies of set_pulse), so robotd keeps a pose while the person
     looks at it. A failed heartbeat is kept in `lost` and reported through `on_lost`."""
 
-    def __init__(self, link: Link, on_lost) -> None:
+    def __init__(self, link: Link, on_lost: Callable[[], None]) -> None:
         self.link, self.on_lost = link, on_lost
         self.lost: LinkError | None = None
         self.hold_s: float | None = None  # robotd's pose-hold time, from the first held move
@@ -220,7 +221,7 @@ class ServoWizard:
             self.terminal.show("  The previous limits do not contain the new neutral: cleared.")
             return new
 
-        def limit_text(name: str):
+        def limit_text(name: str) -> Callable[[float], str]:
             return lambda pulse: f"  safe {name} pulse {pulse:g} us   joint {new.direction * (pulse - centre) * mapping.degrees_per_us + 0.0:+.1f} deg"
 
         self.terminal.show("  Nudge to the minimum safe pulse, then Enter.")
@@ -238,7 +239,7 @@ class ServoWizard:
     def _drive(self, hinge: str, pulse: float) -> float:
         return self.session.call("set_pulse", hinge=hinge, pulse_us=pulse)["pulse_us"]
 
-    def _nudge(self, hinge: str, start: float, low: float, high: float, text) -> float:
+    def _nudge(self, hinge: str, start: float, low: float, high: float, text: Callable[[float], str]) -> float:
         """Drive `hinge` from `start` by the person's nudges within [low, high]; the pulse confirmed."""
         pulse = self._drive(hinge, min(max(start, low), high))
         while True:

@@ -14,6 +14,7 @@ import json
 import re
 import threading
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib.metadata import version
 
@@ -337,7 +338,7 @@ class Robot:
         self.pose_hold.cancel(then=relax)
         return {}
 
-    def _held(self, command: str, move) -> None:
+    def _held(self, command: str, move: Callable[[], None]) -> None:
         """A move outside trials, held by the watchdog; idleness is checked under the hold's lock, which
         `start` takes too, so no held pose outlives the start of a trial."""
         def idle_move() -> None:

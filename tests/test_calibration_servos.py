@@ -171,7 +171,8 @@ def test_hinge_redoes_one_and_keeps_the_others(robotd, tmp_path):
     assert {h: c for h, c in after.items() if h != "Leg10Joint"} == {h: c for h, c in before.items() if h != "Leg10Joint"}
 
 
-def test_quitting_mid_way_leaves_the_old_calibration_and_relaxes(robotd, tmp_path):
+@pytest.mark.parametrize("key", ["q", "\x03"], ids=["q", "ctrl-c"])
+def test_quitting_mid_way_leaves_the_old_calibration_and_relaxes(robotd, tmp_path, key):
     old = set_calibration(robotd, tmp_path)
     wizard = Wizard(robotd.registry(tmp_path))
     wizard.hinge(1, "Leg00Joint", ["+"], offset=7.0)
@@ -179,7 +180,7 @@ def test_quitting_mid_way_leaves_the_old_calibration_and_relaxes(robotd, tmp_pat
     wizard.expect("offset +7 us")
     wizard.child.send("+")
     wizard.expect("offset +17 us")
-    wizard.child.send("q")
+    wizard.child.send(key)
     assert wizard.exit() == 1
     assert "calibration quit at Leg01Joint (hinge 2 of 8); nothing was written" in wizard.output
     assert "keeps its previous calibration; servos relaxed" in wizard.output
