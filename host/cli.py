@@ -7,8 +7,7 @@ import click
 from ..firmware.controller import ControllerError
 from ..sim.body import BodyError
 from ..sim.trajectory import TrajectoryError
-from .commands import bodies, controller, fitness, learning, robot, sim, trial
-from .commands import calibrate
+from .commands import bodies, calibrate, calibrate_arena, calibrate_camera, controller, fitness, learning, robot, sim, trial
 from .link import LinkError, RobotRefused
 from .registry import RegistryError
 
@@ -45,6 +44,9 @@ cli.add_command(robot.upload)
 cli.add_command(trial.trial)
 cli.add_command(trial.score)
 cli.add_command(calibrate.calibrate)
+cli.add_command(calibrate_camera.markers)
+calibrate.calibrate.add_command(calibrate_camera.camera)
+calibrate.calibrate.add_command(calibrate_arena.arena)
 learning.report.add_command(trial.report_trials)
 
 

@@ -5,7 +5,6 @@ import json
 import queue
 import tomllib
 
-import click
 import cv2
 import numpy as np
 import pytest
@@ -15,8 +14,7 @@ from robotctl.calibration.camera_views import views_from_camera
 from robotctl.calibration.charuco import BoardDetector, BoardSpec, CalibrationError, calibrate, load_board_spec
 from robotctl.host import synthetic
 from robotctl.host.camera import Intrinsics, load_intrinsics
-from robotctl.host.cli import _Group
-from robotctl.host.commands.calibrate_camera import camera
+from robotctl.host.cli import cli
 
 TRUE = Intrinsics(np.array([[1000.0, 0, 636.5], [0, 1000.0, 482.0], [0, 0, 1]]), np.array([-0.25, 0.08, 0.001, -0.0005, 0.0]), (1280, 960))
 SPEC = BoardSpec()
@@ -24,9 +22,7 @@ VIEWS = 14
 
 
 def run(*args, stdin=None):
-    """The command as `robotctl calibrate camera` runs it: library errors become one-line messages."""
-    group = _Group(commands={"camera": camera})
-    return CliRunner().invoke(group, ["camera", *map(str, args)], input=stdin)
+    return CliRunner().invoke(cli, ["calibrate", "camera", *map(str, args)], input=stdin)
 
 
 @pytest.fixture(scope="module")
@@ -212,4 +208,3 @@ def test_a_board_file_and_its_errors(tmp_path):
         BoardSpec(12, 10, dictionary="DICT_4X4_50")
     result = run("--images", tmp_path, "--squares", "7by5")
     assert result.exit_code == 2 and "is not squares across x down" in result.stderr
-    assert isinstance(camera, click.Command) and camera.name == "camera"

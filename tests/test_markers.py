@@ -13,16 +13,14 @@ from scene import write_arena
 
 from robotctl.calibration.charuco import BoardDetector, BoardSpec
 from robotctl.calibration.markers import INCH_M, MarkerError, marker_sheet
-from robotctl.host.cli import _Group
-from robotctl.host.commands.calibrate_camera import markers
+from robotctl.host.cli import cli
 
 POINTS_PER_M = 72 / INCH_M
 A4 = (0.210, 0.297)
 
 
 def run(*args):
-    """The command as `robotctl markers` runs it: library errors become one-line messages."""
-    return CliRunner().invoke(_Group(commands={"markers": markers}), ["markers", *map(str, args)])
+    return CliRunner().invoke(cli, ["markers", *map(str, args)])
 
 
 def pdf_pages(path):
