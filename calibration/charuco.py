@@ -17,7 +17,6 @@ where there were corners, but the distortion is extrapolated elsewhere.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from datetime import datetime
@@ -26,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..firmware.storage import read_toml
 from ..host.camera import Intrinsics
 
 DEFAULT_MAX_RMS_PX = 1.0
@@ -103,12 +103,7 @@ class BoardSpec:
 def load_board_spec(path: str | Path) -> BoardSpec:
     """A board TOML: any of squares_x, squares_y, square_m, marker_m, dictionary (the rest default)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read board file: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, CalibrationError, "board file")
     known = {f.name for f in fields(BoardSpec)}
     unknown = sorted(set(data) - known)
     if unknown:

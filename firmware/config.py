@@ -6,7 +6,6 @@ Errors name the file, the field, the value and what was expected.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -14,6 +13,7 @@ from ..sim.body import Body, BodyError, load_body
 from ..sim.modules import load_module_set
 from .pulses import PulseMap, ServoCalibration, ServoMapping
 from .servos.base import ServoBank
+from .storage import read_toml
 
 DRIVERS = ("pca9685", "gpiozero", "fake")
 
@@ -106,12 +106,7 @@ def _mapping(table: dict, where: str, base: ServoMapping) -> ServoMapping:
 
 def load_config(path: str | Path) -> RobotConfig:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, ConfigError, "the robot configuration")
     src = str(path)
     name = _typed(data, "name", str, src, required=True)
     try:

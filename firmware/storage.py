@@ -1,4 +1,5 @@
-"""Atomic files: a kill -9 or a power loss at any instant leaves the old or the new file, never a mix.
+"""Files: atomic writes (a kill -9 or a power loss at any instant leaves the old or the new file, never a
+mix), and TOML reads whose errors name the file.
 
 The new content goes to a temporary file in the same directory, is flushed and fsynced, renamed over the
 old name (atomic on POSIX), and the directory is fsynced so the rename itself survives a power loss.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import tomllib
 from pathlib import Path
 
 
@@ -37,3 +39,14 @@ def remove_stale_temporaries(folder: str | Path) -> list[Path]:
     for path in stale:
         path.unlink()
     return stale
+
+
+def read_toml(path: str | Path, error: type[Exception], what: str) -> dict:
+    """A TOML file's tables; an unreadable or malformed file raises `error` naming the file and the problem."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None

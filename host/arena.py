@@ -25,13 +25,13 @@ Paths are relative to the arena file. Errors name the file, the field, the value
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..firmware.storage import read_toml
 from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
@@ -113,12 +113,7 @@ def _id(table: dict, where: str) -> int:
 def load_arena(path: str | Path) -> Arena:
     path = Path(path)
     src = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ArenaError(f"{path}: cannot read arena file: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ArenaError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, ArenaError, "arena file")
     dictionary = data.get("dictionary", DEFAULT_DICTIONARY)
     if not isinstance(dictionary, str) or not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
         raise ArenaError(f"{src}.dictionary: {dictionary!r} is not an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})")

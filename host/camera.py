@@ -8,12 +8,13 @@ X_cam = R X_arena + t (OpenCV's rvec/tvec convention). The TOML form (`camera.to
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from ..firmware.storage import read_toml
 
 
 class CameraError(ValueError):
@@ -67,12 +68,7 @@ def _toml_value(v) -> str:
 
 def load_intrinsics(path: str | Path) -> Intrinsics:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise CameraError(f"{path}: cannot read camera file: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CameraError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, CameraError, "camera file")
     try:
         matrix = np.array(data["matrix"], dtype=float)
         distortion = np.array(data.get("distortion", [0.0] * 5), dtype=float).ravel()
@@ -165,7 +161,7 @@ class CameraSolution:
 
 def load_solution(path: str | Path) -> CameraSolution:
     intrinsics = load_intrinsics(path)
-    data = tomllib.loads(Path(path).read_text())
+    data = read_toml(path, CameraError, "camera pose file")
     try:
         rvec, tvec = np.array(data["rvec"], dtype=float), np.array(data["tvec"], dtype=float)
         residuals = {int(k): float(v) for k, v in data.get("residuals_mm", {}).items()}

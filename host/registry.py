@@ -8,12 +8,12 @@ block the others. Every error names the file, the field, the value and what was 
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import click
 
+from ..firmware.storage import read_toml
 from ..sim.body import SUITE, Body, BodyError, load_body
 
 FILENAME = "robots.toml"
@@ -65,17 +65,12 @@ class Registry:
 
 def load_registry(path: str | Path) -> Registry:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
+    if not path.exists():
         raise RegistryError(
             f"{path}: no such robot registry (robotctl looks for ./{FILENAME}, then "
             f"{Path(click.get_app_dir('robotctl')) / FILENAME}; --registry names another; see examples/{FILENAME})"
-        ) from None
-    except OSError as exc:
-        raise RegistryError(f"{path}: cannot read the robot registry: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RegistryError(f"{path}: not valid TOML: {exc}") from None
+        )
+    data = read_toml(path, RegistryError, "the robot registry")
     unknown = set(data) - {"default", "robots"}
     if unknown:
         raise RegistryError(f"{path}: unknown top-level field(s) {', '.join(sorted(unknown))} (expected 'default' and [robots.NAME] tables)")

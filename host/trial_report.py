@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import numpy as np
 
 from ..sim.fitness import score
 from ..sim.learning.experiment import PAPER_DIRECTIONS
-from ..sim.learning.report import colour, start_frame, write_table
+from ..sim.learning.report import colour, start_frame, start_frame_axes, write_table
 
 RESAMPLE = 61  # points along each trial for averaging trajectories of different frame counts
 
@@ -87,21 +86,13 @@ def plot_real_trajectories(trials: list[dict], path: Path) -> Path:
     fig, axes = _panels(len(robots), 4.5, 4.5)
     for ax, (robot, group) in zip(axes, robots.items()):
         reach = 0.3
-        for direction in sorted({t["direction_deg"] for t in group}, reverse=True):
+        directions = sorted({t["direction_deg"] for t in group}, reverse=True)
+        for direction in directions:
             paths = [_resampled(t) for t in group if t["direction_deg"] == direction]
             mean = np.mean(paths, axis=0)
             reach = max(reach, float(np.abs(mean).max()))
             ax.plot(mean[:, 0], mean[:, 1], color=colour(direction), label=f"{direction:+g} deg (n={len(paths)})")
-            angle = math.radians(90 + direction)
-            ax.annotate("", xy=(0.9 * reach * math.cos(angle), 0.9 * reach * math.sin(angle)), xytext=(0, 0),
-                        arrowprops={"arrowstyle": "->", "color": "0.6"})
-        ax.set_aspect("equal")
-        ax.set_xlim(-reach * 1.05, reach * 1.05)
-        ax.set_ylim(-reach * 0.3, reach * 1.05)
-        ax.set_title(f"{robot}: mean real trajectory (forward = up)")
-        ax.set_xlabel("m")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        start_frame_axes(ax, directions, reach, f"{robot}: mean real trajectory (forward = up)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

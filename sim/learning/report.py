@@ -133,18 +133,23 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
             mean = np.mean([p[:length] for p in paths], axis=0)
             reach = max(reach, float(np.abs(mean).max()))
             ax.plot(mean[:, 0], mean[:, 1], LEARNER_STYLES.get(learner, "-"), color=colour(direction), label=f"{direction:+g} deg {learner}")
-        for direction in sorted({d for b, d, _ in groups if b == body}):
-            angle = math.radians(90 + direction)
-            ax.annotate("", xy=(0.9 * reach * math.cos(angle), 0.9 * reach * math.sin(angle)), xytext=(0, 0),
-                        arrowprops={"arrowstyle": "->", "color": "0.6"})
-        ax.set_aspect("equal")
-        ax.set_xlim(-reach * 1.05, reach * 1.05)
-        ax.set_ylim(-reach * 0.3, reach * 1.05)
-        ax.set_title(f"{body} (forward = up)")
-        ax.set_xlabel("m")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
+        start_frame_axes(ax, sorted({d for b, d, _ in groups if b == body}), reach, f"{body} (forward = up)")
     return _save_figure(fig, path)
+
+
+def start_frame_axes(ax, directions, reach: float, title: str) -> None:
+    """Axes for paths in the robot's start frame: forward up, the target directions as grey arrows."""
+    for direction in directions:
+        angle = math.radians(90 + direction)
+        ax.annotate("", xy=(0.9 * reach * math.cos(angle), 0.9 * reach * math.sin(angle)), xytext=(0, 0),
+                    arrowprops={"arrowstyle": "->", "color": "0.6"})
+    ax.set_aspect("equal")
+    ax.set_xlim(-reach * 1.05, reach * 1.05)
+    ax.set_ylim(-reach * 0.3, reach * 1.05)
+    ax.set_title(title)
+    ax.set_xlabel("m")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
 
 
 def write_table(rows: list[dict], stem: Path) -> list[Path]:
