@@ -113,8 +113,9 @@ def robotd(tmp_path):
     port, modem, state = free_port(), NullModem(), tmp_path / "robot"
     config = robotd_config(state, tcp_port=port, serial=modem.robot_end)
     process = start_robotd(config, state / "robotd.log")
-    yield Robotd(f"socket://127.0.0.1:{port}", modem.host_end, state / "robotd.token", state, process, state / "pulses.json", state / "robotd.log")
-    if process.poll() is None:
-        process.terminate()
-        process.wait(timeout=15)
+    handle = Robotd(f"socket://127.0.0.1:{port}", modem.host_end, state / "robotd.token", state, process, state / "pulses.json", state / "robotd.log")
+    yield handle
+    if handle.process.poll() is None:  # the process a test started again, if it did
+        handle.process.terminate()
+        handle.process.wait(timeout=15)
     modem.close()
