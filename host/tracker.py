@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from .arena import Arena
-from .camera import CameraPose, CameraSolution, Intrinsics, project, rays_to_plane
+from .camera import CameraPose, CameraSolution, Intrinsics, rays_to_plane
 
 MAX_FOCAL_UNCERTAINTY = 0.05  # relative; beyond it the view is too close to straight down to self-calibrate
 MAX_PINHOLE_RMS_PX = 1.0  # floor markers fitting worse than this need a calibrated (distortion) model
@@ -221,10 +221,3 @@ class Tracker:
         turn = abs((fix.heading - last.heading + math.pi) % (2 * math.pi) - math.pi)
         return jump <= self.arena.max_speed_m_s * dt + JUMP_TOLERANCE_M and turn <= MAX_TURN_RAD_S * dt + TURN_TOLERANCE_RAD
 
-
-def project_marker(arena: Arena, camera: CameraSolution, x: float, y: float, heading: float) -> np.ndarray:
-    """Where the robot marker at this pose appears in the image (for drawing and for tests)."""
-    from .arena import marker_corners
-
-    m = arena.robot
-    return project(marker_corners(x, y, heading, m.size_m, m.height_m), camera.intrinsics, camera.pose)

@@ -18,7 +18,7 @@ FLOOR = [(10, -1.1, -0.8), (11, -1.1, 0.8), (12, 0.0, -0.8), (13, 0.0, 0.8), (14
 
 
 def write_arena(folder: Path, floor=FLOOR, camera: Intrinsics | None = None, robot_id: int = 0) -> Path:
-    text = f'dictionary = "DICT_APRILTAG_36h11"\nsize_m = [2.5, 2.0]\n'
+    text = 'dictionary = "DICT_APRILTAG_36h11"\nsize_m = [2.5, 2.0]\n'
     if camera is not None:
         (folder / "camera.toml").write_text(camera.to_toml())
         text += 'camera = "camera.toml"\n'
