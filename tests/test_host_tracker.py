@@ -183,3 +183,10 @@ def test_a_robot_that_moved_before_the_start_is_warned_about(recorded):
     assert "the robot moved during the rest period" in result.summary()["warnings"][0]
     still, _ = score_video(video, 0.0, scene, start_s=REST_S)
     assert "warnings" not in still.summary() and isinstance(still, TrialResult)
+
+
+def test_the_example_arena_loads():
+    from pathlib import Path
+
+    example = load_arena(Path(__file__).resolve().parent.parent / "examples" / "arena.toml")
+    assert len(example.floor) == 8 and example.robot.id == 0 and example.size_m == (4.0, 3.0) and example.saved_camera is None
