@@ -98,6 +98,8 @@ def trial(direction, robot_name, duration, repeat, rest, camera, video, arena_pa
     from ..trial import TrialPlan, held_controller, run_trial
     from ..trials_db import TrialsDB
 
+    if (camera is None) == (video is None):
+        raise click.UsageError("give --camera (an index or URL) or --video (a file played as the camera)")
     entry = load_registry(registry_path(registry)).robot(robot_name)
     arena = _arena(arena_path, intrinsics)
     trials = TrialsDB(db or out / "trials.sqlite")
