@@ -20,7 +20,7 @@ import numpy as np
 from ..sim.fitness import SEGMENTS
 from ..sim.trajectory import Trajectory
 from .arena import Arena
-from .camera import CameraSolution, Intrinsics
+from .camera import CameraSolution
 from .tracker import Fix, Tracker, TrackingError, check_saved_camera, detect, detector, grey, solve_camera
 
 SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the camera pose
@@ -61,8 +61,8 @@ class TrialTrack:
     """Feeds frames to a tracker. `add(t, frame)` returns the frame's fix (None while the first frames are
     buffered for the camera solve)."""
 
-    def __init__(self, arena: Arena, intrinsics: Intrinsics | None = None) -> None:
-        self.arena, self.intrinsics = arena, intrinsics or arena.intrinsics
+    def __init__(self, arena: Arena) -> None:
+        self.arena = arena
         self.markers = detector(arena)
         self.tracker: Tracker | None = None
         self.fixes: list[Fix] = []
@@ -101,7 +101,7 @@ class TrialTrack:
         if saved is not None and tuple(saved.intrinsics.image_size) != (w, h):
             raise TrackingError(f"{saved.source}: calibrated for {saved.intrinsics.image_size[0]}x{saved.intrinsics.image_size[1]} images, "
                                 f"these are {w}x{h}; calibrate the arena at this resolution")
-        camera = check_saved_camera(self.arena, views, saved) if saved is not None else solve_camera(self.arena, views, (w, h), self.intrinsics)
+        camera = check_saved_camera(self.arena, views, saved) if saved is not None else solve_camera(self.arena, views, (w, h), self.arena.intrinsics)
         self.tracker = Tracker(self.arena, camera)
         for t, image in self._pending:
             self.fixes.append(self.tracker.locate(t, image))
