@@ -85,7 +85,7 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
             writer.write(frame)
             fix = track.add(stamp, frame)
             if started_at is None and stamp - first >= plan.rest_s:
-                link.call("start", retry=False, direction=plan.direction_deg, duration=plan.duration_s, heartbeat=True)
+                link.call("start", retry=False, name=name, duration=plan.duration_s, heartbeat=True)
                 started_at = last_beat = time.time()
                 track.rest_until = stamp
             elif started_at is not None and ended_at is None and time.time() - last_beat >= HEARTBEAT_S:
