@@ -7,6 +7,7 @@ only checks, at each trial, that the camera has not moved.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import replace
 
 import numpy as np
 
@@ -38,6 +39,4 @@ def calibrate_arena(arena: Arena, frames: Iterable[np.ndarray]) -> CameraSolutio
             f"{arena.source}: floor marker(s) {', '.join(map(str, missing))} not found in the image(s) (found: "
             f"{', '.join(map(str, found)) or 'none'}); check that each is in view, uncovered, lit evenly and printed with the right id"
         )
-    solution = solve_camera(arena, views, size, arena.intrinsics)
-    return CameraSolution(solution.intrinsics, solution.pose, solution.residuals_mm, solution.self_calibrated,
-                          solution.focal_uncertainty, f"robotctl calibrate arena over {len(views)} frame(s)")
+    return replace(solve_camera(arena, views, size, arena.intrinsics), source=f"robotctl calibrate arena over {len(views)} frame(s)")

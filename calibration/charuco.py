@@ -26,7 +26,9 @@ import cv2
 import numpy as np
 
 from ..firmware.storage import read_toml
+from ..host.arena import aruco_dictionary, is_aruco_dictionary
 from ..host.camera import Intrinsics
+from ..host.tracker import grey
 
 DEFAULT_MAX_RMS_PX = 1.0
 MIN_VIEWS = 8
@@ -64,7 +66,7 @@ class BoardSpec:
                 raise CalibrationError(f"board {name}: {value!r} is not a length in metres")
         if self.marker_m >= self.square_m:
             raise CalibrationError(f"board marker_m: {self.marker_m} must be smaller than square_m ({self.square_m})")
-        if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
+        if not is_aruco_dictionary(self.dictionary):
             raise CalibrationError(f"board dictionary: {self.dictionary!r} is not an OpenCV ArUco dictionary (for example DICT_5X5_100)")
         available = self.aruco_dictionary().bytesList.shape[0]
         if self.markers > available:
@@ -85,7 +87,7 @@ class BoardSpec:
         return self.squares_x * self.square_m, self.squares_y * self.square_m
 
     def aruco_dictionary(self) -> cv2.aruco.Dictionary:
-        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return aruco_dictionary(self.dictionary)
 
     def board(self) -> cv2.aruco.CharucoBoard:
         return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, self.aruco_dictionary())
@@ -134,8 +136,7 @@ class BoardDetector:
         self._detector = cv2.aruco.CharucoDetector(self.board, cv2.aruco.CharucoParameters(), parameters)
 
     def detect(self, image: np.ndarray, name: str) -> View:
-        grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        corners, ids, _, _ = self._detector.detectBoard(grey)
+        corners, ids, _, _ = self._detector.detectBoard(grey(image))
         if ids is None or len(ids) == 0:
             return View(name, np.zeros((0, 2)), np.zeros(0, int))
         return View(name, corners.reshape(-1, 2).astype(np.float64), ids.ravel().astype(int))

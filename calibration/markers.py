@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..host.arena import Arena
+from ..host.arena import Arena, aruco_dictionary
 from .charuco import BoardSpec
 
 INCH_M = 0.0254
@@ -86,7 +86,7 @@ def board_sheet(spec: BoardSpec) -> Sheet:
 
 def marker_sheet(dictionary_name: str, marker_id: int, size_m: float, name: str, title: str, where: str) -> Sheet:
     """An ArUco marker whose black square (border included) is `size_m` wide, its top edge at the page's top."""
-    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary_name))
+    dictionary = aruco_dictionary(dictionary_name)
     available = dictionary.bytesList.shape[0]
     if not 0 <= marker_id < available:
         raise MarkerError(f"marker id {marker_id}: {dictionary_name} has ids 0-{available - 1}")

@@ -37,6 +37,15 @@ from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
 
 
+def is_aruco_dictionary(name: object) -> bool:
+    """Whether `name` is one of OpenCV's predefined ArUco dictionaries (DICT_APRILTAG_36h11, DICT_5X5_100...)."""
+    return isinstance(name, str) and name.startswith("DICT_") and hasattr(cv2.aruco, name)
+
+
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
 class ArenaError(ValueError):
     pass
 
@@ -77,7 +86,7 @@ class Arena:
     saved_camera: CameraSolution | None = None
 
     def aruco_dictionary(self) -> cv2.aruco.Dictionary:
-        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return aruco_dictionary(self.dictionary)
 
     def floor_marker(self, marker_id: int) -> Marker | None:
         return next((m for m in self.floor if m.id == marker_id), None)
@@ -115,7 +124,7 @@ def load_arena(path: str | Path) -> Arena:
     src = str(path)
     data = read_toml(path, ArenaError, "arena file")
     dictionary = data.get("dictionary", DEFAULT_DICTIONARY)
-    if not isinstance(dictionary, str) or not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
+    if not is_aruco_dictionary(dictionary):
         raise ArenaError(f"{src}.dictionary: {dictionary!r} is not an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})")
     robot_table = data.get("robot_marker")
     if not isinstance(robot_table, dict):

@@ -123,9 +123,8 @@ def rays_to_plane(normalized: np.ndarray, pose: CameraPose, height: float) -> np
 
     This, not a floor homography, places a marker that sits above the floor: its image position is shifted
     outward by the parallax of its height, centimetres at the edge of a wide view."""
-    rotation = pose.rotation
-    centre = -rotation.T @ np.asarray(pose.tvec, dtype=float).ravel()
-    rays = np.column_stack([normalized, np.ones(len(normalized))]) @ rotation  # = (R^T d)^T per row
+    centre = pose.centre
+    rays = np.column_stack([normalized, np.ones(len(normalized))]) @ pose.rotation  # = (R^T d)^T per row
     s = (height - centre[2]) / rays[:, 2]
     return centre[:2] + s[:, None] * rays[:, :2]
 

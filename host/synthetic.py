@@ -103,9 +103,8 @@ class Renderer:
     def _paint(self, canvas: np.ndarray, plane: TexturedPlane, pose: CameraPose, box: tuple[int, int, int, int]) -> None:
         x0, y0, x1, y1 = box
         rays = self._rays[y0:y1, x0:x1].reshape(-1, 2)
-        rotation = pose.rotation
-        centre = -rotation.T @ np.asarray(pose.tvec, float).ravel()
-        directions = np.column_stack([rays, np.ones(len(rays), np.float32)]) @ rotation  # arena-frame rays
+        centre = pose.centre
+        directions = np.column_stack([rays, np.ones(len(rays), np.float32)]) @ pose.rotation  # arena-frame rays
         normal = np.cross(plane.axis_u, plane.axis_v)
         denominator = directions @ normal
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -11,7 +11,7 @@ that would need an impossible speed or turn since the last good fix is reported 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -111,7 +111,7 @@ def check_saved_camera(arena: Arena, views: list[dict[int, np.ndarray]], saved: 
         worst = ", ".join(f"{i}: {r:.0f} mm" for i, r in moved.items())
         raise TrackingError(f"{arena.source}: the camera has moved since it was calibrated ({saved.source}): floor markers off by {worst}; "
                             f"run `robotctl calibrate arena` again")
-    return CameraSolution(saved.intrinsics, saved.pose, residuals, saved.self_calibrated, saved.focal_uncertainty, saved.source)
+    return replace(saved, residuals_mm=residuals)
 
 
 def _self_calibrate(object_points: np.ndarray, image_points: np.ndarray, image_size: tuple[int, int]) -> tuple[Intrinsics, float]:
@@ -203,7 +203,7 @@ class Tracker:
     def _find(self, image: np.ndarray) -> np.ndarray | None:
         """The robot marker's corners: first in a window around its last place, then in the whole frame."""
         wanted = self.arena.robot.id
-        if self._last_px is not None and self._last is not None:
+        if self._last is not None:
             half = int(6 * self._last.marker_px + 40)
             cx, cy = (int(v) for v in self._last_px)
             x0, y0 = max(cx - half, 0), max(cy - half, 0)
