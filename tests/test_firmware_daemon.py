@@ -8,15 +8,12 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 from conftest import TOKEN, free_port, robotd_config, start_robotd
+from controllers import random_controller
 
-from robotctl.firmware.controller import Controller
 from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.host.link import Link, RobotRefused
-from robotctl.sim.body import load_body
-from robotctl.sim.topology import topology
 
 
 def link(url: str) -> Link:
@@ -40,9 +37,7 @@ def refusal(host: Link, cmd: str, **args) -> str:
 
 
 def controller_bytes(direction=-20.0) -> bytes:
-    topo = topology(load_body("spider9"))
-    weights = np.random.default_rng(1).uniform(-1.5, 1.5, topo.n_weights)
-    return Controller(topo, weights, direction, np.radians(60)).dumps().encode()
+    return random_controller(direction=direction).dumps().encode()
 
 
 def test_tcp_needs_the_token(robotd):
@@ -134,14 +129,12 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path):
 
     port = free_port()
     config = robotd_config(tmp_path, tcp_port=port)
-    topo = topology(load_body("spider9"))
     versions = {}
     rng = random.Random(5)
     stored = tmp_path / "controllers" / "c.json"
     for attempt in range(51):
         process = start_robotd(config, tmp_path / "robotd.log")
-        weights = np.random.default_rng(attempt).uniform(-1.5, 1.5, topo.n_weights)
-        data = Controller(topo, weights, 0.0, np.radians(60), provenance={"attempt": attempt}).dumps().encode()
+        data = random_controller(seed=attempt, direction=0.0, provenance={"attempt": attempt}).dumps().encode()
         versions[attempt] = data
         with link(f"socket://127.0.0.1:{port}") as host:
             host.authenticate(TOKEN.encode())

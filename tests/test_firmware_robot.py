@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from controllers import random_controller
 from gpiozero.pins.mock import MockFactory
 
 from robotctl.firmware.config import load_config
-from robotctl.firmware.controller import Controller
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.sim.body import load_body
@@ -38,9 +38,7 @@ def robot(tmp_path):
 
 
 def controller_bytes(body="spider9", direction=-20.0, seed=1) -> bytes:
-    topo = topology(load_body(body))
-    weights = np.random.default_rng(seed).uniform(-1.5, 1.5, topo.n_weights)
-    return Controller(topo, weights, direction, np.radians(60), provenance={"sim_fitness": 0.5}).dumps().encode()
+    return random_controller(body, seed, direction, provenance={"sim_fitness": 0.5}).dumps().encode()
 
 
 def upload(robot, name, data, chunk=700, sha=None):

@@ -7,26 +7,22 @@ import socket
 import threading
 import tty
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import free_port
+from controllers import random_controller
 
 import robotctl.host.upload
-from robotctl.firmware.controller import Controller, ControllerError
+from robotctl.firmware.controller import ControllerError
 from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.host.cli import cli
 from robotctl.host.link import Link, LinkError, NoReply, RobotRefused, connect
 from robotctl.host.registry import RegistryError, load_registry
 from robotctl.host.upload import direction_name, upload_controllers
-from robotctl.sim.body import load_body
-from robotctl.sim.topology import topology
 
 
 def controller_file(path, direction=-20.0, seed=1, body="spider9", fitness=0.5):
-    topo = topology(load_body(body))
-    weights = np.random.default_rng(seed).uniform(-1.5, 1.5, topo.n_weights)
-    Controller(topo, weights, direction, np.radians(60), provenance={"sim_fitness": fitness}).save(path)
+    random_controller(body, seed, direction, provenance={"sim_fitness": fitness}).save(path)
     return path
 
 

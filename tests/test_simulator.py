@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from controllers import random_controller
 
 from robotctl.firmware.controller import Controller, ControllerError
 from robotctl.sim.body import load_body
@@ -13,19 +14,13 @@ from robotctl.sim.simulator import SimConfig, SimulationError, World, evaluate, 
 from robotctl.sim.topology import topology
 
 
-def random_controller(name: str, seed: int, modules: str | None = None, direction: float = 0.0) -> Controller:
-    topo = topology(load_body(name))
-    weights = np.random.default_rng(seed).uniform(-1.5, 1.5, topo.n_weights)
-    return Controller(topo, weights, direction, load_module_set(modules).hinge.range_rad)
-
-
 @pytest.fixture(scope="module")
 def spider9():
     return load_body("spider9")
 
 
 def test_same_inputs_give_the_same_trajectory(spider9):
-    controller = random_controller("spider9", 2)
+    controller = random_controller("spider9", 2, 0.0)
     a = evaluate(spider9, controller, duration=5.0)
     b = evaluate(spider9, controller, duration=5.0)
     assert np.array_equal(a.trajectory.x, b.trajectory.x)
@@ -35,7 +30,7 @@ def test_same_inputs_give_the_same_trajectory(spider9):
 
 
 def test_trajectory_is_sampled_every_tick_and_scored_from_the_start_heading(spider9):
-    result = evaluate(spider9, random_controller("spider9", 2), duration=2.0)
+    result = evaluate(spider9, random_controller("spider9", 2, 0.0), duration=2.0)
     traj = result.trajectory
     assert len(traj) == 2 * 50 + 1
     assert traj.t[0] == 0.0 and traj.t[-1] == pytest.approx(2.0)
@@ -66,7 +61,7 @@ def test_zero_weights_stay_put(spider9):
 
 
 def test_noise_is_seeded(spider9):
-    controller = random_controller("spider9", 2)
+    controller = random_controller("spider9", 2, 0.0)
     noisy = SimConfig(target_noise_rad=0.05)
     a = evaluate(spider9, controller, duration=3.0, seed=1, config=noisy)
     b = evaluate(spider9, controller, duration=3.0, seed=1, config=noisy)
@@ -99,7 +94,7 @@ def test_servo_torque_and_speed_limits_hold(spider9, modules):
         peak["speed"] = max(peak["speed"], float(np.max(np.abs(velocity))))
         peak["torque"] = max(peak["torque"], float(np.max(np.abs(torque))))
 
-    evaluate(spider9, random_controller("spider9", 3, modules), duration=5.0, config=SimConfig(modules=modules), observer=watch)
+    evaluate(spider9, random_controller("spider9", 3, 0.0, modules), duration=5.0, config=SimConfig(modules=modules), observer=watch)
     assert peak["torque"] <= spec.torque * (1 + 1e-6)
     assert peak["speed"] <= spec.speed * 1.05
     assert peak["speed"] > 0.1  # the joints did move
@@ -157,7 +152,7 @@ def test_a_robot_that_flies_off_is_an_error(spider9):
             world.client.resetBasePositionAndOrientation(world.robot, [0, 0, 2.0], [0, 0, 0, 1])
 
     with pytest.raises(SimulationError, match="above the floor"):
-        evaluate(spider9, random_controller("spider9", 2), duration=2.0, observer=launch)
+        evaluate(spider9, random_controller("spider9", 2, 0.0), duration=2.0, observer=launch)
 
 
 def test_a_robot_through_the_floor_is_an_error(spider9):
@@ -166,22 +161,22 @@ def test_a_robot_through_the_floor_is_an_error(spider9):
             world.client.resetBasePositionAndOrientation(world.robot, [0, 0, -0.3], [0, 0, 0, 1])
 
     with pytest.raises(SimulationError, match="below the floor"):
-        evaluate(spider9, random_controller("spider9", 2), duration=2.0, observer=sink)
+        evaluate(spider9, random_controller("spider9", 2, 0.0), duration=2.0, observer=sink)
 
 
 def test_controller_for_another_body_is_refused(spider9):
     with pytest.raises(ControllerError, match="gecko7"):
-        evaluate(spider9, random_controller("gecko7", 1), duration=1.0)
+        evaluate(spider9, random_controller("gecko7", 1, 0.0), duration=1.0)
 
 
 def test_amplitude_beyond_the_joint_range_is_refused(spider9):
-    wide = random_controller("spider9", 1)  # 60 degrees: the paper-era modules only reach 45
+    wide = random_controller("spider9", 1, 0.0)  # 60 degrees: the paper-era modules only reach 45
     with pytest.raises(ValueError, match="exceeds the joint range"):
         evaluate(spider9, wide, duration=1.0, config=SimConfig(modules="revolve2019"))
 
 
 def test_direction_override_rescores_the_same_run(spider9):
-    controller = random_controller("spider9", 2, direction=40.0)
+    controller = random_controller("spider9", 2, 40.0)
     own = evaluate(spider9, controller, duration=3.0)
     other = evaluate(spider9, controller, direction=-40.0, duration=3.0)
     assert own.score.direction_deg == 40.0 and other.score.direction_deg == -40.0
