@@ -13,14 +13,14 @@ import time
 
 import numpy as np
 
-from robotctl.firmware.cpg import Cpg
+from robotctl.core.cpg import Cpg
 from robotctl.firmware.loop import ControlLoop
-from robotctl.firmware.pulses import PulseMap, ServoCalibration, ServoMapping
+from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
-from robotctl.sim.body import load_body
-from robotctl.sim.modules import load_module_set
-from robotctl.sim.topology import topology
+from robotctl.core.body import load_body
+from robotctl.core.modules import load_module_set
+from robotctl.core.topology import topology
 
 
 def main() -> None:

@@ -13,7 +13,7 @@ import time
 from concurrent.futures import wait
 from pathlib import Path
 
-from robotctl.sim.body import load_body
+from robotctl.core.body import load_body
 from robotctl.sim.learning.executors import executor
 from robotctl.sim.learning.run import RunSpec, learn
 from robotctl.sim.learning.store import Store

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from robotctl.firmware.controller import MAX_WEIGHT, Controller, load_controller
-from robotctl.sim.body import SUITE, load_body
-from robotctl.sim.modules import load_module_set
+from robotctl.core.controller import MAX_WEIGHT, Controller, load_controller
+from robotctl.core.body import SUITE, load_body
+from robotctl.core.modules import load_module_set
 from robotctl.sim.simulator import SimConfig, evaluate
-from robotctl.sim.topology import topology
+from robotctl.core.topology import topology
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
 

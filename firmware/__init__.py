@@ -1,1 +1,1 @@
-"""The robot side: the CPG that the simulator runs too, and the controller file it executes."""
+"""robotd, the daemon on the robot's Raspberry Pi: the controller runtime at a fixed rate, servo backends, the link."""

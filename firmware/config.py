@@ -1,36 +1,29 @@
 """The robot's configuration (`/etc/robotd.toml`, see `examples/robotd-spider9.toml`), validated, and the
 servo bank and pulse map it describes.
 
-Errors name the file, the field, the value and what was expected.
+Errors name the file, the table, the key, the value and what was expected; a key the file format does not
+know is refused. The `[driver]` table belongs to the servo backend it names (`servos`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
-from ..sim.body import Body, BodyError, load_body
-from ..sim.modules import load_module_set
-from .pulses import PulseMap, ServoCalibration, ServoMapping
+from ..core.body import Body, load_body
+from ..core.errors import BodyError, ConfigError, ModuleSpecError
+from ..core.files import read_toml, refuse_unknown_keys
+from ..core.modules import load_module_set
+from ..core.pulses import PulseMap, ServoCalibration, ServoMapping
+from .servos import BackendConfig, parse_backend
 from .servos.base import ServoBank
-from .storage import read_toml
+from .servos.fields import typed
 
-DRIVERS = ("pca9685", "gpiozero", "fake")
-
-
-class ConfigError(ValueError):
-    pass
-
-
-@dataclass(frozen=True)
-class DriverConfig:
-    type: str
-    channels: tuple[int, ...] = ()  # pca9685 and fake: one channel per hinge, hinge order
-    pins: tuple[int | str, ...] = ()  # gpiozero: one pin per hinge, hinge order
-    i2c_bus: int = 1
-    address: int = 0x40
-    frequency: float = 50.0
-    record: str | None = None  # fake: write every recorded pulse here when the daemon stops
+TOP_KEYS = ("name", "body", "modules", "state_dir", "calibration", "driver", "servo", "status", "link")
+LINK_KEYS = ("serial", "baud", "tcp_port", "tcp_interface", "token_file", "heartbeat_s")
+STATUS_KEYS = ("led_pin", "button_pin", "pin_factory")
+PIN_FACTORIES = ("default", "mock")  # "mock": gpiozero's MockFactory, for a robot without GPIO (a dry run)
 
 
 @dataclass(frozen=True)
@@ -51,117 +44,85 @@ class RobotConfig:
     modules: str
     state_dir: Path
     calibration_file: Path
-    driver: DriverConfig
+    driver: BackendConfig
     mappings: tuple[ServoMapping, ...]
     link: LinkConfig
     led_pin: int | str | None = None
     button_pin: int | str | None = None
+    pin_factory: str = "default"
 
-    def servo_bank(self, i2c=None) -> ServoBank:
-        """The configured servo outputs; `i2c` overrides the bus (tests hand in a fake one)."""
-        d = self.driver
-        if d.type == "gpiozero":
-            from .servos.gpio import GpioServos
-
-            return GpioServos(d.pins, frame_width_s=1.0 / d.frequency)
-        from .servos.pca9685 import Pca9685Servos
-
-        if i2c is None and d.type == "fake":
-            from .servos.fake_pca9685 import FakeI2C, FakePCA9685
-
-            i2c = FakeI2C(FakePCA9685(address=d.address))
-        elif i2c is None:
-            import board  # Adafruit Blinka: the Pi's I2C bus
-
-            i2c = board.I2C()
-        return Pca9685Servos(i2c, d.channels, address=d.address, frequency=d.frequency)
+    def servo_bank(self, **overrides: Any) -> ServoBank:
+        """The configured servo outputs; `overrides` go to the backend (tests hand in a fake bus)."""
+        return self.driver.open(**overrides)
 
     def pulse_map(self, calibrations: list[ServoCalibration] | None = None) -> PulseMap:
         calibrations = calibrations or [ServoCalibration()] * len(self.mappings)
         return PulseMap(self.mappings, calibrations, load_module_set(self.modules).hinge.range_rad)
 
 
-def _typed(table: dict, key: str, kinds, where: str, default=None, required: bool = False):
-    if key not in table:
-        if required:
-            raise ConfigError(f"{where}.{key}: missing")
-        return default
-    value = table[key]
-    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
-    if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
-        raise ConfigError(f"{where}.{key}: {value!r} is not {' or '.join(k.__name__ for k in kinds)}")
-    return value
-
-
-def _mapping(table: dict, where: str, base: ServoMapping) -> ServoMapping:
-    unknown = set(table) - {f.name for f in fields(ServoMapping)}
-    if unknown:
-        raise ConfigError(f"{where}: unknown field(s) {', '.join(sorted(unknown))}")
-    values = {f.name: float(_typed(table, f.name, (int, float), where, getattr(base, f.name))) for f in fields(ServoMapping)}
+def _mapping(table: dict, where: str, base: ServoMapping, pulse_range: tuple[float, float]) -> ServoMapping:
+    refuse_unknown_keys(table, [f.name for f in fields(ServoMapping)], where, ConfigError)
+    values = {f.name: float(typed(table, f.name, (int, float), where, getattr(base, f.name))) for f in fields(ServoMapping)}
     try:
-        return ServoMapping(**values)
-    except ValueError as exc:
+        mapping = ServoMapping(**values)
+    except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
+    low, high = pulse_range
+    if not low <= mapping.min_us < mapping.max_us <= high:
+        raise ConfigError(f"{where}: min_us {mapping.min_us:g} .. max_us {mapping.max_us:g} is not within what the servo "
+                          f"backend produces ({low:g} .. {high:g} us)")
+    return mapping
 
 
 def load_config(path: str | Path) -> RobotConfig:
     path = Path(path)
     data = read_toml(path, ConfigError, "the robot configuration")
     src = str(path)
-    name = _typed(data, "name", str, src, required=True)
+    refuse_unknown_keys(data, TOP_KEYS, src, ConfigError)
+    name = typed(data, "name", str, src)
     try:
-        body = load_body(_typed(data, "body", str, src, required=True))
+        body = load_body(typed(data, "body", str, src))
     except BodyError as exc:
         raise ConfigError(f"{src}.body: {exc}") from None
-    modules = _typed(data, "modules", str, src, None)
+    modules = typed(data, "modules", str, src, None)
     try:
-        load_module_set(modules)
-    except ValueError as exc:
+        modules = load_module_set(modules).name
+    except ModuleSpecError as exc:
         raise ConfigError(f"{src}.modules: {exc}") from None
     hinges = [h.id for h in body.hinges]
-    driver_table = _typed(data, "driver", dict, src, required=True)
-    kind = _typed(driver_table, "type", str, f"{src}.driver", required=True)
-    if kind not in DRIVERS:
-        raise ConfigError(f"{src}.driver.type: {kind!r} is not one of {', '.join(DRIVERS)}")
-    outputs_key = "pins" if kind == "gpiozero" else "channels"
-    outputs = tuple(_typed(driver_table, outputs_key, list, f"{src}.driver", required=True))
-    if len(outputs) != len(hinges):
-        raise ConfigError(
-            f"{src}.driver.{outputs_key}: {len(outputs)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})"
-        )
-    driver = DriverConfig(
-        type=kind,
-        channels=outputs if kind != "gpiozero" else (),
-        pins=outputs if kind == "gpiozero" else (),
-        i2c_bus=_typed(driver_table, "i2c_bus", int, f"{src}.driver", 1),
-        address=_typed(driver_table, "address", int, f"{src}.driver", 0x40),
-        frequency=float(_typed(driver_table, "frequency", (int, float), f"{src}.driver", 50.0)),
-        record=_typed(driver_table, "record", str, f"{src}.driver"),
-    )
-    servo_table = dict(_typed(data, "servo", dict, src, {}))
+    driver = parse_backend(typed(data, "driver", dict, src), body, f"{src}.driver")
+    servo_table = dict(typed(data, "servo", dict, src, {}))
     per_hinge = {k: servo_table.pop(k) for k in list(servo_table) if isinstance(servo_table[k], dict)}
     unknown_hinges = set(per_hinge) - set(hinges)
     if unknown_hinges:
         raise ConfigError(f"{src}.servo: no hinge named {', '.join(sorted(unknown_hinges))} in body {body.name}")
-    default = _mapping(servo_table, f"{src}.servo", ServoMapping())
-    mappings = tuple(_mapping(per_hinge.get(h, {}), f"{src}.servo.{h}", default) for h in hinges)
-    link_table = _typed(data, "link", dict, src, {})
+    default = _mapping(servo_table, f"{src}.servo", ServoMapping(), driver.pulse_range_us)
+    mappings = tuple(_mapping(per_hinge.get(h, {}), f"{src}.servo.{h}", default, driver.pulse_range_us) for h in hinges)
+    link_table = typed(data, "link", dict, src, {})
+    where = f"{src}.link"
+    refuse_unknown_keys(link_table, LINK_KEYS, where, ConfigError)
     link = LinkConfig(
-        serial=_typed(link_table, "serial", str, f"{src}.link"),
-        baud=_typed(link_table, "baud", int, f"{src}.link", 115200),
-        tcp_port=_typed(link_table, "tcp_port", int, f"{src}.link"),
-        tcp_interface=_typed(link_table, "tcp_interface", str, f"{src}.link", "127.0.0.1"),
-        token_file=_typed(link_table, "token_file", str, f"{src}.link"),
-        heartbeat_s=float(_typed(link_table, "heartbeat_s", (int, float), f"{src}.link", 1.0)),
+        serial=typed(link_table, "serial", str, where, None),
+        baud=typed(link_table, "baud", int, where, 115200),
+        tcp_port=typed(link_table, "tcp_port", int, where, None),
+        tcp_interface=typed(link_table, "tcp_interface", str, where, "127.0.0.1"),
+        token_file=typed(link_table, "token_file", str, where, None),
+        heartbeat_s=float(typed(link_table, "heartbeat_s", (int, float), where, 1.0)),
     )
     if link.serial is None and link.tcp_port is None:
         raise ConfigError(f"{src}.link: give a serial device, a tcp_port, or both")
-    state_dir = Path(_typed(data, "state_dir", str, src, "/var/lib/robotd"))
-    calibration = Path(_typed(data, "calibration", str, src, "calibration.json"))
-    status = _typed(data, "status", dict, src, {})
+    state_dir = Path(typed(data, "state_dir", str, src, "/var/lib/robotd"))
+    calibration = Path(typed(data, "calibration", str, src, "calibration.json"))
+    status = typed(data, "status", dict, src, {})
+    where = f"{src}.status"
+    refuse_unknown_keys(status, STATUS_KEYS, where, ConfigError)
+    pin_factory = typed(status, "pin_factory", str, where, "default")
+    if pin_factory not in PIN_FACTORIES:
+        raise ConfigError(f"{where}.pin_factory: {pin_factory!r} is not one of {', '.join(PIN_FACTORIES)}")
     return RobotConfig(
-        source=src, name=name, body=body, modules=load_module_set(modules).name, state_dir=state_dir,
+        source=src, name=name, body=body, modules=modules, state_dir=state_dir,
         calibration_file=calibration if calibration.is_absolute() else state_dir / calibration,
         driver=driver, mappings=mappings, link=link,
-        led_pin=_typed(status, "led_pin", (int, str), f"{src}.status"), button_pin=_typed(status, "button_pin", (int, str), f"{src}.status"),
+        led_pin=typed(status, "led_pin", (int, str), where, None), button_pin=typed(status, "button_pin", (int, str), where, None),
+        pin_factory=pin_factory,
     )

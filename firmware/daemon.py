@@ -50,8 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     robot.shutdown()
     if server is not None:
         server.shutdown()
-    if config.driver.type == "fake" and config.driver.record:
-        robot.servos.i2c.save_history(config.driver.record)
     return 0
 
 

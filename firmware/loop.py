@@ -1,14 +1,14 @@
-"""The control loop: the CPG at a fixed rate on a monotonic-deadline schedule, driving the servos.
+"""The control loop: the controller runtime (`core.runtime`) on the wall clock, driving the servos.
 
 Tick k is due at t0 + k / rate (no drift). Each tick integrates the CPG over the true time elapsed since the
-previous tick (never zero or negative), converts the outputs to calibrated, clamped pulses and writes every
-channel. A tick that starts after the next deadline has passed is an overrun: the missed deadlines are
-counted and skipped, and the late tick integrates the whole elapsed time. Too many overruns in a row stop
-the trial.
+previous tick (never zero or negative); the runtime's outputs become calibrated, clamped pulses
+(`ServoOutput`) written to every channel. A tick that starts after the next deadline has passed is an
+overrun: the missed deadlines are counted and skipped, and the late tick integrates the whole elapsed time.
+Too many overruns in a row stop the trial.
 
-Before t0 the joints ramp from neutral to the CPG's first targets at a limited speed; after the trial - at
-its end, on a stop request, a lost heartbeat, sustained overruns or an exception - they ramp back to neutral
-and the servos are relaxed.
+Before t0 the runtime ramps the joints from neutral to the CPG's first targets, one ramp step per period;
+after the trial - at its end, on a stop request, a lost heartbeat, sustained overruns or an exception - it
+ramps them back to neutral and the servos are relaxed.
 """
 
 from __future__ import annotations
@@ -21,9 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cpg import Cpg
-from .pulses import PulseMap
+from ..core.cpg import Cpg
+from ..core.pulses import PulseMap
+from ..core.runtime import RAMP_SPEED_RAD_S, ControllerRuntime
 from .servos.base import ServoBank
+
 
 
 @dataclass
@@ -48,43 +50,60 @@ class TrialLog:
         }
 
 
+class ServoOutput:
+    """The runtime's joint output on the robot: angles -> calibrated, clamped pulses -> the servo bank."""
+
+    def __init__(self, pulse_map: PulseMap, servos: ServoBank) -> None:
+        if pulse_map.count != servos.count:
+            raise ValueError(f"{pulse_map.count} pulse mappings for {servos.count} servos")
+        self.pulse_map, self.servos, self.count = pulse_map, servos, servos.count
+        self.pulses = pulse_map.neutral  # the last pulses written
+
+    def command(self, angles: np.ndarray) -> None:
+        self.pulses = self.pulse_map.pulses(angles)
+        self.servos.write(self.pulses)
+
+
+class WallClock:
+    """Monotonic time and deadline waits for the loop; tests hand the loop a clock they advance themselves."""
+
+    @staticmethod
+    def now() -> float:
+        return time.monotonic()
+
+    @staticmethod
+    def sleep_until(deadline: float, stop: threading.Event) -> None:
+        """Wait for `deadline` (or a stop request): sleep, then spin the last millisecond for a
+        sub-millisecond tick jitter."""
+        remaining = deadline - time.monotonic()
+        if remaining > 0.002:
+            stop.wait(remaining - 0.001)
+        while time.monotonic() < deadline and not stop.is_set():
+            pass
+
+
 class ControlLoop:
     def __init__(
         self,
         pulse_map: PulseMap,
         servos: ServoBank,
-        ramp_speed_rad_s: float = 1.0,
+        ramp_speed_rad_s: float = RAMP_SPEED_RAD_S,
         max_consecutive_overruns: int = 25,
-        clock: Callable[[], float] = time.monotonic,
+        clock: WallClock = WallClock(),
     ) -> None:
-        self.pulse_map, self.servos, self.clock = pulse_map, servos, clock
+        self.output, self.servos, self.clock = ServoOutput(pulse_map, servos), servos, clock
         self.ramp_speed, self.max_consecutive_overruns = ramp_speed_rad_s, max_consecutive_overruns
-        self.angles = np.zeros(servos.count)  # last commanded joint angles; the servos start at neutral
 
-    def _sleep_until(self, deadline: float, stop: threading.Event) -> None:
-        remaining = deadline - self.clock()
-        if remaining > 0.002:
-            stop.wait(remaining - 0.001)  # wakes early on a stop request
-        while self.clock() < deadline and not stop.is_set():
-            pass  # the last millisecond spun, for a sub-millisecond tick jitter
+    @property
+    def pulse_map(self) -> PulseMap:
+        return self.output.pulse_map
 
-    def ramp(self, target: np.ndarray, rate_hz: float, stop: threading.Event | None = None) -> None:
-        """Move the joints from their last angles to `target` at the ramp speed."""
-        stop = stop or threading.Event()
-        step = self.ramp_speed / rate_hz
-        deadline = self.clock()
-        while not np.allclose(self.angles, target, atol=1e-9):
-            self.angles += np.clip(target - self.angles, -step, step)
-            self.servos.write(self.pulse_map.pulses(self.angles))
-            deadline += 1.0 / rate_hz
-            self._sleep_until(deadline, stop)
-
-    def safe_stop(self, rate_hz: float) -> None:
-        """Back to neutral at the ramp speed, then limp; if the servos fail, at least try to relax them."""
-        try:
-            self.ramp(np.zeros_like(self.angles), rate_hz)
-        finally:
-            self.servos.relax()
+    def _ramp(self, step: Callable[[float], bool], rate_hz: float, stop: threading.Event) -> None:
+        """Ramp steps one period apart until the runtime says the target is reached."""
+        period, deadline = 1.0 / rate_hz, self.clock.now()
+        while not step(period):
+            deadline += period
+            self.clock.sleep_until(deadline, stop)
 
     def run(
         self,
@@ -99,30 +118,31 @@ class ControlLoop:
         ticks = int(round(duration_s * rate_hz))
         n = self.servos.count
         log = TrialLog(rate_hz, times=np.empty(ticks + 1), steps=np.empty(ticks + 1), outputs=np.empty((ticks + 1, n)), pulses=np.empty((ticks + 1, n)))
-        cpg.reset()
+        runtime = ControllerRuntime(cpg, self.output, self.ramp_speed)
+        runtime.reset()
         try:
-            self.ramp(cpg.outputs().copy(), rate_hz, stop)
-            log.stopped_by = self._trial(cpg, rate_hz, ticks, stop, alive, log)
+            self._ramp(runtime.ramp_in, rate_hz, stop)
+            log.stopped_by = self._trial(runtime, rate_hz, ticks, stop, alive, log)
         except BaseException:
             log.stopped_by = "error"
             raise
         finally:
-            self.safe_stop(rate_hz)
+            try:
+                self._ramp(runtime.ramp_out, rate_hz, threading.Event())
+            finally:  # if the servos fail, at least try to relax them
+                self.servos.relax()
         return log
 
-    def _trial(self, cpg, rate_hz, ticks, stop, alive, log) -> str:
+    def _trial(self, runtime, rate_hz, ticks, stop, alive, log) -> str:
         period = 1.0 / rate_hz
-        t0 = last = self.clock()
+        t0 = last = self.clock.now()
         log.start_wall = time.time()
         log.steps[0] = 0.0
-        outputs = cpg.outputs()
+        outputs = runtime.start()
         k = late_in_a_row = 0
         while True:
-            pulses = self.pulse_map.pulses(outputs)
-            self.servos.write(pulses)
-            self.angles[:] = outputs
             i = log.ticks
-            log.times[i], log.outputs[i], log.pulses[i] = last - t0, outputs, pulses
+            log.times[i], log.outputs[i], log.pulses[i] = last - t0, outputs, self.output.pulses
             log.ticks += 1
             if k >= ticks:
                 return "end"
@@ -131,7 +151,7 @@ class ControlLoop:
             if alive is not None and not alive():
                 return "heartbeat"
             k += 1
-            behind = int((self.clock() - t0) * rate_hz) - k + 1  # deadlines already passed, from tick k's on
+            behind = int((self.clock.now() - t0) * rate_hz) - k + 1  # deadlines already passed, from tick k's on
             if behind > 0:  # late: run now, as the latest of the missed ticks
                 log.overruns += behind
                 late_in_a_row += 1
@@ -140,10 +160,10 @@ class ControlLoop:
                 k = min(k + behind - 1, ticks)
             else:
                 late_in_a_row = 0
-                self._sleep_until(t0 + k * period, stop)
-            now = self.clock()
+                self.clock.sleep_until(t0 + k * period, stop)
+            now = self.clock.now()
             while now <= last:  # a step is never zero or negative, even on a coarse clock
-                now = self.clock()
+                now = self.clock.now()
             log.steps[log.ticks] = now - last
-            outputs = cpg.step(now - last)
+            outputs = runtime.tick(now - last)
             last = now

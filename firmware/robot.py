@@ -11,29 +11,23 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
-import re
 import threading
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib.metadata import version
 
-from ..sim.topology import topology
+from ..core.topology import topology
 from .config import ConfigError, RobotConfig
-from .controller import ControllerError, parse_controller
+from ..core.controller import ControllerError, parse_controller
 from .loop import ControlLoop, TrialLog
 from .pose_hold import PoseHold
-from .protocol import MAX_PAYLOAD, VERSION
-from .pulses import ServoCalibration
+from ..core.protocol import CONTROLLER_NAME, MAX_PAYLOAD, MAX_UPLOAD, VERSION
+from ..core.pulses import ServoCalibration
 from .servos.base import ServoBank
-from .storage import remove_stale_temporaries, write_atomic
+from ..core.files import remove_stale_temporaries, write_atomic
+from ..core.errors import CommandError
 
-NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")
-MAX_UPLOAD = 1024 * 1024
-
-
-class CommandError(ValueError):
-    """A request that cannot be carried out; its message goes back to the host."""
 
 
 class Panel:
@@ -79,7 +73,7 @@ class Robot:
         self.started_at = 0.0
         self.heartbeat_at = time.monotonic()
         self._last_start: dict | None = None
-        if pin_factory is None and config.driver.type == "fake":  # a robot of fakes: no GPIO either
+        if pin_factory is None and config.pin_factory == "mock":  # a robot without GPIO: a dry run
             from gpiozero.pins.mock import MockFactory
 
             pin_factory = MockFactory()
@@ -320,9 +314,7 @@ class Robot:
         hinge, pulse = request.get("hinge"), request.get("pulse_us")
         if hinge not in hinges or isinstance(pulse, bool) or not isinstance(pulse, (int, float)):
             raise CommandError(f"set_pulse: give 'hinge' (one of {', '.join(hinges)}) and 'pulse_us'")
-        mapping = self.config.mappings[hinges.index(hinge)]
-        pulses = self.loop.pulse_map.neutral.copy()
-        pulses[hinges.index(hinge)] = min(max(float(pulse), mapping.min_us), mapping.max_us)
+        pulses = self.loop.pulse_map.pose(hinges.index(hinge), pulse)
         self._held("set_pulse", lambda: self.servos.write(pulses))
         return {"pulse_us": float(pulses[hinges.index(hinge)]), "hold_s": self.pose_hold.timeout_s}
 
@@ -355,7 +347,7 @@ class Robot:
         """Stop any trial (neutral, then relaxed) and release the servos: SIGTERM, SIGINT, exit."""
         self.cmd_stop({})
         self.pose_hold.close()
-        self.servos.relax()
+        self.servos.close()
         if self.panel:
             self.panel.close()
 
@@ -366,6 +358,6 @@ def _iso_utc(seconds: float) -> str:
 
 def _name(request: dict) -> str:
     name = request.get("name")
-    if not isinstance(name, str) or not NAME.match(name):
+    if not isinstance(name, str) or not CONTROLLER_NAME.match(name):
         raise CommandError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
     return name

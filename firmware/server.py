@@ -14,11 +14,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from .protocol import REPLY, REQUEST, BadFrame, Decoder, encode
+from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
 from .robot import Robot
+from ..core.errors import ConfigError
 
 log = logging.getLogger("robotd")
-IDLE_S = 0.5  # a partial frame pending this long on a quiet line is given up
 
 
 class Session:
@@ -48,14 +48,6 @@ class Session:
             return {**reply, "ok": False, "error": "authentication required: send challenge, then auth"}
         return robot.handle(message)
 
-
-def read_token(path: str | None) -> bytes | None:
-    if path is None:
-        return None
-    token = Path(path).read_bytes().strip()
-    if len(token) < 16:
-        raise ValueError(f"{path}: the token must be at least 16 bytes")
-    return token
 
 
 def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes], None], closed: threading.Event, peer: str,
@@ -92,7 +84,7 @@ def tcp_server(robot: Robot, host: str, port: int, token_file: str | None = None
     """TCP off loopback requires the shared token (HMAC challenge-response); on loopback it is optional."""
     token = read_token(token_file)
     if token is None and not is_loopback(host):
-        raise ValueError(f"link.tcp_interface {host!r} is not loopback: give link.token_file (a shared secret) to listen there")
+        raise ConfigError(f"link.tcp_interface {host!r} is not loopback: give link.token_file (a shared secret) to listen there")
 
     class Handler(socketserver.BaseRequestHandler):
         def handle(self) -> None:

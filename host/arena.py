@@ -31,10 +31,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..firmware.storage import read_toml
+from ..core.files import read_toml, refuse_unknown_keys
 from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
+from ..core.errors import ArenaError
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
+TOP_KEYS = ("dictionary", "size_m", "camera", "pose", "max_speed_m_s", "robot_marker", "floor_marker")
+ROBOT_MARKER_KEYS = ("id", "size_m", "height_m")
+FLOOR_MARKER_KEYS = ("id", "x", "y", "size_m", "yaw_deg")
 
 
 def is_aruco_dictionary(name: object) -> bool:
@@ -44,10 +48,6 @@ def is_aruco_dictionary(name: object) -> bool:
 
 def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-
-
-class ArenaError(ValueError):
-    pass
 
 
 @dataclass(frozen=True)
@@ -123,19 +123,22 @@ def load_arena(path: str | Path) -> Arena:
     path = Path(path)
     src = str(path)
     data = read_toml(path, ArenaError, "arena file")
+    refuse_unknown_keys(data, TOP_KEYS, f"{src} (top level)", ArenaError)
     dictionary = data.get("dictionary", DEFAULT_DICTIONARY)
     if not is_aruco_dictionary(dictionary):
         raise ArenaError(f"{src}.dictionary: {dictionary!r} is not an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})")
     robot_table = data.get("robot_marker")
     if not isinstance(robot_table, dict):
         raise ArenaError(f"{src}.robot_marker: missing (a table with id, size_m, height_m)")
+    refuse_unknown_keys(robot_table, ROBOT_MARKER_KEYS, f"{src} [robot_marker]", ArenaError)
     where = f"{src}.robot_marker"
     robot = Marker(_id(robot_table, where), _number(robot_table, "size_m", where, positive=True), height_m=_number(robot_table, "height_m", where))
     floor_tables = data.get("floor_marker", [])
-    if not isinstance(floor_tables, list):
+    if not isinstance(floor_tables, list) or not all(isinstance(table, dict) for table in floor_tables):
         raise ArenaError(f"{src}.floor_marker: must be an array of tables ([[floor_marker]])")
     floor = []
     for i, table in enumerate(floor_tables):
+        refuse_unknown_keys(table, FLOOR_MARKER_KEYS, f"{src} [floor_marker[{i}]]", ArenaError)
         where = f"{src}.floor_marker[{i}]"
         floor.append(Marker(_id(table, where), _number(table, "size_m", where, positive=True), _number(table, "x", where),
                             _number(table, "y", where), 0.0, _number(table, "yaw_deg", where, 0.0)))

@@ -14,11 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..firmware.storage import read_toml
-
-
-class CameraError(ValueError):
-    """A camera file that cannot be used, naming the file and field at fault."""
+from ..core.files import read_toml
+from ..core.errors import CameraError
 
 
 @dataclass(frozen=True)

@@ -15,10 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
-
-class CaptureError(OSError):
-    pass
+from ..core.errors import CaptureError
 
 
 class FrameSource:

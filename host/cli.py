@@ -4,24 +4,23 @@ from __future__ import annotations
 
 import click
 
-from ..firmware.controller import ControllerError
-from ..sim.body import BodyError
-from ..sim.trajectory import TrajectoryError
+from ..core.errors import RobotctlError
 from .commands import bodies, calibrate, calibrate_arena, calibrate_camera, controller, fitness, learning, robot, sim, trial
-from .link import LinkError, RobotRefused
-from .registry import RegistryError
-
-USER_ERRORS = (BodyError, ControllerError, TrajectoryError, RegistryError, LinkError, RobotRefused, ValueError, OSError)
 
 
 class _Group(click.Group):
-    """Turns the library's input errors into one-line messages instead of tracebacks."""
+    """The toolkit's own errors (`core.errors`) and file errors that name their file become one line (exit
+    1); anything else is a bug and keeps its traceback."""
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
-        except USER_ERRORS as exc:
+        except RobotctlError as exc:
             raise click.ClickException(str(exc)) from exc
+        except OSError as exc:
+            if exc.filename is None:
+                raise
+            raise click.ClickException(f"{exc.filename}: {exc.strerror or exc}") from exc
 
 
 @click.group(cls=_Group)

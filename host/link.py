@@ -16,28 +16,12 @@ from typing import Self
 
 import serial
 
-from ..firmware.protocol import REPLY, REQUEST, BadFrame, Decoder, encode
-from ..firmware.server import IDLE_S, read_token
-from ..sim.topology import topology
+from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
+from ..core.topology import topology
 from .registry import RegistryError, RobotEntry
+from ..core.errors import LinkError, NoReply, RobotRefused
 
 AUTH_REQUIRED = "authentication required"  # the robot's refusal before a token-protected session is opened
-
-
-class LinkError(OSError):
-    """The link cannot be opened, was lost, or the robot does not answer; names the URL and what to check."""
-
-
-class NoReply(LinkError):
-    """No good reply within the timeout, after any retries: the request may or may not have been carried out."""
-
-
-class RobotRefused(RuntimeError):
-    """The robot answered `ok: false`; `error` is its own explanation."""
-
-    def __init__(self, message: str, error: str) -> None:
-        super().__init__(message)
-        self.error = error
 
 
 def _check(url: str) -> str:

@@ -7,22 +7,21 @@ block the others. Every error names the file, the field, the value and what was 
 
 from __future__ import annotations
 
+import difflib
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import click
 
-from ..firmware.storage import read_toml
-from ..sim.body import SUITE, Body, BodyError, load_body
+from ..core.files import read_toml
+from ..core.body import SUITE, Body, BodyError, load_body
+from ..core.errors import RegistryError
 
 FILENAME = "robots.toml"
+TOP_LEVEL = ("default", "robots")
 FIELDS = ("body", "link", "baud", "token_file", "marker_id")
 SOCKET_URL = re.compile(r"^socket://(?P<host>[^:/]+):(?P<port>\d+)$")
-
-
-class RegistryError(ValueError):
-    """A registry file, or one of its entries, that cannot be used."""
 
 
 @dataclass(frozen=True)
@@ -71,9 +70,10 @@ def load_registry(path: str | Path) -> Registry:
             f"{Path(click.get_app_dir('robotctl')) / FILENAME}; --registry names another; see examples/{FILENAME})"
         )
     data = read_toml(path, RegistryError, "the robot registry")
-    unknown = set(data) - {"default", "robots"}
+    unknown = sorted(set(data) - set(TOP_LEVEL))
     if unknown:
-        raise RegistryError(f"{path}: unknown top-level field(s) {', '.join(sorted(unknown))} (expected 'default' and [robots.NAME] tables)")
+        raise RegistryError(f"{path}: unknown top-level field(s) {', '.join(unknown)} "
+                            f"({_suggestions(unknown, TOP_LEVEL)}expected 'default' and [robots.NAME] tables)")
     robots = data.get("robots")
     if not isinstance(robots, dict) or not robots:
         raise RegistryError(f"{path}: field 'robots': expected at least one [robots.NAME] table, got {robots!r}")
@@ -86,13 +86,19 @@ def load_registry(path: str | Path) -> Registry:
     return Registry(path, robots, default)
 
 
+def _suggestions(unknown: list[str], known: tuple[str, ...]) -> str:
+    """A "did you mean 'x' for 'y'?" hint per unknown key close to a known one: a misspelling names its fix."""
+    close = [(key, difflib.get_close_matches(key, known, n=1)) for key in unknown]
+    return "".join(f"did you mean {match[0]!r} for {key!r}? " for key, match in close if match)
+
+
 def _entry(path: Path, name: str, table: dict) -> RobotEntry:
     def fail(key: str | None, problem: str) -> RegistryError:
         return RegistryError(f"{path}: field 'robots.{name}{'' if key is None else '.' + key}': {problem}")
 
-    unknown = set(table) - set(FIELDS)
+    unknown = sorted(set(table) - set(FIELDS))
     if unknown:
-        raise fail(None, f"unknown field(s) {', '.join(sorted(unknown))} (expected {', '.join(FIELDS)})")
+        raise fail(None, f"unknown field(s) {', '.join(unknown)} ({_suggestions(unknown, FIELDS)}expected {', '.join(FIELDS)})")
 
     def get(key: str, kind: type, expected: str, required: bool = False, minimum: int | None = None):
         if key not in table:

@@ -11,12 +11,13 @@ from .capture import open_source
 from .track import TrialTrack
 from .tracker import Fix, TrackingError
 from .trial_record import TrialResult
+from ..core.errors import SettingsError
 
 
 def score_video(video: str | Path, direction_deg: float, arena: Arena, start_s: float = 0.0, duration_s: float | None = None,
                 progress: Callable[[Fix | None, float], None] | None = None) -> tuple[TrialResult, TrialTrack]:
     if start_s < 0 or (duration_s is not None and duration_s <= 0):
-        raise ValueError(f"--start must be >= 0 and --duration > 0 seconds (got {start_s:g}, {duration_s})")
+        raise SettingsError(f"--start must be >= 0 and --duration > 0 seconds (got {start_s:g}, {duration_s})")
     track = TrialTrack(arena)
     track.t0 = track.rest_until = start_s
     end = None if duration_s is None else start_s + duration_s

@@ -19,6 +19,7 @@ import numpy as np
 
 from .arena import Arena, marker_corners
 from .camera import CameraPose, Intrinsics, project
+from ..core.errors import OutputError
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,7 @@ def write_video(path, frames: Iterator[np.ndarray], fps: float) -> int:
             fourcc = cv2.VideoWriter_fourcc(*("MJPG" if str(path).endswith(".avi") else "mp4v"))
             writer = cv2.VideoWriter(str(path), fourcc, fps, (frame.shape[1], frame.shape[0]))
             if not writer.isOpened():
-                raise OSError(f"{path}: OpenCV cannot write this video")
+                raise OutputError(f"{path}: OpenCV cannot write this video")
         writer.write(frame)
         count += 1
     if writer is not None:

@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..sim.fitness import SEGMENTS
-from ..sim.trajectory import Trajectory
+from ..core.fitness import SEGMENTS
+from ..core.trajectory import Trajectory
 from .arena import Arena
 from .camera import CameraSolution
 from .tracker import Fix, Tracker, TrackingError, check_saved_camera, detect, detector, grey, solve_camera

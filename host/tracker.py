@@ -18,6 +18,7 @@ import numpy as np
 
 from .arena import Arena
 from .camera import CameraPose, CameraSolution, Intrinsics, rays_to_plane
+from ..core.errors import TrackingError
 
 MAX_FOCAL_UNCERTAINTY = 0.05  # relative; beyond it the view is too close to straight down to self-calibrate
 MAX_PINHOLE_RMS_PX = 1.0  # floor markers fitting worse than this need a calibrated (distortion) model
@@ -25,10 +26,6 @@ JUMP_TOLERANCE_M = 0.02
 MAX_TURN_RAD_S = math.pi
 TURN_TOLERANCE_RAD = math.radians(30)
 MOVED_MM = 15.0  # a floor marker this far off under a saved camera pose: the camera was moved
-
-
-class TrackingError(ValueError):
-    """The video or arena does not allow tracking: too few floor markers, an unreadable source..."""
 
 
 def detector(arena: Arena) -> cv2.aruco.ArucoDetector:

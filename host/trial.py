@@ -24,13 +24,10 @@ from .track import TrialTrack
 from .tracker import Fix, TrackingError
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
+from ..core.errors import TrialError
 
 HEARTBEAT_S = 0.25
 CLOCK_PINGS = 7
-
-
-class TrialError(ValueError):
-    """A trial that cannot be run or scored as asked (the command line reports it in one line)."""
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..sim.fitness import Score, score
-from ..sim.trajectory import Trajectory
+from ..core.fitness import Score, score
+from ..core.trajectory import Trajectory
 from .track import StartPose, TrialTrack
 
 SCHEMA = "robotctl/trial"

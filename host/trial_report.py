@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim.fitness import score
+from ..core.fitness import score
 from ..sim.learning.experiment import PAPER_DIRECTIONS
 from ..sim.learning.report import colour, start_frame, start_frame_axes, write_table
+from ..core.errors import FileFormatError
 
 RESAMPLE = 61  # points along each trial for averaging trajectories of different frame counts
 
@@ -111,7 +112,7 @@ def direction_rows(trials: list[dict]) -> list[dict]:
 
 def write_trial_report(trials: list[dict], folder: str | Path) -> list[Path]:
     if not trials:
-        raise ValueError("the trials database holds no trials to report on")
+        raise FileFormatError("the trials database holds no trials to report on")
     import matplotlib
 
     matplotlib.use("Agg")

@@ -10,7 +10,8 @@ import json
 import sqlite3
 from pathlib import Path
 
-from ..sim.trajectory import Trajectory
+from ..core.trajectory import Trajectory
+from ..core.errors import StoreError
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS trials (
@@ -40,7 +41,7 @@ class TrialsDB:
             self.db = sqlite3.connect(self.path)
             self.db.execute(SCHEMA)
         except (OSError, sqlite3.Error) as exc:
-            raise OSError(f"{self.path}: cannot open the trials database: {exc}") from None
+            raise StoreError(f"{self.path}: cannot open the trials database: {exc}") from None
 
     def add(self, folder: Path, summary: dict, trajectory: Trajectory) -> int:
         controller = summary.get("controller") or {}

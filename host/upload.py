@@ -10,11 +10,12 @@ import base64
 import hashlib
 from pathlib import Path
 
-from ..firmware.controller import ControllerError, parse_controller
-from ..firmware.robot import MAX_UPLOAD, NAME
-from ..sim.topology import topology
+from ..core.controller import ControllerError, parse_controller
+from ..core.protocol import CONTROLLER_NAME, MAX_UPLOAD
+from ..core.topology import topology
 from .link import Link, NoReply, RobotRefused
 from .registry import RobotEntry
+from ..core.errors import SettingsError
 
 CHUNK = 4096  # bytes of file per frame: well under a second at 115200 baud
 
@@ -27,7 +28,7 @@ def direction_name(direction_deg: float) -> str:
 def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> list[tuple[Path, str, bytes]]:
     """Every file read once and validated against the entry's body: the bytes sent are the bytes checked."""
     if names is not None and len(names) != len(paths):
-        raise ValueError(f"{len(names)} name(s) for {len(paths)} controller file(s): give one name per file")
+        raise SettingsError(f"{len(names)} name(s) for {len(paths)} controller file(s): give one name per file")
     body = topology(entry.body)
     files, directions = [], {}
     for k, path in enumerate(paths):
@@ -44,10 +45,10 @@ def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> l
             raise ControllerError(f"{directions[direction]} and {path} are both for direction {direction:g} deg: upload one of them")
         directions[direction] = path
         name = direction_name(direction) if names is None else names[k]
-        if not NAME.match(name):
-            raise ValueError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
+        if not CONTROLLER_NAME.match(name):
+            raise SettingsError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
         if name in (n for _, n, _ in files):
-            raise ValueError(f"two files would be stored as {name!r}")
+            raise SettingsError(f"two files would be stored as {name!r}")
         files.append((path, name, data))
     return files
 

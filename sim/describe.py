@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from .body import Body
+from ..core.body import Body
 from .geometry import build_geometry
-from .modules import load_module_set
-from .topology import topology
+from ..core.modules import load_module_set
+from ..core.topology import topology
 
 INSPECT_SCHEMA = "robotctl/inspect"
 INSPECT_VERSION = 1

@@ -1,10 +1,7 @@
 """A body's 3-D shape in the neutral pose: module poses, rigid links, joints, masses and inertias.
 
-Frames: the core frame has +y through slot 1 ("front"), +x through slot 2, +z up. A child's frame is its
-parent's frame turned so that +y points out of the parent's slot, then rotated by the child's orientation
-about that +y axis (so rotations accumulate along a chain). A hinge's joint axis is its local +x: with
-accumulated orientation 0 the axis is horizontal (pitch, the hinge lifts), at +-90 vertical (yaw, it swings).
-Positive joint angles turn the child right-handedly about that axis.
+Frames and joint axes are `core.frames`' (the firmware's fingerprint reads the same rotations). Positive
+joint angles turn the child right-handedly about the axis.
 
 Rigid links: the core and every brick or hinge frame reachable from it without crossing a joint form the
 base link; each hinge starts a new link (its servo side and everything rigidly behind it). The simulator
@@ -17,24 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .body import BRICK, CORE, HINGE, Body, BodyError
-from .modules import ModuleSet
+from ..core.body import BRICK, CORE, HINGE, Body, BodyError
+from ..core.frames import SLOT_NORMAL, module_rotations
+from ..core.modules import ModuleSet
 
-SLOT_NORMAL = {0: (0, -1, 0), 1: (0, 1, 0), 2: (1, 0, 0), 3: (-1, 0, 0)}
-SLOT_YAW_DEG = {0: 180, 1: 0, 2: -90, 3: 90}  # rotation about z that takes +y to the slot normal
 # Boxes of modules not attached to each other may interpenetrate this much (m): the paper-era bricks overlap
 # each neighbour by 1.5 mm per face by design (0.041 m boxes 0.038 m apart), so two diagonal neighbours 3 mm.
 OVERLAP_TOLERANCE = 3.5e-3
-
-
-def rot_z(deg: float) -> np.ndarray:
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(deg: float) -> np.ndarray:
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 @dataclass
@@ -129,9 +115,11 @@ def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
         local_p = link.rotation.T @ (position - link.position)
         link.boxes.append(Box(module_id, size, local_r, local_p, mass))
 
+    rotations = module_rotations(body)
     for m in body.modules:
+        rotation = rotations[m.id]
         if m.kind == CORE:
-            rotation, origin = np.eye(3), np.zeros(3)
+            origin = np.zeros(3)
             link = Link(m.id, None, rotation, origin)
             links[link.name] = link
             link_of[m.id] = link.name
@@ -139,7 +127,6 @@ def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
             p_rot, p_centre, distance = slots[m.parent]
             parent = body.module(m.parent)
             origin = p_centre + p_rot @ (np.array(SLOT_NORMAL[m.slot], dtype=float) * distance)
-            rotation = p_rot @ rot_z(SLOT_YAW_DEG[m.slot]) @ rot_y(m.orientation)
             link_of[m.id] = link_of[m.parent] if parent.kind != HINGE else _hinge_link_name(parent.id)
         if m.kind == CORE:
             slots[m.id] = (rotation, origin, spec.core.slot_distance)

@@ -1,11 +1,16 @@
 """The PyBullet simulator: build a body, run a controller on it, return the trajectory and its score.
 
+The controller runs in the same runtime as on the robot (`core.runtime`), on simulated time. Its joint
+output (`SimJoints`) sends the commanded angles through the robot's pulse map (`core.pulses`: calibration,
+direction and clamps; uncalibrated default servos unless a map is given) and back to the angles the servos
+are told, which become PyBullet position targets.
+
 Servo model: each tick of the controller (its own rate, 50 Hz by default) sets position targets that are held
 until the next tick (the zero-order hold the robot has); PyBullet's position motors reach them within the
 module set's torque and speed limits. The physics step divides the control period exactly.
 
-Timeline of an evaluation: the robot is placed at rest just above the ground with its joints at zero, ramps
-its joints at a limited speed to the CPG's first targets, settles, and only then does the trial start
+Timeline of an evaluation: the robot is placed at rest just above the ground with its joints at zero, the
+runtime ramps its joints to the CPG's first targets, the robot settles, and only then does the trial start
 (t = 0, the start pose): settling is not counted, as on the robot.
 """
 
@@ -23,13 +28,16 @@ from functools import partial
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..firmware.controller import Controller
-from .body import Body
-from .fitness import Score, score
+from ..core.body import Body
+from ..core.controller import Controller
+from ..core.errors import ControllerError, SettingsError, SimulationError
+from ..core.fitness import Score, score
+from ..core.modules import load_module_set
+from ..core.pulses import PulseMap
+from ..core.runtime import RAMP_SPEED_RAD_S, ControllerRuntime
+from ..core.topology import topology
+from ..core.trajectory import Trajectory
 from .geometry import Geometry, build_geometry
-from .modules import load_module_set
-from .topology import topology
-from .trajectory import Trajectory
 from .urdf import to_urdf
 
 
@@ -56,19 +64,15 @@ with _quiet():
     import pybullet_data
 
 
-class SimulationError(RuntimeError):
-    """The physics broke (NaN, the robot flew off or fell through the floor): never a valid result."""
-
-
 @dataclass(frozen=True)
 class SimConfig:
     physics_hz: float = 200.0  # physics steps per second; must be a whole multiple of the control rate
     solver_iterations: int = 20  # fewer let a robot holding a static pose creep (10: 12 mm in 20 s, 20: 4 mm)
     servo_bandwidth: float = 30.0  # 1/s: servo speed = bandwidth * position error, up to the speed limit
     modules: str | None = None  # module set name; None = the default (physical V1)
-    ramp_speed_rad_s: float = 1.0  # joint speed limit of the ramp to the first targets before t = 0
+    ramp_speed_rad_s: float = RAMP_SPEED_RAD_S  # joint speed of the runtime's ramp to the first targets
     rest_s: float = 0.5  # rest after the ramp, before t = 0
-    target_noise_rad: float = 0.0  # Gaussian noise on every joint target (seeded), for robustness studies
+    target_noise_rad: float = 0.0  # Gaussian noise on every trial tick's joint targets (seeded), clipped by the pulse map
     max_core_height: float = 0.5
     floor_tolerance: float = 0.02  # a box corner more than this below the floor has fallen through it
     gui: bool = False
@@ -97,7 +101,7 @@ class World:
     def __init__(self, geometry: Geometry, config: SimConfig, control_dt: float) -> None:
         substeps = config.physics_hz * control_dt
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
-            raise ValueError(f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s")
+            raise SettingsError(f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s")
         self.geometry, self.config = geometry, config
         self.substeps = int(round(substeps))
         with _quiet():
@@ -234,6 +238,25 @@ class _Client:
         return bound
 
 
+class SimJoints:
+    """The runtime's joint output in the simulator: angles -> the robot's pulses -> the angles the servos are
+    told -> PyBullet targets. Noise, when set, is added to the commanded angles before the pulse map, so it
+    is clipped as the robot would clip it."""
+
+    def __init__(self, world: World, pulse_map: PulseMap, rng: np.random.Generator) -> None:
+        if pulse_map.count != len(world.joints):
+            raise ValueError(f"{pulse_map.count} pulse mappings for {len(world.joints)} joints")
+        self.world, self.pulse_map, self.rng, self.count = world, pulse_map, rng, pulse_map.count
+        self.noise_rad = 0.0
+        self.targets = np.zeros(self.count)  # the last PyBullet targets (a buffer the next command overwrites)
+
+    def command(self, angles: np.ndarray) -> None:
+        if self.noise_rad > 0:
+            angles = angles + self.rng.normal(0.0, self.noise_rad, angles.shape)
+        self.targets = self.pulse_map.angles(self.pulse_map.pulses(angles))
+        self.world.set_targets(self.targets)
+
+
 Observer = Callable[[World, float], None]
 
 
@@ -245,17 +268,19 @@ def evaluate(
     seed: int = 0,
     config: SimConfig = SimConfig(),
     observer: Observer | None = None,
+    pulse_map: PulseMap | None = None,
 ) -> Evaluation:
     """Run `controller` on `body` for `duration` seconds and score it for `direction` (degrees; default:
     the controller's own). Deterministic: the same inputs and seed give the same trajectory.
 
-    `observer(world, t)` is called at every control tick (for video or inspection).
+    `observer(world, t)` is called at every control tick (for video or inspection). `pulse_map` is the
+    robot's (its robotd.toml mappings and calibration); by default, uncalibrated default servos.
     """
     controller.check_body(topology(body))
     geometry = build_geometry(body, load_module_set(config.modules))
     limit = geometry.joints[0].upper
     if controller.amplitude_rad > limit + 1e-9:
-        raise ValueError(
+        raise ControllerError(
             f"controller amplitude {math.degrees(controller.amplitude_rad):.1f} deg exceeds the joint range "
             f"+-{math.degrees(limit):.1f} deg of the {geometry.modules.name} modules"
         )
@@ -263,10 +288,13 @@ def evaluate(
     dt = 1.0 / controller.rate_hz
     ticks = int(round(duration * controller.rate_hz))
     rng = np.random.default_rng(seed)
-    cpg = controller.cpg()
     world = World(geometry, config, dt)
     try:
-        _settle(world, cpg.outputs().copy(), dt)
+        output = SimJoints(world, pulse_map or PulseMap.uncalibrated(len(world.joints), limit), rng)
+        runtime = ControllerRuntime(controller.cpg(), output, config.ramp_speed_rad_s)
+        runtime.reset()
+        _settle(world, runtime, dt)
+        output.noise_rad = config.target_noise_rad
         poses = np.empty((ticks + 1, 7))
         for k in range(ticks + 1):
             t = k * dt
@@ -278,12 +306,11 @@ def evaluate(
                 observer(world, t)
             if k == ticks:
                 break
-            targets = cpg.outputs()
-            if config.target_noise_rad > 0:
-                targets = targets + rng.normal(0.0, config.target_noise_rad, targets.shape)
-            world.set_targets(targets)
+            if k == 0:
+                runtime.start()
+            else:
+                runtime.tick(dt)
             world.advance()
-            cpg.step(dt)
         core = world.core_poses(poses)
     finally:
         world.close()
@@ -291,13 +318,11 @@ def evaluate(
     return Evaluation(trajectory, score(trajectory, direction), config)
 
 
-def _settle(world: World, first_targets: np.ndarray, dt: float) -> None:
-    """Ramp from zero to the first targets at a limited joint speed, then rest: the pre-trial period."""
-    step = world.config.ramp_speed_rad_s * dt
-    ramp_ticks = int(math.ceil(np.max(np.abs(first_targets)) / step))
-    targets = np.zeros_like(first_targets)
-    for _ in range(ramp_ticks + int(round(world.config.rest_s / dt))):
-        targets += np.clip(first_targets - targets, -step, step)
-        world.set_targets(targets)
+def _settle(world: World, runtime: ControllerRuntime, dt: float) -> None:
+    """The runtime's ramp from neutral to the first targets, one step per control period, then rest: the
+    pre-trial period."""
+    while not runtime.ramp_in(dt):
+        world.advance()
+    for _ in range(int(round(world.config.rest_s / dt))):
         world.advance()
     world.check(-dt)

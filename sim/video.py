@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .simulator import World, pybullet
+from ..core.errors import OutputError, SettingsError
 
 
 class TopDownRecorder:
@@ -17,7 +18,7 @@ class TopDownRecorder:
         self.path = Path(path)
         self.direction = math.radians(direction_deg)
         if self.path.suffix.lower() not in (".mp4", ".gif"):
-            raise ValueError(f"{self.path}: video must end in .mp4 or .gif")
+            raise SettingsError(f"{self.path}: video must end in .mp4 or .gif")
         self.fps, self.size, self.view_m = fps, size, view_m
         self.height = 2.0  # camera height (m)
         self.fov = math.degrees(2 * math.atan(view_m / 2 / self.height))
@@ -73,7 +74,7 @@ class TopDownRecorder:
         if self._writer is None:
             self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (self.size, self.size))
             if not self._writer.isOpened():
-                raise OSError(f"{self.path}: OpenCV cannot open an mp4 writer here")
+                raise OutputError(f"{self.path}: OpenCV cannot open an mp4 writer here")
         self._writer.write(image[:, :, ::-1])  # OpenCV wants BGR
 
     def close(self) -> None:

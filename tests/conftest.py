@@ -33,6 +33,7 @@ def robotd_config(state_dir: Path, tcp_port: int | None = None, serial: str | No
     exit), state in state_dir, and only the links asked for."""
     state_dir.mkdir(parents=True, exist_ok=True)
     text = EXAMPLE.read_text().replace('type = "pca9685"', f'type = "fake"\nrecord = "{state_dir / "pulses.json"}"')
+    text = text.replace("[status]", '[status]\npin_factory = "mock"', 1)
     text = text.replace('state_dir = "/var/lib/robotd"', f'state_dir = "{state_dir}"')
     text = re.sub(r"\ntcp_port = .*", "" if tcp_port is None else f"\ntcp_port = {tcp_port}", text)
     text = text.replace('tcp_interface = "0.0.0.0"', f'tcp_interface = "{interface}"')

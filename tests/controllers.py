@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from robotctl.firmware.controller import Controller
-from robotctl.sim.body import load_body
-from robotctl.sim.modules import load_module_set
-from robotctl.sim.topology import topology
+from robotctl.core.controller import Controller
+from robotctl.core.body import load_body
+from robotctl.core.modules import load_module_set
+from robotctl.core.topology import topology
 
 
 def random_controller(body: str = "spider9", seed: int = 1, direction: float = -20.0, modules: str | None = None,

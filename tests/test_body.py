@@ -1,4 +1,4 @@
-"""Body loading, hinge order, grid cells and the validation errors of `robotctl.sim.body`."""
+"""Body loading, hinge order, grid cells and the validation errors of `robotctl.core.body`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from robotctl.sim.body import (
+from robotctl.core.body import (
     BRICK,
     CORE,
     HINGE,

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robotctl.calibration.camera_views import views_from_camera
-from robotctl.calibration.charuco import BoardDetector, BoardSpec, CalibrationError, calibrate, load_board_spec
+from robotctl.host.calibration.camera_views import views_from_camera
+from robotctl.host.calibration.charuco import BoardDetector, BoardSpec, CalibrationError, calibrate, load_board_spec
 from robotctl.host import synthetic
 from robotctl.host.camera import Intrinsics, load_intrinsics
 from robotctl.host.cli import cli

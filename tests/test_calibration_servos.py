@@ -15,12 +15,12 @@ import pytest
 from click.testing import CliRunner
 from conftest import start_robotd
 
-from robotctl.calibration.hinges import hinge_places
-from robotctl.calibration.servo_wizard import split_keys
+from robotctl.host.calibration.hinges import hinge_places
+from robotctl.host.calibration.servo_wizard import split_keys
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
-from robotctl.sim.body import load_body
+from robotctl.core.body import load_body
 
 HINGES = ["Leg00Joint", "Leg01Joint", "Leg10Joint", "Leg11Joint", "Leg20Joint", "Leg21Joint", "Leg30Joint", "Leg31Joint"]
 NEUTRAL = {h: 1510.0 if h == "Leg01Joint" else 1533.0 for h in HINGES}  # examples/robotd-spider9.toml

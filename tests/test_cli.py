@@ -8,7 +8,7 @@ import cv2
 import pytest
 from click.testing import CliRunner
 
-from robotctl.firmware.controller import load_controller
+from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 
 TABLE_2 = {"spider9": 18, "spider13": 26, "spider17": 34, "gecko7": 13, "gecko12": 23, "gecko17": 33, "babyA": 16, "babyB": 22, "babyC": 32}

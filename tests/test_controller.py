@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from robotctl.firmware.controller import Controller, ControllerError, load_controller, parse_controller
-from robotctl.firmware.cpg import Cpg, cpg_matrix
-from robotctl.sim.body import load_body
-from robotctl.sim.topology import topology
+from robotctl.core.controller import Controller, ControllerError, load_controller, parse_controller
+from robotctl.core.cpg import Cpg, cpg_matrix
+from robotctl.core.body import load_body
+from robotctl.core.topology import topology
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +91,10 @@ def test_round_trip_through_a_file_on_disk(controller, tmp_path):
 
 
 def test_file_carries_schema_topology_and_output(good, spider9):
-    assert good["schema"] == "robotctl/controller" and good["version"] == 1
+    assert good["schema"] == "robotctl/controller" and good["version"] == 2  # version 2: joint axes in the fingerprint
     assert good["body"] == {"name": "spider9", "fingerprint": spider9.fingerprint}
     assert len(good["oscillators"]) == 8
+    assert [tuple(o["axis"]) for o in good["oscillators"]] == [o.axis for o in spider9.oscillators]
     assert [o["output"] for o in good["oscillators"]] == list(range(8))
     assert good["couplings"] == [list(c) for c in spider9.couplings]
     assert good["output"] == {"function": "tanh", "amplitude_rad": 1.0}
@@ -149,8 +150,24 @@ def test_weights_not_a_list(good):
 
 
 def test_unknown_schema_version(good):
-    good["version"] = 2
-    refused(good, "'version'", "unknown schema version 2")
+    good["version"] = 3
+    refused(good, "'version'", "unknown schema version 3")
+
+
+def test_a_version_1_file_is_refused_with_what_to_do(good):
+    good["version"] = 1
+    refused(good, "'version'", "version 1 file", "joint axes", "learn the controller again")
+
+
+@pytest.mark.parametrize("axis", [[1, 0], [1, 1, 0], [0, 0, 2], [True, 0, 0], "x"])
+def test_a_bad_axis_is_refused(good, axis):
+    good["oscillators"][3]["axis"] = axis
+    refused(good, "'oscillators[3].axis'")
+
+
+def test_an_edited_axis_no_longer_matches_the_fingerprint(good):
+    good["oscillators"][0]["axis"] = [1, 0, 0] if good["oscillators"][0]["axis"] != [1, 0, 0] else [0, 1, 0]
+    refused(good, "'body.fingerprint'", "does not match")
 
 
 def test_wrong_schema_name(good):

@@ -8,7 +8,7 @@ from itertools import combinations
 import numpy as np
 import pytest
 
-from robotctl.firmware.cpg import INITIAL_X, INITIAL_Y, Cpg, cpg_matrix
+from robotctl.core.cpg import INITIAL_X, INITIAL_Y, Cpg, cpg_matrix
 
 RATE_HZ = 50.0
 H = 1.0 / RATE_HZ

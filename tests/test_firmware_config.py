@@ -23,7 +23,7 @@ def test_the_example_configuration_loads():
 def test_the_configured_bank_drives_a_chip_through_the_pulse_map():
     config = load_config(EXAMPLE)
     chip = FakePCA9685()
-    servos = config.servo_bank(FakeI2C(chip))
+    servos = config.servo_bank(i2c=FakeI2C(chip))
     pulse_map = config.pulse_map()
     servos.write(pulse_map.neutral)
     period = 1e6 / chip.frequency

@@ -12,7 +12,7 @@ import pytest
 from conftest import TOKEN, free_port, robotd_config, start_robotd
 from controllers import random_controller
 
-from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.host.link import Link, RobotRefused
 
 
@@ -125,7 +125,7 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path):
     stored controller is always a whole, valid file: the previous version or the new one."""
     import random
 
-    from robotctl.firmware.controller import parse_controller
+    from robotctl.core.controller import parse_controller
 
     port = free_port()
     config = robotd_config(tmp_path, tcp_port=port)

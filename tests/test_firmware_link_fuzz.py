@@ -8,7 +8,7 @@ from pathlib import Path
 from gpiozero.pins.mock import MockFactory
 
 from robotctl.firmware.config import load_config
-from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.server import serve_stream
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
@@ -21,7 +21,7 @@ def test_fuzzed_link_never_moves_a_servo_and_keeps_answering(tmp_path):
     path.write_text(EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"'))
     config = load_config(path)
     chip = FakePCA9685()
-    robot = Robot(config, config.servo_bank(FakeI2C(chip)), pin_factory=MockFactory())
+    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=MockFactory())
     chip.history.clear()
     host, robot_end = socket.socketpair()
     robot_end.settimeout(0.05)

@@ -6,7 +6,7 @@ import zlib
 
 import pytest
 
-from robotctl.firmware.protocol import MAGIC, MAX_PAYLOAD, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
+from robotctl.core.protocol import MAGIC, MAX_PAYLOAD, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
 
 
 def frames(data: bytes, chunk: int | None = None) -> list:

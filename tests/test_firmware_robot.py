@@ -16,8 +16,8 @@ from gpiozero.pins.mock import MockFactory
 from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
-from robotctl.sim.body import load_body
-from robotctl.sim.topology import topology
+from robotctl.core.body import load_body
+from robotctl.core.topology import topology
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
 
@@ -30,7 +30,7 @@ def robot(tmp_path):
     config = load_config(path)
     chip = FakePCA9685()
     pins = MockFactory()
-    robot = Robot(config, config.servo_bank(FakeI2C(chip)), pin_factory=pins)
+    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=pins)
     robot.chip, robot.pins = chip, pins
     yield robot
     robot.shutdown()
@@ -287,12 +287,12 @@ def test_a_calibration_for_another_body_is_a_clear_error_at_start(tmp_path):
     (tmp_path / "calibration.json").write_text('{"servos": {"SomeOtherJoint": {}}}')
     config = load_config(path)
     with pytest.raises(ConfigError, match="calibration.json: not a calibration for body spider9"):
-        Robot(config, config.servo_bank(FakeI2C(FakePCA9685())), pin_factory=MockFactory())
+        Robot(config, config.servo_bank(i2c=FakeI2C(FakePCA9685())), pin_factory=MockFactory())
 
 
 def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
     from robotctl.firmware.loop import TrialLog
-    from robotctl.firmware.protocol import REPLY, encode
+    from robotctl.core.protocol import REPLY, encode
 
     ticks = 3001  # 60 s at 50 Hz
     rng = np.random.default_rng(0)

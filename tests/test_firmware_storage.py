@@ -9,11 +9,11 @@ import subprocess
 import sys
 import time
 
-from robotctl.firmware.storage import remove_stale_temporaries, write_atomic
+from robotctl.core.files import remove_stale_temporaries, write_atomic
 
 WRITER = """
 import json, sys, hashlib
-from robotctl.firmware.storage import write_atomic
+from robotctl.core.files import write_atomic
 path = sys.argv[1]
 version = 0
 while True:

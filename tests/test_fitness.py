@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from robotctl.sim.fitness import EPSILON, OMEGA, directed_fitness, score
-from robotctl.sim.trajectory import Trajectory, TrajectoryError, parse_trajectory_csv, read_trajectory_csv
+from robotctl.core.fitness import EPSILON, OMEGA, directed_fitness, score
+from robotctl.core.trajectory import Trajectory, TrajectoryError, parse_trajectory_csv, read_trajectory_csv
 
 SQ2 = math.sqrt(2)
 

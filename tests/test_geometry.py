@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robotctl.sim.body import SUITE, BodyError, load_body, parse_body
+from robotctl.core.body import SUITE, BodyError, load_body, parse_body
 from robotctl.sim.geometry import OVERLAP_TOLERANCE, Box, Geometry, _check_overlaps, build_geometry
-from robotctl.sim.modules import load_module_set, module_set_names
+from robotctl.core.modules import load_module_set, module_set_names
 from robotctl.sim.urdf import to_urdf
 
 SETS = ("v1", "revolve2019")

@@ -13,8 +13,8 @@ from robotctl.host.camera import CameraError, CameraPose, Intrinsics, project, r
 from robotctl.host.capture import CaptureError, open_source
 from robotctl.host.score_video import score_video
 from robotctl.host.tracker import Fix, Tracker, TrackingError, detect, detector, grey, solve_camera
-from robotctl.sim.fitness import score
-from robotctl.sim.trajectory import Trajectory
+from robotctl.core.fitness import score
+from robotctl.core.trajectory import Trajectory
 
 OCCLUDED = (50, 51, 52, 90)
 REST_S, DURATION_S, FPS = 3.0, 12.0, 10.0

@@ -14,8 +14,8 @@ from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
 from robotctl.host.trials_db import TrialsDB
-from robotctl.sim.fitness import score
-from robotctl.sim.trajectory import read_trajectory_csv
+from robotctl.core.fitness import score
+from robotctl.core.trajectory import read_trajectory_csv
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
 FPS = 10.0
@@ -129,7 +129,7 @@ def test_score_writes_the_same_outputs_and_refuses_to_overwrite(tmp_path, camera
 
 
 def test_repetitions_count_per_robot_controller_and_direction(tmp_path):
-    from robotctl.sim.trajectory import Trajectory
+    from robotctl.core.trajectory import Trajectory
 
     db = TrialsDB(tmp_path / "t.sqlite")
     path = Trajectory([0, 1], [0, 1], [0, 0], [0, 0])

@@ -13,8 +13,8 @@ from conftest import free_port
 from controllers import random_controller
 
 import robotctl.host.upload
-from robotctl.firmware.controller import ControllerError
-from robotctl.firmware.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.core.controller import ControllerError
+from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.host.cli import cli
 from robotctl.host.link import Link, LinkError, NoReply, RobotRefused, connect
 from robotctl.host.registry import RegistryError, load_registry

@@ -18,13 +18,13 @@ import threading
 import numpy as np
 import pytest
 
-from robotctl.sim.body import load_body
+from robotctl.core.body import load_body
 from robotctl.sim.learners import LEARNERS, make_learner
 from robotctl.sim.learners.base import GlobalRandomState, ReplayMismatch
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import GaussianProcess, matern52
 from robotctl.sim.learners.hyperneat import HyperNeat
-from robotctl.sim.topology import topology
+from robotctl.core.topology import topology
 
 TOPOLOGY = topology(load_body("spider9"))
 DIM = TOPOLOGY.n_weights

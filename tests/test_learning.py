@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robotctl.firmware.controller import load_controller
+from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 from robotctl.sim.learning.executors import LocalPool, executor
 from robotctl.sim.learning.experiment import Grid, run_experiment

@@ -11,8 +11,8 @@ from click.testing import CliRunner
 from PIL import Image
 from scene import write_arena
 
-from robotctl.calibration.charuco import BoardDetector, BoardSpec
-from robotctl.calibration.markers import INCH_M, MarkerError, marker_sheet
+from robotctl.host.calibration.charuco import BoardDetector, BoardSpec
+from robotctl.host.calibration.markers import INCH_M, MarkerError, marker_sheet
 from robotctl.host.cli import cli
 
 POINTS_PER_M = 72 / INCH_M

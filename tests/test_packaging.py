@@ -15,8 +15,8 @@ def test_the_robot_side_needs_no_lab_packages():
     simulator's and the CLI's dependencies absent (as on the Pi)."""
     result = run_python(
         BLOCK_LAB_PACKAGES
-        + "import robotctl.firmware.cpg, robotctl.firmware.controller, robotctl.sim.body, robotctl.sim.topology, robotctl.sim.modules\n"
-        + "from robotctl.sim.body import load_body\nfrom robotctl.sim.topology import topology\n"
+        + "import robotctl.core.cpg, robotctl.core.controller, robotctl.core.body, robotctl.core.topology, robotctl.core.modules\n"
+        + "from robotctl.core.body import load_body\nfrom robotctl.core.topology import topology\n"
         + "print(topology(load_body('spider9')).n_weights)\n"
     )
     assert result.returncode == 0, result.stderr

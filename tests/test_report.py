@@ -11,12 +11,12 @@ from click.testing import CliRunner
 from PIL import Image
 
 from robotctl.host.cli import cli
-from robotctl.sim.fitness import score
+from robotctl.core.fitness import score
 from robotctl.sim.learners.base import to_weights
 from robotctl.sim.learning.report import best_so_far, evaluations_to_fraction, write_report
 from robotctl.sim.learning.run import RunSpec
 from robotctl.sim.learning.store import Store
-from robotctl.sim.trajectory import Trajectory
+from robotctl.core.trajectory import Trajectory
 
 BODIES = ("gecko7", "spider9")
 DIRECTIONS = (0.0, 20.0)

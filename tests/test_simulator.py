@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from controllers import random_controller
 
-from robotctl.firmware.controller import Controller, ControllerError
-from robotctl.sim.body import load_body
+from robotctl.core.controller import Controller, ControllerError
+from robotctl.core.body import load_body
 from robotctl.sim.geometry import build_geometry
-from robotctl.sim.modules import load_module_set
+from robotctl.core.modules import load_module_set
 from robotctl.sim.simulator import SimConfig, SimulationError, World, evaluate, pybullet
-from robotctl.sim.topology import topology
+from robotctl.core.topology import topology
 
 
 @pytest.fixture(scope="module")

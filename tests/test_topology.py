@@ -1,4 +1,4 @@
-"""CPG topology of `robotctl.sim.topology`: Table 2, the neighbour rule, the weight layout, the fingerprint."""
+"""CPG topology of `robotctl.core.topology`: Table 2, the neighbour rule, the weight layout, the fingerprint."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import textwrap
 import pytest
 import yaml
 
-from robotctl.sim.body import SUITE, load_body, parse_body, suite_path
-from robotctl.sim.topology import topology
+from robotctl.core.body import SUITE, load_body, parse_body, suite_path
+from robotctl.core.topology import topology
 
 # Table 2 of the paper: (oscillators, couplings, weights).
 TABLE_2 = {

@@ -3,13 +3,54 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from gpiozero import Servo
 
+from ...core.body import Body
+from ...core.errors import ConfigError
+from ...core.files import refuse_unknown_keys
 from .base import ServoBank
+from .fields import outputs, typed
+
+MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the pulse map clamps tighter
+PIN_FACTORIES = ("default", "mock")  # "mock": gpiozero's MockFactory with PWM pins, a dry run off the Pi
 
 
-MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the calibration clamps tighter
+@dataclass(frozen=True)
+class Config:
+    """`[driver] type = "gpio"`: pins (one per hinge, hinge order, gpiozero pin names or numbers), frequency,
+    pin_factory."""
+
+    where: str
+    pins: tuple[int | str, ...]
+    frequency: float = 50.0
+    pin_factory: str = "default"
+
+    KEYS = ("pins", "frequency", "pin_factory")
+
+    @classmethod
+    def parse(cls, table: dict, body: Body, where: str) -> Config:
+        refuse_unknown_keys(table, cls.KEYS, where, ConfigError)
+        pins = outputs(table, "pins", (int, str), body, where)
+        frequency = float(typed(table, "frequency", (int, float), where, 50.0))
+        if not 1e6 / frequency > MAX_US:
+            raise ConfigError(f"{where}.frequency: {frequency:g} Hz leaves no room for a {MAX_US:g}-us pulse")
+        factory = typed(table, "pin_factory", str, where, "default")
+        if factory not in PIN_FACTORIES:
+            raise ConfigError(f"{where}.pin_factory: {factory!r} is not one of {', '.join(PIN_FACTORIES)}")
+        return cls(where, pins, frequency, factory)
+
+    @property
+    def pulse_range_us(self) -> tuple[float, float]:
+        return MIN_US, MAX_US
+
+    def open(self, pin_factory=None) -> GpioServos:
+        if pin_factory is None and self.pin_factory == "mock":
+            from gpiozero.pins.mock import MockFactory, MockPWMPin
+
+            pin_factory = MockFactory(pin_class=MockPWMPin)
+        return GpioServos(self.pins, frame_width_s=1.0 / self.frequency, pin_factory=pin_factory)
 
 
 class GpioServos(ServoBank):
@@ -24,9 +65,11 @@ class GpioServos(ServoBank):
         if len(pulses_us) != self.count:
             raise ValueError(f"expected {self.count} pulse widths, got {len(pulses_us)}")
         half = (MAX_US - MIN_US) / 2
+        for pulse in pulses_us:
+            if not MIN_US <= pulse <= MAX_US:
+                raise ValueError(f"pulse {pulse} us is outside the GPIO servos' {MIN_US:g}..{MAX_US:g} us")
         for servo, pulse in zip(self.servos, pulses_us):
-            # Servo.value maps [-1, 1] onto [min, max] pulse and starts the PWM at the frame rate
-            servo.value = max(-1.0, min(1.0, (pulse - MIN_US - half) / half))
+            servo.value = (pulse - MIN_US - half) / half  # [-1, 1] onto [min, max] pulse, at the frame rate
 
     def relax(self) -> None:
         for servo in self.servos:

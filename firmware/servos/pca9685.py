@@ -2,19 +2,74 @@
 
 The chip's register auto-increment (MODE1.AI, which the driver sets with the frequency) lets one write fill
 consecutive LEDn_ON/LEDn_OFF registers: a tick costs one transaction per run of consecutive channels
-instead of one per channel.
+instead of one per channel. The bus is `/dev/i2c-<i2c_bus>` (Blinka's ExtendedI2C; the Pi's header is bus 1).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from adafruit_pca9685 import PCA9685
 
+from ...core.body import Body
+from ...core.errors import ConfigError
+from ...core.files import refuse_unknown_keys
 from .base import ServoBank
+from .fields import outputs, typed
 
 LED0_ON_L = 0x06
 FULL_OFF = 0x1000
+MIN_HZ, MAX_HZ = 24.0, 1526.0  # the prescaler's range with the internal 25 MHz oscillator
+
+
+@dataclass(frozen=True)
+class Config:
+    """`[driver] type = "pca9685"`: channels (one per hinge, hinge order), address, frequency, i2c_bus."""
+
+    where: str
+    channels: tuple[int, ...]
+    address: int = 0x40
+    frequency: float = 50.0
+    i2c_bus: int = 1
+
+    KEYS = ("channels", "address", "frequency", "i2c_bus")
+
+    @classmethod
+    def parse(cls, table: dict, body: Body, where: str, keys: Sequence[str] = KEYS) -> Config:
+        refuse_unknown_keys(table, keys, where, ConfigError)
+        channels = outputs(table, "channels", int, body, where)
+        if not all(0 <= c < 16 for c in channels):
+            raise ConfigError(f"{where}.channels: {list(channels)}: a PCA9685 has channels 0..15")
+        address = typed(table, "address", int, where, 0x40)
+        if not 0x03 <= address <= 0x77:
+            raise ConfigError(f"{where}.address: {address:#x} is not a 7-bit I2C device address (0x03..0x77)")
+        frequency = float(typed(table, "frequency", (int, float), where, 50.0))
+        if not MIN_HZ <= frequency <= MAX_HZ:
+            raise ConfigError(f"{where}.frequency: {frequency:g} Hz is outside the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz")
+        i2c_bus = typed(table, "i2c_bus", int, where, 1)
+        if i2c_bus < 0:
+            raise ConfigError(f"{where}.i2c_bus: {i2c_bus} is not a bus number (/dev/i2c-N)")
+        return cls(where, channels, address, frequency, i2c_bus)
+
+    @property
+    def pulse_range_us(self) -> tuple[float, float]:
+        return 0.0, 1e6 / self.frequency
+
+    def open(self, i2c=None) -> Pca9685Servos:
+        """The bank on `/dev/i2c-<i2c_bus>`, or on `i2c` if given (any busio.I2C-like object)."""
+        return Pca9685Servos(i2c if i2c is not None else self._bus(), self.channels, self.address, self.frequency)
+
+    def _bus(self):
+        from adafruit_extended_bus import ExtendedI2C
+
+        try:
+            return ExtendedI2C(self.i2c_bus)
+        except (OSError, ValueError) as exc:  # Blinka says ValueError("No device found for /dev/i2c-N")
+            raise ConfigError(
+                f"{self.where}.i2c_bus: cannot open /dev/i2c-{self.i2c_bus} ({exc}); enable I2C (raspi-config) or set "
+                f"the bus the PCA9685 is on"
+            ) from None
 
 
 class Pca9685Servos(ServoBank):
@@ -30,7 +85,12 @@ class Pca9685Servos(ServoBank):
         self._runs = _consecutive_runs(self.channels)
 
     def counts(self, pulse_us: float) -> int:
-        return max(1, min(4095, round(pulse_us * 4096 / self.period_us)))
+        """The OFF count of a pulse; a pulse the chip cannot produce (not within one period) is refused."""
+        counts = round(pulse_us * 4096 / self.period_us)
+        if not 1 <= counts <= 4095:
+            raise ValueError(f"pulse {pulse_us} us is outside what the PCA9685 produces at {self.pca.frequency:g} Hz "
+                             f"(0 to {self.period_us:.0f} us)")
+        return counts
 
     def write(self, pulses_us: Sequence[float]) -> None:
         if len(pulses_us) != self.count:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ...sim.body import SUITE, load_body
+from ...core.body import SUITE, load_body
 from ...sim.describe import body_summary, inspect_body
 from .common import echo_json, modules_option
 
@@ -36,7 +36,7 @@ def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | Non
     info = inspect_body(loaded, modules)
     if urdf_path is not None:
         from ...sim.geometry import build_geometry
-        from ...sim.modules import load_module_set
+        from ...core.modules import load_module_set
         from ...sim.urdf import to_urdf
 
         urdf_path.write_text(to_urdf(build_geometry(loaded, load_module_set(modules))))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ...sim.modules import module_set_names
+from ...core.modules import module_set_names
 
 
 def echo_json(data) -> None:

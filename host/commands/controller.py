@@ -9,10 +9,10 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ...firmware.controller import MAX_WEIGHT, Controller
-from ...sim.body import load_body
-from ...sim.modules import load_module_set
-from ...sim.topology import topology
+from ...core.controller import MAX_WEIGHT, Controller
+from ...core.body import load_body
+from ...core.modules import load_module_set
+from ...core.topology import topology
 from .common import modules_option
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from ...sim.fitness import Score, score
-from ...sim.trajectory import read_trajectory_csv
+from ...core.fitness import Score, score
+from ...core.trajectory import read_trajectory_csv
 from .common import echo_json
 
 

@@ -160,7 +160,7 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
 
 
 def load_name(spec) -> str:
-    from ...sim.body import load_body
+    from ...core.body import load_body
 
     return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}_s{spec.seed}"
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from ..topology import Topology
+from ...core.topology import Topology
 from .base import Learner
+from ...core.errors import SettingsError
 
 LEARNERS = ("bo", "hyperneat", "cmaes", "random")
 
@@ -27,4 +28,4 @@ def make_learner(name: str, topology: Topology, seed: int, **settings) -> Learne
         from .random_search import RandomSearch
 
         return RandomSearch(dim, seed, **settings)
-    raise ValueError(f"unknown learner {name!r} (expected one of: {', '.join(LEARNERS)})")
+    raise SettingsError(f"unknown learner {name!r} (expected one of: {', '.join(LEARNERS)})")

@@ -16,15 +16,12 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from ...firmware.controller import MAX_WEIGHT
+from ...core.controller import MAX_WEIGHT
+from ...core.errors import ReplayMismatch, SettingsError
 
 
 def to_weights(points: np.ndarray) -> np.ndarray:
     return (2.0 * np.asarray(points) - 1.0) * MAX_WEIGHT
-
-
-class ReplayMismatch(RuntimeError):
-    """Stored evaluations that the learner would not have proposed: the run's settings changed."""
 
 
 class Learner(ABC):
@@ -32,7 +29,7 @@ class Learner(ABC):
 
     def __init__(self, dim: int, seed: int) -> None:
         if seed < 0:
-            raise ValueError(f"a learner's seed must be a non-negative integer, got {seed}")
+            raise SettingsError(f"a learner's seed must be a non-negative integer, got {seed}")
         self.dim, self.seed = dim, seed
 
     @property

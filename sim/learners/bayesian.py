@@ -23,6 +23,7 @@ from scipy.stats import qmc
 
 from .base import Learner
 from .gp import GaussianProcess
+from ...core.errors import SettingsError
 
 
 class BayesianOptimisation(Learner):
@@ -47,7 +48,7 @@ class BayesianOptimisation(Learner):
     ) -> None:
         super().__init__(dim, seed)
         if optimizer not in ("batched", "direct"):
-            raise ValueError(f"bo: unknown optimizer {optimizer!r} (expected 'batched' or 'direct')")
+            raise SettingsError(f"bo: unknown optimizer {optimizer!r} (expected 'batched' or 'direct')")
         self.initial_samples, self.alpha, self.optimizer = initial_samples, alpha, optimizer
         self.candidates, self.rounds, self.direct_maxfun = candidates, rounds, direct_maxfun
         self.local_starts, self.local_iterations, self.local_size = local_starts, local_iterations, local_size

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from ...core.errors import SettingsError
 
 
 log = logging.getLogger(__name__)
@@ -130,5 +131,5 @@ def dask_cluster(address: str, workers: int) -> Iterator[Executor]:
 
 def executor(workers: int, cluster: str | None):
     if workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {workers}")
+        raise SettingsError(f"--workers must be at least 1, got {workers}")
     return dask_cluster(cluster, workers) if cluster else local_processes(workers)

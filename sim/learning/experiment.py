@@ -13,12 +13,13 @@ from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ...firmware.controller import Controller
-from ..body import SUITE, load_body
+from ...core.controller import Controller
+from ...core.body import SUITE, load_body
 from ..learners import LEARNERS
 from .executors import FairShare
 from .run import Progress, RunSpec, learn
 from .store import Store
+from ...core.errors import GridError
 
 PAPER_DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
 
@@ -42,12 +43,12 @@ class Grid:
             load_body(body)  # a clear error for an unknown body, before anything runs
         for learner in self.learners:
             if learner not in LEARNERS:
-                raise ValueError(f"unknown learner {learner!r} (expected one of: {', '.join(LEARNERS)})")
+                raise GridError(f"unknown learner {learner!r} (expected one of: {', '.join(LEARNERS)})")
         unknown = set(self.settings) - set(self.learners)
         if unknown:
-            raise ValueError(f"settings given for learners not in the grid: {', '.join(sorted(unknown))}")
+            raise GridError(f"settings given for learners not in the grid: {', '.join(sorted(unknown))}")
         if self.repetitions < 1 or self.evaluations < 1 or self.duration <= 0:
-            raise ValueError("repetitions and evaluations must be at least 1 and the duration positive")
+            raise GridError("repetitions and evaluations must be at least 1 and the duration positive")
 
     def runs(self) -> list[RunSpec]:
         return [
@@ -65,10 +66,10 @@ def load_grid(path: str | Path, **overrides) -> Grid:
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        raise GridError(f"{path}: not valid TOML: {exc}") from None
     unknown = set(data) - set(Grid.__dataclass_fields__)
     if unknown:
-        raise ValueError(f"{path}: unknown field(s) {', '.join(sorted(unknown))} (expected {', '.join(Grid.__dataclass_fields__)})")
+        raise GridError(f"{path}: unknown field(s) {', '.join(sorted(unknown))} (expected {', '.join(Grid.__dataclass_fields__)})")
     data.update({k: v for k, v in overrides.items() if v is not None})
     return Grid(**data)
 

@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fitness import score
-from ..trajectory import Trajectory
+from ...core.fitness import score
+from ...core.trajectory import Trajectory
 from .store import Store
+from ...core.errors import FileFormatError
 
 DIRECTION_COLOURS = {40.0: "tab:red", 20.0: "tab:green", 0.0: "black", -20.0: "tab:blue", -40.0: "tab:purple"}
 LEARNER_STYLES = {"bo": "-", "hyperneat": "--", "cmaes": ":", "random": "-."}
@@ -203,7 +204,7 @@ def write_report(store: Store, folder: str | Path) -> list[Path]:
     folder = Path(folder)
     groups = group_runs(store)
     if not groups:
-        raise ValueError(f"{store.path}: no stored evaluations to report on")
+        raise FileFormatError(f"{store.path}: no stored evaluations to report on")
     import matplotlib
 
     matplotlib.use("Agg")

@@ -20,13 +20,14 @@ from importlib.metadata import version
 
 import numpy as np
 
-from ...firmware.controller import Controller
-from ..body import load_body
+from ...core.controller import Controller
+from ...core.body import load_body
 from ..learners import make_learner
-from ..modules import load_module_set
-from ..topology import topology
+from ...core.modules import load_module_set
+from ...core.topology import topology
 from .store import Store
 from .task import EvaluationTask, run_task
+from ...core.errors import ReplayMismatch, SettingsError, SimulationError
 
 FAILED_FITNESS = 0.0  # what a learner is told for a broken simulation: "did not move"
 
@@ -78,7 +79,7 @@ class Progress:
 def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None) -> Controller:
     """Run (or resume) `spec` to its budget; return the best controller found, with provenance."""
     if spec.evaluations < 1:
-        raise ValueError(f"evaluations must be at least 1, got {spec.evaluations}")
+        raise SettingsError(f"evaluations must be at least 1, got {spec.evaluations}")
     progress = progress or Progress()
     body = load_body(spec.body)
     topo = topology(body)
@@ -117,7 +118,7 @@ def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id,
         i = start + k
         if i in stored:
             if not np.allclose(stored[i]["params"], point, rtol=0, atol=1e-12):
-                raise RuntimeError(f"run {run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent")
+                raise ReplayMismatch(f"run {run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent")
             values[k] = _learner_value(stored[i])
             progress.update(stored[i]["fitness"])
             continue
@@ -138,7 +139,7 @@ def best_controller(spec: RunSpec, store: Store) -> Controller:
     run_id = spec.run_id
     best = store.best(run_id)
     if not best:
-        raise RuntimeError(f"run {run_id} ({spec.label()}) has no successful evaluation")
+        raise SimulationError(f"run {run_id} ({spec.label()}) has no successful evaluation")
     b = best[0]
     body = load_body(spec.body)
     return Controller(

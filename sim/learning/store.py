@@ -15,6 +15,7 @@ import sqlite3
 import threading
 import time
 from pathlib import Path
+from ...core.errors import StoreError
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -27,10 +28,6 @@ CREATE TABLE IF NOT EXISTS evaluations (
     wall_s REAL, worker TEXT, created REAL, PRIMARY KEY (run_id, idx)
 );
 """
-
-
-class StoreError(OSError):
-    """The database cannot be opened or written."""
 
 
 class Store:

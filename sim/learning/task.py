@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...firmware.controller import Controller
-from ..body import Body
+from ...core.controller import Controller
+from ...core.body import Body
 from ..learners.base import to_weights
-from ..topology import topology
+from ...core.topology import topology
 
 TRAJECTORY_HZ = 2.0  # stored trajectory rate (the fitness itself uses every control tick)
 

@@ -20,8 +20,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..host.arena import Arena, aruco_dictionary
+from ..arena import Arena, aruco_dictionary
 from .charuco import BoardSpec
+from ...core.errors import MarkerError
 
 INCH_M = 0.0254
 PAPER_M = {"A4": (0.210, 0.297), "A3": (0.297, 0.420), "A2": (0.420, 0.594), "A1": (0.594, 0.841), "A0": (0.841, 1.189)}
@@ -32,10 +33,6 @@ BAR_M, BAR_BLOCK_M = 0.100, 0.012  # the scale bar, and the height of its block 
 PDF_PX_PER_M = 10000.0  # a PDF page's pattern images at 0.1 mm per pixel
 DEFAULT_DPI = 300
 PRINT_NOTE = "Print at 100 % / actual size (not 'fit to page'), then check the 10 cm bar below with a ruler."
-
-
-class MarkerError(ValueError):
-    pass
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim.body import BRICK, CORE, HINGE, Body, Module
-from ..sim.geometry import build_geometry
-from ..sim.modules import load_module_set
-from ..sim.topology import topology
+from ...core.body import BRICK, CORE, HINGE, Body, Module
+from ...sim.geometry import build_geometry
+from ...core.modules import load_module_set
+from ...core.topology import topology
+from ...core.errors import SettingsError
 
 SIDES = {0: "front", 1: "left", 2: "back", 3: "right"}  # grid headings N, W, S, E in the core frame
 ROLES = ("hip", "knee", "ankle")
@@ -75,7 +76,7 @@ def select(places: list[HingePlace], only: str | None) -> list[HingePlace]:
     """The hinges to calibrate: all of them, or the one named `only`."""
     chosen = [p for p in places if only is None or p.id == only]
     if not chosen:
-        raise ValueError(f"{only!r} is not a hinge of this body (hinges: {', '.join(p.id for p in places)})")
+        raise SettingsError(f"{only!r} is not a hinge of this body (hinges: {', '.join(p.id for p in places)})")
     return chosen
 
 

@@ -1,10 +1,13 @@
-"""Joint angle -> calibrated servo pulse width, clamped to the servo's safe limits.
+"""Joint angle -> calibrated servo pulse width, clamped to the servo's safe limits, and back.
 
 Per hinge the daemon's configuration gives the servo's pulse mapping (neutral, min and max pulse in
 microseconds, degrees per microsecond); the calibration file (written by the calibration wizard) gives an
 offset, a direction and safe limits. Clamping happens here and only here, every tick:
     pulse = neutral + offset + direction * clip(angle, -range, +range) / degrees_per_us
     pulse = clip(pulse, max(min, safe_min), min(max, safe_max))
+Servo backends refuse a pulse they cannot produce instead of clamping it again. The simulator runs the same
+map and turns the pulses back into the angles a servo that matches its calibration is told (`angles`), so
+the clamps the robot applies are simulated too.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from .errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -25,7 +30,7 @@ class ServoMapping:
 
     def __post_init__(self) -> None:
         if not (self.min_us < self.neutral_us < self.max_us) or self.degrees_per_us <= 0:
-            raise ValueError(f"servo mapping needs min < neutral < max and degrees_per_us > 0, got {self}")
+            raise ConfigError(f"servo mapping needs min < neutral < max and degrees_per_us > 0, got {self}")
 
 
 @dataclass(frozen=True)
@@ -37,7 +42,7 @@ class ServoCalibration:
 
     def __post_init__(self) -> None:
         if self.direction not in (1, -1) or not self.safe_min_us < self.safe_max_us:
-            raise ValueError(f"calibration needs direction +1 or -1 and safe_min < safe_max, got {self}")
+            raise ConfigError(f"calibration needs direction +1 or -1 and safe_min < safe_max, got {self}")
 
 
 class PulseMap:
@@ -49,9 +54,21 @@ class PulseMap:
         self.joint_range_deg = math.degrees(joint_range_rad)
         self._centre = np.array([m.neutral_us + c.offset_us for m, c in zip(mappings, calibrations)])
         self._scale = np.array([c.direction / m.degrees_per_us for m, c in zip(mappings, calibrations)])
+        self.servo_min = np.array([m.min_us for m in mappings])
+        self.servo_max = np.array([m.max_us for m in mappings])
         self.low = np.array([max(m.min_us, c.safe_min_us) for m, c in zip(mappings, calibrations)])
         self.high = np.array([min(m.max_us, c.safe_max_us) for m, c in zip(mappings, calibrations)])
         self._out = np.empty(len(mappings))
+        self._angles = np.empty(len(mappings))
+
+    @classmethod
+    def uncalibrated(cls, count: int, joint_range_rad: float) -> PulseMap:
+        """Default servo mappings, no calibration: what the simulator runs unless it is given a robot's map."""
+        return cls([ServoMapping()] * count, [ServoCalibration()] * count, joint_range_rad)
+
+    @property
+    def count(self) -> int:
+        return len(self._out)
 
     @property
     def neutral(self) -> np.ndarray:
@@ -66,3 +83,18 @@ class PulseMap:
         self._out += self._centre
         np.clip(self._out, self.low, self.high, out=self._out)
         return self._out
+
+    def angles(self, pulses_us: np.ndarray) -> np.ndarray:
+        """The joint angles (rad) that pulses command on servos that match the calibration: the inverse of
+        `pulses` wherever no clamp bit (a buffer reused by every call)."""
+        np.subtract(pulses_us, self._centre, out=self._angles)
+        self._angles /= self._scale
+        np.radians(self._angles, out=self._angles)
+        return self._angles
+
+    def pose(self, index: int, pulse_us: float) -> np.ndarray:
+        """Every servo at its calibrated neutral but servo `index` at `pulse_us`, clamped to that servo's
+        configured min and max (not its safe limits, which the calibration wizard is there to find)."""
+        pulses = self.neutral.copy()
+        pulses[index] = min(max(float(pulse_us), self.servo_min[index]), self.servo_max[index])
+        return pulses

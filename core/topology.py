@@ -1,6 +1,7 @@
 """From a body to its CPG network: oscillators, neighbour couplings, the weight layout and the fingerprint.
 
-Oscillator i belongs to the i-th hinge in the body's hinge order (see `body`). Two oscillators are coupled
+Oscillator i belongs to the i-th hinge in the body's hinge order (see `body`) and drives that hinge's joint
+axis (see `frames`). Two oscillators are coupled
 when their hinges' grid cells satisfy |dx| + |dy| == 2 (two cells straight, or one diagonal), the paper's
 neighbour rule that reproduces its Table 2.
 
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from itertools import combinations
 
 from .body import Body
+from .frames import joint_axes
 
 
 @dataclass(frozen=True)
@@ -25,6 +27,7 @@ class Oscillator:
     hinge_id: str
     cell: tuple[int, int]
     output: int  # servo output index = position in the hinge order
+    axis: tuple[int, int, int]  # the hinge's joint axis in the core frame (neutral pose)
 
 
 @dataclass(frozen=True)
@@ -39,10 +42,11 @@ class Topology:
 
     @property
     def fingerprint(self) -> str:
-        """A hash of exactly what the CPG depends on: hinge ids in output order, their cells, the couplings."""
+        """A hash of everything a controller's meaning depends on: hinge ids in output order, their cells and
+        joint axes, the couplings. Two bodies a controller would move differently never share one."""
         canonical = json.dumps(
             {
-                "oscillators": [[o.hinge_id, list(o.cell)] for o in self.oscillators],
+                "oscillators": [[o.hinge_id, list(o.cell), list(o.axis)] for o in self.oscillators],
                 "couplings": [list(c) for c in self.couplings],
             },
             separators=(",", ":"),
@@ -66,7 +70,7 @@ class Topology:
 
 
 def topology(body: Body) -> Topology:
-    oscillators = tuple(Oscillator(h.id, h.cell, i) for i, h in enumerate(body.hinges))
+    oscillators = tuple(Oscillator(h.id, h.cell, i, axis) for i, (h, axis) in enumerate(zip(body.hinges, joint_axes(body))))
     couplings = tuple(
         (a.output, b.output)
         for a, b in combinations(oscillators, 2)

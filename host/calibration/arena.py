@@ -11,9 +11,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..host.arena import Arena
-from ..host.camera import CameraSolution
-from ..host.tracker import TrackingError, detect, detector, grey, solve_camera
+from ..arena import Arena
+from ..camera import CameraSolution
+from ..tracker import TrackingError, detect, detector, grey, solve_camera
 
 MAX_RESIDUAL_MM = 10.0  # above this a floor marker's position, size or the camera model needs a look
 

@@ -13,10 +13,13 @@ decodes what follows.
 from __future__ import annotations
 
 import json
+import re
 import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
+from .errors import FileFormatError
 
 MAGIC = b"RB"
 VERSION = 1
@@ -25,6 +28,9 @@ CRC = struct.Struct("<I")
 MAX_PAYLOAD = 256 * 1024
 REQUEST, REPLY = 1, 2
 KINDS = (REQUEST, REPLY)
+IDLE_S = 0.5  # a partial frame pending this long on a quiet line is given up
+MAX_UPLOAD = 1024 * 1024  # the largest controller file a robot stores
+CONTROLLER_NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")  # the name a controller is stored under
 
 
 @dataclass(frozen=True)
@@ -103,3 +109,13 @@ class Decoder:
     def _skip(self, reason: str) -> BadFrame:
         del self._buffer[: len(MAGIC)]  # resynchronise at the next magic after this one
         return BadFrame(reason)
+
+
+def read_token(path: str | None) -> bytes | None:
+    """The shared secret of the TCP link's HMAC challenge-response (robotd and robotctl read the same file)."""
+    if path is None:
+        return None
+    token = Path(path).read_bytes().strip()
+    if len(token) < 16:
+        raise FileFormatError(f"{path}: the token must be at least 16 bytes")
+    return token

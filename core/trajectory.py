@@ -14,10 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-
-class TrajectoryError(ValueError):
-    """A trajectory file that cannot be scored, naming the file, row and column."""
+from .errors import TrajectoryError
 
 
 @dataclass

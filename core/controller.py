@@ -1,6 +1,7 @@
 """The controller file: what learning writes, the simulator runs and the robot's daemon executes.
 
-JSON, schema "robotctl/controller" version 1 (documented in README.md). Loading validates every field and
+JSON, schema "robotctl/controller" version 2 (docs/file-formats.md); version 2 added each oscillator's joint
+axis to the file and its fingerprint. Loading validates every field and
 names the one at fault; a file always carries its CPG topology and a fingerprint of it, so it can be
 checked against a body without trusting its name.
 """
@@ -14,18 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim.topology import Oscillator, Topology
+from .topology import Oscillator, Topology
 from .cpg import Cpg
+from .errors import ControllerError
 
 SCHEMA = "robotctl/controller"
-VERSION = 1
+VERSION = 2
 MAX_WEIGHT = 1.5  # learners map the unit cube to [-1.5, 1.5], as in the paper's robot files
 DEFAULT_RATE_HZ = 50.0
 MAX_AMPLITUDE_RAD = math.pi / 2
-
-
-class ControllerError(ValueError):
-    """A controller file that cannot be used, naming the file and field at fault."""
 
 
 @dataclass
@@ -68,7 +66,9 @@ class Controller:
             "schema": SCHEMA,
             "version": VERSION,
             "body": {"name": self.body_name, "fingerprint": self.fingerprint},
-            "oscillators": [{"hinge": o.hinge_id, "cell": list(o.cell), "output": o.output} for o in self.topology.oscillators],
+            "oscillators": [
+                {"hinge": o.hinge_id, "cell": list(o.cell), "axis": list(o.axis), "output": o.output} for o in self.topology.oscillators
+            ],
             "couplings": [list(c) for c in self.topology.couplings],
             "weights": [float(w) for w in self.weights],
             "control_rate_hz": self.rate_hz,
@@ -104,6 +104,11 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
     if get("schema", str) != SCHEMA:
         raise ControllerError(f"{source}: field 'schema': {data['schema']!r} is not {SCHEMA!r}")
     version = get("version", int)
+    if version == 1:
+        raise ControllerError(
+            f"{source}: field 'version': a version 1 file, whose fingerprint does not cover the joint axes; this toolkit "
+            f"reads version {VERSION}: learn the controller again, or rebuild it with `robotctl controller`"
+        )
     if version != VERSION:
         raise ControllerError(f"{source}: field 'version': unknown schema version {version!r} (this toolkit reads version {VERSION})")
     body = get("body", dict)
@@ -115,10 +120,13 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         cell = f("cell", list)
         if len(cell) != 2 or not all(isinstance(c, int) and not isinstance(c, bool) for c in cell):
             raise ControllerError(f"{source}: field 'oscillators[{i}].cell': expected two integers, got {cell!r}")
+        axis = f("axis", list)
+        if not all(isinstance(a, int) and not isinstance(a, bool) for a in axis) or sorted(map(abs, axis)) != [0, 0, 1]:
+            raise ControllerError(f"{source}: field 'oscillators[{i}].axis': expected a unit axis such as [1, 0, 0], got {axis!r}")
         output = f("output", int)
         if output != i:
             raise ControllerError(f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got {output!r}")
-        oscillators.append(Oscillator(f("hinge", str), (cell[0], cell[1]), output))
+        oscillators.append(Oscillator(f("hinge", str), (cell[0], cell[1]), output, (axis[0], axis[1], axis[2])))
     couplings = []
     for k, pair in enumerate(get("couplings", list)):
         if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in pair)):

@@ -1,5 +1,5 @@
 """Files: atomic writes (a kill -9 or a power loss at any instant leaves the old or the new file, never a
-mix), and TOML reads whose errors name the file.
+mix), TOML reads whose errors name the file, and the check that refuses keys a file format does not know.
 
 The new content goes to a temporary file in the same directory, is flushed and fsynced, renamed over the
 old name (atomic on POSIX), and the directory is fsynced so the rename itself survives a power loss.
@@ -7,10 +7,14 @@ old name (atomic on POSIX), and the directory is fsynced so the rename itself su
 
 from __future__ import annotations
 
+import difflib
 import os
 import tempfile
 import tomllib
+from collections.abc import Iterable
 from pathlib import Path
+
+from .errors import FileFormatError
 
 
 def write_atomic(path: str | Path, data: bytes) -> None:
@@ -41,7 +45,7 @@ def remove_stale_temporaries(folder: str | Path) -> list[Path]:
     return stale
 
 
-def read_toml(path: str | Path, error: type[Exception], what: str) -> dict:
+def read_toml(path: str | Path, error: type[FileFormatError], what: str) -> dict:
     """A TOML file's tables; an unreadable or malformed file raises `error` naming the file and the problem."""
     path = Path(path)
     try:
@@ -50,3 +54,16 @@ def read_toml(path: str | Path, error: type[Exception], what: str) -> dict:
         raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
+
+
+def refuse_unknown_keys(
+    table: dict, known: Iterable[str], where: str, error: type[FileFormatError] = FileFormatError
+) -> None:
+    """Raise `error` for the first key of `table` that is not `known`: a misspelled key must not be dropped
+    without a word. `where` names the file and the table ("arena.toml [robot_marker]")."""
+    known = list(known)
+    for key in table:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"expected one of: {', '.join(known) or 'none'}"
+            raise error(f"{where}: unknown key {key!r} ({hint})")

@@ -36,20 +36,17 @@ from typing import Protocol
 
 import click
 
-from ..firmware.pulses import ServoCalibration, ServoMapping
-from ..firmware.storage import write_atomic
-from ..host.link import Link, LinkError, RobotRefused
-from ..sim.body import Body
-from ..sim.topology import topology
+from ...core.pulses import ServoCalibration, ServoMapping
+from ...core.files import write_atomic
+from ..link import Link, LinkError, RobotRefused
+from ...core.body import Body
+from ...core.topology import topology
 from .hinges import HingePlace, hinge_places, select
+from ...core.errors import OutputError, WizardAborted
 
 NUDGES = {"+": 10.0, "right": 10.0, "-": -10.0, "left": -10.0, "]": 1.0, "[": -1.0}
 KEYS_HELP = "Keys: + or right arrow / - or left arrow: 10 us; ] / [: 1 us; Enter: confirm; q: quit (nothing is written)."
 DIRECTION_CHECK_DEG = 10.0
-
-
-class WizardAborted(RuntimeError):
-    """The session ended before the calibration was written: quit, a lost link or a refusal."""
 
 
 class Quit(Exception):
@@ -183,7 +180,7 @@ class ServoWizard:
             self.local_copy.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(self.local_copy, json.dumps(document, indent=2).encode())
         except OSError as exc:
-            raise OSError(f"the calibration is written to robot {self.robot}, but not its local copy {self.local_copy}: {exc}") from None
+            raise OutputError(f"the calibration is written to robot {self.robot}, but not its local copy {self.local_copy}: {exc}") from None
         self.terminal.show(f"Written to {self.robot} ({stored['written_at']}); local copy {self.local_copy}; servos relaxed.")
         return document
 

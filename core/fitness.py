@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .trajectory import Trajectory
+from .errors import TrajectoryError
 
 OMEGA = 0.01  # penalty factor of equation 7
 EPSILON = 1e-10  # the "infinitesimal constant" of equation 9
@@ -66,7 +67,7 @@ def score(trajectory: Trajectory, direction_deg: float, heading_rad: float | Non
         heading_rad = float(trajectory.yaw[0]) if trajectory.yaw is not None else 0.0
     duration = trajectory.duration
     if not duration > 0:
-        raise ValueError("a trajectory must span a positive time to be scored")
+        raise TrajectoryError("a trajectory must span a positive time to be scored")
     times = trajectory.t[0] + duration * np.arange(SEGMENTS + 1) / SEGMENTS
     points = trajectory.positions_at(times)
     fitness, delta, distance, penalty, length = directed_fitness(points, heading_rad + math.radians(direction_deg))

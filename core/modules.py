@@ -11,6 +11,8 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 
+from .errors import ModuleSpecError
+
 
 @dataclass(frozen=True)
 class BlockSpec:
@@ -86,6 +88,6 @@ def load_module_set(name: str | None = None) -> ModuleSet:
     table = _load_table()
     name = name or table["default"]
     if name not in table["sets"]:
-        raise ValueError(f"unknown module set {name!r} (expected one of: {', '.join(sorted(table['sets']))})")
+        raise ModuleSpecError(f"unknown module set {name!r} (expected one of: {', '.join(sorted(table['sets']))})")
     s = table["sets"][name]
     return ModuleSet(name, s["description"], float(s["friction"]), _block(s["core"]), _block(s["brick"]), _hinge(s["hinge"]))

@@ -20,6 +20,8 @@ from importlib import resources
 from pathlib import Path
 
 import yaml
+from .errors import BodyError
+from .files import refuse_unknown_keys
 
 CORE, BRICK, HINGE = "core", "brick", "hinge"
 MODULE_TYPES = {
@@ -32,11 +34,9 @@ MODULE_TYPES = {
 CHILD_SLOTS = {CORE: (0, 1, 2, 3), BRICK: (1, 2, 3), HINGE: (1,)}
 SLOT_TURN = {0: 2, 1: 0, 2: 3, 3: 1}
 STEP = {0: (1, 0), 1: (0, -1), 2: (-1, 0), 3: (0, 1)}
+DOCUMENT_KEYS = ("id", "body", "brain")  # `brain`: the authors' learner settings, informative only
+MODULE_KEYS = ("id", "type", "params", "orientation", "children", "slot")  # `slot`: ignored, as by the original parser
 SUITE = ("spider9", "spider13", "spider17", "gecko7", "gecko12", "gecko17", "babyA", "babyB", "babyC")
-
-
-class BodyError(ValueError):
-    """A body file that cannot be used, with the file, module and field at fault."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,7 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
         raise BodyError(f"{source}: malformed YAML{where}: {problem}") from None
     if not isinstance(document, dict) or not isinstance(document.get("body"), dict):
         raise BodyError(f"{source}: field 'body': expected a module tree under a top-level 'body' key")
+    refuse_unknown_keys(document, DOCUMENT_KEYS, f"{source}: top level", BodyError)
     modules: list[Module] = []
     _walk(document["body"], None, None, 0, (0, 0), source, modules, {}, {})
     if modules[0].kind != CORE:
@@ -116,6 +117,7 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
         raise BodyError(f"{where}: field 'id': missing or empty")
     module_id = str(module_id)
     where = f"{source}: module {module_id!r}"
+    refuse_unknown_keys(node, MODULE_KEYS, where, BodyError)
     if module_id in seen_ids:
         raise BodyError(f"{where}: field 'id': duplicate id (also used under {seen_ids[module_id]!r})")
     seen_ids[module_id] = parent

@@ -25,10 +25,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..firmware.storage import read_toml
-from ..host.arena import aruco_dictionary, is_aruco_dictionary
-from ..host.camera import Intrinsics
-from ..host.tracker import grey
+from ...core.files import read_toml
+from ..arena import aruco_dictionary, is_aruco_dictionary
+from ..camera import Intrinsics
+from ..tracker import grey
+from ...core.errors import CalibrationError
 
 DEFAULT_MAX_RMS_PX = 1.0
 MIN_VIEWS = 8
@@ -38,10 +39,6 @@ MIN_COVERAGE = 0.6  # fraction of the cells with a corner, below which coverage 
 OUTER_BAND = 0.7  # of the way from the image centre to its corners: where distortion is strongest
 REGIONS = (("top-left", "top", "top-right"), ("left", "centre", "right"), ("bottom-left", "bottom", "bottom-right"))
 CORNERS = ("top-left", "top-right", "bottom-left", "bottom-right")
-
-
-class CalibrationError(ValueError):
-    """Calibration refused: no board, too few views, a poor fit, a bad board spec; says why and what to do."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,38 @@
+"""Typed reads of robotd.toml tables, for the configuration and the servo backends alike: each error names
+the file, the table, the key, the value and what was expected ("robotd.toml.driver.address: ...")."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ...core.body import Body
+from ...core.errors import ConfigError
+
+MISSING = object()
+
+
+def typed(table: dict, key: str, kinds: type | tuple[type, ...], where: str, default: Any = MISSING) -> Any:
+    """`table[key]` if it is of `kinds` (a bool is never a number), else `default`; missing without a
+    default, or of the wrong type, is a ConfigError naming `where` and the key."""
+    if key not in table:
+        if default is MISSING:
+            raise ConfigError(f"{where}.{key}: missing")
+        return default
+    value = table[key]
+    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
+    if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
+        raise ConfigError(f"{where}.{key}: {value!r} is not {' or '.join(k.__name__ for k in kinds)}")
+    return value
+
+
+def outputs(table: dict, key: str, kinds: type | tuple[type, ...], body: Body, where: str) -> tuple:
+    """One output (a channel or a pin) per hinge, in hinge order, none twice."""
+    values = tuple(typed(table, key, list, where))
+    hinges = [h.id for h in body.hinges]
+    if len(values) != len(hinges):
+        raise ConfigError(f"{where}.{key}: {len(values)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})")
+    for value in values:
+        typed({key: value}, key, kinds, where)
+    if len(set(values)) != len(values):
+        raise ConfigError(f"{where}.{key}: {list(values)} names an output twice")
+    return values

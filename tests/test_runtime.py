@@ -1,0 +1,140 @@
+"""One controller runtime for robot and simulator: the same dt sequence gives the same joint targets on
+robotd's control loop and in the simulator, and the simulator applies the robot's pulse map."""
+
+import threading
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from controllers import random_controller
+
+from robotctl.core.body import load_body
+from robotctl.core.cpg import Cpg
+from robotctl.core.modules import load_module_set
+from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
+from robotctl.core.runtime import ControllerRuntime
+from robotctl.firmware.loop import ControlLoop
+from robotctl.firmware.servos.base import ServoBank
+from robotctl.sim.simulator import SimConfig, World, evaluate
+
+RATE_HZ = 32.0  # 1/32 s is exact in binary: deadlines k/32 and their differences are exactly the simulator's dt
+SIM = SimConfig(physics_hz=256.0)
+
+
+class SteppedClock:
+    """Simulated time for the robot's loop: a wait for a deadline jumps to it."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, deadline: float, stop: threading.Event) -> None:
+        if not stop.is_set():
+            self.t = max(self.t, deadline)
+
+
+class RecordingServos(ServoBank):
+    """A servo bank that keeps every pulse vector it is told (relax is recorded as None)."""
+
+    def __init__(self, count: int) -> None:
+        self.count, self.writes = count, []
+
+    def write(self, pulses_us) -> None:
+        self.writes.append(np.array(pulses_us, dtype=float))
+
+    def relax(self) -> None:
+        self.writes.append(None)
+
+
+def robot_and_sim_targets(controller, body, pulse_map, duration, monkeypatch):
+    """The angles robotd's loop tells the servos (its written pulses, read back through the pulse map), and
+    the PyBullet targets the simulator sets, call by call."""
+    servos = RecordingServos(len(body.hinges))
+    loop = ControlLoop(pulse_map, servos, ramp_speed_rad_s=SIM.ramp_speed_rad_s, clock=SteppedClock())
+    log = loop.run(controller.cpg(), controller.rate_hz, duration, threading.Event())
+    assert log.stopped_by == "end" and log.overruns == 0 and np.all(log.steps[1:] == 1 / RATE_HZ)
+    robot = [pulse_map.angles(p).copy() for p in servos.writes if p is not None]
+    told = []
+    set_targets = World.set_targets
+    monkeypatch.setattr(World, "set_targets", lambda world, targets: (told.append(np.array(targets)), set_targets(world, targets)))
+    evaluate(body, controller, duration=duration, config=SIM, pulse_map=pulse_map)
+    return robot, told, log
+
+
+def test_the_robot_loop_and_the_simulator_command_identical_targets(monkeypatch):
+    body = load_body("spider9")
+    controller = replace(random_controller("spider9", 3, 0.0), rate_hz=RATE_HZ)
+    pulse_map = PulseMap.uncalibrated(8, load_module_set().hinge.range_rad)
+    robot, sim, log = robot_and_sim_targets(controller, body, pulse_map, 2.0, monkeypatch)
+    # the simulator's commands: the ramp in, then every trial tick but the last (whose targets would act after
+    # the end); the robot's continue with that tick and the ramp out
+    assert len(sim) > log.ticks + 5 and len(robot) > len(sim)
+    for k in range(len(sim)):
+        assert np.array_equal(robot[k], sim[k]), f"command {k} differs"
+
+
+def test_the_simulator_applies_the_robots_calibration_and_clamps(monkeypatch):
+    """A direction flip and safe limits in the pulse map reach the simulated servos as they reach the robot's."""
+    body = load_body("spider9")
+    controller = replace(random_controller("spider9", 3, 0.0), rate_hz=RATE_HZ)
+    joint_range = load_module_set().hinge.range_rad
+    calibrations = [ServoCalibration(offset_us=35.0, direction=-1, safe_min_us=1400.0, safe_max_us=1600.0)] + [ServoCalibration()] * 7
+    pulse_map = PulseMap([ServoMapping()] * 8, calibrations, joint_range)
+    robot, sim, _ = robot_and_sim_targets(controller, body, pulse_map, 2.0, monkeypatch)
+    for k in range(len(sim)):
+        assert np.array_equal(robot[k], sim[k])
+    hinge0 = np.array([targets[0] for targets in sim])
+    per_us = np.radians(ServoMapping().degrees_per_us)
+    low, high = -(1600.0 - 1535.0) * per_us, (1535.0 - 1400.0) * per_us  # the safe limits as angles, flipped
+    assert hinge0.min() == pytest.approx(low) and hinge0.max() == pytest.approx(high)  # both clamps bit
+    plain = PulseMap.uncalibrated(8, joint_range)
+    _, free, _ = robot_and_sim_targets(controller, body, plain, 2.0, monkeypatch)
+    free0 = np.array([targets[0] for targets in free])
+    assert free0.max() > -low + 0.05 and free0.min() < -high - 0.05  # without them the hinge goes further both ways
+
+
+def test_simulated_target_noise_is_clipped_to_the_joint_range(monkeypatch):
+    body = load_body("spider9")
+    controller = random_controller("spider9", 3, 0.0)
+    told = []
+    set_targets = World.set_targets
+    monkeypatch.setattr(World, "set_targets", lambda world, targets: (told.append(np.array(targets)), set_targets(world, targets)))
+    evaluate(body, controller, duration=1.0, config=SimConfig(target_noise_rad=2.0))
+    joint_range = load_module_set().hinge.range_rad
+    assert np.abs(np.array(told)).max() == pytest.approx(joint_range)  # noise of 2 rad would leave +-60 deg often
+
+
+class ListOutput:
+    def __init__(self, count: int) -> None:
+        self.count, self.commands = count, []
+
+    def command(self, angles) -> None:
+        self.commands.append(np.array(angles))
+
+
+def test_the_runtime_ramps_at_its_speed_ticks_the_cpg_and_ramps_back():
+    weights = np.random.default_rng(0).uniform(-1.5, 1.5, 3)
+    cpg, reference = (Cpg.from_weights(2, [(0, 1)], weights, 1.0) for _ in range(2))
+    output = ListOutput(2)
+    runtime = ControllerRuntime(cpg, output, ramp_speed_rad_s=0.5)
+    runtime.reset()
+    steps = 0
+    while not runtime.ramp_in(0.1):
+        steps += 1
+    first = reference.outputs()
+    assert steps == int(np.ceil(np.max(np.abs(first)) / 0.05 - 1e-9))
+    assert np.max(np.abs(np.diff(np.array([np.zeros(2)] + output.commands), axis=0))) <= 0.05 + 1e-12
+    assert np.allclose(output.commands[-1], first)
+    assert np.array_equal(runtime.start(), first)
+    for dt in (0.02, 0.5, 0.013):
+        assert np.array_equal(runtime.tick(dt), reference.step(dt))
+    while not runtime.ramp_out(0.1):
+        pass
+    assert np.allclose(output.commands[-1], 0.0)
+
+
+def test_a_runtime_refuses_an_output_of_another_size():
+    with pytest.raises(ValueError, match="3 oscillators but the output drives 2"):
+        ControllerRuntime(Cpg.from_weights(3, [], [0.1, 0.2, 0.3], 1.0), ListOutput(2))
