@@ -20,6 +20,7 @@ from importlib import resources
 from pathlib import Path
 
 import yaml
+
 from .errors import BodyError
 from .files import refuse_unknown_keys
 

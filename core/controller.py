@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .topology import Oscillator, Topology
 from .cpg import Cpg
 from .errors import ControllerError
+from .topology import Oscillator, Topology
 
 SCHEMA = "robotctl/controller"
 VERSION = 2

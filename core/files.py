@@ -56,6 +56,13 @@ def read_toml(path: str | Path, error: type[FileFormatError], what: str) -> dict
         raise error(f"{path}: not valid TOML: {exc}") from None
 
 
+def suggestions(unknown: Iterable[str], known: Iterable[str]) -> str:
+    """A "did you mean 'x' for 'y'? " hint for each unknown key close to a known one: a misspelling names its fix."""
+    known = list(known)
+    close = [(key, difflib.get_close_matches(str(key), known, n=1)) for key in unknown]
+    return "".join(f"did you mean {match[0]!r} for {key!r}? " for key, match in close if match)
+
+
 def refuse_unknown_keys(
     table: dict, known: Iterable[str], where: str, error: type[FileFormatError] = FileFormatError
 ) -> None:

@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .trajectory import Trajectory
 from .errors import TrajectoryError
+from .trajectory import Trajectory
 
 OMEGA = 0.01  # penalty factor of equation 7
 EPSILON = 1e-10  # the "infinitesimal constant" of equation 9

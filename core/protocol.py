@@ -19,6 +19,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
 from .errors import FileFormatError
 
 MAGIC = b"RB"

@@ -59,7 +59,6 @@ class PulseMap:
         self.low = np.array([max(m.min_us, c.safe_min_us) for m, c in zip(mappings, calibrations)])
         self.high = np.array([min(m.max_us, c.safe_max_us) for m, c in zip(mappings, calibrations)])
         self._out = np.empty(len(mappings))
-        self._angles = np.empty(len(mappings))
 
     @classmethod
     def uncalibrated(cls, count: int, joint_range_rad: float) -> PulseMap:
@@ -84,13 +83,13 @@ class PulseMap:
         np.clip(self._out, self.low, self.high, out=self._out)
         return self._out
 
-    def angles(self, pulses_us: np.ndarray) -> np.ndarray:
-        """The joint angles (rad) that pulses command on servos that match the calibration: the inverse of
-        `pulses` wherever no clamp bit (a buffer reused by every call)."""
-        np.subtract(pulses_us, self._centre, out=self._angles)
-        self._angles /= self._scale
-        np.radians(self._angles, out=self._angles)
-        return self._angles
+    def angles(self, pulses_us: np.ndarray, commanded_rad: np.ndarray) -> np.ndarray:
+        """The joint angles that `pulses_us`, made by `pulses(commanded_rad)`, tell servos that match the
+        calibration: the clamp's angle where a clamp bit, else the commanded angle itself (the inverse would
+        return it up to rounding, and a gait's physics can turn a 1e-16 change into a different walk). A new
+        array."""
+        inverse = np.radians((np.asarray(pulses_us) - self._centre) / self._scale)
+        return np.where(np.abs(inverse - commanded_rad) < 1e-9, commanded_rad, inverse)
 
     def pose(self, index: int, pulse_us: float) -> np.ndarray:
         """Every servo at its calibrated neutral but servo `index` at `pulse_us`, clamped to that servo's

@@ -8,7 +8,8 @@ import signal
 import sys
 import threading
 
-from .config import ConfigError, load_config
+from ..core.errors import RobotctlError
+from .config import load_config
 from .robot import Robot
 from .server import serial_link, tcp_server
 
@@ -30,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         closed = threading.Event()
         if config.link.serial:
             serial_link(robot, config.link.serial, config.link.baud, closed)
-    except (ConfigError, ValueError, OSError) as exc:  # pyserial's SerialException is an OSError
+    except (RobotctlError, OSError) as exc:  # a bad file or a missing device; pyserial's SerialException is an OSError
         print(f"robotd: {exc}", file=sys.stderr)
         return 2
 

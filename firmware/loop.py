@@ -27,7 +27,6 @@ from ..core.runtime import RAMP_SPEED_RAD_S, ControllerRuntime
 from .servos.base import ServoBank
 
 
-
 @dataclass
 class TrialLog:
     rate_hz: float

@@ -17,17 +17,16 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib.metadata import version
 
-from ..core.topology import topology
-from .config import ConfigError, RobotConfig
 from ..core.controller import ControllerError, parse_controller
-from .loop import ControlLoop, TrialLog
-from .pose_hold import PoseHold
+from ..core.errors import CommandError
+from ..core.files import remove_stale_temporaries, write_atomic
 from ..core.protocol import CONTROLLER_NAME, MAX_PAYLOAD, MAX_UPLOAD, VERSION
 from ..core.pulses import ServoCalibration
+from ..core.topology import topology
+from .config import ConfigError, RobotConfig
+from .loop import ControlLoop, TrialLog
+from .pose_hold import PoseHold
 from .servos.base import ServoBank
-from ..core.files import remove_stale_temporaries, write_atomic
-from ..core.errors import CommandError
-
 
 
 class Panel:

@@ -14,9 +14,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from ..core.errors import ConfigError
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
 from .robot import Robot
-from ..core.errors import ConfigError
 
 log = logging.getLogger("robotd")
 

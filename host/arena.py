@@ -19,7 +19,8 @@
     size_m = 0.20
     yaw_deg = 0.0                        # optional: 0 = the marker's top edge faces +y
 
-Paths are relative to the arena file. Errors name the file, the field, the value and what was expected.
+Paths are relative to the arena file. Errors name the file, the field, the value and what was expected; a
+key not listed above is refused, naming its table (a misspelled one must not be dropped without a word).
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..core.errors import ArenaError
 from ..core.files import read_toml, refuse_unknown_keys
 from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
-from ..core.errors import ArenaError
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
 TOP_KEYS = ("dictionary", "size_m", "camera", "pose", "max_speed_m_s", "robot_marker", "floor_marker")

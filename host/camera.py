@@ -3,7 +3,9 @@ pixels and the arena: projecting points, and intersecting a pixel's viewing ray 
 
 The arena frame has z up and the floor at z = 0. A pose maps arena points to camera coordinates,
 X_cam = R X_arena + t (OpenCV's rvec/tvec convention). The TOML form (`camera.toml`, written by
-`robotctl calibrate camera`) holds `image_size = [w, h]`, `matrix` (3 x 3) and `distortion` (k1 k2 p1 p2 k3).
+`robotctl calibrate camera`) holds `image_size = [w, h]`, `matrix` (3 x 3) and `distortion` (k1 k2 p1 p2 k3),
+and for the record how they were obtained; the camera pose file (`robotctl calibrate arena`) adds the pose and
+the floor markers' residuals. Any other key is refused: a misspelled one must not be dropped without a word.
 """
 
 from __future__ import annotations
@@ -14,8 +16,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..core.files import read_toml
 from ..core.errors import CameraError
+from ..core.files import read_toml, refuse_unknown_keys
+
+INTRINSICS_KEYS = ("image_size", "matrix", "distortion")
+# What `robotctl calibrate camera` records beside them (CalibrationResult.camera_toml).
+CALIBRATION_RECORD_KEYS = ("calibrated", "rms_px", "views", "corners", "coverage",
+                           "board_squares", "board_square_m", "board_marker_m", "board_dictionary")
+# What `robotctl calibrate arena` writes (CameraSolution.to_toml with the arena file's path).
+POSE_KEYS = (*INTRINSICS_KEYS, "arena", "rvec", "tvec", "self_calibrated", "focal_uncertainty", "residuals_mm")
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,12 @@ def _toml_value(v) -> str:
 def load_intrinsics(path: str | Path) -> Intrinsics:
     path = Path(path)
     data = read_toml(path, CameraError, "camera file")
+    refuse_unknown_keys(data, INTRINSICS_KEYS + CALIBRATION_RECORD_KEYS, f"{path} (top level)", CameraError)
+    return _intrinsics(data, path)
+
+
+def _intrinsics(data: dict, path: Path) -> Intrinsics:
+    """The intrinsics of a camera file or a camera pose file (both hold them the same way)."""
     try:
         matrix = np.array(data["matrix"], dtype=float)
         distortion = np.array(data.get("distortion", [0.0] * 5), dtype=float).ravel()
@@ -156,8 +171,10 @@ class CameraSolution:
 
 
 def load_solution(path: str | Path) -> CameraSolution:
-    intrinsics = load_intrinsics(path)
+    path = Path(path)
     data = read_toml(path, CameraError, "camera pose file")
+    refuse_unknown_keys(data, POSE_KEYS, f"{path} (top level)", CameraError)
+    intrinsics = _intrinsics(data, path)
     try:
         rvec, tvec = np.array(data["rvec"], dtype=float), np.array(data["tvec"], dtype=float)
         residuals = {int(k): float(v) for k, v in data.get("residuals_mm", {}).items()}

@@ -16,10 +16,10 @@ from typing import Self
 
 import serial
 
+from ..core.errors import LinkError, NoReply, RobotRefused
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
 from ..core.topology import topology
 from .registry import RegistryError, RobotEntry
-from ..core.errors import LinkError, NoReply, RobotRefused
 
 AUTH_REQUIRED = "authentication required"  # the robot's refusal before a token-protected session is opened
 

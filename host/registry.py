@@ -7,16 +7,15 @@ block the others. Every error names the file, the field, the value and what was 
 
 from __future__ import annotations
 
-import difflib
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import click
 
-from ..core.files import read_toml
 from ..core.body import SUITE, Body, BodyError, load_body
 from ..core.errors import RegistryError
+from ..core.files import read_toml, suggestions
 
 FILENAME = "robots.toml"
 TOP_LEVEL = ("default", "robots")
@@ -73,7 +72,7 @@ def load_registry(path: str | Path) -> Registry:
     unknown = sorted(set(data) - set(TOP_LEVEL))
     if unknown:
         raise RegistryError(f"{path}: unknown top-level field(s) {', '.join(unknown)} "
-                            f"({_suggestions(unknown, TOP_LEVEL)}expected 'default' and [robots.NAME] tables)")
+                            f"({suggestions(unknown, TOP_LEVEL)}expected 'default' and [robots.NAME] tables)")
     robots = data.get("robots")
     if not isinstance(robots, dict) or not robots:
         raise RegistryError(f"{path}: field 'robots': expected at least one [robots.NAME] table, got {robots!r}")
@@ -86,19 +85,13 @@ def load_registry(path: str | Path) -> Registry:
     return Registry(path, robots, default)
 
 
-def _suggestions(unknown: list[str], known: tuple[str, ...]) -> str:
-    """A "did you mean 'x' for 'y'?" hint per unknown key close to a known one: a misspelling names its fix."""
-    close = [(key, difflib.get_close_matches(key, known, n=1)) for key in unknown]
-    return "".join(f"did you mean {match[0]!r} for {key!r}? " for key, match in close if match)
-
-
 def _entry(path: Path, name: str, table: dict) -> RobotEntry:
     def fail(key: str | None, problem: str) -> RegistryError:
         return RegistryError(f"{path}: field 'robots.{name}{'' if key is None else '.' + key}': {problem}")
 
     unknown = sorted(set(table) - set(FIELDS))
     if unknown:
-        raise fail(None, f"unknown field(s) {', '.join(unknown)} ({_suggestions(unknown, FIELDS)}expected {', '.join(FIELDS)})")
+        raise fail(None, f"unknown field(s) {', '.join(unknown)} ({suggestions(unknown, FIELDS)}expected {', '.join(FIELDS)})")
 
     def get(key: str, kind: type, expected: str, required: bool = False, minimum: int | None = None):
         if key not in table:

@@ -6,12 +6,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from ..core.errors import SettingsError
 from .arena import Arena
 from .capture import open_source
 from .track import TrialTrack
 from .tracker import Fix, TrackingError
 from .trial_record import TrialResult
-from ..core.errors import SettingsError
 
 
 def score_video(video: str | Path, direction_deg: float, arena: Arena, start_s: float = 0.0, duration_s: float | None = None,

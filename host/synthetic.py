@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..core.errors import OutputError
 from .arena import Arena, marker_corners
 from .camera import CameraPose, Intrinsics, project
-from ..core.errors import OutputError
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from ..core.errors import TrackingError
 from .arena import Arena
 from .camera import CameraPose, CameraSolution, Intrinsics, rays_to_plane
-from ..core.errors import TrackingError
 
 MAX_FOCAL_UNCERTAINTY = 0.05  # relative; beyond it the view is too close to straight down to self-calibrate
 MAX_PINHOLE_RMS_PX = 1.0  # floor markers fitting worse than this need a calibrated (distortion) model

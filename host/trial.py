@@ -16,6 +16,7 @@ from pathlib import Path
 
 import cv2
 
+from ..core.errors import TrialError
 from .arena import Arena
 from .capture import FrameSource
 from .link import Link, RobotRefused
@@ -24,7 +25,6 @@ from .track import TrialTrack
 from .tracker import Fix, TrackingError
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
-from ..core.errors import TrialError
 
 HEARTBEAT_S = 0.25
 CLOCK_PINGS = 7

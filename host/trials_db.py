@@ -10,8 +10,8 @@ import json
 import sqlite3
 from pathlib import Path
 
-from ..core.trajectory import Trajectory
 from ..core.errors import StoreError
+from ..core.trajectory import Trajectory
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS trials (

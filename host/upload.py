@@ -11,11 +11,11 @@ import hashlib
 from pathlib import Path
 
 from ..core.controller import ControllerError, parse_controller
+from ..core.errors import SettingsError
 from ..core.protocol import CONTROLLER_NAME, MAX_UPLOAD
 from ..core.topology import topology
 from .link import Link, NoReply, RobotRefused
 from .registry import RobotEntry
-from ..core.errors import SettingsError
 
 CHUNK = 4096  # bytes of file per frame: well under a second at 115200 baud
 

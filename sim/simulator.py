@@ -248,12 +248,14 @@ class SimJoints:
             raise ValueError(f"{pulse_map.count} pulse mappings for {len(world.joints)} joints")
         self.world, self.pulse_map, self.rng, self.count = world, pulse_map, rng, pulse_map.count
         self.noise_rad = 0.0
-        self.targets = np.zeros(self.count)  # the last PyBullet targets (a buffer the next command overwrites)
+        self.pulses = pulse_map.neutral  # the last pulses, as the robot would write them
+        self.targets = np.zeros(self.count)  # the last PyBullet targets
 
     def command(self, angles: np.ndarray) -> None:
         if self.noise_rad > 0:
             angles = angles + self.rng.normal(0.0, self.noise_rad, angles.shape)
-        self.targets = self.pulse_map.angles(self.pulse_map.pulses(angles))
+        self.pulses = self.pulse_map.pulses(angles)
+        self.targets = self.pulse_map.angles(self.pulses, angles)
         self.world.set_targets(self.targets)
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .simulator import World, pybullet
 from ..core.errors import OutputError, SettingsError
+from .simulator import World, pybullet
 
 
 class TopDownRecorder:

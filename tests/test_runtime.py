@@ -13,9 +13,9 @@ from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set
 from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
 from robotctl.core.runtime import ControllerRuntime
-from robotctl.firmware.loop import ControlLoop
+from robotctl.firmware.loop import ControlLoop, ServoOutput
 from robotctl.firmware.servos.base import ServoBank
-from robotctl.sim.simulator import SimConfig, World, evaluate
+from robotctl.sim.simulator import SimConfig, SimJoints, World, evaluate
 
 RATE_HZ = 32.0  # 1/32 s is exact in binary: deadlines k/32 and their differences are exactly the simulator's dt
 SIM = SimConfig(physics_hz=256.0)
@@ -48,31 +48,47 @@ class RecordingServos(ServoBank):
         self.writes.append(None)
 
 
-def robot_and_sim_targets(controller, body, pulse_map, duration, monkeypatch):
-    """The angles robotd's loop tells the servos (its written pulses, read back through the pulse map), and
-    the PyBullet targets the simulator sets, call by call."""
-    servos = RecordingServos(len(body.hinges))
-    loop = ControlLoop(pulse_map, servos, ramp_speed_rad_s=SIM.ramp_speed_rad_s, clock=SteppedClock())
+def spy(monkeypatch, cls, calls: list) -> None:
+    """Record every (commanded angles, pulses, PyBullet targets or None) of a joint output's `command`."""
+    command = cls.command
+
+    def recorded(output, angles):
+        commanded = np.array(angles)
+        command(output, angles)
+        calls.append((commanded, np.array(output.pulses), np.array(output.targets) if hasattr(output, "targets") else None))
+
+    monkeypatch.setattr(cls, "command", recorded)
+
+
+def robot_and_sim(controller, body, pulse_map, duration, monkeypatch):
+    """What robotd's loop and the simulator command through their joint outputs, call by call."""
+    robot, sim = [], []
+    spy(monkeypatch, ServoOutput, robot)
+    spy(monkeypatch, SimJoints, sim)
+    loop = ControlLoop(pulse_map, RecordingServos(len(body.hinges)), ramp_speed_rad_s=SIM.ramp_speed_rad_s, clock=SteppedClock())
     log = loop.run(controller.cpg(), controller.rate_hz, duration, threading.Event())
     assert log.stopped_by == "end" and log.overruns == 0 and np.all(log.steps[1:] == 1 / RATE_HZ)
-    robot = [pulse_map.angles(p).copy() for p in servos.writes if p is not None]
-    told = []
-    set_targets = World.set_targets
-    monkeypatch.setattr(World, "set_targets", lambda world, targets: (told.append(np.array(targets)), set_targets(world, targets)))
     evaluate(body, controller, duration=duration, config=SIM, pulse_map=pulse_map)
-    return robot, told, log
+    # the simulator's commands: the ramp in, then every trial tick but the last (whose targets would act after
+    # the end); the robot's continue with that tick and the ramp out
+    assert len(sim) > log.ticks + 5 and len(robot) > len(sim)
+    return robot, sim
+
+
+def assert_identical(robot, sim) -> None:
+    for k, ((angles, pulses, _), (sim_angles, sim_pulses, targets)) in enumerate(zip(robot, sim)):
+        assert np.array_equal(angles, sim_angles), f"command {k}: the runtimes' targets differ"
+        assert np.array_equal(pulses, sim_pulses), f"command {k}: the pulses differ"
 
 
 def test_the_robot_loop_and_the_simulator_command_identical_targets(monkeypatch):
     body = load_body("spider9")
     controller = replace(random_controller("spider9", 3, 0.0), rate_hz=RATE_HZ)
     pulse_map = PulseMap.uncalibrated(8, load_module_set().hinge.range_rad)
-    robot, sim, log = robot_and_sim_targets(controller, body, pulse_map, 2.0, monkeypatch)
-    # the simulator's commands: the ramp in, then every trial tick but the last (whose targets would act after
-    # the end); the robot's continue with that tick and the ramp out
-    assert len(sim) > log.ticks + 5 and len(robot) > len(sim)
-    for k in range(len(sim)):
-        assert np.array_equal(robot[k], sim[k]), f"command {k} differs"
+    robot, sim = robot_and_sim(controller, body, pulse_map, 2.0, monkeypatch)
+    assert_identical(robot, sim)
+    for angles, _, targets in sim:  # no clamp bites on default servos: PyBullet gets the runtime's targets
+        assert np.array_equal(targets, angles)
 
 
 def test_the_simulator_applies_the_robots_calibration_and_clamps(monkeypatch):
@@ -82,17 +98,17 @@ def test_the_simulator_applies_the_robots_calibration_and_clamps(monkeypatch):
     joint_range = load_module_set().hinge.range_rad
     calibrations = [ServoCalibration(offset_us=35.0, direction=-1, safe_min_us=1400.0, safe_max_us=1600.0)] + [ServoCalibration()] * 7
     pulse_map = PulseMap([ServoMapping()] * 8, calibrations, joint_range)
-    robot, sim, _ = robot_and_sim_targets(controller, body, pulse_map, 2.0, monkeypatch)
-    for k in range(len(sim)):
-        assert np.array_equal(robot[k], sim[k])
-    hinge0 = np.array([targets[0] for targets in sim])
+    robot, sim = robot_and_sim(controller, body, pulse_map, 2.0, monkeypatch)
+    assert_identical(robot, sim)
+    commanded = np.array([angles[0] for angles, _, _ in sim])
+    told = np.array([targets[0] for _, _, targets in sim])
     per_us = np.radians(ServoMapping().degrees_per_us)
-    low, high = -(1600.0 - 1535.0) * per_us, (1535.0 - 1400.0) * per_us  # the safe limits as angles, flipped
-    assert hinge0.min() == pytest.approx(low) and hinge0.max() == pytest.approx(high)  # both clamps bit
-    plain = PulseMap.uncalibrated(8, joint_range)
-    _, free, _ = robot_and_sim_targets(controller, body, plain, 2.0, monkeypatch)
-    free0 = np.array([targets[0] for targets in free])
-    assert free0.max() > -low + 0.05 and free0.min() < -high - 0.05  # without them the hinge goes further both ways
+    # the safe limits as joint angles: the servo is mounted flipped, so its upper pulse limit is the lower angle
+    low, high = -(1600.0 - 1535.0) * per_us, (1535.0 - 1400.0) * per_us
+    assert told.min() == pytest.approx(low) and told.max() == pytest.approx(high)  # both clamps bit
+    assert commanded.min() < low - 0.02 and commanded.max() > high + 0.02  # the gait asked for more both ways
+    inside = (commanded > low) & (commanded < high)
+    assert inside.sum() > 10 and np.array_equal(told[inside], commanded[inside])  # elsewhere the joint follows
 
 
 def test_simulated_target_noise_is_clipped_to_the_joint_range(monkeypatch):

@@ -235,3 +235,25 @@ def test_fingerprint_does_not_depend_on_yaml_key_order():
         assert reversed_text.index("brain") < reversed_text.index("body")  # the order really changed
         assert topology(parse_body(reversed_text)).fingerprint == topology(load_body(name)).fingerprint
 
+
+def test_fingerprint_changes_with_one_hinges_orientation():
+    """Two bodies that differ only in how one hinge is turned move differently under the same weights: they
+    must not share a fingerprint, so a controller learned on one is refused by the other's robot."""
+    from robotctl.core.controller import Controller, ControllerError
+
+    text = suite_path("spider9").read_text()
+    turned = parse_body(text.replace("orientation : 90", "orientation : 0", 1), source="turned.yaml", name="spider9")
+    original = topology(load_body("spider9"))
+    assert [o.cell for o in topology(turned).oscillators] == [o.cell for o in original.oscillators]  # same grid
+    assert topology(turned).couplings == original.couplings
+    assert topology(turned).oscillators[0].axis != original.oscillators[0].axis
+    assert topology(turned).fingerprint != original.fingerprint
+    learned = Controller(topology(turned), [0.5] * original.n_weights, 0.0, 1.0)
+    with pytest.raises(ControllerError, match="fingerprint"):
+        learned.check_body(original)
+
+
+def test_joint_axes_follow_the_accumulated_orientation():
+    """spider9's legs: a yaw hip (vertical axis) then a pitch knee (horizontal axis), as the fact sheet says."""
+    axes = [o.axis for o in topology(load_body("spider9")).oscillators]
+    assert [abs(a[2]) for a in axes] == [1, 0] * 4  # hip, knee on each of the four legs

@@ -25,11 +25,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...core.files import read_toml
+from ...core.errors import CalibrationError
+from ...core.files import read_toml, suggestions
 from ..arena import aruco_dictionary, is_aruco_dictionary
 from ..camera import Intrinsics
 from ..tracker import grey
-from ...core.errors import CalibrationError
 
 DEFAULT_MAX_RMS_PX = 1.0
 MIN_VIEWS = 8
@@ -103,10 +103,11 @@ def load_board_spec(path: str | Path) -> BoardSpec:
     """A board TOML: any of squares_x, squares_y, square_m, marker_m, dictionary (the rest default)."""
     path = Path(path)
     data = read_toml(path, CalibrationError, "board file")
-    known = {f.name for f in fields(BoardSpec)}
-    unknown = sorted(set(data) - known)
+    known = sorted(f.name for f in fields(BoardSpec))
+    unknown = sorted(set(data) - set(known))
     if unknown:
-        raise CalibrationError(f"{path}: unknown key(s) {', '.join(unknown)} (expected {', '.join(sorted(known))})")
+        raise CalibrationError(f"{path}: unknown key(s) {', '.join(unknown)} at the top level "
+                               f"({suggestions(unknown, known)}expected {', '.join(known)})")
     try:
         return BoardSpec(**data)
     except CalibrationError as exc:

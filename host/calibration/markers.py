@@ -20,9 +20,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ...core.errors import MarkerError
 from ..arena import Arena, aruco_dictionary
 from .charuco import BoardSpec
-from ...core.errors import MarkerError
 
 INCH_M = 0.0254
 PAPER_M = {"A4": (0.210, 0.297), "A3": (0.297, 0.420), "A2": (0.420, 0.594), "A1": (0.594, 0.841), "A0": (0.841, 1.189)}

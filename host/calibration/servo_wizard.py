@@ -2,7 +2,7 @@
 found by a person nudging one servo at a time over the robot link.
 
 The logic (`ServoWizard`) talks to a `Link` and a small `Terminal` (keys in, lines out), so it runs the same
-under a real terminal (`ClickTerminal`) and under tests. Per hinge, in hinge order (`calibration/hinges.py`):
+under a real terminal (`ClickTerminal`) and under tests. Per hinge, in hinge order (`hinges`):
 
 1. the hinge goes to its current calibrated neutral, every other servo holds its own (robotd's `set_pulse`);
    the person nudges it - coarse 10 us (+/- or the right/left arrows), fine 1 us (]/[) - until the limb is
@@ -36,13 +36,13 @@ from typing import Protocol
 
 import click
 
-from ...core.pulses import ServoCalibration, ServoMapping
-from ...core.files import write_atomic
-from ..link import Link, LinkError, RobotRefused
 from ...core.body import Body
-from ...core.topology import topology
-from .hinges import HingePlace, hinge_places, select
 from ...core.errors import OutputError, WizardAborted
+from ...core.files import write_atomic
+from ...core.pulses import ServoCalibration, ServoMapping
+from ...core.topology import topology
+from ..link import Link, LinkError, RobotRefused
+from .hinges import HingePlace, hinge_places, select
 
 NUDGES = {"+": 10.0, "right": 10.0, "-": -10.0, "left": -10.0, "]": 1.0, "[": -1.0}
 KEYS_HELP = "Keys: + or right arrow / - or left arrow: 10 us; ] / [: 1 us; Enter: confirm; q: quit (nothing is written)."

@@ -150,8 +150,8 @@ def camera(camera_source, video, images, output, board_file, squares, square_m, 
               help="Folder for the sheets.")
 def markers(arena_path, robot_ids, no_board, board_file, squares, square_m, marker_m, board_dictionary, fmt, dpi, output) -> None:
     """Printable sheets at true scale: the ChArUco board for `calibrate camera` and the arena's markers."""
-    from ..calibration import markers as sheets_module
     from ..arena import load_arena
+    from ..calibration import markers as sheets_module
 
     if robot_ids and arena_path is None:
         raise click.UsageError("--robot-marker needs --arena (the robot marker's size and dictionary)")

@@ -9,8 +9,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ...core.controller import MAX_WEIGHT, Controller
 from ...core.body import load_body
+from ...core.controller import MAX_WEIGHT, Controller
 from ...core.modules import load_module_set
 from ...core.topology import topology
 from .common import modules_option

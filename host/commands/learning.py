@@ -89,7 +89,8 @@ def _common_options(f):
 def learn(body, direction, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, as_json) -> None:
     """Learn a controller for BODY and a target direction; resumes the same run if it was interrupted."""
     from ...sim.learning.executors import executor
-    from ...sim.learning.run import Progress, RunSpec, learn as learn_run
+    from ...sim.learning.run import Progress, RunSpec
+    from ...sim.learning.run import learn as learn_run
     from ...sim.learning.store import Store
 
     if evaluations < 1:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from ...core.controller import load_controller
 from ...core.body import load_body
+from ...core.controller import load_controller
 from .common import echo_json, modules_option
 from .fitness import print_score
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from ...core.errors import SettingsError
 from ...core.topology import Topology
 from .base import Learner
-from ...core.errors import SettingsError
 
 LEARNERS = ("bo", "hyperneat", "cmaes", "random")
 

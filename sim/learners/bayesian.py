@@ -21,9 +21,9 @@ import numpy as np
 from scipy.optimize import direct, minimize
 from scipy.stats import qmc
 
+from ...core.errors import SettingsError
 from .base import Learner
 from .gp import GaussianProcess
-from ...core.errors import SettingsError
 
 
 class BayesianOptimisation(Learner):

@@ -12,8 +12,8 @@ from collections.abc import Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-from ...core.errors import SettingsError
 
+from ...core.errors import SettingsError
 
 log = logging.getLogger(__name__)
 

@@ -8,18 +8,18 @@ resumes every unfinished run.
 
 from __future__ import annotations
 
-import tomllib
 from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ...core.controller import Controller
 from ...core.body import SUITE, load_body
+from ...core.controller import Controller
+from ...core.errors import GridError
+from ...core.files import read_toml, refuse_unknown_keys, suggestions
 from ..learners import LEARNERS
 from .executors import FairShare
 from .run import Progress, RunSpec, learn
 from .store import Store
-from ...core.errors import GridError
 
 PAPER_DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
 
@@ -61,15 +61,23 @@ class Grid:
 
 
 def load_grid(path: str | Path, **overrides) -> Grid:
-    """A grid from a TOML file (keys as `Grid`'s fields, `[settings.bo]` tables for learner settings)."""
+    """A grid from a TOML file (keys as `Grid`'s fields, `[settings.bo]` tables for learner settings). A key the
+    format does not know is refused, naming its table: a misspelled one must not be dropped without a word. The
+    setting names inside a `[settings.NAME]` table are the learner's to check."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise GridError(f"{path}: not valid TOML: {exc}") from None
-    unknown = set(data) - set(Grid.__dataclass_fields__)
+    data = read_toml(path, GridError, "experiment grid")
+    known = list(Grid.__dataclass_fields__)
+    unknown = sorted(set(data) - set(known))
     if unknown:
-        raise GridError(f"{path}: unknown field(s) {', '.join(sorted(unknown))} (expected {', '.join(Grid.__dataclass_fields__)})")
+        raise GridError(f"{path}: unknown field(s) {', '.join(unknown)} at the top level "
+                        f"({suggestions(unknown, known)}expected {', '.join(known)})")
+    settings = data.get("settings", {})
+    if not isinstance(settings, dict):
+        raise GridError(f"{path} [settings]: {settings!r} is not a table of [settings.LEARNER] tables")
+    refuse_unknown_keys(settings, LEARNERS, f"{path} [settings]", GridError)
+    for learner, table in settings.items():
+        if not isinstance(table, dict):
+            raise GridError(f"{path} [settings.{learner}]: {table!r} is not a table of the learner's settings")
     data.update({k: v for k, v in overrides.items() if v is not None})
     return Grid(**data)
 

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.errors import FileFormatError
 from ...core.fitness import score
 from ...core.trajectory import Trajectory
 from .store import Store
-from ...core.errors import FileFormatError
 
 DIRECTION_COLOURS = {40.0: "tab:red", 20.0: "tab:green", 0.0: "black", -20.0: "tab:blue", -40.0: "tab:purple"}
 LEARNER_STYLES = {"bo": "-", "hyperneat": "--", "cmaes": ":", "random": "-."}

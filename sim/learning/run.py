@@ -14,20 +14,20 @@ import json
 import math
 import threading
 from collections.abc import Callable
-from concurrent.futures import Executor, FIRST_COMPLETED, Future, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import asdict, dataclass, field
 from importlib.metadata import version
 
 import numpy as np
 
-from ...core.controller import Controller
 from ...core.body import load_body
-from ..learners import make_learner
+from ...core.controller import Controller
+from ...core.errors import ReplayMismatch, SettingsError, SimulationError
 from ...core.modules import load_module_set
 from ...core.topology import topology
+from ..learners import make_learner
 from .store import Store
 from .task import EvaluationTask, run_task
-from ...core.errors import ReplayMismatch, SettingsError, SimulationError
 
 FAILED_FITNESS = 0.0  # what a learner is told for a broken simulation: "did not move"
 

@@ -15,6 +15,7 @@ import sqlite3
 import threading
 import time
 from pathlib import Path
+
 from ...core.errors import StoreError
 
 SCHEMA = """

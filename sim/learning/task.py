@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...core.controller import Controller
 from ...core.body import Body
-from ..learners.base import to_weights
+from ...core.controller import Controller
 from ...core.topology import topology
+from ..learners.base import to_weights
 
 TRAJECTORY_HZ = 2.0  # stored trajectory rate (the fitness itself uses every control tick)
 
