@@ -6,8 +6,8 @@ offset, a direction and safe limits. Clamping happens here and only here, every 
     pulse = neutral + offset + direction * clip(angle, -range, +range) / degrees_per_us
     pulse = clip(pulse, max(min, safe_min), min(max, safe_max))
 Servo backends refuse a pulse they cannot produce instead of clamping it again. The simulator runs the same
-map and turns the pulses back into the angles a servo that matches its calibration is told (`angles`), so
-the clamps the robot applies are simulated too.
+map: `told` gives the angles the pulses turn servos that match the calibration to, so the clamps the robot
+applies are simulated too.
 """
 
 from __future__ import annotations
@@ -59,6 +59,13 @@ class PulseMap:
         self.low = np.array([max(m.min_us, c.safe_min_us) for m, c in zip(mappings, calibrations)])
         self.high = np.array([min(m.max_us, c.safe_max_us) for m, c in zip(mappings, calibrations)])
         self._out = np.empty(len(mappings))
+        # The angles at which the pulse reaches `low` and `high` (swapped for a flipped servo), within the joint
+        # range: every command between them reaches the servo unchanged, the others stop at them.
+        at_low = np.radians((self.low - self._centre) / self._scale)
+        at_high = np.radians((self.high - self._centre) / self._scale)
+        self.angle_low = np.clip(np.minimum(at_low, at_high), -joint_range_rad, joint_range_rad)
+        self.angle_high = np.clip(np.maximum(at_low, at_high), -joint_range_rad, joint_range_rad)
+        self._told = np.empty(len(mappings))
 
     @classmethod
     def uncalibrated(cls, count: int, joint_range_rad: float) -> PulseMap:
@@ -83,13 +90,11 @@ class PulseMap:
         np.clip(self._out, self.low, self.high, out=self._out)
         return self._out
 
-    def angles(self, pulses_us: np.ndarray, commanded_rad: np.ndarray) -> np.ndarray:
-        """The joint angles that `pulses_us`, made by `pulses(commanded_rad)`, tell servos that match the
-        calibration: the clamp's angle where a clamp bit, else the commanded angle itself (the inverse would
-        return it up to rounding, and a gait's physics can turn a 1e-16 change into a different walk). A new
-        array."""
-        inverse = np.radians((np.asarray(pulses_us) - self._centre) / self._scale)
-        return np.where(np.abs(inverse - commanded_rad) < 1e-9, commanded_rad, inverse)
+    def told(self, angles_rad: np.ndarray) -> np.ndarray:
+        """The joint angles that servos matching the calibration turn to when commanded `angles_rad`: what
+        `pulses` then the servo's own inverse give, as one clip to `angle_low`..`angle_high` (exact where no
+        clamp bites; a buffer reused by every call)."""
+        return np.clip(angles_rad, self.angle_low, self.angle_high, out=self._told)
 
     def pose(self, index: int, pulse_us: float) -> np.ndarray:
         """Every servo at its calibrated neutral but servo `index` at `pulse_us`, clamped to that servo's

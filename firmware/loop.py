@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -63,8 +64,16 @@ class ServoOutput:
         self.servos.write(self.pulses)
 
 
+class Clock(Protocol):
+    """Time for the loop: robotd runs on `WallClock`; tests hand in a clock they advance themselves."""
+
+    def now(self) -> float: ...
+
+    def sleep_until(self, deadline: float, stop: threading.Event) -> None: ...
+
+
 class WallClock:
-    """Monotonic time and deadline waits for the loop; tests hand the loop a clock they advance themselves."""
+    """Monotonic time and deadline waits."""
 
     @staticmethod
     def now() -> float:
@@ -88,7 +97,7 @@ class ControlLoop:
         servos: ServoBank,
         ramp_speed_rad_s: float = RAMP_SPEED_RAD_S,
         max_consecutive_overruns: int = 25,
-        clock: WallClock = WallClock(),
+        clock: Clock = WallClock(),
     ) -> None:
         self.output, self.servos, self.clock = ServoOutput(pulse_map, servos), servos, clock
         self.ramp_speed, self.max_consecutive_overruns = ramp_speed_rad_s, max_consecutive_overruns

@@ -16,7 +16,7 @@ from typing import Self
 
 import serial
 
-from ..core.errors import LinkError, NoReply, RobotRefused
+from ..core.errors import FileFormatError, LinkError, NoReply, RobotRefused
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
 from ..core.topology import topology
 from .registry import RegistryError, RobotEntry
@@ -112,7 +112,7 @@ def connect(entry: RobotEntry, timeout: float = 5.0, retries: int = 3) -> Link:
     if entry.token_file is not None:
         try:
             token = read_token(str(entry.token_file))
-        except (OSError, ValueError) as exc:
+        except (OSError, FileFormatError) as exc:
             raise RegistryError(f"{entry.source}: field 'robots.{entry.name}.token_file': cannot use {entry.token_file}: {exc}") from None
     link = Link(entry.link, baudrate=entry.baud, timeout=timeout, retries=retries, name=f"robot {entry.name}")
     try:

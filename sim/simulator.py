@@ -1,9 +1,8 @@
 """The PyBullet simulator: build a body, run a controller on it, return the trajectory and its score.
 
 The controller runs in the same runtime as on the robot (`core.runtime`), on simulated time. Its joint
-output (`SimJoints`) sends the commanded angles through the robot's pulse map (`core.pulses`: calibration,
-direction and clamps; uncalibrated default servos unless a map is given) and back to the angles the servos
-are told, which become PyBullet position targets.
+output (`SimJoints`) gives PyBullet, as position targets, the angles the robot's pulse map (`core.pulses`:
+calibration, direction and clamps; uncalibrated default servos unless a map is given) turns the servos to.
 
 Servo model: each tick of the controller (its own rate, 50 Hz by default) sets position targets that are held
 until the next tick (the zero-order hold the robot has); PyBullet's position motors reach them within the
@@ -239,23 +238,21 @@ class _Client:
 
 
 class SimJoints:
-    """The runtime's joint output in the simulator: angles -> the robot's pulses -> the angles the servos are
-    told -> PyBullet targets. Noise, when set, is added to the commanded angles before the pulse map, so it
-    is clipped as the robot would clip it."""
+    """The runtime's joint output in the simulator: commanded angles -> the angles the robot's pulses turn
+    its servos to -> PyBullet targets. Noise, when set, is added to the commanded angles before the pulse
+    map, so it is clipped as the robot would clip it."""
 
     def __init__(self, world: World, pulse_map: PulseMap, rng: np.random.Generator) -> None:
         if pulse_map.count != len(world.joints):
             raise ValueError(f"{pulse_map.count} pulse mappings for {len(world.joints)} joints")
         self.world, self.pulse_map, self.rng, self.count = world, pulse_map, rng, pulse_map.count
         self.noise_rad = 0.0
-        self.pulses = pulse_map.neutral  # the last pulses, as the robot would write them
-        self.targets = np.zeros(self.count)  # the last PyBullet targets
+        self.targets = np.zeros(self.count)  # the last PyBullet targets (a buffer the next command overwrites)
 
     def command(self, angles: np.ndarray) -> None:
         if self.noise_rad > 0:
             angles = angles + self.rng.normal(0.0, self.noise_rad, angles.shape)
-        self.pulses = self.pulse_map.pulses(angles)
-        self.targets = self.pulse_map.angles(self.pulses, angles)
+        self.targets = self.pulse_map.told(angles)
         self.world.set_targets(self.targets)
 
 

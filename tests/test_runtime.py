@@ -19,6 +19,7 @@ from robotctl.sim.simulator import SimConfig, SimJoints, World, evaluate
 
 RATE_HZ = 32.0  # 1/32 s is exact in binary: deadlines k/32 and their differences are exactly the simulator's dt
 SIM = SimConfig(physics_hz=256.0)
+JOINT_RANGE = load_module_set().hinge.range_rad
 
 
 class SteppedClock:
@@ -48,23 +49,24 @@ class RecordingServos(ServoBank):
         self.writes.append(None)
 
 
-def spy(monkeypatch, cls, calls: list) -> None:
-    """Record every (commanded angles, pulses, PyBullet targets or None) of a joint output's `command`."""
+def spy(monkeypatch, cls, calls: list, after: str) -> None:
+    """Record every (commanded angles, the output's `after` attribute) of a joint output's `command`."""
     command = cls.command
 
     def recorded(output, angles):
         commanded = np.array(angles)
         command(output, angles)
-        calls.append((commanded, np.array(output.pulses), np.array(output.targets) if hasattr(output, "targets") else None))
+        calls.append((commanded, np.array(getattr(output, after))))
 
     monkeypatch.setattr(cls, "command", recorded)
 
 
 def robot_and_sim(controller, body, pulse_map, duration, monkeypatch):
-    """What robotd's loop and the simulator command through their joint outputs, call by call."""
+    """What robotd's loop (commands, pulses written) and the simulator (commands, PyBullet targets) send
+    through their joint outputs, call by call."""
     robot, sim = [], []
-    spy(monkeypatch, ServoOutput, robot)
-    spy(monkeypatch, SimJoints, sim)
+    spy(monkeypatch, ServoOutput, robot, "pulses")
+    spy(monkeypatch, SimJoints, sim, "targets")
     loop = ControlLoop(pulse_map, RecordingServos(len(body.hinges)), ramp_speed_rad_s=SIM.ramp_speed_rad_s, clock=SteppedClock())
     log = loop.run(controller.cpg(), controller.rate_hz, duration, threading.Event())
     assert log.stopped_by == "end" and log.overruns == 0 and np.all(log.steps[1:] == 1 / RATE_HZ)
@@ -75,19 +77,24 @@ def robot_and_sim(controller, body, pulse_map, duration, monkeypatch):
     return robot, sim
 
 
-def assert_identical(robot, sim) -> None:
-    for k, ((angles, pulses, _), (sim_angles, sim_pulses, targets)) in enumerate(zip(robot, sim)):
+def assert_identical(robot, sim, mappings, calibrations) -> None:
+    """The same commands on both sides, and PyBullet told the angles that the robot's written pulses turn
+    servos matching the calibration to (the pulse map's formula, inverted here by hand)."""
+    centre = np.array([m.neutral_us + c.offset_us for m, c in zip(mappings, calibrations)])
+    us_per_degree = np.array([c.direction / m.degrees_per_us for m, c in zip(mappings, calibrations)])
+    for k, ((angles, pulses), (sim_angles, targets)) in enumerate(zip(robot, sim)):
         assert np.array_equal(angles, sim_angles), f"command {k}: the runtimes' targets differ"
-        assert np.array_equal(pulses, sim_pulses), f"command {k}: the pulses differ"
+        servo = np.radians((pulses - centre) / us_per_degree)
+        assert np.allclose(targets, servo, rtol=0, atol=1e-12), f"command {k}: the servos' angles differ"
 
 
 def test_the_robot_loop_and_the_simulator_command_identical_targets(monkeypatch):
     body = load_body("spider9")
     controller = replace(random_controller("spider9", 3, 0.0), rate_hz=RATE_HZ)
-    pulse_map = PulseMap.uncalibrated(8, load_module_set().hinge.range_rad)
-    robot, sim = robot_and_sim(controller, body, pulse_map, 2.0, monkeypatch)
-    assert_identical(robot, sim)
-    for angles, _, targets in sim:  # no clamp bites on default servos: PyBullet gets the runtime's targets
+    mappings, calibrations = [ServoMapping()] * 8, [ServoCalibration()] * 8
+    robot, sim = robot_and_sim(controller, body, PulseMap(mappings, calibrations, JOINT_RANGE), 2.0, monkeypatch)
+    assert_identical(robot, sim, mappings, calibrations)
+    for angles, targets in sim:  # no clamp bites on default servos: PyBullet gets the runtime's targets as they are
         assert np.array_equal(targets, angles)
 
 
@@ -95,13 +102,12 @@ def test_the_simulator_applies_the_robots_calibration_and_clamps(monkeypatch):
     """A direction flip and safe limits in the pulse map reach the simulated servos as they reach the robot's."""
     body = load_body("spider9")
     controller = replace(random_controller("spider9", 3, 0.0), rate_hz=RATE_HZ)
-    joint_range = load_module_set().hinge.range_rad
+    mappings = [ServoMapping()] * 8
     calibrations = [ServoCalibration(offset_us=35.0, direction=-1, safe_min_us=1400.0, safe_max_us=1600.0)] + [ServoCalibration()] * 7
-    pulse_map = PulseMap([ServoMapping()] * 8, calibrations, joint_range)
-    robot, sim = robot_and_sim(controller, body, pulse_map, 2.0, monkeypatch)
-    assert_identical(robot, sim)
-    commanded = np.array([angles[0] for angles, _, _ in sim])
-    told = np.array([targets[0] for _, _, targets in sim])
+    robot, sim = robot_and_sim(controller, body, PulseMap(mappings, calibrations, JOINT_RANGE), 2.0, monkeypatch)
+    assert_identical(robot, sim, mappings, calibrations)
+    commanded = np.array([angles[0] for angles, _ in sim])
+    told = np.array([targets[0] for _, targets in sim])
     per_us = np.radians(ServoMapping().degrees_per_us)
     # the safe limits as joint angles: the servo is mounted flipped, so its upper pulse limit is the lower angle
     low, high = -(1600.0 - 1535.0) * per_us, (1535.0 - 1400.0) * per_us
@@ -118,8 +124,7 @@ def test_simulated_target_noise_is_clipped_to_the_joint_range(monkeypatch):
     set_targets = World.set_targets
     monkeypatch.setattr(World, "set_targets", lambda world, targets: (told.append(np.array(targets)), set_targets(world, targets)))
     evaluate(body, controller, duration=1.0, config=SimConfig(target_noise_rad=2.0))
-    joint_range = load_module_set().hinge.range_rad
-    assert np.abs(np.array(told)).max() == pytest.approx(joint_range)  # noise of 2 rad would leave +-60 deg often
+    assert np.abs(np.array(told)).max() == JOINT_RANGE  # noise of 2 rad would leave +-60 deg often
 
 
 class ListOutput:
@@ -154,3 +159,23 @@ def test_the_runtime_ramps_at_its_speed_ticks_the_cpg_and_ramps_back():
 def test_a_runtime_refuses_an_output_of_another_size():
     with pytest.raises(ValueError, match="3 oscillators but the output drives 2"):
         ControllerRuntime(Cpg.from_weights(3, [], [0.1, 0.2, 0.3], 1.0), ListOutput(2))
+
+
+def test_told_angles_are_the_inverse_of_the_clamped_pulses():
+    """`PulseMap.told` (the simulator's) equals the pulses the robot would write, turned back into angles by
+    servos that match the calibration, for random calibrations and commands inside and beyond every clamp."""
+    rng = np.random.default_rng(7)
+    mappings = [ServoMapping(neutral_us=float(rng.uniform(1400, 1600)), min_us=900.0, max_us=2100.0,
+                             degrees_per_us=float(rng.uniform(0.08, 0.12))) for _ in range(6)]
+    calibrations = []
+    for _ in range(6):
+        low = float(rng.uniform(1000, 1450))
+        calibrations.append(ServoCalibration(offset_us=float(rng.uniform(-40, 40)), direction=int(rng.choice([-1, 1])),
+                                             safe_min_us=low, safe_max_us=low + float(rng.uniform(100, 900))))
+    pulse_map = PulseMap(mappings, calibrations, JOINT_RANGE)
+    centre = np.array([m.neutral_us + c.offset_us for m, c in zip(mappings, calibrations)])
+    us_per_degree = np.array([c.direction / m.degrees_per_us for m, c in zip(mappings, calibrations)])
+    for _ in range(200):
+        angles = rng.uniform(-2.0, 2.0, 6)
+        servo = np.radians((pulse_map.pulses(angles) - centre) / us_per_degree)
+        assert np.allclose(pulse_map.told(angles), servo, rtol=0, atol=1e-12)

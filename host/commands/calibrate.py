@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from ...core.errors import SettingsError
 from ..link import connect
 from ..registry import load_registry, registry_path
 from .common import registry_option
@@ -33,7 +34,7 @@ def servos(robot: str | None, hinge: str | None, registry: Path | None) -> None:
     entry = load_registry(path).robot(robot)
     try:
         select(hinge_places(entry.body), hinge)
-    except ValueError as exc:
+    except SettingsError as exc:
         raise click.BadParameter(f"body {entry.body.name}: {exc}", param_hint="--hinge") from None
     if not sys.stdin.isatty():
         raise click.ClickException("robotctl calibrate servos is interactive: run it in a terminal")
