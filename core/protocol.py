@@ -8,6 +8,9 @@ oversized length or a payload that is not a JSON object is reported as a `BadFra
 the next magic after its start. A truncated frame waits for more bytes; when the link has been idle with a
 partial frame pending (a corrupted length can make a frame look longer than it is), `expire` drops it and
 decodes what follows.
+
+Both ends also share the protocol's limits (payload, upload size, controller names) and the token file of
+the TCP link's HMAC challenge-response.
 """
 
 from __future__ import annotations
