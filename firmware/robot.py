@@ -52,7 +52,8 @@ class Panel:
 
 
 class Robot:
-    def __init__(self, config: RobotConfig, servos: ServoBank | None = None, pin_factory=None) -> None:
+    def __init__(self, config: RobotConfig, servos: ServoBank | None = None, pin_factory=None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.config = config
         self.topology = topology(config.body)
         self.controllers_dir = config.state_dir / "controllers"
@@ -62,7 +63,7 @@ class Robot:
         self.servos = servos or config.servo_bank()
         self.calibration, self.calibrated_at = self._load_calibration()
         self.loop = ControlLoop(config.pulse_map(self.calibration), self.servos)
-        self.pose_hold = PoseHold(config.link.heartbeat_s, self.servos.relax)
+        self.pose_hold = PoseHold(config.link.heartbeat_s, self.servos.relax, clock)  # `clock`: the hold's deadlines (tests)
         self._uploads: dict[str, dict] = {}
         self._trial: threading.Thread | None = None
         self._stop = threading.Event()

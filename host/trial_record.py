@@ -8,6 +8,7 @@ interrupted or failed trial never looks like a finished one.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -87,7 +88,7 @@ def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Pat
     summary written."""
     folder = Path(folder)
     if folder.exists():
-        raise FileExistsError(f"{folder}: a trial folder of that name exists already")
+        raise FileExistsError(errno.EEXIST, "a trial folder of that name exists already", str(folder))
     folder.parent.mkdir(parents=True, exist_ok=True)
     temporary = folder.parent / f".{folder.name}.partial"
     shutil.rmtree(temporary, ignore_errors=True)

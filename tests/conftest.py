@@ -1,5 +1,9 @@
 """The real robotd process with the fake servo driver, for the firmware's process tests and the host tools'
-end-to-end tests: a localhost TCP port with a token, and a serial line over ptys."""
+end-to-end tests: a localhost TCP port with a token, and a serial line over ptys. And the synthetic walk
+video (tests/scene.py) that several modules share, rendered once per test run.
+
+Tests marked `slow` (long end-to-end runs: kill -9 loops, real-time trials, process pools and clusters) are
+left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all."""
 
 from __future__ import annotations
 
@@ -14,6 +18,7 @@ import threading
 import tty
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -69,6 +74,7 @@ class NullModem:
             tty.setraw(slave)
         self.robot_end, self.host_end = (os.ttyname(slave) for _, slave in self.fds)
         self._closed = threading.Event()
+        self._wake = os.pipe()  # close() writes to it, so the relay stops at once, not at its next poll
         self._thread = threading.Thread(target=self._relay, daemon=True)
         self._thread.start()
 
@@ -76,14 +82,16 @@ class NullModem:
         (a, _), (b, _) = self.fds
         other = {a: b, b: a}
         while not self._closed.is_set():
-            ready, _, _ = select.select([a, b], [], [], 0.2)
+            ready, _, _ = select.select([a, b, self._wake[0]], [], [], 0.2)
             for fd in ready:
-                os.write(other[fd], os.read(fd, 65536))
+                if fd in other:
+                    os.write(other[fd], os.read(fd, 65536))
 
     def close(self) -> None:
         self._closed.set()
+        os.write(self._wake[1], b"x")
         self._thread.join(timeout=5)
-        for pair in self.fds:
+        for pair in [*self.fds, self._wake]:
             for fd in pair:
                 os.close(fd)
 
@@ -110,13 +118,75 @@ class Robotd:
 
 
 @pytest.fixture
-def robotd(tmp_path):
+def quick_socket_close(monkeypatch):
+    """pyserial's socket:// close sleeps 0.3 s ("in case of quick reconnects, give the server some time");
+    robotd accepts at once, and the tests against it close links by the dozen, so in the test process the
+    pause is skipped."""
+    from serial.urlhandler import protocol_socket
+
+    monkeypatch.setattr(protocol_socket, "time", SimpleNamespace(sleep=lambda seconds: None))
+
+
+@pytest.fixture
+def robotd(tmp_path, quick_socket_close):
     port, modem, state = free_port(), NullModem(), tmp_path / "robot"
     config = robotd_config(state, tcp_port=port, serial=modem.robot_end)
     process = start_robotd(config, state / "robotd.log")
     handle = Robotd(f"socket://127.0.0.1:{port}", modem.host_end, state / "robotd.token", state, process, state / "pulses.json", state / "robotd.log")
     yield handle
-    if handle.process.poll() is None:  # the process a test started again, if it did
-        handle.process.terminate()
+    if handle.process.poll() is None:  # still running (or the process a test started again): a test that
+        handle.process.kill()          # checks the clean shutdown stops it itself, so no need to wait for one
         handle.process.wait(timeout=15)
     modem.close()
+
+
+@dataclass(frozen=True)
+class Walk:
+    folder: Path  # holds arena.toml (the scene's arena file) and walk.mp4; shared: tests must not change them
+    scene: object  # the Arena
+    truth: object  # the synthetic.GroundTruth of every frame
+    video: Path
+
+
+_RENDER_WALK = """
+import sys
+from pathlib import Path
+
+sys.path.insert(0, sys.argv[1])
+from scene import WALK_DURATION_S, WALK_FPS, WALK_OCCLUDED, WALK_REST_S, arena, truth_walk, write_video
+
+folder = Path(sys.argv[2])
+write_video(folder / "walk.mp4", arena(folder), truth_walk(WALK_REST_S, WALK_DURATION_S, WALK_FPS), WALK_FPS, WALK_OCCLUDED)
+"""
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _walk_video_rendering(request, tmp_path_factory):
+    """As the run begins, if any test of it uses `walk_video`, starts rendering the video in a process of its
+    own: the tests before the first that needs it run meanwhile, on the other core."""
+    if not any("walk_video" in getattr(item, "fixturenames", ()) for item in request.session.items):
+        yield None
+        return
+    folder = tmp_path_factory.mktemp("walk")
+    with (folder / "render.log").open("w") as log:
+        process = subprocess.Popen([sys.executable, "-c", _RENDER_WALK, str(Path(__file__).resolve().parent), str(folder)],
+                                   stdout=log, stderr=subprocess.STDOUT)
+    yield folder, process
+    if process.poll() is None:  # the run ended (or stopped) before a test needed the video
+        process.kill()
+        process.wait()
+
+
+@pytest.fixture(scope="session")
+def walk_video(_walk_video_rendering) -> Walk:
+    """The overhead video of tests/scene.py's walk (scene.WALK_*), rendered once per test run for the
+    tracker, scoring, trial and arena-calibration tests. Only read from it: a test that changes a scene's
+    files makes its own (scene.write_arena into its tmp_path)."""
+    from scene import WALK_DURATION_S, WALK_FPS, WALK_REST_S, truth_walk
+
+    from robotctl.host.arena import load_arena
+
+    folder, process = _walk_video_rendering
+    assert process.wait(timeout=600) == 0, f"rendering the walk video failed:\n{(folder / 'render.log').read_text()}"
+    truth = truth_walk(WALK_REST_S, WALK_DURATION_S, WALK_FPS)
+    return Walk(folder, load_arena(folder / "arena.toml"), truth, folder / "walk.mp4")

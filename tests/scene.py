@@ -1,9 +1,16 @@
 """A synthetic overhead scene shared by the tracker, scoring and trial tests: an arena file with floor
-markers, a tilted pinhole camera over it, and videos of a robot walking a known path."""
+markers, a tilted pinhole camera over it, and videos of a robot walking a known path.
+
+Rendering is the slow part of these tests, so what several tests render is rendered once per test run:
+`renderer` and `floor_render` (pure functions of their arguments, cached here, their arrays read-only) and
+the `walk_video` session fixture (tests/conftest.py)."""
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +41,115 @@ def arena(folder: Path, **kwargs) -> Arena:
     return load_arena(write_arena(folder, **kwargs))
 
 
+# The walk of the `walk_video` session fixture (tests/conftest.py), which the tracker, scoring and trial tests
+# share: 3 s at rest, then 12 s walking, at 10 fps; the marker is occluded in a few frames late in the walk
+# (after every frame a trial of tests/test_host_trial.py reads, whose trials must see no missing frame).
+WALK_REST_S, WALK_DURATION_S, WALK_FPS = 3.0, 12.0, 10.0
+WALK_OCCLUDED = (115, 116, 117, 140)
+
+
 def truth_walk(rest_s: float = 3.0, duration_s: float = 12.0, fps: float = 10.0) -> synthetic.GroundTruth:
     return synthetic.walk(rest_s, duration_s, fps, start=(-0.3, -0.2), heading0=0.3, speed_m_s=0.05)
 
 
 def write_video(path: Path, scene: Arena, truth: synthetic.GroundTruth, fps: float = 10.0, occluded=(), pose=POSE) -> Path:
     synthetic.write_video(path, synthetic.overhead_frames(scene, INTRINSICS, pose, truth, occluded=occluded), fps)
+    return path
+
+
+def _key(value):
+    """A hashable stand-in for a cache key: poses and intrinsics by their numbers."""
+    if isinstance(value, CameraPose):
+        return ("pose", np.asarray(value.rvec, float).tobytes(), np.asarray(value.tvec, float).tobytes())
+    if isinstance(value, Intrinsics):
+        return ("intrinsics", np.asarray(value.matrix, float).tobytes(), np.asarray(value.distortion, float).tobytes(), tuple(value.image_size))
+    if isinstance(value, (list, tuple)):
+        return tuple(_key(v) for v in value)
+    return value
+
+
+def once_per_run(function):
+    """functools.cache for functions of poses, intrinsics and plain values: one call per set of argument
+    values (defaults filled in, so f() and f(POSE) are the same call)."""
+    results = {}
+    signature = inspect.signature(function)
+
+    @functools.wraps(function)
+    def cached(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        key = _key(tuple(bound.arguments.items()))
+        if key not in results:
+            results[key] = function(*bound.args, **bound.kwargs)
+        return results[key]
+
+    return cached
+
+
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for array in arrays:
+        array.setflags(write=False)  # shared by every test that asks: none may change another's input
+    return arrays
+
+
+class Renderer(synthetic.Renderer):
+    """synthetic.Renderer, painting each plane after the first only inside the box it projects into (as
+    `render_over` paints a robot) rather than over the whole image: 6-8 times quicker for a floor with its
+    markers. The same image as the full render, but for a faint rim of a few grey levels around a marker
+    seen from so close that its texels are larger than the box's margin."""
+
+    def supersampled(self, planes, pose, background=0.0):
+        canvas = super().supersampled(planes[:1], pose, background)
+        s = self.ss
+        for plane in planes[1:]:
+            x0, y0, x1, y1 = self._footprint(plane, pose)
+            if x1 > x0 and y1 > y0:  # the canvas's box is a view: painted in place
+                self._paint(canvas[y0 * s:y1 * s, x0 * s:x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
+        return canvas
+
+
+@once_per_run
+def renderer(intrinsics: Intrinsics = INTRINSICS) -> Renderer:
+    """The supersample-2 renderer of the tests (its sub-pixel rays take a while to compute)."""
+    return Renderer(intrinsics, 2)
+
+
+@once_per_run
+def _arena_of(floor: tuple) -> Arena:
+    with tempfile.TemporaryDirectory() as folder:
+        return arena(Path(folder), floor=floor)
+
+
+@once_per_run
+def floor_render(pose: CameraPose = POSE, intrinsics: Intrinsics = INTRINSICS, metres_per_px: float = 0.003,
+                 floor: tuple = tuple(FLOOR)) -> tuple[np.ndarray, np.ndarray]:
+    """The arena's floor (the markers of `floor`) over (-1.5, -1.2)-(1.5, 1.2) m on a 40-grey background, as
+    `renderer(intrinsics).render` draws it: the grey image and its supersampled canvas (for `render_over`,
+    which paints a robot on top as a full render of the floor and the robot would). Read-only."""
+    planes = synthetic.floor_planes(_arena_of(tuple(floor)), (-1.5, -1.2, 1.5, 1.2), metres_per_px)
+    draw = renderer(intrinsics)
+    canvas = draw.supersampled(planes, pose, 40.0)
+    return _read_only(draw.downsample(canvas), canvas)
+
+
+def video_prefix(source: Path, path: Path, seconds: float) -> Path:
+    """The first `seconds` of a video, re-encoded: a shorter video of the same scene without rendering it again."""
+    import cv2
+
+    capture = cv2.VideoCapture(str(source))
+    fps = capture.get(cv2.CAP_PROP_FPS)
+
+    def frames():
+        for _ in range(int(round(seconds * fps)) + 1):
+            ok, frame = capture.read()
+            if not ok:
+                return
+            yield frame
+
+    try:
+        synthetic.write_video(path, frames(), fps)
+    finally:
+        capture.release()
     return path
 
 

@@ -1,15 +1,15 @@
-"""`robotctl calibrate arena` on rendered views with a known camera pose; the saved pose used by the tracker."""
+"""`robotctl calibrate arena` on rendered views with a known camera pose; the saved pose used by the tracker.
+
+The floor views are rendered once per test run (scene.floor_render) and shared by the tests that use the same one."""
 
 import json
-from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from scene import FLOOR, INTRINSICS, POSE, arena, truth_walk, write_arena, write_video
+from scene import FLOOR, INTRINSICS, POSE, WALK_REST_S, arena, floor_render, truth_walk, write_arena, write_video
 
-from robotctl.host import synthetic
 from robotctl.host.arena import load_arena, pose_path
 from robotctl.host.camera import CameraPose, Intrinsics
 from robotctl.host.cli import cli
@@ -19,8 +19,9 @@ from robotctl.host.tracker import TrackingError
 DISTORTED = Intrinsics(INTRINSICS.matrix, np.array([-0.22, 0.06, 0.0008, -0.0005, 0.0]), INTRINSICS.image_size)
 
 
-def floor_image(path, scene, intrinsics=INTRINSICS, pose=POSE):
-    image = synthetic.Renderer(intrinsics, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.003), pose, 40.0)
+def floor_image(path, floor=FLOOR, intrinsics=INTRINSICS, pose=POSE):
+    """The floor with the markers of `floor` (scene.FLOOR's, by default), slightly out of focus, as an image file."""
+    image, _ = floor_render(pose, intrinsics, 0.003, tuple(floor))
     cv2.imwrite(str(path), cv2.GaussianBlur(image, (0, 0), 0.6))
     return path
 
@@ -38,7 +39,7 @@ def rotation_error_deg(a: CameraPose, b: CameraPose) -> float:
 @pytest.mark.parametrize("intrinsics", [INTRINSICS, DISTORTED], ids=["pinhole", "distorted, with its camera file"])
 def test_the_pose_and_floor_residuals_match_the_ground_truth(tmp_path, intrinsics):
     arena_file = write_arena(tmp_path, camera=intrinsics if intrinsics is DISTORTED else None)
-    image = floor_image(tmp_path / "arena.png", load_arena(arena_file), intrinsics)
+    image = floor_image(tmp_path / "arena.png", intrinsics=intrinsics)
     code, out = calibrate("--arena", arena_file, "--image", image, "--json")
     assert code == 0, out
     result = json.loads(out)
@@ -54,7 +55,7 @@ def test_the_pose_and_floor_residuals_match_the_ground_truth(tmp_path, intrinsic
 
 def test_without_the_camera_file_a_distorted_lens_is_refused(tmp_path):
     arena_file = write_arena(tmp_path)  # no intrinsics: only a distortion-free camera can be estimated
-    image = floor_image(tmp_path / "arena.png", load_arena(arena_file), DISTORTED)
+    image = floor_image(tmp_path / "arena.png", intrinsics=DISTORTED)
     code, out = calibrate("--arena", arena_file, "--image", image)
     assert code != 0 and "fit a distortion-free camera only to" in out and "the lens distorts" in out
     assert not pose_path(arena_file).exists()
@@ -62,9 +63,7 @@ def test_without_the_camera_file_a_distorted_lens_is_refused(tmp_path):
 
 def test_a_floor_marker_missing_from_the_image_is_named(tmp_path):
     arena_file = write_arena(tmp_path)
-    scene = load_arena(arena_file)
-    without_14 = replace(scene, floor=tuple(m for m in scene.floor if m.id != 14))
-    image = floor_image(tmp_path / "arena.png", without_14)
+    image = floor_image(tmp_path / "arena.png", [m for m in FLOOR if m[0] != 14])  # the arena file still lists 14
     code, out = calibrate("--arena", arena_file, "--image", image)
     assert code != 0 and "floor marker(s) 14 not found in the image(s) (found: 10, 11, 12, 13, 15, 16)" in out
     assert not pose_path(arena_file).exists()
@@ -76,16 +75,16 @@ def test_an_unreadable_image_is_refused(tmp_path):
     assert code != 0 and "not.png: not an image OpenCV can read" in out
 
 
-def test_the_tracker_uses_the_saved_pose_and_notices_a_moved_camera(tmp_path):
+@pytest.mark.slow  # renders a second walk video, from a moved camera, and tracks both
+def test_the_tracker_uses_the_saved_pose_and_notices_a_moved_camera(tmp_path, walk_video):
     arena_file = write_arena(tmp_path)
+    assert calibrate("--arena", arena_file, "--image", floor_image(tmp_path / "arena.png"))[0] == 0
     scene = load_arena(arena_file)
-    assert calibrate("--arena", arena_file, "--image", floor_image(tmp_path / "arena.png", scene))[0] == 0
-    scene = load_arena(arena_file)
-    truth = truth_walk(1.0, 3.0)
-    video = write_video(tmp_path / "walk.mp4", scene, truth)
-    result, track = score_video(video, 0.0, scene, start_s=1.0)
+    # The session's walk video (tests/conftest.py) is this scene from POSE: its rest and 3 s of the walk.
+    result, track = score_video(walk_video.video, 0.0, scene, start_s=WALK_REST_S, duration_s=3.0)
     assert track.camera.source == f"saved in {pose_path(arena_file)}"
     moved = CameraPose.looking_at((0.45, -0.6, 2.4), (0.05, 0.0, 0.0))  # bumped 5 cm
+    truth = truth_walk(1.0, 1.0)  # the check is on the first frames (the camera-solve window): 2 s are plenty
     bumped = write_video(tmp_path / "bumped.mp4", scene, truth, pose=moved)
     with pytest.raises(TrackingError, match=r"the camera has moved since it was calibrated .*run `robotctl calibrate arena` again"):
         score_video(bumped, 0.0, scene, start_s=1.0)

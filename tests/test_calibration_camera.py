@@ -26,16 +26,25 @@ def run(*args, stdin=None):
 
 
 @pytest.fixture(scope="module")
-def spread():
-    """Views of the board all over the image (four pushed into its corners), tilted up to 40 degrees."""
-    return list(synthetic.charuco_views(SPEC.board(), TRUE, synthetic.board_poses(TRUE, SPEC.size_m, VIEWS, seed=1)))
+def rendered():
+    """The views of both fixtures below, rendered in one go (one renderer: its rays through this strongly
+    distorting lens take seconds to compute)."""
+    spread = synthetic.board_poses(TRUE, SPEC.size_m, VIEWS, seed=1)
+    central = synthetic.board_poses(TRUE, SPEC.size_m, 10, seed=2, fill=(0.2, 0.25), spread=0.2)
+    views = list(synthetic.charuco_views(SPEC.board(), TRUE, spread + central))
+    return views[:VIEWS], views[VIEWS:]
 
 
 @pytest.fixture(scope="module")
-def central():
+def spread(rendered):
+    """Views of the board all over the image (four pushed into its corners), tilted up to 40 degrees."""
+    return rendered[0]
+
+
+@pytest.fixture(scope="module")
+def central(rendered):
     """Small views of the board, all near the image centre."""
-    poses = synthetic.board_poses(TRUE, SPEC.size_m, 10, seed=2, fill=(0.2, 0.25), spread=0.2)
-    return list(synthetic.charuco_views(SPEC.board(), TRUE, poses, seed=2))
+    return rendered[1]
 
 
 def write_images(folder, images):

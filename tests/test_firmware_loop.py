@@ -1,10 +1,14 @@
-"""The control loop on the fake PCA9685: schedule, outputs, clamping, ramps and the safe stop."""
+"""The control loop on the fake PCA9685: schedule, outputs, clamping, ramps and the safe stop.
+
+The tests of real scheduling (ticks on their deadlines, overruns of a slow bus) run on the wall clock; the
+others run on a simulated clock (tests/clocks.py), which the loop advances as it sleeps."""
 
 import threading
 import time
 
 import numpy as np
 import pytest
+from clocks import FakeClock
 
 from robotctl.core.cpg import Cpg
 from robotctl.firmware.loop import ControlLoop
@@ -19,12 +23,15 @@ RANGE = load_module_set().hinge.range_rad  # the firmware's joint range comes fr
 TOPO = topology(load_body("gecko7"))
 
 
-def make(calibrations=None, ramp=6.0, servos_class=Pca9685Servos):
+def make(calibrations=None, ramp=6.0, servos_class=Pca9685Servos, clock=None):
+    """The fake chip and a loop on it: on the wall clock, or on `clock` (a FakeClock) if given."""
     chip = FakePCA9685()
     servos = servos_class(FakeI2C(chip), channels=list(range(6)))
     mappings = [ServoMapping()] * 6
     pulse_map = PulseMap(mappings, calibrations or [ServoCalibration()] * 6, RANGE)
-    return chip, ControlLoop(pulse_map, servos, ramp_speed_rad_s=ramp)
+    if clock is None:
+        return chip, ControlLoop(pulse_map, servos, ramp_speed_rad_s=ramp)
+    return chip, ControlLoop(pulse_map, servos, ramp_speed_rad_s=ramp, clock=clock)
 
 
 def cpg(seed=1):
@@ -53,7 +60,7 @@ def test_a_trial_ticks_on_schedule_and_follows_the_cpg():
 
 def test_written_pulses_are_the_calibrated_angles_and_end_neutral_then_relaxed():
     calibration = [ServoCalibration(offset_us=20.0, direction=-1)] + [ServoCalibration()] * 5
-    chip, loop = make(calibration)
+    chip, loop = make(calibration, clock=FakeClock())
     log = loop.run(cpg(), 50.0, 1.0, threading.Event())
     mapping = ServoMapping()
     angle = log.outputs[5, 0]
@@ -66,7 +73,7 @@ def test_written_pulses_are_the_calibrated_angles_and_end_neutral_then_relaxed()
 
 def test_pulses_never_leave_the_safe_limits():
     calibration = [ServoCalibration(safe_min_us=1400.0, safe_max_us=1550.0)] * 6
-    chip, loop = make(calibration)
+    chip, loop = make(calibration, clock=FakeClock())
     log = loop.run(cpg(3), 50.0, 3.0, threading.Event())
     written = [w for _, _, w in chip.history if w > 0]
     period = 1e6 / chip.frequency
@@ -75,12 +82,13 @@ def test_pulses_never_leave_the_safe_limits():
 
 
 def test_the_first_targets_are_approached_at_the_ramp_speed():
-    chip, loop = make(ramp=1.0)
+    clock = FakeClock()
+    chip, loop = make(ramp=1.0, clock=clock)
     trial = cpg()
     first = trial.outputs().copy()
-    start = time.monotonic()
+    start = clock.now()
     loop.run(trial, 50.0, 0.1, threading.Event())
-    assert time.monotonic() - start >= np.max(np.abs(first)) / 1.0 * 2 * 0.9  # out and back at 1 rad/s
+    assert clock.now() - start >= np.max(np.abs(first)) / 1.0 * 2 * 0.9  # out and back at 1 rad/s
     pulses = np.array([w for _, c, w in chip.history if c == 0 and w > 0])
     step_limit = 1.0 / 50.0 / np.radians(1) / ServoMapping().degrees_per_us  # us per tick at 1 rad/s
     period = 1e6 / chip.frequency
@@ -88,18 +96,20 @@ def test_the_first_targets_are_approached_at_the_ramp_speed():
 
 
 def test_a_stop_request_ends_the_trial_at_neutral():
-    chip, loop = make()
+    clock = FakeClock()
+    chip, loop = make(clock=clock)
     stop = threading.Event()
-    threading.Timer(0.5, stop.set).start()
+    clock.after(0.5, stop.set)
     log = loop.run(cpg(), 50.0, 30.0, stop)
     assert log.stopped_by == "stop" and log.ticks < 60
     assert chip.pulse_widths()[:6] == [0.0] * 6
 
 
 def test_a_lost_heartbeat_stops_the_trial():
-    chip, loop = make()
-    deadline = time.monotonic() + 0.4
-    log = loop.run(cpg(), 50.0, 30.0, threading.Event(), alive=lambda: time.monotonic() < deadline)
+    clock = FakeClock()
+    chip, loop = make(clock=clock)
+    deadline = clock.now() + 0.4
+    log = loop.run(cpg(), 50.0, 30.0, threading.Event(), alive=lambda: clock.now() < deadline)
     assert log.stopped_by == "heartbeat" and log.ticks < 40
 
 
@@ -150,8 +160,9 @@ class FailingServos(Pca9685Servos):
 
 
 def test_an_exception_in_the_loop_still_relaxes_the_servos():
-    chip, loop = make(servos_class=FailingServos)
-    threading.Timer(0.3, lambda: setattr(FailingServos, "armed", True)).start()
+    clock = FakeClock()
+    chip, loop = make(servos_class=FailingServos, clock=clock)
+    clock.after(0.3, lambda: setattr(FailingServos, "armed", True))
     with pytest.raises(OSError, match="I2C"):
         loop.run(cpg(), 50.0, 5.0, threading.Event())
     FailingServos.armed = False

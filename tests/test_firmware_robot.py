@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clocks import FakeClock
 from controllers import random_controller
 from gpiozero.pins.mock import MockFactory
 
@@ -30,8 +31,11 @@ def robot(tmp_path):
     config = load_config(path)
     chip = FakePCA9685()
     pins = MockFactory()
-    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=pins)
-    robot.chip, robot.pins = chip, pins
+    clock = FakeClock()  # the pose hold's time: a test advances it (trials still run on the wall clock)
+    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=pins, clock=clock)
+    clock.notify(robot.pose_hold.poke)  # the watchdog looks at its deadline whenever the clock moves
+    robot.loop.ramp_speed = 6.0  # rad/s: the trials' ramps in and out take a tenth of the time (tests/test_firmware_loop.py checks the ramps)
+    robot.chip, robot.pins, robot.clock = chip, pins, clock
     yield robot
     robot.shutdown()
     pins.close()
@@ -70,7 +74,7 @@ def test_a_chunked_upload_is_stored_and_listed(robot):
 
 @pytest.mark.parametrize("data, sha, message", [
     (controller_bytes("gecko7"), None, "gecko7"),  # made for another body
-    (controller_bytes().replace(b'"version": 1', b'"version": 7'), None, "version"),
+    (controller_bytes().replace(b'"version": 2', b'"version": 7'), None, "version"),
     (controller_bytes(), "0" * 64, "SHA-256 mismatch"),
     (b"\x00\xff not json", None, "not valid JSON"),
 ])
@@ -204,9 +208,11 @@ def test_a_held_pose_is_relaxed_when_the_host_goes_quiet(robot):
     robot.pose_hold.timeout_s = 0.2
     assert robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 1700})["hold_s"] == 0.2
     assert robot.chip.pulse_width(2) > 1600
+    robot.clock.advance(0.2)
     assert wait_until(lambda: robot.chip.pulse_widths()[:8] == [0.0] * 8)
     assert not robot.pose_hold.held
     assert robot.handle({"cmd": "neutral"})["hold_s"] == 0.2  # neutral is held the same way
+    robot.clock.advance(0.2)
     assert wait_until(lambda: robot.chip.pulse_widths()[:8] == [0.0] * 8)
 
 
@@ -214,7 +220,7 @@ def test_heartbeats_keep_a_held_pose_and_relax_ends_the_hold(robot):
     robot.pose_hold.timeout_s = 1.5
     robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 1700})
     for _ in range(25):  # 2.5 s: longer than the hold, renewed every 0.1 s
-        time.sleep(0.1)
+        robot.clock.advance(0.1)
         assert robot.handle({"cmd": "heartbeat"})["ok"]
     assert robot.chip.pulse_width(2) > 1600 and robot.pose_hold.held
     robot.handle({"cmd": "relax"})
@@ -228,6 +234,7 @@ def test_a_trial_cancels_the_held_pose(robot):
     robot.handle({"cmd": "set_pulse", "hinge": "Leg00Joint", "pulse_us": 1600})
     robot.chip.history.clear()
     robot.handle({"cmd": "start", "name": "a", "duration": 1.0})
+    robot.clock.advance(0.5)  # mid-trial, well past the 0.2-s hold
     robot._trial.join(timeout=20)
     widths = [w for _, c, w in robot.chip.history if c == 0]
     assert widths.count(0.0) == 1 and widths[-1] == 0.0  # relaxed once: by the trial's end

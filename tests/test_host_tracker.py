@@ -5,7 +5,8 @@ import math
 
 import numpy as np
 import pytest
-from scene import INTRINSICS, POSE, arena, heading_error_deg, median, truth_walk, write_arena, write_video
+from scene import (INTRINSICS, POSE, WALK_DURATION_S, WALK_FPS, WALK_OCCLUDED, WALK_REST_S, arena, floor_render, heading_error_deg,
+                   median, renderer, write_arena)
 
 from robotctl.host import synthetic
 from robotctl.host.arena import ArenaError, load_arena
@@ -16,17 +17,14 @@ from robotctl.host.tracker import Fix, Tracker, TrackingError, detect, detector,
 from robotctl.core.fitness import score
 from robotctl.core.trajectory import Trajectory
 
-OCCLUDED = (50, 51, 52, 90)
-REST_S, DURATION_S, FPS = 3.0, 12.0, 10.0
+OCCLUDED = WALK_OCCLUDED
+REST_S, DURATION_S, FPS = WALK_REST_S, WALK_DURATION_S, WALK_FPS
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("scene")
-    scene = arena(folder)
-    truth = truth_walk(REST_S, DURATION_S, FPS)
-    video = write_video(folder / "walk.mp4", scene, truth, FPS, OCCLUDED)
-    return folder, scene, truth, video
+def recorded(walk_video):
+    """The session's walk video (tests/conftest.py): rest, walk, the marker occluded in OCCLUDED."""
+    return walk_video.folder, walk_video.scene, walk_video.truth, walk_video.video
 
 
 def true_score(truth, direction):
@@ -82,14 +80,12 @@ def test_rays_through_distortion_round_trip():
 
 def test_a_jump_no_robot_can_make_is_rejected(tmp_path):
     scene = arena(tmp_path)
-    image = synthetic.Renderer(INTRINSICS, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004), POSE, 40.0)
+    image, canvas = floor_render(POSE)  # the floor, rendered once per test run
     camera = solve_camera(scene, [detect(detector(scene), image)], INTRINSICS.image_size, INTRINSICS)
     tracker = Tracker(scene, camera)
-    base = synthetic.Renderer(INTRINSICS, 2)
 
-    def frame(x, y):
-        planes = synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004) + synthetic.robot_planes(scene, x, y, 0.5)
-        return base.render(planes, POSE, 40.0)
+    def frame(x, y):  # the robot painted over the floor: the same pixels as rendering floor and robot afresh
+        return renderer().render_over(image, canvas, synthetic.robot_planes(scene, x, y, 0.5), POSE)
 
     assert tracker.locate(0.0, frame(0.0, 0.0)).status == "ok"
     jumped = tracker.locate(0.1, frame(0.8, 0.0))  # 8 m/s
@@ -100,7 +96,7 @@ def test_a_jump_no_robot_can_make_is_rejected(tmp_path):
 def test_too_few_floor_markers_in_view_is_a_clear_error(tmp_path):
     scene = arena(tmp_path)
     narrow = CameraPose.looking_at((-1.0, -0.6, 1.0), (-1.1, -0.7, 0.0))  # sees marker 10 only
-    image = synthetic.Renderer(INTRINSICS, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004), narrow, 40.0)
+    image, _ = floor_render(narrow, INTRINSICS, 0.004)
     views = [detect(detector(scene), image)]
     with pytest.raises(TrackingError, match=r"1 floor marker\(s\) in view \(10\).*at least 4.*Not seen: 11, 12"):
         solve_camera(scene, views, INTRINSICS.image_size)
@@ -109,7 +105,7 @@ def test_too_few_floor_markers_in_view_is_a_clear_error(tmp_path):
 def test_a_camera_looking_straight_down_cannot_self_calibrate(tmp_path):
     scene = arena(tmp_path)
     down = CameraPose.looking_at((0.0, 0.0, 2.4), (0.0, 0.0, 0.0))
-    image = synthetic.Renderer(INTRINSICS, 2).render(synthetic.floor_planes(scene, (-1.5, -1.2, 1.5, 1.2), 0.004), down, 40.0)
+    image, _ = floor_render(down, INTRINSICS, 0.004)
     views = [detect(detector(scene), image)]
     with pytest.raises(TrackingError, match="straight down.*calibrate camera"):
         solve_camera(scene, views, INTRINSICS.image_size)

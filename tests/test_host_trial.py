@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from scene import arena, truth_walk, write_arena, write_video
+from scene import video_prefix, write_arena
 
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
@@ -18,16 +18,13 @@ from robotctl.core.fitness import score
 from robotctl.core.trajectory import read_trajectory_csv
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
-FPS = 10.0
 
 
 @pytest.fixture(scope="module")
-def camera_video(tmp_path_factory):
-    """15 s of overhead video: the robot rests 3 s, then walks 12 s."""
-    folder = tmp_path_factory.mktemp("camera")
-    scene = arena(folder)
-    truth = truth_walk(3.0, 12.0, FPS)
-    return write_video(folder / "camera.mp4", scene, truth, FPS), truth
+def camera_video(walk_video):
+    """15 s of overhead video: the robot rests 3 s, then walks 12 s (the session's walk video, tests/conftest.py;
+    its occluded frames come after every frame these trials read)."""
+    return walk_video.video, walk_video.truth
 
 
 def run(*args):
@@ -46,6 +43,7 @@ def leftovers(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) if folder.exists() else []
 
 
+@pytest.mark.slow  # a real-time trial against robotd, the video played as a live camera
 def test_trial_end_to_end(robotd, tmp_path, camera_video):
     video, truth = camera_video
     registry = uploaded(robotd, tmp_path)
@@ -98,8 +96,9 @@ def test_a_direction_without_a_controller_is_refused_before_anything_runs(robotd
     assert not out.exists() or [p.name for p in out.iterdir()] == ["trials.sqlite"]
 
 
-def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robotd, tmp_path):
-    short = write_video(tmp_path / "short.mp4", arena(tmp_path), truth_walk(2.0, 2.0, FPS), FPS)
+@pytest.mark.slow  # a real-time trial against robotd, the video played as a live camera
+def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robotd, tmp_path, camera_video):
+    short = video_prefix(camera_video[0], tmp_path / "short.mp4", 4.0)  # 4 s of the scene, for a 20-s trial
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
     code, text = run("trial", "--direction", 0, "--duration", 20, "--rest", 1, "--video", short, "--arena", write_arena(tmp_path),
@@ -141,6 +140,7 @@ def test_repetitions_count_per_robot_controller_and_direction(tmp_path):
     assert db.next_repetition("a", "abc", 20.0) == 1 and db.next_repetition("b", "abc", 0.0) == 1
 
 
+@pytest.mark.slow  # two real-time trials against robotd
 def test_repeated_trials_count_their_repetitions(robotd, tmp_path, camera_video):
     video, _ = camera_video
     registry = uploaded(robotd, tmp_path)

@@ -49,7 +49,9 @@ def test_direction_names():
     assert [direction_name(d) for d in (-20.0, 40.0, 0.0, -0.0, 12.5)] == ["d-20", "d40", "d0", "d0", "d12.5"]
 
 
-@pytest.mark.parametrize("over", ["tcp", "pty"])
+# Over the pty, each request waits out robotd's serial read timeout (0.5 s): the serial case is the slow one
+# (the fast tier keeps the serial line through test_the_errors_are_the_documented_types and test_firmware_daemon).
+@pytest.mark.parametrize("over", ["tcp", pytest.param("pty", marks=pytest.mark.slow)])
 def test_upload_through_the_cli_then_status_shows_it(robotd, tmp_path, over):
     registry = robotd.registry(tmp_path, link=robotd.tcp_url if over == "tcp" else robotd.serial_url)
     files = [controller_file(tmp_path / "m20.json", -20.0, fitness=0.5), controller_file(tmp_path / "p40.json", 40.0, seed=2, fitness=None)]
@@ -222,7 +224,7 @@ def test_a_transient_link_error_is_retried_and_the_upload_succeeds(robotd, tmp_p
     proxy = ReplyEater(int(robotd.tcp_url.rsplit(":", 1)[1]), victim, corrupt)
     entry = load_registry(robotd.registry(tmp_path, link=proxy.url)).robot(None)
     path = controller_file(tmp_path / "c.json", 40.0)
-    with connect(entry, timeout=3) as link:
+    with connect(entry, timeout=1) as link:  # a lost reply costs one timeout
         controllers = upload_controllers(link, entry, [path])["controllers"]
     assert proxy.eaten == 1
     assert list(controllers) == ["d40"] and (robotd.state_dir / "controllers" / "d40.json").read_bytes() == path.read_bytes()
@@ -232,7 +234,7 @@ def test_a_start_is_not_sent_twice(robotd, tmp_path, stored):
     """`start` is not idempotent: a lost reply is reported, never repeated."""
     proxy = ReplyEater(int(robotd.tcp_url.rsplit(":", 1)[1]), lambda m: m["cmd"] == "start")
     entry = load_registry(robotd.registry(tmp_path, link=proxy.url)).robot(None)
-    with connect(entry, timeout=2) as link:
+    with connect(entry, timeout=1) as link:  # a lost reply costs one timeout
         with pytest.raises(NoReply, match="'start' may or may not have been carried out"):
             link.call("start", retry=False, direction=-20, duration=60)
         assert link.call("status")["running"] is True  # it was: the reply alone was lost
