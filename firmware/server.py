@@ -12,7 +12,6 @@ import socketserver
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 from ..core.errors import ConfigError
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
