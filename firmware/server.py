@@ -111,6 +111,9 @@ def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event) -
     import serial
 
     line = serial.serial_for_url(device, baudrate=baud, timeout=IDLE_S)
-    thread = threading.Thread(target=serve_stream, args=(robot, lambda: line.read(4096), line.write, closed, device), daemon=True)
+    # Read what has arrived, or wait (up to IDLE_S) for one byte: a request is answered when it is whole, not
+    # when the read's timeout runs out.
+    read = lambda: line.read(max(1, line.in_waiting))  # noqa: E731
+    thread = threading.Thread(target=serve_stream, args=(robot, read, line.write, closed, device), daemon=True)
     thread.start()
     return thread

@@ -49,9 +49,7 @@ def test_direction_names():
     assert [direction_name(d) for d in (-20.0, 40.0, 0.0, -0.0, 12.5)] == ["d-20", "d40", "d0", "d0", "d12.5"]
 
 
-# Over the pty, each request waits out robotd's serial read timeout (0.5 s): the serial case is the slow one
-# (the fast tier keeps the serial line through test_the_errors_are_the_documented_types and test_firmware_daemon).
-@pytest.mark.parametrize("over", ["tcp", pytest.param("pty", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("over", ["tcp", "pty"])
 def test_upload_through_the_cli_then_status_shows_it(robotd, tmp_path, over):
     registry = robotd.registry(tmp_path, link=robotd.tcp_url if over == "tcp" else robotd.serial_url)
     files = [controller_file(tmp_path / "m20.json", -20.0, fitness=0.5), controller_file(tmp_path / "p40.json", 40.0, seed=2, fitness=None)]
