@@ -7,14 +7,17 @@ know is refused. The `[driver]` table belongs to the servo backend it names (`se
 
 from __future__ import annotations
 
+import ipaddress
+import socket
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from ..core.body import Body, load_body
-from ..core.errors import BodyError, ConfigError, ModuleSpecError
+from ..core.errors import BodyError, ConfigError, FileFormatError, ModuleSpecError
 from ..core.files import read_toml, refuse_unknown_keys
 from ..core.modules import load_module_set
+from ..core.protocol import read_token
 from ..core.pulses import PulseMap, ServoCalibration, ServoMapping
 from .servos import BackendConfig, parse_backend
 from .servos.base import ServoBank
@@ -55,6 +58,18 @@ class RobotConfig:
         """The configured servo outputs; `overrides` go to the backend (tests hand in a fake bus)."""
         return self.driver.open(**overrides)
 
+    def link_token(self) -> bytes | None:
+        """The TCP link's shared secret, read from `link.token_file` when the link opens; a missing or short
+        file is an error naming that key."""
+        if self.link.token_file is None:
+            return None
+        try:
+            return read_token(self.link.token_file)
+        except OSError as exc:
+            raise ConfigError(f"{self.source}.link.token_file: {self.link.token_file}: {exc.strerror or exc}") from None
+        except FileFormatError as exc:
+            raise ConfigError(f"{self.source}.link.token_file: {exc}") from None
+
     def pulse_map(self, calibrations: list[ServoCalibration] | None = None) -> PulseMap:
         calibrations = calibrations or [ServoCalibration()] * len(self.mappings)
         return PulseMap(self.mappings, calibrations, load_module_set(self.modules).hinge.range_rad)
@@ -72,6 +87,13 @@ def _mapping(table: dict, where: str, base: ServoMapping, pulse_range: tuple[flo
         raise ConfigError(f"{where}: min_us {mapping.min_us:g} .. max_us {mapping.max_us:g} is not within what the servo "
                           f"backend produces ({low:g} .. {high:g} us)")
     return mapping
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):
+        return False
 
 
 def load_config(path: str | Path) -> RobotConfig:
@@ -111,6 +133,9 @@ def load_config(path: str | Path) -> RobotConfig:
     )
     if link.serial is None and link.tcp_port is None:
         raise ConfigError(f"{src}.link: give a serial device, a tcp_port, or both")
+    if link.tcp_port is not None and link.token_file is None and not _is_loopback(link.tcp_interface):
+        raise ConfigError(f"{where}.tcp_interface: {link.tcp_interface!r} is not loopback: give link.token_file (a shared "
+                          f"secret) to listen there")
     state_dir = Path(typed(data, "state_dir", str, src, "/var/lib/robotd"))
     calibration = Path(typed(data, "calibration", str, src, "calibration.json"))
     status = typed(data, "status", dict, src, {})

@@ -3,17 +3,28 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 
-from ..core.errors import RobotctlError
+from ..core.errors import ConfigError, RobotctlError
 from .config import load_config
 from .robot import Robot
 from .server import serial_link, tcp_server
 
 log = logging.getLogger("robotd")
+
+
+@contextlib.contextmanager
+def _naming(key: str, what: str) -> Iterator[None]:
+    """A link that cannot be opened (a port in use, no such serial device) is a config error naming its key."""
+    try:
+        yield
+    except OSError as exc:  # pyserial's SerialException is an OSError
+        raise ConfigError(f"{key}: cannot open {what}: {exc.strerror or exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,14 +35,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = load_config(args.config)
         robot = Robot(config)
-        server = (
-            tcp_server(robot, config.link.tcp_interface, config.link.tcp_port, config.link.token_file)
-            if config.link.tcp_port is not None else None
-        )
-        closed = threading.Event()
-        if config.link.serial:
-            serial_link(robot, config.link.serial, config.link.baud, closed)
-    except (RobotctlError, OSError) as exc:  # a bad file or a missing device; pyserial's SerialException is an OSError
+        link, server, closed = config.link, None, threading.Event()
+        if link.tcp_port is not None:
+            with _naming(f"{config.source}.link.tcp_port", f"{link.tcp_interface}:{link.tcp_port}"):
+                server = tcp_server(robot, link.tcp_interface, link.tcp_port, config.link_token())
+        if link.serial:
+            with _naming(f"{config.source}.link.serial", link.serial):
+                serial_link(robot, link.serial, link.baud, closed)
+    except (RobotctlError, OSError) as exc:  # a bad file or a missing device
         print(f"robotd: {exc}", file=sys.stderr)
         return 2
 

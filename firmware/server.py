@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import ipaddress
 import logging
 import secrets
 import socket
@@ -13,8 +12,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from ..core.errors import ConfigError
-from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
+from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode
 from .robot import Robot
 
 log = logging.getLogger("robotd")
@@ -72,18 +70,9 @@ def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes
             write(encode(REPLY, reply))
 
 
-def is_loopback(host: str) -> bool:
-    try:
-        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
-    except (OSError, ValueError):
-        return False
-
-
-def tcp_server(robot: Robot, host: str, port: int, token_file: str | None = None) -> socketserver.ThreadingTCPServer:
-    """TCP off loopback requires the shared token (HMAC challenge-response); on loopback it is optional."""
-    token = read_token(token_file)
-    if token is None and not is_loopback(host):
-        raise ConfigError(f"link.tcp_interface {host!r} is not loopback: give link.token_file (a shared secret) to listen there")
+def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -> socketserver.ThreadingTCPServer:
+    """One session per connection; with a token, each must pass the HMAC challenge-response first (the
+    configuration refuses TCP off loopback without one)."""
 
     class Handler(socketserver.BaseRequestHandler):
         def handle(self) -> None:
@@ -99,7 +88,11 @@ def tcp_server(robot: Robot, host: str, port: int, token_file: str | None = None
                     closed.set()
                 return data
 
-            serve_stream(robot, read, self.request.sendall, closed, f"tcp {self.client_address[0]}", token)
+            peer = f"tcp {self.client_address[0]}:{self.client_address[1]}"
+            try:
+                serve_stream(robot, read, self.request.sendall, closed, peer, token)
+            except OSError as exc:  # the client hung up or the network went away: nothing to answer any more
+                log.info("%s: connection lost (%s)", peer, exc.strerror or type(exc).__name__)
 
     socketserver.ThreadingTCPServer.allow_reuse_address = True
     server = socketserver.ThreadingTCPServer((host, port), Handler)

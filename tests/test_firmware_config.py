@@ -4,7 +4,6 @@ with the field named."""
 from pathlib import Path
 
 import pytest
-
 from robotctl.firmware.config import ConfigError, load_config
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 
@@ -71,3 +70,23 @@ def test_the_fake_driver_needs_no_hardware(tmp_path):
     bank.write(config.pulse_map().neutral)
     chip = next(iter(bank.i2c.chips.values()))
     assert chip.pulse_width(7) > 1000
+
+
+def test_a_missing_or_short_token_file_is_an_error_naming_its_key(tmp_path):
+    text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "missing.token"}"')
+    with pytest.raises(ConfigError, match=r"robotd\.toml\.link\.token_file: .*missing\.token: No such file or directory"):
+        load_config(write(tmp_path, text)).link_token()
+    (tmp_path / "short.token").write_text("too short")
+    text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "short.token"}"')
+    with pytest.raises(ConfigError, match=r"link\.token_file: .*short\.token: the token must be at least 16 bytes"):
+        load_config(write(tmp_path, text)).link_token()
+    (tmp_path / "good.token").write_text("a-shared-secret-of-the-lab-1234\n")
+    text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "good.token"}"')
+    assert load_config(write(tmp_path, text)).link_token() == b"a-shared-secret-of-the-lab-1234"
+
+
+def test_tcp_off_loopback_without_a_token_is_refused_naming_the_interface(tmp_path):
+    text = GOOD.replace('token_file = "/etc/robotd.token"\n', "")
+    with pytest.raises(ConfigError, match=r"robotd\.toml\.link\.tcp_interface: '0\.0\.0\.0' is not loopback"):
+        load_config(write(tmp_path, text))
+    assert load_config(write(tmp_path, text.replace('"0.0.0.0"', '"127.0.0.1"'))).link_token() is None

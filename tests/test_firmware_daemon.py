@@ -4,15 +4,23 @@ serial line, through the host's Link without retries (so no lost reply is hidden
 import base64
 import hashlib
 import json
+import logging
+import re
+import socket
+import struct
 import subprocess
 import sys
+import threading
 import time
+from pathlib import Path
 
 import pytest
 from conftest import TOKEN, free_port, robotd_config, start_robotd
 from controllers import random_controller
-
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.firmware.config import load_config
+from robotctl.firmware.robot import Robot
+from robotctl.firmware.server import tcp_server
 from robotctl.host.link import Link, RobotRefused
 
 
@@ -188,3 +196,58 @@ def test_the_daemon_process_survives_a_fuzz_and_moves_no_servo(robotd):
     robotd.process.terminate()
     assert robotd.process.wait(timeout=15) == 0
     assert json.loads(robotd.record.read_text())["0x40"] == []  # no servo moved
+
+
+def daemon_config(tmp_path, **replace) -> Path:
+    """The example robotd.toml on the fake chip, state in tmp_path, loopback TCP without a token."""
+    text = (Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml").read_text()
+    text = text.replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = text.replace("[status]", '[status]\npin_factory = "mock"', 1).replace('"0.0.0.0"', '"127.0.0.1"')
+    text = text.replace('token_file = "/etc/robotd.token"\n', "")
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    path = tmp_path / "robotd.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("replace, line", [
+    ({'serial = "/dev/ttyGS0"': 'serial = "/dev/no-such-tty"'}, r"robotd\.toml\.link\.serial: cannot open /dev/no-such-tty: "),
+    ({"tcp_port = 7531": "tcp_port = PORT"}, r"robotd\.toml\.link\.tcp_port: cannot open 127\.0\.0\.1:\d+: Address already in use"),
+    ({'tcp_interface = "127.0.0.1"': 'tcp_interface = "127.0.0.1"\ntoken_file = "/no/such.token"'},
+     r"robotd\.toml\.link\.token_file: /no/such\.token: No such file or directory"),
+])
+def test_a_link_that_cannot_be_opened_is_one_line_naming_its_key(tmp_path, replace, line):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        replace = {k: v.replace("PORT", str(taken.getsockname()[1])) for k, v in replace.items()}
+        config = daemon_config(tmp_path, **replace)
+        result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+                                capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr, result.stderr
+    assert re.match(r"robotd: " + str(tmp_path) + "/" + line, result.stderr), result.stderr
+
+
+def test_a_client_that_hangs_up_is_one_log_line(tmp_path, caplog, capsys):
+    """A client that sends requests and resets the connection before reading the replies: robotd logs one
+    line for it, prints no traceback, and answers the next client."""
+    robot = Robot(load_config(daemon_config(tmp_path, **{'serial = "/dev/ttyGS0"\n': ""})))
+    server = tcp_server(robot, "127.0.0.1", 0, None)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        with caplog.at_level(logging.INFO, logger="robotd"):
+            for _ in range(5):
+                client = socket.create_connection(server.server_address)
+                client.sendall(b"".join(encode(REQUEST, {"id": i, "cmd": "hello"}) for i in range(300)))
+                client.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))  # close = reset
+                client.close()
+            with Link(f"socket://127.0.0.1:{server.server_address[1]}") as link:
+                assert link.call("hello")["body"] == "spider9"
+        lost = [r for r in caplog.records if "connection lost" in r.getMessage()]
+        assert 1 <= len(lost) <= 5 and all("\n" not in r.getMessage() for r in lost)
+        assert "Traceback" not in capsys.readouterr().err
+    finally:
+        server.shutdown()
+        robot.shutdown()
