@@ -44,7 +44,7 @@ def held_controller(link: Link, direction_deg: float) -> tuple[str, dict]:
     matches = [(name, info) for name, info in held.items() if abs(info["direction_deg"] - direction_deg) < 1e-9]
     if len(matches) > 1:
         raise TrialError(f"robot {link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
-                         f"({', '.join(n for n, _ in matches)}): delete all but one")
+                         f"({', '.join(n for n, _ in matches)}): delete all but one (robotctl delete ROBOT NAME)")
     if matches:
         return matches[0]
     holds = ", ".join(f"{n} ({i['direction_deg']:g} deg)" for n, i in held.items()) or "none"

@@ -2,6 +2,10 @@
 SHA-256. The robot stores a file only when it is whole and valid, so a failed upload leaves its previous
 controller in place; a lost reply restarts that file's upload from chunk 0 (which the robot takes as a
 fresh start).
+
+A robot holds one controller per direction (a trial starts the one for its direction): an upload replaces
+the controller of the same name, and refuses one that would sit beside another for its direction under a
+different name unless told to replace it (`replace=True`: the other is deleted once the new one is stored).
 """
 
 from __future__ import annotations
@@ -69,12 +73,46 @@ def _send(link: Link, name: str, data: bytes) -> None:
                 raise
 
 
-def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], names: list[str] | None = None) -> dict:
-    """Validate all files (nothing is sent if any is bad), store each as `d<direction>` (or the name given)
-    and return the robot's `list` reply."""
-    for path, name, data in _checked(entry, [Path(p) for p in paths], names):
+def _displaced(held: dict[str, dict], files: list[tuple[Path, str, bytes]], replace: bool) -> dict[str, list[str]]:
+    """Per file name, the stored controllers of another name for its direction: refused unless `replace`."""
+    displaced = {}
+    for path, name, data in files:
+        direction = parse_controller(data.decode("utf-8", errors="replace"), str(path)).direction_deg
+        others = [n for n, c in held.items() if n != name and abs(c["direction_deg"] - direction) < 1e-9]
+        if others and not replace:
+            raise SettingsError(
+                f"{path}: the robot holds {', '.join(map(repr, others))} for direction {direction:g} deg; storing it as "
+                f"{name!r} would leave two: give --replace to replace {'it' if len(others) == 1 else 'them'}, or "
+                f"--name {others[0]} to store it under that name"
+            )
+        displaced[name] = others
+    return displaced
+
+
+def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], names: list[str] | None = None,
+                       replace: bool = False) -> dict:
+    """Validate all files (nothing is sent if any is bad or would sit beside another controller for its
+    direction, unless `replace`), store each as `d<direction>` (or the name given), delete what each
+    replaces, and return the robot's `list` reply."""
+    files = _checked(entry, [Path(p) for p in paths], names)
+    displaced = _displaced(link.call("list")["controllers"], files, replace)
+    for path, name, data in files:
         try:
             _send(link, name, data)
         except RobotRefused as exc:
             raise RobotRefused(f"{path}: {exc}", exc.error) from None
+        for other in displaced[name]:
+            link.call("delete", name=other)
+    return link.call("list")
+
+
+def delete_controllers(link: Link, names: list[str]) -> dict:
+    """Delete the named controllers (every name is checked to be stored first) and return the `list` reply."""
+    held = link.call("list")["controllers"]
+    missing = [n for n in names if n not in held]
+    if missing:
+        raise SettingsError(f"the robot holds no controller named {', '.join(map(repr, missing))} "
+                            f"(it holds: {', '.join(held) or 'none'})")
+    for name in names:
+        link.call("delete", name=name)
     return link.call("list")

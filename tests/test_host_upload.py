@@ -73,9 +73,9 @@ def test_upload_through_the_library_replaces_a_directions_controller(robotd, tmp
         assert link.hello["robot"] == "spider9-a" and link.hello["time"] > 0
         first = upload_controllers(link, entry, [controller_file(tmp_path / "a.json", seed=1)])["controllers"]
         second = upload_controllers(link, entry, [controller_file(tmp_path / "b.json", seed=2)])["controllers"]
-        named = upload_controllers(link, entry, [tmp_path / "a.json"], names=["keep"])["controllers"]
+        named = upload_controllers(link, entry, [tmp_path / "a.json"], names=["keep"], replace=True)["controllers"]
     assert list(first) == list(second) == ["d-20"] and first["d-20"]["weights_sha256"] != second["d-20"]["weights_sha256"]
-    assert named["keep"] == first["d-20"] and named["d-20"] == second["d-20"]
+    assert named == {"keep": first["d-20"]}  # one controller per direction: the replaced d-20 is gone
 
 
 def test_upload_json_and_a_name(robotd, tmp_path):
@@ -248,3 +248,28 @@ def test_the_errors_are_the_documented_types(robotd, tmp_path):
     entry = load_registry(robotd.registry(tmp_path)).robot(None)
     with connect(entry) as link, pytest.raises(ControllerError, match="cannot read controller file"):
         upload_controllers(link, entry, [tmp_path / "missing.json"])
+
+
+def test_a_second_controller_for_a_direction_is_refused_unless_it_replaces(robotd, tmp_path, stored):
+    """Issue 12: a robot holds one controller per direction, so `trial --direction` always knows which."""
+    registry = robotd.registry(tmp_path)
+    new = controller_file(tmp_path / "new.json", seed=9)
+    refused(run("upload", "spider9-a", new, "--name", "gait2", "--registry", registry),
+            "new.json: the robot holds 'd-20' for direction -20 deg", "give --replace", "--name d-20")
+    assert held(robotd) == stored  # nothing was sent
+    result = run("upload", "spider9-a", new, "--name", "gait2", "--replace", "--json", "--registry", registry)
+    assert result.exit_code == 0, result.output
+    now = json.loads(result.output)["controllers"]
+    assert list(now) == ["gait2"] and now["gait2"]["weights_sha256"] != stored["d-20"]["weights_sha256"]
+    assert held(robotd) == now
+
+
+def test_delete_removes_named_controllers_and_refuses_unknown_ones(robotd, tmp_path, stored):
+    registry = robotd.registry(tmp_path)
+    assert run("upload", "spider9-a", controller_file(tmp_path / "p40.json", 40.0), "--registry", registry).exit_code == 0
+    refused(run("delete", "spider9-a", "d40", "nope", "--registry", registry),
+            "the robot holds no controller named 'nope'", "d-20", "d40")
+    assert set(held(robotd)) == {"d-20", "d40"}  # nothing deleted when one name is wrong
+    result = run("delete", "spider9-a", "d-20", "--registry", registry)
+    assert result.exit_code == 0 and "spider9-a now holds:" in result.output and "d40" in result.output
+    assert list(held(robotd)) == ["d40"]

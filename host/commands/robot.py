@@ -1,4 +1,4 @@
-"""`robotctl status`, `robotctl stop` and `robotctl upload`: a robot of the registry, over its link."""
+"""`robotctl status`, `stop`, `upload` and `delete`: a robot of the registry, over its link."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import click
 
 from ..link import Link, connect
 from ..registry import RobotEntry, load_registry, registry_path
-from ..upload import upload_controllers
+from ..upload import delete_controllers, upload_controllers
 from .common import echo_json, registry_option
 
 
@@ -73,16 +73,35 @@ def stop(robot: str | None, registry: Path | None) -> None:
 @click.argument("robot")
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--name", "names", multiple=True, help="Store under this name instead of d<direction> (once per FILE).")
+@click.option("--replace", is_flag=True, help="Delete a controller of another name held for a FILE's direction.")
 @registry_option
 @click.option("--json", "as_json", is_flag=True, help="Print what the robot holds as JSON.")
-def upload(robot: str, files: tuple[Path, ...], names: tuple[str, ...], registry: Path | None, as_json: bool) -> None:
-    """Check controller FILEs against ROBOT's body, upload them (each replaces the one for its direction) and
-    show what the robot holds."""
+def upload(robot: str, files: tuple[Path, ...], names: tuple[str, ...], replace: bool, registry: Path | None, as_json: bool) -> None:
+    """Check controller FILEs against ROBOT's body, upload them and show what the robot holds. Each replaces
+    the controller of its name (d<direction>); one held for its direction under another name is refused,
+    or deleted with --replace."""
     if names and len(names) != len(files):
         raise click.UsageError(f"give --name once per FILE ({len(files)} file(s), {len(names)} name(s))")
     entry, link = _connect(robot, registry)
     with link:
-        held = upload_controllers(link, entry, list(files), list(names) or None)["controllers"]
+        held = upload_controllers(link, entry, list(files), list(names) or None, replace)["controllers"]
+    _show_held(entry, held, as_json)
+
+
+@click.command()
+@click.argument("robot")
+@click.argument("names", nargs=-1, required=True)
+@registry_option
+@click.option("--json", "as_json", is_flag=True, help="Print what the robot holds as JSON.")
+def delete(robot: str, names: tuple[str, ...], registry: Path | None, as_json: bool) -> None:
+    """Delete the controllers NAMES from ROBOT (`robotctl status` lists them) and show what it holds."""
+    entry, link = _connect(robot, registry)
+    with link:
+        held = delete_controllers(link, list(names))["controllers"]
+    _show_held(entry, held, as_json)
+
+
+def _show_held(entry: RobotEntry, held: dict[str, dict], as_json: bool) -> None:
     if as_json:
         echo_json({"robot": entry.name, "controllers": held})
         return
