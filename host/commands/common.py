@@ -9,6 +9,24 @@ import click
 
 from ...core.modules import module_set_names
 
+class _Direction(click.ParamType):
+    """A target direction in degrees, [-180, 180] (click's FloatRange lets NaN through): a bad one is a
+    usage error before anything is written."""
+
+    name = "degrees"
+
+    def convert(self, value, param, ctx) -> float:
+        try:
+            degrees = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a valid float (degrees)", param, ctx)
+        if not -180.0 <= degrees <= 180.0:  # False for NaN too
+            self.fail(f"{value} is not an angle in [-180, 180] degrees", param, ctx)
+        return degrees
+
+
+DIRECTION = _Direction()
+
 
 def echo_json(data) -> None:
     """With --json, stdout carries only this document."""

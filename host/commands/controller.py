@@ -13,7 +13,7 @@ from ...core.body import load_body
 from ...core.controller import MAX_WEIGHT, Controller
 from ...core.modules import load_module_set
 from ...core.topology import topology
-from .common import modules_option
+from .common import DIRECTION, modules_option
 
 
 @click.group()
@@ -23,7 +23,7 @@ def controller() -> None:
 
 @controller.command("new")
 @click.argument("body")
-@click.option("--direction", type=float, required=True, help="Target direction in degrees, counter-clockwise from forward.")
+@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees, counter-clockwise from forward.")
 @click.option("--random", "use_random", is_flag=True, help="Uniform random weights in [-1.5, 1.5] (needs --seed).")
 @click.option("--seed", type=int, help="Seed for --random.")
 @click.option("--weights", help="Comma-separated weights in the layout order of 'robotctl inspect BODY'.")

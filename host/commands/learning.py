@@ -10,8 +10,9 @@ from pathlib import Path
 
 import click
 
-from ...sim.learners import LEARNERS
-from .common import echo_json, modules_option
+from ...core.errors import SettingsError
+from ...sim.learners import LEARNERS, check_settings
+from .common import DIRECTION, echo_json, modules_option
 
 
 def _settings(pairs: tuple[str, ...]) -> dict:
@@ -78,7 +79,7 @@ def _common_options(f):
 
 @click.command()
 @click.argument("body")
-@click.option("--direction", type=float, required=True, help="Target direction in degrees.")
+@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
 @click.option("--learner", type=click.Choice(LEARNERS), required=True)
 @click.option("--evaluations", type=int, default=1500, show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
@@ -97,6 +98,10 @@ def learn(body, direction, learner, evaluations, seed, settings, modules, durati
         raise click.BadParameter(f"{evaluations} is not a positive number of evaluations", param_hint="--evaluations")
     spec = RunSpec(body, direction, learner, seed, evaluations, duration, modules, _settings(settings))
     spec.config()  # refuses an unknown body before anything is written
+    try:
+        check_settings(learner, spec.settings)
+    except SettingsError as exc:
+        raise click.BadParameter(str(exc), param_hint="--set") from None
     store = Store(db)
     with _Bar(evaluations, spec.label()) as bar, executor(workers, cluster) as pool, one_blas_thread():
         best = learn_run(spec, store, pool, Progress(on_update=bar))

@@ -9,7 +9,7 @@ import click
 
 from ...core.body import load_body
 from ...core.controller import load_controller
-from .common import echo_json, modules_option
+from .common import DIRECTION, echo_json, modules_option
 from .fitness import print_score
 
 
@@ -21,7 +21,7 @@ def sim() -> None:
 @sim.command("eval")
 @click.argument("body")
 @click.argument("controller_file", metavar="CONTROLLER.json", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--direction", type=float, help="Target direction in degrees (default: the controller's).")
+@click.option("--direction", type=DIRECTION, help="Target direction in degrees (default: the controller's).")
 @click.option("--duration", type=float, default=60.0, show_default=True, help="Trial length in seconds.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for simulated noise (if any).")
 @modules_option

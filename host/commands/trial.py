@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json, registry_option
+from .common import DIRECTION, echo_json, registry_option
 
 
 class _Status:
@@ -76,7 +76,7 @@ camera_file_option = click.option("--intrinsics", type=click.Path(dir_okay=False
 
 
 @click.command()
-@click.option("--direction", type=float, required=True, help="Target direction in degrees; the robot must hold a controller for it.")
+@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees; the robot must hold a controller for it.")
 @click.option("--robot", "robot_name", help="Robot name in the registry (default: the registry's default robot).")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True, help="Seconds.")
 @click.option("--repeat", type=click.IntRange(min=1), default=1, show_default=True, help="Trials in a row (you reposition the robot between them).")
@@ -126,7 +126,7 @@ def trial(direction, robot_name, duration, repeat, rest, camera, video, arena_pa
 
 @click.command()
 @click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--direction", type=float, required=True, help="Target direction in degrees.")
+@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
 @arena_option
 @camera_file_option
 @click.option("--start", "start_s", type=click.FloatRange(min=0), default=0.0, show_default=True,

@@ -14,9 +14,9 @@ from pathlib import Path
 
 from ...core.body import SUITE, load_body
 from ...core.controller import Controller
-from ...core.errors import GridError
+from ...core.errors import GridError, SettingsError
 from ...core.files import read_toml, refuse_unknown_keys, suggestions
-from ..learners import LEARNERS
+from ..learners import LEARNERS, check_settings
 from .executors import FairShare
 from .run import Progress, RunSpec, learn
 from .store import Store
@@ -47,6 +47,14 @@ class Grid:
         unknown = set(self.settings) - set(self.learners)
         if unknown:
             raise GridError(f"settings given for learners not in the grid: {', '.join(sorted(unknown))}")
+        for learner, settings in self.settings.items():
+            try:
+                check_settings(learner, settings)
+            except SettingsError as exc:
+                raise GridError(f"[settings.{learner}]: {exc}") from None
+        for direction in self.directions:
+            if not -180.0 <= direction <= 180.0:
+                raise GridError(f"direction {direction:g} is not an angle in [-180, 180] degrees")
         if self.repetitions < 1 or self.evaluations < 1 or self.duration <= 0:
             raise GridError("repetitions and evaluations must be at least 1 and the duration positive")
 
