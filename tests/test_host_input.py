@@ -84,3 +84,30 @@ def test_a_grid_checks_its_settings_and_directions():
         Grid(["spider9"], [0.0], ["bo"], settings={"bo": {"alfa": 1}})
     with pytest.raises(GridError, match="direction 400 is not an angle"):
         Grid(["spider9"], [400.0], ["bo"])
+
+
+def learn(tmp_path, *extra):
+    return run("learn", "spider9", "--direction", 0, "--learner", "random", "--evaluations", 1, "--duration", 1, "--workers", 1,
+               "--db", tmp_path / "results.sqlite", *extra)
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_run(tmp_path):
+    result = learn(tmp_path, "-o", tmp_path / "no" / "such" / "best.json")
+    assert result.exit_code == 2 and "cannot write there" in result.output, result.output
+    assert not (tmp_path / "results.sqlite").exists()
+
+
+def test_the_best_of_another_run_is_not_overwritten_unless_forced(tmp_path):
+    best = tmp_path / "best.json"
+    assert learn(tmp_path, "-o", best).exit_code == 0
+    first = best.read_bytes()
+    assert learn(tmp_path, "-o", best).exit_code == 0  # the same run again: brought up to date, no question
+    other = learn(tmp_path, "-o", best, "--seed", 1)
+    assert other.exit_code == 2 and "holds the best of run" in other.output and "--force" in other.output, other.output
+    assert best.read_bytes() == first
+    assert learn(tmp_path, "-o", best, "--seed", 1, "--force").exit_code == 0
+    assert best.read_bytes() != first
+    (tmp_path / "notes.json").write_text("my notes")
+    refused = learn(tmp_path, "-o", tmp_path / "notes.json")
+    assert refused.exit_code == 2 and "not a learned controller" in refused.output
+    assert (tmp_path / "notes.json").read_text() == "my notes"

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import click
 
-from ...core.errors import SettingsError
+from ...core.controller import load_controller
+from ...core.errors import ControllerError, SettingsError
 from ...sim.learners import LEARNERS, check_settings
 from .common import DIRECTION, echo_json, modules_option
 
@@ -63,6 +64,24 @@ def one_blas_thread():
     return threadpool_limits(limits=1)
 
 
+def _check_output(output: Path, run_id: str, force: bool) -> None:
+    """Before a long run: the output can be written, and it does not hold the best of another run (unless
+    `force`); the best of this very run (a resumed or extended one) is simply brought up to date."""
+    folder = output.parent if str(output.parent) else Path(".")
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise click.BadParameter(f"{output}: cannot write there ({folder} is not a writable folder)", param_hint="-o/--output")
+    if not output.exists() or force:
+        return
+    try:
+        held = load_controller(output).provenance.get("run_id")
+    except ControllerError:
+        held = None
+    if held != run_id:
+        what = f"the best of run {held}" if held else "a file that is not a learned controller"
+        raise click.BadParameter(f"{output} holds {what}, not of this run ({run_id}): give --force to overwrite it, "
+                                 f"or another -o", param_hint="-o/--output")
+
+
 def _save(controller, output: Path) -> None:
     partial = output.with_name(output.name + ".part")
     controller.save(partial)
@@ -86,8 +105,9 @@ def _common_options(f):
 @click.option("--set", "settings", multiple=True, metavar="NAME=VALUE", help="Override a learner setting (repeatable), e.g. alpha=2.")
 @_common_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True, help="Best controller file.")
+@click.option("--force", is_flag=True, help="Overwrite an output file that holds the best of another run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def learn(body, direction, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, as_json) -> None:
+def learn(body, direction, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force, as_json) -> None:
     """Learn a controller for BODY and a target direction; resumes the same run if it was interrupted."""
     from ...sim.learning.executors import executor
     from ...sim.learning.run import Progress, RunSpec
@@ -102,6 +122,7 @@ def learn(body, direction, learner, evaluations, seed, settings, modules, durati
         check_settings(learner, spec.settings)
     except SettingsError as exc:
         raise click.BadParameter(str(exc), param_hint="--set") from None
+    _check_output(output, spec.run_id, force)
     store = Store(db)
     with _Bar(evaluations, spec.label()) as bar, executor(workers, cluster) as pool, one_blas_thread():
         best = learn_run(spec, store, pool, Progress(on_update=bar))
