@@ -41,8 +41,27 @@ class ServoCalibration:
     safe_max_us: float = math.inf
 
     def __post_init__(self) -> None:
-        if self.direction not in (1, -1) or not self.safe_min_us < self.safe_max_us:
+        for name in ("offset_us", "safe_min_us", "safe_max_us"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+                raise ConfigError(f"calibration {name}: {value!r} is not a number")
+        if not math.isfinite(self.offset_us):
+            raise ConfigError(f"calibration offset_us: {self.offset_us!r} is not a finite number")
+        if isinstance(self.direction, bool) or self.direction not in (1, -1) or not self.safe_min_us < self.safe_max_us:
             raise ConfigError(f"calibration needs direction +1 or -1 and safe_min < safe_max, got {self}")
+
+    def check(self, mapping: ServoMapping) -> None:
+        """Refuse a calibration this servo cannot follow: its neutral (neutral + offset) outside the
+        servo's pulse range or its own safe limits, or finite safe limits outside the pulse range."""
+        centre = mapping.neutral_us + self.offset_us
+        low, high = max(mapping.min_us, self.safe_min_us), min(mapping.max_us, self.safe_max_us)
+        if not low <= centre <= high:
+            raise ConfigError(f"calibrated neutral {centre:g} us (neutral {mapping.neutral_us:g} + offset {self.offset_us:g}) "
+                              f"is outside {low:g} .. {high:g} us")
+        for name in ("safe_min_us", "safe_max_us"):
+            value = getattr(self, name)
+            if math.isfinite(value) and not mapping.min_us <= value <= mapping.max_us:
+                raise ConfigError(f"calibration {name} {value:g} us is outside the servo's {mapping.min_us:g} .. {mapping.max_us:g} us")
 
 
 class PulseMap:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +28,8 @@ from .config import ConfigError, RobotConfig
 from .loop import ControlLoop, TrialLog
 from .pose_hold import PoseHold
 from .servos.base import ServoBank
+
+log = logging.getLogger("robotd")
 
 
 class Panel:
@@ -89,16 +92,46 @@ class Robot:
 
     def _load_calibration(self) -> tuple[list[ServoCalibration], str | None]:
         """The stored calibration and when it was written (ISO UTC; a file without `written_at`, not
-        written by `set_calibration`, dates from its modification time); none: defaults and None."""
+        written by `set_calibration`, dates from its modification time); none: defaults and None. A stored
+        file that fails the checks never stops robotd: it starts uncalibrated, says why in `hello` and
+        `status` (`calibration_error`) and refuses to start trials until a good calibration is set."""
+        self.calibration_error = None
+        defaults = [ServoCalibration()] * len(self.topology.oscillators)
         path = self.config.calibration_file
         if not path.exists():
-            return [ServoCalibration()] * len(self.topology.oscillators), None
+            return defaults, None
         try:
             data = json.loads(path.read_text())
-            calibration = [ServoCalibration(**data["servos"][o.hinge_id]) for o in self.topology.oscillators]
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ConfigError(f"{path}: not a calibration for body {self.config.body.name}: {exc!r}") from None
+            if not isinstance(data, dict):
+                raise CommandError(f"expected a JSON object, got {type(data).__name__}")
+            calibration = self._checked_calibration(data.get("servos"))
+        except (ValueError, OSError) as exc:  # JSON, a CommandError or an unreadable file
+            self.calibration_error = (f"{path}: not a usable calibration for body {self.config.body.name}: {exc}; set a "
+                                      f"new one (robotctl calibrate servos {self.config.name}) or delete the file")
+            log.error("%s", self.calibration_error)
+            return defaults, None
         return calibration, data.get("written_at") or _iso_utc(path.stat().st_mtime)
+
+    def _checked_calibration(self, servos) -> list[ServoCalibration]:
+        """Every hinge's calibration, each a number of the right kind within its servo's pulse range."""
+        hinges = [o.hinge_id for o in self.topology.oscillators]
+        if not isinstance(servos, dict) or set(servos) != set(hinges):
+            raise CommandError(f"'calibration.servos' must give every hinge, and only those: {', '.join(hinges)}")
+        calibration = []
+        for hinge, mapping in zip(hinges, self.config.mappings):
+            entry = servos[hinge]
+            if not isinstance(entry, dict):
+                raise CommandError(f"hinge {hinge}: expected an object of offset_us, direction, safe_min_us, safe_max_us")
+            try:
+                servo = ServoCalibration(**entry)
+                servo.check(mapping)
+            except TypeError:
+                raise CommandError(f"hinge {hinge}: unknown keys in {sorted(entry)} (expected offset_us, direction, "
+                                   f"safe_min_us, safe_max_us)") from None
+            except ConfigError as exc:
+                raise CommandError(f"hinge {hinge}: {exc}") from None
+            calibration.append(servo)
+        return calibration
 
     def controllers(self) -> dict[str, dict]:
         out = {}
@@ -138,6 +171,7 @@ class Robot:
             "controllers": self.controllers(),
             "calibrated": self.calibrated_at is not None,
             "calibrated_at": self.calibrated_at,
+            "calibration_error": self.calibration_error,
             "time": time.time(),  # the robot's clock: the host estimates its offset over the round trip
         }
 
@@ -207,6 +241,8 @@ class Robot:
         raise CommandError(f"no stored controller for direction {direction:g} deg (stored: {', '.join(self.controllers()) or 'none'})")
 
     def cmd_start(self, request: dict) -> dict:
+        if self.calibration_error:
+            raise CommandError(f"start: the stored calibration is broken: {self.calibration_error}")
         controller = self._find(request)
         duration = request.get("duration", 60.0)
         delay = request.get("delay", 0.0)
@@ -257,6 +293,7 @@ class Robot:
             "last_error": self.last_error,
             "calibrated": self.calibrated_at is not None,
             "calibrated_at": self.calibrated_at,
+            "calibration_error": self.calibration_error,
             "time": time.time(),
         }
 
@@ -291,16 +328,13 @@ class Robot:
         stored with `written_at` (now, ISO UTC)."""
         self._idle("set_calibration")
         servos = (request.get("calibration") or {}).get("servos")
-        hinges = [o.hinge_id for o in self.topology.oscillators]
-        if not isinstance(servos, dict) or set(servos) != set(hinges):
-            raise CommandError(f"set_calibration: 'calibration.servos' must give every hinge: {', '.join(hinges)}")
         try:
-            calibration = [ServoCalibration(**servos[h]) for h in hinges]
-        except (TypeError, ValueError) as exc:
+            calibration = self._checked_calibration(servos)
+        except CommandError as exc:
             raise CommandError(f"set_calibration: {exc}") from None
         written_at = _iso_utc(time.time())
         write_atomic(self.config.calibration_file, json.dumps(self._calibration_document(calibration, written_at), indent=2).encode())
-        self.calibration, self.calibrated_at = calibration, written_at
+        self.calibration, self.calibrated_at, self.calibration_error = calibration, written_at, None
         self.loop = ControlLoop(self.config.pulse_map(calibration), self.servos)
         return {"calibrated_at": written_at}
 

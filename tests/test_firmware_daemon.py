@@ -15,12 +15,15 @@ import time
 from pathlib import Path
 
 import pytest
+from click.testing import CliRunner
 from conftest import TOKEN, free_port, robotd_config, start_robotd
 from controllers import random_controller
+from robotctl.core.body import load_body
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.server import tcp_server
+from robotctl.host.cli import cli
 from robotctl.host.link import Link, RobotRefused
 
 
@@ -251,3 +254,23 @@ def test_a_client_that_hangs_up_is_one_log_line(tmp_path, caplog, capsys):
     finally:
         server.shutdown()
         robot.shutdown()
+
+
+def test_robotd_starts_with_a_broken_calibration_and_status_says_how_to_fix_it(tmp_path):
+    """Issue 12: a calibration.json robotd cannot use (here a string offset) no longer stops it at every
+    start (a systemd restart loop): it starts and `robotctl status` says what is wrong and what to do."""
+    port, state = free_port(), tmp_path / "robot"
+    config = robotd_config(state, tcp_port=port, token=None)
+    hinges = [h.id for h in load_body("spider9").hinges]
+    (state / "calibration.json").write_text(json.dumps({"servos": {h: {"offset_us": "12", "direction": 1} for h in hinges}}))
+    process = start_robotd(config, state / "robotd.log")  # asserts the ready line
+    try:
+        (tmp_path / "robots.toml").write_text(f'[robots.spider9-a]\nbody = "spider9"\nlink = "socket://127.0.0.1:{port}"\n')
+        result = CliRunner().invoke(cli, ["status", "--registry", str(tmp_path / "robots.toml")])
+        assert result.exit_code == 0, result.output
+        assert "calibration BROKEN, trials refused" in result.output and "offset_us: '12' is not a number" in result.output
+        assert "robotctl calibrate servos spider9-a" in result.output
+        assert process.poll() is None
+    finally:
+        process.terminate()
+        process.wait(timeout=15)

@@ -285,16 +285,72 @@ def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot
     assert robot.running
 
 
-def test_a_calibration_for_another_body_is_a_clear_error_at_start(tmp_path):
-    from robotctl.firmware.config import ConfigError
-
-    text = EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+def robot_with_stored_calibration(tmp_path, text: str) -> Robot:
+    config_text = EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
     path = tmp_path / "robotd.toml"
-    path.write_text(text)
-    (tmp_path / "calibration.json").write_text('{"servos": {"SomeOtherJoint": {}}}')
+    path.write_text(config_text)
+    (tmp_path / "calibration.json").write_text(text)
     config = load_config(path)
-    with pytest.raises(ConfigError, match="calibration.json: not a calibration for body spider9"):
-        Robot(config, config.servo_bank(i2c=FakeI2C(FakePCA9685())), pin_factory=MockFactory())
+    return Robot(config, config.servo_bank(i2c=FakeI2C(FakePCA9685())), pin_factory=MockFactory())
+
+
+GOOD_SERVO = {"offset_us": 10.0, "direction": 1, "safe_min_us": 1000.0, "safe_max_us": 2000.0}
+
+
+@pytest.mark.parametrize("stored, reason", [
+    ('{"servos": {"SomeOtherJoint": {}}}', "must give every hinge"),  # a calibration for another body
+    ("{not json", "Expecting property name"),
+    ('{"servos": {"Leg00Joint": {"offset_us": "10"}}}', "must give every hinge"),
+    ("ALL:" + json.dumps({"offset_us": "abc", "direction": 1}), "offset_us: 'abc' is not a number"),
+    ("ALL:" + json.dumps({"offset_us": float("nan"), "direction": 1}), "offset_us: nan is not a number"),
+    ("ALL:" + json.dumps({"offset_us": 900.0, "direction": 1}), "calibrated neutral 2433 us"),
+])
+def test_a_broken_stored_calibration_never_stops_robotd(tmp_path, stored, reason):
+    """Issue 12: robotd starts, says which file is broken, why and how to fix it, and refuses only trials;
+    the wizard's commands still work and a good calibration heals it."""
+    if stored.startswith("ALL:"):
+        entry = json.loads(stored[4:])
+        stored = json.dumps({"servos": {h: entry for h in [m.id for m in load_body("spider9").hinges]}})
+    robot = robot_with_stored_calibration(tmp_path, stored)
+    try:
+        for cmd in ("hello", "status"):
+            error = robot.handle({"cmd": cmd})["calibration_error"]
+            assert "calibration.json: not a usable calibration for body spider9" in error and reason in error, error
+            assert "robotctl calibrate servos spider9-a" in error
+        robot.controllers_dir.joinpath("d0.json").write_text(random_controller("spider9", 1, 0.0).dumps())
+        refused = robot.handle({"cmd": "start", "direction": 0, "duration": 1})
+        assert not refused["ok"] and "stored calibration is broken" in refused["error"]
+        assert robot.handle({"cmd": "set_pulse", "hinge": "Leg00Joint", "pulse_us": 1600})["ok"]
+        servos = {h.id: GOOD_SERVO for h in load_body("spider9").hinges}
+        assert robot.handle({"cmd": "set_calibration", "calibration": {"servos": servos}})["ok"]
+        assert robot.handle({"cmd": "hello"})["calibration_error"] is None
+        assert robot.handle({"cmd": "start", "direction": 0, "duration": 0.2})["ok"]
+    finally:
+        robot.shutdown()
+
+
+@pytest.mark.parametrize("change, reason", [
+    ({"offset_us": "12"}, "offset_us: '12' is not a number"),
+    ({"offset_us": float("nan")}, "offset_us: nan is not a number"),
+    ({"offset_us": float("inf")}, "offset_us: inf is not a finite number"),
+    ({"direction": True}, "direction +1 or -1"),
+    ({"direction": 2}, "direction +1 or -1"),
+    ({"safe_min_us": None}, "safe_min_us: None is not a number"),
+    ({"offset_us": 700.0}, "calibrated neutral 2233 us"),
+    ({"safe_min_us": 1600.0, "safe_max_us": 1700.0}, "is outside 1600 .. 1700 us"),
+    ({"safe_max_us": 2500.0}, "safe_max_us 2500 us is outside the servo's 900 .. 2160 us"),
+    ({"speed": 3}, "unknown keys"),
+])
+def test_a_bad_calibration_is_refused_before_it_is_written(robot, change, reason):
+    hinges = [o.hinge_id for o in robot.topology.oscillators]
+    servos = {h: dict(GOOD_SERVO) for h in hinges}
+    assert robot.handle({"cmd": "set_calibration", "calibration": {"servos": servos}})["ok"]
+    stored = robot.config.calibration_file.read_bytes()
+    servos[hinges[2]] = {**GOOD_SERVO, **change}
+    reply = robot.handle({"cmd": "set_calibration", "calibration": {"servos": servos}})
+    assert not reply["ok"] and f"hinge {hinges[2]}" in reply["error"] and reason in reply["error"], reply
+    assert robot.config.calibration_file.read_bytes() == stored  # nothing written
+    assert robot.handle({"cmd": "hello"})["calibration_error"] is None
 
 
 def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):

@@ -39,7 +39,8 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     info = {
         "robot": hello["robot"], "registry_name": entry.name, "link": entry.link, "body": hello["body"],
         "fingerprint": hello["fingerprint"], "firmware": hello["firmware"], "calibrated": hello["calibrated"],
-        "calibrated_at": hello.get("calibrated_at"), "controllers": hello["controllers"],
+        "calibrated_at": hello.get("calibrated_at"), "calibration_error": hello.get("calibration_error"),
+        "controllers": hello["controllers"],
         **{k: state[k] for k in ("running", "elapsed_s", "overruns", "stopped_by", "last_error")},
     }
     if as_json:
@@ -49,6 +50,8 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     click.echo(f"{entry.name}{alias} at {entry.link}: body {info['body']} {info['fingerprint']}, firmware {info['firmware']}")
     when = f", written {info['calibrated_at']}" if info["calibrated_at"] else ""  # an older robotd does not say when
     click.echo(f"  calibrated: {'yes' + when if info['calibrated'] else 'no (neutral pulses from robotd.toml)'}")
+    if info["calibration_error"]:
+        click.echo(f"  calibration BROKEN, trials refused: {info['calibration_error']}")
     _print_controllers(info["controllers"])
     if info["running"]:
         click.echo(f"  trial: running, {info['elapsed_s']:.1f} s elapsed, {info['overruns']} overruns")
