@@ -111,3 +111,17 @@ def test_the_best_of_another_run_is_not_overwritten_unless_forced(tmp_path):
     refused = learn(tmp_path, "-o", tmp_path / "notes.json")
     assert refused.exit_code == 2 and "not a learned controller" in refused.output
     assert (tmp_path / "notes.json").read_text() == "my notes"
+
+
+def test_off_a_terminal_progress_comes_in_tenths_and_a_resumed_run_says_so(tmp_path):
+    first = learn(tmp_path, "--evaluations", 10, "-o", tmp_path / "best.json")
+    assert first.exit_code == 0, first.output
+    lines = [line for line in first.stderr.splitlines() if "evaluations (" in line]
+    assert len(lines) == 10 and lines[-1].startswith("spider9 +0 deg random seed 0: 10/10 evaluations (10 new), best ")
+    assert "resuming" not in first.stderr
+    more = learn(tmp_path, "--evaluations", 20, "-o", tmp_path / "best.json")
+    assert more.exit_code == 0, more.output
+    assert "resuming run" in more.stderr and "10 of 20 evaluations are stored" in more.stderr
+    lines = [line for line in more.stderr.splitlines() if "evaluations (" in line]
+    assert len(lines) == 10 and "2/20 evaluations (0 new)" in lines[0]  # the replayed ones are not new
+    assert "20/20 evaluations (10 new)" in lines[-1]

@@ -31,22 +31,32 @@ def _settings(pairs: tuple[str, ...]) -> dict:
 
 
 class _Bar:
-    """A progress bar on stderr: evaluations done, best fitness so far, evaluations per second."""
+    """Progress on stderr: evaluations done, best fitness so far, evaluations per second of the ones this
+    command evaluated (`already` were stored before it started and are replayed). A bar on a terminal;
+    elsewhere (a log, a batch job) a line at every tenth of the run."""
 
-    def __init__(self, total: int, label: str) -> None:
-        self.started = time.monotonic()
-        self.first_done: int | None = None
+    def __init__(self, total: int, label: str, already: int = 0) -> None:
+        self.started, self.total, self.label, self.already = time.monotonic(), total, label, already
         self.best = float("-inf")
+        self.lines = not sys.stderr.isatty()
+        self.tenths = 0  # tenths of the run reported so far, off a terminal
         self.bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True, item_show_func=self._show)
 
-    def _show(self, _item) -> str:
+    def _rate(self, done: int) -> float:
         elapsed = time.monotonic() - self.started
-        rate = (self.bar.pos - (self.first_done or 0)) / elapsed if elapsed > 0 else 0.0
-        return f"best {self.best:.4f}, {rate:.2f} eval/s" if self.best > float("-inf") else ""
+        return max(0, done - self.already) / elapsed if elapsed > 0 else 0.0
+
+    def _show(self, _item) -> str:
+        return f"best {self.best:.4f}, {self._rate(self.bar.pos):.2f} eval/s" if self.best > float("-inf") else ""
 
     def __call__(self, progress) -> None:
         self.best = progress.best
         self.bar.update(progress.done - self.bar.pos, current_item=progress.done)
+        if self.lines and progress.done * 10 >= (self.tenths + 1) * self.total:
+            self.tenths = progress.done * 10 // self.total
+            new = max(0, progress.done - self.already)
+            click.echo(f"{self.label}: {progress.done}/{self.total} evaluations ({new} new), best {self.best:.4f}, "
+                       f"{self._rate(progress.done):.2f} eval/s", err=True)
 
     def __enter__(self):
         self.bar.__enter__()
@@ -124,7 +134,10 @@ def learn(body, direction, learner, evaluations, seed, settings, modules, durati
         raise click.BadParameter(str(exc), param_hint="--set") from None
     _check_output(output, spec.run_id, force)
     store = Store(db)
-    with _Bar(evaluations, spec.label()) as bar, executor(workers, cluster) as pool, one_blas_thread():
+    already = min(len(store.evaluations(spec.run_id)), evaluations)
+    if already:
+        click.echo(f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest", err=True)
+    with _Bar(evaluations, spec.label(), already) as bar, executor(workers, cluster) as pool, one_blas_thread():
         best = learn_run(spec, store, pool, Progress(on_update=bar))
     _save(best, output)
     p = best.provenance
