@@ -17,6 +17,7 @@ import numpy as np
 
 from .cpg import Cpg
 from .errors import ControllerError
+from .files import read_text
 from .topology import Oscillator, Topology
 
 SCHEMA = "robotctl/controller"
@@ -85,12 +86,7 @@ class Controller:
 
 
 def load_controller(path: str | Path) -> Controller:
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ControllerError(f"{path}: cannot read controller file: {exc.strerror}") from None
-    return parse_controller(text, source=str(path))
+    return parse_controller(read_text(path, ControllerError, "controller file"), source=str(path))
 
 
 def parse_controller(text: str, source: str = "<string>") -> Controller:

@@ -45,13 +45,18 @@ def remove_stale_temporaries(folder: str | Path) -> list[Path]:
     return stale
 
 
-def read_toml(path: str | Path, error: type[FileFormatError], what: str) -> dict:
-    """A TOML file's tables; an unreadable or malformed file raises `error` naming the file and the problem."""
-    path = Path(path)
+def read_text(path: str | Path, error: type[FileFormatError], what: str) -> str:
+    """A text file's contents; an unreadable file raises `error` naming the file and why."""
     try:
-        return tomllib.loads(path.read_text())
+        return Path(path).read_text()
     except OSError as exc:
         raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
+
+
+def read_toml(path: str | Path, error: type[FileFormatError], what: str) -> dict:
+    """A TOML file's tables; an unreadable or malformed file raises `error` naming the file and the problem."""
+    try:
+        return tomllib.loads(read_text(path, error, what))
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
 

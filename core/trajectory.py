@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TrajectoryError
+from .files import read_text
 
 
 @dataclass
@@ -55,12 +56,7 @@ class Trajectory:
 
 
 def read_trajectory_csv(path: str | Path) -> Trajectory:
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise TrajectoryError(f"{path}: cannot read trajectory: {exc.strerror}") from None
-    return parse_trajectory_csv(text, str(path))
+    return parse_trajectory_csv(read_text(path, TrajectoryError, "trajectory"), str(path))
 
 
 def parse_trajectory_csv(text: str, source: str = "<string>") -> Trajectory:
