@@ -25,6 +25,7 @@ from .track import TrialTrack
 from .tracker import Fix, TrackingError
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
+from .upload import for_direction
 
 HEARTBEAT_S = 0.25
 CLOCK_PINGS = 7
@@ -41,12 +42,12 @@ class TrialPlan:
 def held_controller(link: Link, direction_deg: float) -> tuple[str, dict]:
     """The controller the robot holds for a direction, or a refusal naming what it does hold."""
     held = link.call("list")["controllers"]
-    matches = [(name, info) for name, info in held.items() if abs(info["direction_deg"] - direction_deg) < 1e-9]
+    matches = for_direction(held, direction_deg)
     if len(matches) > 1:
         raise TrialError(f"robot {link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
-                         f"({', '.join(n for n, _ in matches)}): delete all but one (robotctl delete ROBOT NAME)")
+                         f"({', '.join(matches)}): delete all but one (robotctl delete ROBOT NAME)")
     if matches:
-        return matches[0]
+        return matches[0], held[matches[0]]
     holds = ", ".join(f"{n} ({i['direction_deg']:g} deg)" for n, i in held.items()) or "none"
     raise TrialError(f"robot {link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
                      f"upload one with `robotctl upload`")

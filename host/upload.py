@@ -29,8 +29,14 @@ def direction_name(direction_deg: float) -> str:
     return f"d{direction_deg + 0.0:g}"  # + 0.0: -0.0 is d0
 
 
-def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> list[tuple[Path, str, bytes]]:
-    """Every file read once and validated against the entry's body: the bytes sent are the bytes checked."""
+def for_direction(held: dict[str, dict], direction_deg: float) -> list[str]:
+    """The names of the held controllers (a robot's `list` reply) for a direction."""
+    return [name for name, info in held.items() if abs(info["direction_deg"] - direction_deg) < 1e-9]
+
+
+def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> list[tuple[Path, str, bytes, float]]:
+    """Every file read once and validated against the entry's body: the bytes sent are the bytes checked.
+    Each comes with the name it is stored under and its direction."""
     if names is not None and len(names) != len(paths):
         raise SettingsError(f"{len(names)} name(s) for {len(paths)} controller file(s): give one name per file")
     body = topology(entry.body)
@@ -51,9 +57,9 @@ def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> l
         name = direction_name(direction) if names is None else names[k]
         if not CONTROLLER_NAME.match(name):
             raise SettingsError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
-        if name in (n for _, n, _ in files):
+        if name in (n for _, n, _, _ in files):
             raise SettingsError(f"two files would be stored as {name!r}")
-        files.append((path, name, data))
+        files.append((path, name, data, direction))
     return files
 
 
@@ -73,12 +79,11 @@ def _send(link: Link, name: str, data: bytes) -> None:
                 raise
 
 
-def _displaced(held: dict[str, dict], files: list[tuple[Path, str, bytes]], replace: bool) -> dict[str, list[str]]:
+def _displaced(held: dict[str, dict], files: list[tuple[Path, str, bytes, float]], replace: bool) -> dict[str, list[str]]:
     """Per file name, the stored controllers of another name for its direction: refused unless `replace`."""
     displaced = {}
-    for path, name, data in files:
-        direction = parse_controller(data.decode("utf-8", errors="replace"), str(path)).direction_deg
-        others = [n for n, c in held.items() if n != name and abs(c["direction_deg"] - direction) < 1e-9]
+    for path, name, _, direction in files:
+        others = [n for n in for_direction(held, direction) if n != name]
         if others and not replace:
             raise SettingsError(
                 f"{path}: the robot holds {', '.join(map(repr, others))} for direction {direction:g} deg; storing it as "
@@ -96,7 +101,7 @@ def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], n
     replaces, and return the robot's `list` reply."""
     files = _checked(entry, [Path(p) for p in paths], names)
     displaced = _displaced(link.call("list")["controllers"], files, replace)
-    for path, name, data in files:
+    for path, name, data, _ in files:
         try:
             _send(link, name, data)
         except RobotRefused as exc:

@@ -9,6 +9,7 @@ import click
 
 from ...core.modules import module_set_names
 
+
 class _Direction(click.ParamType):
     """A target direction in degrees, [-180, 180] (click's FloatRange lets NaN through): a bad one is a
     usage error before anything is written."""
