@@ -19,14 +19,13 @@ from ..core.files import read_toml, refuse_unknown_keys
 from ..core.modules import load_module_set
 from ..core.protocol import read_token
 from ..core.pulses import PulseMap, ServoCalibration, ServoMapping
+from .fields import pin_factory, typed
 from .servos import BackendConfig, parse_backend
 from .servos.base import ServoBank
-from .servos.fields import typed
 
 TOP_KEYS = ("name", "body", "modules", "state_dir", "calibration", "driver", "servo", "status", "link")
 LINK_KEYS = ("serial", "baud", "tcp_port", "tcp_interface", "token_file", "heartbeat_s")
 STATUS_KEYS = ("led_pin", "button_pin", "pin_factory")
-PIN_FACTORIES = ("default", "mock")  # "mock": gpiozero's MockFactory, for a robot without GPIO (a dry run)
 
 
 @dataclass(frozen=True)
@@ -141,13 +140,10 @@ def load_config(path: str | Path) -> RobotConfig:
     status = typed(data, "status", dict, src, {})
     where = f"{src}.status"
     refuse_unknown_keys(status, STATUS_KEYS, where, ConfigError)
-    pin_factory = typed(status, "pin_factory", str, where, "default")
-    if pin_factory not in PIN_FACTORIES:
-        raise ConfigError(f"{where}.pin_factory: {pin_factory!r} is not one of {', '.join(PIN_FACTORIES)}")
     return RobotConfig(
         source=src, name=name, body=body, modules=modules, state_dir=state_dir,
         calibration_file=calibration if calibration.is_absolute() else state_dir / calibration,
         driver=driver, mappings=mappings, link=link,
         led_pin=typed(status, "led_pin", (int, str), where, None), button_pin=typed(status, "button_pin", (int, str), where, None),
-        pin_factory=pin_factory,
+        pin_factory=pin_factory(status, where),
     )

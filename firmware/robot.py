@@ -64,7 +64,7 @@ class Robot:
         remove_stale_temporaries(self.controllers_dir)
         remove_stale_temporaries(config.state_dir)
         self.servos = servos or config.servo_bank()
-        self.calibration, self.calibrated_at = self._load_calibration()
+        self.calibration, self.calibrated_at, self.calibration_error = self._load_calibration()
         self.loop = ControlLoop(config.pulse_map(self.calibration), self.servos)
         self.pose_hold = PoseHold(config.link.heartbeat_s, self.servos.relax, clock)  # `clock`: the hold's deadlines (tests)
         self._uploads: dict[str, dict] = {}
@@ -90,27 +90,26 @@ class Robot:
 
     # --- state ----------------------------------------------------------------------------------------
 
-    def _load_calibration(self) -> tuple[list[ServoCalibration], str | None]:
-        """The stored calibration and when it was written (ISO UTC; a file without `written_at`, not
-        written by `set_calibration`, dates from its modification time); none: defaults and None. A stored
-        file that fails the checks never stops robotd: it starts uncalibrated, says why in `hello` and
-        `status` (`calibration_error`) and refuses to start trials until a good calibration is set."""
-        self.calibration_error = None
+    def _load_calibration(self) -> tuple[list[ServoCalibration], str | None, str | None]:
+        """The stored calibration, when it was written (ISO UTC; a file without `written_at`, not written
+        by `set_calibration`, dates from its modification time) and what is wrong with it; none: defaults.
+        A stored file that fails the checks never stops robotd: it starts uncalibrated, says why in `hello`
+        and `status` (`calibration_error`) and refuses to start trials until a good calibration is set."""
         defaults = [ServoCalibration()] * len(self.topology.oscillators)
         path = self.config.calibration_file
         if not path.exists():
-            return defaults, None
+            return defaults, None, None
         try:
             data = json.loads(path.read_text())
             if not isinstance(data, dict):
                 raise CommandError(f"expected a JSON object, got {type(data).__name__}")
             calibration = self._checked_calibration(data.get("servos"))
         except (ValueError, OSError) as exc:  # JSON, a CommandError or an unreadable file
-            self.calibration_error = (f"{path}: not a usable calibration for body {self.config.body.name}: {exc}; set a "
-                                      f"new one (robotctl calibrate servos {self.config.name}) or delete the file")
-            log.error("%s", self.calibration_error)
-            return defaults, None
-        return calibration, data.get("written_at") or _iso_utc(path.stat().st_mtime)
+            error = (f"{path}: not a usable calibration for body {self.config.body.name}: {exc}; set a new one "
+                     f"(robotctl calibrate servos {self.config.name}) or delete the file")
+            log.error("%s", error)
+            return defaults, None, error
+        return calibration, data.get("written_at") or _iso_utc(path.stat().st_mtime), None
 
     def _checked_calibration(self, servos) -> list[ServoCalibration]:
         """Every hinge's calibration, each a number of the right kind within its servo's pulse range."""

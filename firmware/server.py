@@ -46,7 +46,6 @@ class Session:
         return robot.handle(message)
 
 
-
 def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes], None], closed: threading.Event, peer: str,
                  token: bytes | None = None) -> None:
     """Answer requests from one byte stream until it closes; `read` returns b"" after IDLE_S of silence."""

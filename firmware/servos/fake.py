@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 from ...core.body import Body
 from ...core.errors import ConfigError
+from ..fields import typed
 from . import pca9685
 from .fake_pca9685 import FakeI2C, FakePCA9685
-from .fields import typed
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,10 @@ from gpiozero import Servo
 from ...core.body import Body
 from ...core.errors import ConfigError
 from ...core.files import refuse_unknown_keys
+from ..fields import outputs, pin_factory, typed
 from .base import ServoBank
-from .fields import outputs, typed
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the pulse map clamps tighter
-PIN_FACTORIES = ("default", "mock")  # "mock": gpiozero's MockFactory with PWM pins, a dry run off the Pi
 
 
 @dataclass(frozen=True)
@@ -36,10 +35,7 @@ class Config:
         frequency = float(typed(table, "frequency", (int, float), where, 50.0))
         if not 1e6 / frequency > MAX_US:
             raise ConfigError(f"{where}.frequency: {frequency:g} Hz leaves no room for a {MAX_US:g}-us pulse")
-        factory = typed(table, "pin_factory", str, where, "default")
-        if factory not in PIN_FACTORIES:
-            raise ConfigError(f"{where}.pin_factory: {factory!r} is not one of {', '.join(PIN_FACTORIES)}")
-        return cls(where, pins, frequency, factory)
+        return cls(where, pins, frequency, pin_factory(table, where))
 
     @property
     def pulse_range_us(self) -> tuple[float, float]:

@@ -15,8 +15,8 @@ from adafruit_pca9685 import PCA9685
 from ...core.body import Body
 from ...core.errors import ConfigError
 from ...core.files import refuse_unknown_keys
+from ..fields import outputs, typed
 from .base import ServoBank
-from .fields import outputs, typed
 
 LED0_ON_L = 0x06
 FULL_OFF = 0x1000

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from ...core.body import Body
-from ...core.errors import ConfigError
+from ..core.body import Body
+from ..core.errors import ConfigError
 
 MISSING = object()
 
@@ -36,3 +36,14 @@ def outputs(table: dict, key: str, kinds: type | tuple[type, ...], body: Body, w
     if len(set(values)) != len(values):
         raise ConfigError(f"{where}.{key}: {list(values)} names an output twice")
     return values
+
+
+PIN_FACTORIES = ("default", "mock")  # gpiozero's pins: the Pi's own, or MockFactory's for a robot without GPIO
+
+
+def pin_factory(table: dict, where: str) -> str:
+    """The `pin_factory` key of a table that drives gpiozero devices (the servos on GPIO, the status panel)."""
+    factory = typed(table, "pin_factory", str, where, "default")
+    if factory not in PIN_FACTORIES:
+        raise ConfigError(f"{where}.pin_factory: {factory!r} is not one of {', '.join(PIN_FACTORIES)}")
+    return factory
