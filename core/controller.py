@@ -17,7 +17,7 @@ import numpy as np
 
 from .cpg import Cpg
 from .errors import ControllerError
-from .files import read_text
+from .files import read_text, refuse_unknown_keys
 from .topology import Oscillator, Topology
 
 SCHEMA = "robotctl/controller"
@@ -25,6 +25,11 @@ VERSION = 2
 MAX_WEIGHT = 1.5  # learners map the unit cube to [-1.5, 1.5], as in the paper's robot files
 DEFAULT_RATE_HZ = 50.0
 MAX_AMPLITUDE_RAD = math.pi / 2
+KEYS = ("schema", "version", "body", "oscillators", "couplings", "weights", "control_rate_hz", "output", "direction_deg",
+        "provenance")  # `provenance` is free-form: who made the file, and how
+BODY_KEYS = ("name", "fingerprint")
+OSCILLATOR_KEYS = ("hinge", "cell", "axis", "output")
+OUTPUT_KEYS = ("function", "amplitude_rad")
 
 
 @dataclass
@@ -96,7 +101,7 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         raise ControllerError(f"{source}: not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
     if not isinstance(data, dict):
         raise ControllerError(f"{source}: expected a JSON object, got {type(data).__name__}")
-    get = _Fields(data, source)
+    get = _Fields(data, source, "", KEYS)
     if get("schema", str) != SCHEMA:
         raise ControllerError(f"{source}: field 'schema': {data['schema']!r} is not {SCHEMA!r}")
     version = get("version", int)
@@ -107,12 +112,11 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         )
     if version != VERSION:
         raise ControllerError(f"{source}: field 'version': unknown schema version {version!r} (this toolkit reads version {VERSION})")
-    body = get("body", dict)
-    name = _Fields(body, source, "body.")("name", str)
-    declared = _Fields(body, source, "body.")("fingerprint", str)
+    body = _Fields(get("body", dict), source, "body.", BODY_KEYS)
+    name, declared = body("name", str), body("fingerprint", str)
     oscillators = []
     for i, entry in enumerate(get("oscillators", list)):
-        f = _Fields(entry, source, f"oscillators[{i}].")
+        f = _Fields(entry, source, f"oscillators[{i}].", OSCILLATOR_KEYS)
         cell = f("cell", list)
         if len(cell) != 2 or not all(isinstance(c, int) and not isinstance(c, bool) for c in cell):
             raise ControllerError(f"{source}: field 'oscillators[{i}].cell': expected two integers, got {cell!r}")
@@ -134,8 +138,8 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
     for i, w in enumerate(weights):
         if isinstance(w, bool) or not isinstance(w, (int, float)):
             raise ControllerError(f"{source}: field 'weights[{i}]': expected a number, got {w!r}")
-    output = get("output", dict)
-    function = _Fields(output, source, "output.")("function", str)
+    output = _Fields(get("output", dict), source, "output.", OUTPUT_KEYS)
+    function = output("function", str)
     if function != "tanh":
         raise ControllerError(f"{source}: field 'output.function': {function!r} is not supported (expected 'tanh')")
     provenance = data.get("provenance", {})
@@ -151,7 +155,7 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         topology=topology,
         weights=weights,
         direction_deg=float(get("direction_deg", (int, float))),
-        amplitude_rad=float(_Fields(output, source, "output.")("amplitude_rad", (int, float))),
+        amplitude_rad=float(output("amplitude_rad", (int, float))),
         rate_hz=float(get("control_rate_hz", (int, float))),
         provenance=provenance,
         source=source,
@@ -159,11 +163,14 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
 
 
 class _Fields:
-    """Typed access to a JSON object's fields, with errors that name the field."""
+    """Typed access to a JSON object's fields, with errors that name the field; a key the format does not
+    have is refused."""
 
-    def __init__(self, data, source: str, prefix: str = "") -> None:
+    def __init__(self, data, source: str, prefix: str, known: tuple[str, ...]) -> None:
+        where = f"{source}: field '{prefix.rstrip('.') or '<root>'}'"
         if not isinstance(data, dict):
-            raise ControllerError(f"{source}: field '{prefix.rstrip('.') or '<root>'}': expected an object, got {data!r}")
+            raise ControllerError(f"{where}: expected an object, got {data!r}")
+        refuse_unknown_keys(data, known, where, ControllerError)
         self.data, self.source, self.prefix = data, source, prefix
 
     def __call__(self, key: str, kind):

@@ -366,3 +366,20 @@ def test_dumps_does_not_share_state(controller):
     d["weights"][0] = 99.0
     assert controller.weights[0] == d2["weights"][0]
     assert not math.isclose(controller.weights[0], 99.0)
+
+
+@pytest.mark.parametrize("where, key, field", [
+    (lambda d: d, "weigths", "'<root>'"),
+    (lambda d: d["body"], "fingerprnt", "'body'"),
+    (lambda d: d["oscillators"][2], "axes", "'oscillators[2]'"),
+    (lambda d: d["output"], "amplitude", "'output'"),
+])
+def test_an_unknown_key_is_refused_naming_where_it_is(good, where, key, field):
+    where(good)[key] = 1
+    message = refused(good, f"field {field}", f"unknown key {key!r}")
+    assert "did you mean" in message
+
+
+def test_provenance_stays_free_form(good):
+    good["provenance"] = {"anything": {"a lab": "records"}}
+    assert parse_controller(json.dumps(good)).provenance == good["provenance"]
