@@ -50,11 +50,15 @@ class ServoCalibration:
         if isinstance(self.direction, bool) or self.direction not in (1, -1) or not self.safe_min_us < self.safe_max_us:
             raise ConfigError(f"calibration needs direction +1 or -1 and safe_min < safe_max, got {self}")
 
+    def limits(self, mapping: ServoMapping) -> tuple[float, float]:
+        """The pulses this servo may be sent: its configured range within its safe limits."""
+        return max(mapping.min_us, self.safe_min_us), min(mapping.max_us, self.safe_max_us)
+
     def check(self, mapping: ServoMapping) -> None:
         """Refuse a calibration this servo cannot follow: its neutral (neutral + offset) outside the
         servo's pulse range or its own safe limits, or finite safe limits outside the pulse range."""
         centre = mapping.neutral_us + self.offset_us
-        low, high = max(mapping.min_us, self.safe_min_us), min(mapping.max_us, self.safe_max_us)
+        low, high = self.limits(mapping)
         if not low <= centre <= high:
             raise ConfigError(f"calibrated neutral {centre:g} us (neutral {mapping.neutral_us:g} + offset {self.offset_us:g}) "
                               f"is outside {low:g} .. {high:g} us")
@@ -75,8 +79,7 @@ class PulseMap:
         self._scale = np.array([c.direction / m.degrees_per_us for m, c in zip(mappings, calibrations)])
         self.servo_min = np.array([m.min_us for m in mappings])
         self.servo_max = np.array([m.max_us for m in mappings])
-        self.low = np.array([max(m.min_us, c.safe_min_us) for m, c in zip(mappings, calibrations)])
-        self.high = np.array([min(m.max_us, c.safe_max_us) for m, c in zip(mappings, calibrations)])
+        self.low, self.high = np.array([c.limits(m) for m, c in zip(mappings, calibrations)]).reshape(-1, 2).T
         self._out = np.empty(len(mappings))
         # The angles at which the pulse reaches `low` and `high` (swapped for a flipped servo), within the joint
         # range: every command between them reaches the servo unchanged, the others stop at them.
