@@ -34,6 +34,7 @@ REQUEST, REPLY = 1, 2
 KINDS = (REQUEST, REPLY)
 IDLE_S = 0.5  # a partial frame pending this long on a quiet line is given up
 MAX_UPLOAD = 1024 * 1024  # the largest controller file a robot stores
+MAX_DIGITS = 32  # digits of an integer in a payload
 CONTROLLER_NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")  # the name a controller is stored under
 
 
@@ -90,11 +91,7 @@ class Decoder:
             elif kind not in KINDS:
                 yield BadFrame(f"unknown frame kind {kind}")
             else:
-                try:
-                    message = json.loads(payload)
-                except (UnicodeDecodeError, json.JSONDecodeError):
-                    message = None
-                yield Frame(kind, message) if isinstance(message, dict) else BadFrame("payload is not a JSON object")
+                yield _parsed(kind, payload)
 
     @property
     def pending(self) -> bool:
@@ -113,6 +110,28 @@ class Decoder:
     def _skip(self, reason: str) -> BadFrame:
         del self._buffer[: len(MAGIC)]  # resynchronise at the next magic after this one
         return BadFrame(reason)
+
+
+def _parsed(kind: int, payload: bytes) -> Frame | BadFrame:
+    """A payload as a frame, or why not: JSON as Python writes it (NaN and Infinity included), in UTF-8 only,
+    integers of at most MAX_DIGITS digits, nesting within Python's recursion limit."""
+    try:
+        text = payload.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return BadFrame(f"payload is not UTF-8 (byte {exc.start})")
+    try:
+        message = json.loads(text, parse_int=_integer)
+    except RecursionError:
+        return BadFrame("payload nests too deeply")
+    except ValueError as exc:  # not JSON, or an integer too long
+        return BadFrame(f"payload is not JSON: {str(exc)[:80]}")
+    return Frame(kind, message) if isinstance(message, dict) else BadFrame("payload is not a JSON object")
+
+
+def _integer(digits: str) -> int:
+    if len(digits.lstrip("-")) > MAX_DIGITS:
+        raise ValueError(f"an integer of {len(digits)} digits (at most {MAX_DIGITS})")
+    return int(digits)
 
 
 def read_token(path: str | None) -> bytes | None:

@@ -99,6 +99,11 @@ class PulseMap:
         return len(self._out)
 
     @property
+    def us_per_rad(self) -> np.ndarray:
+        """Each servo's pulse change per radian of joint angle: what a joint speed is in pulses."""
+        return np.abs(self._scale) * math.degrees(1.0)
+
+    @property
     def neutral(self) -> np.ndarray:
         """The calibrated neutral pulses (angle 0), clamped like any other."""
         return np.clip(self._centre, self.low, self.high)

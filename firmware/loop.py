@@ -6,9 +6,11 @@ previous tick (never zero or negative); the runtime's outputs become calibrated,
 overrun: the missed deadlines are counted and skipped, and the late tick integrates the whole elapsed time.
 Too many overruns in a row stop the trial.
 
-Before t0 the runtime ramps the joints from neutral to the CPG's first targets, one ramp step per period;
-after the trial - at its end, on a stop request, a lost heartbeat, sustained overruns or an exception - it
-ramps them back to neutral and the servos are relaxed.
+Before t0 the runtime ramps the joints from neutral to the CPG's first targets, one ramp step per period
+(a pose held before the trial is first ramped to neutral); after the trial - at its end, on a stop request,
+a lost heartbeat, sustained overruns or an exception, the ramp in included - it ramps them from where they
+are back to neutral and the servos are relaxed. No servo ever moves faster than the ramp speed on the way
+in or out: `settle` ramps a pose set outside trials (`set_pulse`) to neutral the same way.
 """
 
 from __future__ import annotations
@@ -51,17 +53,26 @@ class TrialLog:
 
 
 class ServoOutput:
-    """The runtime's joint output on the robot: angles -> calibrated, clamped pulses -> the servo bank."""
+    """The runtime's joint output on the robot: angles -> calibrated, clamped pulses -> the servo bank. Every
+    write and relax goes through it, so it knows where the servos were last sent (the ramps start there)."""
 
     def __init__(self, pulse_map: PulseMap, servos: ServoBank) -> None:
         if pulse_map.count != servos.count:
             raise ValueError(f"{pulse_map.count} pulse mappings for {servos.count} servos")
         self.pulse_map, self.servos, self.count = pulse_map, servos, servos.count
         self.pulses = pulse_map.neutral  # the last pulses written
+        self.relaxed = True  # servos start limp, and are limp after `relax`
 
     def command(self, angles: np.ndarray) -> None:
-        self.pulses = self.pulse_map.pulses(angles)
-        self.servos.write(self.pulses)
+        self.write(self.pulse_map.pulses(angles))
+
+    def write(self, pulses: np.ndarray) -> None:
+        self.servos.write(pulses)
+        self.pulses, self.relaxed = pulses, False
+
+    def relax(self) -> None:
+        self.servos.relax()
+        self.relaxed = True
 
 
 class Clock(Protocol):
@@ -106,12 +117,34 @@ class ControlLoop:
     def pulse_map(self) -> PulseMap:
         return self.output.pulse_map
 
-    def _ramp(self, step: Callable[[float], bool], rate_hz: float, stop: threading.Event) -> None:
-        """Ramp steps one period apart until the runtime says the target is reached."""
-        period, deadline = 1.0 / rate_hz, self.clock.now()
+    def _ramp(self, step: Callable[[float], bool], rate_hz: float, stop: threading.Event | None = None,
+              alive: Callable[[], bool] | None = None) -> None:
+        """Ramp steps one period apart until the target is reached (or a stop or a lost heartbeat ends the
+        ramp where it is)."""
+        period, deadline, never = 1.0 / rate_hz, self.clock.now(), threading.Event()
         while not step(period):
+            if stop is not None and stop.is_set() or alive is not None and not alive():
+                return
             deadline += period
-            self.clock.sleep_until(deadline, stop)
+            self.clock.sleep_until(deadline, stop or never)
+
+    def settle(self, rate_hz: float = 50.0, relax: bool = True) -> None:
+        """From the pulses last written (a held pose) to neutral at the ramp speed, then limp (`relax`);
+        servos already limp are not moved."""
+        if not self.output.relaxed:
+            pulses, target = self.output.pulses.copy(), self.pulse_map.neutral
+            most = self.ramp_speed * self.pulse_map.us_per_rad / rate_hz  # per step, per servo
+
+            def step(period: float) -> bool:
+                if np.allclose(pulses, target, rtol=0.0, atol=1e-9):
+                    return True
+                pulses[:] += np.clip(target - pulses, -most, most)
+                self.output.write(pulses.copy())
+                return False
+
+            self._ramp(step, rate_hz)
+        if relax:
+            self.output.relax()
 
     def run(
         self,
@@ -129,16 +162,22 @@ class ControlLoop:
         runtime = ControllerRuntime(cpg, self.output, self.ramp_speed)
         runtime.reset()
         try:
-            self._ramp(runtime.ramp_in, rate_hz, stop)
-            log.stopped_by = self._trial(runtime, rate_hz, ticks, stop, alive, log)
+            self.settle(rate_hz, relax=False)  # a held pose to neutral, where the ramp in starts
+            self._ramp(runtime.ramp_in, rate_hz, stop, alive)
+            if stop.is_set():
+                log.stopped_by = "stop"
+            elif alive is not None and not alive():
+                log.stopped_by = "heartbeat"
+            else:
+                log.stopped_by = self._trial(runtime, rate_hz, ticks, stop, alive, log)
         except BaseException:
             log.stopped_by = "error"
             raise
         finally:
             try:
-                self._ramp(runtime.ramp_out, rate_hz, threading.Event())
+                self._ramp(runtime.ramp_out, rate_hz)
             finally:  # if the servos fail, at least try to relax them
-                self.servos.relax()
+                self.output.relax()
         return log
 
     def _trial(self, runtime, rate_hz, ticks, stop, alive, log) -> str:

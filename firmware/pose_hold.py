@@ -3,7 +3,8 @@ asking for it.
 
 A host that drives one servo at a time (the calibration wizard) may die or lose the link with a servo
 loaded at some odd position. Each `set_pulse` or `neutral` starts a hold of `timeout_s`; a further
-`set_pulse`, `neutral` or `heartbeat` renews it; when it runs out, the watchdog thread relaxes the servos.
+`set_pulse`, `neutral` or `heartbeat` renews it; when it runs out, the watchdog thread calls `relax` (robotd's
+ramps the pose to neutral, then relaxes the servos).
 `relax` and `start` cancel it (a trial has its own heartbeat). The moves and the expiry share one lock, so a
 renewed pose is never relaxed by a hold that ran out an instant before.
 
@@ -89,6 +90,6 @@ class PoseHold:
                 self._deadline = None
                 try:
                     self._relax()
-                    log.warning("pose hold: no set_pulse, neutral or heartbeat for %g s: servos relaxed", self.timeout_s)
+                    log.warning("pose hold: no set_pulse, neutral or heartbeat for %g s: servos to neutral, then relaxed", self.timeout_s)
                 except Exception:  # the watchdog must outlive a failing bus; the next hold tries again
                     log.exception("pose hold: relaxing the servos failed")

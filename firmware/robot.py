@@ -21,12 +21,13 @@ from importlib.metadata import version
 from ..core.controller import ControllerError, parse_controller
 from ..core.errors import CommandError
 from ..core.files import remove_stale_temporaries, write_atomic
-from ..core.protocol import CONTROLLER_NAME, MAX_PAYLOAD, MAX_UPLOAD, VERSION
+from ..core.protocol import MAX_PAYLOAD, MAX_UPLOAD, VERSION
 from ..core.pulses import ServoCalibration
 from ..core.topology import topology
 from .config import ConfigError, RobotConfig
 from .loop import ControlLoop, TrialLog
 from .pose_hold import PoseHold
+from .requests import check, reply_id, shown
 from .servos.base import ServoBank
 
 log = logging.getLogger("robotd")
@@ -66,7 +67,7 @@ class Robot:
         self.servos = servos or config.servo_bank()
         self.calibration, self.calibrated_at, self.calibration_error = self._load_calibration()
         self.loop = ControlLoop(config.pulse_map(self.calibration), self.servos)
-        self.pose_hold = PoseHold(config.link.heartbeat_s, self.servos.relax, clock)  # `clock`: the hold's deadlines (tests)
+        self.pose_hold = PoseHold(config.link.heartbeat_s, self._settle, clock)  # `clock`: the hold's deadlines (tests)
         self._uploads: dict[str, dict] = {}
         self._trial: threading.Thread | None = None
         self._stop = threading.Event()
@@ -83,7 +84,7 @@ class Robot:
         self.panel = Panel(config.led_pin, config.button_pin, self.button_pressed, pin_factory) if (config.led_pin, config.button_pin) != (None, None) else None
 
     def button_pressed(self) -> None:
-        if self.running:
+        if self.running or self.pose_hold.held:
             self.cmd_stop({})
         elif self._last_start is not None:
             self.handle(self._last_start)
@@ -150,13 +151,14 @@ class Robot:
     # --- commands -------------------------------------------------------------------------------------
 
     def handle(self, request: dict) -> dict:
-        reply = {"id": request.get("id")}
-        command = request.get("cmd")
-        method = getattr(self, f"cmd_{command}", None) if isinstance(command, str) else None
-        if method is None:
-            return {**reply, "ok": False, "error": f"unknown command {command!r}"}
+        """The reply to one request: its fields are checked (`requests.check`) before the command sees them."""
+        reply = {"id": reply_id(request)}
         try:
-            return {**reply, "ok": True, **(method(request) or {})}
+            fields = check(request)
+            method = getattr(self, f"cmd_{request['cmd']}", None)
+            if method is None:  # challenge and auth: the link's session answers them
+                raise CommandError(f"{request['cmd']}: not part of this link (only TCP with a token authenticates)")
+            return {**reply, "ok": True, **(method(fields) or {})}
         except (CommandError, ControllerError) as exc:
             return {**reply, "ok": False, "error": str(exc)}
 
@@ -182,12 +184,8 @@ class Robot:
     def cmd_upload(self, request: dict) -> dict:
         """Chunked upload: {name, sha256, index, data (base64), last}; stored only when whole and valid.
         Chunk 0 discards any unfinished upload of that name."""
-        name = _name(request)
-        index, last = request.get("index"), bool(request.get("last"))
-        try:
-            chunk = base64.b64decode(request.get("data", ""), validate=True)
-        except ValueError:
-            raise CommandError("upload: 'data' is not base64") from None
+        name, index, last = request["name"], request["index"], request["last"]
+        chunk = base64.b64decode(request["data"], validate=True)  # checked to be base64
         if index == 0:  # a first chunk always starts afresh: a host that lost a reply simply uploads again
             self._uploads.pop(name, None)
         upload = self._uploads.setdefault(name, {"next": 0, "data": bytearray()})
@@ -202,7 +200,7 @@ class Robot:
         if not last:
             return {"received": len(upload["data"])}
         data = bytes(self._uploads.pop(name)["data"])
-        if hashlib.sha256(data).hexdigest() != request.get("sha256"):
+        if hashlib.sha256(data).hexdigest() != request["sha256"]:
             raise CommandError(f"upload {name}: SHA-256 mismatch; nothing was stored")
         controller = parse_controller(data.decode("utf-8", errors="replace"), f"upload {name}")
         controller.check_body(self.topology, f"upload {name}")
@@ -213,21 +211,21 @@ class Robot:
         return {"controllers": self.controllers()}
 
     def cmd_delete(self, request: dict) -> dict:
-        path = self.controllers_dir / f"{_name(request)}.json"
+        path = self.controllers_dir / f"{request['name']}.json"
         if not path.exists():
             raise CommandError(f"no controller named {path.stem!r}")
         path.unlink()
         return {}
 
     def _find(self, request: dict):
-        if "name" in request:
-            path = self.controllers_dir / f"{_name(request)}.json"
+        name, direction = request["name"], request["direction"]
+        if (name is None) == (direction is None):
+            raise CommandError("start: give a controller 'name' or a target 'direction' in degrees, not both")
+        if name is not None:
+            path = self.controllers_dir / f"{name}.json"
             if not path.exists():
                 raise CommandError(f"no controller named {path.stem!r}")
             return parse_controller(path.read_text(), str(path))
-        direction = request.get("direction")
-        if isinstance(direction, bool) or not isinstance(direction, (int, float)):
-            raise CommandError("start: give a controller 'name' or a target 'direction' in degrees")
         matches = {}
         for path in sorted(self.controllers_dir.glob("*.json")):
             controller = parse_controller(path.read_text(), str(path))
@@ -243,11 +241,7 @@ class Robot:
         if self.calibration_error:
             raise CommandError(f"start: the stored calibration is broken: {self.calibration_error}")
         controller = self._find(request)
-        duration = request.get("duration", 60.0)
-        delay = request.get("delay", 0.0)
-        heartbeat = bool(request.get("heartbeat", False))
-        if not isinstance(duration, (int, float)) or not 0 < duration <= 3600 or not isinstance(delay, (int, float)) or not 0 <= delay <= 60:
-            raise CommandError("start: duration must be in (0, 3600] s and delay in [0, 60] s")
+        duration, delay, heartbeat = float(request["duration"]), float(request["delay"]), request["heartbeat"]
         with self._lock:
             if self.running:
                 raise CommandError("a trial is already running; stop it first")
@@ -263,7 +257,7 @@ class Robot:
                 if self.panel:
                     self.panel.show(True)
                 try:
-                    self.last_log = self.loop.run(cpg, controller.rate_hz, float(duration), self._stop, alive)
+                    self.last_log = self.loop.run(cpg, controller.rate_hz, duration, self._stop, alive)
                     self.last_error = ""
                 except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
                     self.last_error = f"{type(exc).__name__}: {exc}"
@@ -271,15 +265,18 @@ class Robot:
                     if self.panel:
                         self.panel.show(False)
 
-            self._last_start = {"cmd": "start", **{k: v for k, v in request.items() if k not in ("id", "cmd")}}
+            self._last_start = {"cmd": "start", **request}
             self._trial = threading.Thread(target=trial, name="trial", daemon=True)
             self.pose_hold.cancel(then=self._trial.start)  # the trial owns the servos now
         return {"start_time": self.started_at, "direction_deg": controller.direction_deg}
 
     def cmd_stop(self, request: dict) -> dict:
+        """Stop a trial (its ramp out) or a held pose (`settle`): from where the servos are to neutral at the
+        ramp speed, then limp."""
         self._stop.set()
         if self._trial is not None:
             self._trial.join(timeout=10)
+        self.pose_hold.cancel(then=self._settle)
         return {"stopped_by": self.last_log.stopped_by if self.last_log else ""}
 
     def cmd_status(self, request: dict) -> dict:
@@ -301,11 +298,8 @@ class Robot:
         {offset, arrays}: ticks from `offset` on; `next_offset` is null on the last page."""
         if self.last_log is None:
             raise CommandError("no trial has run yet")
-        offset = request.get("offset", 0)
-        if isinstance(offset, bool) or not isinstance(offset, int) or offset < 0:
-            raise CommandError(f"log: 'offset' {offset!r} must be a tick index >= 0")
-        log = self.last_log
-        if not request.get("arrays", True):
+        offset, log = request["offset"], self.last_log
+        if not request["arrays"]:
             return {"log": {k: v for k, v in log.to_dict(0, 0).items() if not isinstance(v, list)}}
         page = max(1, MAX_PAYLOAD // 2 // ((2 + 2 * self.servos.count) * 24))  # 24 characters per number, at most
         end = min(offset + page, log.ticks)
@@ -326,15 +320,18 @@ class Robot:
         """{calibration: {"servos": {hinge id: {offset_us, direction, safe_min_us, safe_max_us}}}}: all hinges;
         stored with `written_at` (now, ISO UTC)."""
         self._idle("set_calibration")
-        servos = (request.get("calibration") or {}).get("servos")
+        document = request["calibration"]
         try:
-            calibration = self._checked_calibration(servos)
+            unknown = set(document) - {"servos", "written_at"}  # written_at: get_calibration's document sent back
+            if unknown:
+                raise CommandError(f"unknown field 'calibration.{sorted(unknown)[0]}' (expected 'servos')")
+            calibration = self._checked_calibration(document.get("servos"))
         except CommandError as exc:
             raise CommandError(f"set_calibration: {exc}") from None
         written_at = _iso_utc(time.time())
         write_atomic(self.config.calibration_file, json.dumps(self._calibration_document(calibration, written_at), indent=2).encode())
         self.calibration, self.calibrated_at, self.calibration_error = calibration, written_at, None
-        self.loop = ControlLoop(self.config.pulse_map(calibration), self.servos)
+        self.loop.output.pulse_map = self.config.pulse_map(calibration)  # the output keeps where the servos are
         return {"calibrated_at": written_at}
 
     def _calibration_document(self, calibration: list[ServoCalibration], written_at: str | None) -> dict:
@@ -344,21 +341,22 @@ class Robot:
         """One servo to a pulse width (the calibration wizard), the others at neutral; within the servo's
         configured min and max. Held for `hold_s` unless renewed (the pose-hold watchdog)."""
         hinges = [o.hinge_id for o in self.topology.oscillators]
-        hinge, pulse = request.get("hinge"), request.get("pulse_us")
-        if hinge not in hinges or isinstance(pulse, bool) or not isinstance(pulse, (int, float)):
-            raise CommandError(f"set_pulse: give 'hinge' (one of {', '.join(hinges)}) and 'pulse_us'")
+        hinge, pulse = request["hinge"], request["pulse_us"]
+        if hinge not in hinges:
+            raise CommandError(f"set_pulse: field 'hinge': {shown(hinge)} is not a hinge of body {self.config.body.name} "
+                               f"({', '.join(hinges)})")
         pulses = self.loop.pulse_map.pose(hinges.index(hinge), pulse)
-        self._held("set_pulse", lambda: self.servos.write(pulses))
+        self._held("set_pulse", lambda: self.loop.output.write(pulses))
         return {"pulse_us": float(pulses[hinges.index(hinge)]), "hold_s": self.pose_hold.timeout_s}
 
     def cmd_neutral(self, request: dict) -> dict:
-        self._held("neutral", lambda: self.servos.write(self.loop.pulse_map.neutral))
+        self._held("neutral", lambda: self.loop.output.write(self.loop.pulse_map.neutral))
         return {"hold_s": self.pose_hold.timeout_s}
 
     def cmd_relax(self, request: dict) -> dict:
         def relax() -> None:
             self._idle("relax")
-            self.servos.relax()
+            self.loop.output.relax()
 
         self.pose_hold.cancel(then=relax)
         return {}
@@ -371,6 +369,11 @@ class Robot:
             move()
 
         self.pose_hold.hold(idle_move)
+
+    def _settle(self) -> None:
+        """A held pose (or none) ramped to neutral, then the servos limp; a running trial owns the servos."""
+        if not self.running:
+            self.loop.settle()
 
     def _idle(self, command: str) -> None:
         if self.running:
@@ -388,9 +391,3 @@ class Robot:
 def _iso_utc(seconds: float) -> str:
     return datetime.fromtimestamp(seconds, UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
-
-def _name(request: dict) -> str:
-    name = request.get("name")
-    if not isinstance(name, str) or not CONTROLLER_NAME.match(name):
-        raise CommandError(f"controller name {name!r} must be 1-64 letters, digits or _.+-")
-    return name

@@ -12,7 +12,10 @@ import threading
 import time
 from collections.abc import Callable
 
-from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode
+from ..core.errors import CommandError
+from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
+from . import requests
+from .requests import reply_id, shown
 from .robot import Robot
 
 log = logging.getLogger("robotd")
@@ -28,22 +31,28 @@ class Session:
         self.nonce: bytes | None = None
 
     def handle(self, robot: Robot, message: dict) -> dict:
-        command, reply = message.get("cmd"), {"id": message.get("id")}
-        if command == "challenge":
-            self.nonce = secrets.token_bytes(32)
-            return {**reply, "ok": True, "nonce": self.nonce.hex()}
-        if command == "auth":
-            expected = hmac.new(self.token or b"", self.nonce or b"", hashlib.sha256).hexdigest() if self.nonce else None
-            given = message.get("hmac")
-            self.nonce = None  # one try per challenge
-            if expected is None or not isinstance(given, str) or not hmac.compare_digest(expected, given):
-                log.warning("%s: authentication refused (wrong token or no challenge)", self.peer)
-                return {**reply, "ok": False, "error": "authentication refused"}
-            self.authenticated = True
-            return {**reply, "ok": True}
+        reply = {"id": reply_id(message)}
+        try:
+            command = requests.command(message)
+            if command in ("challenge", "auth"):
+                return {**reply, **self._authenticate(command, requests.check(message))}
+        except CommandError as exc:
+            return {**reply, "ok": False, "error": str(exc)}
         if not self.authenticated:
             return {**reply, "ok": False, "error": "authentication required: send challenge, then auth"}
         return robot.handle(message)
+
+    def _authenticate(self, command: str, fields: dict) -> dict:
+        if command == "challenge":
+            self.nonce = secrets.token_bytes(32)
+            return {"ok": True, "nonce": self.nonce.hex()}
+        expected = hmac.new(self.token or b"", self.nonce, hashlib.sha256).hexdigest() if self.nonce else None
+        self.nonce = None  # one try per challenge
+        if expected is None or not hmac.compare_digest(expected, fields["hmac"]):
+            log.warning("%s: authentication refused (wrong token or no challenge)", self.peer)
+            return {"ok": False, "error": "authentication refused"}
+        self.authenticated = True
+        return {"ok": True}
 
 
 def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes], None], closed: threading.Event, peer: str,
@@ -61,12 +70,24 @@ def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes
                 if time.monotonic() - logged_at >= 1.0:  # a flood of garbage must not flood the log
                     log.warning("%s: dropped %d bad frame(s), the last: %s", peer, dropped, item.reason)
                     dropped, logged_at = 0, time.monotonic()
-                reply = {"id": None, "ok": False, "error": f"bad frame: {item.reason}"}
-            elif item.kind != REQUEST:
-                reply = {"id": item.message.get("id"), "ok": False, "error": "expected a request frame"}
-            else:
-                reply = session.handle(robot, item.message)
-            write(encode(REPLY, reply))
+            write(_answer(item, session, robot, peer))
+
+
+def _answer(item: Frame | BadFrame, session: Session, robot: Robot, peer: str) -> bytes:
+    """The reply frame to one decoded frame, whatever happens: a request that trips a bug in robotd (or a
+    reply that cannot be framed) gets an error reply, its traceback goes to the log, and the link keeps serving."""
+    message = item.message if isinstance(item, Frame) else {}
+    try:
+        if isinstance(item, BadFrame):
+            reply = {"id": None, "ok": False, "error": f"bad frame: {item.reason}"}
+        elif item.kind != REQUEST:
+            reply = {"id": reply_id(message), "ok": False, "error": "expected a request frame"}
+        else:
+            reply = session.handle(robot, message)
+        return encode(REPLY, reply)
+    except Exception as exc:
+        log.exception("%s: internal error answering %s", peer, shown(message.get("cmd")))
+        return encode(REPLY, {"id": reply_id(message), "ok": False, "error": f"internal error in robotd ({type(exc).__name__}); see its log"})
 
 
 def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -> socketserver.ThreadingTCPServer:
@@ -99,13 +120,22 @@ def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -
     return server
 
 
-def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event) -> threading.Thread:
+def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event, lost: Callable[[str], None] = print) -> threading.Thread:  # TODO daemon
+    """Serve the serial line in a thread; if the line itself fails (the device went away), `lost(reason)`
+    is called: robotd then exits with an error, so that its supervisor restarts it, rather than run on deaf."""
     import serial
 
     line = serial.serial_for_url(device, baudrate=baud, timeout=IDLE_S)
     # Read what has arrived, or wait (up to IDLE_S) for one byte: a request is answered when it is whole, not
     # when the read's timeout runs out.
     read = lambda: line.read(max(1, line.in_waiting))  # noqa: E731
-    thread = threading.Thread(target=serve_stream, args=(robot, read, line.write, closed, device), daemon=True)
+
+    def serve() -> None:
+        try:
+            serve_stream(robot, read, line.write, closed, device)
+        except OSError as exc:  # pyserial's SerialException is an OSError
+            lost(f"serial line {device} failed: {exc}")
+
+    thread = threading.Thread(target=serve, name="serial", daemon=True)
     thread.start()
     return thread

@@ -171,36 +171,6 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path, qu
         assert [p.name for p in stored.parent.iterdir() if p.name.startswith(".")] in ([], [p.name for p in stored.parent.glob(".*.tmp")])
 
 
-def test_the_daemon_process_survives_a_fuzz_and_moves_no_servo(robotd):
-    """Thousands of random and mutated frames into the running robotd over TCP (authenticated, so they reach
-    the command handler): it keeps answering, and its fake chip records not one pulse."""
-    import random
-
-    host = link(robotd.tcp_url)
-    host.authenticate(TOKEN.encode())
-    rng = random.Random(11)
-    templates = [encode(REQUEST, {"id": f"fuzz{k}", "cmd": c}) for k, c in enumerate(["status", "hello", "list", "get_calibration"])]
-    for k in range(3000):
-        if rng.random() < 0.4:
-            data = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
-        else:
-            frame = bytearray(rng.choice(templates))
-            for _ in range(rng.randint(1, 4)):
-                frame[rng.randrange(len(frame))] = rng.getrandbits(8)
-            data = bytes(frame)
-        host.line.write(data)
-        if k % 50 == 0:
-            host.line.reset_input_buffer()  # a host reads its replies, so neither side blocks
-    time.sleep(1.0)  # the line goes idle: partial frames are given up
-    host.line.reset_input_buffer()
-    assert robotd.process.poll() is None
-    host.line.write(b"\x00" * 8)
-    assert host.call("hello")["robot"] == "spider9-a"
-    robotd.process.terminate()
-    assert robotd.process.wait(timeout=15) == 0
-    assert json.loads(robotd.record.read_text())["0x40"] == []  # no servo moved
-
-
 def daemon_config(tmp_path, **replace) -> Path:
     """The example robotd.toml on the fake chip, state in tmp_path, loopback TCP without a token."""
     text = (Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml").read_text()

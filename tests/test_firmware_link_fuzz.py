@@ -1,74 +1,169 @@
-"""Thousands of random and mutated frames into the link handler: it stays up, answers, and no servo moves."""
+"""The running robotd under fuzz: more than 10,000 random, corrupted and ill-typed frames over TCP (before and
+after authentication) and over the serial line. It stays alive, keeps answering, commands no pulse and
+changes no stored file; every ill-typed request gets an error reply of its own (never an internal error)."""
 
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
 import random
-import socket
+import struct
 import threading
-from pathlib import Path
+import time
+import zlib
 
-from gpiozero.pins.mock import MockFactory
+from conftest import TOKEN
+from robotctl.core.protocol import CRC, HEADER, MAGIC, REPLY, REQUEST, VERSION, Decoder, Frame, encode
+from robotctl.firmware.requests import COMMANDS
+from test_firmware_daemon import controller_bytes, link
 
-from robotctl.firmware.config import load_config
-from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
-from robotctl.firmware.robot import Robot
-from robotctl.firmware.server import serve_stream
-from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
+HINGE = "Leg00Joint"
+# Values each field kind refuses (as JSON text: NaN, Infinity and oversized numbers cannot be written by
+# json.dumps), so that a request with one of them is never carried out: the fuzz must not move a servo.
+BAD_NUMBERS = ["NaN", "Infinity", "-Infinity", "1e999", "-1e999", '"12"', "true", "null", "[1]", '{"a": 1}', "[" * 40 + "]" * 40,
+               "1" + "0" * 40, "7" * 5000, "1e6", "-181", '"\\u00e9"']
+BAD_STRINGS = ["3", '""', '"\\u00e9\\u4e2d"', '"\\ud800"', '"../etc/passwd"', '"' + "a" * 65 + '"', "[]", "true", "1e999",
+               '{"servos": 1}', '"' + "x" * 300 + '"', "[" * 2000 + "]" * 2000]
+BAD_FLAGS = ["1", '"true"', "[]", "NaN", "0", '"\\u00e9"']
+BAD_OBJECTS = ["[]", '"x"', "NaN", "{}", '{"servos": []}', '{"servos": {"%s": {"offset_us": "abc"}}}' % HINGE,
+               '{"servos": {"%s": {"offset_us": NaN}}}' % HINGE, '{"servos": {"%s": {"offset_us": 1e999}}}' % HINGE,
+               '{"servos": {"%s": {"offsett_us": 1}}}' % HINGE, '{"servos": {"Nope": {}}}', '{"servoz": {}}']
+BAD_HMACS = ['"' + "\u00e9" * 64 + '"', '"' + "0" * 63 + '"', "64", "null", '"' + "G" * 64 + '"', '"\\ud800' + "0" * 63 + '"']
+BAD_IDS = ['"' + "i" * 100 + '"', "[1]", '{"a": 1}', "1e999", "true", str(2**60), "NaN"]
+VALID = {  # a request of each command with fields that pass (one field is then spoilt)
+    "auth": {"hmac": "0" * 64},
+    "upload": {"name": "fuzzed", "sha256": "0" * 64, "index": 0, "data": "", "last": True},
+    "delete": {"name": "no-such-controller"},
+    "start": {"direction": 40, "duration": 1, "delay": 0, "heartbeat": True},
+    "log": {"offset": 0, "arrays": False},
+    "set_calibration": {"calibration": {"servos": {}}},
+    "set_pulse": {"hinge": HINGE, "pulse_us": 1500},
+}
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
+
+def bad_values(command: str, field: str) -> list[str]:
+    kinds = COMMANDS[command][field].kinds
+    if command == "auth":
+        return BAD_HMACS
+    if dict in kinds:
+        return BAD_OBJECTS
+    if bool in kinds:
+        return BAD_FLAGS
+    return BAD_NUMBERS if int in kinds else BAD_STRINGS
 
 
-def test_fuzzed_link_never_moves_a_servo_and_keeps_answering(tmp_path):
-    path = tmp_path / "robotd.toml"
-    path.write_text(EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"'))
-    config = load_config(path)
-    chip = FakePCA9685()
-    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=MockFactory())
-    chip.history.clear()
-    host, robot_end = socket.socketpair()
-    robot_end.settimeout(0.05)
-    closed = threading.Event()
+def frame(payload: bytes, kind: int = REQUEST) -> bytes:
+    header = HEADER.pack(MAGIC, VERSION, kind, len(payload))
+    return header + payload + CRC.pack(zlib.crc32(header[2:] + payload))
 
-    def read() -> bytes:
-        try:
-            return robot_end.recv(65536)
-        except socket.timeout:
-            return b""
 
-    server = threading.Thread(target=serve_stream, args=(robot, read, robot_end.sendall, closed, "fuzz"), daemon=True)
-    server.start()
-    replies: list = []
-    got_last = threading.Event()
+def ill_typed(rng: random.Random, serial: bool) -> bytes:
+    """A well-framed request of a random command with one field spoilt: a bad value, a misspelt or unknown
+    field, or a bad id. Never one that could act (the serial line and an authenticated TCP session carry
+    them out)."""
+    command = rng.choice([c for c in COMMANDS if not (serial and c in ("challenge", "auth"))])
+    fields = {key: json.dumps(value) for key, value in VALID.get(command, {}).items()}
+    spoil = rng.random()
+    if spoil < 0.7 and fields:
+        field = rng.choice(sorted(fields))
+        fields[field] = rng.choice(bad_values(command, field))
+    elif spoil < 0.85:
+        fields[rng.choice(["duraton", "nmae", "x", "\u00e9", "cmd2", "pulse"])] = "1"
+    else:
+        if command in ("start", "set_pulse", "set_calibration", "neutral", "upload"):  # a bad id alone would let it act
+            fields["fuzz_extra"] = "1"
+        fields["id"] = rng.choice(BAD_IDS)
+    fields.setdefault("id", str(rng.randrange(1000)))
+    body = ",".join(f'"{key}":{value}' for key, value in [("cmd", json.dumps(command)), *fields.items()])
+    return frame(("{" + body + "}").encode())
 
-    def drain() -> None:  # read replies while sending, as a host does, so neither side blocks
+
+def fuzz(rng: random.Random, serial: bool) -> bytes:
+    """One fuzz frame: ill-typed (half), random bytes, a good frame corrupted, cut short, or not a request."""
+    choice = rng.random()
+    if choice < 0.5:
+        return ill_typed(rng, serial)
+    if choice < 0.65:
+        return bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
+    good = bytearray(encode(REQUEST, {"id": rng.randrange(100), "cmd": rng.choice(["status", "hello", "list", "get_calibration"])}))
+    if choice < 0.8:
+        for _ in range(rng.randint(1, 4)):
+            good[rng.randrange(len(good))] = rng.getrandbits(8)
+        return bytes(good)
+    if choice < 0.9:
+        return bytes(good[: rng.randrange(1, len(good))])
+    payloads = [b"[1, 2]", b"\xff\xfe{}", b'"text"', b"{" * 5000, b'{"cmd": "hello"', struct.pack("<d", rng.random())]
+    return frame(rng.choice(payloads), rng.choice([REQUEST, REPLY, 7]))
+
+
+class Replies:
+    """Reads a link's replies while frames are sent (so neither side blocks): counts them, and keeps the
+    errors that say a request tripped robotd itself."""
+
+    def __init__(self, line) -> None:
+        self.line, self.count, self.internal, self.marks = line, 0, [], set()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
         decoder = Decoder()
-        while not got_last.is_set():
-            data = host.recv(65536)
-            if not data:
-                return
-            for item in decoder.feed(data):
-                replies.append(item)
-                if isinstance(item, Frame) and item.message.get("id") == "last":
-                    got_last.set()
+        while not self.stop.is_set():
+            for item in decoder.feed(self.line.read(max(1, self.line.in_waiting))):
+                if isinstance(item, Frame):
+                    self.count += 1
+                    if "internal error" in str(item.message.get("error", "")):
+                        self.internal.append(item.message)
+                    if isinstance(item.message.get("id"), str) and item.message["id"].startswith("mark"):
+                        self.marks.add(item.message["id"])
 
-    reader = threading.Thread(target=drain, daemon=True)
-    reader.start()
-    rng = random.Random(3)
-    templates = [encode(REQUEST, {"id": k, "cmd": c}) for k, c in enumerate(["status", "hello", "list", "log", "get_calibration"])]
-    for _ in range(3000):
-        choice = rng.random()
-        if choice < 0.4:
-            data = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
-        else:
-            frame = bytearray(rng.choice(templates))
-            for _ in range(rng.randint(1, 4)):
-                frame[rng.randrange(len(frame))] = rng.getrandbits(8)
-            data = bytes(frame[: rng.randint(1, len(frame))] if rng.random() < 0.3 else frame)
-        host.sendall(data)
-    host.sendall(b"\x00" * 16 + encode(REQUEST, {"id": "last", "cmd": "hello"}))
-    assert got_last.wait(30), "the robot stopped answering"
-    assert server.is_alive()
-    assert any(isinstance(r, Frame) and "bad frame" in r.message.get("error", "") for r in replies)
-    last = next(r for r in replies if isinstance(r, Frame) and r.message.get("id") == "last")
-    assert last.kind == REPLY and last.message["ok"] and last.message["robot"] == "spider9-a"
-    assert chip.history == []  # not one pulse changed
-    closed.set()
-    host.close()
+    def wait_for(self, mark: str, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while mark not in self.marks and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return mark in self.marks
+
+
+def stored_files(state_dir) -> dict[str, bytes]:
+    return {str(p.relative_to(state_dir)): p.read_bytes() for p in sorted(state_dir.rglob("*"))
+            if p.is_file() and p.name not in ("robotd.log", "pulses.json")}
+
+
+def test_more_than_ten_thousand_fuzzed_frames_over_both_links(robotd):
+    with link(robotd.tcp_url) as host:
+        host.authenticate(TOKEN.encode())
+        data = controller_bytes(direction=40.0)  # a stored controller the fuzz must leave alone (and must not start)
+        host.call("upload", name="plus40", sha256=hashlib.sha256(data).hexdigest(), index=0, data=base64.b64encode(data).decode(), last=True)
+        host.call("set_calibration", calibration={"servos": {h: {"offset_us": 4.0} for h in host.call("get_calibration")["mappings"]}})
+    before = stored_files(robotd.state_dir)
+    rng = random.Random(12)
+    sent = 0
+    for name, url, count, authenticate in [("tcp, not authenticated", robotd.tcp_url, 3000, False),
+                                           ("tcp, authenticated", robotd.tcp_url, 4000, True),
+                                           ("serial", robotd.serial_url, 4000, False)]:
+        with link(url) as host:
+            if authenticate:
+                host.authenticate(TOKEN.encode())
+            replies = Replies(host.line)
+            for k in range(count):
+                host.line.write(fuzz(rng, serial=url == robotd.serial_url))
+                if k % 500 == 499:  # answered, at the latest once the line is idle and a partial frame before it is given up
+                    host.line.write(encode(REQUEST, {"id": f"mark{k}", "cmd": "status"}))
+                    assert replies.wait_for(f"mark{k}"), f"{name}: no answer after {k + 1} fuzz frames"
+            sent += count
+            replies.stop.set()
+            replies.thread.join(timeout=5)
+            assert replies.internal == [], f"{name}: requests tripped robotd: {replies.internal[:3]}"
+            assert replies.count >= count // 3, f"{name}: only {replies.count} replies to {count} frames"
+        assert robotd.process.poll() is None, f"robotd died during the {name} fuzz"
+    assert sent >= 10_000
+    with link(robotd.tcp_url) as host:
+        host.authenticate(TOKEN.encode())
+        assert host.call("hello")["robot"] == "spider9-a"
+        assert host.call("status")["running"] is False
+    assert stored_files(robotd.state_dir) == before  # no controller, calibration or upload changed
+    robotd.process.terminate()
+    assert robotd.process.wait(timeout=15) == 0
+    assert json.loads(robotd.record.read_text())["0x40"] == []  # not one pulse commanded
+    assert "Traceback" not in robotd.log.read_text()

@@ -88,8 +88,8 @@ def test_a_bad_upload_is_refused_and_the_previous_controller_stays(robot, data, 
 
 def test_chunks_out_of_order_are_refused(robot):
     data = controller_bytes()
-    robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
-    reply = robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 2, "data": "", "last": True})
+    robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
+    reply = robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 2, "data": "", "last": True})
     assert not reply["ok"] and "out of order" in reply["error"]
     assert not (robot.controllers_dir / "x.json").exists()
 
@@ -98,8 +98,8 @@ def test_chunk_0_starts_the_upload_afresh(robot):
     """A host that lost a reply mid-upload sends the whole file again from chunk 0; the half-sent first
     attempt is discarded, not prepended."""
     data = controller_bytes()
-    robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
-    robot.handle({"cmd": "upload", "name": "x", "sha256": "", "index": 1, "data": base64.b64encode(data[10:20]).decode(), "last": False})
+    robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
+    robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 1, "data": base64.b64encode(data[10:20]).decode(), "last": False})
     reply = upload(robot, "x", data)
     assert reply["ok"] and reply["stored"] == "x"
     assert (robot.controllers_dir / "x.json").read_bytes() == data
@@ -117,8 +117,8 @@ def test_hello_and_status_carry_the_robots_clock(robot, command):
     ({"cmd": 3}, "unknown command"),
     ({"cmd": "start", "direction": 40}, "no stored controller for direction 40"),
     ({"cmd": "start"}, "give a controller 'name'"),
-    ({"cmd": "delete", "name": "../etc/passwd"}, "must be 1-64"),
-    ({"cmd": "set_pulse", "hinge": "Nope", "pulse_us": 1500}, "give 'hinge'"),
+    ({"cmd": "delete", "name": "../etc/passwd"}, "is not 1-64 letters"),
+    ({"cmd": "set_pulse", "hinge": "Nope", "pulse_us": 1500}, "'Nope' is not a hinge of body spider9"),
     ({"cmd": "log"}, "no trial has run yet"),
 ])
 def test_bad_requests_get_an_error_reply_and_move_nothing(robot, request_, message):
@@ -371,7 +371,7 @@ def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
         offset, pages = reply["next_offset"], pages + 1
     assert pages > 1
     np.testing.assert_array_equal(np.array(pulses), robot.last_log.pulses)
-    assert "must be a tick index" in robot.handle({"cmd": "log", "offset": -3})["error"]
+    assert "field 'offset': -3 is not a tick index" in robot.handle({"cmd": "log", "offset": -3})["error"]
 
 
 def test_start_by_direction_refuses_when_two_stored_controllers_share_it(robot):
