@@ -14,13 +14,11 @@ import pexpect
 import pytest
 from click.testing import CliRunner
 from conftest import start_robotd
-
+from robotctl.core.body import load_body
 from robotctl.host.calibration.hinges import hinge_places
-from robotctl.host.calibration.servo_wizard import split_keys
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
-from robotctl.core.body import load_body
 
 HINGES = ["Leg00Joint", "Leg01Joint", "Leg10Joint", "Leg11Joint", "Leg20Joint", "Leg21Joint", "Leg30Joint", "Leg31Joint"]
 NEUTRAL = {h: 1510.0 if h == "Leg01Joint" else 1533.0 for h in HINGES}  # examples/robotd-spider9.toml
@@ -202,10 +200,11 @@ def test_no_at_the_summary_writes_nothing(robotd, tmp_path):
 
 
 class Cable:
-    """A TCP proxy in front of robotd that can be cut: the link is lost, robotd keeps running."""
+    """A TCP proxy in front of robotd that can be cut: the link is lost, robotd keeps running. Each chunk
+    robotd sends (a reply) is passed on `reply_delay_s` late, as over a slow link."""
 
-    def __init__(self, port: int) -> None:
-        self.target, self.sockets = port, []
+    def __init__(self, port: int, reply_delay_s: float = 0.0) -> None:
+        self.target, self.sockets, self.reply_delay_s = port, [], reply_delay_s
         self.server = socket.create_server(("127.0.0.1", 0))
         self.url = f"socket://127.0.0.1:{self.server.getsockname()[1]}"
         threading.Thread(target=self._accept, daemon=True).start()
@@ -218,13 +217,14 @@ class Cable:
                 return
             robot = socket.create_connection(("127.0.0.1", self.target))
             self.sockets += [host, robot]
-            for a, b in ((host, robot), (robot, host)):
-                threading.Thread(target=self._pipe, args=(a, b), daemon=True).start()
+            for a, b, delay in ((host, robot, 0.0), (robot, host, self.reply_delay_s)):
+                threading.Thread(target=self._pipe, args=(a, b, delay), daemon=True).start()
 
     @staticmethod
-    def _pipe(source: socket.socket, sink: socket.socket) -> None:
+    def _pipe(source: socket.socket, sink: socket.socket, delay_s: float) -> None:
         try:
             while data := source.recv(65536):
+                time.sleep(delay_s)
                 sink.sendall(data)
         except OSError:
             pass
@@ -247,10 +247,10 @@ def test_a_lost_link_leaves_the_old_calibration_and_robotd_relaxes_the_servos(ro
     cable.cut()
     assert wizard.exit() == 1  # the heartbeat fails: the wizard stops waiting for a key by itself
     assert "calibration lost the link at Leg01Joint (hinge 2 of 8)" in wizard.output
-    assert "nothing was written: robot spider9-a keeps its previous calibration; robotd relaxes a held pose itself once 1 s pass" in wizard.output
+    assert "nothing was written: robot spider9-a keeps its previous calibration; robotd brings a held pose to neutral and relaxes it once 1 s pass" in wizard.output
     assert (robotd.state_dir / "calibration.json").read_bytes() == old
     deadline = time.monotonic() + 30
-    while "pose hold: no set_pulse, neutral or heartbeat for 1 s: servos relaxed" not in robotd.log.read_text():
+    while "pose hold: no set_pulse, neutral or heartbeat for 1 s: servos to neutral, then relaxed" not in robotd.log.read_text():
         assert time.monotonic() < deadline, robotd.log.read_text()
         time.sleep(0.1)
     relaxed = time.monotonic()
@@ -282,10 +282,6 @@ def test_the_wizard_needs_a_terminal_and_a_hinge_of_the_body(tmp_path):
     assert result.exit_code == 2 and "'Knee' is not a hinge of this body (hinges: Leg00Joint, Leg01Joint" in result.output
     result = CliRunner().invoke(cli, ["calibrate", "servos", "--registry", str(registry)])
     assert result.exit_code == 1 and "is interactive: run it in a terminal" in result.output
-
-
-def test_keys_arrive_split_even_when_read_together():
-    assert split_keys("++\x1b[C\x1b[A[]\r\nq\x1bOD\n") == ["+", "+", "right", "other", "[", "]", "enter", "q", "left", "enter"]
 
 
 def test_spider9_hinges_in_order_with_their_places():

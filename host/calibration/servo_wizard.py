@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
-import signal
 import sys
 import termios
 import threading
@@ -43,6 +41,7 @@ from ...core.pulses import ServoCalibration, ServoMapping
 from ...core.topology import topology
 from ..link import Link, LinkError, RobotRefused
 from .hinges import HingePlace, hinge_places, select
+from .keys import KeyReader
 
 NUDGES = {"+": 10.0, "right": 10.0, "-": -10.0, "left": -10.0, "]": 1.0, "[": -1.0}
 KEYS_HELP = "Keys: + or right arrow / - or left arrow: 10 us; ] / [: 1 us; Enter: confirm; q: quit (nothing is written)."
@@ -61,7 +60,7 @@ class Terminal(Protocol):
         """The live status line, redrawn in place (the next `show` starts below it)."""
 
     def key(self) -> str:
-        """The next key: a character, "enter", "left" or "right" (other special keys: "other");
+        """The next key: a character, "enter", "left", "right" or "escape" (other special keys: "other");
         KeyboardInterrupt on Ctrl-C or `interrupt`, EOFError on Ctrl-D."""
 
     def interrupt(self) -> None:
@@ -144,7 +143,7 @@ class ServoWizard:
             relaxed = "servos relaxed"
         else:
             hold = "link.heartbeat_s" if self.session.hold_s is None else f"{self.session.hold_s:g} s"
-            relaxed = f"robotd relaxes a held pose itself once {hold} pass without a heartbeat"
+            relaxed = f"robotd brings a held pose to neutral and relaxes it once {hold} pass without a heartbeat"
         return WizardAborted(f"calibration {what} at {self.where}{detail}; nothing was written: robot {self.robot} "
                              f"keeps its previous calibration; {relaxed}")
 
@@ -281,46 +280,25 @@ def _limit(pulse: float) -> str:
 
 # --- the real terminal -------------------------------------------------------------------------------------
 
-ESCAPE = re.compile(r"\x1b(\[[0-9;]*[A-Za-z~]|O[A-Za-z])?")
-ARROWS = {"\x1b[C": "right", "\x1b[D": "left", "\x1bOC": "right", "\x1bOD": "left"}
-
-
-def split_keys(chunk: str) -> list[str]:
-    """One read of the terminal as keys: a held key or a fast typist gives several in one read, and an
-    arrow is an escape sequence (any other special key is "other", so its bytes are never read as [ or ])."""
-    keys, i = [], 0
-    while i < len(chunk):
-        if chunk[i] == "\x1b":
-            sequence = ESCAPE.match(chunk, i).group(0)
-            keys.append(ARROWS.get(sequence, "other"))
-            i += len(sequence)
-            continue
-        if chunk.startswith("\r\n", i):
-            i += 1
-        keys.append("enter" if chunk[i] in "\r\n" else chunk[i])
-        i += 1
-    return keys
-
-
 class ClickTerminal:
-    """The terminal for people: keys by click.getchar with echo off for the whole session (cbreak mode, so
-    keys typed while the robot moves do not litter the screen), lines by click.echo. `interrupt` signals the
-    main thread while it waits for a key (SIGINT: the wait ends as Ctrl-C would end it)."""
+    """The terminal for people: stdin in cbreak mode for the whole session (echo off, so keys typed while the
+    robot moves do not litter the screen; entered and left without flushing input, so no typed key is lost),
+    keys from a `KeyReader` on it, lines by click.echo. Ctrl-C stays a signal (KeyboardInterrupt wherever
+    the wizard is); the previous mode is restored however the session ends."""
 
     def __init__(self) -> None:
-        self._pending: list[str] = []
         self._status_open = False
-        self._waiting = self._interrupted = False
-        self._main = threading.main_thread().ident
 
     def __enter__(self) -> ClickTerminal:
-        self._fd = sys.stdin.fileno()
-        self._saved = termios.tcgetattr(self._fd)
-        tty.setcbreak(self._fd)
+        fd = sys.stdin.fileno()
+        self._saved = termios.tcgetattr(fd)
+        tty.setcbreak(fd, termios.TCSANOW)
+        self._reader = KeyReader(fd)
         return self
 
     def __exit__(self, *exc) -> None:
-        termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+        termios.tcsetattr(self._reader.fd, termios.TCSADRAIN, self._saved)  # drains output; input stays
+        self._reader.close()
         if self._status_open:
             click.echo("")
 
@@ -335,15 +313,7 @@ class ClickTerminal:
         self._status_open = True
 
     def key(self) -> str:
-        self._waiting = True
-        try:
-            while not self._pending:
-                if self._interrupted:
-                    raise KeyboardInterrupt
-                self._pending = split_keys(click.getchar())
-            key = self._pending.pop(0)
-        finally:
-            self._waiting = False
+        key = self._reader.key()
         if key == "\x03":
             raise KeyboardInterrupt
         if key == "\x04":
@@ -351,9 +321,7 @@ class ClickTerminal:
         return key
 
     def interrupt(self) -> None:
-        self._interrupted = True
-        if self._waiting:
-            signal.pthread_kill(self._main, signal.SIGINT)
+        self._reader.interrupt()
 
 
 def local_copy_path(registry: Path, robot: str) -> Path:
