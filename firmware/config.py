@@ -2,7 +2,8 @@
 servo bank and pulse map it describes.
 
 Errors name the file, the table, the key, the value and what was expected; a key the file format does not
-know is refused. The `[driver]` table belongs to the servo backend it names (`servos`).
+know is refused. The `[driver]` table belongs to the servo backend it names (`servos`), `[realtime]` to
+`realtime`.
 """
 
 from __future__ import annotations
@@ -20,10 +21,12 @@ from ..core.modules import load_module_set
 from ..core.protocol import read_token
 from ..core.pulses import PulseMap, ServoCalibration, ServoMapping
 from .fields import pin_factory, typed
+from .realtime import RealtimeConfig
+from .realtime import parse as parse_realtime
 from .servos import BackendConfig, parse_backend
 from .servos.base import ServoBank
 
-TOP_KEYS = ("name", "body", "modules", "state_dir", "calibration", "driver", "servo", "status", "link")
+TOP_KEYS = ("name", "body", "modules", "state_dir", "calibration", "driver", "servo", "status", "link", "realtime")
 LINK_KEYS = ("serial", "baud", "tcp_port", "tcp_interface", "token_file", "heartbeat_s")
 STATUS_KEYS = ("led_pin", "button_pin", "pin_factory")
 
@@ -52,6 +55,7 @@ class RobotConfig:
     led_pin: int | str | None = None
     button_pin: int | str | None = None
     pin_factory: str = "default"
+    realtime: RealtimeConfig = RealtimeConfig()
 
     def servo_bank(self, **overrides: Any) -> ServoBank:
         """The configured servo outputs; `overrides` go to the backend (tests hand in a fake bus)."""
@@ -146,4 +150,5 @@ def load_config(path: str | Path) -> RobotConfig:
         driver=driver, mappings=mappings, link=link,
         led_pin=typed(status, "led_pin", (int, str), where, None), button_pin=typed(status, "button_pin", (int, str), where, None),
         pin_factory=pin_factory(status, where),
+        realtime=parse_realtime(typed(data, "realtime", dict, src, {}), f"{src}.realtime"),
     )

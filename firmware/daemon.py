@@ -1,4 +1,8 @@
-"""`robotd --config FILE`: the robot's daemon. Serves the link, runs trials, fails safe on SIGTERM/SIGINT."""
+"""`robotd --config FILE`: the robot's daemon. Serves the link, runs trials, fails safe on SIGTERM/SIGINT.
+
+Real time (`realtime`): applied once the configuration is read, before any other thread starts (so the
+link threads inherit the cpus off the trial's); what was not permitted is logged once the links are open and
+`hello` reports it (`robot.realtime`)."""
 
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ import threading
 from collections.abc import Iterator
 
 from ..core.errors import ConfigError, RobotctlError
-from .config import load_config
+from . import realtime
+from .config import RobotConfig, load_config
 from .robot import Robot
 from .server import serial_link, tcp_server
 
@@ -27,6 +32,14 @@ def _naming(key: str, what: str) -> Iterator[None]:
         raise ConfigError(f"{key}: cannot open {what}: {exc.strerror or exc}") from None
 
 
+def make_robot(config: RobotConfig) -> Robot:
+    """The robot of `config`, with real time applied as `[realtime]` asks and the report on `robot.realtime`."""
+    report = realtime.apply(config.realtime, log_now=False)
+    robot = Robot(config)
+    robot.realtime = report
+    return robot
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="robotd", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="/etc/robotd.toml")
@@ -34,14 +47,20 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s robotd %(levelname)s %(message)s")
     try:
         config = load_config(args.config)
-        robot = Robot(config)
-        link, server, closed = config.link, None, threading.Event()
+        robot = make_robot(config)
+        link, server, closed, failures = config.link, None, threading.Event(), []
+
+        def lost(reason: str) -> None:  # a link that fails ends robotd with an error: its supervisor restarts it
+            log.error("%s; stopping", reason)
+            failures.append(reason)
+            closed.set()
+
         if link.tcp_port is not None:
             with _naming(f"{config.source}.link.tcp_port", f"{link.tcp_interface}:{link.tcp_port}"):
                 server = tcp_server(robot, link.tcp_interface, link.tcp_port, config.link_token())
         if link.serial:
             with _naming(f"{config.source}.link.serial", link.serial):
-                serial_link(robot, link.serial, link.baud, closed)
+                serial_link(robot, link.serial, link.baud, closed, lost)
     except (RobotctlError, OSError) as exc:  # a bad file or a missing device
         print(f"robotd: {exc}", file=sys.stderr)
         return 2
@@ -56,13 +75,14 @@ def main(argv: list[str] | None = None) -> int:
         log.info("listening on %s:%d", *server.server_address)
     if config.link.serial:
         log.info("serving %s at %d baud", config.link.serial, config.link.baud)
+    realtime.announce(robot.realtime)
     print(f"robotd ready: {config.name} ({config.body.name})", flush=True)
     closed.wait()
     log.info("stopping: servos to neutral, then relaxed")
     robot.shutdown()
     if server is not None:
         server.shutdown()
-    return 0
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

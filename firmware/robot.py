@@ -24,6 +24,7 @@ from ..core.files import remove_stale_temporaries, write_atomic
 from ..core.protocol import MAX_PAYLOAD, MAX_UPLOAD, VERSION
 from ..core.pulses import ServoCalibration
 from ..core.topology import topology
+from . import realtime
 from .config import ConfigError, RobotConfig
 from .loop import ControlLoop, TrialLog
 from .pose_hold import PoseHold
@@ -72,6 +73,7 @@ class Robot:
         self._trial: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self.realtime: dict = {}  # what robotd's real-time set-up was permitted (`realtime.apply`), for `hello`
         self.last_log: TrialLog | None = None
         self.last_error = ""
         self.started_at = 0.0
@@ -173,6 +175,7 @@ class Robot:
             "calibrated": self.calibrated_at is not None,
             "calibrated_at": self.calibrated_at,
             "calibration_error": self.calibration_error,
+            "realtime": self.realtime,
             "time": time.time(),  # the robot's clock: the host estimates its offset over the round trip
         }
 
@@ -252,12 +255,14 @@ class Robot:
             alive = (lambda: time.monotonic() - self.heartbeat_at < self.config.link.heartbeat_s) if heartbeat else None
 
             def trial() -> None:
+                realtime.apply_to_current_thread()  # SCHED_FIFO and the trial's cpu, where permitted
                 if self._stop.wait(delay):
                     return
                 if self.panel:
                     self.panel.show(True)
                 try:
-                    self.last_log = self.loop.run(cpg, controller.rate_hz, duration, self._stop, alive)
+                    with realtime.trial_gc():
+                        self.last_log = self.loop.run(cpg, controller.rate_hz, duration, self._stop, alive)
                     self.last_error = ""
                 except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
                     self.last_error = f"{type(exc).__name__}: {exc}"

@@ -120,7 +120,7 @@ def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -
     return server
 
 
-def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event, lost: Callable[[str], None] = print) -> threading.Thread:  # TODO daemon
+def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event, lost: Callable[[str], None]) -> threading.Thread:
     """Serve the serial line in a thread; if the line itself fails (the device went away), `lost(reason)`
     is called: robotd then exits with an error, so that its supervisor restarts it, rather than run on deaf."""
     import serial

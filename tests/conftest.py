@@ -7,6 +7,7 @@ left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -79,13 +80,21 @@ class NullModem:
         self._thread.start()
 
     def _relay(self) -> None:
+        """Bytes from each master to the other, never blocking: a side that is slow to read (its tty buffer
+        full) must not stop the relay from draining the other side, or both ends would wait on each other."""
         (a, _), (b, _) = self.fds
-        other = {a: b, b: a}
+        other, pending = {a: b, b: a}, {a: bytearray(), b: bytearray()}  # bytes waiting to go to that fd
+        for fd in other:
+            os.set_blocking(fd, False)
         while not self._closed.is_set():
-            ready, _, _ = select.select([a, b, self._wake[0]], [], [], 0.2)
-            for fd in ready:
+            readable, writable, _ = select.select([a, b, self._wake[0]], [fd for fd in other if pending[fd]], [], 0.2)
+            for fd in readable:
                 if fd in other:
-                    os.write(other[fd], os.read(fd, 65536))
+                    with contextlib.suppress(BlockingIOError):
+                        pending[other[fd]] += os.read(fd, 65536)
+            for fd in writable:
+                with contextlib.suppress(BlockingIOError):
+                    del pending[fd][: os.write(fd, pending[fd])]
 
     def close(self) -> None:
         self._closed.set()

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 from robotctl.firmware.config import ConfigError, load_config
+from robotctl.firmware.realtime import RealtimeConfig
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
@@ -90,3 +91,30 @@ def test_tcp_off_loopback_without_a_token_is_refused_naming_the_interface(tmp_pa
     with pytest.raises(ConfigError, match=r"robotd\.toml\.link\.tcp_interface: '0\.0\.0\.0' is not loopback"):
         load_config(write(tmp_path, text))
     assert load_config(write(tmp_path, text.replace('"0.0.0.0"', '"127.0.0.1"'))).link_token() is None
+
+
+def test_the_realtime_table_defaults_and_values(tmp_path):
+    assert load_config(EXAMPLE).realtime == RealtimeConfig(priority=50, cpu=None, lock_memory=True, pause_gc=True)
+    without = GOOD[: GOOD.index("[realtime]")]
+    assert load_config(write(tmp_path, without)).realtime == RealtimeConfig()
+    with pytest.raises(ConfigError, match=r"robotd\.toml\.realtime: 1 is not dict"):
+        load_config(write(tmp_path, 'realtime = 1\n' + without))
+    text = GOOD.replace("priority = 50", "priority = 0").replace("# cpu = 3", "cpu = 3").replace("pause_gc = true", "pause_gc = false")
+    assert load_config(write(tmp_path, text)).realtime == RealtimeConfig(priority=0, cpu=3, lock_memory=True, pause_gc=False)
+
+
+@pytest.mark.parametrize("change, message", [
+    (("priority = 50", "priorty = 50"), r"robotd\.toml\.realtime: unknown key 'priorty' \(did you mean 'priority'\?\)"),
+    (("priority = 50", 'priority = "high"'), r"robotd\.toml\.realtime\.priority: 'high' is not int"),
+    (("priority = 50", "priority = 100"), r"robotd\.toml\.realtime\.priority: 100 is not within 0 \(off\) \.\. 99"),
+    (("priority = 50", "priority = true"), r"robotd\.toml\.realtime\.priority: True is not int"),
+    (("# cpu = 3", "cpu = -1"), r"robotd\.toml\.realtime\.cpu: -1 is not a cpu number"),
+    (("# cpu = 3", "cpu = 1.5"), r"robotd\.toml\.realtime\.cpu: 1\.5 is not int"),
+    (("lock_memory = true", "lock_memory = 1"), r"robotd\.toml\.realtime\.lock_memory: 1 is not bool"),
+    (("pause_gc = true", 'pause_gc = "yes"'), r"robotd\.toml\.realtime\.pause_gc: 'yes' is not bool"),
+])
+def test_a_bad_realtime_table_names_the_field(tmp_path, change, message):
+    text = GOOD.replace(*change)
+    assert text != GOOD
+    with pytest.raises(ConfigError, match=message):
+        load_config(write(tmp_path, text))

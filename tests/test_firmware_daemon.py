@@ -5,6 +5,7 @@ import base64
 import hashlib
 import json
 import logging
+import os
 import re
 import socket
 import struct
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+import tty
 from pathlib import Path
 
 import pytest
@@ -244,3 +246,17 @@ def test_robotd_starts_with_a_broken_calibration_and_status_says_how_to_fix_it(t
     finally:
         process.terminate()
         process.wait(timeout=15)
+
+
+def test_a_serial_line_that_fails_ends_robotd_with_an_error_for_its_supervisor(tmp_path):
+    """The device goes away under robotd (the pty's other side closes: reads fail with EIO): robotd must not
+    run on deaf, it exits 1 so that systemd (Restart=on-failure) starts it again."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    config = robotd_config(tmp_path, serial=os.ttyname(slave), token=None)
+    process = start_robotd(config, tmp_path / "robotd.log")
+    os.close(master)
+    os.close(slave)
+    assert process.wait(timeout=15) == 1
+    log = (tmp_path / "robotd.log").read_text()
+    assert "robotd ERROR serial line /dev/pts/" in log and "failed" in log and "Traceback" not in log
