@@ -11,6 +11,7 @@
     id = 0                               # the registry's marker_id overrides it
     size_m = 0.08                        # the black square's side
     height_m = 0.062                     # its top face above the floor
+    mounting = {yaw_deg = 0.0, x_m = 0.0, y_m = 0.0}  # optional: how it sits on the core (see Mounting)
 
     [[floor_marker]]                     # at least four, spread over the floor, flat on it
     id = 10
@@ -38,7 +39,8 @@ from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
 TOP_KEYS = ("dictionary", "size_m", "camera", "pose", "max_speed_m_s", "robot_marker", "floor_marker")
-ROBOT_MARKER_KEYS = ("id", "size_m", "height_m")
+ROBOT_MARKER_KEYS = ("id", "size_m", "height_m", "mounting")
+MOUNTING_KEYS = ("yaw_deg", "x_m", "y_m")
 FLOOR_MARKER_KEYS = ("id", "x", "y", "size_m", "yaw_deg")
 
 
@@ -76,6 +78,34 @@ def marker_corners(x: float, y: float, heading_rad: float, size_m: float, height
 
 
 @dataclass(frozen=True)
+class Mounting:
+    """How the robot marker sits on the core, when not square and centred: its top edge turned `yaw_deg`
+    counter-clockwise (seen from above) from the robot's forward axis, its centre at (`x_m`, `y_m`) in the
+    core frame (+y forward, through slot 1; +x through slot 2). The tracker sees the marker; the trial is
+    scored on the core."""
+
+    yaw_deg: float = 0.0
+    x_m: float = 0.0
+    y_m: float = 0.0
+
+    def _offset(self, heading: float) -> np.ndarray:
+        """The marker's centre from the core's centre, in the arena frame, for a robot heading `heading`."""
+        forward = np.array([math.cos(heading), math.sin(heading)])
+        return self.x_m * np.array([forward[1], -forward[0]]) + self.y_m * forward
+
+    def marker_pose(self, x: float, y: float, heading: float) -> tuple[float, float, float]:
+        """The marker's centre and heading (its top edge's direction) for the core's pose."""
+        dx, dy = self._offset(heading)
+        return x + dx, y + dy, math.remainder(heading + math.radians(self.yaw_deg), 2 * math.pi)
+
+    def core_pose(self, x: float, y: float, marker_heading: float) -> tuple[float, float, float]:
+        """The core's centre and heading for the marker's: the inverse of `marker_pose`."""
+        heading = math.remainder(marker_heading - math.radians(self.yaw_deg), 2 * math.pi)
+        dx, dy = self._offset(heading)
+        return x - dx, y - dy, heading
+
+
+@dataclass(frozen=True)
 class Arena:
     source: str
     dictionary: str
@@ -85,6 +115,7 @@ class Arena:
     intrinsics: Intrinsics | None = None
     max_speed_m_s: float = 0.5
     saved_camera: CameraSolution | None = None
+    mounting: Mounting = Mounting()  # of the robot marker on the core
 
     def aruco_dictionary(self) -> cv2.aruco.Dictionary:
         return aruco_dictionary(self.dictionary)
@@ -97,7 +128,7 @@ class Arena:
             return self
         if self.floor_marker(marker_id):
             raise ArenaError(f"{self.source}: robot marker id {marker_id} is also a floor marker")
-        return replace(self, robot=Marker(marker_id, self.robot.size_m, height_m=self.robot.height_m))
+        return replace(self, robot=replace(self.robot, id=marker_id))
 
 
 def _number(table: dict, key: str, where: str, default: float | None = None, positive: bool = False) -> float:
@@ -134,6 +165,7 @@ def load_arena(path: str | Path) -> Arena:
     refuse_unknown_keys(robot_table, ROBOT_MARKER_KEYS, f"{src} [robot_marker]", ArenaError)
     where = f"{src}.robot_marker"
     robot = Marker(_id(robot_table, where), _number(robot_table, "size_m", where, positive=True), height_m=_number(robot_table, "height_m", where))
+    mounting = _mounting(robot_table.get("mounting", {}), src)
     floor_tables = data.get("floor_marker", [])
     if not isinstance(floor_tables, list) or not all(isinstance(table, dict) for table in floor_tables):
         raise ArenaError(f"{src}.floor_marker: must be an array of tables ([[floor_marker]])")
@@ -165,7 +197,15 @@ def load_arena(path: str | Path) -> Arena:
     pose_file = path.parent / pose if pose else pose_path(path)
     saved = load_solution(pose_file) if pose or pose_file.exists() else None
     return Arena(src, dictionary, tuple(floor), robot, tuple(size) if size else None, intrinsics,
-                 _number(data, "max_speed_m_s", src, 0.5, positive=True), saved)
+                 _number(data, "max_speed_m_s", src, 0.5, positive=True), saved, mounting)
+
+
+def _mounting(table: object, src: str) -> Mounting:
+    where = f"{src}.robot_marker.mounting"
+    if not isinstance(table, dict):
+        raise ArenaError(f"{where}: {table!r} is not a table (expected mounting = {{yaw_deg = 0.0, x_m = 0.0, y_m = 0.0}})")
+    refuse_unknown_keys(table, MOUNTING_KEYS, f"{src} [robot_marker.mounting]", ArenaError)
+    return Mounting(*(_number(table, key, where, 0.0) for key in MOUNTING_KEYS))
 
 
 def pose_path(arena_path: str | Path) -> Path:

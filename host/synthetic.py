@@ -143,12 +143,14 @@ def floor_planes(arena: Arena, extent_m: tuple[float, float, float, float], metr
 
 
 def robot_planes(arena: Arena, x: float, y: float, heading_rad: float, metres_per_px: float = 0.001) -> list[TexturedPlane]:
-    """A robot seen from above: four grey limbs below the core and the marker on the core's white top."""
+    """A robot (its core at x, y, heading) seen from above: four grey limbs below the core and the marker on
+    the core's white top, placed as the arena's `mounting` says."""
     limb = np.full((int(0.04 / metres_per_px), int(0.30 / metres_per_px)), 70, np.float32)
     limbs = [horizontal_plane(limb, (x, y), heading_rad + k * math.pi / 2, metres_per_px, 0.02) for k in range(2)]
     m = arena.robot
     top = marker_texture(arena, m.id, m.size_m, m.size_m / 8, metres_per_px)
-    return limbs + [horizontal_plane(top, (x, y), heading_rad, metres_per_px, m.height_m)]
+    mx, my, marker_heading = arena.mounting.marker_pose(x, y, heading_rad)
+    return limbs + [horizontal_plane(top, (mx, my), marker_heading, metres_per_px, m.height_m)]
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,16 @@ def walk(rest_s: float, duration_s: float, fps: float, start=(0.0, 0.0), heading
     return GroundTruth(t, x, y, heading, np.ones(len(t), bool))
 
 
+def recorded(image: np.ndarray, rng: np.random.Generator, blur_px: float, noise: float) -> np.ndarray:
+    """A rendered grey view as a camera records it: defocus blur (Gaussian, `blur_px`), then sensor noise
+    (Gaussian, `noise` grey levels)."""
+    if blur_px > 0:
+        image = cv2.GaussianBlur(image, (0, 0), blur_px)
+    if noise > 0:
+        image = np.clip(image + rng.normal(0, noise, image.shape), 0, 255).astype(np.uint8)
+    return image
+
+
 def overhead_frames(arena: Arena, intrinsics: Intrinsics, pose: CameraPose, truth: GroundTruth, seed: int = 0,
                     blur_px: float = 0.7, noise: float = 3.0, occluded: tuple[int, ...] = ()) -> Iterator[np.ndarray]:
     """BGR frames of the robot following `truth`, with defocus blur, sensor noise and, in the `occluded`
@@ -190,14 +202,11 @@ def overhead_frames(arena: Arena, intrinsics: Intrinsics, pose: CameraPose, trut
         image = renderer.render_over(floor, floor_ss, robot_planes(arena, truth.x[i], truth.y[i], truth.heading[i]), pose)
         if i in occluded:
             m = arena.robot
-            corners = project(marker_corners(truth.x[i], truth.y[i], truth.heading[i], m.size_m, m.height_m), intrinsics, pose)
+            corners = project(marker_corners(*arena.mounting.marker_pose(truth.x[i], truth.y[i], truth.heading[i]), m.size_m, m.height_m),
+                              intrinsics, pose)
             side = float(np.linalg.norm(corners[1] - corners[0]))
             cv2.line(image, tuple(int(v) for v in corners[0]), tuple(int(v) for v in corners[2]), 20, max(3, int(side / 3)))
-        if blur_px > 0:
-            image = cv2.GaussianBlur(image, (0, 0), blur_px)
-        if noise > 0:
-            image = np.clip(image + rng.normal(0, noise, image.shape), 0, 255).astype(np.uint8)
-        yield cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+        yield cv2.cvtColor(recorded(image, rng, blur_px, noise), cv2.COLOR_GRAY2BGR)
 
 
 def write_video(path, frames: Iterator[np.ndarray], fps: float) -> int:
@@ -282,9 +291,4 @@ def charuco_views(board: cv2.aruco.CharucoBoard, intrinsics: Intrinsics, poses: 
     camera = CameraPose(np.zeros(3), np.zeros(3))
     rng = np.random.default_rng(seed)
     for pose in poses:
-        image = renderer.render_over(base, base_ss, [charuco_plane(board, pose)], camera)
-        if blur_px > 0:
-            image = cv2.GaussianBlur(image, (0, 0), blur_px)
-        if noise > 0:
-            image = np.clip(image + rng.normal(0, noise, image.shape), 0, 255).astype(np.uint8)
-        yield image
+        yield recorded(renderer.render_over(base, base_ss, [charuco_plane(board, pose)], camera), rng, blur_px, noise)

@@ -1,11 +1,19 @@
 """A tracked trial: frames in, fixes out, and from them the start pose and the trajectory that is scored.
 
 Frames arrive stamped on the capture clock; `t0` (the trial's tick 0 on that clock) and `rest_until` (when
-the robot was told to start) are set once known, and the trial's times are relative to t0. The camera pose is solved once from the first frames (the camera is fixed), or taken from the
-arena's saved calibration; every frame then gets a fix. The start pose is the average over the rest frames - one frame's heading from a small marker is
-only good to a degree or two, and the fitness moves by about 1-2 % per degree of start heading - with its
-spread and standard error. The scored trajectory starts with that pose at t = 0, followed by every good fix
-of the trial proper; missing and rejected frames are kept in the frame log, never interpolated into it.
+the robot was told to start) are set once known, and the trial's times are relative to t0. The camera pose
+is solved once from the first frames (the camera is fixed), or taken from the arena's saved calibration;
+every frame then gets a fix. The start pose is the average over the rest frames (the fitness moves by a few
+% per degree of start heading: 4-5 % on the synthetic walks scored toward -20 deg) with its spread, its
+standard error and its uncertainty: the standard error and the tracker's systematic heading error
+(`HEADING_SYSTEMATIC_DEG_PX`) combined. The scored trajectory starts with that pose at t = 0, followed by
+every good fix of the trial proper; missing and rejected frames are kept in the frame log, never put into
+it.
+
+The fitness samples the position at every 10 % of the trial, interpolating between the fixes either side.
+Where the marker was lost around a sample point (a hand over it, a cable across it) that interpolation
+bridges the gap, up to `MAX_GAP_S`; each sample point says whether it was bridged (`SamplePoint`), and a
+longer gap refuses the trial, naming the sample point and the gap's times.
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -24,7 +33,19 @@ from .camera import CameraSolution
 from .tracker import Fix, Tracker, TrackingError, check_saved_camera, detect, detector, grey, solve_camera
 
 SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the camera pose
-MAX_GAP_S = 1.0  # a 10 % sample point may not fall in a longer gap between good fixes
+# The longest the marker may be lost around a sample point: the frames not tracked times the frame period,
+# with half a period to spare, so that 20 lost frames at 10 fps pass and 21 do not, whatever the rounding of
+# the frames' times (on a live camera's wall clock they carry 1e-7 s of it).
+MAX_GAP_S = 2.0
+AT_FIX_S = 1e-6  # a sample point this close to a good fix is at that fix: no gap around it
+# The tracker's systematic heading error (one standard deviation), in degrees times the marker's side in
+# pixels: what averaging rest frames cannot remove, as the heading error depends on how the marker's edges
+# lie on the pixel grid. Measured on synthetic frames with exact truth (host/synthetic.py: the tests' tilted
+# camera, blur 0.7 px, noise 3 grey levels), the mean error of 5 noisy frames at each of 48 poses (16
+# headings x 3 places): RMS 0.023 deg at a 46-px marker, 0.033 at 32 px, 0.058 at 22 px, i.e. 1.06, 1.05
+# and 1.3 deg px; the largest is taken. (On 8 synthetic trial videos, 30-px marker, mp4: start-heading error
+# RMS 0.026 deg, at most 0.043, where the standard error said 0.002-0.004.)
+HEADING_SYSTEMATIC_DEG_PX = 1.3
 
 
 @dataclass(frozen=True)
@@ -35,10 +56,27 @@ class StartPose:
     frames: int
     spread_mm: float  # standard deviation of the position over the rest frames
     heading_std_deg: float
-    heading_sem_deg: float  # standard error of the mean heading: the start pose's uncertainty
+    heading_sem_deg: float  # standard error of the mean heading: the noise of the frames
+    heading_systematic_deg: float  # the tracker's systematic error at this marker size
+    heading_uncertainty_deg: float  # both combined: the start heading's uncertainty
 
     def to_dict(self) -> dict:
         return {**asdict(self), "heading_deg": math.degrees(self.heading)}
+
+
+@dataclass(frozen=True)
+class SamplePoint:
+    """One of the fitness's sample points; `bridged` when the marker was lost around it and its position is
+    interpolated across the gap, between the good fixes at `fix_before_s` and `fix_after_s`."""
+
+    t: float
+    bridged: bool = False
+    lost_s: float = 0.0  # how long the marker was lost (the frames not tracked times the frame period)
+    fix_before_s: float | None = None
+    fix_after_s: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self) if self.bridged else {"t": self.t, "bridged": False}
 
 
 def start_pose(fixes: list[Fix]) -> StartPose:
@@ -53,8 +91,10 @@ def start_pose(fixes: list[Fix]) -> StartPose:
     n = len(good)
     spread = float(np.sqrt(np.sum(np.var(xy, axis=0)))) if n > 1 else math.nan
     heading_std = float(np.std(deviations, ddof=1)) if n > 1 else math.nan
-    return StartPose(float(xy[:, 0].mean()), float(xy[:, 1].mean()), mean, n, spread * 1000, heading_std,
-                     heading_std / math.sqrt(n) if n > 1 else math.nan)
+    sem = heading_std / math.sqrt(n) if n > 1 else math.nan
+    systematic = HEADING_SYSTEMATIC_DEG_PX / float(np.mean([f.marker_px for f in good]))
+    return StartPose(float(xy[:, 0].mean()), float(xy[:, 1].mean()), mean, n, spread * 1000, heading_std, sem, systematic,
+                     math.hypot(sem, systematic))
 
 
 class TrialTrack:
@@ -117,20 +157,38 @@ class TrialTrack:
         return start_pose(rest or [next((f for f in self.fixes if f.status == "ok"), Fix(0.0, "missing"))])
 
     def trajectory(self, duration_s: float) -> Trajectory:
-        """Row 0: the start pose at t = 0; then the good fixes with 0 < t <= duration. Refuses a trajectory
-        whose 10 % sample points fall in long gaps (the marker lost), naming them."""
+        """Row 0: the start pose at t = 0; then the good fixes with 0 < t <= duration."""
         pose = self.start()
         good = [f for f in self.fixes if f.status == "ok" and 0 < f.t - self.t0 <= duration_s + 1e-9]
         t = np.array([0.0] + [f.t - self.t0 for f in good])
         if t[-1] < duration_s * (1 - 0.5 / SEGMENTS):
             raise TrackingError(f"the last good fix is at {t[-1]:.2f} s of a {duration_s:g}-s trial: the end position is unknown")
-        samples = t[-1] * np.arange(SEGMENTS + 1) / SEGMENTS
-        after = np.searchsorted(t, samples).clip(1, len(t) - 1)
-        gaps = t[after] - t[after - 1]
-        bad = [f"{s:.1f} s" for s, g in zip(samples, gaps) if g > MAX_GAP_S]
-        if bad:
-            raise TrackingError(f"the marker was lost for more than {MAX_GAP_S:g} s around the sample point(s) {', '.join(bad)}")
         return Trajectory(t, [pose.x] + [f.x for f in good], [pose.y] + [f.y for f in good], [pose.heading] + [f.heading for f in good])
+
+    def frame_period(self) -> float:
+        """Seconds between frames: the median over the frames (a live camera's stamps jitter)."""
+        if len(self.fixes) < 2:
+            raise TrackingError("fewer than two frames: no frame period")
+        return float(np.median(np.diff([f.t for f in self.fixes])))
+
+    def sample_points(self, trajectory: Trajectory, times: Sequence[float]) -> list[SamplePoint]:
+        """How each sample point's position was found from `trajectory` (this track's): between the
+        fixes of consecutive frames, or bridged across a gap of up to MAX_GAP_S. A longer gap refuses the
+        trial, naming the sample points and the gaps' times."""
+        t, period = trajectory.t, self.frame_period()
+        points, refused = [], []
+        for at, i in zip(times, np.searchsorted(t, np.asarray(times) - AT_FIX_S).clip(1, len(t) - 1)):
+            before, after = float(t[i - 1]), float(t[i])
+            lost = after - before - period
+            if min(abs(after - at), abs(at - before)) <= AT_FIX_S or lost < period / 2:
+                points.append(SamplePoint(float(at)))
+            elif lost <= MAX_GAP_S + period / 2:
+                points.append(SamplePoint(float(at), True, lost, before, after))
+            else:
+                refused.append(f"{at:.2f} s (no fix from {before:.2f} s to {after:.2f} s: {lost:.2f} s lost)")
+        if refused:
+            raise TrackingError(f"the marker was lost for more than {MAX_GAP_S:g} s around the sample point(s) {', '.join(refused)}")
+        return points
 
     def frames_csv(self) -> str:
         """Every frame: t (from t0), status, x, y, yaw (empty when not ok), marker side in pixels."""

@@ -1,15 +1,28 @@
 """The overhead tracker: the camera's pose from the floor markers, then per frame the robot marker's
 position and heading in the arena frame.
 
-The robot's marker lies flat on the core's top, its top edge toward the robot's forward axis. Its corners
-are found with sub-pixel refinement, undistorted, and their viewing rays intersected with the plane at the
-marker's height (`camera.rays_to_plane`); the centre is the mean of the four points, the heading the
-direction from the bottom edge to the top edge. A frame without the marker is reported as missing; a fix
-that would need an impossible speed or turn since the last good fix is reported as rejected.
+The robot's marker lies flat on the core's top, its top edge toward the robot's forward axis (or as the
+arena's `mounting` says). The detector finds its corners; they are then refined by aligning the marker's
+own pattern with the image (`refine_corners`), undistorted, and their viewing rays intersected with the
+plane at the marker's height (`camera.rays_to_plane`); the centre is the mean of the four points, the
+heading the direction from the bottom edge to the top edge, and the mounting turns that marker pose into
+the core's. A frame without the marker is reported as missing; a fix that would need an impossible speed
+or turn since the last good fix is reported as rejected.
+
+Why the alignment: the detector's sub-pixel corners (`CORNER_REFINE_SUBPIX`; `CORNER_REFINE_CONTOUR` and
+`CORNER_REFINE_APRILTAG` do no better) of a 30-px marker sit 0.2-0.3 px inside the true ones and up to
+0.3 px to one side, all four turned the same way by an amount that depends on how the marker's edges lie
+on the pixel grid: a heading error of up to 0.7 deg that stays the same while the robot rests, so that
+averaging the rest frames does not remove it (the start heading of synthetic trials was up to 0.44 deg off,
+2 % of fitness, while its standard error said 0.01 deg). Exact corners give the exact heading: neither the
+camera pose nor the ray geometry adds to it. The ECC homography uses the whole marker - its border and
+every bit edge - and cuts a frame's heading error from 0.30 to 0.04 deg RMS (72 synthetic frames: 24
+headings at 3 places); docs/trials.md has the trial-level figures.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -17,7 +30,7 @@ import cv2
 import numpy as np
 
 from ..core.errors import TrackingError
-from .arena import Arena
+from .arena import Arena, aruco_dictionary
 from .camera import CameraPose, CameraSolution, Intrinsics, rays_to_plane
 
 MAX_FOCAL_UNCERTAINTY = 0.05  # relative; beyond it the view is too close to straight down to self-calibrate
@@ -26,6 +39,9 @@ JUMP_TOLERANCE_M = 0.02
 MAX_TURN_RAD_S = math.pi
 TURN_TOLERANCE_RAD = math.radians(30)
 MOVED_MM = 15.0  # a floor marker this far off under a saved camera pose: the camera was moved
+# The alignment's stop (iterations, change of the correlation): 20 iterations and 1e-3 did as well on the
+# synthetic frames as 100 and 1e-6, at 0.7 ms a frame.
+ALIGN_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-3)
 
 
 def detector(arena: Arena) -> cv2.aruco.ArucoDetector:
@@ -47,6 +63,41 @@ def detect(markers: cv2.aruco.ArucoDetector, image: np.ndarray, offset=(0, 0)) -
     if ids is None:
         return {}
     return {int(i): c.reshape(4, 2).astype(np.float64) + offset for i, c in zip(ids.ravel(), corners)}
+
+
+@functools.lru_cache(maxsize=32)
+def marker_template(dictionary: str, marker_id: int, cell_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """A marker as printed, at `cell_px` pixels per cell, with half a cell of its white quiet zone (all a
+    detector already needs around it), and its corners in the template's pixels (ArUco order)."""
+    markers = aruco_dictionary(dictionary)
+    side, pad = (markers.markerSize + 2) * cell_px, cell_px // 2
+    image = cv2.aruco.generateImageMarker(markers, marker_id, side, borderBits=1)
+    image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255).astype(np.float32)
+    low, high = pad - 0.5, pad + side - 0.5  # pixel centres are at integers: the square's outer edges
+    return image, np.array([[low, low], [high, low], [high, high], [low, high]], np.float32)
+
+
+def refine_corners(image: np.ndarray, corners: np.ndarray, dictionary: str, marker_id: int) -> np.ndarray:
+    """The marker's corners from the homography that best aligns its pattern with the image
+    (`cv2.findTransformECC`, started from the detected corners): every edge of the marker votes, not four
+    corner windows. The detected corners are kept when the alignment fails or moves a corner by 3/4 of a
+    cell or more (locked on the pattern shifted by a cell: the detector's own corners of a 20-px marker are
+    up to half a cell off)."""
+    side = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
+    cell = side / (aruco_dictionary(dictionary).markerSize + 2)
+    template, template_corners = marker_template(dictionary, marker_id, max(3, round(cell)))
+    margin = int(2 * cell) + 2
+    x0, y0 = np.maximum(np.floor(corners.min(axis=0)).astype(int) - margin, 0)
+    x1, y1 = np.ceil(corners.max(axis=0)).astype(int) + margin
+    offset = np.array([x0, y0], np.float64)
+    guess = cv2.getPerspectiveTransform(template_corners, (corners - offset).astype(np.float32)).astype(np.float32)
+    try:
+        _, warp = cv2.findTransformECC(template, image[y0:y1, x0:x1].astype(np.float32), guess, cv2.MOTION_HOMOGRAPHY,
+                                       ALIGN_CRITERIA, None, 1)
+    except cv2.error:  # did not converge
+        return corners
+    refined = cv2.perspectiveTransform(template_corners[None], warp)[0].astype(np.float64) + offset
+    return refined if np.abs(refined - corners).max() < 0.75 * cell else corners
 
 
 def floor_corners(arena: Arena, views: list[dict[int, np.ndarray]]) -> dict[int, np.ndarray]:
@@ -183,6 +234,7 @@ class Tracker:
         corners = self._find(image)
         if corners is None:
             return Fix(t, "missing")
+        corners = refine_corners(image, corners, self.arena.dictionary, self.arena.robot.id)
         fix = self.pose_of(t, corners)
         if self._last is not None and not self._plausible(fix):
             return Fix(t, "rejected", fix.x, fix.y, fix.heading, fix.marker_px)
@@ -190,12 +242,14 @@ class Tracker:
         return fix
 
     def pose_of(self, t: float, corners: np.ndarray) -> Fix:
+        """The core's pose from the robot marker's corners (pixels, ArUco order)."""
         m = self.arena.robot
         points = rays_to_plane(self.camera.intrinsics.normalized(corners), self.camera.pose, m.height_m)
-        x, y = points.mean(axis=0)
+        centre = points.mean(axis=0)
         forward = (points[0] - points[3]) + (points[1] - points[2])  # bottom edge -> top edge
+        x, y, heading = self.arena.mounting.core_pose(float(centre[0]), float(centre[1]), math.atan2(forward[1], forward[0]))
         side = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
-        return Fix(t, "ok", float(x), float(y), math.atan2(forward[1], forward[0]), side)
+        return Fix(t, "ok", float(x), float(y), heading, side)
 
     def _find(self, image: np.ndarray) -> np.ndarray | None:
         """The robot marker's corners: first in a window around its last place, then in the whole frame."""

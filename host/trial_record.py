@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ..core.fitness import Score, score
 from ..core.trajectory import Trajectory
-from .track import StartPose, TrialTrack
+from .track import SamplePoint, StartPose, TrialTrack
 
 SCHEMA = "robotctl/trial"
 RESTLESS_MM = 10.0  # a start-pose spread above this means the robot did not rest
@@ -33,23 +33,28 @@ class TrialResult:
     start: StartPose
     frames: dict[str, int]
     camera: dict
+    sample_points: list[SamplePoint]  # per 10 % sample of the score: bridged across a lost marker or not
     info: dict = field(default_factory=dict)  # robot, controller, repetition, clock, video...
 
     @classmethod
     def from_track(cls, track: TrialTrack, direction_deg: float, duration_s: float, info: dict | None = None) -> TrialResult:
+        """Scores the track; refuses (TrackingError) when the end or a sample point's position is unknown."""
         trajectory = track.trajectory(duration_s)
+        scored = score(trajectory, direction_deg)
+        points = track.sample_points(trajectory, [sample[0] for sample in scored.samples])
         start = track.start()
         info = dict(info or {})
         if start.spread_mm > RESTLESS_MM:
             info["warnings"] = [f"the robot moved during the rest period (position spread {start.spread_mm:.0f} mm): the start pose is uncertain"]
-        return cls(direction_deg, duration_s, trajectory, score(trajectory, direction_deg), start, track.counts(), track.camera.to_dict(), info)
+        return cls(direction_deg, duration_s, trajectory, scored, start, track.counts(), track.camera.to_dict(), points, info)
 
     def summary(self) -> dict:
         s = self.score
         return {
             "schema": SCHEMA, "version": 1, **self.info, "direction_deg": self.direction_deg, "duration_s": self.duration_s,
             "fitness": s.fitness, "speed_m_per_min": s.speed_m_per_min, "deviation_deg": s.deviation_deg,
-            "score": s.to_dict(), "start_pose": self.start.to_dict(), "frames": self.frames, "camera": self.camera,
+            "score": s.to_dict(), "sample_points": [p.to_dict() for p in self.sample_points], "start_pose": self.start.to_dict(),
+            "frames": self.frames, "camera": self.camera,
         }
 
 
@@ -64,6 +69,9 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
     ax.plot(t.x, t.y, color="tab:blue", lw=1.2, label="tracked path")
     samples = result.score.samples
     ax.plot([p[1] for p in samples], [p[2] for p in samples], "o", color="tab:blue", ms=3, label="10 % samples")
+    bridged = [p for p, point in zip(samples, result.sample_points) if point.bridged]
+    if bridged:
+        ax.plot([p[1] for p in bridged], [p[2] for p in bridged], "o", mfc="none", color="tab:orange", ms=8, label="bridged (marker lost)")
     target = result.start.heading + math.radians(result.direction_deg)
     reach = max(result.score.displacement_m, 0.2) * 1.2
     x0, y0 = t.x[0], t.y[0]

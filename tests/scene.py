@@ -3,7 +3,8 @@ markers, a tilted pinhole camera over it, and videos of a robot walking a known 
 
 Rendering is the slow part of these tests, so what several tests render is rendered once per test run:
 `renderer` and `floor_render` (pure functions of their arguments, cached here, their arrays read-only) and
-the `walk_video` session fixture (tests/conftest.py)."""
+the `walk_video` session fixture (tests/conftest.py); `robot_frames` paints a robot over the cached floor,
+for short trials tracked without a video."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import functools
 import inspect
 import math
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -18,18 +20,22 @@ import numpy as np
 from robotctl.host import synthetic
 from robotctl.host.arena import Arena, load_arena
 from robotctl.host.camera import CameraPose, Intrinsics
+from robotctl.host.track import TrialTrack
 
 INTRINSICS = Intrinsics.guess(1280, 960, 1000.0)
 POSE = CameraPose.looking_at((0.4, -0.6, 2.4), (0.0, 0.0, 0.0))
 FLOOR = [(10, -1.1, -0.8), (11, -1.1, 0.8), (12, 0.0, -0.8), (13, 0.0, 0.8), (14, 1.1, -0.8), (15, 1.1, 0.8), (16, -0.55, 0.0)]
 
 
-def write_arena(folder: Path, floor=FLOOR, camera: Intrinsics | None = None, robot_id: int = 0) -> Path:
+def write_arena(folder: Path, floor=FLOOR, camera: Intrinsics | None = None, robot_id: int = 0, mounting: str | None = None) -> Path:
+    """arena.toml of the scene; `mounting` is the robot marker's mounting line's value, "{yaw_deg = 20.0}"."""
     text = 'dictionary = "DICT_APRILTAG_36h11"\nsize_m = [2.5, 2.0]\n'
     if camera is not None:
         (folder / "camera.toml").write_text(camera.to_toml())
         text += 'camera = "camera.toml"\n'
     text += f"[robot_marker]\nid = {robot_id}\nsize_m = 0.08\nheight_m = 0.062\n"
+    if mounting is not None:
+        text += f"mounting = {mounting}\n"
     for marker_id, x, y in floor:
         text += f"[[floor_marker]]\nid = {marker_id}\nx = {x}\ny = {y}\nsize_m = 0.15\nyaw_deg = {15.0 * (marker_id % 3)}\n"
     path = folder / "arena.toml"
@@ -130,6 +136,26 @@ def floor_render(pose: CameraPose = POSE, intrinsics: Intrinsics = INTRINSICS, m
     draw = renderer(intrinsics)
     canvas = draw.supersampled(planes, pose, 40.0)
     return _read_only(draw.downsample(canvas), canvas)
+
+
+def robot_frames(scene: Arena, truth: synthetic.GroundTruth, seed: int = 0) -> Iterator[np.ndarray]:
+    """Grey frames of the robot following `truth` (its marker placed by `scene`'s mounting), painted over the
+    cached floor (`floor_render`: the floor markers of FLOOR) and recorded as `synthetic.overhead_frames`
+    records them: a short trial's frames in seconds, without rendering a floor or encoding a video."""
+    image, canvas = floor_render()
+    rng = np.random.default_rng(seed)
+    for x, y, heading in zip(truth.x, truth.y, truth.heading):
+        yield synthetic.recorded(renderer().render_over(image, canvas, synthetic.robot_planes(scene, x, y, heading), POSE), rng, 0.7, 3.0)
+
+
+def tracked(scene: Arena, truth: synthetic.GroundTruth, frames: list[np.ndarray] | None = None) -> TrialTrack:
+    """Frames of `truth` (default: `robot_frames(scene, truth)`) tracked in `scene` as a trial that starts at
+    the truth's t = 0 (the frames before are the rest)."""
+    track = TrialTrack(scene)
+    for t, frame in zip(truth.t, robot_frames(scene, truth) if frames is None else frames):
+        track.add(float(t), frame)
+    track.finish()
+    return track
 
 
 def video_prefix(source: Path, path: Path, seconds: float) -> Path:

@@ -6,14 +6,15 @@ import math
 import numpy as np
 import pytest
 from scene import (INTRINSICS, POSE, WALK_DURATION_S, WALK_FPS, WALK_OCCLUDED, WALK_REST_S, arena, floor_render, heading_error_deg,
-                   median, renderer, write_arena)
+                   median, renderer, robot_frames, tracked, write_arena)
 
 from robotctl.host import synthetic
-from robotctl.host.arena import ArenaError, load_arena
+from robotctl.host.arena import ArenaError, Mounting, load_arena
 from robotctl.host.camera import CameraError, CameraPose, Intrinsics, project, rays_to_plane
 from robotctl.host.capture import CaptureError, open_source
 from robotctl.host.score_video import score_video
 from robotctl.host.tracker import Fix, Tracker, TrackingError, detect, detector, grey, solve_camera
+from robotctl.host.trial_record import TrialResult
 from robotctl.core.fitness import score
 from robotctl.core.trajectory import Trajectory
 
@@ -50,14 +51,62 @@ def test_tracked_video_matches_the_ground_truth(recorded, tmp_path, calibrated):
     assert len(ok) == len(fixes) - len(OCCLUDED)
     position = [math.hypot(fixes[i].x - truth.x[i], fixes[i].y - truth.y[i]) for i in ok]
     heading = [heading_error_deg(fixes[i].heading, truth.heading[i]) for i in ok]
-    assert median(position) <= 0.005
-    assert median(heading) <= 2.0
-    assert heading_error_deg(result.start.heading, truth.heading[0]) < 0.5
+    assert median(position) <= 0.001
+    assert median(heading) <= 0.2  # the detector's corners alone: 0.3 deg RMS, up to 0.7
     assert result.start.frames == int(REST_S * FPS)
-    assert result.start.heading_sem_deg < 0.5
+    start_error = heading_error_deg(result.start.heading, truth.heading[0])
+    assert start_error < 0.1  # 0.02 deg measured; 0.23 deg with the detector's corners
+    assert start_error < 3 * result.start.heading_uncertainty_deg
     expected = true_score(truth, -20.0)
-    assert result.score.fitness == pytest.approx(expected.fitness, rel=0.02)
+    assert result.score.fitness == pytest.approx(expected.fitness, rel=0.005)  # 0.1 % measured; 1 % before
     assert result.score.fitness > 0.1  # a real walk, not a degenerate comparison
+
+
+@pytest.mark.parametrize("heading_deg", [10.0, 30.0, 114.6])
+def test_the_start_heading_is_unbiased_whatever_the_heading(tmp_path, heading_deg):
+    """The detector's corners turn the heading by up to 0.7 deg, by an amount that depends on the heading and
+    is the same in every rest frame; the start heading must not inherit it, and its uncertainty must cover
+    what is left. Measured here: start-heading error 0.004-0.015 deg and fitness error vs the truth's
+    0.02-0.08 %; with the detector's corners alone 0.16-0.25 deg and 0.4-1.2 %."""
+    scene = arena(tmp_path)
+    truth = synthetic.walk(1.0, 3.0, 10.0, start=(0.2, -0.1), heading0=math.radians(heading_deg), speed_m_s=0.05)
+    result = TrialResult.from_track(tracked(scene, truth), -20.0, 3.0)
+    start = result.start
+    error = heading_error_deg(start.heading, truth.heading[0])
+    assert error < 0.1
+    assert start.heading_systematic_deg > 3 * start.heading_sem_deg  # the noise alone would claim far too little
+    assert error < 3 * start.heading_uncertainty_deg
+    assert result.score.fitness == pytest.approx(true_score(truth, -20.0).fitness, rel=0.003)
+
+
+def test_a_mounted_marker_is_scored_on_the_core(tmp_path):
+    """A marker glued turned 25 deg and 2 cm off the core's centre: with the mounting in the arena file the
+    trial scores like the truth (the core's path); without it, the start heading is 25 deg off and so is
+    the score."""
+    mounting = "{yaw_deg = 25.0, x_m = 0.02, y_m = -0.015}"
+    (tmp_path / "mounted").mkdir()
+    mounted = arena(tmp_path / "mounted", mounting=mounting)
+    assert mounted.mounting == Mounting(25.0, 0.02, -0.015)
+    truth = synthetic.walk(1.0, 3.0, 10.0, start=(0.1, 0.1), heading0=0.3, speed_m_s=0.05)
+    frames = list(robot_frames(mounted, truth))
+    expected = true_score(truth, 40.0)
+    right = TrialResult.from_track(tracked(mounted, truth, frames), 40.0, 3.0)
+    assert heading_error_deg(right.start.heading, truth.heading[0]) < 0.1
+    assert math.hypot(right.start.x - truth.x[0], right.start.y - truth.y[0]) < 0.001
+    assert right.score.fitness == pytest.approx(expected.fitness, rel=0.01)
+    wrong = TrialResult.from_track(tracked(arena(tmp_path), truth, frames), 40.0, 3.0)
+    assert heading_error_deg(wrong.start.heading, truth.heading[0]) == pytest.approx(25.0, abs=0.2)
+    assert math.hypot(wrong.start.x - truth.x[0], wrong.start.y - truth.y[0]) == pytest.approx(0.025, abs=0.001)
+    assert abs(wrong.score.fitness / expected.fitness - 1) > 0.2
+
+
+def test_a_mounting_is_in_the_core_frame():
+    """At heading 90 deg the core frame is the arena's (+y forward): the offset appears as given."""
+    mounting = Mounting(yaw_deg=-90.0, x_m=0.02, y_m=0.01)
+    x, y, heading = mounting.marker_pose(1.0, 2.0, math.pi / 2)
+    assert (x, y, heading) == pytest.approx((1.02, 2.01, 0.0))
+    assert mounting.core_pose(x, y, heading) == pytest.approx((1.0, 2.0, math.pi / 2))
+    assert Mounting().core_pose(1.0, 2.0, 0.5) == (1.0, 2.0, 0.5)
 
 
 def test_a_raised_marker_needs_the_ray_to_its_own_plane():
@@ -138,13 +187,27 @@ def test_a_video_that_ends_before_the_trial_is_refused(recorded):
         (lambda t: t.replace("id = 11\n", "id = 10\n"), r"floor_marker: id\(s\) 10 used more than once"),
         (lambda t: t.replace("id = 11\n", "id = 0\n"), r"robot_marker\.id: 0 is also a floor marker"),
         (lambda t: t.replace("x = 0.0\n", 'x = "middle"\n', 1), r"floor_marker\[2\]\.x: 'middle' is not a number"),
+        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw = 5.0}\n"),
+         r"\[robot_marker\.mounting\]: unknown key 'yaw' \(did you mean 'yaw_deg'\?\)"),
+        (lambda t: t.replace("height_m = 0.062\n", 'height_m = 0.062\nmounting = {x_m = "left"}\n'),
+         r"\.robot_marker\.mounting\.x_m: 'left' is not a number"),
+        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw_deg = nan}\n"),
+         r"\.robot_marker\.mounting\.yaw_deg: nan is not a number"),
+        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = 5\n"), r"\.robot_marker\.mounting: 5 is not a table"),
     ],
 )
 def test_bad_arena_files_name_the_field(tmp_path, edit, message):
     path = write_arena(tmp_path)
     path.write_text(edit(path.read_text()))
-    with pytest.raises(ArenaError, match=message):
+    with pytest.raises(ArenaError, match=message) as refused:
         load_arena(path)
+    assert str(refused.value).startswith(str(path))
+
+
+def test_the_registry_marker_id_keeps_the_arenas_mounting(tmp_path):
+    scene = arena(tmp_path, mounting="{yaw_deg = 90.0}")
+    assert scene.with_robot_id(7).mounting == Mounting(90.0) and scene.with_robot_id(7).robot.id == 7
+    assert arena(tmp_path).mounting == Mounting()
 
 
 def test_an_arena_needs_four_floor_markers_and_a_readable_camera_file(tmp_path):

@@ -110,7 +110,7 @@ def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robot
     assert [p.name for p in out.iterdir()] == ["trials.sqlite"] and TrialsDB(out / "trials.sqlite").trials() == []
 
 
-def test_score_writes_the_same_outputs_and_refuses_to_overwrite(tmp_path, camera_video):
+def test_score_writes_the_same_outputs_and_a_second_run_a_fresh_folder(tmp_path, camera_video):
     video, truth = camera_video
     arena_file = write_arena(tmp_path)
     out = tmp_path / "scored"
@@ -120,11 +120,33 @@ def test_score_writes_the_same_outputs_and_refuses_to_overwrite(tmp_path, camera
     folder = Path(summary["folder"])
     assert {p.name for p in folder.iterdir()} == {"frames.csv", "summary.json", "trajectory.csv", "trajectory.png"}
     assert summary["duration_s"] == pytest.approx(12.0, abs=0.11) and summary["start_pose"]["frames"] == 30
+    assert not any(p["bridged"] for p in summary["sample_points"]) and len(summary["sample_points"]) == 11
     code, text = run("fitness", folder / "trajectory.csv", "--direction", 20, "--json")
     assert json.loads(text)["fitness"] == pytest.approx(summary["fitness"], abs=1e-4)
-    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--out", out)
-    assert code != 0 and "exists already" in text
-    assert len(TrialsDB(out / "trials.sqlite").trials()) == 1
+    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--out", out, "--json")
+    assert code == 0, text
+    again = Path(json.loads(text)["folder"])
+    assert again == folder.with_name(f"{folder.name}-2") and (again / "summary.json").is_file()
+    assert json.loads((folder / "summary.json").read_text()) == summary_without_folder(summary)  # the first one untouched
+    assert [row["folder"] for row in TrialsDB(out / "trials.sqlite").trials()] == [str(folder), str(again)]
+
+
+def summary_without_folder(printed: dict) -> dict:
+    return {k: v for k, v in printed.items() if k != "folder"}
+
+
+def test_score_refuses_an_unwritable_output_before_tracking(tmp_path, camera_video, monkeypatch):
+    import robotctl.host.score_video
+
+    def not_now(*args, **kwargs):
+        raise AssertionError("the video was tracked before the output was checked")
+
+    monkeypatch.setattr(robotctl.host.score_video, "score_video", not_now)
+    blocker = tmp_path / "trials"
+    blocker.write_text("a file where the output folder's parent should be")
+    out = blocker / "scored"
+    code, text = run("score", camera_video[0], "--direction", 20, "--arena", write_arena(tmp_path), "--start", 3, "--out", out)
+    assert code != 0 and "Not a directory" in text and str(out) in text
 
 
 def test_repetitions_count_per_robot_controller_and_direction(tmp_path):

@@ -4,6 +4,7 @@ and scored with the learning fitness."""
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,9 +42,13 @@ def _print_result(summary: dict, folder: Path) -> None:
     click.echo(f"  speed      {summary['speed_m_per_min']:.3f} m/min toward {summary['direction_deg']:g} deg")
     click.echo(f"  deviation  {summary['deviation_deg']:.1f} deg")
     start = summary["start_pose"]
-    click.echo(f"  start      heading {start['heading_deg']:.2f} +- {start['heading_sem_deg']:.2f} deg over {start['frames']} rest frame(s)")
+    click.echo(f"  start      heading {start['heading_deg']:.2f} +- {start['heading_uncertainty_deg']:.2f} deg over {start['frames']} rest frame(s)")
     frames = summary["frames"]
     click.echo(f"  frames     {frames['ok']} tracked, {frames['missing']} missing, {frames['rejected']} rejected")
+    for point in summary["sample_points"]:
+        if point["bridged"]:
+            click.echo(f"  bridged    the sample at {point['t']:.1f} s: marker lost {point['lost_s']:.1f} s, "
+                       f"interpolated between {point['fix_before_s']:.2f} s and {point['fix_after_s']:.2f} s")
     for warning in summary.get("warnings", []):
         click.echo(f"  warning    {warning}", err=True)
 
@@ -58,6 +63,18 @@ def _arena(path: Path, camera_file: Path | None):
 
         arena = replace(arena, intrinsics=load_intrinsics(camera_file))
     return arena
+
+
+def _output(out: Path, db: Path | None):
+    """The trials database, OUT made and checked writable first: before any work, so that a trial or a
+    video's tracking is never lost to an output folder that cannot be written."""
+    from ...core.errors import OutputError
+    from ..trials_db import TrialsDB
+
+    out.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise OutputError(f"{out}: the output folder is not writable")
+    return TrialsDB(db or out / "trials.sqlite")
 
 
 def _fresh(folder: Path) -> Path:
@@ -96,13 +113,12 @@ def trial(direction, robot_name, duration, repeat, rest, camera, video, arena_pa
     from ..link import connect
     from ..registry import load_registry, registry_path
     from ..trial import TrialPlan, held_controller, run_trial
-    from ..trials_db import TrialsDB
 
     if (camera is None) == (video is None):
         raise click.UsageError("give --camera (an index or URL) or --video (a file played as the camera)")
     entry = load_registry(registry_path(registry)).robot(robot_name)
     arena = _arena(arena_path, intrinsics)
-    trials = TrialsDB(db or out / "trials.sqlite")
+    trials = _output(out, db)
     summaries = []
     with connect(entry) as link:
         held_controller(link, direction)  # refuse before the camera is opened
@@ -140,17 +156,17 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
     """Score a recorded overhead VIDEO offline, with the same outputs as a live trial."""
     from ..score_video import score_video
     from ..trial_record import write_trial
-    from ..trials_db import TrialsDB
 
     arena = _arena(arena_path, intrinsics).with_robot_id(robot_marker)
+    trials = _output(out, db)
     status = _Status()
     try:
         result, track = score_video(video, direction, arena, start_s, duration, lambda fix, t: status("video", t, fix))
     finally:
         status.done()
-    folder = out / f"{video.stem}_{direction:+g}"
+    folder = _fresh(out / f"{video.stem}_{direction:+g}")  # a name taken, even meanwhile, costs a suffix
     summary = write_trial(folder, result, track)
-    TrialsDB(db or out / "trials.sqlite").add(folder, summary, result.trajectory)
+    trials.add(folder, summary, result.trajectory)
     if as_json:
         echo_json({"folder": str(folder), **summary})
     else:
