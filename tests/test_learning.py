@@ -221,3 +221,15 @@ def test_fair_share_keeps_at_most_one_task_per_slot_in_flight():
         futures = [shared.submit(task, k) for k in range(20)]
         assert [f.result() for f in futures] == list(range(20))
     assert peak[0] == 2
+
+
+def test_an_experiment_grid_files_duration_holds_unless_duration_is_given(tmp_path):
+    config = tmp_path / "grid.toml"
+    config.write_text('bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 1\nevaluations = 1\n'
+                      'duration = 1.5\n\n[settings.random]\nbatch = 1\n')
+    for args, expected in [([], 1.5), (["--duration", "1"], 1.0)]:
+        db = tmp_path / f"e{expected}.sqlite"
+        result = CliRunner().invoke(cli, ["experiment", "--config", str(config), "--db", str(db), *args])
+        assert result.exit_code == 0, result.output
+        with sqlite3.connect(db) as con:
+            assert con.execute("SELECT duration FROM runs").fetchall() == [(expected,)]

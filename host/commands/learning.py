@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
+import signal
 import sys
 import time
+from collections.abc import Iterator
+from concurrent.futures import Executor
+from contextlib import contextmanager
 from pathlib import Path
+from typing import NoReturn
 
 import click
+from click.core import ParameterSource
 
 from ...core.controller import load_controller
 from ...core.errors import ControllerError, SettingsError
@@ -74,6 +81,14 @@ def one_blas_thread():
     return threadpool_limits(limits=1)
 
 
+def _check_settings(learner: str, settings: dict) -> None:
+    """A bad --set is a usage error that names the option."""
+    try:
+        check_settings(learner, settings)
+    except SettingsError as exc:
+        raise click.BadParameter(str(exc), param_hint="--set") from None
+
+
 def _check_output(output: Path, run_id: str, force: bool) -> None:
     """Before a long run: the output can be written, and it does not hold the best of another run (unless
     `force`); the best of this very run (a resumed or extended one) is simply brought up to date."""
@@ -90,6 +105,65 @@ def _check_output(output: Path, run_id: str, force: bool) -> None:
         what = f"the best of run {held}" if held else "a file that is not a learned controller"
         raise click.BadParameter(f"{output} holds {what}, not of this run ({run_id}): give --force to overwrite it, "
                                  f"or another -o", param_hint="-o/--output")
+
+
+def _stored(store, runs) -> int:
+    """Evaluations of the runs that are stored, each up to its budget (a larger budget may have stored more)."""
+    return sum(min(len(store.evaluations(spec.run_id)), spec.evaluations) for spec in runs)
+
+
+def _word(value) -> str:
+    """A parameter's value as typed: -20 for -20.0, a comma-separated list (`_csv`) as one."""
+    if isinstance(value, list):
+        return ",".join(map(_word, value))
+    return repr(value).removesuffix(".0") if isinstance(value, float) else str(value)
+
+
+def _command_line(ctx: click.Context) -> str:
+    """The command as it was given (its parameters from the command line, rebuilt from their values): what to
+    type again to resume."""
+    words = ctx.command_path.split()
+    for param in ctx.command.params:
+        if ctx.get_parameter_source(param.name) is not ParameterSource.COMMANDLINE:
+            continue
+        for value in ctx.params[param.name] if param.multiple else [ctx.params[param.name]]:
+            if isinstance(param, click.Argument):
+                words.append(_word(value))
+            elif not param.is_flag:
+                words += [max(param.opts, key=len), _word(value)]
+            elif value:
+                words.append(max(param.opts, key=len))
+    return shlex.join(words)
+
+
+def _interrupted(db: Path, runs) -> NoReturn:
+    """Ctrl-C: how many evaluations are stored and the command that resumes the runs, then exit status 130
+    (128 + SIGINT), as shells expect, instead of click's bare "Aborted!"."""
+    from ...sim.learning.store import Store
+
+    stored = _stored(Store(db), runs) if db.is_file() else 0
+    which = f"run {runs[0].run_id}" if len(runs) == 1 else f"{len(runs)} runs"
+    ctx = click.get_current_context()
+    click.echo(f"interrupted: {stored} of {sum(spec.evaluations for spec in runs)} evaluations stored in {db} ({which}); "
+               f"resume with: {_command_line(ctx)}", err=True)
+    ctx.exit(130)
+
+
+@contextmanager
+def _sigint_stops(pool: Executor) -> Iterator[None]:
+    """Ctrl-C stops `pool` at once (its futures cancelled, its workers ended), then raises KeyboardInterrupt
+    as usual. An experiment's runs are driven by threads waiting on `pool`: the interrupt reaches only the
+    main thread, and only a stopped executor wakes them."""
+
+    def stop(signum, frame) -> NoReturn:
+        pool.shutdown(wait=False)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _save(controller, output: Path) -> None:
@@ -128,17 +202,18 @@ def learn(body, direction, learner, evaluations, seed, settings, modules, durati
         raise click.BadParameter(f"{evaluations} is not a positive number of evaluations", param_hint="--evaluations")
     spec = RunSpec(body, direction, learner, seed, evaluations, duration, modules, _settings(settings))
     spec.config()  # refuses an unknown body before anything is written
-    try:
-        check_settings(learner, spec.settings)
-    except SettingsError as exc:
-        raise click.BadParameter(str(exc), param_hint="--set") from None
-    _check_output(output, spec.run_id, force)
-    store = Store(db)
-    already = min(len(store.evaluations(spec.run_id)), evaluations)
-    if already:
-        click.echo(f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest", err=True)
-    with _Bar(evaluations, spec.label(), already) as bar, executor(workers, cluster) as pool, one_blas_thread():
-        best = learn_run(spec, store, pool, Progress(on_update=bar))
+    try:  # from here on (the learner's import, the checks, the run), Ctrl-C says how to resume
+        _check_settings(learner, spec.settings)
+        _check_output(output, spec.run_id, force)
+        store = Store(db)
+        already = _stored(store, [spec])
+        if already:
+            click.echo(f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest",
+                       err=True)
+        with _Bar(evaluations, spec.label(), already) as bar, executor(workers, cluster) as pool, one_blas_thread():
+            best = learn_run(spec, store, pool, Progress(on_update=bar))
+    except KeyboardInterrupt:
+        _interrupted(db, [spec])
     _save(best, output)
     p = best.provenance
     summary = {"run_id": spec.run_id, "controller": str(output), "db": str(db), "evaluation": p["evaluation"],
@@ -181,17 +256,22 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
 
     flags = {"bodies": bodies, "directions": directions, "learners": learners, "repetitions": repetitions,
              "evaluations": evaluations, "first_seed": first_seed, "modules": modules}
-    if config_file:
-        grid = load_grid(config_file, duration=duration, **flags)
+    if config_file:  # the file's duration unless --duration is given
+        typed = click.get_current_context().get_parameter_source("duration") is ParameterSource.COMMANDLINE
+        grid = load_grid(config_file, duration=duration if typed else None, **flags)
     else:
         missing = [f"--{k}" for k in ("bodies", "directions", "learners") if not flags[k]]
         if missing:
             raise click.UsageError(f"give {', '.join(missing)} (or --config GRID.toml)")
         grid = Grid(duration=duration, **{k: v for k, v in flags.items() if v is not None})
     runs = grid.runs()
-    store = Store(db)
-    with _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs") as bar, executor(workers, cluster) as pool, one_blas_thread():
-        best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2, workers=workers)
+    try:
+        store = Store(db)
+        bar = _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs")
+        with bar, executor(workers, cluster) as pool, one_blas_thread(), _sigint_stops(pool):
+            best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2, workers=workers)
+    except KeyboardInterrupt:
+        _interrupted(db, runs)
     if out:
         out.mkdir(parents=True, exist_ok=True)
         for spec in runs:

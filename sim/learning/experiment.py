@@ -101,4 +101,8 @@ def run_experiment(
         pool = FairShare(pool, workers)
     with ThreadPoolExecutor(max_workers=max(1, min(parallel_runs, len(runs)))) as drivers:
         futures = {spec.run_id: drivers.submit(learn, spec, store, pool, progress) for spec in runs}
-        return {run_id: future.result() for run_id, future in futures.items()}
+        try:
+            return {run_id: future.result() for run_id, future in futures.items()}
+        except BaseException:  # Ctrl-C or a failed run: the runs not yet started never start
+            drivers.shutdown(wait=False, cancel_futures=True)
+            raise

@@ -124,15 +124,30 @@ def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id,
             continue
         task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules)
         pending[pool.submit(run_task, task)] = k
-    while pending:
-        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-        for future in finished:
-            k = pending.pop(future)
-            result = future.result()
-            store.add_evaluation(run_id, start + k, points[k], result)
-            values[k] = _learner_value(result)
-            progress.update(result.get("fitness"))
+    submitted = dict(pending)
+    try:
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                k = pending.pop(future)
+                result = future.result()
+                store.add_evaluation(run_id, start + k, points[k], result)
+                values[k] = _learner_value(result)
+                progress.update(result.get("fitness"))
+    except BaseException:  # Ctrl-C, a stopped executor, a worker's error
+        _store_finished(submitted, start, points, store, run_id)
+        raise
     return values
+
+
+def _store_finished(submitted: dict[Future, int], start: int, points, store: Store, run_id: str) -> None:
+    """On the way out of an interrupted batch: store every evaluation that finished and is not stored yet,
+    so that none is lost. The database says which are (a Ctrl-C can land between a result and its row,
+    whose transaction is then rolled back)."""
+    stored = store.evaluations(run_id)
+    for future, k in submitted.items():
+        if start + k not in stored and future.done() and not future.cancelled() and future.exception() is None:
+            store.add_evaluation(run_id, start + k, points[k], future.result())
 
 
 def best_controller(spec: RunSpec, store: Store) -> Controller:
