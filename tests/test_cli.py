@@ -135,7 +135,7 @@ def test_sim_eval_json_and_video(tmp_path):
     capture = cv2.VideoCapture(str(video))
     frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
     ok, frame = capture.read()
-    assert ok and frame.shape == (320, 320, 3)
+    assert ok and frame.shape == (480, 640, 3)  # the chase view
     assert frames == 26  # 2 s at 12.5 frames per second, both ends included
 
 

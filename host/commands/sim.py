@@ -1,4 +1,4 @@
-"""`robotctl sim eval`: one simulated evaluation, optionally filmed from above."""
+"""`robotctl sim eval`: one simulated evaluation, optionally filmed (a chase view or from above)."""
 
 from __future__ import annotations
 
@@ -26,27 +26,33 @@ def sim() -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for simulated noise (if any).")
 @modules_option
 @click.option("--physics-hz", type=float, help="Physics steps per second (default: the simulator's).")
-@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="Write a top-down movie (.mp4 or .gif).")
+@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="Write a movie of the run (.mp4 or .gif).")
+@click.option("--view", type=click.Choice(["chase", "top"]),
+              help="The movie's camera: chase (640x480, behind the robot, 30 deg up; the default) or top (320x320, from above).")
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
 @click.option("--json", "as_json", is_flag=True, help="Print the documented JSON result, with the sampled trajectory.")
-def evaluate_command(body, controller_file, direction, duration, seed, modules, physics_hz, video, gui, as_json) -> None:
+def evaluate_command(body, controller_file, direction, duration, seed, modules, physics_hz, video, view, gui, as_json) -> None:
     """Run CONTROLLER.json on BODY (suite name or YAML path) and score it."""
     from ...sim.simulator import SimConfig, evaluate
 
     if duration <= 0:
         raise click.BadParameter(f"{duration} is not a positive number of seconds", param_hint="--duration")
+    if view is not None and video is None:
+        raise click.BadParameter("needs --video", param_hint="--view")
     config = SimConfig(modules=modules, gui=gui, **({"physics_hz": physics_hz} if physics_hz else {}))
     loaded = load_controller(controller_file)
     direction = loaded.direction_deg if direction is None else direction
     recorder = None
     if video is not None:
-        from ...sim.video import TopDownRecorder
+        from ...sim.video import VIEWS
 
-        recorder = TopDownRecorder(video, direction)
-    result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=recorder)
-    if recorder is not None:
-        recorder.close()
-        click.echo(f"video written to {video} ({recorder.frames} frames)", err=True)
+        recorder = VIEWS[view or "chase"](video, direction)
+    try:
+        result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=recorder)
+    finally:  # a run that fails still leaves a playable video of what happened up to the failure
+        if recorder is not None:
+            recorder.close()
+            click.echo(f"video written to {video} ({recorder.frames} frames)", err=True)
     if as_json:
         echo_json(result.to_dict())
     else:
