@@ -98,6 +98,10 @@ class ReplayMismatch(RobotctlError, RuntimeError):
     """A resumed run's learner did not propose what the stored run evaluated."""
 
 
+class RunChanged(ReplayMismatch):
+    """A run's stored evaluations were made under another identity than the one resuming it (or a worker's)."""
+
+
 class StoreError(RobotctlError, OSError):
     """The experiment database cannot be used."""
 

@@ -194,7 +194,7 @@ def _common_options(f):
 def learn(body, direction, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force, as_json) -> None:
     """Learn a controller for BODY and a target direction; resumes the same run if it was interrupted."""
     from ...sim.learning.executors import executor
-    from ...sim.learning.run import Progress, RunSpec
+    from ...sim.learning.run import Progress, RunSpec, resumable
     from ...sim.learning.run import learn as learn_run
     from ...sim.learning.store import Store
 
@@ -206,6 +206,7 @@ def learn(body, direction, learner, evaluations, seed, settings, modules, durati
         _check_settings(learner, spec.settings)
         _check_output(output, spec.run_id, force)
         store = Store(db)
+        resumable(spec, store)  # a run made by another simulator or learner is refused before it says it resumes
         already = _stored(store, [spec])
         if already:
             click.echo(f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest",

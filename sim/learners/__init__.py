@@ -12,6 +12,7 @@ from ...core.topology import Topology
 from .base import Learner
 
 LEARNERS = ("bo", "hyperneat", "cmaes", "random")
+DATA_FILES = {"hyperneat": ("neat_config.ini",)}  # files of this package a learner reads: part of its code for a run's identity
 _NOT_SETTINGS = ("self", "dim", "seed", "coordinates")  # what make_learner passes itself
 
 

@@ -3,7 +3,8 @@
 Runs share one executor (local processes or a Dask cluster). Each run is driven by a thread of this process
 that asks its learner and submits the batch's evaluations, so evaluations of different runs and of one batch
 fill the workers together. Every evaluation is stored as it finishes; running the same experiment again
-resumes every unfinished run.
+resumes every unfinished run - unless one was made by another simulator or learner (`run.resumable`): then
+none starts.
 """
 
 from __future__ import annotations
@@ -14,11 +15,11 @@ from pathlib import Path
 
 from ...core.body import SUITE, load_body
 from ...core.controller import Controller
-from ...core.errors import GridError, SettingsError
+from ...core.errors import GridError, RunChanged, SettingsError
 from ...core.files import read_toml, refuse_unknown_keys, suggestions
 from ..learners import LEARNERS, check_settings
 from .executors import FairShare
-from .run import Progress, RunSpec, learn
+from .run import Progress, RunSpec, learn, resumable
 from .store import Store
 
 PAPER_DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
@@ -94,9 +95,19 @@ def run_experiment(
     grid: Grid, store: Store, pool: Executor, progress: Progress | None = None, parallel_runs: int = 8, workers: int | None = None
 ) -> dict[str, Controller]:
     """Run every run of the grid to its budget; returns the best controller of each run by run id.
-    With `workers`, the runs share the executor's workers fairly (`FairShare`)."""
+    With `workers`, the runs share the executor's workers fairly (`FairShare`). Before any starts, every run
+    is checked to be resumable: a refusal names the first run refused and counts the others."""
     progress = progress or Progress()
     runs = grid.runs()
+    refused = []
+    for spec in runs:
+        try:
+            resumable(spec, store)
+        except RunChanged as exc:
+            refused.append(str(exc))
+    if refused:
+        others = f" (and {len(refused) - 1} more of this experiment's runs likewise)" if len(refused) > 1 else ""
+        raise RunChanged(refused[0] + others)
     if workers:
         pool = FairShare(pool, workers)
     with ThreadPoolExecutor(max_workers=max(1, min(parallel_runs, len(runs)))) as drivers:

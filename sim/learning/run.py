@@ -5,6 +5,11 @@ resumes it: stored evaluations are replayed through a fresh learner, which must 
 points, and only the missing ones are evaluated. Evaluations of one batch run in parallel on the executor;
 the learner sees their values in batch order, so the result does not depend on the number of workers or on
 where they run.
+
+What else decides a run's numbers (code, simulator settings, module specs, library versions) is its identity
+(`identity`), recorded with the run: a run whose stored evaluations were made under another one is refused,
+not resumed (`resumable`, which every resume goes through), and every worker checks its own before it
+evaluates. (BO replays without proposing, so a changed learner is caught only by this.)
 """
 
 from __future__ import annotations
@@ -26,8 +31,9 @@ from ...core.errors import ReplayMismatch, SettingsError, SimulationError
 from ...core.modules import load_module_set
 from ...core.topology import topology
 from ..learners import make_learner
+from .identity import CheckedTask, check_stored, run_identity
 from .store import Store
-from .task import EvaluationTask, run_task
+from .task import EvaluationTask
 
 FAILED_FITNESS = 0.0  # what a learner is told for a broken simulation: "did not move"
 
@@ -76,6 +82,14 @@ class Progress:
                 self.on_update(self)
 
 
+def resumable(spec: RunSpec, store: Store) -> dict:
+    """The run's identity, once its stored evaluations, if any, are known to have been made under it (raises
+    `RunChanged` naming what changed otherwise): every resume goes through here, before anything is written."""
+    current = run_identity(load_body(spec.body), spec.modules, spec.learner)
+    check_stored(spec.run_id, spec.label(), store.identity(spec.run_id), current, len(store.evaluations(spec.run_id)))
+    return current
+
+
 def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None) -> Controller:
     """Run (or resume) `spec` to its budget; return the best controller found, with provenance."""
     if spec.evaluations < 1:
@@ -86,7 +100,9 @@ def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None
     amplitude = load_module_set(spec.modules).hinge.range_rad
     learner = make_learner(spec.learner, topo, spec.seed, **spec.settings)
     run_id = spec.run_id
-    store.ensure_run(run_id, spec.config(), spec.evaluations)
+    identity = resumable(spec, store)
+    store.ensure_run(run_id, spec.config(), spec.evaluations, identity)
+    evaluate = CheckedTask(run_id, identity)
     stored = store.evaluations(run_id)
     index = 0
     while index < spec.evaluations:
@@ -99,7 +115,7 @@ def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None
             index += size
             continue
         points = learner.ask()[:size]
-        values = _evaluate_batch(spec, body, amplitude, points, index, stored, store, run_id, pool, progress)
+        values = _evaluate_batch(spec, body, amplitude, points, index, stored, store, run_id, pool, evaluate, progress)
         if size == learner.batch_size:
             learner.tell(points, values)
         index += size
@@ -111,7 +127,7 @@ def _learner_value(evaluation: dict) -> float:
     return FAILED_FITNESS if evaluation["fitness"] is None else evaluation["fitness"]
 
 
-def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id, pool, progress) -> np.ndarray:
+def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id, pool, evaluate, progress) -> np.ndarray:
     values = np.empty(len(points))
     pending: dict[Future, int] = {}
     for k, point in enumerate(points):
@@ -123,7 +139,7 @@ def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id,
             progress.update(stored[i]["fitness"])
             continue
         task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules)
-        pending[pool.submit(run_task, task)] = k
+        pending[pool.submit(evaluate, task)] = k
     submitted = dict(pending)
     try:
         while pending:
@@ -134,7 +150,7 @@ def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id,
                 store.add_evaluation(run_id, start + k, points[k], result)
                 values[k] = _learner_value(result)
                 progress.update(result.get("fitness"))
-    except BaseException:  # Ctrl-C, a stopped executor, a worker's error
+    except BaseException:  # Ctrl-C, a stopped executor, a worker's error (or refusal: `CheckedTask`)
         _store_finished(submitted, start, points, store, run_id)
         raise
     return values

@@ -1,11 +1,14 @@
 """The results database (SQLite): runs and every evaluation, committed one by one.
 
 Tables:
-  runs(id, body, fingerprint, direction, learner, seed, duration, budget, config, created, finished)
+  runs(id, body, fingerprint, direction, learner, seed, duration, budget, config, created, finished, identity)
   evaluations(run_id, idx, params, weights, fitness, speed, deviation, distance, path_length, heading,
               trajectory, error, wall_s, worker, created)
 `params` (unit cube), `weights` and `trajectory` ([t, x, y, heading] at 2 Hz) are JSON arrays; `config`
-is the run's whole configuration as JSON. A failed evaluation has NULL fitness and its error text.
+is the run's whole configuration as JSON (its id is a hash of it); `identity` is what else its evaluations
+depend on (`identity.run_identity`: code, settings, module specs, library versions) as JSON, NULL in runs
+stored before it was recorded (a database from then gains the column when opened). A failed evaluation has
+NULL fitness and its error text.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from ...core.errors import StoreError
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     id TEXT PRIMARY KEY, body TEXT, fingerprint TEXT, direction REAL, learner TEXT, seed INTEGER,
-    duration REAL, budget INTEGER, config TEXT, created REAL, finished REAL
+    duration REAL, budget INTEGER, config TEXT, created REAL, finished REAL, identity TEXT
 );
 CREATE TABLE IF NOT EXISTS evaluations (
     run_id TEXT REFERENCES runs(id), idx INTEGER, params TEXT, weights TEXT, fitness REAL, speed REAL,
@@ -38,6 +41,8 @@ class Store:
             self.db = sqlite3.connect(self.path, check_same_thread=False, timeout=30)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.executescript(SCHEMA)
+            if "identity" not in {row[1] for row in self.db.execute("PRAGMA table_info(runs)")}:
+                self.db.execute("ALTER TABLE runs ADD COLUMN identity TEXT")
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: cannot open the results database: {exc}") from None
         self.lock = threading.Lock()
@@ -45,7 +50,10 @@ class Store:
     def close(self) -> None:
         self.db.close()
 
-    def ensure_run(self, run_id: str, config: dict, budget: int) -> None:
+    def ensure_run(self, run_id: str, config: dict, budget: int, identity: dict | None = None) -> None:
+        """Record the run, or raise its budget. `identity`, when given, replaces the stored one: the caller has
+        checked that the run's stored evaluations, if any, were made under it (`run.resumable`). A run without
+        one is not resumed once it has evaluations."""
         with self.lock, self.db:
             self.db.execute(
                 "INSERT OR IGNORE INTO runs (id, body, fingerprint, direction, learner, seed, duration, budget, config, created)"
@@ -53,7 +61,14 @@ class Store:
                 (run_id, config["body"], config["fingerprint"], config["direction"], config["learner"], config["seed"],
                  config["duration"], budget, json.dumps(config, sort_keys=True), time.time()),
             )
-            self.db.execute("UPDATE runs SET budget = MAX(budget, ?) WHERE id = ?", (budget, run_id))
+            self.db.execute("UPDATE runs SET budget = MAX(budget, ?), identity = COALESCE(?, identity) WHERE id = ?",
+                            (budget, None if identity is None else json.dumps(identity, sort_keys=True), run_id))
+
+    def identity(self, run_id: str) -> dict | None:
+        """The run's recorded identity; None for a run not stored, or stored before identities were recorded."""
+        with self.lock:
+            row = self.db.execute("SELECT identity FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return json.loads(row[0]) if row and row[0] else None
 
     def finish_run(self, run_id: str) -> None:
         with self.lock, self.db:

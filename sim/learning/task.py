@@ -28,16 +28,23 @@ class EvaluationTask:
     seed: int = 0
 
 
+def sim_config(modules: str | None):
+    """The simulator settings every learning evaluation uses (and a run's identity records)."""
+    from ..simulator import SimConfig  # loads pybullet: only where evaluations are made or checked
+
+    return SimConfig(modules=modules)
+
+
 def run_task(task: EvaluationTask) -> dict:
     """Evaluate one point; a broken simulation is reported, never scored."""
-    from ..simulator import SimConfig, SimulationError, evaluate
+    from ..simulator import SimulationError, evaluate
 
     started = time.perf_counter()
     weights = to_weights(np.array(task.point))
     controller = Controller(topology(task.body), weights, task.direction, task.amplitude_rad)
     result = {"weights": [float(w) for w in weights], "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
-        evaluation = evaluate(task.body, controller, task.direction, task.duration, task.seed, SimConfig(modules=task.modules))
+        evaluation = evaluate(task.body, controller, task.direction, task.duration, task.seed, sim_config(task.modules))
     except SimulationError as exc:
         result.update(error=str(exc), wall_s=time.perf_counter() - started)
         return result
