@@ -6,7 +6,9 @@ calibration, direction and clamps; uncalibrated default servos unless a map is g
 
 Servo model: each tick of the controller (its own rate, 50 Hz by default) sets position targets that are held
 until the next tick (the zero-order hold the robot has); PyBullet's position motors reach them within the
-module set's torque and speed limits. The physics step divides the control period exactly.
+module set's torque and speed limits. The physics step divides the control period exactly. A more realistic
+servo (torque-speed line, deadband, backlash, latency; each a `SimConfig` setting, off by default) runs
+between the commands and those motors (`_Servos`).
 
 Timeline of an evaluation: the robot is placed at rest just above the ground with its joints at zero, the
 runtime ramps its joints to the CPG's first targets, the robot settles, and only then does the trial start
@@ -20,6 +22,7 @@ import math
 import os
 import sys
 import tempfile
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
@@ -72,6 +75,11 @@ class SimConfig:
     ramp_speed_rad_s: float = RAMP_SPEED_RAD_S  # joint speed of the runtime's ramp to the first targets
     rest_s: float = 0.5  # rest after the ramp, before t = 0
     target_noise_rad: float = 0.0  # Gaussian noise on every trial tick's joint targets (seeded), clipped by the pulse map
+    # The servo model beyond the ideal position motor (`_Servos`); each part is off by default.
+    torque_speed_line: bool = False  # torque available falls from the spec's (stall) at rest to 0 at its speed (no load)
+    deadband_rad: float = 0.0  # a command closer than this to the servo's held target is ignored
+    backlash_rad: float = 0.0  # play between motor and output (its whole width)
+    latency_s: float = 0.0  # commands reach the servos this much later; a whole number of physics steps
     max_core_height: float = 0.5
     floor_tolerance: float = 0.02  # a box corner more than this below the floor has fallen through it
     gui: bool = False
@@ -110,7 +118,10 @@ class World:
         c.setAdditionalSearchPath(pybullet_data.getDataPath())
         c.setGravity(0, 0, -9.81)
         c.setPhysicsEngineParameter(fixedTimeStep=1.0 / config.physics_hz, numSolverIterations=config.solver_iterations, deterministicOverlappingPairs=1)
-        friction = geometry.modules.friction
+        # Bullet's contact friction is the product of the two bodies' (btManifoldResult's
+        # calculateCombinedFriction): the square root on floor and links makes every contact, robot-floor and
+        # robot-robot, have the spec's coefficient.
+        friction = math.sqrt(geometry.modules.friction)
         self.floor = c.loadURDF("plane.urdf")
         c.changeDynamics(self.floor, -1, lateralFriction=friction)
         self.robot = self._load_robot()
@@ -134,6 +145,7 @@ class World:
         self._ones = [1.0] * len(self.joints)
         self._limit_speeds()
         self._check_mass()
+        self.servos = _Servos(self) if _Servos.wanted(config) else None
 
     def _load_robot(self) -> int:
         spawn_z = -self.geometry.lowest_point + 0.002
@@ -160,15 +172,25 @@ class World:
 
     # set_targets, advance and base_pose run every tick: they call pybullet directly, without keywords to merge.
     def set_targets(self, targets: np.ndarray) -> None:
+        """Command the servos (through the servo model when one is set)."""
+        if self.servos is not None:
+            self.servos.command(targets)
+        else:
+            self._drive(targets, self.torque)
+
+    def _drive(self, targets, forces) -> None:
+        """PyBullet's position motors: these targets, at most these torques."""
         pybullet.setJointMotorControlArray(
-            self.robot, self.joints, pybullet.POSITION_CONTROL, targetPositions=targets, forces=self.torque,
+            self.robot, self.joints, pybullet.POSITION_CONTROL, targetPositions=targets, forces=forces,
             positionGains=self._gains, velocityGains=self._ones, physicsClientId=self.cid,
         )
 
     def advance(self) -> None:
         """One control period of physics."""
-        step, cid = pybullet.stepSimulation, self.cid
+        step, cid, servos = pybullet.stepSimulation, self.cid, self.servos
         for _ in range(self.substeps):
+            if servos is not None:
+                servos.update()
             step(physicsClientId=cid)
 
     def base_pose(self) -> tuple[tuple, tuple]:
@@ -223,6 +245,92 @@ class World:
 
 
 _CORNER_SIGNS = [(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+_NO_TORQUE = 1e-12  # N m: "no torque" to PyBullet, which skips a motor given 0 and goes on reporting its last torque
+
+
+class _Servos:
+    """The servo model between the commands and PyBullet's position motors, run before every physics step.
+
+    - latency: a command reaches the servos `latency_s` after it is sent (a queue of physics steps);
+    - deadband: the servo keeps its held target while a command differs from it by less than `deadband_rad`;
+    - torque-speed line: the torque that drives the joint the way it turns is stall * (1 - |speed| / no-load
+      speed) (the spec's torque and speed), up to stall when it brakes: a DC motor at full voltage;
+    - backlash: a play of `backlash_rad` between the motor and the output. Inside the play the motor (a light
+      one: it follows the servo's speed law at once) moves on its own and the output feels no torque; once it
+      meets the output it pushes that way with the servo's torque and moves with the output, until it would
+      have to pull (judged from the torque of the step before). The output cannot pass the motor by more than
+      half the play: if it does, it pushes the motor back.
+    """
+
+    def __init__(self, world: World) -> None:
+        config, n = world.config, len(world.joints)
+        steps = config.latency_s * config.physics_hz
+        if config.latency_s < 0 or abs(steps - round(steps)) > 1e-9:
+            raise SettingsError(f"servo latency {config.latency_s} s is not a whole number of physics steps (1/{config.physics_hz:g} s)")
+        if config.deadband_rad < 0 or config.backlash_rad < 0:
+            raise SettingsError(f"servo deadband {config.deadband_rad} and backlash {config.backlash_rad} rad must not be negative")
+        self.world, self.delay, self.deadband = world, int(round(steps)), config.deadband_rad
+        self.line, self.half_play = config.torque_speed_line, config.backlash_rad / 2
+        self.bandwidth, self.dt = config.servo_bandwidth, 1.0 / config.physics_hz
+        self.stall, self.no_load = np.array(world.torque), np.array(world.speed)
+        self.pending: deque[tuple[int, np.ndarray]] = deque()  # (physics step it arrives at, targets)
+        self.steps = 0
+        self.held = np.zeros(n)  # the target the servos act on: powered up at neutral, where the joints start
+        self.motor = np.zeros(n)  # the motor's side of the play, as an output angle
+        self.contact = np.zeros(n)  # +1 / -1: the motor pushes the output that way; 0: free in the play
+        self.touch = self.half_play * (1 - 1e-6)  # the motor is at an end of the play (rounding aside)
+        self.per_step = self.line or self.half_play > 0  # the torque limits or targets change every physics step
+        if not self.per_step:
+            world._drive(self.held, world.torque)
+
+    @staticmethod
+    def wanted(config: SimConfig) -> bool:
+        """Whether any part is on (with none, the World drives PyBullet's motors directly, as it always did)."""
+        return config.torque_speed_line or config.deadband_rad != 0 or config.backlash_rad != 0 or config.latency_s != 0
+
+    def command(self, targets: np.ndarray) -> None:
+        self.pending.append((self.steps + self.delay, np.array(targets, dtype=float)))
+
+    def update(self) -> None:
+        """Before one physics step: deliver the commands due, then set the motors' targets and torques."""
+        arrived = False
+        while self.pending and self.pending[0][0] <= self.steps:
+            targets = self.pending.popleft()[1]
+            self.held = np.where(np.abs(targets - self.held) >= self.deadband, targets, self.held)
+            arrived = True
+        self.steps += 1
+        if self.per_step:
+            self._drive()
+        elif arrived:
+            self.world._drive(self.held, self.world.torque)
+
+    def _drive(self) -> None:
+        world, h = self.world, self.half_play
+        states = pybullet.getJointStates(world.robot, world.joints, physicsClientId=world.cid)
+        position = np.array([s[0] for s in states])
+        velocity = np.array([s[1] for s in states])
+        torque = np.array([s[3] for s in states])  # of the step before
+        if h > 0:
+            moved = np.where(self.contact != 0, position + self.contact * h, self.motor + self._speed(self.motor) * self.dt)
+            self.motor = np.minimum(np.maximum(moved, position - h), position + h)
+            offset = self.motor - position
+            touching = (offset >= self.touch).astype(float) - (offset <= -self.touch)
+            # In contact the motor can only push: it lets go once the last step needed it to pull the output.
+            self.contact = np.where(self.contact == 0, touching, np.where(torque * self.contact < 0, 0.0, self.contact))
+            push, targets, engaged = self.contact, self.held - offset, self.contact != 0  # the servo law at the motor's angle
+        else:
+            push, targets, engaged = np.sign(self._speed(position) - velocity), self.held, True
+        limit = self.stall
+        if self.line:
+            # PyBullet's limit holds both ways: the line's wherever the motor may drive the way the joint turns,
+            # as it means to or as it did the step before; stall only where it brakes.
+            motoring = (push * velocity > 0) | (torque * velocity > 0)
+            limit = np.where(motoring, self.stall * np.maximum(1 - np.abs(velocity) / self.no_load, 0.0), self.stall)
+        world._drive(targets, np.maximum(np.where(engaged, limit, 0.0), _NO_TORQUE))
+
+    def _speed(self, angle: np.ndarray) -> np.ndarray:
+        """The speed the servo's controller asks for at this motor angle (PyBullet's law, the motors' own)."""
+        return np.minimum(np.maximum(self.bandwidth * (self.held - angle), -self.no_load), self.no_load)
 
 
 class _Client:

@@ -9,12 +9,11 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-
-from robotctl.core.body import SUITE, BodyError, load_body, parse_body
-from robotctl.sim.geometry import OVERLAP_TOLERANCE, Box, Geometry, _check_overlaps, build_geometry
+from robotctl.core.body import BRICK, CORE, HINGE, SUITE, BodyError, load_body, parse_body
 from robotctl.core.modules import load_module_set, module_set_names
+from robotctl.sim.geometry import OVERLAP_TOLERANCE, Box, Geometry, _check_overlaps, build_geometry
 from robotctl.sim.urdf import to_urdf
+from scipy.spatial.transform import Rotation
 
 SETS = ("v1", "revolve2019")
 
@@ -178,6 +177,97 @@ def test_link_inertia_matches_point_quadrature(name, module_set):
         for m, p in zip(masses, points - com):
             expected += m * (p @ p * np.eye(3) - np.outer(p, p))
         assert link.inertia() == pytest.approx(expected, rel=1e-9, abs=1e-14)
+
+
+# --- the hinge's boxes against Revolve2's V1 hinge ---------------------------------------------------------
+
+# Revolve2's V1 active hinge (ci-group/revolve2 at 8156a66: body/v1/_active_hinge_v1.py), placed as its builder
+# (modular_robot_simulation/.../_active_hinge_builder.py) places it, written out here independently of modules.toml:
+# the frame box at frame.x / 2 from the slot face, the servo body at frame_offset / 2 + servo_offset, the plate
+# beside it, the joint at frame_offset / 2 + joint_offset, the child at the servo body + child_offset.
+R2_FRAME, R2_SERVO1, R2_SERVO2 = (0.018, 0.053, 0.0165891), (0.0583, 0.0512, 0.020), (0.002, 0.053, 0.053)
+R2_FRAME_OFFSET, R2_SERVO_OFFSET, R2_JOINT_OFFSET = 0.04525, 0.0299, 0.0119
+R2_SERVO1_AT = R2_FRAME_OFFSET / 2 + R2_SERVO_OFFSET
+
+
+def test_v1_hinge_is_revolve2s():
+    hinge = load_module_set("v1").hinge
+    frame, servo, plate = hinge.boxes
+    assert (frame.side, servo.side, plate.side) == ("frame", "servo", "servo")
+    assert (frame.size, servo.size, plate.size) == (R2_FRAME, R2_SERVO1, R2_SERVO2)
+    assert frame.center == pytest.approx(R2_FRAME[0] / 2, abs=1e-12)
+    assert servo.center == pytest.approx(R2_SERVO1_AT, abs=1e-12)
+    assert plate.center == pytest.approx(R2_SERVO1_AT + (R2_SERVO1[0] + R2_SERVO2[0]) / 2, abs=1e-12)
+    assert hinge.axis_offset == pytest.approx(R2_FRAME_OFFSET / 2 + R2_JOINT_OFFSET, abs=1e-12)
+    assert hinge.child_offset == pytest.approx(R2_SERVO1_AT + R2_SERVO1[0] / 2 + 0.002, abs=1e-12)
+
+
+def _extent(box) -> tuple[float, float]:
+    return box.center - box.size[0] / 2, box.center + box.size[0] / 2
+
+
+@pytest.mark.parametrize("module_set", SETS)
+def test_hinge_boxes_close_the_chain(module_set):
+    """Along the chain the frame starts on the parent's face, the servo side's boxes follow one another without
+    a gap and the last one ends on the child's face; the joint axis passes through the servo body."""
+    hinge = load_module_set(module_set).hinge
+    frames = [b for b in hinge.boxes if b.side == "frame"]
+    servos = sorted((b for b in hinge.boxes if b.side == "servo"), key=lambda b: b.center)
+    assert [_extent(b)[0] for b in frames] == [pytest.approx(0.0, abs=1e-12)]
+    for near, far in zip(servos, servos[1:]):
+        assert _extent(far)[0] == pytest.approx(_extent(near)[1], abs=1e-12)
+    assert _extent(servos[-1])[1] == pytest.approx(hinge.child_offset, abs=1e-12)
+    assert _extent(servos[0])[0] < hinge.axis_offset < _extent(servos[0])[1]
+    # the servo body starts where the frame ends (revolve2019) or 5.4 mm further, where the frame's arms reach
+    # to the axis and Revolve2 has no box (v1)
+    gap = _extent(servos[0])[0] - _extent(frames[0])[1]
+    assert gap == pytest.approx({"v1": 0.005375, "revolve2019": -0.007725}[module_set], abs=1e-12)
+
+
+@pytest.mark.parametrize("name", ["spider9", "gecko12", "babyC"])
+@pytest.mark.parametrize("module_set", SETS)
+def test_built_hinges_touch_parent_and_child(name, module_set):
+    """In a built body every hinge's frame box touches its parent's box, and its child's box its last box (in
+    the paper-era set a brick reaches 1.5 mm past its slot face, by design: they overlap by that much)."""
+    geo = geometry(name, module_set)
+    body = geo.body
+    boxes: dict[str, list[Box]] = {}
+    for box in geo.boxes:
+        boxes.setdefault(box.module_id, []).append(box)
+
+    def gap(a: Box, b: Box) -> float:
+        """The largest separation of two axis-aligned boxes along any axis (negative: they overlap)."""
+        (a_low, a_high), (b_low, b_high) = a.aabb(), b.aabb()
+        return float(np.max(np.maximum(b_low - a_high, a_low - b_high)))
+
+    spec = load_module_set(module_set)
+    reach = {BRICK: spec.brick.size[1] / 2 - spec.brick.slot_distance, CORE: 0.0, HINGE: 0.0}  # past the slot face
+    for hinge in body.hinges:
+        frame, *_, last = boxes[hinge.id]
+        parent = body.module(hinge.parent)
+        assert gap(boxes[parent.id][-1], frame) == pytest.approx(-reach[parent.kind], abs=1e-12), hinge.id  # a hinge: its plate
+        for child in (m for m in body.modules if m.parent == hinge.id):
+            assert gap(last, boxes[child.id][0]) == pytest.approx(-reach[child.kind], abs=1e-12), child.id
+
+
+def test_spider9_base_inertia_from_the_boxes_by_hand():
+    """spider9's base link is the core and the four hip frames (the hips yaw: each frame box stands on its
+    axis side, 0.053 m tall, 0.018 m along its leg, 0.0166 m across), at 0.0445 + 0.009 m from the centre."""
+    spec = load_module_set("v1")
+    (cx, cy, cz), core_mass = spec.core.size, spec.core.mass
+    along, tall, across = R2_FRAME[0], R2_FRAME[1], R2_FRAME[2]
+    mass, r = 0.011, 0.0445 + R2_FRAME[0] / 2
+    core = core_mass / 12 * np.array([cy**2 + cz**2, cx**2 + cz**2, cx**2 + cy**2])
+    # two frames on the y axis (along = y, across = x), two on the x axis (along = x, across = y)
+    on_y = mass / 12 * np.array([along**2 + tall**2, across**2 + tall**2, along**2 + across**2])
+    on_x = mass / 12 * np.array([across**2 + tall**2, along**2 + tall**2, along**2 + across**2])
+    shift = mass * r**2 * np.array([[1, 0, 1], [0, 1, 1]])  # parallel axes: y-axis frames, x-axis frames
+    expected = core + 2 * (on_y + on_x) + 2 * shift.sum(axis=0)
+    base = geometry("spider9", "v1").links[0]
+    assert base.com() == pytest.approx(np.zeros(3), abs=1e-15)
+    assert np.diag(base.inertia()) == pytest.approx(expected, rel=1e-12)
+    assert base.inertia() - np.diag(np.diag(base.inertia())) == pytest.approx(np.zeros((3, 3)), abs=1e-15)
+    assert expected * 1e6 == pytest.approx([315.14, 315.14, 458.18], abs=0.01)  # was 351/351/530 with the frame at 22.6 mm
 
 
 # --- overlaps ------------------------------------------------------------------------------------------
