@@ -214,14 +214,18 @@ class World:
         position, orientation = self.base_pose()
         return tuple(float(v) for v in self.core_poses(np.array([[*position, *orientation]]))[0])
 
-    def lowest_point(self) -> float:
-        """Height of the lowest box corner of the whole robot."""
+    def _frames(self) -> list[tuple]:
+        """World pose (position, quaternion) of the core frame, then of each hinge's link (geometry order)."""
         c = self.client
         frames = [c.multiplyTransforms(*self.base_pose(), *self._com_to_core)]
         frames += [(state[4], state[5]) for state in c.getLinkStates(self.robot, self.joints)]
+        return frames
+
+    def lowest_point(self, frames: list[tuple] | None = None) -> float:
+        """Height of the lowest box corner of the whole robot."""
         lowest = math.inf
-        for (position, orientation), corners in zip(frames, self._corners):
-            z_row = np.array(c.getMatrixFromQuaternion(orientation)[6:9])  # world z of each link axis
+        for (position, orientation), corners in zip(frames or self._frames(), self._corners):
+            z_row = np.array(self.client.getMatrixFromQuaternion(orientation)[6:9])  # world z of each link axis
             lowest = min(lowest, float(np.min(corners @ z_row)) + position[2])
         return lowest
 
@@ -231,12 +235,14 @@ class World:
         return tuple(np.array([s[k] for s in states]) for k in (0, 1, 3))
 
     def check(self, t: float) -> None:
-        x, y, z, heading = self.core_pose()
-        if not all(math.isfinite(v) for v in (x, y, z, heading)):
+        """The safety checks of every tenth tick, from PyBullet's own transforms (cheap: no scipy per call)."""
+        frames = self._frames()
+        (x, y, z), orientation = frames[0]
+        if not all(math.isfinite(v) for v in (x, y, z, *orientation)):
             raise SimulationError(f"physics produced a non-finite core pose at t = {t:.3f} s")
         if z > self.config.max_core_height:
             raise SimulationError(f"the core is {z:.3f} m above the floor at t = {t:.3f} s (limit {self.config.max_core_height} m)")
-        low = self.lowest_point()
+        low = self.lowest_point(frames)
         if low < -self.config.floor_tolerance:
             raise SimulationError(f"part of the robot is {-low:.3f} m below the floor at t = {t:.3f} s")
 
