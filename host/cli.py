@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from ..core.errors import RobotctlError
-from .commands import bodies, calibrate, calibrate_arena, calibrate_camera, controller, fitness, learning, robot, sim, trial
+from .commands import bodies, calibrate, calibrate_arena, calibrate_camera, controller, fitness, lab, learning, robot, sim, trial
 
 
 class _Group(click.Group):
@@ -48,6 +48,7 @@ cli.add_command(calibrate_camera.markers)
 calibrate.calibrate.add_command(calibrate_camera.camera)
 calibrate.calibrate.add_command(calibrate_arena.arena)
 learning.report.add_command(trial.report_trials)
+cli.add_command(lab.lab)
 
 
 def main() -> None:

@@ -100,30 +100,40 @@ class Evaluation:
         return data
 
 
+def open_arena(config: SimConfig, friction: float) -> int:
+    """A PyBullet physics server with gravity, the physics settings of `config` and a flat floor of the module
+    set's `friction` (the square root of it, see `World`): its client id."""
+    with _quiet():
+        cid = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
+    c = _Client(cid)
+    c.setAdditionalSearchPath(pybullet_data.getDataPath())
+    c.setGravity(0, 0, -9.81)
+    c.setPhysicsEngineParameter(fixedTimeStep=1.0 / config.physics_hz, numSolverIterations=config.solver_iterations, deterministicOverlappingPairs=1)
+    c.changeDynamics(c.loadURDF("plane.urdf"), -1, lateralFriction=math.sqrt(friction))
+    return cid
+
+
 class World:
-    """One PyBullet world holding one robot on a flat floor."""
+    """One robot on a flat floor: in a PyBullet world of its own, or (`cid`, `origin`) placed in an arena that
+    `open_arena` made and that holds other robots too (the virtual lab's)."""
 
     FORWARD_YAW = -math.pi / 2  # core yaw that points the robot's forward axis (core +y) along world +x
 
-    def __init__(self, geometry: Geometry, config: SimConfig, control_dt: float) -> None:
+    def __init__(self, geometry: Geometry, config: SimConfig, control_dt: float, cid: int | None = None,
+                 origin: tuple[float, float] = (0.0, 0.0)) -> None:
         substeps = config.physics_hz * control_dt
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
             raise SettingsError(f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s")
-        self.geometry, self.config = geometry, config
+        self.geometry, self.config, self.origin = geometry, config, origin
         self.substeps = int(round(substeps))
-        with _quiet():
-            self.cid = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
+        self.owns_arena = cid is None
+        self.cid = open_arena(config, geometry.modules.friction) if cid is None else cid
         c = _Client(self.cid)
         self.client = c
-        c.setAdditionalSearchPath(pybullet_data.getDataPath())
-        c.setGravity(0, 0, -9.81)
-        c.setPhysicsEngineParameter(fixedTimeStep=1.0 / config.physics_hz, numSolverIterations=config.solver_iterations, deterministicOverlappingPairs=1)
         # Bullet's contact friction is the product of the two bodies' (btManifoldResult's
         # calculateCombinedFriction): the square root on floor and links makes every contact, robot-floor and
         # robot-robot, have the spec's coefficient.
         friction = math.sqrt(geometry.modules.friction)
-        self.floor = c.loadURDF("plane.urdf")
-        c.changeDynamics(self.floor, -1, lateralFriction=friction)
         self.robot = self._load_robot()
         for link in range(-1, c.getNumJoints(self.robot)):
             c.changeDynamics(self.robot, link, lateralFriction=friction)
@@ -155,7 +165,7 @@ class World:
                 f.write(to_urdf(self.geometry))
             flags = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
             orientation = self.client.getQuaternionFromEuler([0, 0, self.FORWARD_YAW])
-            return self.client.loadURDF(path, [0, 0, spawn_z], orientation, flags=flags)
+            return self.client.loadURDF(path, [*self.origin, spawn_z], orientation, flags=flags)
 
     def _check_mass(self) -> None:
         c = self.client
@@ -246,8 +256,14 @@ class World:
         if low < -self.config.floor_tolerance:
             raise SimulationError(f"part of the robot is {-low:.3f} m below the floor at t = {t:.3f} s")
 
+    def relax(self) -> None:
+        """The motors give no torque: the joints go limp (an unpowered servo)."""
+        self._drive(self.joint_states()[0], [_NO_TORQUE] * len(self.joints))
+
     def close(self) -> None:
-        self.client.disconnect()
+        """Disconnect the world's own physics server (an arena's is its maker's to close)."""
+        if self.owns_arena:
+            self.client.disconnect()
 
 
 _CORNER_SIGNS = [(sx, sy, sz) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]

@@ -19,6 +19,7 @@ BACKENDS = {
     "pca9685": "PCA9685 16-channel PWM chip on I2C (adafruit-circuitpython-pca9685)",
     "gpio": "servos on GPIO pins through gpiozero",
     "fake": "a register-level fake PCA9685 behind the real driver: no hardware (tests, dry runs)",
+    "lab": "a virtual robot's servos in `robotctl lab`'s simulated arena, over a loopback socket",
 }
 
 

@@ -1,0 +1,129 @@
+"""`[driver] type = "lab"`: the servos of a virtual robot in `robotctl lab`'s arena (a simulated body), over a
+loopback TCP socket, so robotd runs unchanged against a body that really moves.
+
+On open the bank connects to the arena's servo socket for this robot (`address`), says `hello` with the robot's
+name and hinge count and waits for the arena's answer; then every `write` is one frame of the link's framing
+(`core.protocol`, a REQUEST) `{"cmd": "pulses", "pulses": [...]}` in hinge order and every `relax` one
+`{"cmd": "relax"}`. A write is one `sendall` of a small frame with a short timeout: it never holds robotd's
+control loop for long, and an arena that is gone is an OSError the loop already handles (it relaxes and ends
+the trial).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ...core.body import Body
+from ...core.errors import ConfigError
+from ...core.files import refuse_unknown_keys
+from ...core.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from ..fields import outputs, typed
+from .base import ServoBank
+
+MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take, as the gpio backend; the pulse map clamps tighter
+CONNECT_S = 5.0  # to reach the arena and hear its answer to hello
+SEND_S = 1.0  # one frame's send: an arena that takes longer is treated as gone
+
+
+@dataclass(frozen=True)
+class Config:
+    """`[driver] type = "lab"`: channels (one per hinge, hinge order, checked as pca9685's so a robot's
+    robotd.toml runs in the lab by changing the driver table alone; the pulses travel in hinge order), address
+    ("HOST:PORT", the arena's servo socket for this robot), robot (its name in the arena)."""
+
+    where: str
+    channels: tuple[int, ...]
+    host: str
+    port: int
+    robot: str
+
+    KEYS = ("channels", "address", "robot")
+
+    @classmethod
+    def parse(cls, table: dict, body: Body, where: str) -> Config:
+        refuse_unknown_keys(table, cls.KEYS, where, ConfigError)
+        channels = outputs(table, "channels", int, body, where)
+        if not all(0 <= c < 16 for c in channels):
+            raise ConfigError(f"{where}.channels: {list(channels)}: a servo board has channels 0..15")
+        address = typed(table, "address", str, where)
+        host, _, port = address.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"{where}.address: {address!r} is not HOST:PORT (the lab arena's servo socket, e.g. \"127.0.0.1:40123\")")
+        robot = typed(table, "robot", str, where)
+        if not robot.strip():
+            raise ConfigError(f"{where}.robot: give the robot's name in the lab arena")
+        return cls(where, channels, host, int(port), robot)
+
+    @property
+    def pulse_range_us(self) -> tuple[float, float]:
+        return MIN_US, MAX_US
+
+    def open(self) -> LabServos:
+        """Connected to the arena, which has accepted this robot; else a ConfigError naming `address` or `robot`."""
+        address = f"{self.host}:{self.port}"
+        try:
+            sock = socket.create_connection((self.host, self.port), timeout=CONNECT_S)
+        except OSError as exc:
+            raise ConfigError(f"{self.where}.address: cannot reach the lab arena at {address} ({exc.strerror or exc}); "
+                              f"is `robotctl lab` running?") from None
+        try:
+            sock.sendall(encode(REQUEST, {"cmd": "hello", "robot": self.robot, "hinges": len(self.channels)}))
+            answer = _reply(sock)
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(f"{self.where}.address: the lab arena at {address} did not answer hello ({exc.strerror or exc})") from None
+        if answer.get("ok") is not True:
+            sock.close()
+            raise ConfigError(f"{self.where}.robot: the lab arena at {address} refused robot {self.robot!r}: {answer.get('error')}")
+        sock.settimeout(SEND_S)
+        return LabServos(sock, len(self.channels), address)
+
+
+def _reply(sock: socket.socket) -> dict:
+    """The arena's first REPLY frame (within the socket's timeout)."""
+    decoder = Decoder()
+    while True:
+        data = sock.recv(4096)
+        if not data:
+            raise ConnectionError("connection closed")
+        for frame in decoder.feed(data):
+            if isinstance(frame, Frame) and frame.kind == REPLY:
+                return frame.message
+
+
+class LabServos(ServoBank):
+    def __init__(self, sock: socket.socket, count: int, address: str) -> None:
+        self.sock, self.count, self.address = sock, count, address
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._lock = threading.Lock()  # the trial thread and the pose hold's timer both write: one frame at a time
+
+    def write(self, pulses_us: Sequence[float]) -> None:
+        if len(pulses_us) != self.count:
+            raise ValueError(f"expected {self.count} pulse widths, got {len(pulses_us)}")
+        for pulse in pulses_us:
+            if not MIN_US <= pulse <= MAX_US:  # False for NaN too
+                raise ValueError(f"pulse {pulse} us is outside the lab servos' {MIN_US:g}..{MAX_US:g} us")
+        self._send({"cmd": "pulses", "pulses": [float(p) for p in pulses_us]})
+
+    def relax(self) -> None:
+        self._send({"cmd": "relax"})
+
+    def _send(self, message: dict) -> None:
+        frame = encode(REQUEST, message)
+        with self._lock:
+            try:
+                self.sock.sendall(frame)
+            except OSError as exc:
+                raise ConnectionError(f"the lab arena at {self.address} is gone ({exc.strerror or exc})") from exc
+
+    def close(self) -> None:
+        try:
+            self.relax()
+        except ConnectionError:
+            pass  # the arena is gone, and with it every servo it powered: nothing is left to relax
+        finally:
+            self.sock.close()
+

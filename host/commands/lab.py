@@ -1,0 +1,71 @@
+"""`robotctl lab [start] [BODY...]` and `robotctl lab stop`: the virtual lab (docs/lab.md)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+
+import click
+
+from ...core.body import SUITE, load_body
+
+DIR_OPTION = click.option("--dir", "folder", type=click.Path(file_okay=False, path_type=Path), default=Path("lab"),
+                          show_default=True, help="The lab folder: robots.toml, tokens, each robot's robotd.toml, state and log.")
+
+
+class _StartByDefault(click.Group):
+    """`robotctl lab [BODY...]` is `robotctl lab start [BODY...]`."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if not args or (args[0] not in self.commands and args[0] not in ctx.help_option_names):
+            args = ["start", *args]
+        return super().parse_args(ctx, args)
+
+
+@click.group(cls=_StartByDefault)
+def lab() -> None:
+    """A virtual lab: simulated robots, each driven by a real robotd, for the robot tools without hardware.
+
+    `robotctl lab [BODY]... [--dir DIR]` is `robotctl lab start`."""
+
+
+@lab.command()
+@click.argument("bodies", nargs=-1, metavar="[BODY]...")
+@DIR_OPTION
+@click.option("--gap", type=click.Choice(["default", "none"]), default="default", show_default=True,
+              help="The robots' hidden servo truth: neutral errors and flipped servos (default), or servos exactly as configured (none).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the hidden servo truth.")
+def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int) -> None:
+    """Start a lab of BODY robots (suite names or body YAML files; default spider9) in --dir, until Ctrl-C or
+    `robotctl lab stop`."""
+    from ..lab.session import Lab
+
+    loaded = [(load_body(b), b if b in SUITE else str(Path(b).resolve())) for b in bodies or ("spider9",)]
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    session = Lab(folder, loaded, gap, seed)
+    try:
+        session.start()
+        click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}):")
+        for name in session.names:
+            click.echo(f"  {name:<12} robotd pid {session.processes[name].pid}, link socket://127.0.0.1:{session.ports[name]}, "
+                       f"servo socket 127.0.0.1:{session.servo_ports[name]}, config {session.folder / name / 'robotd.toml'}")
+        click.echo(f"files: robots.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, status.json; run robotctl "
+                   f"from {session.folder} (cd there), e.g. robotctl status {session.names[0]}")
+        click.echo(f"stop: Ctrl-C, or robotctl lab stop --dir {folder}")
+        session.serve(stop)
+    finally:
+        session.close()
+    click.echo("lab stopped: robotd processes ended (servos relaxed), arena closed")
+
+
+@lab.command()
+@DIR_OPTION
+def stop(folder: Path) -> None:
+    """Stop the lab running in --dir: its robotd processes (servos to neutral, then relaxed) and its arena."""
+    from ..lab.session import stop_lab
+
+    for line in stop_lab(folder):
+        click.echo(line)

@@ -1,0 +1,287 @@
+"""The virtual lab's arena: one PyBullet world (DIRECT) holding every lab robot's body on one floor, stepped at
+the simulator's physics rate on the wall clock, and one loopback servo socket per robot for its robotd's `lab`
+servo backend (`firmware/servos/lab.py`).
+
+The pulses a robotd sends become joint targets through the robot's hidden hardware truth (`ServoTruth`): each
+servo's neutral is off by an error and some servos are mounted the other way round, as on a hand-assembled
+robot, so the physical servo turns to
+
+    angle = direction_true * (pulse - (neutral + neutral_error_us)) * degrees_per_us
+
+(clipped to the joint range), with `neutral` and `degrees_per_us` the robot's robotd.toml servo mappings. The
+calibration robotd holds is what is supposed of those servos; the truth stays here.
+
+Threads: the physics thread owns every PyBullet call (under one lock, which the queries take too); each servo
+socket's thread only records the latest command, which the physics thread applies before its next step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import socket
+import socketserver
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...core.body import Body
+from ...core.modules import load_module_set
+from ...core.protocol import REPLY, Decoder, Frame, encode
+from ...core.pulses import ServoMapping
+from ...sim.geometry import build_geometry
+from ...sim.simulator import SimConfig, World, open_arena, pybullet  # pybullet as the simulator imported it: quietly
+
+log = logging.getLogger("robotctl.lab")
+
+GAPS = ("default", "none")
+NEUTRAL_ERROR_US = 40.0  # the default gap: each servo's neutral off by up to this, uniformly
+FLIPPED_SHARE = 0.25  # the default gap: this share of a robot's servos (at least one) mounted the other way round
+SPACING_M = 1.5  # between robots' start positions, along world x
+MAX_LAG_S = 0.25  # physics further behind the wall clock than this gives up the lost time instead of racing
+LATE_S = 0.02  # a physics step later than one control period counts as late
+
+
+@dataclass(frozen=True)
+class ServoTruth:
+    """How one servo really is: the error of its neutral and which way it really turns."""
+
+    neutral_error_us: float = 0.0
+    direction: int = 1
+
+
+def hidden_truth(count: int, gap: str, rng: np.random.Generator) -> tuple[ServoTruth, ...]:
+    """The truth of a robot's `count` servos: none for `gap = "none"`; for "default", a uniform neutral error
+    of +-NEUTRAL_ERROR_US each and FLIPPED_SHARE of them (at least one) flipped."""
+    if gap not in GAPS:
+        raise ValueError(f"gap {gap!r} is not one of {', '.join(GAPS)}")
+    if gap == "none":
+        return (ServoTruth(),) * count
+    errors = rng.uniform(-NEUTRAL_ERROR_US, NEUTRAL_ERROR_US, count)
+    flipped = set(rng.choice(count, size=max(1, round(FLIPPED_SHARE * count)), replace=False).tolist())
+    return tuple(ServoTruth(round(float(e), 1), -1 if i in flipped else 1) for i, e in enumerate(errors))
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One lab robot: its name (robotd's `[driver] robot`), body, robotd.toml servo mappings and hidden truth."""
+
+    name: str
+    body: Body
+    mappings: tuple[ServoMapping, ...]
+    truth: tuple[ServoTruth, ...]
+
+
+@dataclass
+class _Robot:
+    spec: RobotSpec
+    world: World
+    neutral: np.ndarray  # each servo's true neutral pulse
+    scale: np.ndarray  # radians per microsecond, with the true direction
+    range_rad: float
+    server: socketserver.ThreadingTCPServer | None = None
+    connection: socket.socket | None = None  # the robotd's, while one is connected
+    command: np.ndarray | str | None = None  # the latest pulses, or "relax", not yet applied
+    relaxed: bool = True  # the servos start unpowered
+    connected: bool = False
+    pulses: list[float] = field(default_factory=list)  # the last pulses applied
+
+    def angles(self, pulses: np.ndarray) -> np.ndarray:
+        """The angles the servos really turn to for these pulses (the hidden truth)."""
+        return np.clip((pulses - self.neutral) * self.scale, -self.range_rad, self.range_rad)
+
+
+class LabWorld:
+    """The arena: `start()` opens the servo sockets and starts physics; `stop()` ends both."""
+
+    def __init__(self, robots: Sequence[RobotSpec], config: SimConfig = SimConfig(), control_hz: float = 50.0) -> None:
+        if not robots:
+            raise ValueError("a lab needs at least one robot")
+        names = [r.name for r in robots]
+        if len(set(names)) != len(names):
+            raise ValueError(f"lab robot names must differ: {names}")
+        modules = load_module_set(config.modules)
+        self.config, self.dt = config, 1.0 / config.physics_hz
+        self.cid = open_arena(config, modules.friction)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.steps = self.late_steps = 0
+        self.max_late_s = self.dropped_s = 0.0
+        self.robots: dict[str, _Robot] = {}
+        for i, spec in enumerate(robots):
+            if not len(spec.mappings) == len(spec.truth) == len(spec.body.hinges):
+                raise ValueError(f"robot {spec.name}: {len(spec.body.hinges)} hinges, {len(spec.mappings)} servo mappings, "
+                                 f"{len(spec.truth)} servo truths")
+            world = World(build_geometry(spec.body, modules), config, 1.0 / control_hz, cid=self.cid, origin=(i * SPACING_M, 0.0))
+            neutral = np.array([m.neutral_us + t.neutral_error_us for m, t in zip(spec.mappings, spec.truth)])
+            scale = np.radians([t.direction * m.degrees_per_us for m, t in zip(spec.mappings, spec.truth)])
+            self.robots[spec.name] = _Robot(spec, world, neutral, scale, modules.hinge.range_rad)
+
+    # --- running ----------------------------------------------------------------------------------------
+
+    def start(self) -> dict[str, int]:
+        """Open each robot's servo socket (loopback, a port the system chooses) and start physics: the ports."""
+        for robot in self.robots.values():
+            robot.server = _servo_server(self, robot)
+            threading.Thread(target=robot.server.serve_forever, name=f"lab-servos-{robot.spec.name}", daemon=True).start()
+        self._thread = threading.Thread(target=self._run, name="lab-physics", daemon=True)
+        self._thread.start()
+        return self.ports
+
+    @property
+    def ports(self) -> dict[str, int]:
+        return {name: r.server.server_address[1] for name, r in self.robots.items() if r.server is not None}
+
+    def stop(self) -> None:
+        """Close the servo sockets (a robotd still connected finds its arena gone), stop physics and the PyBullet
+        server."""
+        for robot in self.robots.values():
+            if robot.server is not None:
+                robot.server.shutdown()
+                robot.server.server_close()
+            if robot.connection is not None:
+                with contextlib.suppress(OSError):  # it may have hung up at the same moment
+                    robot.connection.shutdown(socket.SHUT_RDWR)
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        with self._lock:
+            pybullet.disconnect(physicsClientId=self.cid)
+
+    def _run(self) -> None:
+        """Physics steps due at t0 + k dt on the monotonic clock; a step found late runs at once, and a lag
+        beyond MAX_LAG_S is given up (counted in `dropped_s`) rather than raced through."""
+        t0, k = time.monotonic(), 0
+        while not self._stop.is_set():
+            due = t0 + k * self.dt
+            now = time.monotonic()
+            if now < due:
+                self._stop.wait(due - now)
+                continue
+            late = now - due
+            if late > MAX_LAG_S:
+                t0 += late
+                self.dropped_s += late
+                late = 0.0
+            self.late_steps += late > LATE_S
+            self.max_late_s = max(self.max_late_s, late)
+            with self._lock:
+                for robot in self.robots.values():
+                    self._apply(robot)
+                pybullet.stepSimulation(physicsClientId=self.cid)
+            self.steps += 1
+            k += 1
+
+    def _apply(self, robot: _Robot) -> None:
+        """The robot's latest servo command, if any, to its motors (under the lock)."""
+        command, robot.command = robot.command, None
+        if isinstance(command, str):
+            robot.world.relax()
+            robot.relaxed = True
+        elif command is not None:
+            robot.world.set_targets(robot.angles(command))
+            robot.pulses, robot.relaxed = command.tolist(), False
+
+    def _command(self, name: str, command: np.ndarray | str) -> None:
+        self.robots[name].command = command
+
+    # --- queries (for the lab's status file, the camera and the wizard) ---------------------------------------
+
+    def core_pose(self, name: str) -> tuple[float, float, float, float]:
+        """The robot's core x, y, z (m, world) and heading (rad)."""
+        with self._lock:
+            return self.robots[name].world.core_pose()
+
+    def hinge_angles(self, name: str) -> list[float]:
+        """The robot's true joint angles (rad), in hinge order."""
+        with self._lock:
+            return self.robots[name].world.joint_states()[0].tolist()
+
+    def relaxed(self, name: str) -> bool:
+        """Whether the robot's servos are unpowered (at start, after `relax`, or once its robotd hung up)."""
+        robot = self.robots[name]
+        command = robot.command  # one not yet applied is applied within a physics step
+        return isinstance(command, str) or (command is None and robot.relaxed)
+
+    def timing(self) -> dict:
+        """How well physics kept to the wall clock."""
+        return {"steps": self.steps, "late_steps": self.late_steps, "max_late_s": round(self.max_late_s, 4),
+                "dropped_s": round(self.dropped_s, 3), "late_means": f"more than {LATE_S:g} s behind the wall clock"}
+
+    def status(self) -> dict:
+        """What the lab shows of each robot (not the hidden truth): core pose, hinge angles, servo state."""
+        robots = {}
+        for name, robot in self.robots.items():
+            x, y, z, yaw = self.core_pose(name)
+            robots[name] = {"core": {"x": x, "y": y, "z": z, "heading_deg": math.degrees(yaw)},
+                            "hinges": dict(zip((h.id for h in robot.spec.body.hinges), self.hinge_angles(name))),
+                            "connected": robot.connected, "relaxed": self.relaxed(name), "pulses": robot.pulses}
+        return {"time": time.time(), "physics": self.timing(), "robots": robots}
+
+
+def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServer:
+    """The robot's servo socket: a `hello` naming this robot and its hinge count is answered ok, then its
+    `pulses` and `relax` frames become commands. A robotd that hangs up leaves its servos unpowered."""
+    name, count = robot.spec.name, len(robot.spec.mappings)
+
+    class Handler(socketserver.BaseRequestHandler):
+        def handle(self) -> None:
+            decoder, greeted = Decoder(), False
+            try:
+                while data := self.request.recv(65536):
+                    for frame in decoder.feed(data):
+                        if not isinstance(frame, Frame):
+                            log.warning("%s: servo socket: bad frame (%s)", name, frame.reason)
+                            continue
+                        problem = _problem(frame.message, greeted, name, count)
+                        if problem:
+                            log.warning("%s: servo socket: %s; closing it", name, problem)
+                            if not greeted:
+                                self.request.sendall(encode(REPLY, {"ok": False, "error": problem}))
+                            return
+                        if not greeted:
+                            greeted = robot.connected = True
+                            robot.connection = self.request
+                            self.request.sendall(encode(REPLY, {"ok": True}))
+                        elif frame.message["cmd"] == "relax":
+                            lab._command(name, "relax")
+                        else:
+                            lab._command(name, np.array(frame.message["pulses"], dtype=float))
+            except OSError as exc:
+                log.info("%s: servo socket lost (%s)", name, exc)
+            finally:
+                if greeted:
+                    robot.connected, robot.connection = False, None
+                    lab._command(name, "relax")
+
+    socketserver.ThreadingTCPServer.allow_reuse_address = True
+    server = socketserver.ThreadingTCPServer(("127.0.0.1", 0), Handler)
+    server.daemon_threads = True
+    return server
+
+
+def _problem(message: dict, greeted: bool, name: str, count: int) -> str | None:
+    """What is wrong with a servo-socket message, or None."""
+    cmd = message.get("cmd")
+    if not greeted:
+        if cmd != "hello":
+            return f"expected hello first, got {cmd!r}"
+        if message.get("robot") != name:
+            return f"this socket is robot {name!r}'s, not {message.get('robot')!r}"
+        if message.get("hinges") != count:
+            return f"robot {name} has {count} hinges, hello says {message.get('hinges')!r}"
+        return None
+    if cmd == "relax":
+        return None
+    if cmd != "pulses":
+        return f"unknown command {cmd!r} (expected pulses or relax)"
+    pulses = message.get("pulses")
+    if not isinstance(pulses, list) or len(pulses) != count or not all(
+            isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) for p in pulses):
+        return f"pulses: expected {count} finite numbers, got {pulses!r}"
+    return None
