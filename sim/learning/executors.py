@@ -180,11 +180,35 @@ def dask_cluster(address: str, workers: int) -> Iterator[Executor]:
     if address == "local":
         with _sigint_blocked():
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        with cluster, Client(cluster) as client, _stopped_on_exception(client.get_executor(pure=False)) as pool:
+        with cluster, Client(cluster) as client, _stopped_on_exception(client.get_executor(pure=False)) as pool, \
+                _workers_quiet_on_exception(client):
             yield pool
     else:
         with Client(address) as client, _stopped_on_exception(client.get_executor(pure=False)) as pool:
             yield pool
+
+
+@contextmanager
+def _workers_quiet_on_exception(client) -> Iterator[None]:
+    """A run that ends early (Ctrl-C, an error) closes the LocalCluster under its workers: their cancelled
+    tasks and failed heartbeats are logged by Dask, with tracebacks, though nothing is wrong. Before the
+    tasks are cancelled, the workers' Dask loggers are turned down to CRITICAL."""
+    try:
+        yield
+    except BaseException:
+        try:
+            client.run(_quiet_dask_logs)
+        except Exception:  # a worker already gone: nothing left to silence
+            pass
+        raise
+
+
+def _quiet_dask_logs() -> None:
+    import logging
+
+    for name in list(logging.root.manager.loggerDict):
+        if name.split(".")[0] == "distributed":
+            logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
 def executor(workers: int, cluster: str | None) -> AbstractContextManager[Executor]:
