@@ -6,7 +6,9 @@ period, and read the joint after every step."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,3 +165,22 @@ def test_the_ideal_motor_has_full_torque_at_speed():
 def test_bad_servo_settings_are_refused(config, message):
     with pytest.raises(SettingsError, match=message):
         World(GEOMETRY, config, 0.02)
+
+
+def test_sim_eval_takes_the_servo_model_options_and_checks_them():
+    from click.testing import CliRunner
+
+    from robotctl.host.cli import cli
+
+    example = str(Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json")
+
+    def fitness(*options: str) -> float:
+        result = CliRunner().invoke(cli, ["sim", "eval", "spider9", example, "--duration", "3", "--json", *options])
+        assert result.exit_code == 0, result.output
+        return json.loads(result.output)["fitness"]
+
+    ideal = fitness()
+    assert fitness("--backlash", "1") != ideal and fitness("--torque-speed-line") != ideal
+    refused = CliRunner().invoke(cli, ["sim", "eval", "spider9", example, "--duration", "1", "--latency", "0.003"])
+    assert refused.exit_code == 1 and "not a whole number of physics steps" in refused.output
+    assert CliRunner().invoke(cli, ["sim", "eval", "spider9", example, "--deadband", "-1"]).exit_code == 2
