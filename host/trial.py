@@ -5,6 +5,12 @@ Clocks: frames are stamped on the host's clock, the robot logs tick 0 (`start_wa
 start the host asks the robot's time a few times and keeps the reply with the shortest round trip: the
 offset between the clocks is known to half that round trip, which the summary reports. The trial is started
 with a heartbeat, so a host that dies mid-trial stops the robot; any failure on the host stops it too.
+
+Faults: a camera that stalls (no frame for capture.STALL_S) refuses the trial and stops the robot; a link that
+drops or a robotd that dies refuses it without another word to the robot (robotd's heartbeat watchdog
+stops its trial and relaxes the servos; a killed robotd drives nothing). A refused trial writes nothing: the
+video is recorded to a hidden temporary file that is removed, and the folder and its database row are written
+together by `write_trial` once the trial is scored.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from pathlib import Path
 
 import cv2
 
-from ..core.errors import TrialError
+from ..core.errors import CaptureError, LinkError, NoReply, TrialError
 from .arena import Arena
 from .capture import FrameSource
 from .link import Link, RobotRefused
@@ -44,12 +50,12 @@ def held_controller(link: Link, direction_deg: float) -> tuple[str, dict]:
     held = link.call("list")["controllers"]
     matches = for_direction(held, direction_deg)
     if len(matches) > 1:
-        raise TrialError(f"robot {link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
+        raise TrialError(f"{link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
                          f"({', '.join(matches)}): delete all but one (robotctl delete ROBOT NAME)")
     if matches:
         return matches[0], held[matches[0]]
     holds = ", ".join(f"{n} ({i['direction_deg']:g} deg)" for n, i in held.items()) or "none"
-    raise TrialError(f"robot {link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
+    raise TrialError(f"{link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
                      f"upload one with `robotctl upload`")
 
 
@@ -73,26 +79,35 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
     folder.parent.mkdir(parents=True, exist_ok=True)
     video_path = folder.parent / f".{folder.name}.video.mp4"
     writer = None
-    started_at = None  # host time of the start command
+    phase = "rest"  # then "trial" once `start` is sent, "ended" once the robot reports it over
+    started_at = last_beat = 0.0  # host time of the start command, of the last heartbeat
+
+    def beat() -> None:
+        """A heartbeat, if one is due: per frame, and while the camera is late (the source calls it)."""
+        nonlocal last_beat
+        if phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
+            link.call("heartbeat")
+            last_beat = time.time()
+
     try:
-        first = last_beat = ended_at = None
-        for stamp, frame in source.frames():
-            if writer is None:
+        first = ended_at = None
+        for stamp, frame in source.frames(idle=beat):
+            if writer is None:  # a live camera's fps is measured on its first frames before the first is yielded
                 writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (frame.shape[1], frame.shape[0]))
                 first = stamp
             writer.write(frame)
             fix = track.add(stamp, frame)
-            if started_at is None and stamp - first >= plan.rest_s:
+            if phase == "rest" and stamp - first >= plan.rest_s:
+                phase = "trial"  # from here on the robot may be running, even if the reply to `start` is lost
                 link.call("start", retry=False, name=name, duration=plan.duration_s, heartbeat=True)
                 started_at = last_beat = time.time()
                 track.rest_until = stamp
-            elif started_at is not None and ended_at is None and time.time() - last_beat >= HEARTBEAT_S:
-                link.call("heartbeat")
-                last_beat = time.time()
+            elif phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
+                beat()
                 if time.time() - started_at >= plan.duration_s and not link.call("status")["running"]:
-                    ended_at = stamp  # the robot is back at neutral, relaxed
+                    phase, ended_at = "ended", stamp  # the robot is back at neutral, relaxed
             if progress:
-                progress(*(("trial", stamp - started_at) if started_at is not None else ("rest", stamp - first)), fix)
+                progress(*(("rest", stamp - first) if phase == "rest" else ("trial", stamp - started_at)), fix)
             if ended_at is not None and stamp - ended_at >= plan.tail_s:
                 break
         else:
@@ -101,22 +116,28 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         writer = None
         log = link.call("log", arrays=False)["log"]
         if log["stopped_by"] != "end":
-            raise TrialError(f"robot {link.name} stopped the trial early (stopped by: {log['stopped_by']}); it is not scored")
+            raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}); it is not scored")
         track.finish()
         track.t0 = log["start_wall"] - offset
         info = {
             "robot": entry.name, "body": entry.body.name, "repetition": db.next_repetition(entry.name, controller["weights_sha256"], plan.direction_deg),
             "controller": {"name": name, **controller}, "started_at": track.t0, "stopped_by": log["stopped_by"],
             "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty}, "camera_source": source.name,
+            "camera_fps": source.fps,
         }
         try:
             result = TrialResult.from_track(track, plan.direction_deg, plan.duration_s, info)
         except TrackingError as exc:
             raise TrialError(f"the trial cannot be scored: {exc}") from None
-        db.add(folder, write_trial(folder, result, track, video_path), result.trajectory)
+        write_trial(folder, result, track, video_path, db)  # the folder and its row, both or neither
         return result
+    except LinkError as exc:  # the link dropped or robotd died: nothing can be sent; robotd looks after itself
+        raise TrialError(f"trial refused: {_link_lost(entry.name, phase, exc)}") from None
+    except CaptureError as exc:
+        stopped = _stop_quietly(link) if phase == "trial" else ""
+        raise TrialError(f"trial refused: {exc}{stopped}; {NOTHING_WRITTEN}") from None
     except BaseException:
-        if started_at is not None:
+        if phase == "trial":
             _stop_quietly(link)
         raise
     finally:
@@ -125,8 +146,24 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         video_path.unlink(missing_ok=True)
 
 
-def _stop_quietly(link: Link) -> None:
+NOTHING_WRITTEN = "no trial folder or database row was written"
+
+
+def _link_lost(robot: str, phase: str, exc: LinkError) -> str:
+    what = "does not answer" if isinstance(exc, NoReply) else "lost the link"
+    if phase == "rest":
+        return f"robot {robot} {what} before the start ({exc}); the robot was not started; {NOTHING_WRITTEN}"
+    if phase == "ended":
+        return f"robot {robot} {what} after its trial ended ({exc}): its log could not be read; {NOTHING_WRITTEN}. Its servos are relaxed"
+    return (f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by its heartbeat "
+            f"watchdog once no heartbeat has come for link.heartbeat_s (robotd.toml; 1 s by default), ramps the servos to neutral "
+            f"and relaxes them; if robotd was killed, its servos are limp already (no process drives them)")
+
+
+def _stop_quietly(link: Link) -> str:
+    """Stops the robot's trial (ramp to neutral, then relaxed); what became of it, for a refusal's message."""
     try:
         link.call("stop")
-    except (OSError, RobotRefused):
-        pass
+        return f"; {link.name} was stopped: its servos ramp to neutral and relax"
+    except (OSError, RobotRefused) as exc:
+        return f"; stopping {link.name} failed ({exc}): its heartbeat watchdog stops it and relaxes the servos"

@@ -3,11 +3,14 @@ gets the same score), `frames.csv` (every camera frame, missing and rejected one
 `summary.json`, `trajectory.png` and the video, plus a row in the trials database.
 
 The folder is assembled under a hidden temporary name and renamed into place only when complete, so an
-interrupted or failed trial never looks like a finished one.
+interrupted or failed trial never looks like a finished one; its database row is committed in the same step
+(`write_trial(..., db=)`), so there is never a row without its folder nor, but for a crash between the
+rename and the commit, a folder without its row.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import math
@@ -19,6 +22,7 @@ from pathlib import Path
 from ..core.fitness import Score, score
 from ..core.trajectory import Trajectory
 from .track import SamplePoint, StartPose, TrialTrack
+from .trials_db import TrialsDB
 
 SCHEMA = "robotctl/trial"
 RESTLESS_MM = 10.0  # a start-pose spread above this means the robot did not rest
@@ -90,10 +94,12 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
     plt.close(fig)
 
 
-def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None) -> dict:
+def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None, db: TrialsDB | None = None) -> dict:
     """Write the trial folder atomically (a temporary sibling renamed into place); `video`, if given, is
-    moved into it as video.mp4 (and named in the result). Refuses to overwrite an existing trial. Returns the
-    summary written."""
+    moved into it as video.mp4 (and named in the result). With `db`, its row is added in one transaction
+    around the rename: committed only once the folder is complete and in place, and if the row cannot be
+    added (or committed) the folder is taken back - the folder and its row are both written or neither.
+    Refuses to overwrite an existing trial. Returns the summary written."""
     folder = Path(folder)
     if folder.exists():
         raise FileExistsError(errno.EEXIST, "a trial folder of that name exists already", str(folder))
@@ -101,6 +107,7 @@ def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Pat
     temporary = folder.parent / f".{folder.name}.partial"
     shutil.rmtree(temporary, ignore_errors=True)
     temporary.mkdir()
+    renamed = False
     try:
         result.trajectory.save_csv(temporary / "trajectory.csv")
         (temporary / "frames.csv").write_text(track.frames_csv())
@@ -110,8 +117,13 @@ def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Pat
         summary = result.summary()
         (temporary / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         plot_trajectory(result, temporary / "trajectory.png")
-        os.replace(temporary, folder)
+        with db.adding(folder, summary, result.trajectory) if db is not None else contextlib.nullcontext():
+            os.replace(temporary, folder)
+            renamed = True
     except BaseException:
+        if renamed:  # the row was not committed: the folder goes too
+            with contextlib.suppress(OSError):
+                os.replace(folder, temporary)
         shutil.rmtree(temporary, ignore_errors=True)
         raise
     return summary

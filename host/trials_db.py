@@ -1,13 +1,15 @@
 """The trials database (SQLite): one row per finished real trial, what the trial reports read.
 
-A row is appended only after its folder is complete; the full summary and the scored trajectory are kept
+A row is committed only once its folder is complete and in place (`adding`, in one transaction); the full summary and the scored trajectory are kept
 in the row too, so a report does not depend on the folders staying where they were.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
+from collections.abc import Iterator
 from pathlib import Path
 
 from ..core.errors import StoreError
@@ -44,6 +46,13 @@ class TrialsDB:
             raise StoreError(f"{self.path}: cannot open the trials database: {exc}") from None
 
     def add(self, folder: Path, summary: dict, trajectory: Trajectory) -> int:
+        with self.adding(folder, summary, trajectory) as trial_id:
+            return trial_id
+
+    @contextlib.contextmanager
+    def adding(self, folder: Path, summary: dict, trajectory: Trajectory) -> Iterator[int]:
+        """The row inserted in a transaction that is committed when the block ends and rolled back if it
+        raises: `write_trial` renames the finished folder into place inside it."""
         controller = summary.get("controller") or {}
         with self.db:
             cursor = self.db.execute(
@@ -55,7 +64,7 @@ class TrialsDB:
                  json.dumps({"t": trajectory.t.tolist(), "x": trajectory.x.tolist(), "y": trajectory.y.tolist(),
                              "yaw": trajectory.yaw.tolist()})),
             )
-        return int(cursor.lastrowid)
+            yield int(cursor.lastrowid)
 
     def next_repetition(self, robot: str, controller_sha256: str, direction_deg: float) -> int:
         (count,) = self.db.execute(

@@ -165,8 +165,7 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
     finally:
         status.done()
     folder = _fresh(out / f"{video.stem}_{direction:+g}")  # a name taken, even meanwhile, costs a suffix
-    summary = write_trial(folder, result, track)
-    trials.add(folder, summary, result.trajectory)
+    summary = write_trial(folder, result, track, db=trials)  # the folder and its row: both or neither
     if as_json:
         echo_json({"folder": str(folder), **summary})
     else:
