@@ -231,6 +231,15 @@ class World:
         frames += [(state[4], state[5]) for state in c.getLinkStates(self.robot, self.joints)]
         return frames
 
+    def boxes(self) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+        """Every geometry box of the robot as it is now: (module id, size, centre, rotation: the box's axes as
+        columns), in the world frame; posed by PyBullet's link states (for the virtual lab's camera)."""
+        placed = []
+        for (position, orientation), link in zip(self._frames(), self.geometry.links):
+            turn = np.array(self.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+            placed += [(b.module_id, b.size, np.asarray(position) + turn @ b.position, turn @ b.rotation) for b in link.boxes]
+        return placed
+
     def lowest_point(self, frames: list[tuple] | None = None) -> float:
         """Height of the lowest box corner of the whole robot."""
         lowest = math.inf

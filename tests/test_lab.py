@@ -191,6 +191,40 @@ def test_the_arena_turns_pulses_into_the_angles_of_the_true_servos_and_relaxes_t
         lab.stop()
 
 
+def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_top():
+    """The boxes are the simulator's geometry boxes (spider9: 33) posed by the link states: at rest the core
+    box stands on the floor, and the marker lies at the centre of its top face, turned with the core."""
+    from robotctl.core.modules import load_module_set
+    from robotctl.core.pulses import ServoMapping
+    from robotctl.host.lab.world import LabWorld, RobotSpec, ServoTruth
+    from robotctl.sim.geometry import build_geometry
+
+    lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, (ServoTruth(),) * 8)])
+    try:
+        for _ in range(200):  # 1 s of physics: the body settles on the floor
+            pybullet_step(lab)
+        boxes, markers = lab.scene({"spider9": 3})
+        modules = load_module_set()
+        assert len(boxes) == len(build_geometry(SPIDER9, modules).boxes)
+        core = boxes[0]
+        np.testing.assert_allclose(core.size, modules.core.size)
+        assert abs(core.centre[2] - modules.core.size[2] / 2) < 0.002
+        assert min(float(b.corners()[:, 2].min()) for b in boxes) > -0.002  # nothing through the floor
+        (marker,) = markers
+        x, y, _, heading = lab.core_pose("spider9")
+        assert marker.marker_id == 3 and abs(marker.height - modules.core.size[2]) < 0.002
+        assert math.hypot(marker.x - x, marker.y - y) < 0.002 and marker.heading == pytest.approx(heading)
+    finally:
+        lab.stop()
+
+
+def pybullet_step(lab) -> None:
+    from robotctl.sim.simulator import pybullet
+
+    with lab._lock:
+        pybullet.stepSimulation(physicsClientId=lab.cid)
+
+
 # --- robotctl lab, end to end -----------------------------------------------------------------------------
 
 
@@ -202,22 +236,46 @@ def _alive(pid: int) -> bool:
     return status != "Z"
 
 
+def start_lab(folder: Path) -> subprocess.Popen:
+    """`robotctl lab --gap none` in `folder` (camera on any free port), once it says it is ready."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    first = lab.stdout.readline()
+    while first and not first.startswith("lab ready"):
+        first = lab.stdout.readline()
+    assert first.startswith("lab ready"), f"the lab did not start: {lab.stdout.read()}"
+    return lab
+
+
+def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
+    """arena.toml names camera.toml (the lens's true intrinsics) and the robot marker on the core's top;
+    robots.toml gives the robot its marker id; the camera stream opens like a network camera."""
+    from robotctl.host.arena import load_arena
+    from robotctl.host.capture import open_source
+    from robotctl.host.lab.session import LENS
+    from robotctl.host.registry import load_registry
+
+    arena = load_arena(folder / "arena.toml")
+    np.testing.assert_allclose(arena.intrinsics.matrix, LENS.matrix)
+    np.testing.assert_allclose(arena.intrinsics.distortion, LENS.distortion, atol=1e-8)
+    assert len(arena.floor) >= 4 and arena.robot.height_m == pytest.approx(0.0603, abs=0.001)
+    assert load_registry(folder / "robots.toml").robot("spider9").marker_id == 0
+    with open_source(camera=url) as source:
+        assert source.size == (1280, 960)
+
+
 def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_path, monkeypatch):
     from robotctl.host.link import connect
     from robotctl.host.registry import load_registry
 
     folder = tmp_path / "lab"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none"],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    lab = start_lab(folder)
     try:
-        first = lab.stdout.readline()
-        while first and not first.startswith("lab ready"):
-            first = lab.stdout.readline()
-        assert first.startswith("lab ready"), f"the lab did not start: {lab.stdout.read()}"
         state = json.loads((folder / "lab.json").read_text())
         robotd = state["robots"]["spider9"]["robotd_pid"]
         assert _alive(robotd)
+        lab_files_are_what_a_trial_needs(folder, state["camera"])
         monkeypatch.chdir(folder)  # robots.toml, found in the working directory
         runner = CliRunner()
         result = runner.invoke(cli, ["status", "spider9"])
@@ -249,6 +307,82 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
         assert final["robotd"] == "stopped" and final["relaxed"]
         assert "stopping: servos to neutral, then relaxed" in (folder / "spider9" / "robotd.log").read_text()
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 1  # no lab runs there now
+    finally:
+        if lab.poll() is None:
+            lab.kill()
+            lab.wait()
+        if (folder / "lab.json").exists():
+            robotd = json.loads((folder / "lab.json").read_text())["robots"]["spider9"]["robotd_pid"]
+            if _alive(robotd):
+                os.kill(robotd, 9)
+
+
+TRIAL_S = 8.0
+
+
+@pytest.mark.slow
+def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_path, monkeypatch, capsys):
+    """Upload, `robotctl trial` through the lab's camera, score: the whole real pipeline on a simulated spider9.
+
+    The shipped gait's first 8 s go mostly sideways (0.4 m toward -y, the core swinging +-30 deg), so its
+    8-s fitness toward 0 deg is near zero and a relative tolerance on it means nothing; what is compared:
+    - the path: each of the 11 sample points, relative to the start, against the simulator's, and the
+      displacement (measured in 4 runs: 0.381-0.390 m tracked, 0.395 m simulated; sample points at most
+      3.4-4.5 cm apart, at 15-22 fps served);
+    - the fitness, against the simulator's trajectory scored from the heading the trial measures, before the
+      start command (measured: -0.0013 to -0.0006 tracked, -0.0012 simulated). The simulator's own fitness
+      (0.0151) takes the heading after the ramp in and its rest, 28 deg away here: that difference is the
+      trial's convention, not the pipeline's, and is printed, not asserted.
+    Tolerances: 8 cm per sample point and 10 % of the displacement (the physics steps land on the wall clock
+    and the pulses on whole microseconds, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm
+    from the simulator's; the trial's t = 0 is known to a frame period); 0.01 in fitness.
+    """
+    from robotctl.core.controller import load_controller
+    from robotctl.core.fitness import score
+    from robotctl.sim.simulator import evaluate
+
+    folder = tmp_path / "lab"
+    lab = start_lab(folder)
+    try:
+        state = json.loads((folder / "lab.json").read_text())
+        robotd = state["robots"]["spider9"]["robotd_pid"]
+        monkeypatch.chdir(folder)
+        runner = CliRunner()
+        controller = ROOT / "examples" / "spider9-forward.json"
+        assert runner.invoke(cli, ["upload", "spider9", str(controller)]).exit_code == 0
+        started = time.monotonic()
+        result = runner.invoke(cli, ["trial", "--direction", "0", "--duration", str(TRIAL_S), "--rest", "1",
+                                     "--camera", state["camera"], "--json"])
+        took = time.monotonic() - started
+        assert result.exit_code == 0, result.output
+        (trial,) = json.loads(result.stdout)
+        summary = json.loads((Path(trial["folder"]) / "summary.json").read_text())
+        camera = json.loads((folder / "status.json").read_text())["camera"]
+        frames = summary["frames"]
+        rate = (frames["ok"] + frames["missing"] + frames["rejected"]) / (took - 2.0)  # less the link's and the stream's opening
+
+        sim = evaluate(SPIDER9, load_controller(controller), duration=TRIAL_S)
+        like_trial = score(sim.trajectory, 0.0, heading_rad=0.0)  # spawned facing +x: the lab robot before its start
+        tracked, simulated = np.array(summary["score"]["samples"])[:, 1:], np.array(like_trial.samples)[:, 1:]
+        apart = np.linalg.norm((tracked - tracked[0]) - (simulated - simulated[0]), axis=1)
+        with capsys.disabled():
+            print(f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, {like_trial.fitness:.4f} simulated "
+                  f"from the same start heading ({sim.score.fitness:.4f} from the simulator's, "
+                  f"{summary['start_pose']['heading_deg'] - sim.score.heading_deg:.1f} deg away); displacement "
+                  f"{summary['score']['displacement_m']:.3f} m tracked, {like_trial.displacement_m:.3f} m simulated; sample points "
+                  f"{100 * apart.min():.1f}-{100 * apart.max():.1f} cm apart; camera {camera['fps']} fps served, about "
+                  f"{rate:.0f} fps tracked; frames {frames}; trial command {took:.1f} s")
+        assert summary["score"]["displacement_m"] > 0.05
+        assert frames["missing"] + frames["rejected"] <= 0.05 * frames["ok"]
+        assert apart.max() < 0.08
+        assert summary["score"]["displacement_m"] == pytest.approx(like_trial.displacement_m, rel=0.10)
+        assert abs(summary["fitness"] - like_trial.fitness) < 0.01
+
+        assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 0
+        assert lab.wait(timeout=60) == 0
+        assert not _alive(robotd) and not (folder / "lab.json").exists()
+        with pytest.raises(OSError):  # the camera stream is closed with the lab
+            socket.create_connection(("127.0.0.1", int(state["camera"].split(":")[2].split("/")[0])), timeout=2).close()
     finally:
         if lab.poll() is None:
             lab.kill()

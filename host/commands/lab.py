@@ -36,7 +36,9 @@ def lab() -> None:
 @click.option("--gap", type=click.Choice(["default", "none"]), default="default", show_default=True,
               help="The robots' hidden servo truth: neutral errors and flipped servos (default), or servos exactly as configured (none).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the hidden servo truth.")
-def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int) -> None:
+@click.option("--camera-port", type=click.IntRange(0, 65535), default=8181, show_default=True,
+              help="The virtual camera's MJPEG stream port on 127.0.0.1 (0: any free port); trials open it with --camera URL.")
+def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_port: int) -> None:
     """Start a lab of BODY robots (suite names or body YAML files; default spider9) in --dir, until Ctrl-C or
     `robotctl lab stop`."""
     from ..lab.session import Lab
@@ -45,15 +47,18 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int) -> None:
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    session = Lab(folder, loaded, gap, seed)
+    session = Lab(folder, loaded, gap, seed, camera_port)
     try:
         session.start()
         click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}):")
         for name in session.names:
             click.echo(f"  {name:<12} robotd pid {session.processes[name].pid}, link socket://127.0.0.1:{session.ports[name]}, "
                        f"servo socket 127.0.0.1:{session.servo_ports[name]}, config {session.folder / name / 'robotd.toml'}")
-        click.echo(f"files: robots.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, status.json; run robotctl "
-                   f"from {session.folder} (cd there), e.g. robotctl status {session.names[0]}")
+        click.echo(f"  camera       {session.camera_url} (1280x960, {session.fps:g} fps; robot marker ids: "
+                   + ", ".join(f"{n} {i}" for n, i in session.marker_ids.items()) + ")")
+        click.echo(f"files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
+                   f"status.json; run robotctl from {session.folder} (cd there), e.g. robotctl status {session.names[0]}, "
+                   f"robotctl trial --direction 0 --camera {session.camera_url}")
         click.echo(f"stop: Ctrl-C, or robotctl lab stop --dir {folder}")
         session.serve(stop)
     finally:

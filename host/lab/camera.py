@@ -83,9 +83,21 @@ class VirtualCamera:
         self._renderer = Renderer(intrinsics, SUPERSAMPLE)
         xs, ys = [m.x for m in arena.floor], [m.y for m in arena.floor]
         extent = (min(xs) - FLOOR_PAD_M, min(ys) - FLOOR_PAD_M, max(xs) + FLOOR_PAD_M, max(ys) + FLOOR_PAD_M)
-        self._floor_ss = self._renderer.supersampled(floor_planes(arena, extent, FLOOR_METRES_PER_PX, seed), pose, BACKGROUND)
+        self._floor_ss = self._floor(floor_planes(arena, extent, FLOOR_METRES_PER_PX, seed), pose)
         self._floor = self._renderer.downsample(self._floor_ss)
         self._plates: dict[int, np.ndarray] = {}
+
+    def _floor(self, planes: list[TexturedPlane], pose: CameraPose) -> np.ndarray:
+        """The supersampled floor: `synthetic`'s render, each floor marker painted over its own footprint only
+        (the same pixels as painting it over the whole image, in a fraction of the time)."""
+        renderer, s = self._renderer, SUPERSAMPLE
+        floor, *markers = planes
+        canvas = renderer.supersampled([floor], pose, BACKGROUND)
+        for plane in markers:
+            x0, y0, x1, y1 = renderer._footprint(plane, pose)
+            if x1 > x0 and y1 > y0:
+                renderer._paint(canvas[y0 * s:y1 * s, x0 * s:x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
+        return canvas
 
     def render(self, boxes: Sequence[Box], robot_markers: Iterable[RobotMarker | tuple]) -> np.ndarray:
         """The floor with the boxes and marker plates on it, recorded with blur and noise."""
@@ -291,7 +303,7 @@ class CharucoFrames:
 def spider_boxes(x: float, y: float, heading: float, legs: int = 4, segments: int = 4, core_m: float = 0.09,
                  module_m: float = 0.06) -> list[Box]:
     """A spider-like body of 1 + legs * segments boxes around a core at (x, y): the size of spider17, for
-    tests and benchmarks before the lab world feeds real bodies."""
+    tests and benchmarks (the lab feeds `LabWorld.boxes()`)."""
     boxes = [Box(np.array([core_m, core_m, 0.06]), np.array([x, y, 0.03]), _yaw(heading), grey=215.0)]
     for leg in range(legs):
         angle = heading + 2 * math.pi * leg / legs
@@ -305,3 +317,21 @@ def spider_boxes(x: float, y: float, heading: float, legs: int = 4, segments: in
 def _yaw(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def overhead_pose(points: np.ndarray, intrinsics: Intrinsics, margin: float = 0.92, tilt: float = 0.25, skew: float = 0.08) -> CameraPose:
+    """A camera above the middle of `points` (arena x, y, z rows) that shows the arena as a map (+x right, +y
+    up), tilted: its eye `tilt` of its height behind (-y) and `skew` of it to the side (+x) of the point it
+    looks at, as low as keeps every point within `margin` of the undistorted image's half-width and
+    half-height (a barrel lens shows more)."""
+    points = np.asarray(points, float)
+    target = np.array([*(points[:, :2].min(axis=0) + points[:, :2].max(axis=0)) / 2, 0.0])
+    (fx, _, cx), (_, fy, cy) = intrinsics.matrix[0], intrinsics.matrix[1]
+    width, height = intrinsics.image_size
+    half = margin * np.array([min(cx, width - 1 - cx) / fx, min(cy, height - 1 - cy) / fy])
+    for h in np.arange(0.5, 20.0, 0.02):
+        pose = CameraPose.looking_at(target + np.array([skew * h, -tilt * h, h]), target, up=(0.0, -1.0, 0.0))  # image up: +y
+        seen = points @ pose.rotation.T + np.asarray(pose.tvec, float).ravel()
+        if np.all(seen[:, 2] > 0) and np.all(np.abs(seen[:, :2] / seen[:, 2:]) <= half):
+            return pose
+    raise ValueError("no camera height up to 20 m sees all the points")

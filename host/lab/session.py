@@ -27,15 +27,35 @@ import numpy as np
 from ...core.body import Body
 from ...core.errors import RobotctlError
 from ...core.files import write_atomic
+from ...core.modules import load_module_set
 from ...core.pulses import ServoMapping
+from ...sim.geometry import build_geometry
+from ...sim.simulator import SimConfig
+from ..arena import load_arena
+from ..camera import Intrinsics
 from ..registry import FILENAME
-from .world import LabWorld, RobotSpec, hidden_truth
+from .camera import MjpegServer, VirtualCamera, overhead_pose
+from .world import SPACING_M, LabWorld, RobotSpec, hidden_truth
 
 STATE, STATUS, TRUTH = "lab.json", "status.json", ".truth.json"
+ARENA, CAMERA = "arena.toml", "camera.toml"
 MAPPING = ServoMapping(neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096)  # every lab servo's [servo]
 READY_S = 90.0  # for a robotd to say "robotd ready" (a loaded machine imports numpy slowly)
 STOP_S = 30.0  # for a robotd to ramp its servos to neutral, relax them and exit on SIGTERM
 LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")
+# The virtual camera: 1280x960, a barrel lens, tilted over the arena (host/lab/camera.py).
+LENS = Intrinsics(np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]]),
+                  np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))
+CAMERA_FPS = 25.0  # FFmpeg reports 25 for any MJPEG stream (it carries no rate); served at that, the recorded video plays true
+CAMERA_PORT = 8181
+BLUR_PX, NOISE = 0.7, 3.0
+ROBOT_MARKER_M = 0.08  # the robot marker's black square, on the core's top; robot i has ArUco id i
+FLOOR_MARKER_M = 0.20
+FLOOR_ID0 = 10  # the floor markers' first id (after the robots' ids)
+# The floor markers' outline around the robots' start places (x = i * SPACING_M, y = 0; forward is +x): room
+# for a 60-s walk of about 2.3 m straight on, and for the sideways drift of the +-40-degree directions.
+BEHIND_M, AHEAD_M, SIDE_M = 0.6, 2.8, 1.3
+FLOOR_STEP_M = 1.7  # at most this between floor markers along the long edges
 
 
 class LabError(RobotctlError, RuntimeError):
@@ -58,11 +78,16 @@ class Lab:
     """`start()` builds the arena, writes the files and starts the robotd processes; `close()` ends them all:
     each robotd with SIGTERM (its servos to neutral, then relaxed), then the arena."""
 
-    def __init__(self, folder: Path, bodies: list[tuple[Body, str]], gap: str = "default", seed: int = 0) -> None:
-        """`bodies`: each body with what robotd.toml and robots.toml call it (a suite name or an absolute YAML path)."""
+    def __init__(self, folder: Path, bodies: list[tuple[Body, str]], gap: str = "default", seed: int = 0,
+                 camera_port: int = CAMERA_PORT, fps: float = CAMERA_FPS) -> None:
+        """`bodies`: each body with what robotd.toml and robots.toml call it (a suite name or an absolute YAML path);
+        `camera_port`: the camera stream's (0: one the system picks)."""
         self.folder = folder.resolve()
         self.gap, self.seed = gap, seed
+        self.camera_port, self.fps = camera_port, fps
+        self.camera: MjpegServer | None = None
         self.names = robot_names([b for b, _ in bodies])
+        self.marker_ids = {name: i for i, name in enumerate(self.names)}
         self.body_specs = dict(zip(self.names, (spec for _, spec in bodies)))
         specs = []
         for i, (name, (body, _)) in enumerate(zip(self.names, bodies)):
@@ -83,6 +108,7 @@ class Lab:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.world = LabWorld(list(self.specs.values()))
         self.servo_ports = self.world.start()
+        self._start_camera()
         self._write(TRUTH, {"gap": self.gap, "seed": self.seed, "robots": {
             name: {h.id: asdict(t) for h, t in zip(spec.body.hinges, spec.truth)} for name, spec in self.specs.items()}})
         for name in self.names:
@@ -93,6 +119,56 @@ class Lab:
         self._write_registry()
         self._write_state()
         self.write_status()
+
+    @property
+    def camera_url(self) -> str | None:
+        return self.camera.url if self.camera is not None else None
+
+    def _start_camera(self) -> None:
+        """arena.toml (floor markers around the robots) and camera.toml (the lens's true intrinsics); the camera
+        over them, served as an MJPEG stream of the arena as it is at each frame."""
+        write_atomic(self.folder / ARENA, self._arena_toml().encode())
+        write_atomic(self.folder / CAMERA, ("# The virtual camera's true intrinsics, written by `robotctl lab`: no need to "
+                                            "`robotctl calibrate camera`.\n" + LENS.to_toml()).encode())
+        arena = load_arena(self.folder / ARENA)
+        camera = VirtualCamera(arena, LENS, overhead_pose(self._outline(), LENS), BLUR_PX, NOISE, self.seed)
+        world, ids = self.world, self.marker_ids
+
+        def frame() -> np.ndarray:
+            return camera.render(*world.scene(ids))  # the poses under the arena's lock, the rendering outside it
+
+        try:
+            self.camera = MjpegServer(frame, port=self.camera_port, fps=self.fps)
+        except OSError as exc:
+            raise LabError(f"the camera stream cannot listen on port {self.camera_port} ({exc.strerror}); "
+                           f"give another with --camera-port (0: any free port)") from None
+
+    def _outline(self) -> np.ndarray:
+        """The floor markers' corners (arena x, y, z = 0): what the camera must see."""
+        half = FLOOR_MARKER_M / 2
+        return np.array([[x + dx, y + dy, 0.0] for _, x, y in self._floor() for dx in (-half, half) for dy in (-half, half)])
+
+    def _floor(self) -> list[tuple[int, float, float]]:
+        """The floor markers (id, x, y): around the rectangle from BEHIND_M behind the first robot to AHEAD_M
+        ahead of the last, SIDE_M to each side."""
+        x0, x1 = -BEHIND_M, (len(self.names) - 1) * SPACING_M + AHEAD_M
+        xs = np.linspace(x0, x1, int(np.ceil((x1 - x0) / FLOOR_STEP_M)) + 1)
+        places = [(x, y) for x in xs for y in (-SIDE_M, SIDE_M)] + [(x0, 0.0), (x1, 0.0)]
+        first = max(FLOOR_ID0, len(self.names))
+        return [(first + i, round(float(x), 3), y) for i, (x, y) in enumerate(places)]
+
+    def _arena_toml(self) -> str:
+        body = self.specs[self.names[0]].body
+        modules = load_module_set(SimConfig().modules)
+        top = -build_geometry(body, modules).lowest_point + modules.core.size[2] / 2  # the core's top, standing
+        lines = ["# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and the",
+                 "# robot marker on each core's top (the registry's marker_id gives each robot's id).",
+                 'dictionary = "DICT_APRILTAG_36h11"', f'camera = "{CAMERA}"                # the virtual lens\'s true intrinsics',
+                 "max_speed_m_s = 0.5", "", "[robot_marker]", "id = 0", f"size_m = {ROBOT_MARKER_M}",
+                 f"height_m = {top:.4f}                 # the core's top: the marker lies on it, centred, top edge forward", ""]
+        for marker_id, x, y in self._floor():
+            lines += ["[[floor_marker]]", f"id = {marker_id}", f"x = {x}", f"y = {y}", f"size_m = {FLOOR_MARKER_M}", ""]
+        return "\n".join(lines)
 
     def _start_robotd(self, name: str) -> subprocess.Popen:
         home = self.folder / name
@@ -159,17 +235,24 @@ lock_memory = false
                  f'default = "{self.names[0]}"', ""]
         for name in self.names:
             lines += [f"[robots.{name}]", f"body = {json.dumps(self.body_specs[name])}",
-                      f'link = "socket://127.0.0.1:{self.ports[name]}"', f'token_file = "{name}.token"', ""]
+                      f'link = "socket://127.0.0.1:{self.ports[name]}"', f'token_file = "{name}.token"',
+                      f"marker_id = {self.marker_ids[name]}", ""]
         write_atomic(self.folder / FILENAME, "\n".join(lines).encode())
 
     def _write_state(self) -> None:
-        self._write(STATE, {"pid": os.getpid(), "gap": self.gap, "seed": self.seed, "robots": {
+        self._write(STATE, {"pid": os.getpid(), "gap": self.gap, "seed": self.seed, "camera": self.camera_url, "robots": {
             name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),
                    "servo_port": self.servo_ports[name]} for name, p in self.processes.items()}})
 
     def write_status(self) -> None:
         """status.json: what the lab shows of its robots now, and whether each robotd runs."""
         status = self.world.status()
+        if self.camera is not None:
+            now, count = time.monotonic(), self.camera.count
+            last = getattr(self, "_camera_seen", (now, count))
+            self._camera_seen = (now, count)
+            fps = (count - last[1]) / (now - last[0]) if now > last[0] else None
+            status["camera"] = {"url": self.camera.url, "frames": count, "fps": None if fps is None else round(fps, 1)}
         for name, robot in status["robots"].items():
             process = self.processes.get(name)
             robot["robotd"] = "running" if process is not None and process.poll() is None else "stopped"
@@ -197,6 +280,8 @@ lock_memory = false
                 process.kill()
                 process.wait()
         self.write_status()
+        if self.camera is not None:
+            self.camera.close()
         self.world.stop()
         (self.folder / STATE).unlink(missing_ok=True)
 

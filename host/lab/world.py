@@ -29,18 +29,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...core.body import Body
+from ...core.body import BRICK, CORE, HINGE, Body
 from ...core.modules import load_module_set
 from ...core.protocol import REPLY, Decoder, Frame, encode
 from ...core.pulses import ServoMapping
 from ...sim.geometry import build_geometry
 from ...sim.simulator import SimConfig, World, open_arena, pybullet  # pybullet as the simulator imported it: quietly
+from .camera import Box, RobotMarker
 
 log = logging.getLogger("robotctl.lab")
 
 GAPS = ("default", "none")
 NEUTRAL_ERROR_US = 40.0  # the default gap: each servo's neutral off by up to this, uniformly
 FLIPPED_SHARE = 0.25  # the default gap: this share of a robot's servos (at least one) mounted the other way round
+GREYS = {CORE: 215.0, BRICK: 150.0, HINGE: 185.0}  # the camera's grey level of a module's face lit head-on
 SPACING_M = 1.5  # between robots' start positions, along world x
 MAX_LAG_S = 0.25  # physics further behind the wall clock than this gives up the lost time instead of racing
 LATE_S = 0.02  # a physics step later than one control period counts as late
@@ -201,6 +203,42 @@ class LabWorld:
         """The robot's true joint angles (rad), in hinge order."""
         with self._lock:
             return self.robots[name].world.joint_states()[0].tolist()
+
+    def boxes(self) -> list[Box]:
+        """Every robot's modules as the camera sees them: the simulator's geometry boxes, in the arena frame,
+        posed by the link states now."""
+        with self._lock:
+            return self._boxes()
+
+    def markers(self, marker_ids: dict[str, int]) -> list[RobotMarker]:
+        """The robot marker of each robot in `marker_ids` (name -> ArUco id): at the centre of its core's top
+        face, its height above the floor, turned with the core's heading."""
+        with self._lock:
+            return self._markers(marker_ids)
+
+    def scene(self, marker_ids: dict[str, int]) -> tuple[list[Box], list[RobotMarker]]:
+        """`boxes()` and `markers()` of one instant (one hold of the lock): what a camera frame renders."""
+        with self._lock:
+            return self._boxes(), self._markers(marker_ids)
+
+    def _boxes(self) -> list[Box]:
+        boxes = []
+        for robot in self.robots.values():
+            body = robot.spec.body
+            for module_id, size, centre, rotation in robot.world.boxes():
+                boxes.append(Box(size, centre, rotation, GREYS[body.module(module_id).kind]))
+        return boxes
+
+    def _markers(self, marker_ids: dict[str, int]) -> list[RobotMarker]:
+        markers = []
+        for name, marker_id in marker_ids.items():
+            robot = self.robots[name]
+            core_id = robot.spec.body.modules[0].id
+            _, size, centre, rotation = next(b for b in robot.world.boxes() if b[0] == core_id)
+            top = centre + rotation[:, 2] * size[2] / 2  # the core box's z is the core's up
+            heading = robot.world.core_pose()[3]
+            markers.append(RobotMarker(marker_id, float(top[0]), float(top[1]), heading, float(top[2])))
+        return markers
 
     def relaxed(self, name: str) -> bool:
         """Whether the robot's servos are unpowered (at start, after `relax`, or once its robotd hung up)."""
