@@ -308,13 +308,18 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
         assert "stopping: servos to neutral, then relaxed" in (folder / "spider9" / "robotd.log").read_text()
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 1  # no lab runs there now
     finally:
-        if lab.poll() is None:
-            lab.kill()
-            lab.wait()
-        if (folder / "lab.json").exists():
-            robotd = json.loads((folder / "lab.json").read_text())["robots"]["spider9"]["robotd_pid"]
-            if _alive(robotd):
-                os.kill(robotd, 9)
+        _kill_lab(lab, folder)
+
+
+def _kill_lab(lab: subprocess.Popen, folder: Path) -> None:
+    """After a failed test: the lab and the robotd it left, killed."""
+    if lab.poll() is None:
+        lab.kill()
+        lab.wait()
+    if (folder / "lab.json").exists():
+        robotd = json.loads((folder / "lab.json").read_text())["robots"]["spider9"]["robotd_pid"]
+        if _alive(robotd):
+            os.kill(robotd, 9)
 
 
 TRIAL_S = 8.0
@@ -384,10 +389,4 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         with pytest.raises(OSError):  # the camera stream is closed with the lab
             socket.create_connection(("127.0.0.1", int(state["camera"].split(":")[2].split("/")[0])), timeout=2).close()
     finally:
-        if lab.poll() is None:
-            lab.kill()
-            lab.wait()
-        if (folder / "lab.json").exists():
-            robotd = json.loads((folder / "lab.json").read_text())["robots"]["spider9"]["robotd_pid"]
-            if _alive(robotd):
-                os.kill(robotd, 9)
+        _kill_lab(lab, folder)
