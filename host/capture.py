@@ -129,21 +129,16 @@ class FrameSource:
                 ok, frame = self.capture.read()
                 if not ok:
                     break
-                item = (time.time(), frame)
-                while not self._closing.is_set():
-                    try:
-                        self._queue.put(item, timeout=WAIT_SLICE_S)
-                        break
-                    except queue.Full:
-                        continue
+                self._put((time.time(), frame))
         except BaseException as exc:  # OpenCV errors: handed to the consumer
-            self._put_last(exc)
+            self._put(exc)
         else:
-            self._put_last(_END)
+            self._put(_END)
         finally:
             self.capture.release()
 
-    def _put_last(self, item) -> None:
+    def _put(self, item) -> None:
+        """Into the queue, waiting while it is full, unless the source is being closed."""
         while not self._closing.is_set():
             try:
                 self._queue.put(item, timeout=WAIT_SLICE_S)

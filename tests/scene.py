@@ -158,24 +158,33 @@ def tracked(scene: Arena, truth: synthetic.GroundTruth, frames: list[np.ndarray]
     return track
 
 
-def video_prefix(source: Path, path: Path, seconds: float) -> Path:
-    """The first `seconds` of a video, re-encoded: a shorter video of the same scene without rendering it again."""
+def rewritten_video(source: Path, path: Path, edit=lambda index, frame: frame, seconds: float | None = None) -> int:
+    """`source` re-encoded to `path`, every frame through `edit(index, frame)`, the first `seconds` of it (all
+    by default): a variant of a scene's video without rendering it again. Returns the frames written."""
     import cv2
 
     capture = cv2.VideoCapture(str(source))
     fps = capture.get(cv2.CAP_PROP_FPS)
+    count = None if seconds is None else int(round(seconds * fps)) + 1
 
     def frames():
-        for _ in range(int(round(seconds * fps)) + 1):
+        index = 0
+        while count is None or index < count:
             ok, frame = capture.read()
             if not ok:
                 return
-            yield frame
+            yield edit(index, frame)
+            index += 1
 
     try:
-        synthetic.write_video(path, frames(), fps)
+        return synthetic.write_video(path, frames(), fps)
     finally:
         capture.release()
+
+
+def video_prefix(source: Path, path: Path, seconds: float) -> Path:
+    """The first `seconds` of a video, re-encoded: a shorter video of the same scene without rendering it again."""
+    rewritten_video(source, path, seconds=seconds)
     return path
 
 

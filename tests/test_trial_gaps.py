@@ -10,9 +10,8 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from scene import INTRINSICS, POSE, WALK_REST_S, arena, write_arena
+from scene import INTRINSICS, POSE, WALK_REST_S, arena, rewritten_video, write_arena
 
-from robotctl.host import synthetic
 from robotctl.host.camera import CameraSolution, project
 from robotctl.host.cli import cli
 from robotctl.host.track import TrialTrack
@@ -76,23 +75,17 @@ def test_a_gap_between_sample_points_bridges_none(scene):
 
 def hand_over_marker(walk, path: Path, frames: set[int]) -> Path:
     """The session's walk video with a dark disc (a hand) over the robot marker in `frames`."""
-    capture = cv2.VideoCapture(str(walk.video))
-    fps = capture.get(cv2.CAP_PROP_FPS)
     height = walk.scene.robot.height_m
 
-    def painted():
-        for i, (x, y) in enumerate(zip(walk.truth.x, walk.truth.y)):
-            ok, frame = capture.read()
-            assert ok, f"{walk.video}: frame {i} unreadable"
-            if i in frames:
-                centre = project(np.array([[x, y, height]]), INTRINSICS, POSE)[0]
-                cv2.circle(frame, (int(centre[0]), int(centre[1])), 40, (30, 30, 30), -1)
-            yield frame
+    def painted(index: int, frame: np.ndarray) -> np.ndarray:
+        if index in frames:
+            x, y = walk.truth.x[index], walk.truth.y[index]
+            centre = project(np.array([[x, y, height]]), INTRINSICS, POSE)[0]
+            cv2.circle(frame, (int(centre[0]), int(centre[1])), 40, (30, 30, 30), -1)
+        return frame
 
-    try:
-        synthetic.write_video(path, painted(), fps)
-    finally:
-        capture.release()
+    written = rewritten_video(walk.video, path, painted)
+    assert written == len(walk.truth.x), f"{walk.video}: only {written} of {len(walk.truth.x)} frames readable"
     return path
 
 
