@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib.metadata import version
+from pathlib import Path
 
 from ..core.controller import ControllerError, parse_controller
 from ..core.errors import CommandError
@@ -214,20 +215,22 @@ class Robot:
         return {"controllers": self.controllers()}
 
     def cmd_delete(self, request: dict) -> dict:
-        path = self.controllers_dir / f"{request['name']}.json"
-        if not path.exists():
-            raise CommandError(f"no controller named {path.stem!r}")
-        path.unlink()
+        self._stored(request["name"]).unlink()
         return {}
+
+    def _stored(self, name: str) -> Path:
+        """The file of the stored controller `name`, which must exist."""
+        path = self.controllers_dir / f"{name}.json"
+        if not path.exists():
+            raise CommandError(f"no controller named {name!r}")
+        return path
 
     def _find(self, request: dict):
         name, direction = request["name"], request["direction"]
         if (name is None) == (direction is None):
             raise CommandError("start: give a controller 'name' or a target 'direction' in degrees, not both")
         if name is not None:
-            path = self.controllers_dir / f"{name}.json"
-            if not path.exists():
-                raise CommandError(f"no controller named {path.stem!r}")
+            path = self._stored(name)
             return parse_controller(path.read_text(), str(path))
         matches = {}
         for path in sorted(self.controllers_dir.glob("*.json")):
