@@ -130,12 +130,12 @@ def test_ctrl_c_stops_at_once_and_the_printed_command_resumes(tmp_path, where, u
 @pytest.mark.slow  # three experiment processes, one Ctrl-C'd mid-run
 def test_ctrl_c_in_an_experiment_stops_every_run_and_the_printed_command_resumes(tmp_path):
     grid = tmp_path / "grid.toml"
-    grid.write_text('bodies = ["spider9"]\ndirections = [0.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 8\n'
-                    '\n[settings.random]\nbatch = 4\n')
+    grid.write_text('bodies = ["spider9"]\ndirections = [0.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 24\n'
+                    '\n[settings.random]\nbatch = 4\n')  # enough that a fast machine cannot finish before the signal
     db, clean = tmp_path / "e.sqlite", tmp_path / "clean.sqlite"
     given = ["experiment", "--config", str(grid), "--duration", "4", "--workers", "2", "--db"]
     result, took = interrupt(robotctl(*given, str(db)), db)
-    _, which, resume = check_interrupted(result, took, db, 16)
+    _, which, resume = check_interrupted(result, took, db, 48)
     assert which == "2 runs"
     assert resume == robotctl("experiment", "--config", str(grid), "--duration", "4", "--db", str(db), "--workers", "2")
     assert subprocess.run(resume, capture_output=True, text=True).returncode == 0
