@@ -4,11 +4,12 @@ Revolve2's brain instance is the model: a controller file (stateless) makes a ru
 caller drives with the time steps it measured and that reaches the joints only through a `JointOutput`.
 A run is
 
-    reset -> ramp_in(dt) until done -> start -> tick(dt) ... -> ramp_out(dt) until done
+    reset -> ramp_in(dt) until done -> (rest REST_S) -> start -> tick(dt) ... -> ramp_out(dt) until done
 
 The ramps move every joint from where it was last commanded toward the target by at most
 `ramp_speed * dt` per step (from neutral to the CPG's first targets before the trial, back to neutral after
-it); `start` commands the trial's first targets; each `tick(dt)` integrates the CPG over dt and commands its
+it); the caller then holds that pose for REST_S, so the body has settled when the start pose is taken
+(t = 0, on the robot and in the simulator alike); `start` commands the trial's first targets; each `tick(dt)` integrates the CPG over dt and commands its
 outputs. robotd's loop makes the calls on the wall clock (`firmware.loop`), the simulator on simulated time
 (`sim.simulator`): only the clock and the output differ.
 """
@@ -22,6 +23,7 @@ import numpy as np
 from .cpg import Cpg
 
 RAMP_SPEED_RAD_S = 1.0  # joint speed of the ramps, on the robot and in the simulator alike
+REST_S = 0.5  # the rest at the CPG's first targets between the ramp in and t = 0, on the robot and in the simulator
 
 
 class JointOutput(Protocol):

@@ -7,7 +7,8 @@ overrun: the missed deadlines are counted and skipped, and the late tick integra
 Too many overruns in a row stop the trial.
 
 Before t0 the runtime ramps the joints from neutral to the CPG's first targets, one ramp step per period
-(a pose held before the trial is first ramped to neutral); after the trial - at its end, on a stop request,
+(a pose held before the trial is first ramped to neutral), and holds them for the rest (`REST_S`, as the
+simulator does): the frames of that rest give the host the start pose, the body settled. After the trial - at its end, on a stop request,
 a lost heartbeat, sustained overruns or an exception, the ramp in included - it ramps them from where they
 are back to neutral and the servos are relaxed. No servo ever moves faster than the ramp speed on the way
 in or out: `settle` ramps a pose set outside trials (`set_pulse`) to neutral the same way.
@@ -26,13 +27,14 @@ import numpy as np
 
 from ..core.cpg import Cpg
 from ..core.pulses import PulseMap
-from ..core.runtime import RAMP_SPEED_RAD_S, ControllerRuntime
+from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from .servos.base import ServoBank
 
 
 @dataclass
 class TrialLog:
     rate_hz: float
+    rest_wall: float = math.nan  # time.time() when the ramp in ended and the rest began: the start pose's frames
     start_wall: float = math.nan  # time.time() at tick 0: what a camera's clock is matched against
     ticks: int = 0
     overruns: int = 0
@@ -46,7 +48,7 @@ class TrialLog:
         """The header and the arrays of ticks [start, end) (all of them by default)."""
         end = self.ticks if end is None else min(end, self.ticks)
         return {
-            "rate_hz": self.rate_hz, "start_wall": self.start_wall, "ticks": self.ticks, "overruns": self.overruns,
+            "rate_hz": self.rate_hz, "rest_wall": self.rest_wall, "start_wall": self.start_wall, "ticks": self.ticks, "overruns": self.overruns,
             "stopped_by": self.stopped_by, "times": self.times[start:end].tolist(), "steps": self.steps[start:end].tolist(),
             "outputs": self.outputs[start:end].tolist(), "pulses": self.pulses[start:end].tolist(),
         }
@@ -109,9 +111,10 @@ class ControlLoop:
         ramp_speed_rad_s: float = RAMP_SPEED_RAD_S,
         max_consecutive_overruns: int = 25,
         clock: Clock = WallClock(),
+        rest_s: float = REST_S,
     ) -> None:
         self.output, self.servos, self.clock = ServoOutput(pulse_map, servos), servos, clock
-        self.ramp_speed, self.max_consecutive_overruns = ramp_speed_rad_s, max_consecutive_overruns
+        self.ramp_speed, self.max_consecutive_overruns, self.rest_s = ramp_speed_rad_s, max_consecutive_overruns, rest_s
 
     @property
     def pulse_map(self) -> PulseMap:
@@ -164,6 +167,7 @@ class ControlLoop:
         try:
             self.settle(rate_hz, relax=False)  # a held pose to neutral, where the ramp in starts
             self._ramp(runtime.ramp_in, rate_hz, stop, alive)
+            self._rest(stop, alive, log)
             if stop.is_set():
                 log.stopped_by = "stop"
             elif alive is not None and not alive():
@@ -179,6 +183,15 @@ class ControlLoop:
             finally:  # if the servos fail, at least try to relax them
                 self.output.relax()
         return log
+
+    def _rest(self, stop: threading.Event, alive: Callable[[], bool] | None, log: TrialLog) -> None:
+        """Hold the ramp's end for the rest, ending early on a stop or a lost heartbeat."""
+        if stop.is_set() or alive is not None and not alive():
+            return
+        log.rest_wall = time.time()
+        end = self.clock.now() + self.rest_s
+        while self.clock.now() < end and not stop.is_set() and (alive is None or alive()):
+            self.clock.sleep_until(min(end, self.clock.now() + 0.05), stop)
 
     def _trial(self, runtime, rate_hz, ticks, stop, alive, log) -> str:
         period = 1.0 / rate_hz

@@ -1,7 +1,8 @@
 """A tracked trial: frames in, fixes out, and from them the start pose and the trajectory that is scored.
 
-Frames arrive stamped on the capture clock; `t0` (the trial's tick 0 on that clock) and `rest_until` (when
-the robot was told to start) are set once known, and the trial's times are relative to t0. The camera pose
+Frames arrive stamped on the capture clock; `t0` (the trial's tick 0 on that clock) and the rest period
+[`rest_from`, `rest_until`) (robotd's rest after its ramp in, ending at t0; for a video scored offline,
+everything before its start) are set once known, and the trial's times are relative to t0. The camera pose
 is solved once from the first frames (the camera is fixed), or taken from the arena's saved calibration;
 every frame then gets a fix. The start pose is the average over the rest frames (the fitness moves by a few
 % per degree of start heading: 4-5 % on the synthetic walks scored toward -20 deg) with its spread, its
@@ -107,7 +108,7 @@ class TrialTrack:
         self.tracker: Tracker | None = None
         self.fixes: list[Fix] = []
         self.t0 = 0.0
-        self.rest_until = 0.0
+        self.rest_from, self.rest_until = -math.inf, 0.0  # the rest period: the start pose's frames
         self._pending: list[tuple[float, np.ndarray]] = []
 
     @property
@@ -152,8 +153,8 @@ class TrialTrack:
         return {s: statuses.count(s) for s in ("ok", "missing", "rejected")}
 
     def start(self) -> StartPose:
-        """From the frames before `rest_until`; with none (a video scored from its first frame), the first fix."""
-        rest = [f for f in self.fixes if f.t < self.rest_until]
+        """From the frames of the rest period; with none (a video scored from its first frame), the first fix."""
+        rest = [f for f in self.fixes if self.rest_from <= f.t < self.rest_until]
         return start_pose(rest or [next((f for f in self.fixes if f.status == "ok"), Fix(0.0, "missing"))])
 
     def trajectory(self, duration_s: float) -> Trajectory:

@@ -41,7 +41,7 @@ CLOCK_PINGS = 7
 class TrialPlan:
     direction_deg: float
     duration_s: float = 60.0
-    rest_s: float = 3.0  # in view and still before the start: the start-pose estimate
+    rest_s: float = 3.0  # in view, limp, before the start command: the camera's solve (the start pose is robotd's rest)
     tail_s: float = 1.0  # captured after the trial's end
 
 
@@ -101,7 +101,6 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
                 phase = "trial"  # from here on the robot may be running, even if the reply to `start` is lost
                 link.call("start", retry=False, name=name, duration=plan.duration_s, heartbeat=True)
                 started_at = last_beat = time.time()
-                track.rest_until = stamp
             elif phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
                 beat()
                 if time.time() - started_at >= plan.duration_s and not link.call("status")["running"]:
@@ -118,7 +117,8 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         if log["stopped_by"] != "end":
             raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}); it is not scored")
         track.finish()
-        track.t0 = log["start_wall"] - offset
+        track.t0 = track.rest_until = log["start_wall"] - offset
+        track.rest_from = log["rest_wall"] - offset  # robotd's rest after its ramp in: the start pose
         info = {
             "robot": entry.name, "body": entry.body.name, "repetition": db.next_repetition(entry.name, controller["weights_sha256"], plan.direction_deg),
             "controller": {"name": name, **controller}, "started_at": track.t0, "stopped_by": log["stopped_by"],

@@ -36,7 +36,7 @@ from ..core.errors import ControllerError, SettingsError, SimulationError
 from ..core.fitness import Score, score
 from ..core.modules import load_module_set
 from ..core.pulses import PulseMap
-from ..core.runtime import RAMP_SPEED_RAD_S, ControllerRuntime
+from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from ..core.topology import topology
 from ..core.trajectory import Trajectory
 from .geometry import Geometry, build_geometry
@@ -73,7 +73,7 @@ class SimConfig:
     servo_bandwidth: float = 30.0  # 1/s: servo speed = bandwidth * position error, up to the speed limit
     modules: str | None = None  # module set name; None = the default (physical V1)
     ramp_speed_rad_s: float = RAMP_SPEED_RAD_S  # joint speed of the runtime's ramp to the first targets
-    rest_s: float = 0.5  # rest after the ramp, before t = 0
+    rest_s: float = REST_S  # rest after the ramp, before t = 0 (robotd's too)
     target_noise_rad: float = 0.0  # Gaussian noise on every trial tick's joint targets (seeded), clipped by the pulse map
     # The servo model beyond the ideal position motor (`_Servos`); each part is off by default.
     torque_speed_line: bool = False  # torque available falls from the spec's (stall) at rest to 0 at its speed (no load)
@@ -203,6 +203,11 @@ class World:
                 servos.update()
             step(physicsClientId=cid)
 
+    def before_step(self) -> None:
+        """What `advance` does before each physics step, for an arena that steps the world itself (the lab's)."""
+        if self.servos is not None:
+            self.servos.update()
+
     def base_pose(self) -> tuple[tuple, tuple]:
         """The base link's reported pose (centre of mass position, quaternion): cheap, for every tick."""
         return pybullet.getBasePositionAndOrientation(self.robot, physicsClientId=self.cid)
@@ -266,7 +271,9 @@ class World:
             raise SimulationError(f"part of the robot is {-low:.3f} m below the floor at t = {t:.3f} s")
 
     def relax(self) -> None:
-        """The motors give no torque: the joints go limp (an unpowered servo)."""
+        """The motors give no torque: the joints go limp (an unpowered servo), until the next command."""
+        if self.servos is not None:
+            self.servos.relax()
         self._drive(self.joint_states()[0], [_NO_TORQUE] * len(self.joints))
 
     def close(self) -> None:
@@ -311,6 +318,7 @@ class _Servos:
         self.contact = np.zeros(n)  # +1 / -1: the motor pushes the output that way; 0: free in the play
         self.touch = self.half_play * (1 - 1e-6)  # the motor is at an end of the play (rounding aside)
         self.per_step = self.line or self.half_play > 0  # the torque limits or targets change every physics step
+        self.limp = False
         if not self.per_step:
             world._drive(self.held, world.torque)
 
@@ -322,13 +330,21 @@ class _Servos:
     def command(self, targets: np.ndarray) -> None:
         self.pending.append((self.steps + self.delay, np.array(targets, dtype=float)))
 
+    def relax(self) -> None:
+        """Unpowered: the commands on their way are lost and nothing drives the motors until the next one arrives."""
+        self.pending.clear()
+        self.limp = True
+
     def update(self) -> None:
         """Before one physics step: deliver the commands due, then set the motors' targets and torques."""
+        if self.limp and not self.pending:
+            self.steps += 1
+            return
         arrived = False
         while self.pending and self.pending[0][0] <= self.steps:
             targets = self.pending.popleft()[1]
             self.held = np.where(np.abs(targets - self.held) >= self.deadband, targets, self.held)
-            arrived = True
+            arrived, self.limp = True, False
         self.steps += 1
         if self.per_step:
             self._drive()

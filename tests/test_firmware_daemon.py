@@ -22,6 +22,7 @@ from conftest import TOKEN, free_port, robotd_config, start_robotd
 from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.core.runtime import REST_S
 from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.server import tcp_server
@@ -88,7 +89,8 @@ def test_a_full_cycle_over_tcp_and_a_clean_sigterm(robotd):
         time.sleep(0.1)
     assert status["running"] is False and status["stopped_by"] == "end"
     log = host.call("log")["log"]
-    assert log["ticks"] > 40 and abs(log["start_wall"] - started["start_time"]) < 1.0
+    assert log["ticks"] > 40 and 0 <= log["rest_wall"] - started["start_time"] < 1.0  # the ramp in, then the rest
+    assert log["start_wall"] - log["rest_wall"] == pytest.approx(REST_S, abs=0.05)
     host.call("start", retry=False, name="m20", duration=30)
     time.sleep(0.3)
     robotd.process.send_signal(15)  # SIGTERM mid-trial

@@ -9,15 +9,14 @@ import time
 import numpy as np
 import pytest
 from clocks import FakeClock
-
+from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
-from robotctl.firmware.loop import ControlLoop
+from robotctl.core.modules import load_module_set
 from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
+from robotctl.core.topology import topology
+from robotctl.firmware.loop import ControlLoop
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
-from robotctl.core.body import load_body
-from robotctl.core.modules import load_module_set
-from robotctl.core.topology import topology
 
 RANGE = load_module_set().hinge.range_rad  # the firmware's joint range comes from the module spec
 TOPO = topology(load_body("gecko7"))
@@ -56,6 +55,37 @@ def test_a_trial_ticks_on_schedule_and_follows_the_cpg():
         expected.append(reference.step(dt).copy())  # the same CPG, integrated over the same true steps
     assert np.allclose(log.outputs[: log.ticks], expected, atol=1e-12)
     assert abs(log.start_wall - time.time()) < 10
+
+
+def test_the_ramp_in_ends_in_a_rest_at_the_first_targets_before_tick_0():
+    """As in the simulator: the body stands still at the CPG's first targets for REST_S, so that the host
+    takes the start pose from a settled robot; the log says when the rest began."""
+    from robotctl.core.runtime import REST_S
+
+    chip, loop = make()
+    log = loop.run(cpg(), 50.0, 0.5, threading.Event())
+    assert log.stopped_by == "end"
+    assert log.start_wall - log.rest_wall == pytest.approx(REST_S, abs=0.03)
+    rest_end = time.monotonic() - (time.time() - log.start_wall)  # tick 0 on the chip's clock
+    during = [(t, c, w) for t, c, w in chip.history if rest_end - REST_S + 0.01 < t < rest_end - 0.01]
+    assert during == []  # nothing moved during the rest
+    before = {c: w for t, c, w in chip.history if t < rest_end - REST_S}
+    assert np.allclose([before[c] for c in range(6)], log.pulses[0], atol=1e6 / chip.frequency / 4096)  # held at tick 0's
+
+
+def test_a_stop_during_the_rest_ends_the_run_before_tick_0():
+    clock = FakeClock()
+    chip, loop = make(clock=clock)
+    original = loop._rest
+
+    def rest(stop, alive, log):  # a stop 0.2 s into the rest
+        clock.after(0.2, stop.set)
+        original(stop, alive, log)
+
+    loop._rest = rest
+    log = loop.run(cpg(), 50.0, 1.0, threading.Event())
+    assert log.stopped_by == "stop" and log.ticks == 0 and np.isfinite(log.rest_wall) and np.isnan(log.start_wall)
+    assert chip.history[-1][2] == 0.0  # ramped back and relaxed
 
 
 def test_written_pulses_are_the_calibrated_angles_and_end_neutral_then_relaxed():

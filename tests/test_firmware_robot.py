@@ -3,6 +3,7 @@
 import base64
 import hashlib
 import json
+import math
 import os
 import time
 from datetime import UTC, datetime
@@ -13,12 +14,11 @@ import pytest
 from clocks import FakeClock
 from controllers import random_controller
 from gpiozero.pins.mock import MockFactory
-
+from robotctl.core.body import load_body
+from robotctl.core.topology import topology
 from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
-from robotctl.core.body import load_body
-from robotctl.core.topology import topology
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
 
@@ -354,15 +354,15 @@ def test_a_bad_calibration_is_refused_before_it_is_written(robot, change, reason
 
 
 def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
-    from robotctl.firmware.loop import TrialLog
     from robotctl.core.protocol import REPLY, encode
+    from robotctl.firmware.loop import TrialLog
 
     ticks = 3001  # 60 s at 50 Hz
     rng = np.random.default_rng(0)
     robot.last_log = TrialLog(50.0, start_wall=1.5e9, ticks=ticks, stopped_by="end", times=np.arange(ticks) / 50.0,
                               steps=np.full(ticks, 0.02), outputs=rng.uniform(-1, 1, (ticks, 8)), pulses=rng.uniform(900, 2100, (ticks, 8)))
     header = robot.handle({"cmd": "log", "arrays": False})["log"]
-    assert header == {"rate_hz": 50.0, "start_wall": 1.5e9, "ticks": ticks, "overruns": 0, "stopped_by": "end"}
+    assert header == {"rate_hz": 50.0, "rest_wall": math.nan, "start_wall": 1.5e9, "ticks": ticks, "overruns": 0, "stopped_by": "end"}
     offset, pulses, pages = 0, [], 0
     while offset is not None:
         reply = robot.handle({"cmd": "log", "offset": offset})

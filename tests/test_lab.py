@@ -144,25 +144,88 @@ def test_the_lab_backend_names_the_key_when_the_arena_is_missing_or_refuses():
 
 
 def test_the_hidden_truth_is_seeded_and_none_without_a_gap():
-    from robotctl.host.lab.world import ServoTruth, hidden_truth
+    from robotctl.host.lab.gap import GAPS, NONE, RobotTruth, ServoTruth, hidden_truth
 
-    assert hidden_truth(8, "none", np.random.default_rng(1)) == (ServoTruth(),) * 8
-    truth = hidden_truth(8, "default", np.random.default_rng(1))
-    assert truth == hidden_truth(8, "default", np.random.default_rng(1)) != hidden_truth(8, "default", np.random.default_rng(2))
-    assert all(abs(t.neutral_error_us) <= 40 for t in truth) and len({t.neutral_error_us for t in truth}) == 8
-    assert [t.direction for t in truth].count(-1) == 2
+    assert hidden_truth(8, 9, NONE, np.random.default_rng(1)) == RobotTruth((ServoTruth(),) * 8)
+    truth = hidden_truth(8, 9, GAPS["default"], np.random.default_rng(1))
+    assert truth == hidden_truth(8, 9, GAPS["default"], np.random.default_rng(1)) != hidden_truth(8, 9, GAPS["default"], np.random.default_rng(2))
+    assert all(abs(t.neutral_error_us) <= 40 for t in truth.servos) and len({t.neutral_error_us for t in truth.servos}) == 8
+    assert [t.direction for t in truth.servos].count(-1) == 2
+    assert 0.8 <= truth.friction_scale <= 1.2 and truth.friction_scale != 1.0
+    assert len(truth.mass_scales) == 9 and all(0.95 <= m <= 1.05 for m in truth.mass_scales)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("deadband = 3\nbaklash_deg = 1\n", "unknown key 'baklash_deg' (did you mean 'backlash_deg'?)"),
+    ("latency_s = -0.02\n", "latency_s = -0.02: expected a finite number >= 0"),
+    ("torque_speed_line = 1\n", "torque_speed_line = 1: expected true or false"),
+    ("mass_spread = 1.5\n", "mass_spread = 1.5: expected a number in [0, 1)"),
+])
+def test_a_gap_file_is_checked_key_by_key(tmp_path, text, message):
+    from robotctl.core.errors import FileFormatError
+    from robotctl.host.lab.gap import load_gap
+
+    path = tmp_path / "gap.toml"
+    path.write_text(text.replace("deadband = 3\n", "deadband_us = 3\n"))
+    with pytest.raises(FileFormatError) as error:
+        load_gap(str(path))
+    assert str(error.value) == f"{path}: {message}"
+
+
+def test_a_gap_file_overrides_the_defaults_and_an_unknown_name_is_refused(tmp_path):
+    from robotctl.core.errors import SettingsError
+    from robotctl.host.lab.gap import GAPS, load_gap
+
+    path = tmp_path / "gap.toml"
+    path.write_text("neutral_error_us = 10\ntorque_speed_line = false\n")
+    gap = load_gap(str(path))
+    assert gap.neutral_error_us == 10.0 and not gap.torque_speed_line and gap.backlash_deg == GAPS["default"].backlash_deg
+    with pytest.raises(SettingsError, match="gap 'defualt': expected default, none or a TOML file"):
+        load_gap("defualt")
+
+
+def test_the_gap_puts_the_servo_model_friction_and_masses_on_the_lab_body():
+    """Default gap: the World runs the simulator's servo model with the gap's parts (a 4-us deadband is
+    0.38 deg at 0.096 deg/us); the links weigh what the truth says; relaxed, no motor gives torque."""
+    from robotctl.core.pulses import ServoMapping
+    from robotctl.host.lab.gap import GAPS, hidden_truth
+    from robotctl.host.lab.world import LabWorld, RobotSpec
+
+    gap = GAPS["default"]
+    truth = hidden_truth(8, 9, gap, np.random.default_rng(3))
+    lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, truth, gap)])
+    world = lab.robots["spider9"].world
+    assert world.servos is not None and world.servos.deadband == pytest.approx(math.radians(4 * 0.096))
+    assert world.servos.delay == 4 and world.servos.half_play == pytest.approx(math.radians(0.5)) and world.servos.line
+    c = world.client
+    masses = [c.getDynamicsInfo(world.robot, link)[0] for link in range(-1, 8)]
+    specified = [link.mass for link in world.geometry.links]
+    assert masses == pytest.approx([m * k for m, k in zip(specified, truth.mass_scales)], rel=1e-9)
+    spec = world.geometry.modules.friction
+    floor = c.getDynamicsInfo(0, -1)[1]  # the arena's plane
+    for link in range(-1, 8):  # Bullet multiplies the two: the robot's true coefficient
+        assert c.getDynamicsInfo(world.robot, link)[1] * floor == pytest.approx(spec * truth.friction_scale)
+    lab.start()
+    try:
+        time.sleep(0.3)
+        with lab._lock:
+            torques = world.joint_states()[2]
+        assert np.max(np.abs(torques)) < 1e-6  # limp until its robotd sends pulses, servo model or not
+    finally:
+        lab.stop()
 
 
 def test_the_arena_turns_pulses_into_the_angles_of_the_true_servos_and_relaxes_them():
     """Hinge 1's servo is mounted the other way round and its neutral is 30 us off: 1700 us turns it to
     -(1700 - 1530) x 0.096 = -16.3 deg, where the configuration alone would say +19.2 deg."""
     from robotctl.core.pulses import ServoMapping
-    from robotctl.host.lab.world import LabWorld, RobotSpec, ServoTruth
+    from robotctl.host.lab.gap import RobotTruth, ServoTruth
+    from robotctl.host.lab.world import LabWorld, RobotSpec
 
     truth = [ServoTruth()] * 8
     truth[1] = ServoTruth(neutral_error_us=30.0, direction=-1)
     mapping = ServoMapping(1500.0, 800.0, 2200.0, 0.096)
-    lab = LabWorld([RobotSpec("spider9", SPIDER9, (mapping,) * 8, tuple(truth))])
+    lab = LabWorld([RobotSpec("spider9", SPIDER9, (mapping,) * 8, RobotTruth(tuple(truth)))])
     port = lab.start()["spider9"]
     try:
         assert lab.relaxed("spider9")
@@ -196,10 +259,11 @@ def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_t
     box stands on the floor, and the marker lies at the centre of its top face, turned with the core."""
     from robotctl.core.modules import load_module_set
     from robotctl.core.pulses import ServoMapping
-    from robotctl.host.lab.world import LabWorld, RobotSpec, ServoTruth
+    from robotctl.host.lab.gap import RobotTruth, ServoTruth
+    from robotctl.host.lab.world import LabWorld, RobotSpec
     from robotctl.sim.geometry import build_geometry
 
-    lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, (ServoTruth(),) * 8)])
+    lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, RobotTruth((ServoTruth(),) * 8))])
     try:
         for _ in range(200):  # 1 s of physics: the body settles on the floor
             pybullet_step(lab)
@@ -236,10 +300,10 @@ def _alive(pid: int) -> bool:
     return status != "Z"
 
 
-def start_lab(folder: Path) -> subprocess.Popen:
-    """`robotctl lab --gap none` in `folder` (camera on any free port), once it says it is ready."""
+def start_lab(folder: Path, gap: str = "none", *options: str) -> subprocess.Popen:
+    """`robotctl lab --gap GAP [OPTIONS]` in `folder` (camera on any free port), once it says it is ready."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
+    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", gap, "--camera-port", "0", *options],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     first = lab.stdout.readline()
     while first and not first.startswith("lab ready"):
@@ -327,23 +391,18 @@ TRIAL_S = 8.0
 
 @pytest.mark.slow
 def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_path, monkeypatch, capsys):
-    """Upload, `robotctl trial` through the lab's camera, score: the whole real pipeline on a simulated spider9.
-
-    The shipped gait's first 8 s go mostly sideways (0.4 m toward -y, the core swinging +-30 deg), so its
-    8-s fitness toward 0 deg is near zero and a relative tolerance on it means nothing; what is compared:
-    - the path: each of the 11 sample points, relative to the start, against the simulator's, and the
-      displacement (measured in 4 runs: 0.381-0.390 m tracked, 0.395 m simulated; sample points at most
-      3.4-4.5 cm apart, at 15-22 fps served);
-    - the fitness, against the simulator's trajectory scored from the heading the trial measures, before the
-      start command (measured: -0.0013 to -0.0006 tracked, -0.0012 simulated). The simulator's own fitness
-      (0.0151) takes the heading after the ramp in and its rest, 28 deg away here: that difference is the
-      trial's convention, not the pipeline's, and is printed, not asserted.
-    Tolerances: 8 cm per sample point and 10 % of the displacement (the physics steps land on the wall clock
-    and the pulses on whole microseconds, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm
-    from the simulator's; the trial's t = 0 is known to a frame period); 0.01 in fitness.
+    """Upload, `robotctl trial` through the lab's camera, score: the whole real pipeline on a simulated spider9,
+    against the simulator's own evaluation of the same controller (both take the start pose after the ramp in
+    and its rest). Compared: each of the 11 sample points relative to the start, the start heading, the
+    displacement and the fitness: toward 0 deg, as the trial scored it (the gait's first 8 s go mostly toward
+    -40 deg, so this fitness is near 0: within 0.01), and the tracked trajectory toward -40 deg (within 10 %).
+    Tolerances: 8 cm per sample point, 10 % of the displacement, 1 deg of start heading (the physics steps land on the wall clock and the pulses on whole
+    microseconds, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm from the
+    simulator's; the trial's t = 0 is known to a frame period).
     """
     from robotctl.core.controller import load_controller
     from robotctl.core.fitness import score
+    from robotctl.core.trajectory import read_trajectory_csv
     from robotctl.sim.simulator import evaluate
 
     folder = tmp_path / "lab"
@@ -367,26 +426,106 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         rate = (frames["ok"] + frames["missing"] + frames["rejected"]) / (took - 2.0)  # less the link's and the stream's opening
 
         sim = evaluate(SPIDER9, load_controller(controller), duration=TRIAL_S)
-        like_trial = score(sim.trajectory, 0.0, heading_rad=0.0)  # spawned facing +x: the lab robot before its start
-        tracked, simulated = np.array(summary["score"]["samples"])[:, 1:], np.array(like_trial.samples)[:, 1:]
-        apart = np.linalg.norm((tracked - tracked[0]) - (simulated - simulated[0]), axis=1)
+        simulated = sim.score
+        sideways = score(read_trajectory_csv(Path(trial["folder"]) / "trajectory.csv"), -40.0).fitness, score(sim.trajectory, -40.0).fitness
+        tracked_at, simulated_at = np.array(summary["score"]["samples"])[:, 1:], np.array(simulated.samples)[:, 1:]
+        apart = np.linalg.norm((tracked_at - tracked_at[0]) - (simulated_at - simulated_at[0]), axis=1)
+        heading_apart = summary["start_pose"]["heading_deg"] - simulated.heading_deg
         with capsys.disabled():
-            print(f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, {like_trial.fitness:.4f} simulated "
-                  f"from the same start heading ({sim.score.fitness:.4f} from the simulator's, "
-                  f"{summary['start_pose']['heading_deg'] - sim.score.heading_deg:.1f} deg away); displacement "
-                  f"{summary['score']['displacement_m']:.3f} m tracked, {like_trial.displacement_m:.3f} m simulated; sample points "
+            print(f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, {simulated.fitness:.4f} simulated "
+                  f"(toward -40 deg: {sideways[0]:.4f} tracked, {sideways[1]:.4f} simulated); "
+                  f"start heading {heading_apart:+.2f} deg apart; displacement "
+                  f"{summary['score']['displacement_m']:.3f} m tracked, {simulated.displacement_m:.3f} m simulated; sample points "
                   f"{100 * apart.min():.1f}-{100 * apart.max():.1f} cm apart; camera {camera['fps']} fps served, about "
                   f"{rate:.0f} fps tracked; frames {frames}; trial command {took:.1f} s")
         assert summary["score"]["displacement_m"] > 0.05
         assert frames["missing"] + frames["rejected"] <= 0.05 * frames["ok"]
         assert apart.max() < 0.08
-        assert summary["score"]["displacement_m"] == pytest.approx(like_trial.displacement_m, rel=0.10)
-        assert abs(summary["fitness"] - like_trial.fitness) < 0.01
+        assert abs(heading_apart) < 1.0
+        assert summary["score"]["displacement_m"] == pytest.approx(simulated.displacement_m, rel=0.10)
+        assert abs(summary["fitness"] - simulated.fitness) < 0.01
+        assert sideways[0] == pytest.approx(sideways[1], rel=0.10)
 
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 0
         assert lab.wait(timeout=60) == 0
         assert not _alive(robotd) and not (folder / "lab.json").exists()
         with pytest.raises(OSError):  # the camera stream is closed with the lab
             socket.create_connection(("127.0.0.1", int(state["camera"].split(":")[2].split("/")[0])), timeout=2).close()
+    finally:
+        _kill_lab(lab, folder)
+
+
+# --- calibration in the lab --------------------------------------------------------------------------------
+
+
+@pytest.mark.slow  # the lab, and a person straightening 8 hinges one look at a time
+def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path, capsys):
+    """The wizard, against hinges that move, played by a person who looks at the lab's hinge angles: the
+    stored offsets are the hidden neutral errors within one PCA9685 count (20000 / 4096 us at 50 Hz) and the
+    directions the true ones. The gap has the servos' neutral errors and flips but no servo model: a
+    deadband or backlash would hide a straight limb's last microseconds from anyone (docs/lab.md)."""
+    from robotctl.host.calibration.servo_wizard import ServoWizard
+    from robotctl.host.lab.person import LabPerson
+    from robotctl.host.lab.session import MAPPING
+    from robotctl.host.link import connect
+    from robotctl.host.registry import load_registry
+
+    gap = tmp_path / "gap.toml"
+    gap.write_text("torque_speed_line = false\ndeadband_us = 0\nbacklash_deg = 0\nlatency_s = 0\n"
+                   "friction_spread = 0\nmass_spread = 0\n")
+    folder = tmp_path / "lab"
+    lab = start_lab(folder, str(gap), "--stand")  # no limb bears weight: straight is where the servo puts it
+    try:
+        entry = load_registry(folder / "robots.toml").robot("spider9")
+        person = LabPerson(folder, "spider9", MAPPING.degrees_per_us)
+        started = time.monotonic()
+        with connect(entry) as link:
+            document = ServoWizard(link, "spider9", entry.body, person, tmp_path / "calibration.json").run()
+        took = time.monotonic() - started
+        truth = json.loads((folder / ".truth.json").read_text())["robots"]["spider9"]["servos"]
+        stored = document["servos"]
+        errors = {h: stored[h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth}
+        with capsys.disabled():
+            print(f"\nservo wizard in the lab ({took:.0f} s): recovered - true neutral error, us: "
+                  + ", ".join(f"{h} {e:+.1f}" for h, e in errors.items()))
+        assert all(abs(e) <= 20000 / 4096 for e in errors.values()), errors
+        assert {h: stored[h]["direction"] for h in truth} == {h: truth[h]["direction"] for h in truth}
+        assert any(t["direction"] == -1 for t in truth.values())  # a flip was there to be found
+    finally:
+        _kill_lab(lab, folder)
+
+
+@pytest.mark.slow  # the lab, and 15 s of the board held before the camera
+def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, capsys):
+    """`robotctl calibrate camera` on the board's stream recovers the virtual lens (focal length within 1 %,
+    k1 within 0.01), and `robotctl calibrate arena` on the camera's stream, with that calibration, the
+    camera's true place (within 1 cm) with every floor marker's residual within 2 mm."""
+    from robotctl.host.arena import load_arena
+    from robotctl.host.lab.camera import overhead_pose
+    from robotctl.host.lab.session import LENS
+
+    folder = tmp_path / "lab"
+    lab = start_lab(folder)
+    try:
+        state = json.loads((folder / "lab.json").read_text())
+
+        def robotctl(*args: str) -> dict:
+            done = subprocess.run([sys.executable, "-m", "robotctl.host", *args, "--json"], cwd=folder, capture_output=True,
+                                  text=True, stdin=subprocess.DEVNULL, timeout=120)
+            assert done.returncode == 0, done.stderr
+            return json.loads(done.stdout)
+
+        camera = robotctl("calibrate", "camera", "--camera", state["board"], "--interval", "1", "--max-views", "15", "-o", "camera.toml")
+        matrix, k1 = np.array(camera["matrix"]), camera["distortion"][0]
+        arena = robotctl("calibrate", "arena", "--camera", state["camera"])
+        true_pose = overhead_pose(np.array([[m.x + dx, m.y + dy, 0.0] for m in load_arena(folder / "arena.toml").floor
+                                            for dx in (-0.1, 0.1) for dy in (-0.1, 0.1)]), LENS)
+        placed = np.linalg.norm(np.array(arena["camera_centre_m"]) - true_pose.centre)
+        with capsys.disabled():
+            print(f"\nlab calibration: focal {matrix[0, 0]:.1f} px (true {LENS.matrix[0, 0]:.1f}), k1 {k1:+.4f} (true {LENS.distortion[0]:+.4f}), "
+                  f"RMS {camera['rms_px']:.3f} px over {camera['views_used']} views; camera placed {1000 * placed:.1f} mm from its "
+                  f"true place, worst floor residual {max(arena['residuals_mm'].values()):.2f} mm")
+        assert matrix[0, 0] == pytest.approx(LENS.matrix[0, 0], rel=0.01) and abs(k1 - LENS.distortion[0]) < 0.01
+        assert placed < 0.01 and max(arena["residuals_mm"].values()) < 2.0
     finally:
         _kill_lab(lab, folder)

@@ -33,29 +33,38 @@ def lab() -> None:
 @lab.command()
 @click.argument("bodies", nargs=-1, metavar="[BODY]...")
 @DIR_OPTION
-@click.option("--gap", type=click.Choice(["default", "none"]), default="default", show_default=True,
-              help="The robots' hidden servo truth: neutral errors and flipped servos (default), or servos exactly as configured (none).")
+@click.option("--gap", default="default", show_default=True,
+              help="The robots' hidden hardware truth: default (neutral errors, flipped servos, the servo model's deadband, "
+                   "backlash, latency and torque-speed line, friction and mass off the spec), none (exactly as the simulator "
+                   "models them), or a TOML file of those settings (docs/lab.md).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the hidden servo truth.")
 @click.option("--camera-port", type=click.IntRange(0, 65535), default=8181, show_default=True,
               help="The virtual camera's MJPEG stream port on 127.0.0.1 (0: any free port); trials open it with --camera URL.")
-def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_port: int) -> None:
+@click.option("--stand", is_flag=True, help="Every robot on a stand: its core held in the air, limbs free (to calibrate the servos); "
+                                          "the robots' state, calibration included, stays in --dir for the next lab.")
+def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_port: int, stand: bool) -> None:
     """Start a lab of BODY robots (suite names or body YAML files; default spider9) in --dir, until Ctrl-C or
     `robotctl lab stop`."""
+    from ..calibration.charuco import BoardSpec
+    from ..lab.gap import load_gap
     from ..lab.session import Lab
 
+    settings = load_gap(gap)
     loaded = [(load_body(b), b if b in SUITE else str(Path(b).resolve())) for b in bodies or ("spider9",)]
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    session = Lab(folder, loaded, gap, seed, camera_port)
+    session = Lab(folder, loaded, settings, gap, BoardSpec().board(), seed, camera_port, stand=stand)  # the default board
     try:
         session.start()
-        click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}):")
+        click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}{', robots on stands' if stand else ''}):")
         for name in session.names:
             click.echo(f"  {name:<12} robotd pid {session.processes[name].pid}, link socket://127.0.0.1:{session.ports[name]}, "
                        f"servo socket 127.0.0.1:{session.servo_ports[name]}, config {session.folder / name / 'robotd.toml'}")
         click.echo(f"  camera       {session.camera_url} (1280x960, {session.fps:g} fps; robot marker ids: "
                    + ", ".join(f"{n} {i}" for n, i in session.marker_ids.items()) + ")")
+        click.echo(f"  board        {session.board_url} (the ChArUco board at {len(session.board_poses)} poses, 1 s each: "
+                   f"robotctl calibrate camera --camera URL --interval 1)")
         click.echo(f"files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
                    f"status.json; run robotctl from {session.folder} (cd there), e.g. robotctl status {session.names[0]}, "
                    f"robotctl trial --direction 0 --camera {session.camera_url}")

@@ -97,7 +97,7 @@ camera_file_option = click.option("--intrinsics", type=click.Path(dir_okay=False
 @click.option("--robot", "robot_name", help="Robot name in the registry (default: the registry's default robot).")
 @click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True, help="Seconds.")
 @click.option("--repeat", type=click.IntRange(min=1), default=1, show_default=True, help="Trials in a row (you reposition the robot between them).")
-@click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before the start (the start pose).")
+@click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest after its ramp in).")
 @click.option("--camera", help="Camera index or URL.")
 @click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video file played as the camera.")
 @arena_option

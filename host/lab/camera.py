@@ -189,9 +189,10 @@ def jpeg(frame: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
 
 class MjpegServer:
     """Frames served as `multipart/x-mixed-replace` JPEGs at `url` (/stream.mjpg), as network cameras do;
-    OpenCV's FFmpeg backend opens the URL like a camera. One thread calls `frames` once per frame period
-    and encodes the frame; every client is sent the newest one, so a slow client skips frames rather than
-    falling behind, and rendering does not multiply with the clients."""
+    OpenCV's FFmpeg backend opens the URL like a camera. While a client watches, one thread calls `frames`
+    once per frame period and encodes the frame (with none, nothing is rendered: the lab's cpus go to its
+    physics); every client is sent the newest one, so a slow client skips frames rather than falling behind,
+    and rendering does not multiply with the clients."""
 
     PATH = "/stream.mjpg"
     BOUNDARY = "frame"
@@ -201,6 +202,7 @@ class MjpegServer:
         self._frames, self.period, self.quality = frames, 1.0 / fps, quality
         self._latest: bytes | None = None
         self.count = 0  # frames produced
+        self._clients = 0
         self._changed = threading.Condition()
         self._closed = threading.Event()
         self._http = ThreadingHTTPServer((host, port), self._handler())
@@ -217,6 +219,12 @@ class MjpegServer:
         due = time.monotonic()
         try:
             while not self._closed.is_set():
+                with self._changed:
+                    if not self._clients:
+                        self._changed.wait_for(lambda: self._clients > 0 or self._closed.is_set())
+                        due = time.monotonic()
+                if self._closed.is_set():
+                    break
                 data = jpeg(self._frames(), self.quality)
                 with self._changed:
                     self._latest, self.count = data, self.count + 1
@@ -227,6 +235,13 @@ class MjpegServer:
             self._closed.set()
             with self._changed:
                 self._changed.notify_all()
+
+    def _watch(self, change: int) -> int:
+        """A client came (+1) or went (-1); the frames produced so far (a new client waits for the next)."""
+        with self._changed:
+            self._clients += change
+            self._changed.notify_all()
+            return self.count
 
     def _next(self, seen: int) -> tuple[int, bytes] | None:
         """The newest frame after frame `seen`, waiting for it; None once the server is closed."""
@@ -247,7 +262,7 @@ class MjpegServer:
                 self.send_header("Cache-Control", "no-cache")
                 self.send_header("Connection", "close")
                 self.end_headers()
-                seen = 0
+                seen = server._watch(+1)
                 try:
                     while (frame := server._next(seen)) is not None:
                         seen, data = frame
@@ -255,6 +270,8 @@ class MjpegServer:
                         self.wfile.write(data + b"\r\n")
                 except (BrokenPipeError, ConnectionResetError):
                     pass  # the client went away
+                finally:
+                    server._watch(-1)
 
             def log_message(self, *args) -> None:
                 pass  # a camera does not log its clients

@@ -3,9 +3,11 @@ robot, with the `lab` servo backend; and `stop_lab`, which ends the lab running 
 
 The folder holds what the robot tools need, so they work verbatim from it as the current directory:
 `robots.toml` (robots named after their bodies), `NAME.token`, and per robot `NAME/robotd.toml`, its state
-(`NAME/state/`) and log (`NAME/robotd.log`). Also `lab.json` (this process and each robotd: pids, ports; while
-the lab runs), `status.json` (each robot's core pose, hinge angles and servo state, every second) and
-`.truth.json` (the hidden servo truth: for tests and the reality-gap measurement, not shown by robotctl).
+(`NAME/state/`) and log (`NAME/robotd.log`). Also `lab.json` (this process and each robotd: pids, ports, the
+camera's and the calibration board's stream; while the lab runs), `status.json` (each robot's core pose,
+hinge angles and servo state, every STATUS_S: what a person looks at when straightening a limb) and
+`.truth.json` (the gap and the hidden truth it drew: for tests and the reality-gap measurement, not shown by
+robotctl).
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +35,9 @@ from ...sim.simulator import SimConfig
 from ..arena import load_arena
 from ..camera import Intrinsics
 from ..registry import FILENAME
-from .camera import MjpegServer, VirtualCamera, overhead_pose
-from .world import SPACING_M, LabWorld, RobotSpec, hidden_truth
+from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
+from .gap import Gap, gap_document, hidden_truth, truth_document
+from .world import SPACING_M, LabWorld, RobotSpec
 
 STATE, STATUS, TRUTH = "lab.json", "status.json", ".truth.json"
 ARENA, CAMERA = "arena.toml", "camera.toml"
@@ -47,7 +49,8 @@ LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")
 LENS = Intrinsics(np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]]),
                   np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))
 CAMERA_FPS = 25.0  # FFmpeg reports 25 for any MJPEG stream (it carries no rate); served at that, the recorded video plays true
-CAMERA_PORT = 8181
+CAMERA_PORT = 8181  # the board's stream is on the next port
+STATUS_S = 0.2
 BLUR_PX, NOISE = 0.7, 3.0
 ROBOT_MARKER_M = 0.08  # the robot marker's black square, on the core's top; robot i has ArUco id i
 FLOOR_MARKER_M = 0.20
@@ -78,22 +81,28 @@ class Lab:
     """`start()` builds the arena, writes the files and starts the robotd processes; `close()` ends them all:
     each robotd with SIGTERM (its servos to neutral, then relaxed), then the arena."""
 
-    def __init__(self, folder: Path, bodies: list[tuple[Body, str]], gap: str = "default", seed: int = 0,
-                 camera_port: int = CAMERA_PORT, fps: float = CAMERA_FPS) -> None:
+    def __init__(self, folder: Path, bodies: list[tuple[Body, str]], gap: Gap, gap_name: str, board, seed: int = 0,
+                 camera_port: int = CAMERA_PORT, fps: float = CAMERA_FPS, stand: bool = False) -> None:
         """`bodies`: each body with what robotd.toml and robots.toml call it (a suite name or an absolute YAML path);
-        `camera_port`: the camera stream's (0: one the system picks)."""
+        `gap_name`: what the gap was given as (default, none or its file); `board`: the ChArUco board
+        (cv2.aruco.CharucoBoard) the board stream shows; `camera_port`: the camera stream's
+        (0: one the system picks, for the board's stream too); `stand`: the robots on stands (`LabWorld`)."""
         self.folder = folder.resolve()
-        self.gap, self.seed = gap, seed
+        self.gap, self.gap_name, self.seed, self.stand, self.charuco = gap, gap_name, seed, stand, board
         self.camera_port, self.fps = camera_port, fps
         self.camera: MjpegServer | None = None
+        self.board: MjpegServer | None = None
+        self._camera_seen: tuple[float, int] | None = None  # (when, frames served) for the status's frame rate
+        self._camera_fps: float | None = None
         self.names = robot_names([b for b, _ in bodies])
         self.marker_ids = {name: i for i, name in enumerate(self.names)}
         self.body_specs = dict(zip(self.names, (spec for _, spec in bodies)))
         specs = []
+        modules = load_module_set(SimConfig().modules)
         for i, (name, (body, _)) in enumerate(zip(self.names, bodies)):
-            count = len(body.hinges)
-            truth = hidden_truth(count, gap, np.random.default_rng([seed, i]))
-            specs.append(RobotSpec(name, body, (MAPPING,) * count, truth))
+            count, links = len(body.hinges), len(build_geometry(body, modules).links)
+            truth = hidden_truth(count, links, gap, np.random.default_rng([seed, i]))
+            specs.append(RobotSpec(name, body, (MAPPING,) * count, truth, gap))
         self.specs = {s.name: s for s in specs}
         self.world: LabWorld | None = None
         self.processes: dict[str, subprocess.Popen] = {}
@@ -106,11 +115,11 @@ class Lab:
             raise LabError(f"{self.folder}: a lab is already running there (pid {running['pid']}); "
                            f"stop it first: robotctl lab stop --dir {self.folder}")
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.world = LabWorld(list(self.specs.values()))
+        self.world = LabWorld(list(self.specs.values()), stand=self.stand)
         self.servo_ports = self.world.start()
         self._start_camera()
-        self._write(TRUTH, {"gap": self.gap, "seed": self.seed, "robots": {
-            name: {h.id: asdict(t) for h, t in zip(spec.body.hinges, spec.truth)} for name, spec in self.specs.items()}})
+        self._write(TRUTH, {"gap": self.gap_name, "settings": gap_document(self.gap), "seed": self.seed, "robots": {
+            name: truth_document(spec.truth, [h.id for h in spec.body.hinges]) for name, spec in self.specs.items()}})
         for name in self.names:
             self.processes[name] = self._start_robotd(name)
         self._write_state()  # the pids, before waiting: `lab stop` finds them even if this process dies now
@@ -124,9 +133,14 @@ class Lab:
     def camera_url(self) -> str | None:
         return self.camera.url if self.camera is not None else None
 
+    @property
+    def board_url(self) -> str | None:
+        return self.board.url if self.board is not None else None
+
     def _start_camera(self) -> None:
         """arena.toml (floor markers around the robots) and camera.toml (the lens's true intrinsics); the camera
-        over them, served as an MJPEG stream of the arena as it is at each frame."""
+        over them, served as an MJPEG stream of the arena as it is at each frame; and the ChArUco board held
+        before the same lens at a sequence of poses, on the next port, for `robotctl calibrate camera`."""
         write_atomic(self.folder / ARENA, self._arena_toml().encode())
         write_atomic(self.folder / CAMERA, ("# The virtual camera's true intrinsics, written by `robotctl lab`: no need to "
                                             "`robotctl calibrate camera`.\n" + LENS.to_toml()).encode())
@@ -137,11 +151,15 @@ class Lab:
         def frame() -> np.ndarray:
             return camera.render(*world.scene(ids))  # the poses under the arena's lock, the rendering outside it
 
-        try:
-            self.camera = MjpegServer(frame, port=self.camera_port, fps=self.fps)
-        except OSError as exc:
-            raise LabError(f"the camera stream cannot listen on port {self.camera_port} ({exc.strerror}); "
-                           f"give another with --camera-port (0: any free port)") from None
+        board = CharucoFrames(LENS, self.charuco, seed=self.seed, blur_px=BLUR_PX, noise=NOISE)
+        self.board_poses = board.poses
+        board_port = self.camera_port + 1 if self.camera_port else 0
+        for attribute, frames, port in (("camera", frame, self.camera_port), ("board", board, board_port)):
+            try:
+                setattr(self, attribute, MjpegServer(frames, port=port, fps=self.fps))
+            except OSError as exc:
+                raise LabError(f"the {attribute} stream cannot listen on port {port} ({exc.strerror}); "
+                               f"give another with --camera-port (the board's is the next; 0: any free ports)") from None
 
     def _outline(self) -> np.ndarray:
         """The floor markers' corners (arena x, y, z = 0): what the camera must see."""
@@ -240,19 +258,21 @@ lock_memory = false
         write_atomic(self.folder / FILENAME, "\n".join(lines).encode())
 
     def _write_state(self) -> None:
-        self._write(STATE, {"pid": os.getpid(), "gap": self.gap, "seed": self.seed, "camera": self.camera_url, "robots": {
+        self._write(STATE, {"pid": os.getpid(), "gap": self.gap_name, "seed": self.seed, "camera": self.camera_url,
+                            "board": self.board_url, "robots": {
             name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),
                    "servo_port": self.servo_ports[name]} for name, p in self.processes.items()}})
 
     def write_status(self) -> None:
         """status.json: what the lab shows of its robots now, and whether each robotd runs."""
         status = self.world.status()
-        if self.camera is not None:
+        if self.camera is not None:  # frames served over the last second or so
             now, count = time.monotonic(), self.camera.count
-            last = getattr(self, "_camera_seen", (now, count))
-            self._camera_seen = (now, count)
-            fps = (count - last[1]) / (now - last[0]) if now > last[0] else None
-            status["camera"] = {"url": self.camera.url, "frames": count, "fps": None if fps is None else round(fps, 1)}
+            if self._camera_seen is None or now - self._camera_seen[0] >= 1.0:
+                if self._camera_seen is not None:
+                    self._camera_fps = round((count - self._camera_seen[1]) / (now - self._camera_seen[0]), 1)
+                self._camera_seen = (now, count)
+            status["camera"] = {"url": self.camera.url, "frames": count, "fps": self._camera_fps}
         for name, robot in status["robots"].items():
             process = self.processes.get(name)
             robot["robotd"] = "running" if process is not None and process.poll() is None else "stopped"
@@ -280,15 +300,16 @@ lock_memory = false
                 process.kill()
                 process.wait()
         self.write_status()
-        if self.camera is not None:
-            self.camera.close()
+        for stream in (self.camera, self.board):
+            if stream is not None:
+                stream.close()
         self.world.stop()
         (self.folder / STATE).unlink(missing_ok=True)
 
     def serve(self, stop: threading.Event) -> None:
-        """Until `stop`: status.json every second, and one line for a robotd that exits on its own."""
+        """Until `stop`: status.json every STATUS_S, and one line for a robotd that exits on its own."""
         reported: set[str] = set()
-        while not stop.wait(1.0):
+        while not stop.wait(STATUS_S):
             self.write_status()
             for name, code in self.exited().items():
                 if name not in reported:

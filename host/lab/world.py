@@ -2,14 +2,16 @@
 the simulator's physics rate on the wall clock, and one loopback servo socket per robot for its robotd's `lab`
 servo backend (`firmware/servos/lab.py`).
 
-The pulses a robotd sends become joint targets through the robot's hidden hardware truth (`ServoTruth`): each
-servo's neutral is off by an error and some servos are mounted the other way round, as on a hand-assembled
-robot, so the physical servo turns to
+The pulses a robotd sends become joint targets through the robot's hidden hardware truth (`gap.RobotTruth`):
+each servo's neutral is off by an error and some servos are mounted the other way round, as on a
+hand-assembled robot, so the physical servo turns to
 
     angle = direction_true * (pulse - (neutral + neutral_error_us)) * degrees_per_us
 
-(clipped to the joint range), with `neutral` and `degrees_per_us` the robot's robotd.toml servo mappings. The
-calibration robotd holds is what is supposed of those servos; the truth stays here.
+(clipped to the joint range), with `neutral` and `degrees_per_us` the robot's robotd.toml servo mappings,
+through the gap's servo model (deadband, backlash, latency, torque-speed line); the body's friction and link
+masses are the truth's too. The calibration robotd holds is what is supposed of those servos; the truth
+stays here.
 
 Threads: the physics thread owns every PyBullet call (under one lock, which the queries take too); each servo
 socket's thread only records the latest command, which the physics thread applies before its next step.
@@ -36,46 +38,27 @@ from ...core.pulses import ServoMapping
 from ...sim.geometry import build_geometry
 from ...sim.simulator import SimConfig, World, open_arena, pybullet  # pybullet as the simulator imported it: quietly
 from .camera import Box, RobotMarker
+from .gap import NONE, Gap, RobotTruth
 
 log = logging.getLogger("robotctl.lab")
 
-GAPS = ("default", "none")
-NEUTRAL_ERROR_US = 40.0  # the default gap: each servo's neutral off by up to this, uniformly
-FLIPPED_SHARE = 0.25  # the default gap: this share of a robot's servos (at least one) mounted the other way round
 GREYS = {CORE: 215.0, BRICK: 150.0, HINGE: 185.0}  # the camera's grey level of a module's face lit head-on
 SPACING_M = 1.5  # between robots' start positions, along world x
+STAND_M = 0.3  # how high a stand holds a core above its place
 MAX_LAG_S = 0.25  # physics further behind the wall clock than this gives up the lost time instead of racing
 LATE_S = 0.02  # a physics step later than one control period counts as late
 
 
 @dataclass(frozen=True)
-class ServoTruth:
-    """How one servo really is: the error of its neutral and which way it really turns."""
-
-    neutral_error_us: float = 0.0
-    direction: int = 1
-
-
-def hidden_truth(count: int, gap: str, rng: np.random.Generator) -> tuple[ServoTruth, ...]:
-    """The truth of a robot's `count` servos: none for `gap = "none"`; for "default", a uniform neutral error
-    of +-NEUTRAL_ERROR_US each and FLIPPED_SHARE of them (at least one) flipped."""
-    if gap not in GAPS:
-        raise ValueError(f"gap {gap!r} is not one of {', '.join(GAPS)}")
-    if gap == "none":
-        return (ServoTruth(),) * count
-    errors = rng.uniform(-NEUTRAL_ERROR_US, NEUTRAL_ERROR_US, count)
-    flipped = set(rng.choice(count, size=max(1, round(FLIPPED_SHARE * count)), replace=False).tolist())
-    return tuple(ServoTruth(round(float(e), 1), -1 if i in flipped else 1) for i, e in enumerate(errors))
-
-
-@dataclass(frozen=True)
 class RobotSpec:
-    """One lab robot: its name (robotd's `[driver] robot`), body, robotd.toml servo mappings and hidden truth."""
+    """One lab robot: its name (robotd's `[driver] robot`), body, robotd.toml servo mappings, hidden truth and
+    the gap it was drawn from (for the servo model)."""
 
     name: str
     body: Body
     mappings: tuple[ServoMapping, ...]
-    truth: tuple[ServoTruth, ...]
+    truth: RobotTruth
+    gap: Gap = NONE
 
 
 @dataclass
@@ -100,7 +83,9 @@ class _Robot:
 class LabWorld:
     """The arena: `start()` opens the servo sockets and starts physics; `stop()` ends both."""
 
-    def __init__(self, robots: Sequence[RobotSpec], config: SimConfig = SimConfig(), control_hz: float = 50.0) -> None:
+    def __init__(self, robots: Sequence[RobotSpec], config: SimConfig = SimConfig(), control_hz: float = 50.0, stand: bool = False) -> None:
+        """`stand`: every robot's core held STAND_M above its place, limbs free, as a robot is put on a stand to
+        calibrate its servos (no limb bears weight or touches the floor)."""
         if not robots:
             raise ValueError("a lab needs at least one robot")
         names = [r.name for r in robots]
@@ -116,12 +101,18 @@ class LabWorld:
         self.max_late_s = self.dropped_s = 0.0
         self.robots: dict[str, _Robot] = {}
         for i, spec in enumerate(robots):
-            if not len(spec.mappings) == len(spec.truth) == len(spec.body.hinges):
+            servos = spec.truth.servos
+            if not len(spec.mappings) == len(servos) == len(spec.body.hinges):
                 raise ValueError(f"robot {spec.name}: {len(spec.body.hinges)} hinges, {len(spec.mappings)} servo mappings, "
-                                 f"{len(spec.truth)} servo truths")
-            world = World(build_geometry(spec.body, modules), config, 1.0 / control_hz, cid=self.cid, origin=(i * SPACING_M, 0.0))
-            neutral = np.array([m.neutral_us + t.neutral_error_us for m, t in zip(spec.mappings, spec.truth)])
-            scale = np.radians([t.direction * m.degrees_per_us for m, t in zip(spec.mappings, spec.truth)])
+                                 f"{len(servos)} servo truths")
+            servo_config = spec.gap.servo_config(config, spec.mappings[0].degrees_per_us)
+            world = World(build_geometry(spec.body, modules), servo_config, 1.0 / control_hz, cid=self.cid, origin=(i * SPACING_M, 0.0))
+            _vary(world, spec.truth)
+            world.relax()  # unpowered until its robotd sends pulses
+            if stand:
+                _on_stand(world)
+            neutral = np.array([m.neutral_us + t.neutral_error_us for m, t in zip(spec.mappings, servos)])
+            scale = np.radians([t.direction * m.degrees_per_us for m, t in zip(spec.mappings, servos)])
             self.robots[spec.name] = _Robot(spec, world, neutral, scale, modules.hinge.range_rad)
 
     # --- running ----------------------------------------------------------------------------------------
@@ -175,6 +166,7 @@ class LabWorld:
             with self._lock:
                 for robot in self.robots.values():
                     self._apply(robot)
+                    robot.world.before_step()
                 pybullet.stepSimulation(physicsClientId=self.cid)
             self.steps += 1
             k += 1
@@ -260,6 +252,27 @@ class LabWorld:
                             "hinges": dict(zip((h.id for h in robot.spec.body.hinges), self.hinge_angles(name))),
                             "connected": robot.connected, "relaxed": self.relaxed(name), "pulses": robot.pulses}
         return {"time": time.time(), "physics": self.timing(), "robots": robots}
+
+
+def _on_stand(world: World) -> None:
+    """The core fixed STAND_M above where it was placed (a stiff constraint: the stand)."""
+    c = world.client
+    position, orientation = c.getBasePositionAndOrientation(world.robot)
+    stand = c.createConstraint(world.robot, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                               [position[0], position[1], position[2] + STAND_M], childFrameOrientation=orientation)
+    c.changeConstraint(stand, maxForce=1000.0)
+    c.resetBasePositionAndOrientation(world.robot, [position[0], position[1], position[2] + STAND_M], orientation)
+
+
+def _vary(world: World, truth: RobotTruth) -> None:
+    """The truth's friction and link masses (inertia scaled with the mass) on the robot's PyBullet body."""
+    c, robot, spec = world.client, world.robot, world.geometry.modules.friction
+    for k, link in enumerate(range(-1, c.getNumJoints(robot))):
+        c.changeDynamics(robot, link, lateralFriction=math.sqrt(spec) * truth.friction_scale)
+        if truth.mass_scales:
+            mass, _, inertia = c.getDynamicsInfo(robot, link)[:3]
+            scale = truth.mass_scales[k]
+            c.changeDynamics(robot, link, mass=mass * scale, localInertiaDiagonal=[v * scale for v in inertia])
 
 
 def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServer:

@@ -1,0 +1,100 @@
+"""The reality gap of the virtual lab: how each virtual robot's hardware differs from the simulator's model, and
+the seeded draw of that hidden truth.
+
+A `Gap` holds the settings (`--gap default`, `--gap none`, or a TOML file of them); `hidden_truth` draws from
+it, for one robot, what a hand-assembled robot has: per servo, a neutral error and whether it was mounted the
+other way round; for the body, its friction and each link's mass off the spec's. The servo model's parts
+(the simulator's: `sim.simulator._Servos`) apply to every servo of every robot alike.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from ...core.errors import FileFormatError, SettingsError
+from ...core.files import read_toml, refuse_unknown_keys
+from ...sim.simulator import SimConfig
+
+
+@dataclass(frozen=True)
+class Gap:
+    neutral_error_us: float = 40.0  # each servo's neutral off by up to this, uniformly
+    flipped_share: float = 0.25  # this share of a robot's servos (at least one, when above 0) mounted the other way round
+    torque_speed_line: bool = True  # the servo model's parts (SimConfig's), on every servo
+    deadband_us: float = 4.0  # a hobby servo's deadband: 3-8 us
+    backlash_deg: float = 1.0
+    latency_s: float = 0.02  # a PWM frame and the servo's own processing; whole physics steps
+    friction_spread: float = 0.2  # the robot's friction is the spec's times a uniform draw in 1 +- this
+    mass_spread: float = 0.05  # each link's mass and inertia, times a uniform draw in 1 +- this
+
+    def servo_config(self, config: SimConfig, degrees_per_us: float) -> SimConfig:
+        """`config` with this gap's servo model (the deadband turned from pulse to joint angle)."""
+        return replace(config, torque_speed_line=self.torque_speed_line, deadband_rad=math.radians(self.deadband_us * degrees_per_us),
+                       backlash_rad=math.radians(self.backlash_deg), latency_s=self.latency_s)
+
+
+NONE = Gap(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0)
+GAPS = {"default": Gap(), "none": NONE}
+
+
+def load_gap(name_or_path: str) -> Gap:
+    """`default`, `none`, or a TOML file of `Gap` fields (the rest are the default's)."""
+    if name_or_path in GAPS:
+        return GAPS[name_or_path]
+    if not Path(name_or_path).is_file():
+        raise SettingsError(f"gap {name_or_path!r}: expected {', '.join(GAPS)} or a TOML file of gap settings (no such file)")
+    table = read_toml(name_or_path, FileFormatError, "gap file")
+    refuse_unknown_keys(table, [f.name for f in fields(Gap)], name_or_path)
+    for key, value in table.items():
+        kind = bool if key == "torque_speed_line" else float
+        if kind is bool and not isinstance(value, bool) or kind is float and (
+                isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0):
+            what = "true or false" if kind is bool else "a finite number >= 0"
+            raise FileFormatError(f"{name_or_path}: {key} = {value!r}: expected {what}")
+    for key in ("flipped_share", "friction_spread", "mass_spread"):
+        if table.get(key, 0.0) >= 1.0:
+            raise FileFormatError(f"{name_or_path}: {key} = {table[key]!r}: expected a number in [0, 1)")
+    return Gap(**{k: float(v) if not isinstance(v, bool) else v for k, v in table.items()})
+
+
+@dataclass(frozen=True)
+class ServoTruth:
+    """How one servo really is: the error of its neutral and which way it really turns."""
+
+    neutral_error_us: float = 0.0
+    direction: int = 1
+
+
+@dataclass(frozen=True)
+class RobotTruth:
+    servos: tuple[ServoTruth, ...]
+    friction_scale: float = 1.0
+    mass_scales: tuple[float, ...] = ()  # per link (base first); empty: every link as specified
+
+
+def hidden_truth(servos: int, links: int, gap: Gap, rng: np.random.Generator) -> RobotTruth:
+    """One robot's truth, drawn from `gap`; with `NONE`, servos and body exactly as specified."""
+    if servos < 1 or links < 1:
+        raise SettingsError(f"a robot needs servos and links (got {servos} and {links})")
+    errors = rng.uniform(-gap.neutral_error_us, gap.neutral_error_us, servos)
+    flips = max(1, round(gap.flipped_share * servos)) if gap.flipped_share > 0 else 0
+    flipped = set(rng.choice(servos, size=flips, replace=False).tolist())
+    truth = tuple(ServoTruth(round(float(e), 1) + 0.0, -1 if i in flipped else 1) for i, e in enumerate(errors))
+    friction = float(rng.uniform(1 - gap.friction_spread, 1 + gap.friction_spread))
+    masses = tuple(float(m) for m in rng.uniform(1 - gap.mass_spread, 1 + gap.mass_spread, links)) if gap.mass_spread > 0 else ()
+    return RobotTruth(truth, friction, masses)
+
+
+def truth_document(truth: RobotTruth, hinge_ids: list[str]) -> dict:
+    """The truth as `.truth.json` keeps it."""
+    return {"servos": {h: {"neutral_error_us": t.neutral_error_us, "direction": t.direction} for h, t in zip(hinge_ids, truth.servos)},
+            "friction_scale": truth.friction_scale, "mass_scales": list(truth.mass_scales)}
+
+
+def gap_document(gap: Gap) -> dict:
+    return {f.name: getattr(gap, f.name) for f in fields(Gap)}
+

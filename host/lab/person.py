@@ -1,0 +1,113 @@
+"""A scripted person at the servo wizard in the virtual lab: they look at the lab's hinge angles (status.json,
+what a person sees of the limb) and press the keys a person would, so that `robotctl calibrate servos` can be
+run against hinges that really move, unattended (for tests and the reality-gap measurement).
+
+At each hinge they learn which way + turns it from a few coarse nudges, then press the nudges that should bring
+the limb straight - coarse (10 us) and fine (1 us) - look again once it has settled, and repeat until it is
+within half a fine nudge of straight (or, with a deadband or backlash in the way, within GOOD_ENOUGH_DEG); the direction check they answer by whether the hinge turned the way the
+body calls + (its true angle grew); they set no safe limits and confirm the write.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from collections import deque
+from pathlib import Path
+
+from .session import STATUS, STATUS_S
+
+FINE_US, COARSE_US = 1.0, 10.0
+SETTLE_S = 0.3  # after the last key, for the servo to get there
+STILL_DEG, STILL_TIMEOUT_S = 0.005, 5.0
+# A servo with a deadband or backlash cannot be put within half a fine nudge of straight: after PATIENT_LOOKS
+# looks the person settles for what an eye judges straight; after MAX_LOOKS they give up (the session is quit).
+PATIENT_LOOKS, GOOD_ENOUGH_DEG, MAX_LOOKS = 6, 0.5, 16
+PROBE_NUDGES = 3  # 30 us, about 3 deg
+
+
+class LabPerson:
+    """The wizard's `Terminal`, played by a script against the lab in `folder`."""
+
+    def __init__(self, folder: Path, robot: str, degrees_per_us: float) -> None:
+        self.status_file, self.robot, self.degrees_per_us = Path(folder) / STATUS, robot, degrees_per_us
+        self.lines: list[str] = []
+        self.keys: deque[str] = deque()
+        self.hinge: str | None = None
+        self.mode = ""  # "nudge", "direction", "limits", "write"
+        self.sign = 0.0  # +1: + turns the hinge's true angle up; -1: down; 0: not known yet
+        self.probe: float | None = None  # the angle before the nudge that tells the sign
+        self.looks = 0
+        self.pressed_at = time.monotonic()
+        self.before_check: float | None = None  # the true angle before the direction check's move
+
+    # --- the Terminal protocol ---------------------------------------------------------------------------
+
+    def show(self, text: str) -> None:
+        self.lines.append(text)
+        if (hinge := re.match(r"\[\d+/\d+\] (\S+) - ", text)) is not None:
+            self.hinge, self.sign, self.probe, self.looks = hinge.group(1), 0.0, None, 0
+        elif "Nudge until it is straight" in text:
+            self.mode = "nudge"
+        elif text.strip().startswith("Moved "):
+            self.mode = "direction"
+        elif "Safe limits" in text:
+            self.mode = "limits"
+        elif text.startswith("Write this calibration"):
+            self.mode = "write"
+
+    def status(self, text: str) -> None:
+        self.lines.append(text)
+
+    def key(self) -> str:
+        if not self.keys:
+            self.keys.extend(self._decide())
+        self.pressed_at = time.monotonic()
+        return self.keys.popleft()
+
+    def interrupt(self) -> None:
+        self.keys.appendleft("q")
+
+    # --- what they look at and decide -------------------------------------------------------------------
+
+    def angle_deg(self) -> float:
+        """The hinge's true angle as the lab shows it, once the last key has had time to act and the limb has
+        stopped moving (two looks a status update apart agree within STILL_DEG)."""
+        time.sleep(max(0.0, self.pressed_at + SETTLE_S - time.monotonic()))
+        last, deadline = math.inf, time.monotonic() + STILL_TIMEOUT_S
+        while True:
+            time.sleep(STATUS_S)
+            hinges = json.loads(self.status_file.read_text())["robots"][self.robot]["hinges"]
+            angle = math.degrees(hinges[self.hinge])
+            if abs(angle - last) < STILL_DEG or time.monotonic() > deadline:
+                return angle
+            last = angle
+
+    def _decide(self) -> list[str]:
+        if self.mode == "limits":
+            return ["enter"]  # no safe limits
+        if self.mode == "write":
+            return ["y"]
+        if self.mode == "direction":
+            self.mode = "nudge-done"
+            return ["y" if self.angle_deg() > self.before_check else "n"]
+        angle = self.angle_deg()
+        self.looks += 1
+        if self.looks > MAX_LOOKS:
+            return ["q"]
+        if self.probe is not None:  # the first nudge's effect
+            self.sign, self.probe = (1.0 if angle > self.probe else -1.0), None
+        elif self.sign == 0.0:  # coarse nudges first, more than any backlash: which way does + turn it?
+            self.probe = angle
+            return ["+"] * PROBE_NUDGES
+        tolerance = 0.5 * FINE_US * self.degrees_per_us if self.looks <= PATIENT_LOOKS else GOOD_ENOUGH_DEG
+        if abs(angle) <= tolerance:
+            self.before_check = angle
+            return ["enter"]
+        needed = -angle / (self.sign * self.degrees_per_us)  # us of pulse to straight
+        coarse = int(needed / COARSE_US)
+        fine = round(needed - coarse * COARSE_US)
+        keys = ["+" if coarse > 0 else "-"] * abs(coarse) + ["]" if fine > 0 else "["] * abs(fine)
+        return keys or ["]" if needed > 0 else "["]
