@@ -157,15 +157,26 @@ class World:
         self._check_mass()
         self.servos = _Servos(self) if _Servos.wanted(config) else None
 
+    def _spawn_pose(self) -> tuple[list[float], tuple]:
+        """Where the robot is placed: just above the floor at its origin, facing +x, joints at zero."""
+        return [*self.origin, -self.geometry.lowest_point + 0.002], self.client.getQuaternionFromEuler([0, 0, self.FORWARD_YAW])
+
     def _load_robot(self) -> int:
-        spawn_z = -self.geometry.lowest_point + 0.002
         with tempfile.TemporaryDirectory() as folder:
             path = os.path.join(folder, "robot.urdf")
             with open(path, "w") as f:
                 f.write(to_urdf(self.geometry))
             flags = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
-            orientation = self.client.getQuaternionFromEuler([0, 0, self.FORWARD_YAW])
-            return self.client.loadURDF(path, [*self.origin, spawn_z], orientation, flags=flags)
+            return self.client.loadURDF(path, *self._spawn_pose(), flags=flags)
+
+    def put_back(self) -> None:
+        """The robot placed again as it was spawned, at rest, its joints at zero (a person carrying it back
+        to its start); its servos keep their state (relaxed ones stay limp)."""
+        c = self.client
+        c.resetBasePositionAndOrientation(self.robot, *self._spawn_pose())
+        c.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0])
+        for joint in self.joints:
+            c.resetJointState(self.robot, joint, 0.0, 0.0)
 
     def _check_mass(self) -> None:
         c = self.client

@@ -395,7 +395,7 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
     against the simulator's own evaluation of the same controller (both take the start pose after the ramp in
     and its rest). Compared: each of the 11 sample points relative to the start, the start heading, the
     displacement and the fitness: toward 0 deg, as the trial scored it (the gait's first 8 s go mostly toward
-    -40 deg, so this fitness is near 0: within 0.01), and the tracked trajectory toward -40 deg (within 10 %).
+    -40 deg, so this fitness is near 0: within 0.01), and the tracked trajectory toward -40 deg (within 15 %).
     Tolerances: 8 cm per sample point, 10 % of the displacement, 1 deg of start heading (the physics steps land on the wall clock and the pulses on whole
     microseconds, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm from the
     simulator's; the trial's t = 0 is known to a frame period).
@@ -444,7 +444,7 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         assert abs(heading_apart) < 1.0
         assert summary["score"]["displacement_m"] == pytest.approx(simulated.displacement_m, rel=0.10)
         assert abs(summary["fitness"] - simulated.fitness) < 0.01
-        assert sideways[0] == pytest.approx(sideways[1], rel=0.10)
+        assert sideways[0] == pytest.approx(sideways[1], rel=0.15)  # measured +4 to +10 % (docs/lab.md)
 
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 0
         assert lab.wait(timeout=60) == 0

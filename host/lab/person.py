@@ -4,7 +4,8 @@ run against hinges that really move, unattended (for tests and the reality-gap m
 
 At each hinge they learn which way + turns it from a few coarse nudges, then press the nudges that should bring
 the limb straight - coarse (10 us) and fine (1 us) - look again once it has settled, and repeat until it is
-within half a fine nudge of straight (or, with a deadband or backlash in the way, within GOOD_ENOUGH_DEG); the direction check they answer by whether the hinge turned the way the
+within half a fine nudge of straight (or, with a deadband or backlash in the way, within GOOD_ENOUGH_DEG),
+always coming up to straight with + nudges (half way at a time), as one does against backlash; the direction check they answer by whether the hinge turned the way the
 body calls + (its true angle grew); they set no safe limits and confirm the write.
 """
 
@@ -22,8 +23,9 @@ from .session import STATUS, STATUS_S
 FINE_US, COARSE_US = 1.0, 10.0
 SETTLE_S = 0.3  # after the last key, for the servo to get there
 STILL_DEG, STILL_TIMEOUT_S = 0.005, 5.0
-# A servo with a deadband or backlash cannot be put within half a fine nudge of straight: after PATIENT_LOOKS
-# looks the person settles for what an eye judges straight; after MAX_LOOKS they give up (the session is quit).
+# A servo with a deadband or backlash cannot be put within half a fine nudge of straight: once nudges no
+# longer move it, or after PATIENT_LOOKS looks, the person settles for what an eye judges straight; after
+# MAX_LOOKS they give up (the session is quit).
 PATIENT_LOOKS, GOOD_ENOUGH_DEG, MAX_LOOKS = 6, 0.5, 16
 PROBE_NUDGES = 3  # 30 us, about 3 deg
 
@@ -39,6 +41,7 @@ class LabPerson:
         self.mode = ""  # "nudge", "direction", "limits", "write"
         self.sign = 0.0  # +1: + turns the hinge's true angle up; -1: down; 0: not known yet
         self.probe: float | None = None  # the angle before the nudge that tells the sign
+        self.last: float | None = None  # the angle at the look before
         self.looks = 0
         self.pressed_at = time.monotonic()
         self.before_check: float | None = None  # the true angle before the direction check's move
@@ -48,7 +51,7 @@ class LabPerson:
     def show(self, text: str) -> None:
         self.lines.append(text)
         if (hinge := re.match(r"\[\d+/\d+\] (\S+) - ", text)) is not None:
-            self.hinge, self.sign, self.probe, self.looks = hinge.group(1), 0.0, None, 0
+            self.hinge, self.sign, self.probe, self.last, self.looks = hinge.group(1), 0.0, None, None, 0
         elif "Nudge until it is straight" in text:
             self.mode = "nudge"
         elif text.strip().startswith("Moved "):
@@ -102,11 +105,17 @@ class LabPerson:
         elif self.sign == 0.0:  # coarse nudges first, more than any backlash: which way does + turn it?
             self.probe = angle
             return ["+"] * PROBE_NUDGES
-        tolerance = 0.5 * FINE_US * self.degrees_per_us if self.looks <= PATIENT_LOOKS else GOOD_ENOUGH_DEG
+        stuck = self.last is not None and abs(angle - self.last) < STILL_DEG  # the last nudges did not move it (a deadband)
+        self.last = angle
+        tolerance = 0.5 * FINE_US * self.degrees_per_us if self.looks <= PATIENT_LOOKS and not stuck else GOOD_ENOUGH_DEG
         if abs(angle) <= tolerance:
             self.before_check = angle
             return ["enter"]
         needed = -angle / (self.sign * self.degrees_per_us)  # us of pulse to straight
+        if needed < -0.5 * FINE_US:  # past it: back well below, to come up to it again (backlash is then taken up one way)
+            return ["-"] * (int(-needed / COARSE_US) + 2)
+        if needed > COARSE_US:  # half way up: the first move after backing down also takes up the play
+            needed /= 2
         coarse = int(needed / COARSE_US)
         fine = round(needed - coarse * COARSE_US)
         keys = ["+" if coarse > 0 else "-"] * abs(coarse) + ["]" if fine > 0 else "["] * abs(fine)

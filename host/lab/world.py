@@ -181,6 +181,11 @@ class LabWorld:
             robot.world.set_targets(robot.angles(command))
             robot.pulses, robot.relaxed = command.tolist(), False
 
+    def put_back(self, name: str) -> None:
+        """The robot carried back to its start place, at rest (between trials: `scripts/reality_gap.py`)."""
+        with self._lock:
+            self.robots[name].world.put_back()
+
     def _command(self, name: str, command: np.ndarray | str) -> None:
         self.robots[name].command = command
 
