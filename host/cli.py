@@ -5,7 +5,20 @@ from __future__ import annotations
 import click
 
 from ..core.errors import RobotctlError
-from .commands import bodies, calibrate, calibrate_arena, calibrate_camera, controller, fitness, lab, learning, robot, sim, trial
+from .commands import (
+    bodies,
+    calibrate,
+    calibrate_arena,
+    calibrate_camera,
+    controller,
+    db,
+    fitness,
+    lab,
+    learning,
+    robot,
+    sim,
+    trial,
+)
 
 
 class _Group(click.Group):
@@ -37,6 +50,7 @@ cli.add_command(sim.sim)
 cli.add_command(learning.learn)
 cli.add_command(learning.experiment)
 cli.add_command(learning.report)
+cli.add_command(db.db)
 cli.add_command(robot.status)
 cli.add_command(robot.stop)
 cli.add_command(robot.upload)

@@ -20,10 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.body import load_body
 from ...core.errors import FileFormatError
 from ...core.fitness import score
+from ...core.modules import load_module_set
 from ...core.trajectory import Trajectory
 from .store import Store
+from .task import EvaluationTask, run_task
 
 DIRECTION_COLOURS = {40.0: "tab:red", 20.0: "tab:green", 0.0: "black", -20.0: "tab:blue", -40.0: "tab:purple"}
 LEARNER_STYLES = {"bo": "-", "hyperneat": "--", "cmaes": ":", "random": "-."}
@@ -121,6 +124,17 @@ def start_frame(trajectory: list[list[float]]) -> np.ndarray:
     return np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
 
 
+def path(run: dict, evaluation: dict) -> list[list[float]]:
+    """An evaluation's stored trajectory; for one merged without it (`robotctl db merge` of an export made
+    with --no-trajectories), the same evaluation simulated again (deterministic: the same trajectory)."""
+    if evaluation["trajectory"] is not None:
+        return evaluation["trajectory"]
+    config = run["config"]
+    task = EvaluationTask(load_body(config["body"]), tuple(evaluation["params"]), config["direction"], config["duration"],
+                          load_module_set(config["modules"]).hinge.range_rad, config["modules"])
+    return run_task(task)["trajectory"]
+
+
 def _plot_trajectories(store: Store, groups, path: Path) -> Path:
     fig, panels = _figure(groups, 4.5, 4.5)
     for body, ax in panels.items():
@@ -128,8 +142,8 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
         for (b, direction, learner), runs in groups.items():
             if b != body:
                 continue
-            top = sorted((e for r in runs for e in store.best(r["id"], 3)), key=lambda e: -e["fitness"])[:3]
-            paths = [start_frame(e["trajectory"]) for e in top]
+            top = sorted(((r, e) for r in runs for e in store.best(r["id"], 3)), key=lambda re: -re[1]["fitness"])[:3]
+            paths = [start_frame(path(r, e)) for r, e in top]
             length = min(len(p) for p in paths)
             mean = np.mean([p[:length] for p in paths], axis=0)
             reach = max(reach, float(np.abs(mean).max()))
@@ -191,8 +205,8 @@ def direction_rows(store: Store, groups) -> list[dict]:
     rows = []
     directions = sorted({d for _, d, _ in groups}, reverse=True)
     for (body, direction, learner), runs in groups.items():
-        best = max((e for r in runs for e in store.best(r["id"], 1)), key=lambda e: e["fitness"])
-        data = np.array(best["trajectory"])
+        run, best = max(((r, e) for r in runs for e in store.best(r["id"], 1)), key=lambda re: re[1]["fitness"])
+        data = np.array(path(run, best))
         trajectory = Trajectory(data[:, 0], data[:, 1], data[:, 2], data[:, 3])
         row = {"body": body, "learner": learner, "learned_for_deg": direction}
         row.update({f"scored_for_{d:+g}": score(trajectory, d).fitness for d in directions})

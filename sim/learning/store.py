@@ -98,13 +98,15 @@ class Store:
         return [{"id": r[0], "config": json.loads(r[1]), "budget": r[2], "finished": r[3]} for r in rows]
 
     def best(self, run_id: str, limit: int = 1) -> list[dict]:
-        """The run's best evaluations, highest fitness first (ties: earliest)."""
+        """The run's best evaluations, highest fitness first (ties: earliest); `trajectory` is None for one
+        merged without it (`transfer`)."""
         with self.lock:
             rows = self.db.execute(
-                "SELECT idx, weights, fitness, speed, deviation, trajectory FROM evaluations"
+                "SELECT idx, params, weights, fitness, speed, deviation, trajectory FROM evaluations"
                 " WHERE run_id = ? AND fitness IS NOT NULL ORDER BY fitness DESC, idx LIMIT ?", (run_id, limit),
             ).fetchall()
-        return [{"idx": r[0], "weights": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "trajectory": json.loads(r[5])} for r in rows]
+        return [{"idx": r[0], "params": json.loads(r[1]), "weights": json.loads(r[2]), "fitness": r[3], "speed": r[4], "deviation": r[5],
+                 "trajectory": json.loads(r[6])} for r in rows]
 
     def series(self, run_id: str) -> list[tuple]:
         """(idx, fitness, speed, deviation) of every evaluation in order."""

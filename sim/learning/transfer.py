@@ -1,0 +1,140 @@
+"""Runs moved between results databases: `export_runs` writes runs and their evaluations to a gzipped JSON-lines
+file, `merge_runs` adds such a file's runs to a database. So results from several machines or a Dask
+cluster come together, and a long experiment continues on a fresh machine (a merged run resumes like one
+that never moved: its identity and every stored evaluation came along).
+
+The file: one JSON object per line, {"schema": "robotctl/runs", "version": 1, "trajectories": bool} first,
+then per run {"run": {...the runs row...}} followed by its {"evaluation": {...}} rows. Without trajectories
+(`trajectories=False`) each evaluation's is null: a fifth of the size or less, and everything but the
+plotted paths of the best evaluations.
+
+Merging loses nothing and mixes nothing: a run already in the database must have the same configuration
+and identity, an evaluation already there must be the same (its trajectory aside when either side has
+none), and a file with any conflict is refused whole, naming the run and evaluation, with nothing written.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from ...core.errors import FileFormatError, StoreError
+from .store import Store
+
+SCHEMA, VERSION = "robotctl/runs", 1
+RUN_COLUMNS = ("id", "body", "fingerprint", "direction", "learner", "seed", "duration", "budget", "config", "created",
+               "finished", "identity")
+EVALUATION_COLUMNS = ("run_id", "idx", "params", "weights", "fitness", "speed", "deviation", "distance", "path_length",
+                      "heading", "trajectory", "error", "wall_s", "worker", "created")
+SAME_RUN = ("body", "fingerprint", "direction", "learner", "seed", "duration", "config", "identity")  # what must agree
+
+
+def export_runs(store: Store, out: Path, run_ids: Iterable[str] | None = None, trajectories: bool = True) -> dict:
+    """Write the runs (all, or `run_ids`) to `out`; what was written: runs, evaluations, bytes."""
+    known = [r["id"] for r in store.runs()]
+    wanted = known if run_ids is None else list(run_ids)
+    missing = [r for r in wanted if r not in known]
+    if missing:
+        raise StoreError(f"{store.path}: no run {', '.join(missing)} (it holds {len(known)} runs: robotctl report lists them)")
+    count = 0
+    partial = out.with_name(f".{out.name}.partial")
+    with gzip.open(partial, "wt") as f:
+        f.write(json.dumps({"schema": SCHEMA, "version": VERSION, "trajectories": trajectories}) + "\n")
+        for run_id in wanted:
+            with store.lock:
+                run = store.db.execute(f"SELECT {', '.join(RUN_COLUMNS)} FROM runs WHERE id = ?", (run_id,)).fetchone()
+                rows = store.db.execute(f"SELECT {', '.join(EVALUATION_COLUMNS)} FROM evaluations WHERE run_id = ? ORDER BY idx",
+                                        (run_id,)).fetchall()
+            f.write(json.dumps({"run": dict(zip(RUN_COLUMNS, run))}) + "\n")
+            for row in rows:
+                evaluation = dict(zip(EVALUATION_COLUMNS, row))
+                if not trajectories:
+                    evaluation["trajectory"] = "null"
+                f.write(json.dumps({"evaluation": evaluation}) + "\n")
+                count += 1
+    partial.replace(out)
+    return {"runs": len(wanted), "evaluations": count, "bytes": out.stat().st_size}
+
+
+def _lines(path: Path) -> Iterator[tuple[int, dict]]:
+    try:
+        with gzip.open(path, "rt") as f:
+            for number, line in enumerate(f, 1):
+                try:
+                    yield number, json.loads(line)
+                except ValueError as exc:
+                    raise FileFormatError(f"{path}: line {number}: not JSON ({exc})") from None
+    except (OSError, EOFError) as exc:
+        raise FileFormatError(f"{path}: not a gzipped export of runs ({exc})") from None
+
+
+def read_export(path: Path) -> tuple[list[dict], list[dict]]:
+    """The runs and evaluations of an export file, checked line by line."""
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    runs: list[dict] = []
+    evaluations: list[dict] = []
+    header = False
+    for number, item in _lines(path):
+        where = f"{path}: line {number}"
+        if number == 1:
+            header = isinstance(item, dict) and item.get("schema") == SCHEMA and item.get("version") == VERSION
+            if not header:
+                raise FileFormatError(f"{where}: expected a {SCHEMA} version {VERSION} header, got {item!r}")
+            continue
+        if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in ("run", "evaluation"):
+            raise FileFormatError(f"{where}: expected {{\"run\": ...}} or {{\"evaluation\": ...}}, got keys {list(item)}")
+        kind, row = next(iter(item.items()))
+        columns = RUN_COLUMNS if kind == "run" else EVALUATION_COLUMNS
+        if not isinstance(row, dict) or set(row) != set(columns):
+            got = set(row) if isinstance(row, dict) else row
+            raise FileFormatError(f"{where}: a {kind} needs the columns {', '.join(columns)}; got {got}")
+        if kind == "evaluation" and (not runs or row["run_id"] != runs[-1]["id"]):
+            raise FileFormatError(f"{where}: evaluation {row['run_id']}#{row['idx']} does not follow its run")
+        (runs if kind == "run" else evaluations).append(row)
+    if not header:
+        raise FileFormatError(f"{path}: empty (an export starts with a {SCHEMA} header)")
+    return runs, evaluations
+
+
+def merge_runs(store: Store, path: Path) -> dict:
+    """Add the runs and evaluations of the export `path` to `store`: all of them, or (on any conflict) none.
+    What it did: runs new and already there, evaluations added and already there."""
+    runs, evaluations = read_export(path)
+    with store.lock, store.db:  # one transaction: a conflict rolls back the whole file
+        db = store.db
+        counts = {"runs_added": 0, "runs_present": 0, "evaluations_added": 0, "evaluations_present": 0}
+        for run in runs:
+            here = db.execute(f"SELECT {', '.join(RUN_COLUMNS)} FROM runs WHERE id = ?", (run["id"],)).fetchone()
+            if here is None:
+                db.execute(f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) VALUES ({', '.join('?' * len(RUN_COLUMNS))})",
+                           [run[c] for c in RUN_COLUMNS])
+                counts["runs_added"] += 1
+                continue
+            here = dict(zip(RUN_COLUMNS, here))
+            differ = [c for c in SAME_RUN if here[c] != run[c]]
+            if differ:
+                raise StoreError(f"{path}: run {run['id']} is in {store.path} with another {', '.join(differ)}: "
+                                 f"not merged (nothing from {path.name} was written)")
+            db.execute("UPDATE runs SET budget = MAX(budget, ?), finished = COALESCE(finished, ?) WHERE id = ?",
+                       (run["budget"], run["finished"], run["id"]))
+            counts["runs_present"] += 1
+        for evaluation in evaluations:
+            key = (evaluation["run_id"], evaluation["idx"])
+            here = db.execute(f"SELECT {', '.join(EVALUATION_COLUMNS)} FROM evaluations WHERE run_id = ? AND idx = ?", key).fetchone()
+            if here is None:
+                db.execute(f"INSERT INTO evaluations VALUES ({', '.join('?' * len(EVALUATION_COLUMNS))})",
+                           [evaluation[c] for c in EVALUATION_COLUMNS])
+                counts["evaluations_added"] += 1
+                continue
+            here = dict(zip(EVALUATION_COLUMNS, here))
+            differ = [c for c in ("params", "weights", "fitness", "error") if here[c] != evaluation[c]]
+            if differ:
+                raise StoreError(f"{path}: evaluation {key[1]} of run {key[0]} differs from {store.path}'s in "
+                                 f"{', '.join(differ)}: not merged (nothing from {path.name} was written)")
+            if here["trajectory"] == "null" and evaluation["trajectory"] != "null":
+                db.execute("UPDATE evaluations SET trajectory = ? WHERE run_id = ? AND idx = ?", (evaluation["trajectory"], *key))
+            counts["evaluations_present"] += 1
+    return counts
