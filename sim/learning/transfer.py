@@ -99,42 +99,46 @@ def read_export(path: Path) -> tuple[list[dict], list[dict]]:
     return runs, evaluations
 
 
+def _add(db, table: str, columns: tuple[str, ...], keys: tuple[str, ...], row: dict) -> dict | None:
+    """Insert `row` unless a row with its `keys` is there; the row that was there (None: inserted)."""
+    where = " AND ".join(f"{k} = ?" for k in keys)
+    here = db.execute(f"SELECT {', '.join(columns)} FROM {table} WHERE {where}", [row[k] for k in keys]).fetchone()
+    if here is None:
+        db.execute(f"INSERT INTO {table} ({', '.join(columns)}) VALUES ({', '.join('?' * len(columns))})", [row[c] for c in columns])
+        return None
+    return dict(zip(columns, here))
+
+
 def merge_runs(store: Store, path: Path) -> dict:
     """Add the runs and evaluations of the export `path` to `store`: all of them, or (on any conflict) none.
     What it did: runs new and already there, evaluations added and already there."""
     runs, evaluations = read_export(path)
+    nothing = f"not merged (nothing from {path.name} was written)"
+    counts = {"runs_added": 0, "runs_present": 0, "evaluations_added": 0, "evaluations_present": 0}
     with store.lock, store.db:  # one transaction: a conflict rolls back the whole file
         db = store.db
-        counts = {"runs_added": 0, "runs_present": 0, "evaluations_added": 0, "evaluations_present": 0}
         for run in runs:
-            here = db.execute(f"SELECT {', '.join(RUN_COLUMNS)} FROM runs WHERE id = ?", (run["id"],)).fetchone()
+            here = _add(db, "runs", RUN_COLUMNS, ("id",), run)
             if here is None:
-                db.execute(f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) VALUES ({', '.join('?' * len(RUN_COLUMNS))})",
-                           [run[c] for c in RUN_COLUMNS])
                 counts["runs_added"] += 1
                 continue
-            here = dict(zip(RUN_COLUMNS, here))
             differ = [c for c in SAME_RUN if here[c] != run[c]]
             if differ:
-                raise StoreError(f"{path}: run {run['id']} is in {store.path} with another {', '.join(differ)}: "
-                                 f"not merged (nothing from {path.name} was written)")
+                raise StoreError(f"{path}: run {run['id']} is in {store.path} with another {', '.join(differ)}: {nothing}")
             db.execute("UPDATE runs SET budget = MAX(budget, ?), finished = COALESCE(finished, ?) WHERE id = ?",
                        (run["budget"], run["finished"], run["id"]))
             counts["runs_present"] += 1
         for evaluation in evaluations:
-            key = (evaluation["run_id"], evaluation["idx"])
-            here = db.execute(f"SELECT {', '.join(EVALUATION_COLUMNS)} FROM evaluations WHERE run_id = ? AND idx = ?", key).fetchone()
+            here = _add(db, "evaluations", EVALUATION_COLUMNS, ("run_id", "idx"), evaluation)
             if here is None:
-                db.execute(f"INSERT INTO evaluations VALUES ({', '.join('?' * len(EVALUATION_COLUMNS))})",
-                           [evaluation[c] for c in EVALUATION_COLUMNS])
                 counts["evaluations_added"] += 1
                 continue
-            here = dict(zip(EVALUATION_COLUMNS, here))
             differ = [c for c in ("params", "weights", "fitness", "error") if here[c] != evaluation[c]]
             if differ:
-                raise StoreError(f"{path}: evaluation {key[1]} of run {key[0]} differs from {store.path}'s in "
-                                 f"{', '.join(differ)}: not merged (nothing from {path.name} was written)")
+                raise StoreError(f"{path}: evaluation {evaluation['idx']} of run {evaluation['run_id']} differs from "
+                                 f"{store.path}'s in {', '.join(differ)}: {nothing}")
             if here["trajectory"] == "null" and evaluation["trajectory"] != "null":
-                db.execute("UPDATE evaluations SET trajectory = ? WHERE run_id = ? AND idx = ?", (evaluation["trajectory"], *key))
+                db.execute("UPDATE evaluations SET trajectory = ? WHERE run_id = ? AND idx = ?",
+                           (evaluation["trajectory"], evaluation["run_id"], evaluation["idx"]))
             counts["evaluations_present"] += 1
     return counts
