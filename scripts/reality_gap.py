@@ -2,7 +2,7 @@
 CONTROLLERS (`robotctl experiment --config docs/data/reality-gap-grid.toml --out CONTROLLERS`), the
 simulator's fitness against a virtual-lab trial's of the same duration, in three phases:
 
-    none      `--gap none`: the pipeline alone (robotd's real-time loop, whole-microsecond pulses, the camera, the tracker)
+    none      `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera, the tracker)
     default   the default gap, the robot uncalibrated
     wizard    the default gap, after the servo wizard (`LabPerson` at `robotctl calibrate servos`, the robot on a stand)
 

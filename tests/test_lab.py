@@ -77,6 +77,7 @@ def wait_for(condition, timeout: float = 30.0, what: str = "condition"):
 
 
 def test_the_lab_backend_sends_hello_pulses_and_relax_frames():
+    """The pulses as a PCA9685 at 50 Hz puts them out: whole counts of 20000 / 4096 us."""
     arena = FakeArena()
     bank = parse_backend(lab_table(arena.port), SPIDER9, WHERE).open()
     pulses = [1500.0 + 10 * i for i in range(8)]
@@ -84,8 +85,10 @@ def test_the_lab_backend_sends_hello_pulses_and_relax_frames():
     bank.relax()
     bank.close()  # relaxes once more
     wait_for(lambda: len(arena.messages) == 4, what="4 frames")
-    assert arena.messages == [{"cmd": "hello", "robot": "spider9", "hinges": 8}, {"cmd": "pulses", "pulses": pulses},
+    count = 20000 / 4096
+    assert arena.messages == [{"cmd": "hello", "robot": "spider9", "hinges": 8}, {"cmd": "pulses", "pulses": [round(p / count) * count for p in pulses]},
                               {"cmd": "relax"}, {"cmd": "relax"}]
+    assert arena.messages[1]["pulses"][:2] == [307 * count, 309 * count]  # 1499.02 and 1508.79 us
     arena.close()
 
 
@@ -396,8 +399,8 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
     and its rest). Compared: each of the 11 sample points relative to the start, the start heading, the
     displacement and the fitness: toward 0 deg, as the trial scored it (the gait's first 8 s go mostly toward
     -40 deg, so this fitness is near 0: within 0.01), and the tracked trajectory toward -40 deg (within 15 %).
-    Tolerances: 8 cm per sample point, 10 % of the displacement, 1 deg of start heading (the physics steps land on the wall clock and the pulses on whole
-    microseconds, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm from the
+    Tolerances: 8 cm per sample point, 10 % of the displacement, 1 deg of start heading (the physics steps land on the wall clock and the pulses on PCA9685
+    counts, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm from the
     simulator's; the trial's t = 0 is known to a frame period).
     """
     from robotctl.core.controller import load_controller

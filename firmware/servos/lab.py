@@ -4,7 +4,9 @@ loopback TCP socket, so robotd runs unchanged against a body that really moves.
 On open the bank connects to the arena's servo socket for this robot (`address`), says `hello` with the robot's
 name and hinge count and waits for the arena's answer; then every `write` is one frame of the link's framing
 (`core.protocol`, a REQUEST) `{"cmd": "pulses", "pulses": [...]}` in hinge order and every `relax` one
-`{"cmd": "relax"}`. A write is one `sendall` of a small frame with a short timeout: it never holds robotd's
+`{"cmd": "relax"}`. The pulses are sent as a PCA9685 at 50 Hz would put them out, in whole counts of
+20000 / 4096 us (about 0.47 deg of a servo at 0.096 deg/us), so the lab's servos get the real board's
+resolution. A write is one `sendall` of a small frame with a short timeout: it never holds robotd's
 control loop for long, and an arena that is gone is an OSError the loop already handles (it relaxes and ends
 the trial).
 """
@@ -26,6 +28,7 @@ from .base import ServoBank
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take, as the gpio backend; the pulse map clamps tighter
 CONNECT_S = 5.0  # to reach the arena and hear its answer to hello
 SEND_S = 1.0  # one frame's send: an arena that takes longer is treated as gone
+COUNT_US = 1e6 / 50.0 / 4096  # a PCA9685 count at 50 Hz: the pulse resolution of the board the lab stands for
 
 
 @dataclass(frozen=True)
@@ -106,7 +109,7 @@ class LabServos(ServoBank):
         for pulse in pulses_us:
             if not MIN_US <= pulse <= MAX_US:  # False for NaN too
                 raise ValueError(f"pulse {pulse} us is outside the lab servos' {MIN_US:g}..{MAX_US:g} us")
-        self._send({"cmd": "pulses", "pulses": [float(p) for p in pulses_us]})
+        self._send({"cmd": "pulses", "pulses": [round(float(p) / COUNT_US) * COUNT_US for p in pulses_us]})
 
     def relax(self) -> None:
         self._send({"cmd": "relax"})
