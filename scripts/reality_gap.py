@@ -7,9 +7,10 @@ simulator's fitness against a virtual-lab trial's of the same duration, in three
     wizard    the default gap, after the servo wizard (`LabPerson` at `robotctl calibrate servos`, the robot on a stand)
 
 One lab per body and phase (a lab of several robots would have them walk into each other); the robot is put
-back at its start before each trial. Resumable: each trial's result is appended to RESULTS (JSON lines) as
-soon as it is measured, and a (phase, body, direction) already there is not run again. The trial folders go
-to WORK/<phase>/<body>/trials, so `robotctl report trials` draws Fig. 13 and 14 from them.
+back at its start before each trial; each phase and body has its own lab folder (WORK/PHASE/BODY: its
+robot's state, its trials and their database). Resumable: each trial's result is appended to RESULTS (JSON lines) as
+soon as it is measured, and a (phase, body, direction) already there is not run again. `robotctl report
+trials --db WORK/PHASE/BODY/trials/trials.sqlite` draws Fig. 13 and 14 from a lab's trials.
 
     python scripts/reality_gap.py CONTROLLERS [--results docs/data/reality-gap.jsonl] [--work reality-gap] [--duration 60]
     python scripts/reality_gap.py --table [--results docs/data/reality-gap.jsonl]
@@ -69,7 +70,7 @@ def calibrate(folder: Path, body: str) -> dict:
 def measure(controllers: Path, results: Path, work: Path, duration: float) -> None:
     work = work.resolve()
     done = {(r["phase"], r["body"], r["direction"]) for r in read(results)}
-    files = sorted(controllers.glob("*.json"))
+    files = sorted(controllers.resolve().glob("*.json"))
     bodies = sorted({load_controller(f).body_name for f in files})
     for phase in PHASES:
         for body in bodies:
@@ -77,7 +78,7 @@ def measure(controllers: Path, results: Path, work: Path, duration: float) -> No
             todo = [f for f in mine if (phase, body, load_controller(f).direction_deg) not in done]
             if not todo:
                 continue
-            folder = work / ("none" if phase == "none" else "default") / body
+            folder = work / phase / body  # the wizard's lab: the default gap's robot (same seed), calibrated there
             if phase == "wizard" and not (folder / "calibration.json").exists():
                 calibrate(folder, body)
                 print(f"{body}: calibrated by the wizard", flush=True)

@@ -364,6 +364,9 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
         moved = float(np.linalg.norm(core() - start))
         assert moved > 0.05, f"the spider9 core moved {moved:.3f} m"
         assert json.loads((folder / "status.json").read_text())["robots"]["spider9"]["relaxed"]
+        result = runner.invoke(cli, ["lab", "reset", "--dir", str(folder)])  # carried back to its start, for the next trial
+        assert result.exit_code == 0 and "spider9 carried back to the start" in result.output, result.output
+        wait_for(lambda: np.linalg.norm(core() - start) < 0.01, timeout=10, what=f"spider9 back at {start}, it is at {core()}")
 
         result = runner.invoke(cli, ["lab", "stop", "--dir", str(folder)])
         assert result.exit_code == 0 and f"lab (pid {lab.pid}) stopped" in result.output, result.output

@@ -54,6 +54,7 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: session.put_back.set())  # `robotctl lab reset`
     session = Lab(folder, loaded, settings, gap, BoardSpec().board(), seed, camera_port, stand=stand)  # the default board
     try:
         session.start()
@@ -68,7 +69,7 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
         click.echo(f"files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
                    f"status.json; run robotctl from {session.folder} (cd there), e.g. robotctl status {session.names[0]}, "
                    f"robotctl trial --direction 0 --camera {session.camera_url}")
-        click.echo(f"stop: Ctrl-C, or robotctl lab stop --dir {folder}")
+        click.echo(f"robots back at their start places: robotctl lab reset --dir {folder}; stop: Ctrl-C, or robotctl lab stop --dir {folder}")
         session.serve(stop)
     finally:
         session.close()
@@ -83,3 +84,12 @@ def stop(folder: Path) -> None:
 
     for line in stop_lab(folder):
         click.echo(line)
+
+
+@lab.command()
+@DIR_OPTION
+def reset(folder: Path) -> None:
+    """Carry every robot of the lab running in --dir back to its start place, at rest (between trials)."""
+    from ..lab.session import reset_lab
+
+    click.echo(reset_lab(folder))

@@ -92,6 +92,7 @@ class Lab:
         self.camera_port, self.fps = camera_port, fps
         self.camera: MjpegServer | None = None
         self.board: MjpegServer | None = None
+        self.put_back = threading.Event()  # set (by `robotctl lab reset`'s signal): the robots go back to their start places
         self._camera_seen: tuple[float, int] | None = None  # (when, frames served) for the status's frame rate
         self._camera_fps: float | None = None
         self.names = robot_names([b for b, _ in bodies])
@@ -310,6 +311,10 @@ lock_memory = false
         """Until `stop`: status.json every STATUS_S, and one line for a robotd that exits on its own."""
         reported: set[str] = set()
         while not stop.wait(STATUS_S):
+            if self.put_back.is_set():
+                self.put_back.clear()
+                for name in self.names:
+                    self.world.put_back(name)
             self.write_status()
             for name, code in self.exited().items():
                 if name not in reported:
@@ -339,6 +344,16 @@ def running_lab(folder: Path) -> dict | None:
     except (OSError, ValueError):
         return None
     return state if _alive(int(state["pid"]), "robotctl") else None
+
+
+def reset_lab(folder: Path) -> str:
+    """Ask the lab running in `folder` to carry its robots back to their start places (SIGUSR1: `Lab.serve`
+    does it within STATUS_S); what was asked, as a line."""
+    state = running_lab(folder)
+    if state is None:
+        raise LabError(f"{folder}: no lab runs there; start one with robotctl lab --dir {folder}")
+    os.kill(int(state["pid"]), signal.SIGUSR1)
+    return f"lab (pid {state['pid']}): {', '.join(state['robots'])} carried back to the start"
 
 
 def stop_lab(folder: Path, timeout_s: float = STOP_S + 30.0) -> list[str]:

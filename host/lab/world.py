@@ -92,7 +92,7 @@ class LabWorld:
         if len(set(names)) != len(names):
             raise ValueError(f"lab robot names must differ: {names}")
         modules = load_module_set(config.modules)
-        self.config, self.dt = config, 1.0 / config.physics_hz
+        self.config, self.dt, self.stand = config, 1.0 / config.physics_hz, stand
         self.cid = open_arena(config, modules.friction)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -182,7 +182,9 @@ class LabWorld:
             robot.pulses, robot.relaxed = command.tolist(), False
 
     def put_back(self, name: str) -> None:
-        """The robot carried back to its start place, at rest (between trials: `scripts/reality_gap.py`)."""
+        """The robot carried back to its start place, at rest (between trials); one on a stand stays there."""
+        if self.stand:
+            return
         with self._lock:
             self.robots[name].world.put_back()
 
