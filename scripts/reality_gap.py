@@ -29,6 +29,7 @@ import json
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -70,11 +71,16 @@ def calibrate(folder: Path, body: str) -> dict:
     """The servo wizard, played by `LabPerson`, with the robot on a stand; the calibration stays in the lab
     folder's state for the next lab there (same seed: the same robot)."""
     lab = open_lab(folder, body, "wizard", stand=True)
+    stop = threading.Event()
+    status = threading.Thread(target=lab.serve, args=(stop,), daemon=True)  # status.json, what the person looks at
+    status.start()
     try:
         entry = load_registry(folder / "robots.toml").robot(body)
         with connect(entry) as link:
             return ServoWizard(link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json").run()
     finally:
+        stop.set()
+        status.join()
         lab.close()
 
 
