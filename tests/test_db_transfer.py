@@ -140,7 +140,7 @@ def test_the_commands_export_and_merge_and_name_a_missing_run(exported, tmp_path
 def test_a_path_left_out_of_an_export_is_simulated_again_exactly(exported, tmp_path):
     """The report plots and scores the best evaluations' paths: merged without them, each is simulated
     again from its parameters, and comes out as stored."""
-    from robotctl.sim.learning.report import path
+    from robotctl.sim.learning.report import evaluation_path
 
     folder, _, _ = exported
     original, lean = Store(folder / "a.sqlite"), Store(tmp_path / "b.sqlite")
@@ -150,4 +150,4 @@ def test_a_path_left_out_of_an_export_is_simulated_again_exactly(exported, tmp_p
     original.close()
     lean.close()
     assert merged["trajectory"] is None and stored["trajectory"]
-    assert path(run, merged) == stored["trajectory"]
+    assert evaluation_path(run, merged) == stored["trajectory"]

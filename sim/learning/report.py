@@ -124,7 +124,7 @@ def start_frame(trajectory: list[list[float]]) -> np.ndarray:
     return np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
 
 
-def path(run: dict, evaluation: dict) -> list[list[float]]:
+def evaluation_path(run: dict, evaluation: dict) -> list[list[float]]:
     """An evaluation's stored trajectory; for one merged without it (`robotctl db merge` of an export made
     with --no-trajectories), the same evaluation simulated again (deterministic: the same trajectory)."""
     if evaluation["trajectory"] is not None:
@@ -143,7 +143,7 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
             if b != body:
                 continue
             top = sorted(((r, e) for r in runs for e in store.best(r["id"], 3)), key=lambda re: -re[1]["fitness"])[:3]
-            paths = [start_frame(path(r, e)) for r, e in top]
+            paths = [start_frame(evaluation_path(r, e)) for r, e in top]
             length = min(len(p) for p in paths)
             mean = np.mean([p[:length] for p in paths], axis=0)
             reach = max(reach, float(np.abs(mean).max()))
@@ -206,7 +206,7 @@ def direction_rows(store: Store, groups) -> list[dict]:
     directions = sorted({d for _, d, _ in groups}, reverse=True)
     for (body, direction, learner), runs in groups.items():
         run, best = max(((r, e) for r in runs for e in store.best(r["id"], 1)), key=lambda re: re[1]["fitness"])
-        data = np.array(path(run, best))
+        data = np.array(evaluation_path(run, best))
         trajectory = Trajectory(data[:, 0], data[:, 1], data[:, 2], data[:, 3])
         row = {"body": body, "learner": learner, "learned_for_deg": direction}
         row.update({f"scored_for_{d:+g}": score(trajectory, d).fitness for d in directions})
