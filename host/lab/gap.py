@@ -93,8 +93,3 @@ def truth_document(truth: RobotTruth, hinge_ids: list[str]) -> dict:
     """The truth as `.truth.json` keeps it."""
     return {"servos": {h: {"neutral_error_us": t.neutral_error_us, "direction": t.direction} for h, t in zip(hinge_ids, truth.servos)},
             "friction_scale": truth.friction_scale, "mass_scales": list(truth.mass_scales)}
-
-
-def gap_document(gap: Gap) -> dict:
-    return {f.name: getattr(gap, f.name) for f in fields(Gap)}
-

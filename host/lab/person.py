@@ -35,7 +35,6 @@ class LabPerson:
 
     def __init__(self, folder: Path, robot: str, degrees_per_us: float) -> None:
         self.status_file, self.robot, self.degrees_per_us = Path(folder) / STATUS, robot, degrees_per_us
-        self.lines: list[str] = []
         self.keys: deque[str] = deque()
         self.hinge: str | None = None
         self.mode = ""  # "nudge", "direction", "limits", "write"
@@ -49,7 +48,6 @@ class LabPerson:
     # --- the Terminal protocol ---------------------------------------------------------------------------
 
     def show(self, text: str) -> None:
-        self.lines.append(text)
         if (hinge := re.match(r"\[\d+/\d+\] (\S+) - ", text)) is not None:
             self.hinge, self.sign, self.probe, self.last, self.looks = hinge.group(1), 0.0, None, None, 0
         elif "Nudge until it is straight" in text:
@@ -62,7 +60,7 @@ class LabPerson:
             self.mode = "write"
 
     def status(self, text: str) -> None:
-        self.lines.append(text)
+        """The wizard's live pulse line: the person watches the limb instead."""
 
     def key(self) -> str:
         if not self.keys:

@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ from ..arena import load_arena
 from ..camera import Intrinsics
 from ..registry import FILENAME
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
-from .gap import Gap, gap_document, hidden_truth, truth_document
+from .gap import Gap, hidden_truth, truth_document
 from .world import SPACING_M, LabWorld, RobotSpec
 
 STATE, STATUS, TRUTH = "lab.json", "status.json", ".truth.json"
@@ -119,7 +120,7 @@ class Lab:
         self.world = LabWorld(list(self.specs.values()), stand=self.stand)
         self.servo_ports = self.world.start()
         self._start_camera()
-        self._write(TRUTH, {"gap": self.gap_name, "settings": gap_document(self.gap), "seed": self.seed, "robots": {
+        self._write(TRUTH, {"gap": self.gap_name, "settings": asdict(self.gap), "seed": self.seed, "robots": {
             name: truth_document(spec.truth, [h.id for h in spec.body.hinges]) for name, spec in self.specs.items()}})
         for name in self.names:
             self.processes[name] = self._start_robotd(name)
