@@ -161,11 +161,11 @@ def test_an_evaluation_that_finished_is_stored_even_when_ctrl_c_lands_while_it_i
     class Interrupted(Store):
         calls = 0
 
-        def add_evaluation(self, *args) -> None:
+        def add_evaluations(self, rows) -> None:
             self.calls += 1
             if self.calls == 1:
                 raise KeyboardInterrupt  # as if it landed inside; the transaction rolled back
-            super().add_evaluation(*args)
+            super().add_evaluations(rows)
 
     store = Interrupted(tmp_path / "r.sqlite")
     with pytest.raises(KeyboardInterrupt):

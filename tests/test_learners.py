@@ -279,6 +279,8 @@ def test_batch_size_is_the_length_of_ask_and_points_lie_in_the_cube(name):
         assert np.all((points >= 0.0) & (points <= 1.0))
         if name == "bo":
             assert size == (50 if r == 0 else 1)
+        elif name == "turbo":
+            assert size == (10 if r == 0 else 1)
         else:
             assert size == EXPECTED_BATCH[name]
         learner.tell(points, objective(points))
@@ -481,6 +483,6 @@ def test_hyperneat_tournament_and_mutation_settings_are_honoured():
 def test_make_learner_names_the_known_learners():
     with pytest.raises(ValueError, match="unknown learner 'nope'") as error:
         make_learner("nope", TOPOLOGY, 0)
-    for name in ("bo", "hyperneat", "cmaes", "random"):
+    for name in ("bo", "turbo", "hyperneat", "cmaes", "random"):
         assert name in str(error.value)
-    assert LEARNERS == ("bo", "hyperneat", "cmaes", "random")
+    assert LEARNERS == ("bo", "turbo", "hyperneat", "cmaes", "random")

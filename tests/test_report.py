@@ -301,7 +301,7 @@ def grid_file(tmp_path, extra=""):
 @pytest.mark.parametrize(
     "args, code, message",
     [
-        (["learn", "spider9", "--direction", "0", "--learner", "nope"], 2, "'nope' is not one of 'bo', 'hyperneat', 'cmaes', 'random'"),
+        (["learn", "spider9", "--direction", "0", "--learner", "nope"], 2, "'nope' is not one of 'bo', 'turbo', 'hyperneat', 'cmaes', 'random'"),
         (["learn", "nobody", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}/db.sqlite"], 1, "nobody: no such body file"),
         (["learn", "spider9", "--direction", "north", "--learner", "bo", "--db", "{tmp}/db.sqlite"], 2, "'north' is not a valid float"),
         (["learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "0", "--db", "{tmp}/db.sqlite"], 2, "0 is not a positive number of evaluations"),

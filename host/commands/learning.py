@@ -19,7 +19,7 @@ from click.core import ParameterSource
 
 from ...core.controller import load_controller
 from ...core.errors import ControllerError, SettingsError
-from ...sim.learners import LEARNERS, check_settings
+from ...sim.learners import LEARNERS, MULTI_DIRECTION, check_settings
 from .common import DIRECTION, echo_json, modules_option
 
 
@@ -81,8 +81,11 @@ def one_blas_thread():
     return threadpool_limits(limits=1)
 
 
-def _check_settings(learner: str, settings: dict) -> None:
-    """A bad --set is a usage error that names the option."""
+def _check_settings(learner: str, settings: dict, directions: int = 1) -> None:
+    """A bad --set is a usage error that names the option; so is --directions for a learner of one direction."""
+    if directions > 1 and learner not in MULTI_DIRECTION:
+        raise click.BadParameter(f"{learner} learns one direction at a time; several at once: --learner "
+                                 f"{' or '.join(MULTI_DIRECTION)}", param_hint="--directions")
     try:
         check_settings(learner, settings)
     except SettingsError as exc:
@@ -182,48 +185,74 @@ def _common_options(f):
 
 @click.command()
 @click.argument("body")
-@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
+@click.option("--direction", type=DIRECTION, help="Target direction in degrees.")
+@click.option("--directions", callback=lambda ctx, param, value: _directions(value, param, ctx),
+              help="Several, learned at once from the same evaluations (turbo): e.g. 40,20,0,-20,-40.")
 @click.option("--learner", type=click.Choice(LEARNERS), required=True)
 @click.option("--evaluations", type=int, default=1500, show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--set", "settings", multiple=True, metavar="NAME=VALUE", help="Override a learner setting (repeatable), e.g. alpha=2.")
 @_common_options
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True, help="Best controller file.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True,
+              help="Best controller file (with --directions: one per direction, best_+40.json, ...).")
 @click.option("--force", is_flag=True, help="Overwrite an output file that holds the best of another run.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def learn(body, direction, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force, as_json) -> None:
-    """Learn a controller for BODY and a target direction; resumes the same run if it was interrupted."""
+def learn(body, direction, directions, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force, as_json) -> None:
+    """Learn a controller for BODY and a target direction (or several at once); resumes the same run if it
+    was interrupted."""
     from ...sim.learning.executors import executor
-    from ...sim.learning.run import Progress, RunSpec, resumable
-    from ...sim.learning.run import learn as learn_run
+    from ...sim.learning.run import Progress, RunSpec, learn_together, resumable
     from ...sim.learning.store import Store
 
+    if (direction is None) == (directions is None):
+        raise click.UsageError("give --direction DEGREES or --directions D1,D2,...")
     if evaluations < 1:
         raise click.BadParameter(f"{evaluations} is not a positive number of evaluations", param_hint="--evaluations")
-    spec = RunSpec(body, direction, learner, seed, evaluations, duration, modules, _settings(settings))
+    together = tuple(directions) if directions else ()
+    spec = RunSpec(body, directions[0] if directions else direction, learner, seed, evaluations, duration, modules,
+                   _settings(settings), together)
     spec.config()  # refuses an unknown body before anything is written
+    views = spec.views()
+    outputs = [output.with_name(f"{output.stem}_{v.direction:+g}{output.suffix}") for v in views] if together else [output]
     try:  # from here on (the learner's import, the checks, the run), Ctrl-C says how to resume
-        _check_settings(learner, spec.settings)
-        _check_output(output, spec.run_id, force)
+        _check_settings(learner, spec.settings, len(views) if together else 1)
+        for view, path in zip(views, outputs):
+            _check_output(path, view.run_id, force)
         store = Store(db)
-        resumable(spec, store)  # a run made by another simulator or learner is refused before it says it resumes
+        for view in views:  # a run made by another simulator or learner is refused before it says it resumes
+            resumable(view, store)
         already = _stored(store, [spec])
         if already:
             click.echo(f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest",
                        err=True)
         with _Bar(evaluations, spec.label(), already) as bar, executor(workers, cluster) as pool, one_blas_thread():
-            best = learn_run(spec, store, pool, Progress(on_update=bar))
+            best = learn_together(spec, store, pool, Progress(on_update=bar))
     except KeyboardInterrupt:
         _interrupted(db, [spec])
-    _save(best, output)
-    p = best.provenance
-    summary = {"run_id": spec.run_id, "controller": str(output), "db": str(db), "evaluation": p["evaluation"],
-               "fitness": p["sim_fitness"], "speed_m_per_min": p["sim_speed_m_per_min"], "deviation_deg": p["sim_deviation_deg"]}
+    summaries = []
+    for view, path in zip(views, outputs):
+        _save(best[view.run_id], path)
+        p = best[view.run_id].provenance
+        summaries.append({"run_id": view.run_id, "direction_deg": view.direction, "controller": str(path), "db": str(db),
+                          "evaluation": p["evaluation"], "fitness": p["sim_fitness"], "speed_m_per_min": p["sim_speed_m_per_min"],
+                          "deviation_deg": p["sim_deviation_deg"]})
     if as_json:
-        echo_json(summary)
-    else:
-        click.echo(f"best of {evaluations}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} m/min, "
-                   f"deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote {output}")
+        echo_json(summaries if together else summaries[0])
+        return
+    for summary in summaries:
+        towards = f" toward {summary['direction_deg']:+g} deg" if together else ""
+        click.echo(f"best of {evaluations}{towards}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} m/min, "
+                   f"deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote {summary['controller']}")
+
+
+def _directions(value, param, ctx) -> list[float] | None:
+    """--directions: comma-separated angles, each as --direction takes it, none twice."""
+    if value is None:
+        return None
+    angles = [DIRECTION.convert(v.strip(), param, ctx) for v in value.split(",") if v.strip()]
+    if not angles or len(set(angles)) != len(angles):
+        raise click.BadParameter(f"{value!r}: give distinct directions, comma-separated", param=param, ctx=ctx)
+    return angles
 
 
 def _csv(kind):
@@ -246,8 +275,9 @@ def _csv(kind):
 @click.option("--evaluations", type=int)
 @click.option("--first-seed", type=click.IntRange(min=0))
 @_common_options
+@click.option("--together", is_flag=True, default=None, help="One run per body, learner and seed learning every direction from the same evaluations (turbo).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller here.")
-def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, out) -> None:
+def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, together, out) -> None:
     """Run a grid of learning runs (resumable); the paper's protocol is
     --bodies suite --directions 40,20,0,-20,-40 --learners bo,hyperneat --repetitions 10 --evaluations 1500."""
     from ...sim.learning.executors import executor
@@ -256,7 +286,7 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
     from ...sim.learning.store import Store
 
     flags = {"bodies": bodies, "directions": directions, "learners": learners, "repetitions": repetitions,
-             "evaluations": evaluations, "first_seed": first_seed, "modules": modules}
+             "evaluations": evaluations, "first_seed": first_seed, "modules": modules, "together": together}
     if config_file:  # the file's duration unless --duration is given
         typed = click.get_current_context().get_parameter_source("duration") is ParameterSource.COMMANDLINE
         grid = load_grid(config_file, duration=duration if typed else None, **flags)
@@ -276,14 +306,16 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
     if out:
         out.mkdir(parents=True, exist_ok=True)
         for spec in runs:
-            _save(best[spec.run_id], out / f"{load_name(spec)}.json")
+            for view in spec.views():
+                _save(best[view.run_id], out / f"{load_name(view)}.json")
     click.echo(f"{len(runs)} runs done; results in {db}")
 
 
 def load_name(spec) -> str:
     from ...core.body import load_body
 
-    return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}_s{spec.seed}"
+    together = f"_x{len(spec.together)}" if spec.together else ""
+    return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}{together}_s{spec.seed}"
 
 
 @click.group(invoke_without_command=True)

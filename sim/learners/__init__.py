@@ -11,9 +11,10 @@ from ...core.files import suggestions
 from ...core.topology import Topology
 from .base import Learner
 
-LEARNERS = ("bo", "hyperneat", "cmaes", "random")
+LEARNERS = ("bo", "turbo", "hyperneat", "cmaes", "random")
+MULTI_DIRECTION = ("turbo",)  # learners told every direction's fitness of each point
 DATA_FILES = {"hyperneat": ("neat_config.ini",)}  # files of this package a learner reads: part of its code for a run's identity
-_NOT_SETTINGS = ("self", "dim", "seed", "coordinates")  # what make_learner passes itself
+_NOT_SETTINGS = ("self", "dim", "seed", "coordinates", "tasks")  # what make_learner passes itself
 
 
 def learner_class(name: str) -> type[Learner]:
@@ -22,6 +23,10 @@ def learner_class(name: str) -> type[Learner]:
         from .bayesian import BayesianOptimisation
 
         return BayesianOptimisation
+    if name == "turbo":
+        from .turbo import TrustRegionBO
+
+        return TrustRegionBO
     if name == "hyperneat":
         from .hyperneat import HyperNeat
 
@@ -79,10 +84,15 @@ def _type_name(kind: object) -> str:
     return "None" if kind is type(None) else getattr(kind, "__name__", str(kind))
 
 
-def make_learner(name: str, topology: Topology, seed: int, **settings) -> Learner:
-    """A learner for `topology`'s weights; `settings` override the learner's defaults (paper settings)."""
+def make_learner(name: str, topology: Topology, seed: int, tasks: int = 1, **settings) -> Learner:
+    """A learner for `topology`'s weights; `settings` override the learner's defaults (paper settings).
+    `tasks` > 1: the learner is told one value per direction for every point (only `MULTI_DIRECTION` learners)."""
     check_settings(name, settings)
     cls, dim = learner_class(name), topology.n_weights
+    if tasks > 1:
+        if name not in MULTI_DIRECTION:
+            raise SettingsError(f"{name} learns one direction at a time; several directions at once: {', '.join(MULTI_DIRECTION)}")
+        return cls(dim, seed, tasks=tasks, **settings)
     if name == "hyperneat":
         return cls(dim, seed, topology.weight_coordinates(), **settings)
     return cls(dim, seed, **settings)

@@ -17,9 +17,9 @@ from ...core.body import SUITE, load_body
 from ...core.controller import Controller
 from ...core.errors import GridError, RunChanged, SettingsError
 from ...core.files import read_toml, refuse_unknown_keys, suggestions
-from ..learners import LEARNERS, check_settings
+from ..learners import LEARNERS, MULTI_DIRECTION, check_settings
 from .executors import FairShare
-from .run import Progress, RunSpec, learn, resumable
+from .run import Progress, RunSpec, learn_together, resumable
 from .store import Store
 
 PAPER_DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
@@ -36,6 +36,7 @@ class Grid:
     first_seed: int = 0
     modules: str | None = None
     settings: dict[str, dict] = field(default_factory=dict)  # learner name -> settings
+    together: bool = False  # each body, learner and seed: one run learning every direction from the same evaluations
 
     def __post_init__(self) -> None:
         if self.bodies == ["suite"]:
@@ -45,6 +46,9 @@ class Grid:
         for learner in self.learners:
             if learner not in LEARNERS:
                 raise GridError(f"unknown learner {learner!r} (expected one of: {', '.join(LEARNERS)})")
+        alone = [learner for learner in self.learners if learner not in MULTI_DIRECTION]
+        if self.together and alone:
+            raise GridError(f"together: {', '.join(alone)} learn one direction at a time (together: {', '.join(MULTI_DIRECTION)})")
         unknown = set(self.settings) - set(self.learners)
         if unknown:
             raise GridError(f"settings given for learners not in the grid: {', '.join(sorted(unknown))}")
@@ -60,6 +64,15 @@ class Grid:
             raise GridError("repetitions and evaluations must be at least 1 and the duration positive")
 
     def runs(self) -> list[RunSpec]:
+        """The runs to drive; with `together` each stores one run per direction (`RunSpec.views`)."""
+        if self.together:
+            return [
+                RunSpec(body, float(self.directions[0]), learner, self.first_seed + r, self.evaluations, self.duration, self.modules,
+                        self.settings.get(learner, {}), together=tuple(float(d) for d in self.directions))
+                for body in self.bodies
+                for learner in self.learners
+                for r in range(self.repetitions)
+            ]
         return [
             RunSpec(body, float(direction), learner, self.first_seed + r, self.evaluations, self.duration, self.modules, self.settings.get(learner, {}))
             for body in self.bodies
@@ -94,26 +107,28 @@ def load_grid(path: str | Path, **overrides) -> Grid:
 def run_experiment(
     grid: Grid, store: Store, pool: Executor, progress: Progress | None = None, parallel_runs: int = 8, workers: int | None = None
 ) -> dict[str, Controller]:
-    """Run every run of the grid to its budget; returns the best controller of each run by run id.
+    """Run every run of the grid to its budget; returns the best controller of each run (each view of a run
+    learning directions together) by run id.
     With `workers`, the runs share the executor's workers fairly (`FairShare`). Before any starts, every run
     is checked to be resumable: a refusal names the first run refused and counts the others."""
     progress = progress or Progress()
     runs = grid.runs()
     refused = []
     for spec in runs:
-        try:
-            resumable(spec, store)
-        except RunChanged as exc:
-            refused.append(str(exc))
+        for view in spec.views():
+            try:
+                resumable(view, store)
+            except RunChanged as exc:
+                refused.append(str(exc))
     if refused:
         others = f" (and {len(refused) - 1} more of this experiment's runs likewise)" if len(refused) > 1 else ""
         raise RunChanged(refused[0] + others)
     if workers:
         pool = FairShare(pool, workers)
     with ThreadPoolExecutor(max_workers=max(1, min(parallel_runs, len(runs)))) as drivers:
-        futures = {spec.run_id: drivers.submit(learn, spec, store, pool, progress) for spec in runs}
+        futures = [drivers.submit(learn_together, spec, store, pool, progress) for spec in runs]
         try:
-            return {run_id: future.result() for run_id, future in futures.items()}
+            return {run_id: best for future in futures for run_id, best in future.result().items()}
         except BaseException:  # Ctrl-C or a failed run: the runs not yet started never start
             drivers.shutdown(wait=False, cancel_futures=True)
             raise

@@ -38,13 +38,14 @@ def colour(direction: float) -> str:
 
 def group_runs(store: Store) -> dict[tuple[str, float, str], list[dict]]:
     """Runs with at least one successful evaluation, grouped by (body, direction, learner), repetitions in
-    seed order."""
+    seed order; a learner that learned N directions together is "NAME xN" (its runs are not one direction's)."""
     groups: dict[tuple[str, float, str], list[dict]] = defaultdict(list)
     for run in store.runs():
         series = store.series(run["id"])
         if any(fitness is not None for _, fitness, _, _ in series):
             c = run["config"]
-            groups[(c["body"], float(c["direction"]), c["learner"])].append({**run, "series": series})
+            learner = f"{c['learner']} x{len(c['together'])}" if c.get("together") else c["learner"]
+            groups[(c["body"], float(c["direction"]), learner)].append({**run, "series": series})
     for runs in groups.values():
         runs.sort(key=lambda r: r["config"]["seed"])
     return dict(sorted(groups.items()))

@@ -20,7 +20,7 @@ import math
 import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib.metadata import version
 
 import numpy as np
@@ -48,19 +48,31 @@ class RunSpec:
     duration: float = 60.0
     modules: str | None = None
     settings: dict = field(default_factory=dict)  # learner settings overriding the paper's
+    together: tuple[float, ...] = ()  # directions learned at once from the same evaluations, `direction` among them
 
     def config(self) -> dict:
         body = load_body(self.body)
         data = asdict(self)
         del data["evaluations"]
+        if self.together:
+            data["together"] = [float(d) for d in self.together]
+        else:
+            del data["together"]  # the ids of runs of one direction stay as they were before `together`
         data.update(body=body.name, fingerprint=topology(body).fingerprint, modules=load_module_set(self.modules).name)
         return data
+
+    def views(self) -> list[RunSpec]:
+        """The runs it stores: one per direction learned together (each a run of its own in the database, all
+        of them holding every evaluation, scored for its direction), or itself."""
+        return [replace(self, direction=float(d)) for d in self.together] if self.together else [self]
 
     @property
     def run_id(self) -> str:
         return hashlib.sha256(json.dumps(self.config(), sort_keys=True).encode()).hexdigest()[:12]
 
     def label(self) -> str:
+        if self.together:
+            return f"{load_body(self.body).name} {','.join(f'{d:+g}' for d in self.together)} deg {self.learner} seed {self.seed}"
         return f"{load_body(self.body).name} {self.direction:+g} deg {self.learner} seed {self.seed}"
 
 
@@ -91,54 +103,84 @@ def resumable(spec: RunSpec, store: Store) -> dict:
 
 
 def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None) -> Controller:
-    """Run (or resume) `spec` to its budget; return the best controller found, with provenance."""
+    """Run (or resume) `spec` to its budget; return the best controller found, with provenance (with
+    `together`: the best for `spec.direction`; `learn_together` gives every direction's)."""
+    return learn_together(spec, store, pool, progress)[spec.run_id]
+
+
+def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None) -> dict[str, Controller]:
+    """Run (or resume) `spec` and, with `together`, every direction with it; the best controller of each view by run id."""
     if spec.evaluations < 1:
         raise SettingsError(f"evaluations must be at least 1, got {spec.evaluations}")
     progress = progress or Progress()
     body = load_body(spec.body)
     topo = topology(body)
     amplitude = load_module_set(spec.modules).hinge.range_rad
-    learner = make_learner(spec.learner, topo, spec.seed, **spec.settings)
-    run_id = spec.run_id
-    identity = resumable(spec, store)
-    store.ensure_run(run_id, spec.config(), spec.evaluations, identity)
-    evaluate = CheckedTask(run_id, identity)
-    stored = store.evaluations(run_id)
+    views = spec.views()
+    learner = make_learner(spec.learner, topo, spec.seed, **({"tasks": len(views)} if spec.together else {}), **spec.settings)
+    identity = {}
+    for view in views:
+        identity = resumable(view, store)
+        store.ensure_run(view.run_id, view.config(), spec.evaluations, identity)
+    evaluate = CheckedTask(views[0].run_id, identity)
+    stored = _stored_together(store, views)
     index = 0
     while index < spec.evaluations:
         size = min(learner.batch_size, spec.evaluations - index)
         if all(i in stored for i in range(index, index + size)) and size == learner.batch_size:
             batch = [stored[i] for i in range(index, index + size)]
-            learner.replay(np.array([b["params"] for b in batch]), np.array([_learner_value(b) for b in batch]))
+            learner.replay(np.array([b[0]["params"] for b in batch]), _learner_values(spec, [[_learner_value(v) for v in b] for b in batch]))
             for b in batch:
-                progress.update(b["fitness"])
+                progress.update(b[0]["fitness"])
             index += size
             continue
         points = learner.ask()[:size]
-        values = _evaluate_batch(spec, body, amplitude, points, index, stored, store, run_id, pool, evaluate, progress)
+        values = _evaluate_batch(spec, views, body, amplitude, points, index, stored, store, pool, evaluate, progress)
         if size == learner.batch_size:
-            learner.tell(points, values)
+            learner.tell(points, _learner_values(spec, values))
         index += size
-    store.finish_run(run_id)
-    return best_controller(spec, store)
+    for view in views:
+        store.finish_run(view.run_id)
+    return {view.run_id: best_controller(view, store) for view in views}
+
+
+def _stored_together(store: Store, views: list[RunSpec]) -> dict[int, list[dict]]:
+    """The evaluations stored for every view (they are written together), by index: one entry per view."""
+    each = [store.evaluations(view.run_id) for view in views]
+    return {i: [e[i] for e in each] for i in each[0] if all(i in e for e in each)}
+
+
+def _learner_values(spec: RunSpec, values) -> np.ndarray:
+    """What the learner is told: one value per point, or (together) one per point and direction."""
+    values = np.asarray(values, dtype=float)
+    return values if spec.together else values[:, 0]
 
 
 def _learner_value(evaluation: dict) -> float:
     return FAILED_FITNESS if evaluation["fitness"] is None else evaluation["fitness"]
 
 
-def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id, pool, evaluate, progress) -> np.ndarray:
-    values = np.empty(len(points))
+def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
+    """One evaluation's result as each view stores it: the scores for its direction."""
+    scores = result.pop("scores", None)
+    if scores is None:
+        return [result] * len(views)
+    return [{**result, **score} for score in scores]
+
+
+def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, pool, evaluate, progress) -> np.ndarray:
+    values = np.empty((len(points), len(views)))
     pending: dict[Future, int] = {}
     for k, point in enumerate(points):
         i = start + k
         if i in stored:
-            if not np.allclose(stored[i]["params"], point, rtol=0, atol=1e-12):
-                raise ReplayMismatch(f"run {run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent")
-            values[k] = _learner_value(stored[i])
-            progress.update(stored[i]["fitness"])
+            if not np.allclose(stored[i][0]["params"], point, rtol=0, atol=1e-12):
+                raise ReplayMismatch(f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent")
+            values[k] = [_learner_value(v) for v in stored[i]]
+            progress.update(stored[i][0]["fitness"])
             continue
-        task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules)
+        task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules,
+                              together=tuple(float(d) for d in spec.together))
         pending[pool.submit(evaluate, task)] = k
     submitted = dict(pending)
     try:
@@ -146,24 +188,25 @@ def _evaluate_batch(spec, body, amplitude, points, start, stored, store, run_id,
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
                 k = pending.pop(future)
-                result = future.result()
-                store.add_evaluation(run_id, start + k, points[k], result)
-                values[k] = _learner_value(result)
-                progress.update(result.get("fitness"))
+                results = _view_results(future.result(), views)
+                store.add_evaluations([(view.run_id, start + k, points[k], r) for view, r in zip(views, results)])
+                values[k] = [_learner_value(r) for r in results]
+                progress.update(results[0].get("fitness"))
     except BaseException:  # Ctrl-C, a stopped executor, a worker's error (or refusal: `CheckedTask`)
-        _store_finished(submitted, start, points, store, run_id)
+        _store_finished(submitted, start, points, store, views)
         raise
     return values
 
 
-def _store_finished(submitted: dict[Future, int], start: int, points, store: Store, run_id: str) -> None:
+def _store_finished(submitted: dict[Future, int], start: int, points, store: Store, views: list[RunSpec]) -> None:
     """On the way out of an interrupted batch: store every evaluation that finished and is not stored yet,
-    so that none is lost. The database says which are (a Ctrl-C can land between a result and its row,
+    so that none is lost. The database says which are (a Ctrl-C can land between a result and its rows,
     whose transaction is then rolled back)."""
-    stored = store.evaluations(run_id)
+    stored = _stored_together(store, views)
     for future, k in submitted.items():
         if start + k not in stored and future.done() and not future.cancelled() and future.exception() is None:
-            store.add_evaluation(run_id, start + k, points[k], future.result())
+            results = _view_results(dict(future.result()), views)
+            store.add_evaluations([(view.run_id, start + k, points[k], r) for view, r in zip(views, results)])
 
 
 def best_controller(spec: RunSpec, store: Store) -> Controller:

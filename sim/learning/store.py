@@ -75,13 +75,18 @@ class Store:
             self.db.execute("UPDATE runs SET finished = ? WHERE id = ?", (time.time(), run_id))
 
     def add_evaluation(self, run_id: str, idx: int, params, result: dict) -> None:
+        self.add_evaluations([(run_id, idx, params, result)])
+
+    def add_evaluations(self, rows: list[tuple[str, int, object, dict]]) -> None:
+        """(run id, index, params, result) rows in one transaction: an evaluation stored for several directions
+        (`RunSpec.together`) is stored for all of them or for none."""
         with self.lock, self.db:
-            self.db.execute(
+            self.db.executemany(
                 "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (run_id, idx, json.dumps([float(p) for p in params]), json.dumps(result["weights"]), result.get("fitness"),
-                 result.get("speed"), result.get("deviation"), result.get("distance"), result.get("path_length"),
-                 result.get("heading"), json.dumps(result.get("trajectory")), result.get("error"), result["wall_s"],
-                 result["worker"], time.time()),
+                [(run_id, idx, json.dumps([float(p) for p in params]), json.dumps(result["weights"]), result.get("fitness"),
+                  result.get("speed"), result.get("deviation"), result.get("distance"), result.get("path_length"),
+                  result.get("heading"), json.dumps(result.get("trajectory")), result.get("error"), result["wall_s"],
+                  result["worker"], time.time()) for run_id, idx, params, result in rows],
             )
 
     def evaluations(self, run_id: str) -> dict[int, dict]:

@@ -26,6 +26,7 @@ class EvaluationTask:
     amplitude_rad: float
     modules: str | None = None
     seed: int = 0
+    together: tuple[float, ...] = ()  # directions all scored from this one trajectory (`direction` first)
 
 
 def sim_config(modules: str | None):
@@ -37,6 +38,7 @@ def sim_config(modules: str | None):
 
 def run_task(task: EvaluationTask) -> dict:
     """Evaluate one point; a broken simulation is reported, never scored."""
+    from ...core.fitness import score
     from ..simulator import SimulationError, evaluate
 
     started = time.perf_counter()
@@ -48,16 +50,19 @@ def run_task(task: EvaluationTask) -> dict:
     except SimulationError as exc:
         result.update(error=str(exc), wall_s=time.perf_counter() - started)
         return result
-    s, traj = evaluation.score, evaluation.trajectory
+    traj = evaluation.trajectory
     step = max(1, int(round(controller.rate_hz / TRAJECTORY_HZ)))
     result.update(
-        fitness=s.fitness,
-        speed=s.speed_m_per_min,
-        deviation=s.deviation_deg,
-        distance=s.distance_m,
-        path_length=s.path_length_m,
-        heading=s.heading_deg,
+        _fields(evaluation.score),
         trajectory=[[round(float(v), 5) for v in row] for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])],
-        wall_s=time.perf_counter() - started,
     )
+    if task.together:
+        result["scores"] = [_fields(score(traj, d)) for d in task.together]
+    result["wall_s"] = time.perf_counter() - started
     return result
+
+
+def _fields(s) -> dict:
+    """A score as the store's columns."""
+    return {"fitness": s.fitness, "speed": s.speed_m_per_min, "deviation": s.deviation_deg, "distance": s.distance_m,
+            "path_length": s.path_length_m, "heading": s.heading_deg}
