@@ -1,6 +1,8 @@
 """BO overhead per proposal: GP update plus acquisition maximisation, at n = 50, 300 and 1500 observations
 for D = 18 and 34, against the original's approach (the GP refactored from scratch every step) measured
-side by side, and the acquisition value the batched maximiser finds against scipy's DIRECT-L.
+side by side, and the acquisition value the batched maximiser finds against scipy's DIRECT-L. Then turbo's
+overhead per proposal (the mean over a whole refit cycle, one direction and five) at n = 50 and 300, as a
+share of a 60-s evaluation of spider9 (D = 18) and spider17 (D = 34) timed on the same core.
 
     python benchmarks/bo_overhead.py [--repeats 5] [--json]
 """
@@ -17,10 +19,10 @@ import statistics
 import time
 
 import numpy as np
-from scipy.linalg import cho_factor
-
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import _sq_dist, matern52
+from robotctl.sim.learners.turbo import TrustRegionBO
+from scipy.linalg import cho_factor
 
 
 def history(dim: int, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -94,8 +96,47 @@ def main() -> None:
     wins = sum(c["batched"] >= c["direct_l"] for c in comparison)
     worst = min(100 * (c["batched"] - c["direct_l"]) / abs(c["direct_l"]) for c in comparison)
     print(f"batched >= DIRECT-L in {wins} of {len(comparison)} cases; worst shortfall {worst:+.3f} %")
+    turbo = turbo_overhead()
     if args.json:
-        print(json.dumps({"overhead": rows, "acquisition": comparison}, indent=2))
+        print(json.dumps({"overhead": rows, "acquisition": comparison, "turbo": turbo}, indent=2))
+
+
+def evaluation_seconds(body: str) -> float:
+    """One 60-s evaluation of a fixed random controller (what a proposal's overhead is a share of)."""
+    from robotctl.core.body import load_body
+    from robotctl.core.controller import MAX_WEIGHT, Controller
+    from robotctl.core.modules import load_module_set
+    from robotctl.core.topology import topology
+    from robotctl.sim.simulator import evaluate
+
+    loaded = load_body(body)
+    topo = topology(loaded)
+    weights = (2 * np.random.default_rng(1).random(topo.n_weights) - 1) * MAX_WEIGHT
+    start = time.perf_counter()
+    evaluate(loaded, Controller(topo, weights, 0.0, load_module_set(None).hinge.range_rad))
+    return time.perf_counter() - start
+
+
+def turbo_overhead() -> list[dict]:
+    rows = []
+    for body, dim in (("spider9", 18), ("spider17", 34)):
+        seconds = evaluation_seconds(body)
+        for tasks in (1, 5):
+            for n in (50, 300):
+                learner = TrustRegionBO(dim, seed=1, tasks=tasks)
+                x, y = history(dim, n)
+                learner.tell(x, np.column_stack([y + 0.1 * k for k in range(tasks)]))
+                cycle = learner.refit_every * tasks
+                start = time.perf_counter()
+                for _ in range(cycle):
+                    point = learner.ask()
+                    learner.tell(point, np.zeros((1, tasks)))
+                per = (time.perf_counter() - start) / cycle
+                rows.append({"dim": dim, "tasks": tasks, "n": n, "proposal_ms": 1000 * per, "evaluation_s": seconds,
+                             "share": per / seconds})
+                print(f"turbo D={dim:2d} directions={tasks} n={n:3d}  {1000 * per:6.1f} ms per proposal (mean over {cycle}) = "
+                      f"{100 * per / seconds:4.1f} % of a 60-s {body} evaluation ({seconds:.2f} s)", flush=True)
+    return rows
 
 
 if __name__ == "__main__":

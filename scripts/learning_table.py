@@ -1,0 +1,192 @@
+"""The learning table (docs/learning-table.md): every suite body x the paper's five directions, the paper's BO
+and HyperNEAT (seed 0) against turbo (seeds 0 and 1), 300 evaluations of 60 s; and turbo learning all five
+directions together (600 evaluations in total). Measured in parts, each committed as an export, so that it
+continues on a fresh machine:
+
+    python scripts/learning_table.py run PART [--db learning-table/learning-table.sqlite] [--workers 1]
+    python scripts/learning_table.py export [--db ...]        # docs/data/learning-table.jsonl.gz, no trajectories
+    python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
+
+PART is `baselines:BODY` (bo and hyperneat), `turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0).
+On a fresh machine: install the versions of docs/data/learning-table-versions.txt (a run made with other
+library versions is refused, not mixed), `robotctl db merge docs/data/learning-table.jsonl.gz --db DB`, then
+`run` continues each part where it stopped and `write` draws what is there; a case not measured yet is listed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from robotctl.core.body import SUITE
+from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
+from robotctl.sim.learning.report import best_so_far, group_runs
+from robotctl.sim.learning.store import Store
+from robotctl.sim.learning.transfer import export_runs
+
+ROOT = Path(__file__).resolve().parent.parent
+EVALUATIONS, TOGETHER = 300, 600
+LEARNERS = ("bo", "hyperneat", "turbo", "turbo x5")
+COLOURS = {"bo": "tab:blue", "hyperneat": "tab:orange", "turbo": "tab:green", "turbo x5": "tab:red"}
+STYLES = dict(zip(PAPER_DIRECTIONS, ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))))
+CHECKPOINTS = (50, 100, 300)
+
+
+def run(part: str, db: Path, workers: int) -> None:
+    kind, body = part.split(":")
+    directions = ",".join(f"{d:g}" for d in PAPER_DIRECTIONS)
+    args = {"baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
+            "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
+            "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"]}[kind]
+    subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions, *args,
+                    "--db", str(db), "--workers", str(workers)], check=True)
+
+
+def curves(db: Path) -> dict[tuple[str, float, str], list[dict[str, np.ndarray]]]:
+    """(body, direction, learner) -> each seed's best-so-far fitness, speed and deviation."""
+    store = Store(db)
+    try:
+        return {key: [best_so_far(r["series"]) for r in runs] for key, runs in group_runs(store).items()}
+    finally:
+        store.close()
+
+
+def at(curve: np.ndarray, n: int) -> float:
+    """The best fitness after n evaluations (nan if the run has not got there)."""
+    return float(curve[n - 1]) if len(curve) >= n else math.nan
+
+
+def write(db: Path, out: Path) -> None:
+    data = curves(db)
+    figures = out.parent / "learning-table"
+    figures.mkdir(parents=True, exist_ok=True)
+    cases = [(b, d) for b in SUITE for d in PAPER_DIRECTIONS]
+    lines = ["# Learning table", "", "Every suite body x the paper's five directions, 60-s evaluations, physical V1 modules,",
+             "default physics; made and continued by `scripts/learning_table.py` (its docstring says how). Best fitness",
+             "so far at 50, 100 and 300 evaluations (turbo: mean of its seeds; turbo x5: all five directions learned",
+             "together, at 100, 300 and 600 evaluations in total), and the final controller's speed and deviation.", "",
+             "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) | turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    measured, missing = [], []
+    for body, direction in cases:
+        row = {learner: data.get((body, direction, learner), []) for learner in LEARNERS}
+        if not all(row[learner] for learner in ("bo", "hyperneat", "turbo")):
+            missing.append(f"{body} {direction:+g}")
+        cells = []
+        for learner, points in (("bo", CHECKPOINTS), ("hyperneat", CHECKPOINTS), ("turbo", CHECKPOINTS), ("turbo x5", (100, 300, TOGETHER))):
+            runs = row[learner]
+            if not runs:
+                cells.append("-")
+                continue
+            values = [statistics.fmean(at(r["fitness"], n) for r in runs) for n in points]
+            seeds = f" ({len(runs)})" if learner == "turbo" else ""
+            cells.append(" / ".join("-" if math.isnan(v) else f"{v:.2f}" for v in values) + seeds)
+        final = [r for r in row["turbo"] if len(r["fitness"]) >= EVALUATIONS]
+        quality = (f"{statistics.fmean(r['speed'][EVALUATIONS - 1] for r in final):.2f}, "
+                   f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in final):.1f}") if final else "-"
+        lines.append(f"| {body} | {direction:+g} | " + " | ".join(cells) + f" | {quality} |")
+        if all(row[learner] and len(row[learner][0]["fitness"]) >= EVALUATIONS for learner in ("bo", "hyperneat", "turbo")):
+            measured.append((body, direction, row))
+    lines += ["", *_goals(measured, len(cases)), ""]
+    if missing:
+        lines += [f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
+                  + ", ".join(missing) + ".", ""]
+    for body in SUITE:
+        if any(key[0] == body for key in data):
+            path = _figure(body, data, figures / f"{body}.png")
+            lines.append(f"![{body}](learning-table/{path.name})")
+    out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {out} ({len(measured)} of {len(cases)} cases complete)")
+
+
+def _goals(measured: list, total: int) -> list[str]:
+    """Issue 15's goals on the mean over the complete cases, with a Wilcoxon signed-rank test across cases."""
+    if not measured:
+        return ["No case is complete yet: the goals are not measured."]
+    from scipy.stats import wilcoxon
+
+    def mean_at(learner: str, n: int) -> list[float]:
+        return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in measured]
+
+    bo300, turbo100, turbo300 = mean_at("bo", 300), mean_at("turbo", 100), mean_at("turbo", 300)
+    hn50, turbo50 = mean_at("hyperneat", 50), mean_at("turbo", 50)
+
+    def line(goal: str, ours: list[float], theirs: list[float]) -> str:
+        met = "met" if statistics.fmean(ours) >= statistics.fmean(theirs) else "missed"
+        test = wilcoxon(ours, theirs).pvalue if len(ours) >= 6 and any(a != b for a, b in zip(ours, theirs)) else math.nan
+        p = f", Wilcoxon p = {test:.3f}" if not math.isnan(test) else ""
+        return (f"- {goal}: {statistics.fmean(ours):.2f} against {statistics.fmean(theirs):.2f}, {met} "
+                f"(ahead in {sum(a > b for a, b in zip(ours, theirs))} of {len(ours)} cases{p})")
+
+    lines = [f"Goals (issue 15) on the mean over the {len(measured)} complete cases of {total}:",
+             line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
+             line("turbo at 300 against BO at 300", turbo300, bo300),
+             line("turbo at 50 against HyperNEAT at 50", turbo50, hn50)]
+    together = [(b, d, row) for b, d, row in measured if row["turbo x5"] and len(row["turbo x5"][0]["fitness"]) >= TOGETHER]
+    if together:
+        ours = [at(row["turbo x5"][0]["fitness"], TOGETHER) for _, _, row in together]
+        theirs = [at(row["bo"][0]["fitness"], 300) for _, _, row in together]
+        lines.append(line(f"turbo x5 at {TOGETHER} in total against BO at 300 per direction ({len(together)} cases)", ours, theirs))
+    misses = [f"{b} {d:+g} ({statistics.fmean(r['speed'][EVALUATIONS - 1] for r in row['turbo']):.2f} m/min, "
+              f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in row['turbo']):.1f} deg)"
+              for b, d, row in measured
+              if not all(r["deviation"][EVALUATIONS - 1] <= 10 and r["speed"][EVALUATIONS - 1] >= 1 for r in row["turbo"])]
+    lines.append("- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers): "
+                 + (f"missed in {len(misses)}: " + "; ".join(misses) if misses else "met"))
+    return lines
+
+
+def _figure(body: str, data, path: Path) -> Path:
+    """Best fitness so far against evaluations: colour by learner, line style by direction, mean over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for (b, direction, learner), runs in sorted(data.items()):
+        if b != body or learner not in COLOURS or direction not in STYLES:
+            continue
+        length = min(len(r["fitness"]) for r in runs)
+        mean = np.mean([r["fitness"][:length] for r in runs], axis=0)
+        ax.plot(np.arange(1, length + 1), mean, color=COLOURS[learner], linestyle=STYLES[direction], linewidth=1.4)
+    ax.set(xlabel="evaluations (turbo x5: in total, for all five directions)", ylabel="best fitness so far", title=body)
+    ax.grid(alpha=0.3)
+    learners = [Line2D([], [], color=c, label=name) for name, c in COLOURS.items()]
+    directions = [Line2D([], [], color="black", linestyle=s, label=f"{d:+g} deg") for d, s in STYLES.items()]
+    first = ax.legend(handles=learners, title="learner", loc="upper left", fontsize=8)
+    ax.add_artist(first)
+    ax.legend(handles=directions, title="direction", loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("action", choices=("run", "export", "write"))
+    parser.add_argument("part", nargs="?", help="run: baselines:BODY, turbo:BODY or together:BODY")
+    parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
+    parser.add_argument("--workers", type=int, default=1)
+    args = parser.parse_args()
+    if args.action == "run":
+        if not args.part or ":" not in args.part:
+            parser.error("run needs PART: baselines:BODY, turbo:BODY or together:BODY")
+        run(args.part, args.db, args.workers)
+    elif args.action == "export":
+        out = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
+        written = export_runs(Store(args.db), out, trajectories=False)
+        print(f"wrote {out}: {written}")
+    else:
+        write(args.db, ROOT / "docs" / "learning-table.md")
+
+
+if __name__ == "__main__":
+    main()
