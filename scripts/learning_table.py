@@ -96,6 +96,12 @@ def write(db: Path, out: Path) -> None:
     if missing:
         lines += [f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
                   + ", ".join(missing) + ".", ""]
+    export = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
+    size = f" (the export: {export.stat().st_size / 1e6:.2f} MB, no trajectories)" if export.exists() else ""
+    lines += ["To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
+              f"`robotctl db merge docs/data/learning-table.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
+              "then `python scripts/learning_table.py run PART` for each part (`baselines:BODY`, `turbo:BODY`, `together:BODY`;",
+              "a part resumes where it stopped), `python scripts/learning_table.py export` and `write`.", ""]
     for body in SUITE:
         if any(key[0] == body for key in data):
             path = _figure(body, data, figures / f"{body}.png")
