@@ -161,11 +161,12 @@ def _learner_value(evaluation: dict) -> float:
 
 
 def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
-    """One evaluation's result as each view stores it: the scores for its direction."""
-    scores = result.pop("scores", None)
-    if scores is None:
+    """One evaluation's result as each view stores it: the scores for its direction (the result itself is left
+    as it is: an interrupted batch may store it again)."""
+    if "scores" not in result:
         return [result] * len(views)
-    return [{**result, **score} for score in scores]
+    common = {key: value for key, value in result.items() if key != "scores"}
+    return [{**common, **score} for score in result["scores"]]
 
 
 def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, pool, evaluate, progress) -> np.ndarray:
@@ -205,7 +206,7 @@ def _store_finished(submitted: dict[Future, int], start: int, points, store: Sto
     stored = _stored_together(store, views)
     for future, k in submitted.items():
         if start + k not in stored and future.done() and not future.cancelled() and future.exception() is None:
-            results = _view_results(dict(future.result()), views)
+            results = _view_results(future.result(), views)
             store.add_evaluations([(view.run_id, start + k, points[k], r) for view, r in zip(views, results)])
 
 
