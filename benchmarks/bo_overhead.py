@@ -1,7 +1,7 @@
 """BO overhead per proposal: GP update plus acquisition maximisation, at n = 50, 300 and 1500 observations
 for D = 18 and 34, against the original's approach (the GP refactored from scratch every step) measured
 side by side, and the acquisition value the batched maximiser finds against scipy's DIRECT-L. Then turbo's
-overhead per proposal (the mean over a whole refit cycle, one direction and five) at n = 50 and 300, as a
+overhead per proposal (the mean over a whole refit cycle, one refit per direction; one direction and five) at n = 50 and 300, as a
 share of a 60-s evaluation of spider9 (D = 18) and spider17 (D = 34) timed on the same core.
 
     python benchmarks/bo_overhead.py [--repeats 5] [--json]
@@ -126,7 +126,9 @@ def turbo_overhead() -> list[dict]:
                 learner = TrustRegionBO(dim, seed=1, tasks=tasks)
                 x, y = history(dim, n)
                 learner.tell(x, np.column_stack([y + 0.1 * k for k in range(tasks)]))
-                cycle = learner.refit_every * tasks
+                for _ in range(tasks):  # each direction's first proposal fits its GP whatever the cycle: not counted
+                    learner.tell(learner.ask(), np.zeros((1, tasks)))
+                cycle = learner.refit_every * tasks  # then a whole cycle holds one refit per direction
                 start = time.perf_counter()
                 for _ in range(cycle):
                     point = learner.ask()
