@@ -1,0 +1,57 @@
+"""scripts/learning_table.py: the table, its goals and its figures from what a database holds."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+from robotctl.sim.learning.store import Store
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "learning_table.py"
+
+
+@pytest.fixture(scope="module")
+def table():
+    spec = importlib.util.spec_from_file_location("learning_table", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def add_run(store: Store, name: str, body: str, direction: float, learner: str, seed: int, fitness, together=None) -> None:
+    config = {"body": body, "fingerprint": "f", "direction": direction, "learner": learner, "seed": seed, "duration": 60.0}
+    if together:
+        config["together"] = together
+    store.ensure_run(name, config, len(fitness))
+    store.add_evaluations([(name, i, [0.5], {"weights": [0.0], "fitness": f, "speed": 2.0 * f, "deviation": 5.0 / (1 + f),
+                                             "wall_s": 1.0, "worker": "w"}) for i, f in enumerate(fitness)])
+
+
+def ramp(top: float, n: int) -> list[float]:
+    return [top * (i + 1) / n for i in range(n)]
+
+
+def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing(table, tmp_path):
+    store = Store(tmp_path / "t.sqlite")
+    for direction in (0.0, -40.0):
+        add_run(store, f"bo{direction}", "spider9", direction, "bo", 0, ramp(3.0, 300))
+        add_run(store, f"hn{direction}", "spider9", direction, "hyperneat", 0, ramp(2.0, 300))
+        for seed, top in ((0, 3.3), (1, 3.5)):
+            add_run(store, f"tu{direction}{seed}", "spider9", direction, "turbo", seed, ramp(top, 300))
+        add_run(store, f"x5{direction}", "spider9", direction, "turbo", 0, ramp(3.6, 600), together=[40.0, 20.0, 0.0, -20.0, -40.0])
+    add_run(store, "half", "gecko7", 0.0, "bo", 0, ramp(1.0, 120))  # a case under way
+    store.close()
+    out = tmp_path / "docs" / "learning-table.md"
+    out.parent.mkdir()
+    table.write(tmp_path / "t.sqlite", out)
+    text = out.read_text()
+    # bo climbs linearly to 3.0 at 300: 0.50 at 50, 1.00 at 100; turbo's seeds' mean (3.4 at 300)
+    assert "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 | 6.80, 1.1 |" in text
+    assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - |" in text
+    assert "on the mean over the 2 complete cases of 45" in text
+    assert "- turbo at 100 evaluations against the paper's BO at 300: 1.13 against 3.00, missed (ahead in 0 of 2 cases)" in text
+    assert "- turbo at 300 against BO at 300: 3.40 against 3.00, met (ahead in 2 of 2 cases)" in text
+    assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.60 against 3.00, met" in text
+    assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers): met" in text
+    assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
+    assert (out.parent / "learning-table" / "spider9.png").stat().st_size > 10_000
+    assert "![gecko7](learning-table/gecko7.png)" in text
