@@ -4,10 +4,12 @@ directions together (600 evaluations in total). Measured in parts, each committe
 continues on a fresh machine:
 
     python scripts/learning_table.py run PART [--db learning-table/learning-table.sqlite] [--workers 1]
+    python scripts/learning_table.py run baselines & python scripts/learning_table.py run turbo   # every part, on two cores
     python scripts/learning_table.py export [--db ...]        # docs/data/learning-table.jsonl.gz, no trajectories
     python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
 
-PART is `baselines:BODY` (bo and hyperneat), `turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0).
+PART is `baselines:BODY` (bo and hyperneat), `turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0);
+`baselines` is every body's baselines, `turbo` every body's turbo and together parts, smallest bodies first.
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt (a run made with other
 library versions is refused, not mixed), `robotctl db merge docs/data/learning-table.jsonl.gz --db DB`, then
 `run` continues each part where it stopped and `write` draws what is there; a case not measured yet is listed.
@@ -37,7 +39,16 @@ STYLES = dict(zip(PAPER_DIRECTIONS, ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1
 CHECKPOINTS = (50, 100, 300)
 
 
+ORDER = ("gecko7", "spider9", "babyA", "babyB", "gecko12", "spider13", "babyC", "gecko17", "spider17")  # by size
+
+
 def run(part: str, db: Path, workers: int) -> None:
+    if part in ("baselines", "turbo"):
+        kinds = ("baselines",) if part == "baselines" else ("turbo", "together")
+        for body in ORDER:
+            for kind in kinds:
+                run(f"{kind}:{body}", db, workers)
+        return
     kind, body = part.split(":")
     directions = ",".join(f"{d:g}" for d in PAPER_DIRECTIONS)
     args = {"baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
@@ -100,8 +111,9 @@ def write(db: Path, out: Path) -> None:
     size = f" (the export: {export.stat().st_size / 1e6:.2f} MB, no trajectories)" if export.exists() else ""
     lines += ["To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
               f"`robotctl db merge docs/data/learning-table.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
-              "then `python scripts/learning_table.py run PART` for each part (`baselines:BODY`, `turbo:BODY`, `together:BODY`;",
-              "a part resumes where it stopped), `python scripts/learning_table.py export` and `write`.", ""]
+              "then `python scripts/learning_table.py run baselines` and, beside it, `python scripts/learning_table.py run turbo`",
+              "(every part in order, one core each; a part resumes where it stopped; or one part: `baselines:BODY`, `turbo:BODY`,",
+              "`together:BODY`), then `python scripts/learning_table.py export` and `write`.", ""]
     for body in SUITE:
         if any(key[0] == body for key in data):
             path = _figure(body, data, figures / f"{body}.png")
@@ -178,13 +190,13 @@ def _figure(body: str, data, path: Path) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "export", "write"))
-    parser.add_argument("part", nargs="?", help="run: baselines:BODY, turbo:BODY or together:BODY")
+    parser.add_argument("part", nargs="?", help="run: baselines:BODY, turbo:BODY, together:BODY, baselines or turbo")
     parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     if args.action == "run":
-        if not args.part or ":" not in args.part:
-            parser.error("run needs PART: baselines:BODY, turbo:BODY or together:BODY")
+        if not args.part or (":" not in args.part and args.part not in ("baselines", "turbo")):
+            parser.error("run needs PART: baselines:BODY, turbo:BODY, together:BODY, baselines or turbo")
         run(args.part, args.db, args.workers)
     elif args.action == "export":
         out = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
