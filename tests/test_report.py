@@ -85,7 +85,7 @@ def make_database(path):
                     result.update(fitness=fitness, speed=speed_of(group, seed, idx), deviation=deviation_of(group, seed, idx),
                                   distance=0.1, path_length=0.12, heading=math.degrees(HEADING),
                                   trajectory=trajectory_rows(group, seed, idx))
-                store.add_evaluation(spec.run_id, idx, params, result)
+                store.add_evaluations([(spec.run_id, idx, params, result)])
     return store, ids
 
 
@@ -235,10 +235,11 @@ def test_a_group_whose_evaluations_all_failed_does_not_break_the_report(tmp_path
         store.ensure_run(spec.run_id, spec.config(), 6)
     group = ("spider9", 0.0, "bo")
     for idx in range(3):
-        store.add_evaluation(good.run_id, idx, np.full(18, 0.5), {
+        store.add_evaluations([(good.run_id, idx, np.full(18, 0.5), {
             "weights": [0.0] * 18, "fitness": 0.1 * idx, "speed": 1.0, "deviation": 2.0, "wall_s": 0.1, "worker": "test:0",
-            "trajectory": trajectory_rows(group, 0, idx)})
-        store.add_evaluation(bad.run_id, idx, np.full(18, 0.5), {"weights": [0.0] * 18, "error": "simulation exploded", "wall_s": 0.1, "worker": "test:0"})
+            "trajectory": trajectory_rows(group, 0, idx)})])
+        store.add_evaluations([(bad.run_id, idx, np.full(18, 0.5), {"weights": [0.0] * 18, "error": "simulation exploded", "wall_s": 0.1,
+                                                                   "worker": "test:0"})])
     written = write_report(store, tmp_path / "out")
     assert sorted(p.name for p in written) == sorted(EXPECTED_FILES)
     rows = read_csv(tmp_path / "out" / "summary.csv")

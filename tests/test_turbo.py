@@ -102,11 +102,15 @@ def test_only_turbo_learns_several_directions_at_once():
     result = CliRunner().invoke(cli, ["learn", "spider9", "--directions", "0,20", "--learner", "bo", "--evaluations", "2"])
     assert result.exit_code == 2 and "bo learns one direction at a time" in result.output
     result = CliRunner().invoke(cli, ["learn", "spider9", "--directions", "0,0", "--learner", "turbo"])
-    assert result.exit_code == 2 and "distinct directions" in result.output
+    assert result.exit_code == 2 and "two or more distinct directions" in result.output
+    result = CliRunner().invoke(cli, ["learn", "spider9", "--directions", "20", "--learner", "turbo"])
+    assert result.exit_code == 2 and "(one: --direction)" in result.output
     result = CliRunner().invoke(cli, ["learn", "spider9", "--learner", "turbo"])
     assert result.exit_code == 2 and "--direction DEGREES or --directions" in result.output
     with pytest.raises(GridError, match="hyperneat learn one direction at a time"):
         Grid(["spider9"], [0.0, 20.0], ["hyperneat"], together=True)
+    with pytest.raises(GridError, match="two or more distinct directions"):
+        Grid(["spider9"], [20.0], ["turbo"], together=True)
 
 
 def _rows(db, run_id):

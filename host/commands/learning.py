@@ -250,8 +250,9 @@ def _directions(value, param, ctx) -> list[float] | None:
     if value is None:
         return None
     angles = [DIRECTION.convert(v.strip(), param, ctx) for v in value.split(",") if v.strip()]
-    if not angles or len(set(angles)) != len(angles):
-        raise click.BadParameter(f"{value!r}: give distinct directions, comma-separated", param=param, ctx=ctx)
+    if len(angles) < 2 or len(set(angles)) != len(angles):
+        raise click.BadParameter(f"{value!r}: give two or more distinct directions, comma-separated (one: --direction)",
+                                 param=param, ctx=ctx)
     return angles
 
 

@@ -49,6 +49,8 @@ class Grid:
         alone = [learner for learner in self.learners if learner not in MULTI_DIRECTION]
         if self.together and alone:
             raise GridError(f"together: {', '.join(alone)} learn one direction at a time (together: {', '.join(MULTI_DIRECTION)})")
+        if self.together and (len(self.directions) < 2 or len(set(self.directions)) != len(self.directions)):
+            raise GridError(f"together: give two or more distinct directions, not {self.directions}")
         unknown = set(self.settings) - set(self.learners)
         if unknown:
             raise GridError(f"settings given for learners not in the grid: {', '.join(sorted(unknown))}")

@@ -74,9 +74,6 @@ class Store:
         with self.lock, self.db:
             self.db.execute("UPDATE runs SET finished = ? WHERE id = ?", (time.time(), run_id))
 
-    def add_evaluation(self, run_id: str, idx: int, params, result: dict) -> None:
-        self.add_evaluations([(run_id, idx, params, result)])
-
     def add_evaluations(self, rows: list[tuple[str, int, object, dict]]) -> None:
         """(run id, index, params, result) rows in one transaction: an evaluation stored for several directions
         (`RunSpec.together`) is stored for all of them or for none."""
