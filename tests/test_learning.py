@@ -97,12 +97,15 @@ def test_a_larger_budget_extends_the_same_run(tmp_path):
     assert stored(db) == stored(straight)
 
 
-def _learn_command(db: Path, out: Path, evaluations: int) -> list[str]:
-    return [
-        sys.executable, "-m", "robotctl.host", "learn", "spider9", "--direction", "-40", "--learner", "bo",
-        "--set", "initial_samples=6", "--evaluations", str(evaluations), "--seed", "4", "--duration", "3",
-        "--workers", "2", "--db", str(db), "-o", str(out),
-    ]
+LEARN = {  # a learner of one direction, and one learning two directions together (one row per direction)
+    "bo": (["--direction", "-40", "--learner", "bo", "--set", "initial_samples=6"], 1),
+    "turbo together": (["--directions", "0,-40", "--learner", "turbo", "--set", "initial_samples=4"], 2),
+}
+
+
+def _learn_command(db: Path, out: Path, evaluations: int, learner: str = "bo") -> list[str]:
+    return [sys.executable, "-m", "robotctl.host", "learn", "spider9", *LEARN[learner][0], "--evaluations", str(evaluations),
+            "--seed", "4", "--duration", "3", "--workers", "2", "--db", str(db), "-o", str(out)]
 
 
 def _count(db: Path) -> int:
@@ -114,28 +117,35 @@ def _count(db: Path) -> int:
 
 
 @pytest.mark.slow  # three learn processes with worker pools, one killed mid-run
-def test_kill_9_then_the_same_command_resumes_without_losing_or_repeating(tmp_path):
-    evaluations = 14
+@pytest.mark.parametrize("learner", LEARN)
+def test_kill_9_then_the_same_command_resumes_without_losing_or_repeating(tmp_path, learner):
+    evaluations, per = 14, LEARN[learner][1]
     killed_db, out = tmp_path / "killed.sqlite", tmp_path / "best.json"
-    process = subprocess.Popen(_learn_command(killed_db, out, evaluations), start_new_session=True, stderr=subprocess.DEVNULL)
+    command = _learn_command(killed_db, out, evaluations, learner)
+    process = subprocess.Popen(command, start_new_session=True, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while _count(killed_db) < 8 and time.monotonic() < deadline and process.poll() is None:
+    while _count(killed_db) < 8 * per and time.monotonic() < deadline and process.poll() is None:
         time.sleep(0.05)
     os.killpg(process.pid, signal.SIGKILL)  # the driver and its worker processes, mid-run
     process.wait()
     survived = stored(killed_db)
-    assert 8 <= len(survived) < evaluations, "the kill must land mid-run for this test to mean anything"
-    assert not out.exists()
-    finished = subprocess.run(_learn_command(killed_db, out, evaluations), capture_output=True, text=True)
+    assert 8 * per <= len(survived) < evaluations * per, "the kill must land mid-run for this test to mean anything"
+    assert len(survived) % per == 0  # an evaluation is stored for every direction or for none
+    assert not list(tmp_path.glob("best*.json"))
+    finished = subprocess.run(command, capture_output=True, text=True)
     assert finished.returncode == 0, finished.stderr
     resumed = stored(killed_db)
-    assert [r[0] for r in resumed] == list(range(evaluations))  # nothing lost, nothing repeated
-    assert resumed[: len(survived)] == survived  # finished evaluations kept as they were
+    assert sorted(r[0] for r in resumed) == sorted(list(range(evaluations)) * per)  # nothing lost, nothing repeated
+    assert set(survived) <= set(resumed)  # finished evaluations kept as they were
     clean_db = tmp_path / "clean.sqlite"
-    clean = subprocess.run(_learn_command(clean_db, tmp_path / "clean.json", evaluations), capture_output=True, text=True)
+    clean = subprocess.run(_learn_command(clean_db, tmp_path / "clean.json", evaluations, learner), capture_output=True, text=True)
     assert clean.returncode == 0, clean.stderr
     assert resumed == stored(clean_db)  # the same result as an uninterrupted run
-    assert load_controller(out).weights.tolist() == load_controller(tmp_path / "clean.json").weights.tolist()
+    written = sorted(p.name for p in tmp_path.glob("best*.json"))
+    for name in written:
+        twin = tmp_path / name.replace("best", "clean")
+        assert load_controller(tmp_path / name).weights.tolist() == load_controller(twin).weights.tolist()
+    assert len(written) == per
 
 
 @pytest.mark.slow  # two process-pool runs, a worker killed in one
