@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 from robotctl.sim.learning.executors import LocalPool, executor
