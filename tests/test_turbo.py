@@ -60,6 +60,11 @@ def test_the_trust_region_grows_on_successes_shrinks_on_failures_and_restarts_wi
     assert region.starts == [len(learner.x)] and region.length == pytest.approx(0.8)
     restart = learner.ask()  # the restart's design, point by point
     assert restart.shape == (1, 4) and not np.any(np.all(np.isclose(learner.x, restart), axis=1))
+    for _ in range(4):
+        learner.tell(learner.ask(), np.array([0.5]))
+    assert region.design is None and region.successes == region.failures == 0
+    learner.tell(learner.ask(), np.array([0.7]))  # below the best before the restart (2.0), above the best since
+    assert region.successes == 1
 
 
 def test_a_replay_of_the_told_values_alone_proposes_what_the_uninterrupted_learner_proposes():

@@ -100,11 +100,12 @@ class TrustRegionBO(Learner):
         values = np.asarray(values, dtype=float).reshape(len(points), self.tasks)
         for point, value in zip(np.asarray(points, dtype=float), values):
             designing = len(self.x) < self.initial_samples
-            before = self.y.max(axis=0) if len(self.y) else np.full(self.tasks, -math.inf)
+            since = self.regions[self.turn].starts[-1] if self.regions[self.turn].starts else 0
+            best = self.y[since:, self.turn].max() if len(self.y) > since else -math.inf  # since the region's restart
             self.x = np.vstack([self.x, point])
             self.y = np.vstack([self.y, value])
             if not designing:
-                self._update(self.turn, value[self.turn], before[self.turn])
+                self._update(self.turn, value[self.turn], best)
                 self.turn = (self.turn + 1) % self.tasks
 
     def replay(self, points: np.ndarray, values: np.ndarray) -> None:
