@@ -117,29 +117,35 @@ def evaluation_seconds(body: str) -> float:
     return time.perf_counter() - start
 
 
+def outcomes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Outcomes (ahead, left, path length) for turbo: ahead the smooth objective, left another smooth function."""
+    left = 0.3 * np.sin(3.0 * np.atleast_2d(x)[:, 0])
+    return np.column_stack([y, left, np.hypot(y, left) + 0.1])
+
+
 def turbo_overhead() -> list[dict]:
     rows = []
     for body, dim in (("spider9", 18), ("spider17", 34)):
         seconds = evaluation_seconds(body)
-        for tasks in (1, 5):
+        for directions in ((0.0,), (40.0, 20.0, 0.0, -20.0, -40.0)):
             for n in (50, 300):
-                learner = TrustRegionBO(dim, seed=1, tasks=tasks)
+                learner = TrustRegionBO(dim, seed=1, directions=directions)
+                tasks = learner.tasks  # the directions and their companions: one trust region each
                 x, y = history(dim, n)
-                learner.tell(x, np.column_stack([y + 0.1 * k for k in range(tasks)]))
-                for _ in range(tasks):  # each direction's first proposal fits its GP whatever the cycle: not counted
-                    learner.tell(learner.ask(), np.zeros((1, tasks)))
+                learner.tell(x, outcomes(x, y))
+                told = outcomes(x[:1], y[:1])  # every later proposal is told the same outcome: no success
+                for _ in range(tasks):  # each direction's first proposal fits its GPs whatever the cycle: not counted
+                    learner.tell(learner.ask(), told)
                 cycle = learner.refit_every * tasks  # then a whole cycle holds one refit per direction
                 start = time.perf_counter()
                 for _ in range(cycle):
-                    point = learner.ask()
-                    learner.tell(point, np.zeros((1, tasks)))
+                    learner.tell(learner.ask(), told)
                 per = (time.perf_counter() - start) / cycle
-                rows.append({"dim": dim, "tasks": tasks, "n": n, "proposal_ms": 1000 * per, "evaluation_s": seconds,
+                rows.append({"dim": dim, "directions": len(directions), "regions": tasks, "n": n, "proposal_ms": 1000 * per, "evaluation_s": seconds,
                              "share": per / seconds})
-                print(f"turbo D={dim:2d} directions={tasks} n={n:3d}  {1000 * per:6.1f} ms per proposal (mean over {cycle}) = "
+                print(f"turbo D={dim:2d} directions={len(directions)} regions={tasks} n={n:3d}  {1000 * per:6.1f} ms per proposal (mean over {cycle}) = "
                       f"{100 * per / seconds:4.1f} % of a 60-s {body} evaluation ({seconds:.2f} s)", flush=True)
     return rows
-
 
 if __name__ == "__main__":
     main()

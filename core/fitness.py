@@ -38,24 +38,40 @@ class Score:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def ahead_left_m(self) -> tuple[float, float]:
+        """The displacement in the start heading's frame (ahead, to the left): with the path length, all that
+        the fitness for any direction depends on (`displacement_fitness`)."""
+        (_, x0, y0), (_, x1, y1) = self.samples[0], self.samples[-1]
+        c, s = math.cos(math.radians(self.heading_deg)), math.sin(math.radians(self.heading_deg))
+        return c * (x1 - x0) + s * (y1 - y0), c * (y1 - y0) - s * (x1 - x0)
+
 
 def directed_fitness(points: np.ndarray, target_rad: float, omega: float = OMEGA) -> tuple[float, float, float, float, float]:
     """Equations 5-9 for sampled positions (first = start, last = end) and an absolute target angle.
 
     Returns (F, delta, D, P, L).
     """
-    p0, p1 = points[0], points[-1]
-    d = p1 - p0
-    beta1 = math.atan2(d[1], d[0])
-    gap = abs(beta1 - target_rad) % (2 * math.pi)
-    delta = 2 * math.pi - gap if gap > math.pi else gap  # equation 5
-    u = np.array([math.cos(target_rad), math.sin(target_rad)])
-    along = float(d @ u)
-    distance = (abs(along) if delta < math.pi / 2 else -abs(along)) + 0.0  # equation 6 (+0.0: no -0)
-    penalty = omega * abs(float(d[0] * u[1] - d[1] * u[0]))  # equation 7
     length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-    fitness = abs(distance) / (length + EPSILON) * (distance / (delta + 1.0) - penalty) + 0.0  # eq. 9 (+0.0: no -0)
-    return fitness, delta, distance, penalty, length
+    fitness, delta, distance, penalty = displacement_fitness(points[-1] - points[0], length, target_rad, omega)
+    return float(fitness), float(delta), float(distance), float(penalty), length
+
+
+def displacement_fitness(d, length, target_rad: float, omega: float = OMEGA) -> tuple[np.ndarray, ...]:
+    """Equations 5-9 from all they depend on: the displacement `d` (x, y on the last axis), the path length L
+    and the target angle, in one frame. Arrays broadcast: a learner scores many predicted outcomes at once.
+
+    Returns (F, delta, D, P).
+    """
+    d = np.asarray(d, dtype=float)
+    dx, dy = d[..., 0], d[..., 1]
+    gap = np.abs(np.arctan2(dy, dx) - target_rad) % (2 * math.pi)
+    delta = np.where(gap > math.pi, 2 * math.pi - gap, gap)  # equation 5
+    along = dx * math.cos(target_rad) + dy * math.sin(target_rad)
+    distance = np.where(delta < math.pi / 2, np.abs(along), -np.abs(along)) + 0.0  # equation 6 (+0.0: no -0)
+    penalty = omega * np.abs(dx * math.sin(target_rad) - dy * math.cos(target_rad))  # equation 7
+    fitness = np.abs(distance) / (length + EPSILON) * (distance / (delta + 1.0) - penalty) + 0.0  # eq. 9 (+0.0: no -0)
+    return fitness, delta, distance, penalty
 
 
 def score(trajectory: Trajectory, direction_deg: float, heading_rad: float | None = None) -> Score:

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from robotctl.core.errors import FileFormatError, StoreError
 from robotctl.host.cli import cli
 from robotctl.sim.learning.run import RunSpec, learn
-from robotctl.sim.learning.store import Store
+from robotctl.sim.learning.store import SCHEMA, Store
 from robotctl.sim.learning.transfer import export_runs, merge_runs
 
 SPEC = RunSpec("spider9", -20.0, "random", evaluations=4, duration=10.0, settings={"batch": 2})
@@ -105,9 +105,34 @@ def test_a_conflicting_run_or_evaluation_is_refused_and_nothing_is_written(expor
     store.close()
 
 
+def _as_version_1(lines) -> None:
+    """An export as version 1 wrote it: no ahead and left."""
+    lines[0]["version"] = 1
+    for line in lines[1:]:
+        if "evaluation" in line:
+            del line["evaluation"]["ahead"], line["evaluation"]["left"]
+
+
+def test_a_version_1_export_and_a_database_from_before_the_outcome_columns_gain_them_empty(exported, tmp_path):
+    folder, _, _ = exported
+    assert all(r[15] is not None and r[16] is not None for r in rows(folder / "a.sqlite"))  # ahead and left stored
+    _rewritten(folder / "a.jsonl.gz", tmp_path / "v1.jsonl.gz", _as_version_1)
+    old = tmp_path / "old.sqlite"
+    with sqlite3.connect(old) as con:  # the database as it was before: evaluations without ahead and left
+        con.executescript(SCHEMA.replace(", ahead REAL, left REAL", ""))
+    store = Store(old)
+    assert merge_runs(store, tmp_path / "v1.jsonl.gz")["evaluations_added"] == 4
+    store.close()
+    assert [r[:15] for r in rows(old)] == [r[:15] for r in rows(folder / "a.sqlite")]
+    assert all(r[15:] == (None, None) for r in rows(old))
+    _rewritten(folder / "a.jsonl.gz", tmp_path / "bad.jsonl.gz", lambda lines: lines[2]["evaluation"].pop("ahead"))
+    with pytest.raises(FileFormatError, match="line 3: an evaluation needs the columns .*; without ahead, with unknown -"):  # version 2 has them
+        merge_runs(Store(tmp_path / "c.sqlite"), tmp_path / "bad.jsonl.gz")
+
+
 @pytest.mark.parametrize("damage, message", [
     (lambda path: path.write_bytes(b"not gzip"), "not a gzipped export of runs"),
-    (lambda path: _rewritten(path, path, lambda lines: lines[0].update(schema="other")), "line 1: expected a robotctl/runs version 1 header"),
+    (lambda path: _rewritten(path, path, lambda lines: lines[0].update(schema="other")), "line 1: expected a robotctl/runs header of version 1 to 2"),
     (lambda path: _rewritten(path, path, lambda lines: lines[1]["run"].pop("identity")), "line 2: a run needs the columns"),
     (lambda path: _rewritten(path, path, lambda lines: lines.insert(1, lines.pop(2))), "line 2: evaluation .* does not follow its run"),
     (lambda path: _rewritten(path, path, lambda lines: lines.clear()), "empty"),

@@ -17,14 +17,14 @@ import threading
 
 import numpy as np
 import pytest
-
+from outcomes import told
 from robotctl.core.body import load_body
+from robotctl.core.topology import topology
 from robotctl.sim.learners import LEARNERS, make_learner
 from robotctl.sim.learners.base import GlobalRandomState, ReplayMismatch
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import GaussianProcess, matern52
 from robotctl.sim.learners.hyperneat import HyperNeat
-from robotctl.core.topology import topology
 
 TOPOLOGY = topology(load_body("spider9"))
 DIM = TOPOLOGY.n_weights
@@ -54,7 +54,7 @@ def best_after(learner, budget: int, f=objective) -> float:
         points = learner.ask()[: budget - done]
         values = f(points)
         if len(points) == learner.batch_size:
-            learner.tell(points, values)
+            learner.tell(points, told(learner, values))
         best, done = max(best, float(values.max())), done + len(points)
     return best
 
@@ -65,7 +65,7 @@ def trace(learner, rounds: int) -> list[np.ndarray]:
     for _ in range(rounds):
         points = learner.ask()
         proposals.append(points)
-        learner.tell(points, objective(points))
+        learner.tell(points, told(learner, objective(points)))
     return proposals
 
 
@@ -283,7 +283,7 @@ def test_batch_size_is_the_length_of_ask_and_points_lie_in_the_cube(name):
             assert size == (10 if r == 0 else 1)
         else:
             assert size == EXPECTED_BATCH[name]
-        learner.tell(points, objective(points))
+        learner.tell(points, told(learner, objective(points)))
 
 
 def test_bo_first_batch_is_a_latin_hypercube_of_50_points():
@@ -314,7 +314,7 @@ def test_replaying_history_reproduces_the_next_proposal(name):
     upcoming = original.ask()
     fresh = make_learner(name, TOPOLOGY, 2)
     for points, values in history:
-        fresh.replay(points, values)
+        fresh.replay(points, told(fresh, values))
     assert fresh.batch_size == original.batch_size
     assert np.array_equal(fresh.ask(), upcoming)
 

@@ -12,9 +12,9 @@ from ...core.topology import Topology
 from .base import Learner
 
 LEARNERS = ("bo", "turbo", "hyperneat", "cmaes", "random")
-MULTI_DIRECTION = ("turbo",)  # learners told every direction's fitness of each point
+MULTI_DIRECTION = ("turbo",)  # learners told each point's outcome (`Learner.told_outcomes`), which scores every direction
 DATA_FILES = {"hyperneat": ("neat_config.ini",)}  # files of this package a learner reads: part of its code for a run's identity
-_NOT_SETTINGS = ("self", "dim", "seed", "coordinates", "tasks")  # what make_learner passes itself
+_NOT_SETTINGS = ("self", "dim", "seed", "coordinates", "directions")  # what make_learner passes itself
 
 
 def learner_class(name: str) -> type[Learner]:
@@ -84,15 +84,15 @@ def _type_name(kind: object) -> str:
     return "None" if kind is type(None) else getattr(kind, "__name__", str(kind))
 
 
-def make_learner(name: str, topology: Topology, seed: int, tasks: int = 1, **settings) -> Learner:
-    """A learner for `topology`'s weights; `settings` override the learner's defaults (paper settings).
-    `tasks` > 1: the learner is told one value per direction for every point (only `MULTI_DIRECTION` learners)."""
+def make_learner(name: str, topology: Topology, seed: int, directions: tuple[float, ...] = (0.0,), **settings) -> Learner:
+    """A learner for `topology`'s weights toward `directions` (several: only `MULTI_DIRECTION` learners, which
+    score each outcome for each direction themselves); `settings` override the learner's defaults."""
     check_settings(name, settings)
     cls, dim = learner_class(name), topology.n_weights
-    if tasks > 1:
-        if name not in MULTI_DIRECTION:
-            raise SettingsError(f"{name} learns one direction at a time; several directions at once: {', '.join(MULTI_DIRECTION)}")
-        return cls(dim, seed, tasks=tasks, **settings)
+    if name in MULTI_DIRECTION:
+        return cls(dim, seed, directions=tuple(directions), **settings)
+    if len(directions) > 1:
+        raise SettingsError(f"{name} learns one direction at a time; several directions at once: {', '.join(MULTI_DIRECTION)}")
     if name == "hyperneat":
         return cls(dim, seed, topology.weight_coordinates(), **settings)
     return cls(dim, seed, **settings)

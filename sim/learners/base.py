@@ -2,8 +2,9 @@
 
 A learner proposes batches of points in [0, 1]^D (`ask`); each point maps to CPG weights as
 w = (2 s - 1) * 1.5 (`to_weights`). The points of one batch can be evaluated in parallel; `tell` gets their
-fitnesses in the same order. A learner is a deterministic function of its seed and the history of told
-values, so a run is resumed by replaying the stored evaluations through a fresh learner.
+fitnesses in the same order, or (`told_outcomes`) their outcomes, from which it scores them itself. A learner
+is a deterministic function of its seed and the history of told values, so a run is resumed by replaying
+the stored evaluations through a fresh learner.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import numpy as np
 from ...core.controller import MAX_WEIGHT
 from ...core.errors import ReplayMismatch, SettingsError
 
+OUTCOME = ("ahead", "left", "path_length")  # an evaluation's displacement in the start heading's frame and path length (m)
+
 
 def to_weights(points: np.ndarray) -> np.ndarray:
     return (2.0 * np.asarray(points) - 1.0) * MAX_WEIGHT
@@ -26,6 +29,7 @@ def to_weights(points: np.ndarray) -> np.ndarray:
 
 class Learner(ABC):
     name: str
+    told_outcomes = False  # told each point's OUTCOME instead of its fitness: it can learn several directions at once
 
     def __init__(self, dim: int, seed: int) -> None:
         if seed < 0:
@@ -43,7 +47,7 @@ class Learner(ABC):
 
     @abstractmethod
     def tell(self, points: np.ndarray, values: np.ndarray) -> None:
-        """Fitnesses (higher is better) of a batch returned by `ask`."""
+        """Fitnesses (higher is better), or outcomes (one OUTCOME row each), of a batch returned by `ask`."""
 
     def replay(self, points: np.ndarray, values: np.ndarray) -> None:
         """Feed back a stored batch; learners whose `ask` is expensive may skip it when replaying."""

@@ -31,6 +31,7 @@ from ...core.errors import ReplayMismatch, SettingsError, SimulationError
 from ...core.modules import load_module_set
 from ...core.topology import topology
 from ..learners import make_learner
+from ..learners.base import OUTCOME, Learner
 from .identity import CheckedTask, check_stored, run_identity
 from .store import Store
 from .task import EvaluationTask
@@ -117,7 +118,7 @@ def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progre
     topo = topology(body)
     amplitude = load_module_set(spec.modules).hinge.range_rad
     views = spec.views()
-    learner = make_learner(spec.learner, topo, spec.seed, **({"tasks": len(views)} if spec.together else {}), **spec.settings)
+    learner = make_learner(spec.learner, topo, spec.seed, tuple(v.direction for v in views), **spec.settings)
     identity = {}
     for view in views:
         identity = resumable(view, store)
@@ -129,15 +130,15 @@ def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progre
         size = min(learner.batch_size, spec.evaluations - index)
         if all(i in stored for i in range(index, index + size)) and size == learner.batch_size:
             batch = [stored[i] for i in range(index, index + size)]
-            learner.replay(np.array([b[0]["params"] for b in batch]), _learner_values(spec, [[_learner_value(v) for v in b] for b in batch]))
+            learner.replay(np.array([b[0]["params"] for b in batch]), _told(learner, [b[0] for b in batch]))
             for b in batch:
                 progress.update(b[0]["fitness"])
             index += size
             continue
         points = learner.ask()[:size]
-        values = _evaluate_batch(spec, views, body, amplitude, points, index, stored, store, pool, evaluate, progress)
+        results = _evaluate_batch(spec, views, body, amplitude, points, index, stored, store, pool, evaluate, progress)
         if size == learner.batch_size:
-            learner.tell(points, _learner_values(spec, values))
+            learner.tell(points, _told(learner, results))
         index += size
     for view in views:
         store.finish_run(view.run_id)
@@ -150,14 +151,13 @@ def _stored_together(store: Store, views: list[RunSpec]) -> dict[int, list[dict]
     return {i: [e[i] for e in each] for i in each[0] if all(i in e for e in each)}
 
 
-def _learner_values(spec: RunSpec, values) -> np.ndarray:
-    """What the learner is told: one value per point, or (together) one per point and direction."""
-    values = np.asarray(values, dtype=float)
-    return values if spec.together else values[:, 0]
-
-
-def _learner_value(evaluation: dict) -> float:
-    return FAILED_FITNESS if evaluation["fitness"] is None else evaluation["fitness"]
+def _told(learner: Learner, evaluations: list[dict]) -> np.ndarray:
+    """What the learner is told of evaluations (as stored for the run's direction): each one's fitness, or its
+    outcome (a run stored before outcomes were is refused by its identity). A broken simulation did not move:
+    fitness `FAILED_FITNESS`, outcome zeros."""
+    if not learner.told_outcomes:
+        return np.array([FAILED_FITNESS if e.get("fitness") is None else e["fitness"] for e in evaluations], dtype=float)
+    return np.array([[0.0] * len(OUTCOME) if e.get("fitness") is None else [e[k] for k in OUTCOME] for e in evaluations], dtype=float)
 
 
 def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
@@ -169,15 +169,16 @@ def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
     return [{**common, **score} for score in result["scores"]]
 
 
-def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, pool, evaluate, progress) -> np.ndarray:
-    values = np.empty((len(points), len(views)))
+def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, pool, evaluate, progress) -> list[dict]:
+    """The batch's evaluations (those stored, and the rest evaluated and stored), each as the run's direction has it."""
+    evaluations: list[dict] = [{}] * len(points)
     pending: dict[Future, int] = {}
     for k, point in enumerate(points):
         i = start + k
         if i in stored:
             if not np.allclose(stored[i][0]["params"], point, rtol=0, atol=1e-12):
                 raise ReplayMismatch(f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent")
-            values[k] = [_learner_value(v) for v in stored[i]]
+            evaluations[k] = stored[i][0]
             progress.update(stored[i][0]["fitness"])
             continue
         task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules,
@@ -191,12 +192,12 @@ def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, 
                 k = pending.pop(future)
                 results = _view_results(future.result(), views)
                 store.add_evaluations([(view.run_id, start + k, points[k], r) for view, r in zip(views, results)])
-                values[k] = [_learner_value(r) for r in results]
+                evaluations[k] = results[0]
                 progress.update(results[0].get("fitness"))
     except BaseException:  # Ctrl-C, a stopped executor, a worker's error (or refusal: `CheckedTask`)
         _store_finished(submitted, start, points, store, views)
         raise
-    return values
+    return evaluations
 
 
 def _store_finished(submitted: dict[Future, int], start: int, points, store: Store, views: list[RunSpec]) -> None:

@@ -3,12 +3,13 @@
 Tables:
   runs(id, body, fingerprint, direction, learner, seed, duration, budget, config, created, finished, identity)
   evaluations(run_id, idx, params, weights, fitness, speed, deviation, distance, path_length, heading,
-              trajectory, error, wall_s, worker, created)
+              trajectory, error, wall_s, worker, created, ahead, left)
 `params` (unit cube), `weights` and `trajectory` ([t, x, y, heading] at 2 Hz) are JSON arrays; `config`
 is the run's whole configuration as JSON (its id is a hash of it); `identity` is what else its evaluations
 depend on (`identity.run_identity`: code, settings, module specs, library versions) as JSON, NULL in runs
-stored before it was recorded (a database from then gains the column when opened). A failed evaluation has
-NULL fitness and its error text.
+stored before it was recorded. `ahead` and `left` are the displacement (m) in the start heading's frame,
+NULL in evaluations stored before they were recorded. A database from before a column gains it when opened.
+A failed evaluation has NULL fitness and its error text.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS evaluations (
     run_id TEXT REFERENCES runs(id), idx INTEGER, params TEXT, weights TEXT, fitness REAL, speed REAL,
     deviation REAL, distance REAL, path_length REAL, heading REAL, trajectory TEXT, error TEXT,
-    wall_s REAL, worker TEXT, created REAL, PRIMARY KEY (run_id, idx)
+    wall_s REAL, worker TEXT, created REAL, ahead REAL, left REAL, PRIMARY KEY (run_id, idx)
 );
 """
 
@@ -41,8 +42,9 @@ class Store:
             self.db = sqlite3.connect(self.path, check_same_thread=False, timeout=30)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.executescript(SCHEMA)
-            if "identity" not in {row[1] for row in self.db.execute("PRAGMA table_info(runs)")}:
-                self.db.execute("ALTER TABLE runs ADD COLUMN identity TEXT")
+            for table, column in (("runs", "identity TEXT"), ("evaluations", "ahead REAL"), ("evaluations", "left REAL")):
+                if column.split()[0] not in {row[1] for row in self.db.execute(f"PRAGMA table_info({table})")}:
+                    self.db.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: cannot open the results database: {exc}") from None
         self.lock = threading.Lock()
@@ -79,20 +81,23 @@ class Store:
         (`RunSpec.together`) is stored for all of them or for none."""
         with self.lock, self.db:
             self.db.executemany(
-                "INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO evaluations (run_id, idx, params, weights, fitness, speed, deviation, distance, path_length, heading,"
+                " trajectory, error, wall_s, worker, created, ahead, left) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(run_id, idx, json.dumps([float(p) for p in params]), json.dumps(result["weights"]), result.get("fitness"),
                   result.get("speed"), result.get("deviation"), result.get("distance"), result.get("path_length"),
                   result.get("heading"), json.dumps(result.get("trajectory")), result.get("error"), result["wall_s"],
-                  result["worker"], time.time()) for run_id, idx, params, result in rows],
+                  result["worker"], time.time(), result.get("ahead"), result.get("left")) for run_id, idx, params, result in rows],
             )
 
     def evaluations(self, run_id: str) -> dict[int, dict]:
         """Stored evaluations of a run by index."""
         with self.lock:
             rows = self.db.execute(
-                "SELECT idx, params, fitness, speed, deviation, error FROM evaluations WHERE run_id = ? ORDER BY idx", (run_id,)
+                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length FROM evaluations WHERE run_id = ?"
+                " ORDER BY idx", (run_id,)
             ).fetchall()
-        return {r[0]: {"params": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "error": r[5]} for r in rows}
+        return {r[0]: {"params": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "error": r[5], "ahead": r[6],
+                       "left": r[7], "path_length": r[8]} for r in rows}
 
     def runs(self) -> list[dict]:
         with self.lock:

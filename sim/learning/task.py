@@ -64,5 +64,6 @@ def run_task(task: EvaluationTask) -> dict:
 
 def _fields(s) -> dict:
     """A score as the store's columns."""
+    ahead, left = s.ahead_left_m
     return {"fitness": s.fitness, "speed": s.speed_m_per_min, "deviation": s.deviation_deg, "distance": s.distance_m,
-            "path_length": s.path_length_m, "heading": s.heading_deg}
+            "path_length": s.path_length_m, "heading": s.heading_deg, "ahead": ahead, "left": left}

@@ -3,10 +3,10 @@ file, `merge_runs` adds such a file's runs to a database. So results from severa
 cluster come together, and a long experiment continues on a fresh machine (a merged run resumes like one
 that never moved: its identity and every stored evaluation came along).
 
-The file: one JSON object per line, {"schema": "robotctl/runs", "version": 1, "trajectories": bool} first,
+The file: one JSON object per line, {"schema": "robotctl/runs", "version": 2, "trajectories": bool} first,
 then per run {"run": {...the runs row...}} followed by its {"evaluation": {...}} rows. Without trajectories
 (`trajectories=False`) each evaluation's is null: a fifth of the size or less, and everything but the
-plotted paths of the best evaluations.
+plotted paths of the best evaluations. A version 1 file (before `ahead` and `left`) merges with those NULL.
 
 Merging loses nothing and mixes nothing: a run already in the database must have the same configuration
 and identity, an evaluation already there must be the same (its trajectory aside when either side has
@@ -23,11 +23,12 @@ from pathlib import Path
 from ...core.errors import FileFormatError, StoreError
 from .store import Store
 
-SCHEMA, VERSION = "robotctl/runs", 1
+SCHEMA, VERSION = "robotctl/runs", 2
+ADDED = {2: ("ahead", "left")}  # evaluation columns by the version that added them: an older export's rows lack them
 RUN_COLUMNS = ("id", "body", "fingerprint", "direction", "learner", "seed", "duration", "budget", "config", "created",
                "finished", "identity")
 EVALUATION_COLUMNS = ("run_id", "idx", "params", "weights", "fitness", "speed", "deviation", "distance", "path_length",
-                      "heading", "trajectory", "error", "wall_s", "worker", "created")
+                      "heading", "trajectory", "error", "wall_s", "worker", "created", "ahead", "left")
 SAME_RUN = ("body", "fingerprint", "direction", "learner", "seed", "duration", "config", "identity")  # what must agree
 
 
@@ -77,23 +78,26 @@ def read_export(path: Path) -> tuple[list[dict], list[dict]]:
     runs: list[dict] = []
     evaluations: list[dict] = []
     header = False
+    absent: tuple[str, ...] = ()
     for number, item in _lines(path):
         where = f"{path}: line {number}"
         if number == 1:
-            header = isinstance(item, dict) and item.get("schema") == SCHEMA and item.get("version") == VERSION
+            header = isinstance(item, dict) and item.get("schema") == SCHEMA and item.get("version") in range(1, VERSION + 1)
             if not header:
-                raise FileFormatError(f"{where}: expected a {SCHEMA} version {VERSION} header, got {item!r}")
+                raise FileFormatError(f"{where}: expected a {SCHEMA} header of version 1 to {VERSION}, got {item!r}")
+            absent = tuple(c for v, added in ADDED.items() if v > item["version"] for c in added)
             continue
         if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in ("run", "evaluation"):
             raise FileFormatError(f"{where}: expected {{\"run\": ...}} or {{\"evaluation\": ...}}, got keys {list(item)}")
         kind, row = next(iter(item.items()))
-        columns = RUN_COLUMNS if kind == "run" else EVALUATION_COLUMNS
+        columns = RUN_COLUMNS if kind == "run" else tuple(c for c in EVALUATION_COLUMNS if c not in absent)
         if not isinstance(row, dict) or set(row) != set(columns):
-            got = set(row) if isinstance(row, dict) else row
-            raise FileFormatError(f"{where}: a {kind} needs the columns {', '.join(columns)}; got {got}")
+            got = (f"without {', '.join(c for c in columns if c not in row) or '-'}, with unknown {', '.join(sorted(set(row) - set(columns))) or '-'}"
+                   if isinstance(row, dict) else f"got {row!r}")
+            raise FileFormatError(f"{where}: {'an' if kind == 'evaluation' else 'a'} {kind} needs the columns {', '.join(columns)}; {got}")
         if kind == "evaluation" and (not runs or row["run_id"] != runs[-1]["id"]):
             raise FileFormatError(f"{where}: evaluation {row['run_id']}#{row['idx']} does not follow its run")
-        (runs if kind == "run" else evaluations).append(row)
+        (runs if kind == "run" else evaluations).append(row if kind == "run" else {**dict.fromkeys(absent), **row})
     if not header:
         raise FileFormatError(f"{path}: empty (an export starts with a {SCHEMA} header)")
     return runs, evaluations
