@@ -15,10 +15,10 @@ from concurrent.futures import Future, wait
 from pathlib import Path
 
 import pytest
+from interrupting import GivenPool, InterruptedStore, finished
 from robotctl.core.controller import load_controller
 from robotctl.sim.learning.executors import LocalPool
 from robotctl.sim.learning.run import RunSpec, learn
-from robotctl.sim.learning.store import Store
 
 EVALUATIONS = 10
 LEARN = ["learn", "spider9", "--direction", "-20", "--learner", "bo", "--evaluations", str(EVALUATIONS), "--seed", "2",
@@ -147,29 +147,10 @@ def test_an_evaluation_that_finished_is_stored_even_when_ctrl_c_lands_while_it_i
     """Ctrl-C can land between a result and its row (the row's transaction is then rolled back): on the way out,
     every evaluation that finished is stored; one still running is not."""
     spec = RunSpec("spider9", 0.0, "random", evaluations=3, settings={"batch": 3}, duration=1.0)
-    running: Future = Future()
-
-    class Pool:
-        def __init__(self) -> None:
-            self.futures = [Future(), Future(), running]
-            for k, future in enumerate(self.futures[:2]):
-                future.set_result({"weights": [0.0], "fitness": float(k), "trajectory": [], "wall_s": 0.1, "worker": "w"})
-
-        def submit(self, fn, task) -> Future:
-            return self.futures.pop(0)
-
-    class Interrupted(Store):
-        calls = 0
-
-        def add_evaluations(self, rows) -> None:
-            self.calls += 1
-            if self.calls == 1:
-                raise KeyboardInterrupt  # as if it landed inside; the transaction rolled back
-            super().add_evaluations(rows)
-
-    store = Interrupted(tmp_path / "r.sqlite")
+    results = [finished({"weights": [0.0], "fitness": float(k), "trajectory": [], "wall_s": 0.1, "worker": "w"}) for k in range(2)]
+    store = InterruptedStore(tmp_path / "r.sqlite")
     with pytest.raises(KeyboardInterrupt):
-        learn(spec, store, Pool())
+        learn(spec, store, GivenPool([*results, Future()]))  # the third still running
     assert sorted(store.evaluations(spec.run_id)) == [0, 1]
 
 

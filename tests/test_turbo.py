@@ -8,6 +8,7 @@ import sqlite3
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from interrupting import GivenPool, InterruptedStore, finished
 from outcomes import outcomes, told
 from robotctl.core.body import load_body
 from robotctl.core.errors import GridError, SettingsError
@@ -224,33 +225,12 @@ def test_learn_directions_writes_one_best_controller_per_direction_and_an_experi
 def test_an_evaluation_stored_on_the_way_out_of_a_ctrl_c_keeps_each_directions_score(tmp_path):
     """Ctrl-C lands while the first result's rows are written (rolled back): stored again on the way out, each
     direction's row still has that direction's score, not the first direction's."""
-    from concurrent.futures import Future
-
     spec = RunSpec("spider9", 20.0, "turbo", evaluations=2, settings={"initial_samples": 2}, duration=1.0, together=(20.0, -20.0))
-
-    class Pool:
-        def __init__(self) -> None:
-            self.futures = [Future(), Future()]
-            for k, future in enumerate(self.futures):
-                future.set_result({"weights": [0.0], "fitness": 1.0 + k, "trajectory": [], "wall_s": 0.1, "worker": "w",
-                                   "ahead": 1.0, "left": 0.0, "path_length": 1.0,
-                                   "scores": [{"fitness": 1.0 + k}, {"fitness": -1.0 - k}]})
-
-        def submit(self, fn, task) -> Future:
-            return self.futures.pop(0)
-
-    class Interrupted(Store):
-        calls = 0
-
-        def add_evaluations(self, rows) -> None:
-            self.calls += 1
-            if self.calls == 1:
-                raise KeyboardInterrupt  # as if it landed inside; the transaction rolled back
-            super().add_evaluations(rows)
-
-    store = Interrupted(tmp_path / "r.sqlite")
+    results = [finished({"weights": [0.0], "fitness": 1.0 + k, "trajectory": [], "wall_s": 0.1, "worker": "w", "ahead": 1.0,
+                         "left": 0.0, "path_length": 1.0, "scores": [{"fitness": 1.0 + k}, {"fitness": -1.0 - k}]}) for k in range(2)]
+    store = InterruptedStore(tmp_path / "r.sqlite")
     with pytest.raises(KeyboardInterrupt):
-        learn_together(spec, store, Pool())
+        learn_together(spec, store, GivenPool(results))
     forward, back = spec.views()
     assert {i: e["fitness"] for i, e in store.evaluations(forward.run_id).items()} == {0: 1.0, 1: 2.0}
     assert {i: e["fitness"] for i, e in store.evaluations(back.run_id).items()} == {0: -1.0, 1: -2.0}
