@@ -80,7 +80,10 @@ def write(db: Path, out: Path) -> None:
     lines = ["# Learning table", "", "Every suite body x the paper's five directions, 60-s evaluations, physical V1 modules,",
              "default physics; made and continued by `scripts/learning_table.py` (its docstring says how). Best fitness",
              "so far at 50, 100 and 300 evaluations (turbo: mean of its seeds; turbo x5: all five directions learned",
-             "together, at 100, 300 and 600 evaluations in total), and the final controller's speed and deviation.", "",
+             "together, at 100, 300 and 600 evaluations in total), and the final controller's speed and deviation.",
+             "Restarted when turbo began to model the trials' outcomes (a run's identity covers the learner's and the",
+             "evaluation's code, so no earlier run continues); the table before, with turbo modelling the fitness, is",
+             "the export of commit dd83a3f.", "",
              "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) | turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     measured, missing = [], []
