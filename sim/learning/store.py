@@ -35,6 +35,10 @@ CREATE TABLE IF NOT EXISTS evaluations (
 """
 
 
+EVALUATION_COLUMNS = ("run_id", "idx", "params", "weights", "fitness", "speed", "deviation", "distance", "path_length",
+                      "heading", "trajectory", "error", "wall_s", "worker", "created", "ahead", "left")
+
+
 class Store:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -81,8 +85,7 @@ class Store:
         (`RunSpec.together`) is stored for all of them or for none."""
         with self.lock, self.db:
             self.db.executemany(
-                "INSERT INTO evaluations (run_id, idx, params, weights, fitness, speed, deviation, distance, path_length, heading,"
-                " trajectory, error, wall_s, worker, created, ahead, left) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                f"INSERT INTO evaluations ({', '.join(EVALUATION_COLUMNS)}) VALUES ({', '.join('?' * len(EVALUATION_COLUMNS))})",
                 [(run_id, idx, json.dumps([float(p) for p in params]), json.dumps(result["weights"]), result.get("fitness"),
                   result.get("speed"), result.get("deviation"), result.get("distance"), result.get("path_length"),
                   result.get("heading"), json.dumps(result.get("trajectory")), result.get("error"), result["wall_s"],

@@ -21,14 +21,12 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ...core.errors import FileFormatError, StoreError
-from .store import Store
+from .store import EVALUATION_COLUMNS, Store
 
 SCHEMA, VERSION = "robotctl/runs", 2
 ADDED = {2: ("ahead", "left")}  # evaluation columns by the version that added them: an older export's rows lack them
 RUN_COLUMNS = ("id", "body", "fingerprint", "direction", "learner", "seed", "duration", "budget", "config", "created",
                "finished", "identity")
-EVALUATION_COLUMNS = ("run_id", "idx", "params", "weights", "fitness", "speed", "deviation", "distance", "path_length",
-                      "heading", "trajectory", "error", "wall_s", "worker", "created", "ahead", "left")
 SAME_RUN = ("body", "fingerprint", "direction", "learner", "seed", "duration", "config", "identity")  # what must agree
 
 
