@@ -7,6 +7,7 @@ continues on a fresh machine:
     python scripts/learning_table.py run baselines & python scripts/learning_table.py run turbo   # every part, on two cores
     python scripts/learning_table.py export [--db ...]        # docs/data/learning-table.jsonl.gz, no trajectories
     python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
+    python scripts/learning_table.py status [--db ...]        # each part's evaluations done, and the core-hours left
 
 PART is `baselines:BODY` (bo and hyperneat), `turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0);
 `baselines` is every body's baselines, `turbo` every body's turbo and together parts, smallest bodies first.
@@ -25,7 +26,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from robotctl.core.body import SUITE
+from robotctl.core.body import SUITE, load_body
+from robotctl.core.topology import topology
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
 from robotctl.sim.learning.report import best_so_far, group_runs
 from robotctl.sim.learning.store import Store
@@ -56,6 +58,39 @@ def run(part: str, db: Path, workers: int) -> None:
             "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"]}[kind]
     subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions, *args,
                     "--db", str(db), "--workers", str(workers)], check=True)
+
+
+PARTS = {"baselines": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "together": TOGETHER}
+
+
+def status(db: Path) -> list[str]:
+    """Each part's evaluations done of those it needs, and the core-hours left at each body's median seconds
+    per evaluation so far (a body not started yet: those of the bodies started, per hinge, times its hinges)."""
+    store = Store(db)
+    try:
+        done, seconds = {(body, part): 0 for body in ORDER for part in PARTS}, {body: [] for body in ORDER}
+        for run in store.runs():
+            c = run["config"]
+            part = "together" if c.get("together") else "baselines" if c["learner"] in ("bo", "hyperneat") else "turbo"
+            if c["body"] not in seconds or (part == "together" and c["direction"] != c["together"][0]):
+                continue  # a together run's evaluations are stored once per direction: count its first direction's
+            evaluations = store.evaluations(run["id"])
+            done[(c["body"], part)] += min(len(evaluations), run["budget"])
+            seconds[c["body"]] += [e["wall_s"] for e in evaluations.values() if e["wall_s"] is not None]
+    finally:
+        store.close()
+    hinges = {body: len(topology(load_body(body)).oscillators) for body in ORDER}
+    measured = {body: statistics.median(s) for body, s in seconds.items() if s}
+    per_hinge = statistics.fmean(measured[b] / hinges[b] for b in measured) if measured else math.nan
+    lines, left_s, left_n = [], 0.0, 0
+    for body in ORDER:
+        each = measured.get(body, per_hinge * hinges[body])
+        left = sum(PARTS[part] - done[(body, part)] for part in PARTS)
+        left_n, left_s = left_n + left, left_s + left * each
+        lines.append(f"{body:9s} " + "  ".join(f"{part} {done[(body, part)]:4d}/{PARTS[part]}" for part in PARTS)
+                     + f"  {each:.2f} s per evaluation{'' if body in measured else ' (estimated)'}")
+    lines.append(f"left: {left_n} evaluations, about {left_s / 3600:.1f} core-hours")
+    return lines
 
 
 def curves(db: Path) -> dict[tuple[str, float, str], list[dict[str, np.ndarray]]]:
@@ -116,7 +151,7 @@ def write(db: Path, out: Path) -> None:
               f"`robotctl db merge docs/data/learning-table.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
               "then `python scripts/learning_table.py run baselines` and, beside it, `python scripts/learning_table.py run turbo`",
               "(every part in order, one core each; a part resumes where it stopped; or one part: `baselines:BODY`, `turbo:BODY`,",
-              "`together:BODY`), then `python scripts/learning_table.py export` and `write`.", ""]
+              "`together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.", ""]
     for body in SUITE:
         if any(key[0] == body for key in data):
             path = _figure(body, data, figures / f"{body}.png")
@@ -192,7 +227,7 @@ def _figure(body: str, data, path: Path) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=("run", "export", "write"))
+    parser.add_argument("action", choices=("run", "export", "write", "status"))
     parser.add_argument("part", nargs="?", help="run: baselines:BODY, turbo:BODY, together:BODY, baselines or turbo")
     parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
     parser.add_argument("--workers", type=int, default=1)
@@ -205,6 +240,8 @@ def main() -> None:
         out = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
         written = export_runs(Store(args.db), out, trajectories=False)
         print(f"wrote {out}: {written}")
+    elif args.action == "status":
+        print("\n".join(status(args.db)))
     else:
         write(args.db, ROOT / "docs" / "learning-table.md")
 

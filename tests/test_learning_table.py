@@ -55,3 +55,21 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
     assert (out.parent / "learning-table" / "spider9.png").stat().st_size > 10_000
     assert "![gecko7](learning-table/gecko7.png)" in text
+
+
+def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp_path):
+    store = Store(tmp_path / "t.sqlite")
+    add_run(store, "bo", "spider9", 0.0, "bo", 0, ramp(3.0, 300))
+    add_run(store, "hn", "spider9", 0.0, "hyperneat", 0, ramp(2.0, 120))
+    add_run(store, "tu", "spider9", 40.0, "turbo", 1, ramp(3.0, 50))
+    for direction in (40.0, 20.0):  # a together run: its evaluations stored once per direction, counted once
+        add_run(store, f"x5{direction}", "spider9", direction, "turbo", 0, ramp(3.6, 80), together=[40.0, 20.0, 0.0, -20.0, -40.0])
+    store.close()
+    lines = table.status(tmp_path / "t.sqlite")
+    spider9 = next(line for line in lines if line.startswith("spider9"))
+    assert "baselines  420/3000  turbo   50/3000  together   80/600  1.00 s per evaluation" in spider9
+    # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges
+    assert "spider17  baselines    0/3000  turbo    0/3000  together    0/600  2.00 s per evaluation (estimated)" in lines
+    left = 9 * 6600 - 420 - 50 - 80
+    hours = (6600 - 550) * 1.0 + sum(6600 * hinges / 8 for hinges in (6, 8, 10, 11, 12, 16, 16, 16)) / 1.0
+    assert lines[-1] == f"left: {left} evaluations, about {hours / 3600:.1f} core-hours"

@@ -96,11 +96,11 @@ class Store:
         """Stored evaluations of a run by index."""
         with self.lock:
             rows = self.db.execute(
-                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length FROM evaluations WHERE run_id = ?"
-                " ORDER BY idx", (run_id,)
+                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length, wall_s FROM evaluations"
+                " WHERE run_id = ? ORDER BY idx", (run_id,)
             ).fetchall()
         return {r[0]: {"params": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "error": r[5], "ahead": r[6],
-                       "left": r[7], "path_length": r[8]} for r in rows}
+                       "left": r[7], "path_length": r[8], "wall_s": r[9]} for r in rows}
 
     def runs(self) -> list[dict]:
         with self.lock:
