@@ -9,8 +9,9 @@ continues on a fresh machine:
     python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
     python scripts/learning_table.py status [--db ...]        # each part's evaluations done, and the core-hours left
 
-PART is `baselines:BODY` (bo and hyperneat), `turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0);
-`baselines` is every body's baselines, `turbo` every body's turbo and together parts, smallest bodies first.
+PART is `baselines:BODY` (bo and hyperneat), `cmaes:BODY` (seed 0; measured on the two smallest bodies),
+`turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0); `baselines` is every body's baselines and cmaes
+parts, `turbo` every body's turbo and together parts, smallest bodies first.
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt (a run made with other
 library versions is refused, not mixed), `robotctl db merge docs/data/learning-table.jsonl.gz --db DB`, then
 `run` continues each part where it stopped and `write` draws what is there; a case not measured yet is listed.
@@ -36,31 +37,35 @@ from robotctl.sim.learning.transfer import export_runs
 ROOT = Path(__file__).resolve().parent.parent
 EVALUATIONS, TOGETHER = 300, 600
 LEARNERS = ("bo", "hyperneat", "turbo", "turbo x5")
-COLOURS = {"bo": "tab:blue", "hyperneat": "tab:orange", "turbo": "tab:green", "turbo x5": "tab:red"}
+COLOURS = {"bo": "tab:blue", "hyperneat": "tab:orange", "cmaes": "tab:purple", "turbo": "tab:green", "turbo x5": "tab:red"}
 STYLES = dict(zip(PAPER_DIRECTIONS, ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))))
 CHECKPOINTS = (50, 100, 300)
 
 
 ORDER = ("gecko7", "spider9", "babyA", "babyB", "gecko12", "spider13", "babyC", "gecko17", "spider17")  # by size
+CMAES_BODIES = ORDER[:2]  # CMA-ES is measured against turbo on these only (the issue asks for bo and hyperneat everywhere)
 
 
 def run(part: str, db: Path, workers: int) -> None:
     if part in ("baselines", "turbo"):
-        kinds = ("baselines",) if part == "baselines" else ("turbo", "together")
+        kinds = ("baselines", "cmaes") if part == "baselines" else ("turbo", "together")
         for body in ORDER:
             for kind in kinds:
-                run(f"{kind}:{body}", db, workers)
+                if kind != "cmaes" or body in CMAES_BODIES:
+                    run(f"{kind}:{body}", db, workers)
         return
     kind, body = part.split(":")
     directions = ",".join(f"{d:g}" for d in PAPER_DIRECTIONS)
     args = {"baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
+            "cmaes": ["--learners", "cmaes", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
             "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
             "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"]}[kind]
     subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions, *args,
                     "--db", str(db), "--workers", str(workers)], check=True)
 
 
-PARTS = {"baselines": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "together": TOGETHER}
+PARTS = {"baselines": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "cmaes": len(PAPER_DIRECTIONS) * EVALUATIONS,
+         "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "together": TOGETHER}
 
 
 def status(db: Path) -> list[str]:
@@ -68,11 +73,11 @@ def status(db: Path) -> list[str]:
     per evaluation so far (a body not started yet: those of the bodies started, per hinge, times its hinges)."""
     store = Store(db)
     try:
-        done, seconds = {(body, part): 0 for body in ORDER for part in PARTS}, {body: [] for body in ORDER}
+        done, seconds = {(body, part): 0 for body in ORDER for part in _parts(body)}, {body: [] for body in ORDER}
         for run in store.runs():
             c = run["config"]
-            part = "together" if c.get("together") else "baselines" if c["learner"] in ("bo", "hyperneat") else "turbo"
-            if c["body"] not in seconds or (part == "together" and c["direction"] != c["together"][0]):
+            part = "together" if c.get("together") else "baselines" if c["learner"] in ("bo", "hyperneat") else c["learner"]
+            if (c["body"], part) not in done or (part == "together" and c["direction"] != c["together"][0]):
                 continue  # a together run's evaluations are stored once per direction: count its first direction's
             evaluations = store.evaluations(run["id"])
             done[(c["body"], part)] += min(len(evaluations), run["budget"])
@@ -85,12 +90,16 @@ def status(db: Path) -> list[str]:
     lines, left_s, left_n = [], 0.0, 0
     for body in ORDER:
         each = measured.get(body, per_hinge * hinges[body])
-        left = sum(PARTS[part] - done[(body, part)] for part in PARTS)
+        left = sum(PARTS[part] - done[(body, part)] for part in _parts(body))
         left_n, left_s = left_n + left, left_s + left * each
-        lines.append(f"{body:9s} " + "  ".join(f"{part} {done[(body, part)]:4d}/{PARTS[part]}" for part in PARTS)
+        lines.append(f"{body:9s} " + "  ".join(f"{part} {done[(body, part)]:4d}/{PARTS[part]}" for part in _parts(body))
                      + f"  {each:.2f} s per evaluation{'' if body in measured else ' (estimated)'}")
     lines.append(f"left: {left_n} evaluations, about {left_s / 3600:.1f} core-hours")
     return lines
+
+
+def _parts(body: str) -> list[str]:
+    return [part for part in PARTS if part != "cmaes" or body in CMAES_BODIES]
 
 
 def curves(db: Path) -> dict[tuple[str, float, str], list[dict[str, np.ndarray]]]:
@@ -126,22 +135,14 @@ def write(db: Path, out: Path) -> None:
         row = {learner: data.get((body, direction, learner), []) for learner in LEARNERS}
         if not all(row[learner] for learner in ("bo", "hyperneat", "turbo")):
             missing.append(f"{body} {direction:+g}")
-        cells = []
-        for learner, points in (("bo", CHECKPOINTS), ("hyperneat", CHECKPOINTS), ("turbo", CHECKPOINTS), ("turbo x5", (100, 300, TOGETHER))):
-            runs = row[learner]
-            if not runs:
-                cells.append("-")
-                continue
-            values = [statistics.fmean(at(r["fitness"], n) for r in runs) for n in points]
-            seeds = f" ({len(runs)})" if learner == "turbo" else ""
-            cells.append(" / ".join("-" if math.isnan(v) else f"{v:.2f}" for v in values) + seeds)
+        cells = [_cell(row["bo"]), _cell(row["hyperneat"]), _cell(row["turbo"], seeds=True), _cell(row["turbo x5"], (100, 300, TOGETHER))]
         final = [r for r in row["turbo"] if len(r["fitness"]) >= EVALUATIONS]
         quality = (f"{statistics.fmean(r['speed'][EVALUATIONS - 1] for r in final):.2f}, "
                    f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in final):.1f}") if final else "-"
         lines.append(f"| {body} | {direction:+g} | " + " | ".join(cells) + f" | {quality} |")
         if all(row[learner] and len(row[learner][0]["fitness"]) >= EVALUATIONS for learner in ("bo", "hyperneat", "turbo")):
             measured.append((body, direction, row))
-    lines += ["", *_goals(measured, len(cases)), ""]
+    lines += ["", *_goals(measured, len(cases)), "", *_cmaes(data)]
     if missing:
         lines += [f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
                   + ", ".join(missing) + ".", ""]
@@ -158,6 +159,35 @@ def write(db: Path, out: Path) -> None:
             lines.append(f"![{body}](learning-table/{path.name})")
     out.write_text("\n".join(lines) + "\n")
     print(f"wrote {out} ({len(measured)} of {len(cases)} cases complete)")
+
+
+def _cell(runs: list, points: tuple[int, ...] = CHECKPOINTS, seeds: bool = False) -> str:
+    """Best fitness at each checkpoint, the mean over the runs (seeds), or "-" where there is none."""
+    if not runs:
+        return "-"
+    values = [statistics.fmean(at(r["fitness"], n) for r in runs) for n in points]
+    return " / ".join("-" if math.isnan(v) else f"{v:.2f}" for v in values) + (f" ({len(runs)})" if seeds else "")
+
+
+def _cmaes(data: dict) -> list[str]:
+    """CMA-ES where the table measures it, against turbo and the paper's BO on the same cases."""
+    cases = [(b, d) for b in CMAES_BODIES for d in PAPER_DIRECTIONS if data.get((b, d, "cmaes"))]
+    if not cases:
+        return []
+    lines = [f"CMA-ES (`cmaes`, seed 0, measured on {' and '.join(CMAES_BODIES)}), best fitness at 50 / 100 / 300:", "",
+             "| body | direction | cmaes | turbo (seeds) | bo |", "| --- | --- | --- | --- | --- |"]
+    complete = []
+    for b, d in cases:
+        row = {learner: data.get((b, d, learner), []) for learner in ("cmaes", "turbo", "bo")}
+        lines.append(f"| {b} | {d:+g} | {_cell(row['cmaes'])} | {_cell(row['turbo'], seeds=True)} | {_cell(row['bo'])} |")
+        if all(row[learner] and len(row[learner][0]["fitness"]) >= EVALUATIONS for learner in row):
+            complete.append(row)
+    if complete:
+        means = {learner: [statistics.fmean(at(r["fitness"], n) for row in complete for r in row[learner]) for n in CHECKPOINTS]
+                 for learner in ("cmaes", "turbo", "bo")}
+        lines += ["", f"Mean over the {len(complete)} complete cases at 50 / 100 / 300: "
+                  + "; ".join(f"{learner} " + " / ".join(f"{v:.2f}" for v in values) for learner, values in means.items()) + "."]
+    return lines + [""]
 
 
 def _goals(measured: list, total: int) -> list[str]:

@@ -39,6 +39,7 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
             add_run(store, f"tu{direction}{seed}", "spider9", direction, "turbo", seed, ramp(top, 300))
         add_run(store, f"x5{direction}", "spider9", direction, "turbo", 0, ramp(3.6, 600), together=[40.0, 20.0, 0.0, -20.0, -40.0])
     add_run(store, "half", "gecko7", 0.0, "bo", 0, ramp(1.0, 120))  # a case under way
+    add_run(store, "cm", "spider9", 0.0, "cmaes", 0, ramp(2.4, 300))
     store.close()
     out = tmp_path / "docs" / "learning-table.md"
     out.parent.mkdir()
@@ -53,6 +54,8 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.60 against 3.00, met" in text
     assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers): met" in text
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
+    assert "| spider9 | +0 | 0.40 / 0.80 / 2.40 | 0.57 / 1.13 / 3.40 (2) | 0.50 / 1.00 / 3.00 |" in text
+    assert "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; bo 0.50 / 1.00 / 3.00." in text
     assert (out.parent / "learning-table" / "spider9.png").stat().st_size > 10_000
     assert "![gecko7](learning-table/gecko7.png)" in text
 
@@ -67,9 +70,9 @@ def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp
     store.close()
     lines = table.status(tmp_path / "t.sqlite")
     spider9 = next(line for line in lines if line.startswith("spider9"))
-    assert "baselines  420/3000  turbo   50/3000  together   80/600  1.00 s per evaluation" in spider9
-    # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges
+    assert "baselines  420/3000  cmaes    0/1500  turbo   50/3000  together   80/600  1.00 s per evaluation" in spider9
+    # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges; cmaes on gecko7 too
     assert "spider17  baselines    0/3000  turbo    0/3000  together    0/600  2.00 s per evaluation (estimated)" in lines
-    left = 9 * 6600 - 420 - 50 - 80
-    hours = (6600 - 550) * 1.0 + sum(6600 * hinges / 8 for hinges in (6, 8, 10, 11, 12, 16, 16, 16)) / 1.0
+    left = 9 * 6600 + 2 * 1500 - 420 - 50 - 80
+    hours = (8100 - 550) + 8100 * 6 / 8 + sum(6600 * hinges / 8 for hinges in (8, 10, 11, 12, 16, 16, 16))
     assert lines[-1] == f"left: {left} evaluations, about {hours / 3600:.1f} core-hours"
