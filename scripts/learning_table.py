@@ -258,13 +258,13 @@ def _figure(body: str, data, path: Path) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "export", "write", "status"))
-    parser.add_argument("part", nargs="?", help="run: baselines:BODY, turbo:BODY, together:BODY, baselines or turbo")
+    parser.add_argument("part", nargs="?", help="run: baselines:BODY, cmaes:BODY, turbo:BODY, together:BODY, baselines or turbo")
     parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     if args.action == "run":
         if not args.part or (":" not in args.part and args.part not in ("baselines", "turbo")):
-            parser.error("run needs PART: baselines:BODY, turbo:BODY, together:BODY, baselines or turbo")
+            parser.error("run needs PART: baselines:BODY, cmaes:BODY, turbo:BODY, together:BODY, baselines or turbo")
         run(args.part, args.db, args.workers)
     elif args.action == "export":
         out = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
