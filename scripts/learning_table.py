@@ -140,7 +140,7 @@ def write(db: Path, out: Path) -> None:
         quality = (f"{statistics.fmean(r['speed'][EVALUATIONS - 1] for r in final):.2f}, "
                    f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in final):.1f}") if final else "-"
         lines.append(f"| {body} | {direction:+g} | " + " | ".join(cells) + f" | {quality} |")
-        if all(row[learner] and len(row[learner][0]["fitness"]) >= EVALUATIONS for learner in ("bo", "hyperneat", "turbo")):
+        if all(_complete(row[learner]) for learner in ("bo", "hyperneat", "turbo")):
             measured.append((body, direction, row))
     lines += ["", *_goals(measured, len(cases)), "", *_cmaes(data)]
     if missing:
@@ -159,6 +159,11 @@ def write(db: Path, out: Path) -> None:
             lines.append(f"![{body}](learning-table/{path.name})")
     out.write_text("\n".join(lines) + "\n")
     print(f"wrote {out} ({len(measured)} of {len(cases)} cases complete)")
+
+
+def _complete(runs: list, n: int = EVALUATIONS) -> bool:
+    """Whether there are runs and every one (every seed) has its n evaluations."""
+    return bool(runs) and all(len(r["fitness"]) >= n for r in runs)
 
 
 def _cell(runs: list, points: tuple[int, ...] = CHECKPOINTS, seeds: bool = False) -> str:
@@ -180,7 +185,7 @@ def _cmaes(data: dict) -> list[str]:
     for b, d in cases:
         row = {learner: data.get((b, d, learner), []) for learner in ("cmaes", "turbo", "bo")}
         lines.append(f"| {b} | {d:+g} | {_cell(row['cmaes'])} | {_cell(row['turbo'], seeds=True)} | {_cell(row['bo'])} |")
-        if all(row[learner] and len(row[learner][0]["fitness"]) >= EVALUATIONS for learner in row):
+        if all(_complete(row[learner]) for learner in row):
             complete.append(row)
     if complete:
         means = {learner: [statistics.fmean(at(r["fitness"], n) for row in complete for r in row[learner]) for n in CHECKPOINTS]
@@ -213,7 +218,7 @@ def _goals(measured: list, total: int) -> list[str]:
              line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
              line("turbo at 300 against BO at 300", turbo300, bo300),
              line("turbo at 50 against HyperNEAT at 50", turbo50, hn50)]
-    together = [(b, d, row) for b, d, row in measured if row["turbo x5"] and len(row["turbo x5"][0]["fitness"]) >= TOGETHER]
+    together = [(b, d, row) for b, d, row in measured if _complete(row["turbo x5"], TOGETHER)]
     if together:
         ours = [at(row["turbo x5"][0]["fitness"], TOGETHER) for _, _, row in together]
         theirs = [at(row["bo"][0]["fitness"], 300) for _, _, row in together]

@@ -76,3 +76,16 @@ def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp
     left = 9 * 6600 + 2 * 1500 - 420 - 50 - 80
     hours = (8100 - 550) + 8100 * 6 / 8 + sum(6600 * hinges / 8 for hinges in (8, 10, 11, 12, 16, 16, 16))
     assert lines[-1] == f"left: {left} evaluations, about {hours / 3600:.1f} core-hours"
+
+
+def test_a_case_is_complete_only_when_every_seed_is(table, tmp_path):
+    store = Store(tmp_path / "t.sqlite")
+    add_run(store, "bo", "spider9", 0.0, "bo", 0, ramp(3.0, 300))
+    add_run(store, "hn", "spider9", 0.0, "hyperneat", 0, ramp(2.0, 300))
+    add_run(store, "tu0", "spider9", 0.0, "turbo", 0, ramp(3.3, 300))
+    add_run(store, "tu1", "spider9", 0.0, "turbo", 1, ramp(3.5, 299))  # seed 1 one evaluation short
+    store.close()
+    out = tmp_path / "learning-table.md"
+    table.write(tmp_path / "t.sqlite", out)
+    text = out.read_text()
+    assert "No case is complete yet" in text and "nan" not in text
