@@ -5,7 +5,7 @@ continues on a fresh machine:
 
     python scripts/learning_table.py run PART [--db learning-table/learning-table.sqlite] [--workers 1]
     python scripts/learning_table.py run baselines & python scripts/learning_table.py run turbo   # every part, on two cores
-    python scripts/learning_table.py export [--db ...]        # docs/data/learning-table.jsonl.gz, no trajectories
+    python scripts/learning_table.py export [--db ...]        # docs/data/learning-table/BODY.jsonl.gz, no trajectories
     python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
     python scripts/learning_table.py status [--db ...]        # each part's evaluations done, and the core-hours left
 
@@ -13,8 +13,9 @@ PART is `baselines:BODY` (bo and hyperneat), `cmaes:BODY` (seed 0; measured on t
 `turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0); `baselines` is every body's baselines and cmaes
 parts, `turbo` every body's turbo and together parts, smallest bodies first.
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt (a run made with other
-library versions is refused, not mixed), `robotctl db merge docs/data/learning-table.jsonl.gz --db DB`, then
+library versions is refused, not mixed), `robotctl db merge docs/data/learning-table/*.jsonl.gz --db DB`, then
 `run` continues each part where it stopped and `write` draws what is there; a case not measured yet is listed.
+The export is one file per body, so that a body once complete is stored in git once, not again at every commit.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.transfer import export_runs
 
 ROOT = Path(__file__).resolve().parent.parent
+EXPORTS = ROOT / "docs" / "data" / "learning-table"
 EVALUATIONS, TOGETHER = 300, 600
 LEARNERS = ("bo", "hyperneat", "turbo", "turbo x5")
 COLOURS = {"bo": "tab:blue", "hyperneat": "tab:orange", "cmaes": "tab:purple", "turbo": "tab:green", "turbo x5": "tab:red"}
@@ -98,6 +100,20 @@ def status(db: Path) -> list[str]:
     return lines
 
 
+def export(db: Path, folder: Path) -> list[str]:
+    """Each body's runs to folder/BODY.jsonl.gz, without trajectories; what was written."""
+    store = Store(db)
+    try:
+        bodies: dict[str, list[str]] = {}
+        for run in store.runs():
+            bodies.setdefault(run["config"]["body"], []).append(run["id"])
+        folder.mkdir(parents=True, exist_ok=True)
+        return [f"wrote {folder / f'{body}.jsonl.gz'}: {export_runs(store, folder / f'{body}.jsonl.gz', ids, trajectories=False)}"
+                for body, ids in sorted(bodies.items())]
+    finally:
+        store.close()
+
+
 def _parts(body: str) -> list[str]:
     return [part for part in PARTS if part != "cmaes" or body in CMAES_BODIES]
 
@@ -146,10 +162,10 @@ def write(db: Path, out: Path) -> None:
     if missing:
         lines += [f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
                   + ", ".join(missing) + ".", ""]
-    export = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
-    size = f" (the export: {export.stat().st_size / 1e6:.2f} MB, no trajectories)" if export.exists() else ""
+    exported = sum(path.stat().st_size for path in EXPORTS.glob("*.jsonl.gz"))
+    size = f" (the export: {exported / 1e6:.2f} MB, no trajectories)" if exported else ""
     lines += ["To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
-              f"`robotctl db merge docs/data/learning-table.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
+              f"`robotctl db merge docs/data/learning-table/*.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
               "then `python scripts/learning_table.py run baselines` and, beside it, `python scripts/learning_table.py run turbo`",
               "(every part in order, one core each; a part resumes where it stopped; or one part: `baselines:BODY`, `turbo:BODY`,",
               "`together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.", ""]
@@ -272,9 +288,8 @@ def main() -> None:
             parser.error("run needs PART: baselines:BODY, cmaes:BODY, turbo:BODY, together:BODY, baselines or turbo")
         run(args.part, args.db, args.workers)
     elif args.action == "export":
-        out = ROOT / "docs" / "data" / "learning-table.jsonl.gz"
-        written = export_runs(Store(args.db), out, trajectories=False)
-        print(f"wrote {out}: {written}")
+        for line in export(args.db, EXPORTS):
+            print(line)
     elif args.action == "status":
         print("\n".join(status(args.db)))
     else:

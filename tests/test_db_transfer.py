@@ -71,6 +71,15 @@ def test_without_trajectories_the_export_is_smaller_and_a_later_full_one_fills_t
     assert rows(tmp_path / "b.sqlite") == rows(folder / "a.sqlite")
 
 
+def test_the_same_runs_export_to_the_same_bytes(exported, tmp_path):
+    """No time or file name in the gzip header: a committed export changes only when its runs do."""
+    folder, _, _ = exported
+    store = Store(folder / "a.sqlite")
+    export_runs(store, tmp_path / "again.jsonl.gz")
+    store.close()
+    assert (tmp_path / "again.jsonl.gz").read_bytes() == (folder / "a.jsonl.gz").read_bytes()
+
+
 def _rewritten(source, target, change) -> None:
     with gzip.open(source, "rt") as f:
         lines = [json.loads(line) for line in f]

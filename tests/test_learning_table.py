@@ -89,3 +89,19 @@ def test_a_case_is_complete_only_when_every_seed_is(table, tmp_path):
     table.write(tmp_path / "t.sqlite", out)
     text = out.read_text()
     assert "No case is complete yet" in text and "nan" not in text
+
+
+def test_the_export_is_one_file_per_body_and_merges_back_whole(table, tmp_path):
+    from robotctl.sim.learning.transfer import merge_runs
+
+    store = Store(tmp_path / "t.sqlite")
+    add_run(store, "bo", "spider9", 0.0, "bo", 0, ramp(3.0, 30))
+    add_run(store, "hn", "gecko7", 20.0, "hyperneat", 0, ramp(2.0, 20))
+    store.close()
+    table.export(tmp_path / "t.sqlite", tmp_path / "out")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["gecko7.jsonl.gz", "spider9.jsonl.gz"]
+    fresh = Store(tmp_path / "fresh.sqlite")
+    for path in sorted((tmp_path / "out").iterdir()):
+        merge_runs(fresh, path)
+    assert sorted((r["id"], len(fresh.evaluations(r["id"]))) for r in fresh.runs()) == [("bo", 30), ("hn", 20)]
+    fresh.close()

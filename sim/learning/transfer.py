@@ -16,6 +16,7 @@ none), and a file with any conflict is refused whole, naming the run and evaluat
 from __future__ import annotations
 
 import gzip
+import io
 import json
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -39,7 +40,9 @@ def export_runs(store: Store, out: Path, run_ids: Iterable[str] | None = None, t
         raise StoreError(f"{store.path}: no run {', '.join(missing)} (it holds {len(known)} runs: robotctl report lists them)")
     count = 0
     partial = out.with_name(f".{out.name}.partial")
-    with gzip.open(partial, "wt") as f:
+    # No time or name in the gzip header: the same runs give the same bytes (a file in git changes only with them).
+    with open(partial, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as packed, \
+            io.TextIOWrapper(packed, encoding="utf-8") as f:
         f.write(json.dumps({"schema": SCHEMA, "version": VERSION, "trajectories": trajectories}) + "\n")
         for run_id in wanted:
             with store.lock:
