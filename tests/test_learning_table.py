@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 from robotctl.sim.learning.store import Store
+from robotctl.sim.learning.transfer import merge_runs
 
 SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "learning_table.py"
 
@@ -92,8 +93,6 @@ def test_a_case_is_complete_only_when_every_seed_is(table, tmp_path):
 
 
 def test_the_export_is_one_file_per_body_and_merges_back_whole(table, tmp_path):
-    from robotctl.sim.learning.transfer import merge_runs
-
     store = Store(tmp_path / "t.sqlite")
     add_run(store, "bo", "spider9", 0.0, "bo", 0, ramp(3.0, 30))
     add_run(store, "hn", "gecko7", 20.0, "hyperneat", 0, ramp(2.0, 20))
