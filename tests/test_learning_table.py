@@ -104,3 +104,13 @@ def test_the_export_is_one_file_per_body_and_merges_back_whole(table, tmp_path):
         merge_runs(fresh, path)
     assert sorted((r["id"], len(fresh.evaluations(r["id"]))) for r in fresh.runs()) == [("bo", 30), ("hn", 20)]
     fresh.close()
+
+
+def test_the_baselines_sequence_runs_cmaes_on_the_two_smallest_bodies_only(table, tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(table.subprocess, "run", lambda command, check: commands.append(command))
+    table.run("baselines", tmp_path / "t.sqlite", 1)
+    parts = [(c[c.index("--learners") + 1], c[c.index("--bodies") + 1]) for c in commands]
+    assert parts[:5] == [("bo,hyperneat", "gecko7"), ("cmaes", "gecko7"), ("bo,hyperneat", "spider9"), ("cmaes", "spider9"),
+                         ("bo,hyperneat", "babyA")]
+    assert len(parts) == 9 + 2 and sum(learners == "cmaes" for learners, _ in parts) == 2
