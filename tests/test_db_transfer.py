@@ -80,6 +80,22 @@ def test_the_same_runs_export_to_the_same_bytes(exported, tmp_path):
     assert (tmp_path / "again.jsonl.gz").read_bytes() == (folder / "a.jsonl.gz").read_bytes()
 
 
+def test_rerunning_a_complete_run_keeps_its_export_and_extending_it_records_the_new_end(exported, tmp_path):
+    """The learning table reruns every part it passes: a complete run's committed export must not change."""
+    folder, _, _ = exported
+    db = tmp_path / "a.sqlite"
+    db.write_bytes((folder / "a.sqlite").read_bytes())
+
+    def finished() -> float:
+        return rows(db, "runs")[0][10]
+
+    before = finished()
+    run(db)  # complete: nothing new to evaluate
+    assert finished() == before
+    run(db, RunSpec(**{**SPEC.__dict__, "evaluations": 6}))
+    assert finished() > before
+
+
 def _rewritten(source, target, change) -> None:
     with gzip.open(source, "rt") as f:
         lines = [json.loads(line) for line in f]

@@ -77,8 +77,11 @@ class Store:
         return json.loads(row[0]) if row and row[0] else None
 
     def finish_run(self, run_id: str) -> None:
+        """Record when the run ended; a run resumed with nothing new to evaluate keeps its time, so that the
+        export of a complete run stays the same bytes however often its part is rerun."""
         with self.lock, self.db:
-            self.db.execute("UPDATE runs SET finished = ? WHERE id = ?", (time.time(), run_id))
+            self.db.execute("UPDATE runs SET finished = ? WHERE id = ? AND (finished IS NULL OR finished < "
+                            "(SELECT MAX(created) FROM evaluations WHERE run_id = runs.id))", (time.time(), run_id))
 
     def add_evaluations(self, rows: list[tuple[str, int, object, dict]]) -> None:
         """(run id, index, params, result) rows in one transaction: an evaluation stored for several directions
