@@ -87,7 +87,8 @@ def test_rerunning_a_complete_run_keeps_its_export_and_extending_it_records_the_
     db.write_bytes((folder / "a.sqlite").read_bytes())
 
     def finished() -> float:
-        return rows(db, "runs")[0][10]
+        with sqlite3.connect(db) as con:
+            return con.execute("SELECT finished FROM runs").fetchone()[0]
 
     before = finished()
     run(db)  # complete: nothing new to evaluate
