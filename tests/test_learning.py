@@ -207,6 +207,10 @@ def test_experiment_command_from_a_toml_grid(tmp_path):
     seeds = {load_controller(tmp_path / "best" / f).provenance["seed"] for f in files}
     assert seeds == {0, 1}
     assert np.array_equal(sorted(r[0] for r in stored(tmp_path / "e.sqlite")), [0, 0, 1, 1, 2, 2])
+    assert "6/6 evaluations (6 new)" in result.stderr
+    again = CliRunner().invoke(cli, ["experiment", "--config", str(config), "--duration", "2", "--db", str(tmp_path / "e.sqlite")])
+    assert again.exit_code == 0, again.output
+    assert "6/6 evaluations (0 new)" in again.stderr  # replayed from the database, not evaluated again
 
 
 def test_fair_share_keeps_at_most_one_task_per_slot_in_flight():

@@ -299,7 +299,7 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
     runs = grid.runs()
     try:
         store = Store(db)
-        bar = _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs")
+        bar = _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs", _stored(store, runs))
         with bar, executor(workers, cluster) as pool, one_blas_thread(), _sigint_stops(pool):
             best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2, workers=workers)
     except KeyboardInterrupt:
