@@ -224,10 +224,11 @@ def _goals(measured: list, total: int) -> list[str]:
     hn50, turbo50 = mean_at("hyperneat", 50), mean_at("turbo", 50)
 
     def line(goal: str, ours: list[float], theirs: list[float]) -> str:
-        met = "met" if statistics.fmean(ours) >= statistics.fmean(theirs) else "missed"
+        mine, baseline = statistics.fmean(ours), statistics.fmean(theirs)
         test = wilcoxon(ours, theirs).pvalue if len(ours) >= 6 and any(a != b for a, b in zip(ours, theirs)) else math.nan
+        met = "missed" if mine <= baseline else "met" if test < 0.05 else "met on the mean, not significantly"
         p = f", Wilcoxon p = {test:.3f}" if not math.isnan(test) else ""
-        return (f"- {goal}: {statistics.fmean(ours):.2f} against {statistics.fmean(theirs):.2f}, {met} "
+        return (f"- {goal}: {mine:.3f} against {baseline:.3f}, {met} "
                 f"(ahead in {sum(a > b for a, b in zip(ours, theirs))} of {len(ours)} cases{p})")
 
     lines = [f"Goals (issue 15) on the mean over the {len(measured)} complete cases of {total}:",

@@ -3,6 +3,7 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.transfer import merge_runs
@@ -50,15 +51,28 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 | 6.80, 1.1 |" in text
     assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - |" in text
     assert "on the mean over the 2 complete cases of 45" in text
-    assert "- turbo at 100 evaluations against the paper's BO at 300: 1.13 against 3.00, missed (ahead in 0 of 2 cases)" in text
-    assert "- turbo at 300 against BO at 300: 3.40 against 3.00, met (ahead in 2 of 2 cases)" in text
-    assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.60 against 3.00, met" in text
+    assert "- turbo at 100 evaluations against the paper's BO at 300: 1.133 against 3.000, missed (ahead in 0 of 2 cases)" in text
+    # two cases are too few for a signed-rank test: ahead on the mean, not shown to be significant
+    assert "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly (ahead in 2 of 2 cases)" in text
+    assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.600 against 3.000, met on the mean" in text
     assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers): met" in text
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
     assert "| spider9 | +0 | 0.40 / 0.80 / 2.40 | 0.57 / 1.13 / 3.40 (2) | 0.50 / 1.00 / 3.00 |" in text
     assert "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; bo 0.50 / 1.00 / 3.00." in text
     assert (out.parent / "learning-table" / "spider9.png").stat().st_size > 10_000
     assert "![gecko7](learning-table/gecko7.png)" in text
+
+
+def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(table):
+    def runs(top: float, n: int = 300) -> list[dict]:
+        return [{"fitness": np.asarray(ramp(top, n)), "speed": np.full(n, 2.0), "deviation": np.full(n, 5.0)}]
+
+    ahead = [("spider9", d, {"bo": runs(3.0), "hyperneat": runs(3.0), "turbo": runs(3.0 + d / 100), "turbo x5": []})
+             for d in range(1, 7)]
+    lines = table._goals(ahead, 45)
+    assert "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon p = 0.031)" in lines
+    level = [(b, d, {**row, "turbo": runs(3.0)}) for b, d, row in ahead]
+    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in table._goals(level, 45)
 
 
 def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp_path):
