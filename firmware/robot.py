@@ -252,7 +252,7 @@ class Robot:
             if self.running:
                 raise CommandError("a trial is already running; stop it first")
             self._stop.clear()
-            self.heartbeat_at = time.monotonic()
+            self.heartbeat_at = started = time.monotonic()
             self.started_at = time.time() + delay
             cpg = controller.cpg()
             alive = (lambda: time.monotonic() - self.heartbeat_at < self.config.link.heartbeat_s) if heartbeat else None
@@ -267,6 +267,9 @@ class Robot:
                     with realtime.trial_gc():
                         self.last_log = self.loop.run(cpg, controller.rate_hz, duration, self._stop, alive)
                     self.last_error = ""
+                    if self.last_log.stopped_by == "heartbeat":
+                        log.warning("trial stopped: no heartbeat for link.heartbeat_s (%g s); the last came %.2f s after the start command",
+                                    self.config.link.heartbeat_s, self.heartbeat_at - started)
                 except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
                     self.last_error = f"{type(exc).__name__}: {exc}"
                 finally:

@@ -80,14 +80,17 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
     video_path = folder.parent / f".{folder.name}.video.mp4"
     writer = None
     phase = "rest"  # then "trial" once `start` is sent, "ended" once the robot reports it over
-    started_at = last_beat = 0.0  # host time of the start command, of the last heartbeat
+    started_at = last_beat = 0.0  # host time of the start command, of the last heartbeat sent
+    longest_gap = 0.0  # between two heartbeats sent (the start command counts as one): says which side was late
 
     def beat() -> None:
         """A heartbeat, if one is due: per frame, and while the camera is late (the source calls it)."""
-        nonlocal last_beat
+        nonlocal last_beat, longest_gap
         if phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
+            sent = time.time()
+            longest_gap = max(longest_gap, sent - last_beat)
             link.call("heartbeat")
-            last_beat = time.time()
+            last_beat = sent
 
     try:
         first = ended_at = None
@@ -99,8 +102,9 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
             fix = track.add(stamp, frame)
             if phase == "rest" and stamp - first >= plan.rest_s:
                 phase = "trial"  # from here on the robot may be running, even if the reply to `start` is lost
+                last_beat = time.time()
                 link.call("start", retry=False, name=name, duration=plan.duration_s, heartbeat=True)
-                started_at = last_beat = time.time()
+                started_at = time.time()
             elif phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
                 beat()
                 if time.time() - started_at >= plan.duration_s and not link.call("status")["running"]:
@@ -115,7 +119,8 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         writer = None
         log = link.call("log", arrays=False)["log"]
         if log["stopped_by"] != "end":
-            raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}); it is not scored")
+            why = f"; {_no_heartbeat(longest_gap)}" if log["stopped_by"] == "heartbeat" else ""
+            raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}){why}; it is not scored")
         track.finish()
         track.t0 = track.rest_until = log["start_wall"] - offset
         track.rest_from = log["rest_wall"] - offset  # robotd's rest after its ramp in: the start pose
@@ -147,6 +152,12 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
 
 
 NOTHING_WRITTEN = "no trial folder or database row was written"
+
+
+def _no_heartbeat(longest_gap: float) -> str:
+    return (f"its watchdog heard no heartbeat for link.heartbeat_s (robotd.toml; 1 s by default), and this host's were "
+            f"at most {longest_gap:.2f} s apart (one is sent every {HEARTBEAT_S:g} s): longer than the window, this host "
+            f"was too busy to send them; shorter, the link or robotd delayed them")
 
 
 def _link_lost(robot: str, phase: str, exc: LinkError) -> str:

@@ -29,6 +29,7 @@ from test_calibration_servos import NEUTRAL, Cable, width_at
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
 FAULT_AFTER_S = 1.5  # the fault comes this long after robotd reports the trial running
+BUSY_S = 1.6  # a host loop blocked this long misses robotd's 1-s heartbeat window
 CHANNELS = [NEUTRAL[h] for h in NEUTRAL]  # neutral pulse per channel, in channel order
 
 
@@ -197,6 +198,40 @@ def test_a_killed_robotd_refuses_the_trial(robotd, tmp_path, camera):
     assert "no trial folder or database row was written" in text
     assert took < 60
     assert robotd.process.wait(timeout=10) == -signal.SIGKILL
+    nothing_written(out)
+
+
+def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_path, camera, monkeypatch):
+    """The host's loop blocks mid-trial for longer than robotd's heartbeat window (a slow tracking step, as on a
+    host busy with other work): robotd stops its trial by its watchdog, and the refusal says that this host's
+    heartbeats were that far apart, so the busy side is known. robotd logs when the last heartbeat came."""
+    from robotctl.host.track import TrialTrack
+
+    registry = uploaded(robotd, tmp_path)
+    out = tmp_path / "trials"
+    busy, add = threading.Event(), TrialTrack.add
+
+    def slow_once(self, stamp, frame):
+        if busy.is_set():
+            busy.clear()
+            time.sleep(BUSY_S)
+        return add(self, stamp, frame)
+
+    monkeypatch.setattr(TrialTrack, "add", slow_once)
+    fault = MidTrial(robotd, busy.set)
+    code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
+                           "--arena", write_arena(tmp_path), "--out", out, "--registry", registry)
+    fault.join()
+    assert code != 0
+    gap = re.search(r"robot spider9-a stopped the trial early \(stopped by: heartbeat\); its watchdog heard no heartbeat for "
+                    r"link\.heartbeat_s \(robotd\.toml; 1 s by default\), and this host's were at most (\d+\.\d\d) s apart "
+                    r"\(one is sent every 0\.25 s\): longer than the window, this host was too busy to send them", text)
+    assert gap, text
+    assert BUSY_S <= float(gap[1]) < BUSY_S + 1.0
+    last = re.search(r"trial stopped: no heartbeat for link\.heartbeat_s \(1 s\); the last came (\d+\.\d\d) s after the start command",
+                     robotd.log.read_text())
+    assert last and 0.5 < float(last[1]) < 5, robotd.log.read_text()  # mid-trial: about when the fault came
+    assert robot_status(robotd)["stopped_by"] == "heartbeat"
     nothing_written(out)
 
 
