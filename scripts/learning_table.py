@@ -3,15 +3,16 @@ and HyperNEAT (seed 0) against turbo (seeds 0 and 1), 300 evaluations of 60 s; a
 directions together (600 evaluations in total). Measured in parts, each committed as an export, so that it
 continues on a fresh machine:
 
-    python scripts/learning_table.py run PART [--db learning-table/learning-table.sqlite] [--workers 1]
-    python scripts/learning_table.py run baselines & python scripts/learning_table.py run turbo   # every part, on two cores
+    python scripts/learning_table.py run all [--db learning-table/learning-table.sqlite] [--workers 1]
+    python scripts/learning_table.py run all & python scripts/learning_table.py run all   # on two cores, sharing the work
     python scripts/learning_table.py export [--db ...]        # docs/data/learning-table/BODY.jsonl.gz, no trajectories
     python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
     python scripts/learning_table.py status [--db ...]        # each part's evaluations done, and the core-hours left
 
-PART is `baselines:BODY` (bo and hyperneat), `cmaes:BODY` (seed 0; measured on the two smallest bodies),
-`turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0); `baselines` is every body's baselines and cmaes
-parts, `turbo` every body's turbo and together parts, smallest bodies first.
+A part is `baselines:BODY` (bo and hyperneat), `cmaes:BODY` (seed 0; measured on the two smallest bodies),
+`turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0); `run all` runs every body's parts, smallest
+bodies first, piece by piece (a direction of a part, or a together run whole): several `run all`s on one
+database share the pieces, each taking the next that no other holds, so they finish together.
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt (a run made with other
 library versions is refused, not mixed), `robotctl db merge docs/data/learning-table/*.jsonl.gz --db DB`, then
 `run` continues each part where it stopped and `write` draws what is there; a case not measured yet is listed.
@@ -21,7 +22,9 @@ The export is one file per body, so that a body once complete is stored in git o
 from __future__ import annotations
 
 import argparse
+import fcntl
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -48,46 +51,82 @@ ORDER = ("gecko7", "spider9", "babyA", "babyB", "gecko12", "spider13", "babyC", 
 CMAES_BODIES = ORDER[:2]  # CMA-ES is measured against turbo on these only (the issue asks for bo and hyperneat everywhere)
 
 
-def run(part: str, db: Path, workers: int) -> None:
-    if part in ("baselines", "turbo"):
-        kinds = ("baselines", "cmaes") if part == "baselines" else ("turbo", "together")
-        for body in ORDER:
-            for kind in kinds:
-                if kind != "cmaes" or body in CMAES_BODIES:
-                    run(f"{kind}:{body}", db, workers)
-        return
-    kind, body = part.split(":")
-    directions = ",".join(f"{d:g}" for d in PAPER_DIRECTIONS)
-    args = {"baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
-            "cmaes": ["--learners", "cmaes", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
-            "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
-            "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"]}[kind]
-    subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions, *args,
-                    "--db", str(db), "--workers", str(workers)], check=True)
-
-
 PARTS = {"baselines": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "cmaes": len(PAPER_DIRECTIONS) * EVALUATIONS,
          "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "together": TOGETHER}
+LEARNER_ARGS = {"baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
+                "cmaes": ["--learners", "cmaes", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
+                "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
+                "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"]}
+Piece = tuple[str, str, float | None]  # (part, body, direction; None: a together run, one piece for all five)
+
+
+def pieces(selection: str) -> list[Piece]:
+    """The pieces of `all` (every body's parts, smallest body first, so that bodies complete one after another)
+    or of one part ("turbo:gecko17"): a direction of a part, or a together run whole."""
+    chosen = [(part, body) for body in ORDER for part in _parts(body)] if selection == "all" else [tuple(selection.split(":"))]
+    return [(part, body, direction) for part, body in chosen for direction in ((None,) if part == "together" else PAPER_DIRECTIONS)]
+
+
+def run(selection: str, db: Path, workers: int) -> None:
+    """Run each piece of `selection` not complete yet and not held by another `run` on the same database, so
+    that any number of them, one per core, share the work to the end. A piece is held by an exclusive lock on
+    its file in DB.claims/, which the experiment process inherits: it goes with the last process of a run
+    that is stopped or killed, and the next `run` resumes the piece where it stopped."""
+    claims = db.with_name(db.name + ".claims")
+    claims.mkdir(parents=True, exist_ok=True)
+    done = _scan(db)[0]
+    for piece in pieces(selection):
+        if _complete_piece(done, piece):
+            continue
+        part, body, direction = piece
+        with (claims / f"{part}-{body}-{'all' if direction is None else f'{direction:+g}'}").open("a") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                continue  # another run has it
+            if _complete_piece(_scan(db)[0], piece):  # finished by the run that held it until now
+                continue
+            os.set_inheritable(lock.fileno(), True)
+            directions = ",".join(f"{d:g}" for d in (PAPER_DIRECTIONS if direction is None else (direction,)))
+            subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions,
+                            *LEARNER_ARGS[part], "--db", str(db), "--workers", str(workers)], check=True, close_fds=False)
+
+
+def _complete_piece(done: dict[Piece, int], piece: Piece) -> bool:
+    part, _, direction = piece
+    return done.get(piece, 0) >= (PARTS[part] if direction is None else PARTS[part] // len(PAPER_DIRECTIONS))
+
+
+def _scan(db: Path) -> tuple[dict[Piece, int], dict[str, list[float]]]:
+    """Evaluations stored per piece (within each run's budget), and each body's evaluations' seconds."""
+    store = Store(db)
+    try:
+        done: dict[Piece, int] = {}
+        seconds: dict[str, list[float]] = {}
+        for run in store.runs():
+            c = run["config"]
+            if c.get("together") and c["direction"] != c["together"][0]:
+                continue  # a together run's evaluations are stored once per direction: count its first direction's
+            part = "together" if c.get("together") else "baselines" if c["learner"] in ("bo", "hyperneat") else c["learner"]
+            piece = (part, c["body"], None if part == "together" else c["direction"])
+            evaluations = store.evaluations(run["id"])
+            done[piece] = done.get(piece, 0) + min(len(evaluations), run["budget"])
+            seconds.setdefault(c["body"], []).extend(e["wall_s"] for e in evaluations.values() if e["wall_s"] is not None)
+        return done, seconds
+    finally:
+        store.close()
 
 
 def status(db: Path) -> list[str]:
     """Each part's evaluations done of those it needs, and the core-hours left at each body's median seconds
     per evaluation so far (a body not started yet: those of the bodies started, per hinge, times its hinges)."""
-    store = Store(db)
-    try:
-        done, seconds = {(body, part): 0 for body in ORDER for part in _parts(body)}, {body: [] for body in ORDER}
-        for run in store.runs():
-            c = run["config"]
-            part = "together" if c.get("together") else "baselines" if c["learner"] in ("bo", "hyperneat") else c["learner"]
-            if (c["body"], part) not in done or (part == "together" and c["direction"] != c["together"][0]):
-                continue  # a together run's evaluations are stored once per direction: count its first direction's
-            evaluations = store.evaluations(run["id"])
-            done[(c["body"], part)] += min(len(evaluations), run["budget"])
-            seconds[c["body"]] += [e["wall_s"] for e in evaluations.values() if e["wall_s"] is not None]
-    finally:
-        store.close()
+    pieces_done, seconds = _scan(db)
+    done = {(body, part): 0 for body in ORDER for part in _parts(body)}
+    for (part, body, _), n in pieces_done.items():
+        if (body, part) in done:
+            done[(body, part)] += n
     hinges = {body: len(topology(load_body(body)).oscillators) for body in ORDER}
-    measured = {body: statistics.median(s) for body, s in seconds.items() if s}
+    measured = {body: statistics.median(seconds[body]) for body in ORDER if seconds.get(body)}
     per_hinge = statistics.fmean(measured[b] / hinges[b] for b in measured) if measured else math.nan
     lines, left_s, left_n = [], 0.0, 0
     for body in ORDER:
@@ -166,9 +205,9 @@ def write(db: Path, out: Path) -> None:
     size = f" (the export: {exported / 1e6:.2f} MB, no trajectories)" if exported else ""
     lines += ["To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
               f"`robotctl db merge docs/data/learning-table/*.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
-              "then `python scripts/learning_table.py run baselines` and, beside it, `python scripts/learning_table.py run turbo`",
-              "(every part in order, one core each; a part resumes where it stopped; or one part: `baselines:BODY`, `turbo:BODY`,",
-              "`together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.", ""]
+              "then `python scripts/learning_table.py run all`, once per core (each takes the next piece - a direction of a part,",
+              "or a together run - that no other holds, and resumes it where it stopped; or one part: `baselines:BODY`,",
+              "`turbo:BODY`, `together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.", ""]
     for body in SUITE:
         if any(key[0] == body for key in data):
             path = _figure(body, data, figures / f"{body}.png")
@@ -280,13 +319,15 @@ def _figure(body: str, data, path: Path) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "export", "write", "status"))
-    parser.add_argument("part", nargs="?", help="run: baselines:BODY, cmaes:BODY, turbo:BODY, together:BODY, baselines or turbo")
+    parser.add_argument("part", nargs="?", help="run: all, or one part: baselines:BODY, cmaes:BODY, turbo:BODY or together:BODY")
     parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     if args.action == "run":
-        if not args.part or (":" not in args.part and args.part not in ("baselines", "turbo")):
-            parser.error("run needs PART: baselines:BODY, cmaes:BODY, turbo:BODY, together:BODY, baselines or turbo")
+        part, _, body = (args.part or "").partition(":")
+        if args.part != "all" and (part not in PARTS or body not in ORDER or (part == "cmaes" and body not in CMAES_BODIES)):
+            parser.error(f"run needs all or PART:BODY (PART one of {', '.join(PARTS)}; BODY one of {', '.join(ORDER)}; "
+                         f"cmaes on {' and '.join(CMAES_BODIES)} only), not {args.part!r}")
         run(args.part, args.db, args.workers)
     elif args.action == "export":
         for line in export(args.db, EXPORTS):

@@ -120,11 +120,44 @@ def test_the_export_is_one_file_per_body_and_merges_back_whole(table, tmp_path):
     fresh.close()
 
 
-def test_the_baselines_sequence_runs_cmaes_on_the_two_smallest_bodies_only(table, tmp_path, monkeypatch):
+def test_run_all_takes_every_piece_smallest_body_first_and_cmaes_on_the_two_smallest_only(table, tmp_path, monkeypatch):
     commands = []
-    monkeypatch.setattr(table.subprocess, "run", lambda command, check: commands.append(command))
-    table.run("baselines", tmp_path / "t.sqlite", 1)
-    parts = [(c[c.index("--learners") + 1], c[c.index("--bodies") + 1]) for c in commands]
-    assert parts[:5] == [("bo,hyperneat", "gecko7"), ("cmaes", "gecko7"), ("bo,hyperneat", "spider9"), ("cmaes", "spider9"),
-                         ("bo,hyperneat", "babyA")]
-    assert len(parts) == 9 + 2 and sum(learners == "cmaes" for learners, _ in parts) == 2
+    monkeypatch.setattr(table.subprocess, "run", lambda command, **kwargs: commands.append(command))
+    table.run("all", tmp_path / "t.sqlite", 1)
+    pieces = [(c[c.index("--learners") + 1], c[c.index("--bodies") + 1], c[c.index("--directions") + 1]) for c in commands]
+    assert pieces[:6] == [("bo,hyperneat", "gecko7", d) for d in ("40", "20", "0", "-20", "-40")] + [("cmaes", "gecko7", "40")]
+    assert pieces[14] == ("turbo", "gecko7", "-40") and pieces[15] == ("turbo", "gecko7", "40,20,0,-20,-40")
+    assert "--together" in commands[15] and "--together" not in commands[14]
+    assert len(pieces) == 9 * (5 + 5 + 1) + 2 * 5
+    assert {body for learners, body, _ in pieces if learners == "cmaes"} == {"gecko7", "spider9"}
+
+
+def test_a_run_skips_the_pieces_done_and_those_another_run_holds(table, tmp_path, monkeypatch):
+    """Two `run`s on one database share the work: a piece whose claim another holds is left to it, and the
+    claim is held while the piece runs."""
+    import fcntl
+
+    db = tmp_path / "t.sqlite"
+    store = Store(db)
+    add_run(store, "bo", "gecko7", 40.0, "bo", 0, ramp(3.0, 300))
+    add_run(store, "hn", "gecko7", 40.0, "hyperneat", 0, ramp(2.0, 300))
+    add_run(store, "bo20", "gecko7", 20.0, "bo", 0, ramp(3.0, 300))  # hyperneat not yet: +20 is not done
+    store.close()
+    claims = tmp_path / "t.sqlite.claims"
+    claims.mkdir()
+    other = (claims / "baselines-gecko7-+20").open("a")  # another run's claim
+    fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    ran = []
+
+    def experiment(command, **kwargs):
+        ran.append(command[command.index("--directions") + 1])
+        with (claims / f"baselines-gecko7-{float(ran[-1]):+g}").open("a") as mine, pytest.raises(BlockingIOError):
+            fcntl.flock(mine, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held by the run while its experiment runs
+
+    monkeypatch.setattr(table.subprocess, "run", experiment)
+    table.run("baselines:gecko7", db, 1)
+    assert ran == ["0", "-20", "-40"]
+    other.close()
+    ran.clear()
+    table.run("baselines:gecko7", db, 1)
+    assert ran == ["20", "0", "-20", "-40"]  # released: taken up (the fake experiment stored nothing)
