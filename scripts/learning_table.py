@@ -279,11 +279,11 @@ def _goals(measured: list, total: int) -> list[str]:
         ours = [at(row["turbo x5"][0]["fitness"], TOGETHER) for _, _, row in together]
         theirs = [at(row["bo"][0]["fitness"], 300) for _, _, row in together]
         lines.append(line(f"turbo x5 at {TOGETHER} in total against BO at 300 per direction ({len(together)} cases)", ours, theirs))
-    misses = [f"{b} {d:+g} ({statistics.fmean(r['speed'][EVALUATIONS - 1] for r in row['turbo']):.2f} m/min, "
-              f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in row['turbo']):.1f} deg)"
+    misses = [f"{b} {d:+g} (" + ", ".join(f"{r['speed'][EVALUATIONS - 1]:.2f} m/min {r['deviation'][EVALUATIONS - 1]:.1f} deg"
+                                   for r in row["turbo"]) + ")"
               for b, d, row in measured
               if not all(r["deviation"][EVALUATIONS - 1] <= 10 and r["speed"][EVALUATIONS - 1] >= 1 for r in row["turbo"])]
-    lines.append("- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers): "
+    lines.append("- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, each seed's): "
                  + (f"missed in {len(misses)}: " + "; ".join(misses) if misses else "met"))
     return lines
 

@@ -55,7 +55,7 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     # two cases are too few for a signed-rank test: ahead on the mean, not shown to be significant
     assert "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly (ahead in 2 of 2 cases)" in text
     assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.600 against 3.000, met on the mean" in text
-    assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers): met" in text
+    assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, each seed's): met" in text
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
     assert "| spider9 | +0 | 0.40 / 0.80 / 2.40 | 0.57 / 1.13 / 3.40 (2) | 0.50 / 1.00 / 3.00 |" in text
     assert "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; bo 0.50 / 1.00 / 3.00." in text
@@ -73,6 +73,10 @@ def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(ta
     assert "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon p = 0.031)" in lines
     level = [(b, d, {**row, "turbo": runs(3.0)}) for b, d, row in ahead]
     assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in table._goals(level, 45)
+    crooked = {"fitness": np.asarray(ramp(3.0, 300)), "speed": np.full(300, 2.5), "deviation": np.full(300, 12.0)}
+    one_seed_off = [("spider9", 0.0, {**ahead[0][2], "turbo": [*runs(3.0), crooked]})]  # the mean, 8.5 deg, would pass
+    assert table._goals(one_seed_off, 45)[-1] == ("- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, "
+                                                  "each seed's): missed in 1: spider9 +0 (2.00 m/min 5.0 deg, 2.50 m/min 12.0 deg)")
 
 
 def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp_path):
