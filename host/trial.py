@@ -152,10 +152,11 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
 
 
 NOTHING_WRITTEN = "no trial folder or database row was written"
+WATCHDOG = "link.heartbeat_s (robotd.toml; 1 s by default)"  # robotd's window without a heartbeat
 
 
 def _no_heartbeat(longest_gap: float) -> str:
-    return (f"its watchdog heard no heartbeat for link.heartbeat_s (robotd.toml; 1 s by default), and this host's were "
+    return (f"its watchdog heard no heartbeat for {WATCHDOG}, and this host's were "
             f"at most {longest_gap:.2f} s apart (one is sent every {HEARTBEAT_S:g} s): longer than the window, this host "
             f"was too busy to send them; shorter, the link or robotd delayed them")
 
@@ -167,7 +168,7 @@ def _link_lost(robot: str, phase: str, exc: LinkError) -> str:
     if phase == "ended":
         return f"robot {robot} {what} after its trial ended ({exc}): its log could not be read; {NOTHING_WRITTEN}. Its servos are relaxed"
     return (f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by its heartbeat "
-            f"watchdog once no heartbeat has come for link.heartbeat_s (robotd.toml; 1 s by default), ramps the servos to neutral "
+            f"watchdog once no heartbeat has come for {WATCHDOG}, ramps the servos to neutral "
             f"and relaxes them; if robotd was killed, its servos are limp already (no process drives them)")
 
 

@@ -220,7 +220,7 @@ def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_pa
     monkeypatch.setattr(TrialTrack, "add", slow_once)
     fault = MidTrial(robotd, busy.set)
     code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
-                           "--arena", write_arena(tmp_path), "--out", out, "--registry", registry)
+                        "--arena", write_arena(tmp_path), "--out", out, "--registry", registry)
     fault.join()
     assert code != 0
     gap = re.search(r"robot spider9-a stopped the trial early \(stopped by: heartbeat\); its watchdog heard no heartbeat for "
