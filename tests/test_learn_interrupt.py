@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from concurrent.futures import Future, wait
+from multiprocessing import connection
 from pathlib import Path
 
 import pytest
@@ -167,9 +168,8 @@ def test_a_stopped_local_pool_cancels_what_runs_and_ends_its_workers():
     started = time.monotonic()
     wait([future])
     assert time.monotonic() - started < 2.0 and future.cancelled()
-    for worker in workers:
-        worker.join(5)
-        assert not worker.is_alive()
+    for worker in workers:  # its sentinel, not join(): the pool's own thread joins (reaps) it concurrently
+        assert connection.wait([worker.sentinel], timeout=5), f"worker {worker.pid} still runs 5 s after shutdown"
     with pytest.raises(RuntimeError):
         pool.submit(time.sleep, 0)
 
