@@ -13,6 +13,7 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 from ..core.errors import ConfigError, RobotctlError
 from . import realtime
@@ -21,6 +22,7 @@ from .robot import Robot
 from .server import serial_link, tcp_server
 
 log = logging.getLogger("robotd")
+DEFAULT_CONFIG = "/etc/robotd.toml"
 
 
 @contextlib.contextmanager
@@ -42,8 +44,12 @@ def make_robot(config: RobotConfig) -> Robot:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="robotd", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default="/etc/robotd.toml")
+    parser.add_argument("--config", default=DEFAULT_CONFIG, help=f"the robot's configuration (default: {DEFAULT_CONFIG})")
     args = parser.parse_args(argv)
+    if not Path(args.config).exists():
+        print(f"robotd: {args.config}: no such file; give the robot's configuration with --config FILE "
+              f"(docs/robot.md; an example: examples/robotd-spider9.toml)", file=sys.stderr)
+        return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s robotd %(levelname)s %(message)s")
     try:
         config = load_config(args.config)

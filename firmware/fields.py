@@ -3,6 +3,9 @@ the file, the table, the key, the value and what was expected ("robotd.toml.driv
 
 from __future__ import annotations
 
+import contextlib
+import warnings
+from collections.abc import Iterator
 from typing import Any
 
 from ..core.body import Body
@@ -47,3 +50,23 @@ def pin_factory(table: dict, where: str) -> str:
     if factory not in PIN_FACTORIES:
         raise ConfigError(f"{where}.pin_factory: {factory!r} is not one of {', '.join(PIN_FACTORIES)}")
     return factory
+
+
+@contextlib.contextmanager
+def opening_pins(where: str) -> Iterator[None]:
+    """gpiozero devices opened for table `where`: a machine without GPIO (no pin factory loads) or a pin it does
+    not have is a one-line ConfigError that names the fix, not gpiozero's traceback (nor its warnings about each
+    pin library it tried; they are passed on when a factory did load)."""
+    from gpiozero.exc import BadPinFactory, PinError
+
+    try:
+        with warnings.catch_warnings(record=True) as tried:
+            warnings.simplefilter("always")
+            yield
+    except BadPinFactory:
+        raise ConfigError(f"{where}: this machine has no GPIO (gpiozero loads no pin factory); run robotd on the "
+                          f"robot's Pi, or set {where}.pin_factory = \"mock\" for a dry run") from None
+    except PinError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    for warning in tried:
+        warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)

@@ -64,6 +64,7 @@ COMMANDS: dict[str, dict[str, Field]] = {
         "last": flag(False),
     },
     "delete": {"name": NAME},
+    "get": {"name": NAME},
     "start": {
         "name": Field((str,), NAME.expected, NAME.ok, None),
         "direction": number("degrees in [-180, 180]", lambda v: -180 <= v <= 180, None),

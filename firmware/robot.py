@@ -27,6 +27,7 @@ from ..core.pulses import ServoCalibration
 from ..core.topology import topology
 from . import realtime
 from .config import ConfigError, RobotConfig
+from .fields import opening_pins
 from .loop import ControlLoop, TrialLog
 from .pose_hold import PoseHold
 from .requests import check, reply_id, shown
@@ -84,7 +85,10 @@ class Robot:
             from gpiozero.pins.mock import MockFactory
 
             pin_factory = MockFactory()
-        self.panel = Panel(config.led_pin, config.button_pin, self.button_pressed, pin_factory) if (config.led_pin, config.button_pin) != (None, None) else None
+        self.panel = None
+        if (config.led_pin, config.button_pin) != (None, None):
+            with opening_pins(f"{config.source}.status"):
+                self.panel = Panel(config.led_pin, config.button_pin, self.button_pressed, pin_factory)
 
     def button_pressed(self) -> None:
         if self.running or self.pose_hold.held:
@@ -144,6 +148,7 @@ class Robot:
                 "direction_deg": controller.direction_deg,
                 "weights_sha256": hashlib.sha256(json.dumps(controller.weights.tolist()).encode()).hexdigest()[:16],
                 "sim_fitness": controller.provenance.get("sim_fitness"),
+                "sim_duration_s": controller.provenance.get("duration_s"),
             }
         return out
 
@@ -213,6 +218,13 @@ class Robot:
 
     def cmd_list(self, request: dict) -> dict:
         return {"controllers": self.controllers()}
+
+    def cmd_get(self, request: dict) -> dict:
+        """The stored controller file, as uploaded (the host simulates it for a trial of another duration)."""
+        text = self._stored(request["name"]).read_text()
+        if len(text) > MAX_PAYLOAD // 2:  # the reply's frame must hold it, JSON-escaped
+            raise CommandError(f"get: controller {request['name']!r} is {len(text)} bytes, more than a reply holds ({MAX_PAYLOAD // 2})")
+        return {"controller": text}
 
     def cmd_delete(self, request: dict) -> dict:
         self._stored(request["name"]).unlink()

@@ -18,10 +18,11 @@ stamps of the first `FPS_FRAMES` frames, which `frames()` reads before it yields
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -29,11 +30,18 @@ import numpy as np
 
 from ..core.errors import CaptureError
 
+# A camera that cannot be opened is robotctl's to report, in one line: not FFmpeg's and OpenCV's own log lines
+# before it ("[tcp @ 0x...] Connection ... failed", "[ WARN:0@0.17] global cap.cpp..."). Set either variable to
+# see them.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET, read when FFmpeg first opens a stream
+if "OPENCV_LOG_LEVEL" not in os.environ:
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+
 STALL_S = 1.0  # a live camera silent this long has stalled: 10 frame periods at 10 fps, 15 at 15; the tracker
                # bridges a lost marker for 2 s, so a trial loses nothing to a shorter hiccup
 FPS_FRAMES = 10  # the first frames of a live camera, whose median interval is its frame rate
 QUEUE_FRAMES = 8  # frames a live camera's reader holds ahead of the consumer; when full it waits (as read() did)
-WAIT_SLICE_S = 0.05  # while waiting for a frame, `idle` is called this often
+WAIT_SLICE_S = 0.05  # a wait for a frame (or for room in the queue) looks again this often
 URL_OPEN_TIMEOUT_MS, URL_READ_TIMEOUT_MS = 10_000, 5_000  # FFmpeg's own: a stalled read ends after 5 s at most
 _END = object()
 
@@ -49,12 +57,10 @@ class FrameSource:
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
         self._closing = threading.Event()
 
-    def frames(self, idle: Callable[[], None] | None = None) -> Iterator[tuple[float, np.ndarray]]:
-        """(stamp, frame) until the source ends. A live camera: `idle()`, if given, is called every
-        WAIT_SLICE_S while no frame has come (a trial's heartbeat goes on while the camera is late), and
-        CaptureError is raised when none has come for STALL_S."""
+    def frames(self) -> Iterator[tuple[float, np.ndarray]]:
+        """(stamp, frame) until the source ends. A live camera: CaptureError when none has come for STALL_S."""
         if not self.is_file:
-            yield from self._camera_frames(idle)
+            yield from self._camera_frames()
             return
         index = 0
         while True:
@@ -73,13 +79,13 @@ class FrameSource:
             index += 1
             yield stamp, frame
 
-    def _camera_frames(self, idle: Callable[[], None] | None) -> Iterator[tuple[float, np.ndarray]]:
+    def _camera_frames(self) -> Iterator[tuple[float, np.ndarray]]:
         if self._reader is None:
             self._reader = threading.Thread(target=self._read, name=f"capture {self.name}", daemon=True)
             self._reader.start()
         first = []  # the frames that measure the frame rate, yielded once it is known
         while True:
-            item = self._next(idle, started=bool(first) or self.fps_measured)
+            item = self._next(started=bool(first) or self.fps_measured)
             if item is _END:
                 break
             if self.fps_measured:
@@ -95,7 +101,7 @@ class FrameSource:
         elif not first and not self.fps_measured:
             raise CaptureError(f"{self.name}: no frame could be read (the stream sends nothing OpenCV can decode?)")
 
-    def _next(self, idle: Callable[[], None] | None, started: bool):
+    def _next(self, started: bool):
         """The next (stamp, frame) from the reader, or _END; CaptureError after STALL_S without one."""
         waited_from = time.monotonic()
         while True:
@@ -107,8 +113,6 @@ class FrameSource:
                     raise CaptureError(f"{self.name}: no frame for {silent:.1f} s (the camera stream stalled; limit {STALL_S:g} s)") from None
                 if silent >= URL_OPEN_TIMEOUT_MS / 1000:  # not one frame yet: the stream never started
                     raise CaptureError(f"{self.name}: no frame for {silent:.1f} s after it was opened") from None
-                if idle is not None:
-                    idle()
                 continue
             if isinstance(item, BaseException):
                 raise CaptureError(f"{self.name}: reading a frame failed: {item}") from item

@@ -21,9 +21,29 @@ from .commands import (
 )
 
 
+SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in the order of a lab's work
+    "Bodies and controllers": ("robots", "inspect", "controller", "fitness"),
+    "Simulation and learning": ("sim", "learn", "experiment", "report", "db"),
+    "Robots": ("status", "stop", "upload", "delete"),
+    "Calibration": ("calibrate", "markers"),
+    "Trials": ("trial", "score"),
+    "Without a robot": ("lab",),
+}
+
+
 class _Group(click.Group):
     """The toolkit's own errors (`core.errors`) and file errors that name their file become one line (exit
-    1); anything else is a bug and keeps its traceback."""
+    1); anything else is a bug and keeps its traceback. The help lists the commands by SECTIONS, each summary
+    whole."""
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        listed = [name for names in SECTIONS.values() for name in names]
+        unlisted = sorted(set(self.list_commands(ctx)) - set(listed))
+        for title, names in (*SECTIONS.items(), ("Other commands", tuple(unlisted))):
+            rows = [(name, self.commands[name].get_short_help_str(limit=1000)) for name in names if name in self.commands]
+            if rows:
+                with formatter.section(title):
+                    formatter.write_dl(rows)
 
     def invoke(self, ctx: click.Context):
         try:
@@ -39,7 +59,8 @@ class _Group(click.Group):
 @click.group(cls=_Group)
 @click.version_option(package_name="robotctl")
 def cli() -> None:
-    """Directed locomotion for modular robots: bodies, CPG controllers, simulation and scoring."""
+    """Directed locomotion for modular robots: bodies and CPG controllers, simulation and learning, the robots
+    (upload, calibration, camera-scored trials) and a virtual lab to try it all without one."""
 
 
 cli.add_command(bodies.robots)

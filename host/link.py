@@ -3,7 +3,8 @@
 `Link.call` sends one request and waits for the reply with its id. A timeout or a corrupted reply frame
 fails the attempt; an idempotent request is then sent again with a new id (a late reply to an earlier
 attempt of the same call is still accepted). A request that must not run twice (`start`) is sent with
-`retry=False`. `connect` opens a registry entry's link, authenticates when the robot asks for it, and
+`retry=False`. Calls from several threads (a trial's heartbeats beside its frame loop) take turns: one request
+and its reply at a time. `connect` opens a registry entry's link, authenticates when the robot asks for it, and
 refuses a robot whose body is not the registry's.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import threading
 import time
 from typing import Self
 
@@ -38,6 +40,7 @@ class Link:
         self.hello: dict | None = None
         self._decoder = Decoder()
         self._next_id = 0
+        self._turn = threading.RLock()  # one request and its reply at a time; re-entrant for `authenticate`
         try:
             self.line = serial.serial_for_url(url, baudrate=baudrate, timeout=min(IDLE_S, timeout))  # one read's wait
         except (OSError, ValueError) as exc:  # pyserial's SerialException is an OSError
@@ -47,10 +50,11 @@ class Link:
         """One request; its reply (ok) or RobotRefused (not ok) or NoReply."""
         attempts, ids = 1 + (self.retries if retry else 0), set()
         for _ in range(attempts):
-            self._next_id += 1
-            ids.add(self._next_id)
-            self._write(encode(REQUEST, {"id": self._next_id, "cmd": cmd, **args}))
-            reply = self._receive(ids)
+            with self._turn:
+                self._next_id += 1
+                ids.add(self._next_id)
+                self._write(encode(REQUEST, {"id": self._next_id, "cmd": cmd, **args}))
+                reply = self._receive(ids)
             if reply is not None:
                 if reply.get("ok") is not True:
                     error = str(reply.get("error", ""))

@@ -39,6 +39,7 @@ SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the c
 # the frames' times (on a live camera's wall clock they carry 1e-7 s of it).
 MAX_GAP_S = 2.0
 AT_FIX_S = 1e-6  # a sample point this close to a good fix is at that fix: no gap around it
+SILENT_PERIODS = 2.0  # a camera that sent no frame for this many frame periods (beyond the one expected) lost the marker
 # The tracker's systematic heading error (one standard deviation), in degrees times the marker's side in
 # pixels: what averaging rest frames cannot remove, as the heading error depends on how the marker's edges
 # lie on the pixel grid. Measured on synthetic frames with exact truth (host/synthetic.py: the tests' tilted
@@ -72,7 +73,7 @@ class SamplePoint:
 
     t: float
     bridged: bool = False
-    lost_s: float = 0.0  # how long the marker was lost (the frames not tracked times the frame period)
+    lost_s: float = 0.0  # how long the marker was lost: the time between the fixes around it, less one frame period
     fix_before_s: float | None = None
     fix_after_s: float | None = None
 
@@ -173,15 +174,19 @@ class TrialTrack:
         return float(np.median(np.diff([f.t for f in self.fixes])))
 
     def sample_points(self, trajectory: Trajectory, times: Sequence[float]) -> list[SamplePoint]:
-        """How each sample point's position was found from `trajectory` (this track's): between the
-        fixes of consecutive frames, or bridged across a gap of up to MAX_GAP_S. A longer gap refuses the
-        trial, naming the sample points and the gaps' times."""
+        """How each sample point's position was found from `trajectory` (this track's): between the fixes of two
+        frames with none lost between them, or bridged across a gap of up to MAX_GAP_S where the marker was lost
+        (frames without a good fix, or a camera silent for more than SILENT_PERIODS frame periods). A longer gap
+        refuses the trial, naming the sample points and the gaps' times. A live camera's stamps jitter: two
+        frames a period and a half apart lost nothing."""
         t, period = trajectory.t, self.frame_period()
+        lost_at = np.array([f.t - self.t0 for f in self.fixes if f.status != "ok"])
         points, refused = [], []
         for at, i in zip(times, np.searchsorted(t, np.asarray(times) - AT_FIX_S).clip(1, len(t) - 1)):
             before, after = float(t[i - 1]), float(t[i])
             lost = after - before - period
-            if min(abs(after - at), abs(at - before)) <= AT_FIX_S or lost < period / 2:
+            missed = np.count_nonzero((lost_at > before) & (lost_at < after))
+            if min(abs(after - at), abs(at - before)) <= AT_FIX_S or (not missed and lost < SILENT_PERIODS * period):
                 points.append(SamplePoint(float(at)))
             elif lost <= MAX_GAP_S + period / 2:
                 points.append(SamplePoint(float(at), True, lost, before, after))

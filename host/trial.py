@@ -4,7 +4,8 @@ live, and is scored with the same fitness as in simulation.
 Clocks: frames are stamped on the host's clock, the robot logs tick 0 (`start_wall`) on its own. Before the
 start the host asks the robot's time a few times and keeps the reply with the shortest round trip: the
 offset between the clocks is known to half that round trip, which the summary reports. The trial is started
-with a heartbeat, so a host that dies mid-trial stops the robot; any failure on the host stops it too.
+with a heartbeat, sent from a thread of its own (`heartbeat`), so a host that dies mid-trial stops the robot
+and a busy one does not; any failure on the host stops it too.
 
 Faults: a camera that stalls (no frame for capture.STALL_S) refuses the trial and stops the robot; a link that
 drops or a robotd that dies refuses it without another word to the robot (robotd's heartbeat watchdog
@@ -15,6 +16,7 @@ together by `write_trial` once the trial is scored.
 
 from __future__ import annotations
 
+import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,9 +24,12 @@ from pathlib import Path
 
 import cv2
 
+from ..core.body import Body
+from ..core.controller import parse_controller
 from ..core.errors import CaptureError, LinkError, NoReply, TrialError
 from .arena import Arena
 from .capture import FrameSource
+from .heartbeat import HEARTBEAT_S, Heartbeat
 from .link import Link, RobotRefused
 from .registry import RobotEntry
 from .track import TrialTrack
@@ -33,8 +38,22 @@ from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
 from .upload import for_direction
 
-HEARTBEAT_S = 0.25
 CLOCK_PINGS = 7
+
+
+class Phase(enum.Enum):
+    REST = "rest"  # in view, limp, before the start command
+    TRIAL = "trial"  # from the start command on: the robot may be running, even if the reply to `start` is lost
+    ENDING = "ending"  # the duration is over; the robot ramps out, until it reports its trial over
+    ENDED = "ended"  # the robot is back at neutral, relaxed; the tail is captured
+
+    @property
+    def moving(self) -> bool:
+        return self in (Phase.TRIAL, Phase.ENDING)
+
+
+class TrialInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a trial; the message says what became of the robot and what was kept."""
 
 
 @dataclass(frozen=True)
@@ -71,64 +90,86 @@ def clock_offset(link: Link) -> tuple[float, float]:
     return best[0], best[1] / 2
 
 
+def simulated(link: Link, name: str, held: dict, body: Body, plan: TrialPlan) -> dict:
+    """What the simulator gives the controller for this trial's direction and duration: the learning run's own
+    figure when it evaluated as long, else a simulation of the controller the robot holds (fetched with `get`).
+    A fitness of another duration is not comparable: a 20-s trial goes a third of a 60-s one's way."""
+    if held.get("sim_fitness") is not None and held.get("sim_duration_s") == plan.duration_s:
+        return {"sim_fitness": held["sim_fitness"], "sim_duration_s": plan.duration_s, "sim_by": "the learning run"}
+    from ..sim.simulator import SimConfig, evaluate
+
+    try:
+        text = link.call("get", name=name)["controller"]
+    except RobotRefused as exc:  # a robotd from before `get`
+        return {"sim_fitness": None, "sim_duration_s": None, "sim_by": f"not comparable: {exc.error}"}
+    controller = parse_controller(text, f"{link.name}:{name}")
+    result = evaluate(body, controller, plan.direction_deg, plan.duration_s, config=SimConfig(modules=controller.provenance.get("modules")))
+    return {"sim_fitness": result.score.fitness, "sim_duration_s": plan.duration_s, "sim_by": "simulated for this trial"}
+
+
 def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, plan: TrialPlan, folder: Path, db: TrialsDB,
-              progress: Callable[[str, float, Fix | None], None] | None = None) -> TrialResult:
+              progress: Callable[[str, float, Fix | None], None] | None = None,
+              check: Callable[[], None] | None = None) -> TrialResult:
+    """One trial, written to `folder` and `db` once scored. `progress(phase, seconds, fix)` per frame: seconds into
+    the rest, into the trial (up to its duration), or since its duration ended. `check()`, if given, runs once the robot has
+    ended its trial and before anything is written: it raises TrialError for a trial that cannot be trusted."""
     name, controller = held_controller(link, plan.direction_deg)
     offset, offset_uncertainty = clock_offset(link)
     track = TrialTrack(arena.with_robot_id(entry.marker_id))
     folder.parent.mkdir(parents=True, exist_ok=True)
     video_path = folder.parent / f".{folder.name}.video.mp4"
     writer = None
-    phase = "rest"  # then "trial" once `start` is sent, "ended" once the robot reports it over
-    started_at = last_beat = 0.0  # host time of the start command, of the last heartbeat sent
-    longest_gap = 0.0  # between two heartbeats sent (the start command counts as one): says which side was late
-
-    def beat() -> None:
-        """A heartbeat, if one is due: per frame, and while the camera is late (the source calls it)."""
-        nonlocal last_beat, longest_gap
-        if phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
-            sent = time.time()
-            longest_gap = max(longest_gap, sent - last_beat)
-            link.call("heartbeat")
-            last_beat = sent
+    heartbeat = Heartbeat(link)
+    phase = Phase.REST
+    started_at = polled_at = 0.0  # host time of the start command, of the last look at whether the robot still runs
 
     try:
         first = ended_at = None
-        for stamp, frame in source.frames(idle=beat):
+        for stamp, frame in source.frames():
+            heartbeat.check()
             if writer is None:  # a live camera's fps is measured on its first frames before the first is yielded
                 writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (frame.shape[1], frame.shape[0]))
                 first = stamp
             writer.write(frame)
             fix = track.add(stamp, frame)
-            if phase == "rest" and stamp - first >= plan.rest_s:
-                phase = "trial"  # from here on the robot may be running, even if the reply to `start` is lost
-                last_beat = time.time()
+            now = time.time()
+            if phase is Phase.REST and stamp - first >= plan.rest_s:
+                phase = Phase.TRIAL
                 link.call("start", retry=False, name=name, duration=plan.duration_s, heartbeat=True)
-                started_at = time.time()
-            elif phase == "trial" and time.time() - last_beat >= HEARTBEAT_S:
-                beat()
-                if time.time() - started_at >= plan.duration_s and not link.call("status")["running"]:
-                    phase, ended_at = "ended", stamp  # the robot is back at neutral, relaxed
+                heartbeat.start()  # the start command was the first
+                started_at = now = time.time()
+            elif phase.moving and now - started_at >= plan.duration_s:
+                phase = Phase.ENDING
+                if now - polled_at >= HEARTBEAT_S:
+                    polled_at = now
+                    if not link.call("status")["running"]:
+                        phase, ended_at = Phase.ENDED, stamp
             if progress:
-                progress(*(("rest", stamp - first) if phase == "rest" else ("trial", stamp - started_at)), fix)
+                elapsed = stamp - first if phase is Phase.REST else now - started_at
+                progress(phase.value, elapsed if phase is Phase.REST else min(elapsed, plan.duration_s) if phase is Phase.TRIAL
+                         else elapsed - plan.duration_s, fix)
             if ended_at is not None and stamp - ended_at >= plan.tail_s:
                 break
         else:
             raise TrialError(f"{source.name}: the frames ended before the trial did")
+        heartbeat.stop()
         writer.release()
         writer = None
         log = link.call("log", arrays=False)["log"]
         if log["stopped_by"] != "end":
-            why = f"; {_no_heartbeat(longest_gap)}" if log["stopped_by"] == "heartbeat" else ""
+            why = f"; {_no_heartbeat(heartbeat.longest_gap)}" if log["stopped_by"] == "heartbeat" else ""
             raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}){why}; it is not scored")
+        if check is not None:
+            check()
         track.finish()
         track.t0 = track.rest_until = log["start_wall"] - offset
         track.rest_from = log["rest_wall"] - offset  # robotd's rest after its ramp in: the start pose
         info = {
             "robot": entry.name, "body": entry.body.name, "repetition": db.next_repetition(entry.name, controller["weights_sha256"], plan.direction_deg),
-            "controller": {"name": name, **controller}, "started_at": track.t0, "stopped_by": log["stopped_by"],
+            "controller": {"name": name, **controller, **simulated(link, name, controller, entry.body, plan)},
+            "started_at": track.t0, "stopped_by": log["stopped_by"],
             "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty}, "camera_source": source.name,
-            "camera_fps": source.fps,
+            "camera_fps": source.fps, "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(heartbeat.longest_gap, 4)},
         }
         try:
             result = TrialResult.from_track(track, plan.direction_deg, plan.duration_s, info)
@@ -139,13 +180,18 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
     except LinkError as exc:  # the link dropped or robotd died: nothing can be sent; robotd looks after itself
         raise TrialError(f"trial refused: {_link_lost(entry.name, phase, exc)}") from None
     except CaptureError as exc:
-        stopped = _stop_quietly(link) if phase == "trial" else ""
+        stopped = _stop_quietly(link) if phase.moving else ""
         raise TrialError(f"trial refused: {exc}{stopped}; {NOTHING_WRITTEN}") from None
+    except KeyboardInterrupt:
+        heartbeat.stop()
+        stopped = {Phase.REST: "; the robot had not been started", Phase.ENDED: "; the robot had ended its trial"}
+        raise TrialInterrupted(f"trial interrupted{stopped.get(phase) or _stop_quietly(link)}; {NOTHING_WRITTEN}") from None
     except BaseException:
-        if phase == "trial":
+        if phase.moving:
             _stop_quietly(link)
         raise
     finally:
+        heartbeat.stop()
         if writer is not None:
             writer.release()
         video_path.unlink(missing_ok=True)
@@ -161,11 +207,11 @@ def _no_heartbeat(longest_gap: float) -> str:
             f"was too busy to send them; shorter, the link or robotd delayed them")
 
 
-def _link_lost(robot: str, phase: str, exc: LinkError) -> str:
+def _link_lost(robot: str, phase: Phase, exc: LinkError) -> str:
     what = "does not answer" if isinstance(exc, NoReply) else "lost the link"
-    if phase == "rest":
+    if phase is Phase.REST:
         return f"robot {robot} {what} before the start ({exc}); the robot was not started; {NOTHING_WRITTEN}"
-    if phase == "ended":
+    if phase is Phase.ENDED:
         return f"robot {robot} {what} after its trial ended ({exc}): its log could not be read; {NOTHING_WRITTEN}. Its servos are relaxed"
     return (f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by its heartbeat "
             f"watchdog once no heartbeat has come for {WATCHDOG}, ramps the servos to neutral "

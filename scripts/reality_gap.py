@@ -1,5 +1,5 @@
 """The reality gap, measured in the virtual lab (docs/lab.md, "The reality gap"): for each controller in
-CONTROLLERS (`robotctl experiment --config docs/data/reality-gap-grid.toml --out CONTROLLERS`), the
+CONTROLLERS (`robotctl experiment --config docs/data/reality-gap-grid.toml --output CONTROLLERS`), the
 simulator's fitness against a virtual-lab trial's of the same duration, in three phases:
 
     none      `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera, the tracker)
@@ -114,7 +114,7 @@ def measure(controllers: Path, results: Path, work: Path, duration: float) -> No
                     row = {"phase": phase, "body": body, "direction": controller.direction_deg, "duration_s": duration,
                            "sim_fitness": sim.fitness, "sim_displacement_m": sim.displacement_m, "sim_deviation_deg": sim.deviation_deg}
                     try:
-                        trial = json.loads(robotctl(folder, "trial", "--robot", body, "--direction", f"{controller.direction_deg:g}",
+                        trial = json.loads(robotctl(folder, "trial", body, "--direction", f"{controller.direction_deg:g}",
                                                     "--duration", f"{duration:g}", "--rest", "1", "--camera", lab.camera_url,
                                                     "--yes", "--json"))[0]
                         row.update(lab_fitness=trial["fitness"], lab_displacement_m=trial["score"]["displacement_m"],

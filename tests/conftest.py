@@ -126,6 +126,13 @@ class Robotd:
         return path
 
 
+@pytest.fixture(autouse=True)
+def _an_empty_working_directory(tmp_path_factory, monkeypatch):
+    """Every test runs in an empty folder of its own, so none sees or leaves what is in the folder pytest was
+    started from (the README's main command leaves best.json, results.sqlite and report/ in the checkout)."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+
+
 @pytest.fixture
 def quick_socket_close(monkeypatch):
     """pyserial's socket:// close sleeps 0.3 s ("in case of quick reconnects, give the server some time");

@@ -207,6 +207,31 @@ def test_a_link_that_cannot_be_opened_is_one_line_naming_its_key(tmp_path, repla
     assert re.match(r"robotd: " + str(tmp_path) + "/" + line, result.stderr), result.stderr
 
 
+@pytest.mark.parametrize("replace, key", [
+    ({'type = "fake"': 'type = "gpio"', "i2c_bus = 1 ": "# i2c_bus = 1 ", "address = 0x40\n": "",
+      "channels = [0, 1, 2, 3, 4, 5, 6, 7]": "pins = [5, 6, 12, 13, 16, 19, 20, 21]", '[status]\npin_factory = "mock"': "[status]"}, "driver"),
+    ({'[status]\npin_factory = "mock"': "[status]"}, "status"),  # the example's led_pin and button_pin
+])
+def test_gpio_on_a_machine_without_gpio_is_one_line_naming_the_fix(tmp_path, replace, key):
+    """This machine has no GPIO, like a lab machine: gpiozero finds no pin factory. robotd says so in one line
+    (no traceback, none of gpiozero's fallback warnings) and names the fix."""
+    config = daemon_config(tmp_path, **replace)
+    env = {k: v for k, v in os.environ.items() if k != "GPIOZERO_PIN_FACTORY"}
+    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+                            capture_output=True, text=True, timeout=60, env=env)
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.startswith(f"robotd: {config}.{key}: this machine has no GPIO"), result.stderr
+    assert f'{key}.pin_factory = "mock"' in result.stderr
+
+
+def test_a_missing_configuration_names_the_option_that_gives_it(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(tmp_path / "robotd.toml")],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert f"{tmp_path}/robotd.toml: no such file" in result.stderr and "--config FILE" in result.stderr
+
+
 def test_a_client_that_hangs_up_is_one_log_line(tmp_path, caplog, capsys):
     """A client that sends requests and resets the connection before reading the replies: robotd logs one
     line for it, prints no traceback, and answers the next client."""

@@ -35,6 +35,7 @@ VALID = {  # a request of each command with fields that pass (one field is then 
     "auth": {"hmac": "0" * 64},
     "upload": {"name": "fuzzed", "sha256": "0" * 64, "index": 0, "data": "", "last": True},
     "delete": {"name": "no-such-controller"},
+    "get": {"name": "no-such-controller"},
     "start": {"direction": 40, "duration": 1, "delay": 0, "heartbeat": True},
     "log": {"offset": 0, "arrays": False},
     "set_calibration": {"calibration": {"servos": {}}},

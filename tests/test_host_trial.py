@@ -29,7 +29,7 @@ def camera_video(walk_video):
 
 def run(*args):
     result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
-    return result.exit_code, result.output
+    return result.exit_code, result.stdout if "--json" in args else result.output  # with --json, stdout is the JSON alone
 
 
 def uploaded(robotd, tmp_path) -> Path:
@@ -50,7 +50,7 @@ def test_trial_end_to_end(robotd, tmp_path, camera_video):
     arena_file = write_arena(tmp_path)
     out = tmp_path / "trials"
     code, text = run("trial", "--direction", 0, "--duration", 4, "--rest", 2, "--video", video, "--arena", arena_file,
-                     "--out", out, "--registry", registry, "--json")
+                     "--output", out, "--registry", registry, "--json")
     assert code == 0, text
     (summary,) = json.loads(text)
     folder = Path(summary["folder"])
@@ -90,7 +90,7 @@ def test_a_direction_without_a_controller_is_refused_before_anything_runs(robotd
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
     code, text = run("trial", "--direction", -20, "--duration", 4, "--video", video, "--arena", write_arena(tmp_path),
-                     "--out", out, "--registry", registry)
+                     "--output", out, "--registry", registry)
     assert code != 0
     assert "holds no controller for direction -20 deg (it holds: d0 (0 deg))" in text and "robotctl upload" in text
     assert not out.exists() or [p.name for p in out.iterdir()] == ["trials.sqlite"]
@@ -102,7 +102,7 @@ def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robot
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
     code, text = run("trial", "--direction", 0, "--duration", 20, "--rest", 1, "--video", short, "--arena", write_arena(tmp_path),
-                     "--out", out, "--registry", registry)
+                     "--output", out, "--registry", registry)
     assert code != 0 and "the frames ended before the trial did" in text
     with connect(load_registry(registry).robot(None)) as link:
         status = link.call("status")
@@ -114,7 +114,7 @@ def test_score_writes_the_same_outputs_and_a_second_run_a_fresh_folder(tmp_path,
     video, truth = camera_video
     arena_file = write_arena(tmp_path)
     out = tmp_path / "scored"
-    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--out", out, "--json")
+    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--output", out, "--json")
     assert code == 0, text
     summary = json.loads(text)
     folder = Path(summary["folder"])
@@ -123,7 +123,7 @@ def test_score_writes_the_same_outputs_and_a_second_run_a_fresh_folder(tmp_path,
     assert not any(p["bridged"] for p in summary["sample_points"]) and len(summary["sample_points"]) == 11
     code, text = run("fitness", folder / "trajectory.csv", "--direction", 20, "--json")
     assert json.loads(text)["fitness"] == pytest.approx(summary["fitness"], abs=1e-4)
-    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--out", out, "--json")
+    code, text = run("score", video, "--direction", 20, "--arena", arena_file, "--start", 3, "--output", out, "--json")
     assert code == 0, text
     again = Path(json.loads(text)["folder"])
     assert again == folder.with_name(f"{folder.name}-2") and (again / "summary.json").is_file()
@@ -145,7 +145,7 @@ def test_score_refuses_an_unwritable_output_before_tracking(tmp_path, camera_vid
     blocker = tmp_path / "trials"
     blocker.write_text("a file where the output folder's parent should be")
     out = blocker / "scored"
-    code, text = run("score", camera_video[0], "--direction", 20, "--arena", write_arena(tmp_path), "--start", 3, "--out", out)
+    code, text = run("score", camera_video[0], "--direction", 20, "--arena", write_arena(tmp_path), "--start", 3, "--output", out)
     assert code != 0 and "Not a directory" in text and str(out) in text
 
 
@@ -168,7 +168,7 @@ def test_repeated_trials_count_their_repetitions(robotd, tmp_path, camera_video)
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
     code, text = run("trial", "--direction", 0, "--duration", 2, "--rest", 1, "--repeat", 2, "--yes", "--video", video,
-                     "--arena", write_arena(tmp_path), "--out", out, "--registry", registry, "--json")
+                     "--arena", write_arena(tmp_path), "--output", out, "--registry", registry, "--json")
     assert code == 0, text
     summaries = json.loads(text)
     assert [s["repetition"] for s in summaries] == [1, 2]

@@ -200,7 +200,7 @@ def test_experiment_command_from_a_toml_grid(tmp_path):
     config = tmp_path / "grid.toml"
     config.write_text('bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n[settings.random]\nbatch = 3\n')
     result = CliRunner().invoke(cli, ["experiment", "--config", str(config), "--duration", "2", "--workers", "2",
-                                      "--db", str(tmp_path / "e.sqlite"), "--out", str(tmp_path / "best")])
+                                      "--db", str(tmp_path / "e.sqlite"), "--output", str(tmp_path / "best")])
     assert result.exit_code == 0, result.output
     files = sorted(p.name for p in (tmp_path / "best").iterdir())
     assert files == ["gecko7_+40_random_s0.json", "gecko7_+40_random_s1.json"]

@@ -98,13 +98,14 @@ class MidTrial:
 def run(*args):
     started = time.monotonic()
     result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
-    return result.exit_code, result.output, time.monotonic() - started
+    text = result.stdout if "--json" in args else result.output  # with --json, stdout is the JSON alone
+    return result.exit_code, text, time.monotonic() - started
 
 
 def trial(registry: Path, camera_url: str, out: Path, tmp_path: Path):
     """A 20-s trial (never reached: the fault comes first), 1 s of rest."""
     return run("trial", "--direction", 0, "--duration", 20, "--rest", 1, "--camera", camera_url, "--arena", write_arena(tmp_path),
-               "--out", out, "--registry", registry)
+               "--output", out, "--registry", registry)
 
 
 def uploaded(robotd, tmp_path: Path) -> Path:
@@ -201,10 +202,10 @@ def test_a_killed_robotd_refuses_the_trial(robotd, tmp_path, camera):
     nothing_written(out)
 
 
-def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_path, camera, monkeypatch):
-    """The host's loop blocks mid-trial for longer than robotd's heartbeat window (a slow tracking step, as on a
-    host busy with other work): robotd stops its trial by its watchdog, and the refusal says that this host's
-    heartbeats were that far apart, so the busy side is known. robotd logs when the last heartbeat came."""
+def test_a_frame_loop_that_blocks_mid_trial_does_not_starve_the_heartbeats(robotd, tmp_path, camera, monkeypatch):
+    """The host's frame loop blocks mid-trial for longer than robotd's heartbeat window (a slow tracking step, as
+    on a host busy with other work): the heartbeats come from a thread of their own, so the trial runs to its end
+    and is scored, and its summary gives their longest gap, well inside the window."""
     from robotctl.host.track import TrialTrack
 
     registry = uploaded(robotd, tmp_path)
@@ -220,7 +221,32 @@ def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_pa
     monkeypatch.setattr(TrialTrack, "add", slow_once)
     fault = MidTrial(robotd, busy.set)
     code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
-                        "--arena", write_arena(tmp_path), "--out", out, "--registry", registry)
+                        "--arena", write_arena(tmp_path), "--output", out, "--registry", registry, "--json")
+    fault.join()
+    assert code == 0, text
+    (summary,) = json.loads(text)
+    assert summary["stopped_by"] == "end"
+    assert summary["heartbeat"]["period_s"] == 0.25 and summary["heartbeat"]["longest_gap_s"] < 0.5
+
+
+def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_path, camera, monkeypatch):
+    """The heartbeat thread itself is held up mid-trial for longer than robotd's heartbeat window (a host so busy
+    that even a sleeping thread is not scheduled): robotd stops its trial by its watchdog, and the refusal says that
+    this host's heartbeats were that far apart, so the busy side is known. robotd logs when the last one came."""
+    registry = uploaded(robotd, tmp_path)
+    out = tmp_path / "trials"
+    busy, call = threading.Event(), Link.call
+
+    def held_up_once(self, cmd, *args, **kwargs):
+        if cmd == "heartbeat" and busy.is_set():
+            busy.clear()
+            time.sleep(BUSY_S)
+        return call(self, cmd, *args, **kwargs)
+
+    monkeypatch.setattr(Link, "call", held_up_once)
+    fault = MidTrial(robotd, busy.set)
+    code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
+                        "--arena", write_arena(tmp_path), "--output", out, "--registry", registry)
     fault.join()
     assert code != 0
     gap = re.search(r"robot spider9-a stopped the trial early \(stopped by: heartbeat\); its watchdog heard no heartbeat for "
@@ -316,7 +342,7 @@ def test_a_trial_on_a_live_mjpeg_camera_writes_its_video_at_the_measured_rate(ro
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
     code, text, _ = run("trial", "--direction", 0, "--duration", 2, "--rest", 1, "--camera", camera.url, "--arena",
-                        write_arena(tmp_path), "--out", out, "--registry", registry, "--json")
+                        write_arena(tmp_path), "--output", out, "--registry", registry, "--json")
     assert code == 0, text
     (summary,) = json.loads(text)
     assert summary["camera_fps"] == pytest.approx(10.0, abs=0.7)

@@ -96,8 +96,8 @@ def frame_of(walk, t: float) -> int:
 
 def score(video: Path, folder: Path):
     result = CliRunner().invoke(cli, ["score", str(video), "--direction", "-20", "--arena", str(write_arena(folder)), "--start",
-                                      str(WALK_REST_S), "--out", str(folder / "out"), "--json"], catch_exceptions=False)
-    return result.exit_code, result.output
+                                      str(WALK_REST_S), "--output", str(folder / "out"), "--json"], catch_exceptions=False)
+    return result.exit_code, result.stdout if result.exit_code == 0 else result.output
 
 
 def test_a_hand_over_the_marker_for_1_1_and_1_9_s_is_bridged_and_flagged(walk_video, tmp_path):

@@ -10,7 +10,7 @@ from gpiozero import Servo
 from ...core.body import Body
 from ...core.errors import ConfigError
 from ...core.files import refuse_unknown_keys
-from ..fields import outputs, pin_factory, typed
+from ..fields import opening_pins, outputs, pin_factory, typed
 from .base import ServoBank
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the pulse map clamps tighter
@@ -46,7 +46,8 @@ class Config:
             from gpiozero.pins.mock import MockFactory, MockPWMPin
 
             pin_factory = MockFactory(pin_class=MockPWMPin)
-        return GpioServos(self.pins, frame_width_s=1.0 / self.frequency, pin_factory=pin_factory)
+        with opening_pins(self.where):
+            return GpioServos(self.pins, frame_width_s=1.0 / self.frequency, pin_factory=pin_factory)
 
 
 class GpioServos(ServoBank):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import sys
+import time
 from pathlib import Path
 
 import click
@@ -29,6 +31,27 @@ class _Direction(click.ParamType):
 DIRECTION = _Direction()
 
 
+class _Positive(click.ParamType):
+    """A positive number of something (seconds, evaluations), worded the same by every command."""
+
+    def __init__(self, kind: type, unit: str) -> None:
+        self.kind, self.unit, self.name = kind, unit, unit
+
+    def convert(self, value, param, ctx):
+        try:
+            number = self.kind(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number of {self.unit}", param, ctx)
+        if not number > 0:  # False for NaN too
+            self.fail(f"{value} is not a positive number of {self.unit}", param, ctx)
+        return number
+
+
+SECONDS = _Positive(float, "seconds")
+EVALUATIONS = _Positive(int, "evaluations")
+ROBOT = click.argument("robot", required=False, metavar="[ROBOT]")  # a registry robot; none: its default, or its only one
+
+
 def echo_json(data) -> None:
     """With --json, stdout carries only this document."""
     click.echo(json.dumps(data, indent=2))
@@ -50,3 +73,32 @@ def registry_option(f):
         default=None,
         help="Robot registry (default: ./robots.toml, else robots.toml in the user's config directory).",
     )(f)
+
+
+class LiveLine:
+    """A long command's progress on stderr: on a terminal one line, redrawn at most every 0.2 s; piped, a line of
+    its own every PIPED_S, so a log shows the command is alive."""
+
+    PIPED_S = 3.0
+
+    def __init__(self) -> None:
+        self.terminal = sys.stderr.isatty()
+        self.shown_at = float("-inf")
+        self.drawn = False
+
+    def show(self, text: str) -> None:
+        now = time.monotonic()
+        if now - self.shown_at < (0.2 if self.terminal else self.PIPED_S):
+            return
+        self.shown_at = now
+        if self.terminal:
+            click.echo(f"\r{text} ", nl=False, err=True)
+            self.drawn = True
+        else:
+            click.echo(text, err=True)
+
+    def done(self) -> None:
+        """Ends a terminal's redrawn line, so what follows starts on a line of its own."""
+        if self.drawn:
+            click.echo("", err=True)
+            self.drawn = False

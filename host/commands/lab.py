@@ -10,8 +10,15 @@ import click
 
 from ...core.body import SUITE, load_body
 
-DIR_OPTION = click.option("--dir", "folder", type=click.Path(file_okay=False, path_type=Path), default=Path("lab"),
-                          show_default=True, help="The lab folder: robots.toml, tokens, each robot's robotd.toml, state and log.")
+DIR_OPTION = click.option("--dir", "folder", type=click.Path(file_okay=False, path_type=Path), default=None,
+                          help="The lab folder: robots.toml, tokens, each robot's robotd.toml, state and log (default: the "
+                               "current folder if a lab runs there, else ./lab).")
+
+
+def _folder(given: Path | None) -> Path:
+    from ..lab.running import default_folder
+
+    return given if given is not None else default_folder()
 
 
 class _StartByDefault(click.Group):
@@ -49,6 +56,7 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
     from ..lab.gap import load_gap
     from ..lab.session import Lab
 
+    folder = _folder(folder)
     settings = load_gap(gap)
     loaded = [(load_body(b), b if b in SUITE else str(Path(b).resolve())) for b in bodies or ("spider9",)]
     stop = threading.Event()
@@ -66,10 +74,11 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
                    + ", ".join(f"{n} {i}" for n, i in session.marker_ids.items()) + ")")
         click.echo(f"  board        {session.board_url} (the ChArUco board at {len(session.board_poses)} poses, 1 s each: "
                    f"robotctl calibrate camera --camera URL --interval 1)")
-        click.echo(f"files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
-                   f"status.json; run robotctl from {session.folder} (cd there), e.g. robotctl status {session.names[0]}, "
-                   f"robotctl trial --direction 0 --camera {session.camera_url}")
-        click.echo(f"robots back at their start places: robotctl lab reset --dir {folder}; stop: Ctrl-C, or robotctl lab stop --dir {folder}")
+        click.echo("files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
+                   "status.json; lab.json (written now: the lab is ready)")
+        click.echo(f"run robotctl from {session.folder} (cd there): robotctl status {session.names[0]}; "
+                   f"robotctl trial {session.names[0]} --direction 0 (the lab's camera is the default there); "
+                   f"robotctl lab reset (every robot back to its start place, between trials); robotctl lab stop (or Ctrl-C here)")
         session.serve(stop)
     finally:
         session.close()
@@ -80,9 +89,9 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
 @DIR_OPTION
 def stop(folder: Path) -> None:
     """Stop the lab running in --dir: its robotd processes (servos to neutral, then relaxed) and its arena."""
-    from ..lab.session import stop_lab
+    from ..lab.running import stop_lab
 
-    for line in stop_lab(folder):
+    for line in stop_lab(_folder(folder)):
         click.echo(line)
 
 
@@ -90,6 +99,6 @@ def stop(folder: Path) -> None:
 @DIR_OPTION
 def reset(folder: Path) -> None:
     """Carry every robot of the lab running in --dir back to its start place, at rest (between trials)."""
-    from ..lab.session import reset_lab
+    from ..lab.running import reset_lab
 
-    click.echo(reset_lab(folder))
+    click.echo(reset_lab(_folder(folder)))

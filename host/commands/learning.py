@@ -20,7 +20,7 @@ from click.core import ParameterSource
 from ...core.controller import load_controller
 from ...core.errors import ControllerError, SettingsError
 from ...sim.learners import LEARNERS, MULTI_DIRECTION, check_settings
-from .common import DIRECTION, echo_json, modules_option
+from .common import DIRECTION, EVALUATIONS, SECONDS, echo_json, modules_option
 
 
 def _settings(pairs: tuple[str, ...]) -> dict:
@@ -179,7 +179,7 @@ def _common_options(f):
     f = click.option("--cluster", help="Dask scheduler address, or 'local' for a LocalCluster (default: local processes).")(f)
     f = click.option("--workers", type=int, default=os.cpu_count() or 1, show_default=True, help="Worker processes.")(f)
     f = click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True, help="Results database (SQLite).")(f)
-    f = click.option("--duration", type=float, default=60.0, show_default=True, help="Seconds per evaluation.")(f)
+    f = click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds per evaluation.")(f)
     return modules_option(f)
 
 
@@ -188,9 +188,10 @@ def _common_options(f):
 @click.option("--direction", type=DIRECTION, help="Target direction in degrees.")
 @click.option("--directions", callback=lambda ctx, param, value: _directions(value, param, ctx),
               help="Several, learned at once from the same evaluations (turbo): e.g. 40,20,0,-20,-40.")
-@click.option("--learner", type=click.Choice(LEARNERS), required=True)
-@click.option("--evaluations", type=int, default=1500, show_default=True)
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--learner", type=click.Choice(LEARNERS), required=True, help="The learner (README: which learner when).")
+@click.option("--evaluations", type=EVALUATIONS, default=1500, show_default=True,
+              help="Simulated trials of the run (with --directions: in total, shared by the directions).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The run's seed: the same seed, the same run.")
 @click.option("--set", "settings", multiple=True, metavar="NAME=VALUE", help="Override a learner setting (repeatable), e.g. alpha=2.")
 @_common_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True,
@@ -206,8 +207,6 @@ def learn(body, direction, directions, learner, evaluations, seed, settings, mod
 
     if (direction is None) == (directions is None):
         raise click.UsageError("give --direction DEGREES or --directions D1,D2,...")
-    if evaluations < 1:
-        raise click.BadParameter(f"{evaluations} is not a positive number of evaluations", param_hint="--evaluations")
     together = tuple(directions) if directions else ()
     spec = RunSpec(body, directions[0] if directions else direction, learner, seed, evaluations, duration, modules,
                    _settings(settings), together)
@@ -272,12 +271,12 @@ def _csv(kind):
 @click.option("--bodies", callback=_csv(str), help="Comma-separated bodies, or 'suite'.")
 @click.option("--directions", callback=_csv(float), help="Comma-separated directions in degrees.")
 @click.option("--learners", callback=_csv(str), help=f"Comma-separated learners ({', '.join(LEARNERS)}).")
-@click.option("--repetitions", type=int)
-@click.option("--evaluations", type=int)
-@click.option("--first-seed", type=click.IntRange(min=0))
+@click.option("--repetitions", type=int, help="Runs per body, direction and learner, seeds FIRST_SEED, FIRST_SEED+1, ... (default 1).")
+@click.option("--evaluations", type=int, help="Simulated trials per run (default 1500, the paper's).")
+@click.option("--first-seed", type=click.IntRange(min=0), help="The first repetition's seed (default 0).")
 @_common_options
 @click.option("--together", is_flag=True, default=None, help="One run per body, learner and seed learning every direction from the same evaluations (turbo).")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller here.")
+@click.option("-o", "--output", "out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller to this folder.")
 def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, together, out) -> None:
     """Run a grid of learning runs (resumable); the paper's protocol is
     --bodies suite --directions 40,20,0,-20,-40 --learners bo,hyperneat --repetitions 10 --evaluations 1500."""

@@ -11,34 +11,38 @@ from pathlib import Path
 
 import click
 
-from .common import DIRECTION, echo_json, registry_option
+from .common import DIRECTION, ROBOT, SECONDS, LiveLine, echo_json, registry_option
 
 
 class _Status:
-    """One live status line on stderr: phase, time, the robot's tracked pose, frames lost so far."""
+    """The live status line: phase, time, the robot's tracked pose, frames lost so far."""
 
     def __init__(self, total_s: float | None = None) -> None:
-        self.total_s, self.lost, self.shown_at = total_s, 0, 0.0
+        self.total_s, self.lost, self.line = total_s, 0, LiveLine()
 
     def __call__(self, phase: str, elapsed: float, fix) -> None:
         if fix is not None and fix.status != "ok":
             self.lost += 1
-        if time.monotonic() - self.shown_at < 0.2 or not sys.stderr.isatty():
-            return
-        self.shown_at = time.monotonic()
-        pose = f"x {fix.x:+.3f} y {fix.y:+.3f} m, heading {math.degrees(fix.heading):+6.1f} deg" if fix is not None and fix.status == "ok" else "marker not in view"
-        of = f"/{self.total_s:g}" if self.total_s else ""
-        click.echo(f"\r{phase:5s} {elapsed:6.1f}{of} s | {pose} | {self.lost} frame(s) lost ", nl=False, err=True)
+        pose = (f"x {fix.x:+.3f} y {fix.y:+.3f} m, heading {math.degrees(fix.heading):+6.1f} deg" if fix is not None and fix.status == "ok"
+                else "marker not in view")
+        at = f"{elapsed:6.1f}/{self.total_s:g} s" if self.total_s and phase == "trial" else (
+            f"{elapsed:+6.1f} s after the end" if phase in ("ending", "ended") else f"{elapsed:6.1f} s")
+        self.line.show(f"{phase:6s} {at} | {pose} | {self.lost} frame(s) lost")
 
     def done(self) -> None:
-        if sys.stderr.isatty():
-            click.echo("", err=True)
+        self.line.done()
+
+
+def _simulated(controller: dict) -> str:
+    """The trial's simulated fitness beside its own, at its duration; or why there is none."""
+    if controller.get("sim_fitness") is not None:
+        return f"   (simulated {controller['sim_fitness']:.4f}: {controller['sim_by']}, {controller['sim_duration_s']:g} s)"
+    return f"   (simulated: {controller['sim_by']})" if controller.get("sim_by") else ""
 
 
 def _print_result(summary: dict, folder: Path) -> None:
     click.echo(f"{folder}")
-    click.echo(f"  fitness    {summary['fitness']:.4f}" + (f"   (simulated {summary['controller']['sim_fitness']:.4f})"
-                                                           if (summary.get("controller") or {}).get("sim_fitness") is not None else ""))
+    click.echo(f"  fitness    {summary['fitness']:.4f}" + _simulated(summary.get("controller") or {}))
     click.echo(f"  speed      {summary['speed_m_per_min']:.3f} m/min toward {summary['direction_deg']:g} deg")
     click.echo(f"  deviation  {summary['deviation_deg']:.1f} deg")
     start = summary["start_pose"]
@@ -47,7 +51,7 @@ def _print_result(summary: dict, folder: Path) -> None:
     click.echo(f"  frames     {frames['ok']} tracked, {frames['missing']} missing, {frames['rejected']} rejected")
     for point in summary["sample_points"]:
         if point["bridged"]:
-            click.echo(f"  bridged    the sample at {point['t']:.1f} s: marker lost {point['lost_s']:.1f} s, "
+            click.echo(f"  bridged    the sample at {point['t']:.1f} s: marker lost {point['lost_s']:.2f} s, "
                        f"interpolated between {point['fix_before_s']:.2f} s and {point['fix_after_s']:.2f} s")
     for warning in summary.get("warnings", []):
         click.echo(f"  warning    {warning}", err=True)
@@ -92,65 +96,88 @@ camera_file_option = click.option("--intrinsics", type=click.Path(dir_okay=False
                                   help="Camera intrinsics (from `robotctl calibrate camera`), if the arena file names none.")
 
 
+OUTPUT = click.option("-o", "--output", "out", type=click.Path(file_okay=False, path_type=Path), default=Path("trials"), show_default=True,
+                      help="Folder for the trial folders and the trials database.")
+
+
 @click.command()
+@ROBOT
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees; the robot must hold a controller for it.")
-@click.option("--robot", "robot_name", help="Robot name in the registry (default: the registry's default robot).")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True, help="Seconds.")
+@click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds.")
 @click.option("--repeat", type=click.IntRange(min=1), default=1, show_default=True, help="Trials in a row (you reposition the robot between them).")
 @click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest after its ramp in).")
-@click.option("--camera", help="Camera index or URL.")
+@click.option("--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera).")
 @click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video file played as the camera.")
 @arena_option
 @camera_file_option
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("trials"), show_default=True)
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUT/trials.sqlite).")
+@OUTPUT
+@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite).")
 @click.option("--yes", is_flag=True, help="Do not wait for Enter between repetitions.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summaries as JSON.")
 @registry_option
-def trial(direction, robot_name, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry) -> None:
-    """Run the robot toward DIRECTION, track it with the overhead camera, score it; writes a trial folder."""
+def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry) -> None:
+    """Run ROBOT (default: the registry's default robot) toward DIRECTION, track it with the overhead camera,
+    score it; writes a trial folder."""
     from ..capture import open_source
+    from ..lab.running import lab_of_robot, running_lab
     from ..link import connect
     from ..registry import load_registry, registry_path
-    from ..trial import TrialPlan, held_controller, run_trial
+    from ..trial import TrialInterrupted, TrialPlan, held_controller, run_trial
 
+    if camera is None and video is None:
+        here = running_lab(Path.cwd())
+        camera = here and here["camera"]
     if (camera is None) == (video is None):
-        raise click.UsageError("give --camera (an index or URL) or --video (a file played as the camera)")
-    entry = load_registry(registry_path(registry)).robot(robot_name)
+        raise click.UsageError("give --camera (an index or URL) or --video (a file played as the camera); in a virtual lab's "
+                               "folder the lab's camera is the default")
+    entry = load_registry(registry_path(registry)).robot(robot)
     arena = _arena(arena_path, intrinsics)
     trials = _output(out, db)
+    lab = lab_of_robot(entry.link)
     summaries = []
-    with connect(entry) as link:
-        held_controller(link, direction)  # refuse before the camera is opened
-        for repetition in range(repeat):
-            if repetition and not yes:
-                click.pause(f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...", err=True)
-            folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")
-            status = _Status(duration)
-            with open_source(camera=camera, video=video, live=True) as source:
-                try:
-                    result = run_trial(link, entry, source, arena, TrialPlan(direction, duration, rest), folder, trials, status)
-                finally:
-                    status.done()
-            summary = result.summary()
-            summaries.append({"folder": str(folder), **summary})
-            if not as_json:
-                _print_result(summary, folder)
+    try:
+        with connect(entry) as link:
+            held_controller(link, direction)  # refuse before the camera is opened
+            for repetition in range(repeat):
+                if repetition and not yes:
+                    click.pause(f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...", err=True)
+                folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")
+                status = _Status(duration)
+                check = None
+                if lab is not None:
+                    from ..lab.fidelity import PhysicsWatch
+
+                    check = PhysicsWatch(lab).check
+                with open_source(camera=camera, video=video, live=True) as source:
+                    try:
+                        result = run_trial(link, entry, source, arena, TrialPlan(direction, duration, rest), folder, trials, status, check)
+                    finally:
+                        status.done()
+                summary = result.summary()
+                summaries.append({"folder": str(folder), **summary})
+                if not as_json:
+                    _print_result(summary, folder)
+    except (TrialInterrupted, click.Abort, KeyboardInterrupt) as exc:
+        kept = f"; the {len(summaries)} trial(s) before it are kept in {out}" if summaries else ""
+        click.echo(f"{exc if isinstance(exc, TrialInterrupted) else 'interrupted between trials'}{kept}", err=True)
+        if as_json and summaries:
+            echo_json(summaries)
+        sys.exit(130)
     if as_json:
         echo_json(summaries)
 
 
 @click.command()
-@click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
 @arena_option
 @camera_file_option
 @click.option("--start", "start_s", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Seconds into the video where the trial starts; the frames before are the rest period.")
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), help="Seconds (default: to the video's end).")
+@click.option("--duration", type=SECONDS, help="Seconds (default: to the video's end).")
 @click.option("--robot-marker", type=int, help="The robot's marker id, if not the arena file's.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("trials"), show_default=True)
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUT/trials.sqlite).")
+@OUTPUT
+@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def score(video, direction, arena_path, intrinsics, start_s, duration, robot_marker, out, db, as_json) -> None:
     """Score a recorded overhead VIDEO offline, with the same outputs as a live trial."""
@@ -173,8 +200,10 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
 
 
 @click.command("trials")
-@click.option("--db", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("trials/trials.sqlite"), show_default=True)
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True)
+@click.option("--db", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("trials/trials.sqlite"), show_default=True,
+              help="The trials database.")
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True,
+              help="Folder for the figures and the table.")
 def report_trials(db, output) -> None:
     """Real trials: simulated vs real fitness (Fig 13), mean trajectories (Fig 14) and Table 5."""
     from ..trial_report import write_trial_report

@@ -207,7 +207,8 @@ class MjpegServer:
         self._closed = threading.Event()
         self._http = ThreadingHTTPServer((host, port), self._handler())
         self._http.daemon_threads = True
-        self.url = f"http://{host}:{self._http.server_address[1]}{self.PATH}"
+        self.port = self._http.server_address[1]
+        self.url = f"http://{host}:{self.port}{self.PATH}"
         self._threads = [threading.Thread(target=self._produce, name="mjpeg-frames", daemon=True),
                          threading.Thread(target=self._http.serve_forever, name="mjpeg-http", daemon=True)]
         for thread in self._threads:

@@ -1,10 +1,12 @@
-"""A running virtual lab: its folder, the arena (`LabWorld`, in this process) and one real robotd process per
-robot, with the `lab` servo backend; and `stop_lab`, which ends the lab running in a folder.
+"""A running virtual lab: its folder, the arena (`LabWorld`, in a process of its own: `arena_process`), the
+camera's streams and one real robotd process per robot, with the `lab` servo backend. `running` finds, stops
+and resets the labs that run.
 
 The folder holds what the robot tools need, so they work verbatim from it as the current directory:
 `robots.toml` (robots named after their bodies), `NAME.token`, and per robot `NAME/robotd.toml`, its state
 (`NAME/state/`) and log (`NAME/robotd.log`). Also `lab.json` (this process and each robotd: pids, ports, the
-camera's and the calibration board's stream; while the lab runs), `status.json` (each robot's core pose,
+camera's and the calibration board's stream; written once the lab is ready - what a script waits for - and
+removed when it stops), `status.json` (each robot's core pose,
 hinge angles and servo state, every STATUS_S: what a person looks at when straightening a limb) and
 `.truth.json` (the gap and the hidden truth it drew: for tests and the reality-gap measurement, not shown by
 robotctl).
@@ -16,7 +18,9 @@ import json
 import os
 import re
 import secrets
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -27,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from ...core.body import Body
-from ...core.errors import RobotctlError
 from ...core.files import write_atomic
 from ...core.modules import load_module_set
 from ...core.pulses import ServoMapping
@@ -36,15 +39,16 @@ from ...sim.simulator import SimConfig
 from ..arena import load_arena
 from ..camera import Intrinsics
 from ..registry import FILENAME
+from .arena_process import ArenaProcess
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
 from .gap import Gap, hidden_truth, truth_document
-from .world import SPACING_M, LabWorld, RobotSpec
+from .running import STATE, STOP_S, LabError, announce, holder, running_lab, withdraw
+from .world import SPACING_M, RobotSpec
 
-STATE, STATUS, TRUTH = "lab.json", "status.json", ".truth.json"
+STATUS, TRUTH = "status.json", ".truth.json"
 ARENA, CAMERA = "arena.toml", "camera.toml"
 MAPPING = ServoMapping(neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096)  # every lab servo's [servo]
 READY_S = 90.0  # for a robotd to say "robotd ready" (a loaded machine imports numpy slowly)
-STOP_S = 30.0  # for a robotd to ramp its servos to neutral, relax them and exit on SIGTERM
 LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")
 # The virtual camera: 1280x960, a barrel lens, tilted over the arena (host/lab/camera.py).
 LENS = Intrinsics(np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]]),
@@ -60,10 +64,6 @@ FLOOR_ID0 = 10  # the floor markers' first id (after the robots' ids)
 # for a 60-s walk of about 2.3 m straight on, and for the sideways drift of the +-40-degree directions.
 BEHIND_M, AHEAD_M, SIDE_M = 0.6, 2.8, 1.3
 FLOOR_STEP_M = 1.7  # at most this between floor markers along the long edges
-
-
-class LabError(RobotctlError, RuntimeError):
-    """The lab cannot start, or cannot be stopped, for a reason a person can act on."""
 
 
 def robot_names(bodies: list[Body]) -> list[str]:
@@ -106,30 +106,53 @@ class Lab:
             truth = hidden_truth(count, links, gap, np.random.default_rng([seed, i]))
             specs.append(RobotSpec(name, body, (MAPPING,) * count, truth, gap))
         self.specs = {s.name: s for s in specs}
-        self.world: LabWorld | None = None
+        self.world: ArenaProcess | None = None
         self.processes: dict[str, subprocess.Popen] = {}
         self.ports: dict[str, int] = {}
         self.servo_ports: dict[str, int] = {}
 
     def start(self) -> None:
+        """The streams' ports first (a port another lab holds fails at once, naming that lab), then the arena,
+        the files and the robotd processes; `lab.json` last, once every robotd is ready. A start that fails
+        ends what it started and removes what it wrote: the folder is as it was."""
         running = running_lab(self.folder)
         if running is not None:
             raise LabError(f"{self.folder}: a lab is already running there (pid {running['pid']}); "
                            f"stop it first: robotctl lab stop --dir {self.folder}")
-        self.folder.mkdir(parents=True, exist_ok=True)
-        self.world = LabWorld(list(self.specs.values()), stand=self.stand)
-        self.servo_ports = self.world.start()
-        self._start_camera()
-        self._write(TRUTH, {"gap": self.gap_name, "settings": asdict(self.gap), "seed": self.seed, "robots": {
-            name: truth_document(spec.truth, [h.id for h in spec.body.hinges]) for name, spec in self.specs.items()}})
-        for name in self.names:
-            self.processes[name] = self._start_robotd(name)
-        self._write_state()  # the pids, before waiting: `lab stop` finds them even if this process dies now
-        for name in self.names:
-            self.ports[name] = self._wait_ready(name)
-        self._write_registry()
-        self._write_state()
-        self.write_status()
+        self._check_ports()
+        existed = set(self.folder.iterdir()) if self.folder.is_dir() else None
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._start_camera()
+            self.world = ArenaProcess(list(self.specs.values()), stand=self.stand)
+            self.servo_ports = self.world.start()
+            self._announce()
+            self._write(TRUTH, {"gap": self.gap_name, "settings": asdict(self.gap), "seed": self.seed, "robots": {
+                name: truth_document(spec.truth, [h.id for h in spec.body.hinges]) for name, spec in self.specs.items()}})
+            for name in self.names:
+                self.processes[name] = self._start_robotd(name)
+                self._announce()  # its pid, before waiting: `lab stop` finds it even if this process dies now
+            for name in self.names:
+                self.ports[name] = self._wait_ready(name)
+            self._write_registry()
+            self.write_status()
+            self._announce()
+            self._write(STATE, self._state())  # ready
+        except BaseException:
+            self.close()
+            self._remove_new(existed)
+            raise
+
+    def _remove_new(self, existed: set[Path] | None) -> None:
+        """What a failed start wrote in the folder (all of it, if the folder was new)."""
+        if existed is None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            return
+        for path in set(self.folder.iterdir()) - existed:
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
 
     @property
     def camera_url(self) -> str | None:
@@ -148,10 +171,10 @@ class Lab:
                                             "`robotctl calibrate camera`.\n" + LENS.to_toml()).encode())
         arena = load_arena(self.folder / ARENA)
         camera = VirtualCamera(arena, LENS, overhead_pose(self._outline(), LENS), BLUR_PX, NOISE, self.seed)
-        world, ids = self.world, self.marker_ids
+        ids = self.marker_ids
 
-        def frame() -> np.ndarray:
-            return camera.render(*world.scene(ids))  # the poses under the arena's lock, the rendering outside it
+        def frame() -> np.ndarray:  # served once a client watches, by then the arena runs
+            return camera.render(*self.world.scene(ids))  # the poses of one instant, the rendering here
 
         board = CharucoFrames(LENS, self.charuco, seed=self.seed, blur_px=BLUR_PX, noise=NOISE)
         self.board_poses = board.poses
@@ -160,8 +183,17 @@ class Lab:
             try:
                 setattr(self, attribute, MjpegServer(frames, port=port, fps=self.fps))
             except OSError as exc:
-                raise LabError(f"the {attribute} stream cannot listen on port {port} ({exc.strerror}); "
-                               f"give another with --camera-port (the board's is the next; 0: any free ports)") from None
+                raise _port_taken(attribute, port, exc) from None
+
+    def _check_ports(self) -> None:
+        """The streams' ports are free (or 0), checked before anything is built or written."""
+        for attribute, port in (("camera", self.camera_port), ("board", self.camera_port + 1 if self.camera_port else 0)):
+            with socket.socket() as probe:
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the stream's server binds
+                try:
+                    probe.bind(("127.0.0.1", port))
+                except OSError as exc:
+                    raise _port_taken(attribute, port, exc) from None
 
     def _outline(self) -> np.ndarray:
         """The floor markers' corners (arena x, y, z = 0): what the camera must see."""
@@ -259,11 +291,19 @@ lock_memory = false
                       f"marker_id = {self.marker_ids[name]}", ""]
         write_atomic(self.folder / FILENAME, "\n".join(lines).encode())
 
-    def _write_state(self) -> None:
-        self._write(STATE, {"pid": os.getpid(), "gap": self.gap_name, "seed": self.seed, "camera": self.camera_url,
-                            "board": self.board_url, "robots": {
-            name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),
-                   "servo_port": self.servo_ports[name]} for name, p in self.processes.items()}})
+    def _state(self) -> dict:
+        """lab.json, and the lab's entry in the machine's list: its pids, ports and streams."""
+        ports = {"camera": self.camera.port if self.camera else None, "board": self.board.port if self.board else None}
+        ports.update({f"servo {name}": port for name, port in self.servo_ports.items()})
+        ports.update({f"link {name}": port for name, port in self.ports.items()})
+        return {"pid": os.getpid(), "folder": str(self.folder), "gap": self.gap_name, "seed": self.seed,
+                "camera": self.camera_url, "board": self.board_url, "ports": ports,
+                "arena": {"pid": self.world.pid if self.world else None, "priority": self.world.priority if self.world else {}},
+                "robots": {name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),
+                                  "servo_port": self.servo_ports.get(name)} for name, p in self.processes.items()}}
+
+    def _announce(self) -> None:
+        announce(self._state())
 
     def write_status(self) -> None:
         """status.json: what the lab shows of its robots now, and whether each robotd runs."""
@@ -290,8 +330,6 @@ lock_memory = false
     def close(self) -> None:
         """Every robotd stopped (SIGTERM; killed if it takes longer than STOP_S), then the arena; the last
         status.json written, lab.json removed."""
-        if self.world is None:  # never started (another lab runs in the folder, or the arena failed): nothing to end
-            return
         for process in self.processes.values():
             if process.poll() is None:
                 process.send_signal(signal.SIGTERM)
@@ -301,12 +339,18 @@ lock_memory = false
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-        self.write_status()
+        if self.world is not None:
+            self.write_status()
         for stream in (self.camera, self.board):
             if stream is not None:
                 stream.close()
-        self.world.stop()
-        (self.folder / STATE).unlink(missing_ok=True)
+        self.camera = self.board = None
+        if self.world is not None:
+            self.world.stop()
+            self.world = None
+        if self.processes or self.servo_ports:
+            (self.folder / STATE).unlink(missing_ok=True)
+        withdraw(os.getpid())
 
     def serve(self, stop: threading.Event) -> None:
         """Until `stop`: status.json every STATUS_S, and one line for a robotd that exits on its own."""
@@ -324,68 +368,14 @@ lock_memory = false
                           file=sys.stderr, flush=True)
 
 
+def _port_taken(stream: str, port: int, exc: OSError) -> LabError:
+    """A stream's port in use: by which lab, if a lab holds it."""
+    other = holder(port)
+    who = (f"the lab in {other['folder']} (pid {other['pid']}) holds it; stop that lab (robotctl lab stop --dir "
+           f"{other['folder']}) or" if other else f"{exc.strerror};")
+    return LabError(f"the {stream} stream cannot listen on port {port}: {who} give another port with --camera-port "
+                    f"(the board's is the next; 0: any free ports)")
+
+
 def _tail(text: str, lines: int = 10) -> str:
     return "\n".join(text.splitlines()[-lines:])
-
-
-def _alive(pid: int, needle: str | None = None) -> bool:
-    """Whether process `pid` runs (and its command line contains `needle`: a pid may have been reused)."""
-    try:
-        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        status = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return status != "Z" and (needle is None or needle in cmdline)
-
-
-def running_lab(folder: Path) -> dict | None:
-    """The state of the lab that runs in `folder`, or None (no lab.json, or its process is gone)."""
-    try:
-        state = json.loads((folder / STATE).read_text())
-    except (OSError, ValueError):
-        return None
-    return state if _alive(int(state["pid"]), "robotctl") else None
-
-
-def reset_lab(folder: Path) -> str:
-    """Ask the lab running in `folder` to carry its robots back to their start places (SIGUSR1: `Lab.serve`
-    does it within STATUS_S); what was asked, as a line."""
-    state = running_lab(folder)
-    if state is None:
-        raise LabError(f"{folder}: no lab runs there; start one with robotctl lab --dir {folder}")
-    os.kill(int(state["pid"]), signal.SIGUSR1)
-    return f"lab (pid {state['pid']}): {', '.join(state['robots'])} carried back to the start"
-
-
-def stop_lab(folder: Path, timeout_s: float = STOP_S + 30.0) -> list[str]:
-    """End the lab running in `folder`: SIGTERM to its process, which stops its robotd processes and the
-    arena; once it has gone, any robotd it left (it was killed) is stopped too. What was stopped, as lines."""
-    path = folder / STATE
-    try:
-        state = json.loads(path.read_text())
-    except OSError:
-        raise LabError(f"{folder}: no lab runs there (no {STATE}); start one with robotctl lab --dir {folder}") from None
-    except ValueError as exc:
-        raise LabError(f"{path}: not a lab state file ({exc})") from None
-    done = []
-    pid = int(state["pid"])
-    if _alive(pid, "robotctl"):
-        os.kill(pid, signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
-        while _alive(pid) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        if _alive(pid):
-            raise LabError(f"the lab (pid {pid}) did not stop within {timeout_s:g} s")
-        done.append(f"lab (pid {pid}) stopped")
-    for name, robot in state["robots"].items():
-        robotd = int(robot["robotd_pid"])
-        if _alive(robotd, "robotctl.firmware.daemon"):  # the lab died without stopping it
-            os.kill(robotd, signal.SIGTERM)
-            deadline = time.monotonic() + STOP_S
-            while _alive(robotd) and time.monotonic() < deadline:
-                time.sleep(0.1)
-            if _alive(robotd):
-                os.kill(robotd, signal.SIGKILL)
-            done.append(f"robotd of {name} (pid {robotd}) stopped")
-    path.unlink(missing_ok=True)
-    return done
