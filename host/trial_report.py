@@ -47,9 +47,10 @@ def plot_real_vs_sim(trials: list[dict], path: Path) -> Path:
             controllers = defaultdict(list)
             for t in group:
                 if t["direction_deg"] == direction:
-                    controllers[(t.get("controller") or {}).get("weights_sha256", "?")].append(t)
+                    # per controller and duration: the simulated fitness is of the trials' own duration
+                    controllers[((t.get("controller") or {}).get("weights_sha256", "?"), t.get("duration_s"))].append(t)
             start = x
-            for sha, reps in controllers.items():
+            for reps in controllers.values():
                 sim = (reps[0].get("controller") or {}).get("sim_fitness")
                 real = [t["fitness"] for t in reps]
                 if sim is not None:

@@ -309,3 +309,12 @@ def test_gecko7_hinges_in_order_with_their_places():
     ]
     assert places[0].positive == "swing the body beyond it clockwise seen from above (toward the right)"
     assert places[2].positive == "lift the limb"
+
+
+def test_in_the_virtual_lab_the_wizard_says_how_to_judge_straight_and_that_a_stand_helps():
+    from robotctl.host.commands.calibrate import _in_the_lab
+
+    on_floor = _in_the_lab({"folder": "/labs/lab", "stand": False}, "spider9")
+    assert "--stand" in on_floor and "robotctl lab stop" in on_floor and "/labs/lab/status.json" in on_floor
+    on_stand = _in_the_lab({"folder": "/labs/lab", "stand": True}, "spider9")
+    assert "on a stand" in on_stand and "--stand" not in on_stand and "robots.spider9.hinges" in on_stand

@@ -72,6 +72,16 @@ def test_a_chunked_upload_is_stored_and_listed(robot):
     assert (robot.controllers_dir / "minus20.json").read_bytes() == data
 
 
+def test_get_gives_back_the_stored_file_and_list_the_duration_it_was_simulated_for(robot):
+    """The host simulates a stored controller for a trial of another duration than the learning run's."""
+    data = random_controller("spider9", 1, -20.0, provenance={"sim_fitness": 0.5, "duration_s": 60.0}).dumps().encode()
+    upload(robot, "minus20", data)
+    assert robot.handle({"cmd": "list"})["controllers"]["minus20"]["sim_duration_s"] == 60.0
+    assert robot.handle({"cmd": "get", "name": "minus20"})["controller"].encode() == data
+    refused = robot.handle({"cmd": "get", "name": "nope"})
+    assert not refused["ok"] and "no controller named 'nope'" in refused["error"]
+
+
 @pytest.mark.parametrize("data, sha, message", [
     (controller_bytes("gecko7"), None, "gecko7"),  # made for another body
     (controller_bytes().replace(b'"version": 2', b'"version": 7'), None, "version"),

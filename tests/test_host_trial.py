@@ -4,6 +4,7 @@ localhost TCP, a synthetic overhead video standing in for the camera; `robotctl 
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,9 @@ from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
 from robotctl.host.trials_db import TrialsDB
+from robotctl.core.controller import load_controller
 from robotctl.core.fitness import score
+from robotctl.sim.simulator import evaluate
 from robotctl.core.trajectory import read_trajectory_csv
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
@@ -49,20 +52,26 @@ def test_trial_end_to_end(robotd, tmp_path, camera_video):
     registry = uploaded(robotd, tmp_path)
     arena_file = write_arena(tmp_path)
     out = tmp_path / "trials"
-    code, text = run("trial", "--direction", 0, "--duration", 4, "--rest", 2, "--video", video, "--arena", arena_file,
-                     "--output", out, "--registry", registry, "--json")
-    assert code == 0, text
-    (summary,) = json.loads(text)
+    result = CliRunner().invoke(cli, [str(a) for a in ("trial", "spider9-a", "--direction", 0, "--duration", 4, "--rest", 2, "--video",
+                                                       video, "--arena", arena_file, "--output", out, "--registry", registry, "--json")])
+    assert result.exit_code == 0, result.output
+    (summary,) = json.loads(result.stdout)
     folder = Path(summary["folder"])
+    # Piped, the live line is a line every few seconds; the trial's clock stops at its duration.
+    progress = [float(m) for m in re.findall(r"^trial +([\d.]+)/4 s \|", result.stderr, re.M)]
+    assert progress and max(progress) <= 4.0 and "after the end" in result.stderr, result.stderr
     assert {"frames.csv", "summary.json", "trajectory.csv", "trajectory.png", summary["video"]} == {p.name for p in folder.iterdir()}
     assert leftovers(out) == []
-    # What the robot held for 0 deg, with the simulated fitness from the controller's provenance.
+    # What the robot held for 0 deg, beside the simulator's fitness of this 4-s trial (the controller's own, of a
+    # 60-s evaluation, is not comparable).
     entry = load_registry(registry).robot("spider9-a")
     with connect(entry) as link:
         held = link.call("list")["controllers"]["d0"]
         assert link.call("status")["running"] is False
-    assert summary["controller"]["weights_sha256"] == held["weights_sha256"]
-    assert summary["controller"]["sim_fitness"] == pytest.approx(json.loads(GAIT.read_text())["provenance"]["sim_fitness"])
+    assert summary["controller"]["weights_sha256"] == held["weights_sha256"] and held["sim_duration_s"] == 60.0
+    simulated = evaluate(entry.body, load_controller(GAIT), 0.0, 4.0).score.fitness
+    assert summary["controller"]["sim_fitness"] == pytest.approx(simulated, abs=1e-9)
+    assert summary["controller"]["sim_duration_s"] == 4.0 and summary["controller"]["sim_by"] == "simulated for this trial"
     assert summary["robot"] == "spider9-a" and summary["repetition"] == 1 and summary["stopped_by"] == "end"
     assert 0 <= summary["clock"]["uncertainty_s"] < 0.05 and abs(summary["clock"]["offset_s"]) < 0.05  # one machine
     assert summary["start_pose"]["frames"] in (4, 5, 6)  # robotd's rest after its ramp in (0.5 s at 10 fps)

@@ -392,6 +392,57 @@ def _kill_lab(lab: subprocess.Popen, folder: Path) -> None:
             os.kill(robotd, 9)
 
 
+@pytest.mark.slow
+def test_lab_json_appears_once_the_lab_is_ready_and_a_second_lab_from_inside_it_names_it_and_leaves_nothing(tmp_path, monkeypatch):
+    """A script that waits for lab.json finds the registry written and robotd answering; `robotctl lab --dir lab`
+    from inside the lab's folder (a second lab in lab/lab, on the camera port the first holds) fails naming the
+    first lab and leaves no lab/lab; from inside, `lab reset` and `lab stop` without --dir act on the lab there,
+    and `--dir lab` names the lab that does run."""
+    folder = tmp_path / "lab"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        state = json.loads(wait_for(lambda: (folder / "lab.json").exists() and (folder / "lab.json").read_text(), timeout=120,
+                                    what="lab.json"))
+        assert (folder / "robots.toml").exists()
+        monkeypatch.chdir(folder)
+        runner = CliRunner()
+        result = runner.invoke(cli, ["status", "spider9"])
+        assert result.exit_code == 0 and "body spider9" in result.output, result.output  # robotd is up
+        assert state["arena"]["pid"] not in (None, lab.pid) and _alive(state["arena"]["pid"])  # physics in its own process
+
+        camera_port = state["ports"]["camera"]
+        result = runner.invoke(cli, ["lab", "--dir", "lab", "--camera-port", str(camera_port)])
+        assert result.exit_code == 1
+        assert f"port {camera_port}: the lab in {folder} (pid {lab.pid}) holds it" in result.output, result.output
+        assert not (folder / "lab").exists()
+
+        result = runner.invoke(cli, ["lab", "reset"])
+        assert result.exit_code == 0 and f"lab (pid {lab.pid}): spider9 carried back" in result.output, result.output
+        result = runner.invoke(cli, ["lab", "stop", "--dir", "lab"])
+        assert result.exit_code == 1 and f"labs running: {folder} (pid {lab.pid})" in result.output, result.output
+        result = runner.invoke(cli, ["lab", "stop"])
+        assert result.exit_code == 0 and f"lab (pid {lab.pid}) stopped" in result.output, result.output
+        assert lab.wait(timeout=60) == 0
+        assert not (folder / "lab.json").exists() and not _alive(state["arena"]["pid"])
+    finally:
+        _kill_lab(lab, folder)
+
+
+def test_a_lab_that_cannot_start_leaves_its_folder_as_it_was(tmp_path):
+    """A camera port some other program holds: refused before anything is built or written, naming the port."""
+    folder = tmp_path / "lab"
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = CliRunner().invoke(cli, ["lab", "--dir", str(folder), "--camera-port", str(port)])
+    assert result.exit_code == 1
+    assert f"the camera stream cannot listen on port {port}: Address already in use; give another port" in result.output
+    assert not folder.exists()
+
+
 TRIAL_S = 8.0
 
 
@@ -421,8 +472,8 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         controller = ROOT / "examples" / "spider9-forward.json"
         assert runner.invoke(cli, ["upload", "spider9", str(controller)]).exit_code == 0
         started = time.monotonic()
-        result = runner.invoke(cli, ["trial", "--direction", "0", "--duration", str(TRIAL_S), "--rest", "1",
-                                     "--camera", state["camera"], "--json"])
+        result = runner.invoke(cli, ["trial", "spider9", "--direction", "0", "--duration", str(TRIAL_S), "--rest", "1",
+                                     "--json"])  # the lab's camera: the default in its folder
         took = time.monotonic() - started
         assert result.exit_code == 0, result.output
         (trial,) = json.loads(result.stdout)
@@ -535,3 +586,23 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
         assert placed < 0.01 and max(arena["residuals_mm"].values()) < 2.0
     finally:
         _kill_lab(lab, folder)
+
+
+@pytest.mark.parametrize("late, dropped, refused", [(0, 0.0, False), (40, 0.0, False), (41, 0.0, True), (0, 0.3, True)])
+def test_a_trial_during_which_the_lab_s_physics_fell_behind_is_refused(tmp_path, late, dropped, refused):
+    """Over the trial (4000 physics steps, 20 s), more than 1 % of them late or any lag given up refuses it."""
+    from robotctl.core.errors import TrialError
+    from robotctl.host.lab.fidelity import PhysicsWatch
+
+    def physics(steps, late_steps, dropped_s):
+        (tmp_path / "status.json").write_text(json.dumps({"physics": {"steps": steps, "late_steps": late_steps, "dropped_s": dropped_s}}))
+
+    physics(1000, 5, 0.5)
+    watch = PhysicsWatch({"folder": str(tmp_path)})
+    physics(5000, 5 + late, 0.5 + dropped)
+    if refused:
+        with pytest.raises(TrialError, match=rf"physics did not keep the wall clock during it \({late} of 4000 steps .* "
+                                             rf"{dropped:.2f} s given up\)"):
+            watch.check()
+    else:
+        watch.check()

@@ -177,7 +177,7 @@ def test_sim_eval_takes_the_servo_model_options_and_checks_them():
     def fitness(*options: str) -> float:
         result = CliRunner().invoke(cli, ["sim", "eval", "spider9", example, "--duration", "3", "--json", *options])
         assert result.exit_code == 0, result.output
-        return json.loads(result.output)["fitness"]
+        return json.loads(result.stdout)["fitness"]
 
     ideal = fitness()
     assert fitness("--backlash", "1") != ideal and fitness("--torque-speed-line") != ideal

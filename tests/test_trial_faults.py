@@ -9,8 +9,12 @@ Each faulted trial is a 20-s trial with 1 s of rest, the fault 1.5 s after robot
 3-6 s a test (plus robotd's start-up), well under the fast tier's 20 s."""
 
 import json
+import os
 import re
 import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -165,6 +169,30 @@ def test_a_stalled_camera_refuses_the_trial_and_the_robot_is_stopped(robotd, tmp
     stopped = time.monotonic()
     nothing_written(out)
     assert_ramped_to_neutral_and_relaxed(pulses(robotd), stopped)
+
+
+def test_ctrl_c_mid_trial_stops_the_robot_and_says_so_and_what_was_kept(robotd, tmp_path, camera, monkeypatch):
+    from robotctl.host.track import TrialTrack
+
+    registry = uploaded(robotd, tmp_path)
+    out = tmp_path / "trials"
+    pressed, add = threading.Event(), TrialTrack.add
+
+    def ctrl_c(self, stamp, frame):
+        if pressed.is_set():
+            raise KeyboardInterrupt
+        return add(self, stamp, frame)
+
+    monkeypatch.setattr(TrialTrack, "add", ctrl_c)
+    fault = MidTrial(robotd, pressed.set)
+    code, text, _ = trial(registry, camera.url, out, tmp_path)
+    fault.join()
+    assert code == 130
+    assert text.strip().endswith("trial interrupted; robot spider9-a was stopped: its servos ramp to neutral and relax; "
+                                 "no trial folder or database row was written"), text
+    assert "Aborted!" not in text
+    assert robot_status(robotd)["stopped_by"] == "stop"
+    nothing_written(out)
 
 
 def test_a_cut_link_refuses_the_trial_and_robotd_relaxes_by_its_watchdog(robotd, tmp_path, camera):
@@ -350,3 +378,18 @@ def test_a_trial_on_a_live_mjpeg_camera_writes_its_video_at_the_measured_rate(ro
     assert video.get(cv2.CAP_PROP_FPS) == pytest.approx(summary["camera_fps"], abs=0.01)
     video.release()
     assert len(TrialsDB(out / "trials.sqlite").trials()) == 1
+
+
+def test_a_camera_that_cannot_be_opened_is_robotctl_s_one_line_not_ffmpeg_s_log(tmp_path):
+    """FFmpeg and OpenCV log their own lines about a stream they cannot open ("[tcp @ 0x...] Connection to ...
+    failed", "[ WARN:0@0.17] global cap.cpp ..."); robotctl reports it, so they are kept quiet."""
+    with socket.socket() as closed:
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]  # nothing listens on it once the socket is closed
+    code = ("from robotctl.host.capture import open_source\n"
+            f"open_source(camera='http://127.0.0.1:{port}/stream.mjpg')\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENCV_FFMPEG_LOGLEVEL", "OPENCV_LOG_LEVEL")}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
+    assert result.returncode == 1
+    assert "CaptureError: camera http://127.0.0.1" in result.stderr and "cannot open it" in result.stderr
+    assert "[tcp @" not in result.stderr and "WARN" not in result.stderr, result.stderr

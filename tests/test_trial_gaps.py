@@ -126,3 +126,34 @@ def test_a_hand_over_the_marker_for_2_5_s_refuses_the_trial_naming_the_times(wal
     assert ("the marker was lost for more than 2 s around the sample point(s) 4.80 s (no fix from 4.50 s to 7.10 s: 2.50 s lost), "
             "6.00 s (no fix from 4.50 s to 7.10 s: 2.50 s lost)") in text
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["trials.sqlite"]
+
+
+def track_of(stamps, statuses):
+    """A TrialTrack holding these frames (the arena is only needed to detect markers, which this one never does)."""
+    from robotctl.host.arena import load_arena
+    from robotctl.host.track import TrialTrack
+    from robotctl.host.tracker import Fix
+
+    track = TrialTrack(load_arena(Path(__file__).resolve().parent.parent / "examples" / "arena.toml"))
+    track.fixes = [Fix(t, status, t, 0.0, 0.0) if status == "ok" else Fix(t, status) for t, status in zip(stamps, statuses)]
+    return track
+
+
+def test_a_live_camera_s_jittery_stamps_bridge_nothing_while_lost_frames_do():
+    """Frames stamped on arrival come unevenly (up to nearly two periods apart, then less than half a period): with every frame
+    tracked no sample point is bridged; frames without a fix around one are, with the time they were lost."""
+    from robotctl.core.trajectory import Trajectory
+
+    rng = np.random.default_rng(0)
+    stamps = np.cumsum(rng.choice([0.04, 0.1, 0.18], size=100))  # about 10 fps
+    track = track_of(stamps, ["ok"] * 100)
+    good = Trajectory(stamps, stamps, np.zeros(100), np.zeros(100))
+    times = np.linspace(0.3, stamps[-1] - 0.3, 10)
+    assert not any(p.bridged for p in track.sample_points(good, times))
+
+    lost = (np.abs(stamps - times[4]) < 0.3)  # the marker lost for about 0.6 s around the fifth sample point
+    track = track_of(stamps, ["missing" if gone else "ok" for gone in lost])
+    kept = ~lost
+    points = track.sample_points(Trajectory(stamps[kept], stamps[kept], np.zeros(kept.sum()), np.zeros(kept.sum())), times)
+    assert [p.bridged for p in points] == [i == 4 for i in range(10)]
+    assert 0.4 < points[4].lost_s < 0.8

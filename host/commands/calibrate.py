@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from ...core.errors import SettingsError
+from ..lab.running import lab_of_robot
 from ..link import connect
 from ..registry import load_registry, registry_path
 from .common import registry_option
@@ -38,9 +39,23 @@ def servos(robot: str | None, hinge: str | None, registry: Path | None) -> None:
         raise click.BadParameter(f"body {entry.body.name}: {exc}", param_hint="--hinge") from None
     if not sys.stdin.isatty():
         raise click.ClickException("robotctl calibrate servos is interactive: run it in a terminal")
+    lab = lab_of_robot(entry.link)
+    if lab is not None:
+        click.echo(_in_the_lab(lab, entry.name))
     with connect(entry) as link, ClickTerminal() as terminal:
         wizard = ServoWizard(link, entry.name, entry.body, terminal, local_copy_path(path, entry.name), only=hinge)
         try:
             wizard.run()
         except WizardAborted as exc:
             raise click.ClickException(str(exc)) from None
+
+
+def _in_the_lab(lab: dict, robot: str) -> str:
+    """How to judge "straight" on a virtual lab's robot, and whether it stands as it should for the wizard."""
+    judge = (f"judge straight by the hinge angles in {lab['folder']}/status.json (robots.{robot}.hinges, radians: 0 is "
+             f"straight), as a person judges by eye")
+    if lab.get("stand"):
+        return f"{robot} is a virtual lab's robot, on a stand (limbs free): {judge}."
+    return (f"{robot} is a virtual lab's robot standing on the floor: its limbs bear its weight and push it about while you "
+            f"nudge them. Calibrate on a stand: stop the lab (robotctl lab stop) and start it again with --stand (its "
+            f"state, calibration included, stays in its folder); then {judge}.")

@@ -30,7 +30,8 @@ def _frames(camera: str | None, images: tuple[Path, ...], video: Path | None, co
 
 
 @click.command()
-@click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("arena.toml"), show_default=True)
+@click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("arena.toml"), show_default=True,
+              help="The arena file: its floor markers locate the camera.")
 @click.option("--camera", help="Camera index or URL.")
 @click.option("--image", "images", multiple=True, type=click.Path(dir_okay=False, path_type=Path), help="An image of the arena (repeatable).")
 @click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the arena (its first frames are used).")

@@ -93,7 +93,8 @@ def _print_result(result, output: Path, limit: float) -> None:
 @click.option("--camera", "camera_source", help="Live camera index or URL: Enter grabs a view, q and Enter finishes.")
 @click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the board moved around the view.")
 @click.option("--images", type=click.Path(file_okay=False, path_type=Path), help="A folder of images of the board (png, jpg, bmp, tif).")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("camera.toml"), show_default=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("camera.toml"), show_default=True,
+              help="The intrinsics file to write (arena.toml's `camera` names it).")
 @board_options
 @click.option("--max-rms", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
               help="Refuse a calibration whose RMS reprojection error (pixels) is larger.")

@@ -29,7 +29,7 @@ def controller() -> None:
 @click.option("--weights", help="Comma-separated weights in the layout order of 'robotctl inspect BODY'.")
 @click.option("--rate", type=float, default=50.0, show_default=True, help="Control rate in Hz.")
 @modules_option
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, help="The controller file to write.")
 def new(body: str, direction: float, use_random: bool, seed: int | None, weights: str | None, rate: float, modules: str | None, output: Path) -> None:
     """Write a controller file for BODY."""
     if use_random == (weights is not None):

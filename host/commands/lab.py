@@ -59,11 +59,12 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
     folder = _folder(folder)
     settings = load_gap(gap)
     loaded = [(load_body(b), b if b in SUITE else str(Path(b).resolve())) for b in bodies or ("spider9",)]
+    session = Lab(folder, loaded, settings, gap, BoardSpec().board(), seed, camera_port, stand=stand)  # the default board
     stop = threading.Event()
+    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)}
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     signal.signal(signal.SIGUSR1, lambda *_: session.put_back.set())  # `robotctl lab reset`
-    session = Lab(folder, loaded, settings, gap, BoardSpec().board(), seed, camera_port, stand=stand)  # the default board
     try:
         session.start()
         click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}{', robots on stands' if stand else ''}):")
@@ -82,6 +83,8 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
         session.serve(stop)
     finally:
         session.close()
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
     click.echo("lab stopped: robotd processes ended (servos relaxed), arena closed")
 
 

@@ -319,8 +319,10 @@ def load_name(spec) -> str:
 
 
 @click.group(invoke_without_command=True)
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True)
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True)
+@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True,
+              help="Results database (SQLite).")
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True,
+              help="Folder for the figures and tables.")
 @click.pass_context
 def report(ctx, db, output) -> None:
     """Draw the paper's figures and tables from the stored runs (`report trials`: from the real trials)."""

@@ -10,7 +10,7 @@ import click
 
 from ...core.body import load_body
 from ...core.controller import load_controller
-from .common import DIRECTION, echo_json, modules_option
+from .common import DIRECTION, SECONDS, LiveLine, echo_json, modules_option
 from .fitness import print_score
 
 
@@ -23,7 +23,7 @@ def sim() -> None:
 @click.argument("body")
 @click.argument("controller_file", metavar="CONTROLLER.json", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--direction", type=DIRECTION, help="Target direction in degrees (default: the controller's).")
-@click.option("--duration", type=float, default=60.0, show_default=True, help="Trial length in seconds.")
+@click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Trial length in seconds.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for simulated noise (if any).")
 @modules_option
 @click.option("--physics-hz", type=float, help="Physics steps per second (default: the simulator's).")
@@ -42,8 +42,6 @@ def evaluate_command(body, controller_file, direction, duration, seed, modules, 
     option is given (docs/simulator.md)."""
     from ...sim.simulator import SimConfig, evaluate
 
-    if duration <= 0:
-        raise click.BadParameter(f"{duration} is not a positive number of seconds", param_hint="--duration")
     if view is not None and video is None:
         raise click.BadParameter("needs --video", param_hint="--view")
     config = SimConfig(modules=modules, gui=gui, torque_speed_line=torque_speed_line, deadband_rad=math.radians(deadband),
@@ -55,9 +53,17 @@ def evaluate_command(body, controller_file, direction, duration, seed, modules, 
         from ...sim.video import VIEWS
 
         recorder = VIEWS[view or "chase"](video, direction)
+    line = LiveLine()
+
+    def observe(world, t: float) -> None:  # a filmed 60-s run takes minutes: say how far it is
+        if recorder is not None:
+            recorder(world, t)
+        line.show(f"sim eval: {t:.1f}/{duration:g} s simulated" + (f", {recorder.frames} video frames" if recorder else ""))
+
     try:
-        result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=recorder)
+        result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=observe)
     finally:  # a run that fails still leaves a playable video of what happened up to the failure
+        line.done()
         if recorder is not None:
             recorder.close()
             click.echo(f"video written to {video} ({recorder.frames} frames)", err=True)

@@ -296,7 +296,7 @@ lock_memory = false
         ports = {"camera": self.camera.port if self.camera else None, "board": self.board.port if self.board else None}
         ports.update({f"servo {name}": port for name, port in self.servo_ports.items()})
         ports.update({f"link {name}": port for name, port in self.ports.items()})
-        return {"pid": os.getpid(), "folder": str(self.folder), "gap": self.gap_name, "seed": self.seed,
+        return {"pid": os.getpid(), "folder": str(self.folder), "gap": self.gap_name, "seed": self.seed, "stand": self.stand,
                 "camera": self.camera_url, "board": self.board_url, "ports": ports,
                 "arena": {"pid": self.world.pid if self.world else None, "priority": self.world.priority if self.world else {}},
                 "robots": {name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),

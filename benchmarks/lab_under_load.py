@@ -1,0 +1,130 @@
+"""Virtual-lab trials on a quiet host and beside learning on every core: the trial's heartbeat gaps, the lab's
+physics timing, and the fitness against the simulator's for the same 20 s.
+
+    python benchmarks/lab_under_load.py [--body gecko7] [--controller FILE] [--trials 3] [--duration 20] [--json]
+
+One lab (`--gap none`), one gait, trials alternating quiet and loaded (`--trials` of each): the load is a
+`robotctl learn` run with twice as many workers as cores (the host's learning, load about 2x the cores).
+Before each trial the robot is carried back to its start. Per trial: the longest gap between the trial's
+heartbeats (robotd's window is 1 s; goal <= 0.5 s), the physics steps more than 20 ms late and the lag given
+up, the fitness over the simulator's of the same duration, or why the trial was refused. The figures are
+medians per condition, side by side from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTROLLERS = ROOT / "docs" / "data" / "reality-gap-controllers"
+
+
+def robotctl(folder: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, "-m", "robotctl.host", *args], cwd=folder, capture_output=True, text=True)
+    if check and result.returncode != 0:
+        raise SystemExit(f"robotctl {' '.join(args)} failed: {result.stderr or result.stdout}")
+    return result
+
+
+def wait_for(path: Path, lab: subprocess.Popen, timeout: float = 180.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        if lab.poll() is not None or time.monotonic() > deadline:
+            raise SystemExit(f"the lab did not start: {lab.stdout.read() if lab.stdout else ''}")
+        time.sleep(0.2)
+
+
+def physics(folder: Path) -> dict:
+    return json.loads((folder / "status.json").read_text())["physics"]
+
+
+def one_trial(folder: Path, body: str, direction: float, duration: float) -> dict:
+    robotctl(folder, "lab", "reset")
+    time.sleep(1.0)  # the robot settles at its start place
+    before = physics(folder)
+    result = robotctl(folder, "trial", body, "--direction", f"{direction:g}", "--duration", f"{duration:g}", "--rest", "1", "--json",
+                      check=False)
+    after = physics(folder)
+    timing = {"late_steps": after["late_steps"] - before["late_steps"], "steps": after["steps"] - before["steps"],
+              "dropped_s": round(after["dropped_s"] - before["dropped_s"], 3)}
+    if result.returncode != 0:
+        return {"refused": result.stderr.strip().splitlines()[-1], **timing}
+    (summary,) = json.loads(result.stdout)
+    return {"fitness": summary["fitness"], "sim_fitness": summary["controller"]["sim_fitness"],
+            "ratio": summary["fitness"] / summary["controller"]["sim_fitness"],
+            "heartbeat_gap_s": summary["heartbeat"]["longest_gap_s"], **timing}
+
+
+def load(folder: Path, workers: int) -> subprocess.Popen:
+    """Learning on every core (and more): a run of simulated evaluations that outlasts the trials."""
+    return subprocess.Popen([sys.executable, "-m", "robotctl.host", "learn", "spider9", "--direction", "0", "--learner", "random",
+                             "--evaluations", "100000", "--workers", str(workers), "--db", str(folder / "load.sqlite"),
+                             "-o", str(folder / "load.json")], cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def median(rows: list[dict], key: str) -> float | None:
+    values = [r[key] for r in rows if key in r]
+    return round(statistics.median(values), 4) if values else None
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--body", default="gecko7")
+    parser.add_argument("--controller", type=Path, help="default: the reality-gap study's BO gait for BODY toward 0 deg")
+    parser.add_argument("--trials", type=int, default=3, help="trials of each condition")
+    parser.add_argument("--duration", type=float, default=20.0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    controller = args.controller or CONTROLLERS / f"{args.body}_+0_bo_s0.json"
+    direction = json.loads(controller.read_text())["direction_deg"]
+    workers = 2 * (os.cpu_count() or 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "lab"
+        lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", args.body, "--dir", str(folder), "--gap", "none",
+                                "--camera-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            wait_for(folder / "lab.json", lab)
+            priority = json.loads((folder / "lab.json").read_text())["arena"]["priority"]
+            robotctl(folder, "upload", args.body, str(controller))
+            rows: dict[str, list[dict]] = {"quiet": [], "loaded": []}
+            for k in range(args.trials):
+                for condition in ("quiet", "loaded"):
+                    burner = load(Path(tmp), workers) if condition == "loaded" else None
+                    try:
+                        if burner is not None:
+                            time.sleep(10.0)  # the workers are up and busy
+                        row = one_trial(folder, args.body, direction, args.duration)
+                        if burner is not None:
+                            row["load_1min"] = round(os.getloadavg()[0], 1)
+                    finally:
+                        if burner is not None:
+                            burner.terminate()
+                            burner.wait()
+                    rows[condition].append(row)
+                    print(f"{condition} trial {k + 1}: {row}", file=sys.stderr, flush=True)
+        finally:
+            robotctl(folder, "lab", "stop", check=False)
+            lab.wait(timeout=120)
+    report = {"body": args.body, "controller": str(controller), "duration_s": args.duration, "arena_priority": priority,
+              "load_workers": workers, "trials": rows,
+              "median": {c: {k: median(r, k) for k in ("ratio", "heartbeat_gap_s", "late_steps", "dropped_s")} for c, r in rows.items()},
+              "refused": {c: sum("refused" in r for r in rows[c]) for c in rows}}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return
+    print(f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with {workers} workers")
+    for condition, m in report["median"].items():
+        print(f"  {condition:6s}: lab/sim fitness {m['ratio']}, heartbeat gap {m['heartbeat_gap_s']} s, late steps "
+              f"{m['late_steps']}, dropped {m['dropped_s']} s (medians); refused {report['refused'][condition]} of {len(rows[condition])}")
+
+
+if __name__ == "__main__":
+    main()
