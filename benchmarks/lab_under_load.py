@@ -7,7 +7,10 @@ One lab (`--gap none`), one gait, trials alternating quiet and loaded (`--trials
 `robotctl learn` run with twice as many workers as cores (the host's learning, load about 2x the cores).
 Before each trial the robot is carried back to its start. Per trial: the longest gap between the trial's
 heartbeats (robotd's window is 1 s; goal <= 0.5 s), the physics steps more than 20 ms late and the lag given
-up, the fitness over the simulator's of the same duration, or why the trial was refused. The figures are
+up, the ticks robotd's loop missed, the fitness over the simulator's of the same duration, or why the trial
+was refused. Beside them, the simulator's own spread: the same gait with 0.002 rad (0.1 deg, under a PCA9685
+count) of noise on its targets, NOISE_SEEDS seeds, over the noise-free fitness - a gait this sensitive lands
+anywhere in that range from the slightest difference, so the lab is compared with its median too. The figures are
 medians per condition, side by side from one run.
 """
 
@@ -25,6 +28,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ROOT / "docs" / "data" / "reality-gap-controllers"
+NOISE_SEEDS = 8
 
 
 def robotctl(folder: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -60,7 +64,7 @@ def one_trial(folder: Path, body: str, direction: float, duration: float) -> dic
     (summary,) = json.loads(result.stdout)
     return {"fitness": summary["fitness"], "sim_fitness": summary["controller"]["sim_fitness"],
             "ratio": summary["fitness"] / summary["controller"]["sim_fitness"],
-            "heartbeat_gap_s": summary["heartbeat"]["longest_gap_s"], **timing}
+            "heartbeat_gap_s": summary["heartbeat"]["longest_gap_s"], "robotd_overruns": summary["overruns"], **timing}
 
 
 def load(folder: Path, workers: int) -> subprocess.Popen:
@@ -68,6 +72,18 @@ def load(folder: Path, workers: int) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "robotctl.host", "learn", "spider9", "--direction", "0", "--learner", "random",
                              "--evaluations", "100000", "--workers", str(workers), "--db", str(folder / "load.sqlite"),
                              "-o", str(folder / "load.json")], cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def simulator_spread(body: str, controller: Path, duration: float) -> list[float]:
+    """The noisy simulations' fitness over the noise-free one's."""
+    from robotctl.core.body import load_body
+    from robotctl.core.controller import load_controller
+    from robotctl.sim.simulator import SimConfig, evaluate
+
+    loaded, built = load_controller(controller), load_body(body)
+    clean = evaluate(built, loaded, duration=duration).score.fitness
+    return [evaluate(built, loaded, duration=duration, seed=seed, config=SimConfig(target_noise_rad=0.002)).score.fitness / clean
+            for seed in range(NOISE_SEEDS)]
 
 
 def median(rows: list[dict], key: str) -> float | None:
@@ -113,17 +129,27 @@ def main() -> None:
         finally:
             robotctl(folder, "lab", "stop", check=False)
             lab.wait(timeout=120)
+    spread = simulator_spread(args.body, controller, args.duration)
+    noisy = statistics.median(spread)
+    for condition_rows in rows.values():
+        for row in condition_rows:
+            if "ratio" in row:
+                row["ratio_to_noisy_median"] = row["ratio"] / noisy
     report = {"body": args.body, "controller": str(controller), "duration_s": args.duration, "arena_priority": priority,
+              "simulator_spread": {"min": round(min(spread), 4), "median": round(noisy, 4), "max": round(max(spread), 4)},
               "load_workers": workers, "trials": rows,
-              "median": {c: {k: median(r, k) for k in ("ratio", "heartbeat_gap_s", "late_steps", "dropped_s")} for c, r in rows.items()},
+              "median": {c: {k: median(r, k) for k in ("ratio", "ratio_to_noisy_median", "heartbeat_gap_s", "late_steps", "dropped_s", "robotd_overruns")} for c, r in rows.items()},
               "refused": {c: sum("refused" in r for r in rows[c]) for c in rows}}
     if args.json:
         print(json.dumps(report, indent=2))
         return
+    s = report["simulator_spread"]
     print(f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with {workers} workers")
+    print(f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free fitness, median {s['median']}")
     for condition, m in report["median"].items():
-        print(f"  {condition:6s}: lab/sim fitness {m['ratio']}, heartbeat gap {m['heartbeat_gap_s']} s, late steps "
-              f"{m['late_steps']}, dropped {m['dropped_s']} s (medians); refused {report['refused'][condition]} of {len(rows[condition])}")
+        print(f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), heartbeat gap "
+              f"{m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped {m['dropped_s']} s, robotd overruns "
+              f"{m['robotd_overruns']} (medians); refused {report['refused'][condition]} of {len(rows[condition])}")
 
 
 if __name__ == "__main__":

@@ -145,6 +145,7 @@ class TrialTrack:
                                 f"these are {w}x{h}; calibrate the arena at this resolution")
         camera = check_saved_camera(self.arena, views, saved) if saved is not None else solve_camera(self.arena, views, (w, h), self.arena.intrinsics)
         self.tracker = Tracker(self.arena, camera)
+        self.tracker.place([image for _, image in self._pending])  # the robot as placed, before the start
         for t, image in self._pending:
             self.fixes.append(self.tracker.locate(t, image))
         self._pending = []

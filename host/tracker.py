@@ -206,6 +206,22 @@ def _squared_error(object_points: np.ndarray, image_points: np.ndarray, matrix: 
     return float(np.sum((projected.reshape(-1, 2) - image_points) ** 2))
 
 
+def marker_height(points: np.ndarray, pose: CameraPose, marker) -> float:
+    """The height of the robot marker's face measured from its size: its corners' viewing rays met the plane
+    z = `marker.height_m` at `points`, and a flat square seen there is the true one scaled by (camera height -
+    height_m) / (camera height - its height), about the point under the camera. Precise (1-2 mm from frame
+    to frame in the lab) but biased: the refined corners of a blurred marker lie 0.3-0.7 % inside the true
+    ones, 1-2 cm of height at 3.4 m (`Tracker.place` measures that bias).
+
+    Why: the core's height changes with the gait (the lab's gecko7 and spider9 rest with the core's top 6 cm
+    above its height with the joints at zero, and walk 1-6 cm above it), and a fixed plane moves each fix by
+    the parallax of the difference, away from the point under the camera: 3 cm at the lab's camera, 1.6 m
+    from it, the rest's more than the walk's, which put the virtual lab's fitness 2-8 % above the simulator's."""
+    side = float(np.mean(np.linalg.norm(points - np.roll(points, 1, axis=0), axis=1)))
+    eye = float(pose.centre[2])
+    return eye - (eye - marker.height_m) * marker.size_m / side
+
+
 @dataclass(frozen=True)
 class Fix:
     """One frame's result: status 'ok' (with a pose), 'missing' (marker not found) or 'rejected'."""
@@ -225,6 +241,7 @@ class Tracker:
     markers: cv2.aruco.ArucoDetector = field(init=False)
     _last: Fix | None = field(default=None, init=False)
     _last_px: np.ndarray | None = field(default=None, init=False)
+    height_bias: float | None = field(default=None, init=False)  # see `place`; None: the marker's face at height_m
 
     def __post_init__(self) -> None:
         self.markers = detector(self.arena)
@@ -241,10 +258,29 @@ class Tracker:
         self._last, self._last_px = fix, corners.mean(axis=0)
         return fix
 
+    def place(self, images: list[np.ndarray]) -> None:
+        """Frames of the robot as placed, its marker at `height_m` (the first frames of a trial, before its
+        start): the marker's height measured from its size there (`marker_height`) minus `height_m` is that
+        measure's bias, taken off every later fix's. Without the marker in them, fixes keep to `height_m`."""
+        measured = []
+        for image in images:
+            corners = detect(self.markers, image).get(self.arena.robot.id)
+            if corners is not None:
+                corners = refine_corners(image, corners, self.arena.dictionary, self.arena.robot.id)
+                measured.append(self._sized_height(self.camera.intrinsics.normalized(corners)))
+        self.height_bias = float(np.median(measured)) - self.arena.robot.height_m if measured else None
+
+    def _sized_height(self, normalized: np.ndarray) -> float:
+        return marker_height(rays_to_plane(normalized, self.camera.pose, self.arena.robot.height_m), self.camera.pose, self.arena.robot)
+
     def pose_of(self, t: float, corners: np.ndarray) -> Fix:
-        """The core's pose from the robot marker's corners (pixels, ArUco order)."""
+        """The core's pose from the robot marker's corners (pixels, ArUco order): where their viewing rays meet
+        the plane of the marker's face, at `height_m` or, once `place` has measured the bias of the marker's
+        size-measured height, at that height."""
         m = self.arena.robot
-        points = rays_to_plane(self.camera.intrinsics.normalized(corners), self.camera.pose, m.height_m)
+        normalized = self.camera.intrinsics.normalized(corners)
+        height = m.height_m if self.height_bias is None else self._sized_height(normalized) - self.height_bias
+        points = rays_to_plane(normalized, self.camera.pose, height)
         centre = points.mean(axis=0)
         forward = (points[0] - points[3]) + (points[1] - points[2])  # bottom edge -> top edge
         x, y, heading = self.arena.mounting.core_pose(float(centre[0]), float(centre[1]), math.atan2(forward[1], forward[0]))

@@ -39,6 +39,11 @@ from .trials_db import TrialsDB
 from .upload import for_direction
 
 CLOCK_PINGS = 7
+# The start pose is the mean over the last START_POSE_S of robotd's rest (REST_S, 0.5 s), not all of it: in the
+# rest's first 0.1-0.2 s the body still settles from the ramp in (gecko7 and spider9 turn 0.3-0.5 deg more,
+# babyA 1.7 deg over the whole rest), and a frame is stamped on arrival, 55-70 ms after the scene it shows
+# in the lab (render, JPEG, stream, decode), so the rest's first frames show the ramp's end.
+START_POSE_S = 0.25
 
 
 class Phase(enum.Enum):
@@ -109,10 +114,11 @@ def simulated(link: Link, name: str, held: dict, body: Body, plan: TrialPlan) ->
 
 def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, plan: TrialPlan, folder: Path, db: TrialsDB,
               progress: Callable[[str, float, Fix | None], None] | None = None,
-              check: Callable[[], None] | None = None) -> TrialResult:
+              check: Callable[[dict], None] | None = None) -> TrialResult:
     """One trial, written to `folder` and `db` once scored. `progress(phase, seconds, fix)` per frame: seconds into
-    the rest, into the trial (up to its duration), or since its duration ended. `check()`, if given, runs once the robot has
-    ended its trial and before anything is written: it raises TrialError for a trial that cannot be trusted."""
+    the rest, into the trial (up to its duration), or since its duration ended. `check(log)`, if given, runs once the
+    robot has ended its trial, with its log, before anything is written: it raises TrialError for a trial that cannot
+    be trusted."""
     name, controller = held_controller(link, plan.direction_deg)
     offset, offset_uncertainty = clock_offset(link)
     track = TrialTrack(arena.with_robot_id(entry.marker_id))
@@ -160,14 +166,14 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
             why = f"; {_no_heartbeat(heartbeat.longest_gap)}" if log["stopped_by"] == "heartbeat" else ""
             raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}){why}; it is not scored")
         if check is not None:
-            check()
+            check(log)
         track.finish()
         track.t0 = track.rest_until = log["start_wall"] - offset
-        track.rest_from = log["rest_wall"] - offset  # robotd's rest after its ramp in: the start pose
+        track.rest_from = max(log["rest_wall"] - offset, track.t0 - START_POSE_S)  # the end of robotd's rest after its ramp in: the start pose
         info = {
             "robot": entry.name, "body": entry.body.name, "repetition": db.next_repetition(entry.name, controller["weights_sha256"], plan.direction_deg),
             "controller": {"name": name, **controller, **simulated(link, name, controller, entry.body, plan)},
-            "started_at": track.t0, "stopped_by": log["stopped_by"],
+            "started_at": track.t0, "stopped_by": log["stopped_by"], "overruns": log["overruns"],
             "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty}, "camera_source": source.name,
             "camera_fps": source.fps, "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(heartbeat.longest_gap, 4)},
         }

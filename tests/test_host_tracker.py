@@ -249,3 +249,30 @@ def test_the_example_arena_loads():
 
     example = load_arena(Path(__file__).resolve().parent.parent / "examples" / "arena.toml")
     assert len(example.floor) == 8 and example.robot.id == 0 and example.size_m == (4.0, 3.0) and example.saved_camera is None
+
+
+def test_a_marker_that_rises_with_the_gait_is_placed_by_its_size_not_on_the_fixed_plane(tmp_path):
+    """A walking core's top rises and falls (the lab's gecko7 rests 6 cm above its joints-at-zero height): on
+    the fixed plane z = height_m the fix moves by the parallax, away from the point under the camera; measured
+    from the marker's apparent size (less the bias `place` finds with the robot as placed) it stays put."""
+    from robotctl.host.camera import CameraSolution
+    from robotctl.host.tracker import marker_height
+
+    scene = arena(tmp_path)
+    robot = scene.robot
+    camera = CameraSolution(INTRINSICS, POSE, {}, False)
+    tracker = Tracker(scene, camera)
+    half = robot.size_m / 2
+
+    def corners(x: float, y: float, z: float) -> np.ndarray:  # ArUco order: top-left, top-right, bottom-right, bottom-left
+        square = np.array([[x + half, y + half, z], [x + half, y - half, z], [x - half, y - half, z], [x - half, y + half, z]])
+        return project(square, INTRINSICS, POSE)
+
+    placed = corners(0.3, 0.2, robot.height_m)
+    assert marker_height(rays_to_plane(INTRINSICS.normalized(placed), POSE, robot.height_m), POSE, robot) == pytest.approx(robot.height_m, abs=1e-6)
+    raised = corners(0.6, 0.4, robot.height_m + 0.06)
+    fixed = tracker.pose_of(0.0, raised)
+    assert math.hypot(fixed.x - 0.6, fixed.y - 0.4) > 0.01  # the fixed plane: centimetres off
+    tracker.height_bias = 0.0  # what `place` finds on exact corners
+    sized = tracker.pose_of(0.0, raised)
+    assert math.hypot(sized.x - 0.6, sized.y - 0.4) < 1e-4

@@ -74,7 +74,7 @@ def test_trial_end_to_end(robotd, tmp_path, camera_video):
     assert summary["controller"]["sim_duration_s"] == 4.0 and summary["controller"]["sim_by"] == "simulated for this trial"
     assert summary["robot"] == "spider9-a" and summary["repetition"] == 1 and summary["stopped_by"] == "end"
     assert 0 <= summary["clock"]["uncertainty_s"] < 0.05 and abs(summary["clock"]["offset_s"]) < 0.05  # one machine
-    assert summary["start_pose"]["frames"] in (4, 5, 6)  # robotd's rest after its ramp in (0.5 s at 10 fps)
+    assert summary["start_pose"]["frames"] in (2, 3)  # the last START_POSE_S of robotd's rest after its ramp in (0.25 s at 10 fps)
     assert summary["frames"]["missing"] == 0 and summary["frames"]["ok"] > 60
     # The scored trajectory re-scores to the same fitness, and every tracked frame lies on the true path.
     trajectory = read_trajectory_csv(folder / "trajectory.csv")

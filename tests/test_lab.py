@@ -589,20 +589,23 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
 
 
 @pytest.mark.parametrize("late, dropped, refused", [(0, 0.0, False), (40, 0.0, False), (41, 0.0, True), (0, 0.3, True)])
-def test_a_trial_during_which_the_lab_s_physics_fell_behind_is_refused(tmp_path, late, dropped, refused):
-    """Over the trial (4000 physics steps, 20 s), more than 1 % of them late or any lag given up refuses it."""
+def test_a_trial_during_which_the_lab_s_physics_or_robotd_fell_behind_is_refused(tmp_path, late, dropped, refused):
+    """Over the trial (4000 physics steps, 20 s), more than 1 % of them late or any lag given up refuses it; so do
+    more than 1 % of robotd's control ticks missed."""
     from robotctl.core.errors import TrialError
-    from robotctl.host.lab.fidelity import PhysicsWatch
+    from robotctl.host.lab.fidelity import LabTiming
 
     def physics(steps, late_steps, dropped_s):
         (tmp_path / "status.json").write_text(json.dumps({"physics": {"steps": steps, "late_steps": late_steps, "dropped_s": dropped_s}}))
 
     physics(1000, 5, 0.5)
-    watch = PhysicsWatch({"folder": str(tmp_path)})
+    watch = LabTiming({"folder": str(tmp_path)})
     physics(5000, 5 + late, 0.5 + dropped)
     if refused:
         with pytest.raises(TrialError, match=rf"physics did not keep the wall clock during it \({late} of 4000 steps .* "
                                              rf"{dropped:.2f} s given up\)"):
-            watch.check()
+            watch.check({"ticks": 1000, "overruns": 0})
     else:
-        watch.check()
+        watch.check({"ticks": 1000, "overruns": 10})
+    with pytest.raises(TrialError, match=r"robotd missed 11 of its 1000 control ticks"):
+        watch.check({"ticks": 1000, "overruns": 11})

@@ -145,9 +145,9 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
                 status = _Status(duration)
                 check = None
                 if lab is not None:
-                    from ..lab.fidelity import PhysicsWatch
+                    from ..lab.fidelity import LabTiming
 
-                    check = PhysicsWatch(lab).check
+                    check = LabTiming(lab).check
                 with open_source(camera=camera, video=video, live=True) as source:
                     try:
                         result = run_trial(link, entry, source, arena, TrialPlan(direction, duration, rest), folder, trials, status, check)

@@ -3,7 +3,7 @@ own process renders the camera: in one process, the rendering threads held the i
 thread waited for, and on a busy host a thread that holds it is often off the cpu.
 
 The arena process asks the scheduler for a higher priority (a lower nice value) when it is permitted to (root
-or CAP_SYS_NICE); what it got is in `priority`. The lab's process asks it for scenes (the camera), its status
+or CAP_SYS_NICE), as the lab does for its robotd processes; what it got is in `priority`. The lab's process asks it for scenes (the camera), its status
 and for robots put back, over one pipe.
 """
 
@@ -71,12 +71,14 @@ class ArenaProcess:
             self._process.join()
 
 
-def _raise_priority() -> dict:
+def raise_priority(pid: int = 0) -> dict:
+    """Process `pid` (0: this one) at nice NICE, if permitted; what it got. The lab's robotd processes get it too:
+    a real robot's controller has its computer to itself."""
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, NICE)
+        os.setpriority(os.PRIO_PROCESS, pid, NICE)
         return {"nice": NICE}
     except PermissionError:
-        return {"nice": os.getpriority(os.PRIO_PROCESS, 0),
+        return {"nice": os.getpriority(os.PRIO_PROCESS, pid),
                 "asked": f"nice {NICE}: not permitted (run the lab as root or give Python CAP_SYS_NICE)"}
 
 
@@ -84,7 +86,7 @@ def _serve(pipe, robots: list[RobotSpec], stand: bool) -> None:
     """The arena process: builds and starts the arena, answers requests until `stop` or the lab's end. A Ctrl-C
     in the lab's terminal is the lab's to handle: it stops the robotd processes first, on the running arena."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    priority = _raise_priority()
+    priority = raise_priority()
     world = LabWorld(robots, stand=stand)
     handlers = {"scene": world.scene, "status": world.status, "put_back": world.put_back}
     try:

@@ -39,7 +39,7 @@ from ...sim.simulator import SimConfig
 from ..arena import load_arena
 from ..camera import Intrinsics
 from ..registry import FILENAME
-from .arena_process import ArenaProcess
+from .arena_process import ArenaProcess, raise_priority
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
 from .gap import Gap, hidden_truth, truth_document
 from .running import STATE, STOP_S, LabError, announce, holder, running_lab, withdraw
@@ -110,6 +110,7 @@ class Lab:
         self.processes: dict[str, subprocess.Popen] = {}
         self.ports: dict[str, int] = {}
         self.servo_ports: dict[str, int] = {}
+        self.priorities: dict[str, dict] = {}  # each robotd's scheduling priority (`raise_priority`)
 
     def start(self) -> None:
         """The streams' ports first (a port another lab holds fails at once, naming that lab), then the arena,
@@ -232,8 +233,10 @@ class Lab:
         write_atomic(config, self._robotd_toml(name, token).encode())
         with (home / "robotd.log").open("w") as log:
             # A session of its own: a Ctrl-C in the lab's terminal reaches the lab, which stops robotd in order.
-            return subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
-                                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+                                       stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.priorities[name] = raise_priority(process.pid)
+        return process
 
     def _robotd_toml(self, name: str, token: Path) -> str:
         count = len(self.specs[name].body.hinges)
@@ -300,7 +303,8 @@ lock_memory = false
                 "camera": self.camera_url, "board": self.board_url, "ports": ports,
                 "arena": {"pid": self.world.pid if self.world else None, "priority": self.world.priority if self.world else {}},
                 "robots": {name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),
-                                  "servo_port": self.servo_ports.get(name)} for name, p in self.processes.items()}}
+                                  "servo_port": self.servo_ports.get(name), "priority": self.priorities.get(name)}
+                           for name, p in self.processes.items()}}
 
     def _announce(self) -> None:
         announce(self._state())
