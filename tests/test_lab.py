@@ -501,7 +501,7 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         assert abs(heading_apart) < 1.0
         assert summary["score"]["displacement_m"] == pytest.approx(simulated.displacement_m, rel=0.10)
         assert abs(summary["fitness"] - simulated.fitness) < 0.01
-        assert sideways[0] == pytest.approx(sideways[1], rel=0.15)  # measured +4 to +10 % (docs/lab.md)
+        assert sideways[0] == pytest.approx(sideways[1], rel=0.15)  # measured +4 to +10 % before the marker height was measured, +2 % after (docs/lab.md)
 
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 0
         assert lab.wait(timeout=60) == 0
