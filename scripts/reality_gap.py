@@ -39,7 +39,7 @@ from robotctl.core.controller import load_controller
 from robotctl.core.errors import WizardAborted
 from robotctl.host.calibration.charuco import BoardSpec
 from robotctl.host.calibration.servo_wizard import ServoWizard
-from robotctl.host.lab.gap import GAPS
+from robotctl.sim.as_built import GAPS
 from robotctl.host.lab.person import LabPerson
 from robotctl.host.lab.session import MAPPING, Lab
 from robotctl.host.link import connect

@@ -35,10 +35,11 @@ from ..core.controller import Controller
 from ..core.errors import ControllerError, SettingsError, SimulationError
 from ..core.fitness import Score, score
 from ..core.modules import load_module_set
-from ..core.pulses import PulseMap
+from ..core.pulses import PulseMap, ServoCalibration
 from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from ..core.topology import topology
 from ..core.trajectory import Trajectory
+from .as_built import AsBuilt, TrueServos, vary
 from .geometry import Geometry, build_geometry
 from .urdf import to_urdf
 
@@ -64,6 +65,13 @@ def _quiet() -> Iterator[None]:
 with _quiet():
     import pybullet
     import pybullet_data
+
+
+# Bullet's own linear and angular damping of a multibody (0.04 per second, in single precision, as Bullet stores
+# it: this value gives the same trajectories to the bit), set here so that it is a choice, not a default: it
+# drains a little of every link's velocity each step (at 0, spider9's shipped gait scores 1.4 % less over 20 s,
+# spider17's moves by 18 %). docs/simulator.md lists every physics setting.
+LINK_DAMPING = float(np.float32(0.04))
 
 
 @dataclass(frozen=True)
@@ -137,6 +145,8 @@ class World:
         self.robot = self._load_robot()
         for link in range(-1, c.getNumJoints(self.robot)):
             c.changeDynamics(self.robot, link, lateralFriction=friction)
+        for link in range(-1, c.getNumJoints(self.robot)):  # a call of its own: given beside lateralFriction, PyBullet
+            c.changeDynamics(self.robot, link, linearDamping=LINK_DAMPING, angularDamping=LINK_DAMPING)  # 3.2.7 moves the gait
         names = {c.getJointInfo(self.robot, j)[1].decode(): j for j in range(c.getNumJoints(self.robot))}
         self.joints = [names[j.hinge_id] for j in geometry.joints]  # PyBullet index of each hinge, hinge order
         # The base's pose is reported at its centre of mass; the core sits at its link frame.
@@ -405,20 +415,21 @@ class _Client:
 
 class SimJoints:
     """The runtime's joint output in the simulator: commanded angles -> the angles the robot's pulses turn
-    its servos to -> PyBullet targets. Noise, when set, is added to the commanded angles before the pulse
-    map, so it is clipped as the robot would clip it."""
+    its servos to -> PyBullet targets: servos that match the calibration, or `servos` (a robot as built: its
+    pulses turn its true servos). Noise, when set, is added to the commanded angles before the pulse map, so it
+    is clipped as the robot would clip it."""
 
-    def __init__(self, world: World, pulse_map: PulseMap, rng: np.random.Generator) -> None:
+    def __init__(self, world: World, pulse_map: PulseMap, rng: np.random.Generator, servos: TrueServos | None = None) -> None:
         if pulse_map.count != len(world.joints):
             raise ValueError(f"{pulse_map.count} pulse mappings for {len(world.joints)} joints")
-        self.world, self.pulse_map, self.rng, self.count = world, pulse_map, rng, pulse_map.count
+        self.world, self.pulse_map, self.rng, self.count, self.servos = world, pulse_map, rng, pulse_map.count, servos
         self.noise_rad = 0.0
         self.targets = np.zeros(self.count)  # the last PyBullet targets (a buffer the next command overwrites)
 
     def command(self, angles: np.ndarray) -> None:
         if self.noise_rad > 0:
             angles = angles + self.rng.normal(0.0, self.noise_rad, angles.shape)
-        self.targets = self.pulse_map.told(angles)
+        self.targets = self.pulse_map.told(angles) if self.servos is None else self.servos.angles(self.pulse_map.pulses(angles))
         self.world.set_targets(self.targets)
 
 
@@ -434,12 +445,15 @@ def evaluate(
     config: SimConfig = SimConfig(),
     observer: Observer | None = None,
     pulse_map: PulseMap | None = None,
+    as_built: AsBuilt | None = None,
 ) -> Evaluation:
     """Run `controller` on `body` for `duration` seconds and score it for `direction` (degrees; default:
     the controller's own). Deterministic: the same inputs and seed give the same trajectory.
 
     `observer(world, t)` is called at every control tick (for video or inspection). `pulse_map` is the
-    robot's (its robotd.toml mappings and calibration); by default, uncalibrated default servos.
+    robot's (its robotd.toml mappings and calibration); by default, uncalibrated servos of `as_built`'s
+    mappings, or default ones. `as_built`: a robot as built (`sim.as_built`) instead of the nominal one: its
+    gap's servo model, its servos' true neutrals and directions, its friction and link masses.
     """
     controller.check_body(topology(body))
     geometry = build_geometry(body, load_module_set(config.modules))
@@ -453,9 +467,16 @@ def evaluate(
     dt = 1.0 / controller.rate_hz
     ticks = int(round(duration * controller.rate_hz))
     rng = np.random.default_rng(seed)
+    servos = None
+    if as_built is not None:
+        config = as_built.gap.servo_config(config, as_built.mappings[0].degrees_per_us)
+        pulse_map = pulse_map or PulseMap(as_built.mappings, [ServoCalibration()] * len(as_built.mappings), limit)
+        servos = TrueServos(as_built.truth, as_built.mappings, limit)
     world = World(geometry, config, dt)
     try:
-        output = SimJoints(world, pulse_map or PulseMap.uncalibrated(len(world.joints), limit), rng)
+        if as_built is not None:
+            vary(world, as_built.truth)
+        output = SimJoints(world, pulse_map or PulseMap.uncalibrated(len(world.joints), limit), rng, servos)
         runtime = ControllerRuntime(controller.cpg(), output, config.ramp_speed_rad_s)
         runtime.reset()
         _settle(world, runtime, dt)

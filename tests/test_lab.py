@@ -147,7 +147,7 @@ def test_the_lab_backend_names_the_key_when_the_arena_is_missing_or_refuses():
 
 
 def test_the_hidden_truth_is_seeded_and_none_without_a_gap():
-    from robotctl.host.lab.gap import GAPS, NONE, RobotTruth, ServoTruth, hidden_truth
+    from robotctl.sim.as_built import GAPS, NONE, RobotTruth, ServoTruth, hidden_truth
 
     assert hidden_truth(8, 9, NONE, np.random.default_rng(1)) == RobotTruth((ServoTruth(),) * 8)
     truth = hidden_truth(8, 9, GAPS["default"], np.random.default_rng(1))
@@ -166,7 +166,7 @@ def test_the_hidden_truth_is_seeded_and_none_without_a_gap():
 ])
 def test_a_gap_file_is_checked_key_by_key(tmp_path, text, message):
     from robotctl.core.errors import FileFormatError
-    from robotctl.host.lab.gap import load_gap
+    from robotctl.sim.as_built import load_gap
 
     path = tmp_path / "gap.toml"
     path.write_text(text.replace("deadband = 3\n", "deadband_us = 3\n"))
@@ -177,7 +177,7 @@ def test_a_gap_file_is_checked_key_by_key(tmp_path, text, message):
 
 def test_a_gap_file_overrides_the_defaults_and_an_unknown_name_is_refused(tmp_path):
     from robotctl.core.errors import SettingsError
-    from robotctl.host.lab.gap import GAPS, load_gap
+    from robotctl.sim.as_built import GAPS, load_gap
 
     path = tmp_path / "gap.toml"
     path.write_text("neutral_error_us = 10\ntorque_speed_line = false\n")
@@ -191,7 +191,7 @@ def test_the_gap_puts_the_servo_model_friction_and_masses_on_the_lab_body():
     """Default gap: the World runs the simulator's servo model with the gap's parts (a 4-us deadband is
     0.38 deg at 0.096 deg/us); the links weigh what the truth says; relaxed, no motor gives torque."""
     from robotctl.core.pulses import ServoMapping
-    from robotctl.host.lab.gap import GAPS, hidden_truth
+    from robotctl.sim.as_built import GAPS, hidden_truth
     from robotctl.host.lab.world import LabWorld, RobotSpec
 
     gap = GAPS["default"]
@@ -222,7 +222,7 @@ def test_the_arena_turns_pulses_into_the_angles_of_the_true_servos_and_relaxes_t
     """Hinge 1's servo is mounted the other way round and its neutral is 30 us off: 1700 us turns it to
     -(1700 - 1530) x 0.096 = -16.3 deg, where the configuration alone would say +19.2 deg."""
     from robotctl.core.pulses import ServoMapping
-    from robotctl.host.lab.gap import RobotTruth, ServoTruth
+    from robotctl.sim.as_built import RobotTruth, ServoTruth
     from robotctl.host.lab.world import LabWorld, RobotSpec
 
     truth = [ServoTruth()] * 8
@@ -262,7 +262,7 @@ def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_t
     box stands on the floor, and the marker lies at the centre of its top face, turned with the core."""
     from robotctl.core.modules import load_module_set
     from robotctl.core.pulses import ServoMapping
-    from robotctl.host.lab.gap import RobotTruth, ServoTruth
+    from robotctl.sim.as_built import RobotTruth, ServoTruth
     from robotctl.host.lab.world import LabWorld, RobotSpec
     from robotctl.sim.geometry import build_geometry
 

@@ -53,7 +53,7 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
     """Start a lab of BODY robots (suite names or body YAML files; default spider9) in --dir, until Ctrl-C or
     `robotctl lab stop`."""
     from ..calibration.charuco import BoardSpec
-    from ..lab.gap import load_gap
+    from ...sim.as_built import load_gap
     from ..lab.session import Lab
 
     folder = _folder(folder)

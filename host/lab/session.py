@@ -41,7 +41,7 @@ from ..camera import Intrinsics
 from ..registry import FILENAME
 from .arena_process import ArenaProcess, raise_priority
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
-from .gap import Gap, hidden_truth, truth_document
+from ...sim.as_built import Gap, hidden_truth, truth_document
 from .running import STATE, STOP_S, LabError, announce, holder, running_lab, withdraw
 from .world import SPACING_M, RobotSpec
 

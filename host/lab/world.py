@@ -2,7 +2,7 @@
 the simulator's physics rate on the wall clock, and one loopback servo socket per robot for its robotd's `lab`
 servo backend (`firmware/servos/lab.py`).
 
-The pulses a robotd sends become joint targets through the robot's hidden hardware truth (`gap.RobotTruth`):
+The pulses a robotd sends become joint targets through the robot's hidden hardware truth (`sim.as_built.RobotTruth`):
 each servo's neutral is off by an error and some servos are mounted the other way round, as on a
 hand-assembled robot, so the physical servo turns to
 
@@ -36,9 +36,9 @@ from ...core.modules import load_module_set
 from ...core.protocol import REPLY, Decoder, Frame, encode
 from ...core.pulses import ServoMapping
 from ...sim.geometry import build_geometry
+from ...sim.as_built import NONE, Gap, RobotTruth, TrueServos, vary
 from ...sim.simulator import SimConfig, World, open_arena, pybullet  # pybullet as the simulator imported it: quietly
 from .camera import Box, RobotMarker
-from .gap import NONE, Gap, RobotTruth
 
 log = logging.getLogger("robotctl.lab")
 
@@ -65,19 +65,13 @@ class RobotSpec:
 class _Robot:
     spec: RobotSpec
     world: World
-    neutral: np.ndarray  # each servo's true neutral pulse
-    scale: np.ndarray  # radians per microsecond, with the true direction
-    range_rad: float
+    servos: TrueServos  # the angles its servos really turn to for the pulses they are sent (the hidden truth)
     server: socketserver.ThreadingTCPServer | None = None
     connection: socket.socket | None = None  # the robotd's, while one is connected
     command: np.ndarray | str | None = None  # the latest pulses, or "relax", not yet applied
     relaxed: bool = True  # the servos start unpowered
     connected: bool = False
     pulses: list[float] = field(default_factory=list)  # the last pulses applied
-
-    def angles(self, pulses: np.ndarray) -> np.ndarray:
-        """The angles the servos really turn to for these pulses (the hidden truth)."""
-        return np.clip((pulses - self.neutral) * self.scale, -self.range_rad, self.range_rad)
 
 
 class LabWorld:
@@ -107,13 +101,11 @@ class LabWorld:
                                  f"{len(servos)} servo truths")
             servo_config = spec.gap.servo_config(config, spec.mappings[0].degrees_per_us)
             world = World(build_geometry(spec.body, modules), servo_config, 1.0 / control_hz, cid=self.cid, origin=(i * SPACING_M, 0.0))
-            _vary(world, spec.truth)
+            vary(world, spec.truth)
             world.relax()  # unpowered until its robotd sends pulses
             if stand:
                 _on_stand(world)
-            neutral = np.array([m.neutral_us + t.neutral_error_us for m, t in zip(spec.mappings, servos)])
-            scale = np.radians([t.direction * m.degrees_per_us for m, t in zip(spec.mappings, servos)])
-            self.robots[spec.name] = _Robot(spec, world, neutral, scale, modules.hinge.range_rad)
+            self.robots[spec.name] = _Robot(spec, world, TrueServos(spec.truth, spec.mappings, modules.hinge.range_rad))
 
     # --- running ----------------------------------------------------------------------------------------
 
@@ -178,7 +170,7 @@ class LabWorld:
             robot.world.relax()
             robot.relaxed = True
         elif command is not None:
-            robot.world.set_targets(robot.angles(command))
+            robot.world.set_targets(robot.servos.angles(command))
             robot.pulses, robot.relaxed = command.tolist(), False
 
     def put_back(self, name: str) -> None:
@@ -269,17 +261,6 @@ def _on_stand(world: World) -> None:
                                [position[0], position[1], position[2] + STAND_M], childFrameOrientation=orientation)
     c.changeConstraint(stand, maxForce=1000.0)
     c.resetBasePositionAndOrientation(world.robot, [position[0], position[1], position[2] + STAND_M], orientation)
-
-
-def _vary(world: World, truth: RobotTruth) -> None:
-    """The truth's friction and link masses (inertia scaled with the mass) on the robot's PyBullet body."""
-    c, robot, spec = world.client, world.robot, world.geometry.modules.friction
-    for k, link in enumerate(range(-1, c.getNumJoints(robot))):
-        c.changeDynamics(robot, link, lateralFriction=math.sqrt(spec) * truth.friction_scale)
-        if truth.mass_scales:
-            mass, _, inertia = c.getDynamicsInfo(robot, link)[:3]
-            scale = truth.mass_scales[k]
-            c.changeDynamics(robot, link, mass=mass * scale, localInertiaDiagonal=[v * scale for v in inertia])
 
 
 def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServer:

@@ -1,10 +1,12 @@
-"""The reality gap of the virtual lab: how each virtual robot's hardware differs from the simulator's model, and
-the seeded draw of that hidden truth.
+"""The robot as built: how a hand-assembled robot's hardware differs from the simulator's model, the seeded draw
+of one such robot, and what that does to a simulated one. The virtual lab's robots are drawn from here (their
+hidden truth), and so can the robots a learner judges its candidates on (`simulator.evaluate(..., as_built=)`).
 
 A `Gap` holds the settings (`--gap default`, `--gap none`, or a TOML file of them); `hidden_truth` draws from
 it, for one robot, what a hand-assembled robot has: per servo, a neutral error and whether it was mounted the
 other way round; for the body, its friction and each link's mass off the spec's. The servo model's parts
-(the simulator's: `sim.simulator._Servos`) apply to every servo of every robot alike.
+(`simulator._Servos`) apply to every servo of every robot alike. `Gap.after_wizard` is what is left once the
+servo wizard has calibrated such a robot: residual neutral errors of a few microseconds, no flips.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ...core.errors import FileFormatError, SettingsError
-from ...core.files import read_toml, refuse_unknown_keys
-from ...sim.simulator import SimConfig
+from ..core.errors import FileFormatError, SettingsError
+from ..core.files import read_toml, refuse_unknown_keys
+from ..core.pulses import ServoMapping
+
+RESIDUAL_US = 7.0  # the servo wizard's offsets lay within -7.5..+7.0 us of the hidden errors (the lab, default gap)
 
 
 @dataclass(frozen=True)
@@ -31,10 +35,14 @@ class Gap:
     friction_spread: float = 0.2  # the robot's friction is the spec's times a uniform draw in 1 +- this
     mass_spread: float = 0.05  # each link's mass and inertia, times a uniform draw in 1 +- this
 
-    def servo_config(self, config: SimConfig, degrees_per_us: float) -> SimConfig:
-        """`config` with this gap's servo model (the deadband turned from pulse to joint angle)."""
+    def servo_config(self, config, degrees_per_us: float):
+        """`config` (a `SimConfig`) with this gap's servo model (the deadband turned from pulse to joint angle)."""
         return replace(config, torque_speed_line=self.torque_speed_line, deadband_rad=math.radians(self.deadband_us * degrees_per_us),
                        backlash_rad=math.radians(self.backlash_deg), latency_s=self.latency_s)
+
+    def after_wizard(self, residual_us: float = RESIDUAL_US) -> Gap:
+        """The same robots once the servo wizard has calibrated them: what learning for them should face."""
+        return replace(self, neutral_error_us=residual_us, flipped_share=0.0)
 
 
 NONE = Gap(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -93,3 +101,45 @@ def truth_document(truth: RobotTruth, hinge_ids: list[str]) -> dict:
     """The truth as `.truth.json` keeps it."""
     return {"servos": {h: {"neutral_error_us": t.neutral_error_us, "direction": t.direction} for h, t in zip(hinge_ids, truth.servos)},
             "friction_scale": truth.friction_scale, "mass_scales": list(truth.mass_scales)}
+
+
+class TrueServos:
+    """What servos of this truth turn to for the pulses they are sent, with the robot's `mappings` (robotd.toml's):
+
+        angle = direction_true * (pulse - (neutral + neutral_error_us)) * degrees_per_us
+
+    clipped to the joint range."""
+
+    def __init__(self, truth: RobotTruth, mappings: tuple[ServoMapping, ...], range_rad: float) -> None:
+        self.neutral = np.array([m.neutral_us + t.neutral_error_us for m, t in zip(mappings, truth.servos)])
+        self.scale = np.radians([t.direction * m.degrees_per_us for m, t in zip(mappings, truth.servos)])
+        self.range_rad = range_rad
+
+    def angles(self, pulses: np.ndarray) -> np.ndarray:
+        return np.clip((pulses - self.neutral) * self.scale, -self.range_rad, self.range_rad)
+
+
+def vary(world, truth: RobotTruth) -> None:
+    """The truth's friction and link masses (inertia scaled with the mass) on a `simulator.World`'s robot."""
+    c, robot, spec = world.client, world.robot, world.geometry.modules.friction
+    for k, link in enumerate(range(-1, c.getNumJoints(robot))):
+        c.changeDynamics(robot, link, lateralFriction=math.sqrt(spec) * truth.friction_scale)
+        if truth.mass_scales:
+            mass, _, inertia = c.getDynamicsInfo(robot, link)[:3]
+            scale = truth.mass_scales[k]
+            c.changeDynamics(robot, link, mass=mass * scale, localInertiaDiagonal=[v * scale for v in inertia])
+
+
+@dataclass(frozen=True)
+class AsBuilt:
+    """One robot as built, for the simulator: the gap it was drawn from (its servo model) and its truth."""
+
+    gap: Gap
+    truth: RobotTruth
+    mappings: tuple[ServoMapping, ...]
+
+    @classmethod
+    def draw(cls, servos: int, links: int, gap: Gap, seed, mapping: ServoMapping = ServoMapping()) -> AsBuilt:
+        """A robot with `servos` hinges and `links` links drawn from `gap` with `seed` (an int or a sequence of
+        ints: the same seed, the same robot); every servo with `mapping`."""
+        return cls(gap, hidden_truth(servos, links, gap, np.random.default_rng(seed)), (mapping,) * servos)
