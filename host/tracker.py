@@ -247,11 +247,9 @@ class Tracker:
         self.markers = detector(self.arena)
 
     def locate(self, t: float, frame: np.ndarray) -> Fix:
-        image = grey(frame)
-        corners = self._find(image)
+        corners = self._refined(grey(frame))
         if corners is None:
             return Fix(t, "missing")
-        corners = refine_corners(image, corners, self.arena.dictionary, self.arena.robot.id)
         fix = self.pose_of(t, corners)
         if self._last is not None and not self._plausible(fix):
             return Fix(t, "rejected", fix.x, fix.y, fix.heading, fix.marker_px)
@@ -264,9 +262,8 @@ class Tracker:
         measure's bias, taken off every later fix's. Without the marker in them, fixes keep to `height_m`."""
         measured = []
         for image in images:
-            corners = detect(self.markers, image).get(self.arena.robot.id)
+            corners = self._refined(grey(image))
             if corners is not None:
-                corners = refine_corners(image, corners, self.arena.dictionary, self.arena.robot.id)
                 measured.append(self._sized_height(self.camera.intrinsics.normalized(corners)))
         self.height_bias = float(np.median(measured)) - self.arena.robot.height_m if measured else None
 
@@ -286,6 +283,11 @@ class Tracker:
         x, y, heading = self.arena.mounting.core_pose(float(centre[0]), float(centre[1]), math.atan2(forward[1], forward[0]))
         side = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
         return Fix(t, "ok", float(x), float(y), heading, side)
+
+    def _refined(self, image: np.ndarray) -> np.ndarray | None:
+        """The robot marker's corners in a grey image, refined; None where it is not seen."""
+        corners = self._find(image)
+        return None if corners is None else refine_corners(image, corners, self.arena.dictionary, self.arena.robot.id)
 
     def _find(self, image: np.ndarray) -> np.ndarray | None:
         """The robot marker's corners: first in a window around its last place, then in the whole frame."""

@@ -151,9 +151,13 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
                     if not link.call("status")["running"]:
                         phase, ended_at = Phase.ENDED, stamp
             if progress:
-                elapsed = stamp - first if phase is Phase.REST else now - started_at
-                progress(phase.value, elapsed if phase is Phase.REST else min(elapsed, plan.duration_s) if phase is Phase.TRIAL
-                         else elapsed - plan.duration_s, fix)
+                if phase is Phase.REST:
+                    seconds = stamp - first
+                elif phase is Phase.TRIAL:
+                    seconds = min(now - started_at, plan.duration_s)
+                else:
+                    seconds = now - started_at - plan.duration_s
+                progress(phase.value, seconds, fix)
             if ended_at is not None and stamp - ended_at >= plan.tail_s:
                 break
         else:

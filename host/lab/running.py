@@ -53,6 +53,11 @@ def withdraw(pid: int) -> None:
     (labs_dir() / f"{pid}.json").unlink(missing_ok=True)
 
 
+def _runs(state: dict) -> bool:
+    """Whether the lab's own process runs (not only robotd processes it left behind)."""
+    return alive(int(state["pid"]), "robotctl")
+
+
 def _robotd_alive(state: dict) -> list[tuple[str, int]]:
     return [(name, int(robot["robotd_pid"])) for name, robot in state.get("robots", {}).items()
             if robot.get("robotd_pid") and alive(int(robot["robotd_pid"]), "robotctl.firmware.daemon")]
@@ -67,7 +72,7 @@ def labs() -> list[dict]:
             state = json.loads(path.read_text())
         except (OSError, ValueError):
             continue  # being written, or not ours
-        if alive(int(state["pid"]), "robotctl") or _robotd_alive(state):
+        if _runs(state) or _robotd_alive(state):
             found.append(state)
         else:
             path.unlink(missing_ok=True)
@@ -84,18 +89,22 @@ def lab_in(folder: Path) -> dict | None:
         state = json.loads((folder / STATE).read_text())
     except (OSError, ValueError):
         return None
-    return state if alive(int(state["pid"]), "robotctl") or _robotd_alive(state) else None
+    return state if _runs(state) or _robotd_alive(state) else None
 
 
 def running_lab(folder: Path) -> dict | None:
     """The lab whose process runs in `folder`, or None."""
     state = lab_in(folder)
-    return state if state is not None and alive(int(state["pid"]), "robotctl") else None
+    return state if state is not None and _runs(state) else None
+
+
+def _running_labs() -> list[dict]:
+    return [s for s in labs() if _runs(s)]
 
 
 def holder(port: int) -> dict | None:
     """The running lab that holds `port` (its camera's, its board's, a robot's link or servo socket), or None."""
-    return next((s for s in labs() if port in s.get("ports", {}).values() and alive(int(s["pid"]), "robotctl")), None)
+    return next((s for s in _running_labs() if port in s.get("ports", {}).values()), None)
 
 
 def lab_of_robot(link_url: str) -> dict | None:
@@ -104,8 +113,7 @@ def lab_of_robot(link_url: str) -> dict | None:
     if not link_url.startswith(prefix) or not link_url[len(prefix):].isdigit():
         return None
     port = int(link_url[len(prefix):])
-    return next((s for s in labs() if any(r.get("link_port") == port for r in s.get("robots", {}).values())
-                 and alive(int(s["pid"]), "robotctl")), None)
+    return next((s for s in _running_labs() if any(r.get("link_port") == port for r in s.get("robots", {}).values())), None)
 
 
 def default_folder() -> Path:
@@ -117,7 +125,7 @@ def default_folder() -> Path:
 
 def _none_there(folder: Path) -> LabError:
     """"No lab runs there", with the labs that do run, so a wrong --dir is seen at once."""
-    others = [f"{s['folder']} (pid {s['pid']})" for s in labs() if alive(int(s["pid"]), "robotctl")]
+    others = [f"{s['folder']} (pid {s['pid']})" for s in _running_labs()]
     where = f"; labs running: {', '.join(others)}" if others else f"; start one with robotctl lab --dir {folder}"
     return LabError(f"{folder.resolve()}: no lab runs there{where}")
 
@@ -140,22 +148,23 @@ def stop_lab(folder: Path, timeout_s: float = STOP_S + 30.0) -> list[str]:
         raise _none_there(folder)
     done = []
     pid = int(state["pid"])
-    if alive(pid, "robotctl"):
-        os.kill(pid, signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
-        while alive(pid) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        if alive(pid):
+    if _runs(state):
+        if not _terminated(pid, timeout_s):
             raise LabError(f"the lab (pid {pid}) did not stop within {timeout_s:g} s")
         done.append(f"lab (pid {pid}) stopped")
     for name, robotd in _robotd_alive(state):  # the lab died without stopping them
-        os.kill(robotd, signal.SIGTERM)
-        deadline = time.monotonic() + STOP_S
-        while alive(robotd) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        if alive(robotd):
+        if not _terminated(robotd, STOP_S):
             os.kill(robotd, signal.SIGKILL)
         done.append(f"robotd of {name} (pid {robotd}) stopped")
     (Path(state["folder"]) / STATE).unlink(missing_ok=True)
     withdraw(pid)
     return done
+
+
+def _terminated(pid: int, timeout_s: float) -> bool:
+    """SIGTERM to `pid`; whether it has gone within `timeout_s`."""
+    os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    while alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not alive(pid)

@@ -137,8 +137,9 @@ class Lab:
                 self.ports[name] = self._wait_ready(name)
             self._write_registry()
             self.write_status()
-            self._announce()
-            self._write(STATE, self._state())  # ready
+            state = self._state()
+            announce(state)
+            self._write(STATE, state)  # ready
         except BaseException:
             self.close()
             self._remove_new(existed)
@@ -179,16 +180,19 @@ class Lab:
 
         board = CharucoFrames(LENS, self.charuco, seed=self.seed, blur_px=BLUR_PX, noise=NOISE)
         self.board_poses = board.poses
-        board_port = self.camera_port + 1 if self.camera_port else 0
-        for attribute, frames, port in (("camera", frame, self.camera_port), ("board", board, board_port)):
+        for (attribute, port), frames in zip(self._stream_ports(), (frame, board)):
             try:
                 setattr(self, attribute, MjpegServer(frames, port=port, fps=self.fps))
             except OSError as exc:
                 raise _port_taken(attribute, port, exc) from None
 
+    def _stream_ports(self) -> tuple[tuple[str, int], tuple[str, int]]:
+        """The camera's port and the board's, the next (0: any free ones)."""
+        return ("camera", self.camera_port), ("board", self.camera_port + 1 if self.camera_port else 0)
+
     def _check_ports(self) -> None:
         """The streams' ports are free (or 0), checked before anything is built or written."""
-        for attribute, port in (("camera", self.camera_port), ("board", self.camera_port + 1 if self.camera_port else 0)):
+        for attribute, port in self._stream_ports():
             with socket.socket() as probe:
                 probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the stream's server binds
                 try:
