@@ -331,12 +331,12 @@ class _Servos:
         self.world, self.delay, self.deadband = world, int(round(steps)), config.deadband_rad
         self.line, self.half_play = config.torque_speed_line, config.backlash_rad / 2
         self.bandwidth, self.dt = config.servo_bandwidth, 1.0 / config.physics_hz
-        self.stall, self.no_load = np.array(world.torque), np.array(world.speed)
+        self.stall, self.no_load = [float(v) for v in world.torque], [float(v) for v in world.speed]
         self.pending: deque[tuple[int, np.ndarray]] = deque()  # (physics step it arrives at, targets)
         self.steps = 0
         self.held = np.zeros(n)  # the target the servos act on: powered up at neutral, where the joints start
-        self.motor = np.zeros(n)  # the motor's side of the play, as an output angle
-        self.contact = np.zeros(n)  # +1 / -1: the motor pushes the output that way; 0: free in the play
+        self.motor = [0.0] * n  # the motor's side of the play, as an output angle
+        self.contact = [0.0] * n  # +1 / -1: the motor pushes the output that way; 0: free in the play
         self.touch = self.half_play * (1 - 1e-6)  # the motor is at an end of the play (rounding aside)
         self.per_step = self.line or self.half_play > 0  # the torque limits or targets change every physics step
         self.limp = False
@@ -373,32 +373,40 @@ class _Servos:
             self.world._drive(self.held, self.world.torque)
 
     def _drive(self) -> None:
-        world, h = self.world, self.half_play
+        """Joint by joint in plain floats: for a robot's 8-16 joints numpy's cost per call was most of the model's
+        (as-built evaluations 1.6-1.8x the nominal one's CPU time, now 1.1-1.4x; the same numbers to the bit)."""
+        world, h, touch, line, dt = self.world, self.half_play, self.touch, self.line, self.dt
         states = pybullet.getJointStates(world.robot, world.joints, physicsClientId=world.cid)
-        position = np.array([s[0] for s in states])
-        velocity = np.array([s[1] for s in states])
-        torque = np.array([s[3] for s in states])  # of the step before
-        if h > 0:
-            moved = np.where(self.contact != 0, position + self.contact * h, self.motor + self._speed(self.motor) * self.dt)
-            self.motor = np.minimum(np.maximum(moved, position - h), position + h)
-            offset = self.motor - position
-            touching = (offset >= self.touch).astype(float) - (offset <= -self.touch)
-            # In contact the motor can only push: it lets go once the last step needed it to pull the output.
-            self.contact = np.where(self.contact == 0, touching, np.where(torque * self.contact < 0, 0.0, self.contact))
-            push, targets, engaged = self.contact, self.held - offset, self.contact != 0  # the servo law at the motor's angle
-        else:
-            push, targets, engaged = np.sign(self._speed(position) - velocity), self.held, True
-        limit = self.stall
-        if self.line:
+        motor, contact, bandwidth = self.motor, self.contact, self.bandwidth
+        targets, forces = [], []
+        for j, (position, velocity, _, torque), held, stall, no_load in zip(
+                range(len(states)), states, self.held.tolist(), self.stall, self.no_load):  # torque: of the step before
+            if h > 0:
+                c = contact[j]
+                if c != 0:
+                    moved = position + c * h
+                else:
+                    moved = motor[j] + min(max(bandwidth * (held - motor[j]), -no_load), no_load) * dt
+                motor[j] = m = min(max(moved, position - h), position + h)
+                offset = m - position
+                # In contact the motor can only push: it lets go once the last step needed it to pull the output.
+                if c == 0:
+                    c = float(offset >= touch) - (offset <= -touch)
+                elif torque * c < 0:
+                    c = 0.0
+                contact[j] = c
+                push, target, engaged = c, held - offset, c != 0  # the servo law at the motor's angle
+            else:
+                error = min(max(bandwidth * (held - position), -no_load), no_load) - velocity
+                push, target, engaged = (error > 0) - (error < 0), held, True
+            limit = stall
             # PyBullet's limit holds both ways: the line's wherever the motor may drive the way the joint turns,
             # as it means to or as it did the step before; stall only where it brakes.
-            motoring = (push * velocity > 0) | (torque * velocity > 0)
-            limit = np.where(motoring, self.stall * np.maximum(1 - np.abs(velocity) / self.no_load, 0.0), self.stall)
-        world._drive(targets, np.maximum(np.where(engaged, limit, 0.0), _NO_TORQUE))
-
-    def _speed(self, angle: np.ndarray) -> np.ndarray:
-        """The speed the servo's controller asks for at this motor angle (PyBullet's law, the motors' own)."""
-        return np.minimum(np.maximum(self.bandwidth * (self.held - angle), -self.no_load), self.no_load)
+            if line and (push * velocity > 0 or torque * velocity > 0):
+                limit = stall * max(1 - abs(velocity) / no_load, 0.0)
+            targets.append(target)
+            forces.append(max(limit if engaged else 0.0, _NO_TORQUE))
+        world._drive(targets, forces)
 
 
 class _Client:
