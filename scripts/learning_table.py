@@ -28,6 +28,8 @@ import os
 import statistics
 import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -69,27 +71,35 @@ def pieces(selection: str) -> list[Piece]:
 
 def run(selection: str, db: Path, workers: int) -> None:
     """Run each piece of `selection` not complete yet and not held by another `run` on the same database, so
-    that any number of them, one per core, share the work to the end. A piece is held by an exclusive lock on
-    its file in DB.claims/, which the experiment process inherits: it goes with the last process of a run
-    that is stopped or killed, and the next `run` resumes the piece where it stopped."""
-    claims = db.with_name(db.name + ".claims")
-    claims.mkdir(parents=True, exist_ok=True)
+    that any number of them, one per core, share the work to the end (`claimed`)."""
     done = _scan(db)[0]
     for piece in pieces(selection):
         if _complete_piece(done, piece):
             continue
         part, body, direction = piece
-        with (claims / f"{part}-{body}-{'all' if direction is None else f'{direction:+g}'}").open("a") as lock:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                continue  # another run has it
-            if _complete_piece(_scan(db)[0], piece):  # finished by the run that held it until now
+        with claimed(db, f"{part}-{body}-{'all' if direction is None else f'{direction:+g}'}") as mine:
+            if not mine or _complete_piece(_scan(db)[0], piece):  # another run has it, or finished it meanwhile
                 continue
-            os.set_inheritable(lock.fileno(), True)
             directions = ",".join(f"{d:g}" for d in (PAPER_DIRECTIONS if direction is None else (direction,)))
             subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions,
                             *LEARNER_ARGS[part], "--db", str(db), "--workers", str(workers)], check=True, close_fds=False)
+
+
+@contextmanager
+def claimed(db: Path, piece: str) -> Iterator[bool]:
+    """Whether this process holds `piece` of the work on `db`: an exclusive lock on its file in DB.claims/, which
+    the processes it starts inherit, so that it goes with the last process of a run that is stopped or killed,
+    and the next run resumes the piece where it stopped."""
+    claims = db.with_name(db.name + ".claims")
+    claims.mkdir(parents=True, exist_ok=True)
+    with (claims / piece).open("a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        os.set_inheritable(lock.fileno(), True)
+        yield True
 
 
 def _complete_piece(done: dict[Piece, int], piece: Piece) -> bool:

@@ -373,8 +373,9 @@ class _Servos:
             self.world._drive(self.held, self.world.torque)
 
     def _drive(self) -> None:
-        """Joint by joint in plain floats: for a robot's 8-16 joints numpy's cost per call was most of the model's
-        (as-built evaluations 1.6-1.8x the nominal one's CPU time, now 1.1-1.4x; the same numbers to the bit)."""
+        """Joint by joint in plain floats, clamped by comparisons: for a robot's 8-16 joints numpy's cost per call
+        was most of the model's (as-built evaluations 1.6-1.8x the nominal one's CPU time, now 1.1-1.5x; the same
+        numbers to the bit: each comparison keeps what min and max keep)."""
         world, h, touch, line, dt = self.world, self.half_play, self.touch, self.line, self.dt
         states = pybullet.getJointStates(world.robot, world.joints, physicsClientId=world.cid)
         motor, contact, bandwidth = self.motor, self.contact, self.bandwidth
@@ -386,8 +387,12 @@ class _Servos:
                 if c != 0:
                     moved = position + c * h
                 else:
-                    moved = motor[j] + min(max(bandwidth * (held - motor[j]), -no_load), no_load) * dt
-                motor[j] = m = min(max(moved, position - h), position + h)
+                    speed = bandwidth * (held - motor[j])  # the servo's law, within its no-load speed
+                    speed = -no_load if -no_load > speed else speed
+                    moved = motor[j] + (no_load if no_load < speed else speed) * dt
+                low, high = position - h, position + h
+                moved = low if low > moved else moved
+                motor[j] = m = high if high < moved else moved
                 offset = m - position
                 # In contact the motor can only push: it lets go once the last step needed it to pull the output.
                 if c == 0:
@@ -397,15 +402,18 @@ class _Servos:
                 contact[j] = c
                 push, target, engaged = c, held - offset, c != 0  # the servo law at the motor's angle
             else:
-                error = min(max(bandwidth * (held - position), -no_load), no_load) - velocity
+                speed = bandwidth * (held - position)
+                speed = -no_load if -no_load > speed else speed
+                error = (no_load if no_load < speed else speed) - velocity
                 push, target, engaged = (error > 0) - (error < 0), held, True
-            limit = stall
+            limit = stall if engaged else 0.0
             # PyBullet's limit holds both ways: the line's wherever the motor may drive the way the joint turns,
             # as it means to or as it did the step before; stall only where it brakes.
-            if line and (push * velocity > 0 or torque * velocity > 0):
-                limit = stall * max(1 - abs(velocity) / no_load, 0.0)
+            if engaged and line and (push * velocity > 0 or torque * velocity > 0):
+                share = 1 - abs(velocity) / no_load
+                limit = stall * (0.0 if 0.0 > share else share)
             targets.append(target)
-            forces.append(max(limit if engaged else 0.0, _NO_TORQUE))
+            forces.append(_NO_TORQUE if _NO_TORQUE > limit else limit)
         world._drive(targets, forces)
 
 

@@ -18,7 +18,7 @@ import click
 from click.core import ParameterSource
 
 from ...core.controller import load_controller
-from ...core.errors import ControllerError, SettingsError
+from ...core.errors import ControllerError, FileFormatError, SettingsError
 from ...sim.learners import LEARNERS, MULTI_DIRECTION, check_settings
 from .common import DIRECTION, EVALUATIONS, SECONDS, echo_json, modules_option
 
@@ -175,6 +175,31 @@ def _save(controller, output: Path) -> None:
     os.replace(partial, output)
 
 
+def _robust_options(f):
+    f = click.option("--aggregate", type=click.Choice(["mean", "min"]), help="With --robust: a candidate's value, its robots' mean "
+                     "(default) or the worst (learners told fitnesses).")(f)
+    f = click.option("--gap", metavar="NAME|FILE", help="With --robust: the robots' gap, 'default' (the lab's) or a TOML file of "
+                     "gap settings (docs/lab.md), as the servo wizard leaves it.")(f)
+    f = click.option("--robots", type=click.IntRange(min=1), help="With --robust: robots per candidate (default 2).")(f)
+    return click.option("--robust", is_flag=True, default=None, help="Judge each candidate on robots as built, drawn from the "
+                        "run's seed, not on the nominal one (docs/learning.md).")(f)
+
+
+def _robust(robust: bool | None, robots: int | None, gap: str | None, aggregate: str | None):
+    """The options as a `Robust`, or None; one of them without --robust is a usage error naming it."""
+    from ...sim.learning.robust import DEFAULT_ROBOTS, Robust
+
+    given = [name for name, value in (("--robots", robots), ("--gap", gap), ("--aggregate", aggregate)) if value is not None]
+    if not robust:
+        if given:
+            raise click.UsageError(f"{' and '.join(given)}: only for robust learning (how it judges a candidate): add --robust")
+        return None
+    try:
+        return Robust.named(robots or DEFAULT_ROBOTS, gap or "default", aggregate or "mean")
+    except (SettingsError, FileFormatError) as exc:
+        raise click.BadParameter(str(exc), param_hint="--gap") from None
+
+
 def _common_options(f):
     f = click.option("--cluster", help="Dask scheduler address, or 'local' for a LocalCluster (default: local processes).")(f)
     f = click.option("--workers", type=int, default=os.cpu_count() or 1, show_default=True, help="Worker processes.")(f)
@@ -197,8 +222,10 @@ def _common_options(f):
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True,
               help="Best controller file (with --directions: one per direction, best_+40.json, ...).")
 @click.option("--force", is_flag=True, help="Overwrite an output file that holds the best of another run.")
+@_robust_options
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def learn(body, direction, directions, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force, as_json) -> None:
+def learn(body, direction, directions, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force,
+          robust, robots, gap, aggregate, as_json) -> None:
     """Learn a controller for BODY and a target direction (or several at once); resumes the same run if it
     was interrupted."""
     from ...sim.learning.executors import executor
@@ -209,7 +236,7 @@ def learn(body, direction, directions, learner, evaluations, seed, settings, mod
         raise click.UsageError("give --direction DEGREES or --directions D1,D2,...")
     together = tuple(directions) if directions else ()
     spec = RunSpec(body, directions[0] if directions else direction, learner, seed, evaluations, duration, modules,
-                   _settings(settings), together)
+                   _settings(settings), together, _robust(robust, robots, gap, aggregate))
     spec.config()  # refuses an unknown body before anything is written
     views = spec.views()
     outputs = [output.with_name(f"{output.stem}_{v.direction:+g}{output.suffix}") for v in views] if together else [output]
@@ -276,8 +303,10 @@ def _csv(kind):
 @click.option("--first-seed", type=click.IntRange(min=0), help="The first repetition's seed (default 0).")
 @_common_options
 @click.option("--together", is_flag=True, default=None, help="One run per body, learner and seed learning every direction from the same evaluations (turbo).")
+@_robust_options
 @click.option("-o", "--output", "out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller to this folder.")
-def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, together, out) -> None:
+def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, together,
+               robust, robots, gap, aggregate, out) -> None:
     """Run a grid of learning runs (resumable); the paper's protocol is
     --bodies suite --directions 40,20,0,-20,-40 --learners bo,hyperneat --repetitions 10 --evaluations 1500."""
     from ...sim.learning.executors import executor
@@ -286,7 +315,8 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
     from ...sim.learning.store import Store
 
     flags = {"bodies": bodies, "directions": directions, "learners": learners, "repetitions": repetitions,
-             "evaluations": evaluations, "first_seed": first_seed, "modules": modules, "together": together}
+             "evaluations": evaluations, "first_seed": first_seed, "modules": modules, "together": together,
+             "robust": _robust(robust, robots, gap, aggregate)}
     if config_file:  # the file's duration unless --duration is given
         typed = click.get_current_context().get_parameter_source("duration") is ParameterSource.COMMANDLINE
         grid = load_grid(config_file, duration=duration if typed else None, **flags)
@@ -315,7 +345,8 @@ def load_name(spec) -> str:
     from ...core.body import load_body
 
     together = f"_x{len(spec.together)}" if spec.together else ""
-    return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}{together}_s{spec.seed}"
+    robust = f"_robust{spec.robust.robots}" if spec.robust else ""
+    return f"{load_body(spec.body).name}_{spec.direction:+g}_{spec.learner}{together}{robust}_s{spec.seed}"
 
 
 @click.group(invoke_without_command=True)

@@ -15,10 +15,11 @@ from pathlib import Path
 
 from ...core.body import SUITE, load_body
 from ...core.controller import Controller
-from ...core.errors import GridError, RunChanged, SettingsError
+from ...core.errors import FileFormatError, GridError, RunChanged, SettingsError
 from ...core.files import read_toml, refuse_unknown_keys, suggestions
 from ..learners import LEARNERS, MULTI_DIRECTION, check_settings
 from .executors import FairShare
+from .robust import Robust
 from .run import Progress, RunSpec, learn_together, resumable
 from .store import Store
 
@@ -37,6 +38,7 @@ class Grid:
     modules: str | None = None
     settings: dict[str, dict] = field(default_factory=dict)  # learner name -> settings
     together: bool = False  # each body, learner and seed: one run learning every direction from the same evaluations
+    robust: Robust | None = None  # every run judges its candidates on robots as built (a `[robust]` table in TOML)
 
     def __post_init__(self) -> None:
         if self.bodies == ["suite"]:
@@ -70,13 +72,14 @@ class Grid:
         if self.together:
             return [
                 RunSpec(body, float(self.directions[0]), learner, self.first_seed + r, self.evaluations, self.duration, self.modules,
-                        self.settings.get(learner, {}), together=tuple(float(d) for d in self.directions))
+                        self.settings.get(learner, {}), tuple(float(d) for d in self.directions), self.robust)
                 for body in self.bodies
                 for learner in self.learners
                 for r in range(self.repetitions)
             ]
         return [
-            RunSpec(body, float(direction), learner, self.first_seed + r, self.evaluations, self.duration, self.modules, self.settings.get(learner, {}))
+            RunSpec(body, float(direction), learner, self.first_seed + r, self.evaluations, self.duration, self.modules,
+                    self.settings.get(learner, {}), robust=self.robust)
             for body in self.bodies
             for direction in self.directions
             for learner in self.learners
@@ -102,6 +105,15 @@ def load_grid(path: str | Path, **overrides) -> Grid:
     for learner, table in settings.items():
         if not isinstance(table, dict):
             raise GridError(f"{path} [settings.{learner}]: {table!r} is not a table of the learner's settings")
+    if "robust" in data:
+        table = data["robust"]
+        if not isinstance(table, dict):
+            raise GridError(f"{path} [robust]: {table!r} is not a table of robots, gap and aggregate")
+        refuse_unknown_keys(table, ["robots", "gap", "aggregate"], f"{path} [robust]", GridError)
+        try:
+            data["robust"] = Robust.named(**table)
+        except (SettingsError, FileFormatError) as exc:
+            raise GridError(f"{path} [robust]: {exc}") from None
     data.update({k: v for k, v in overrides.items() if v is not None})
     return Grid(**data)
 

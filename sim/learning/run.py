@@ -30,9 +30,10 @@ from ...core.controller import Controller
 from ...core.errors import ReplayMismatch, SettingsError, SimulationError
 from ...core.modules import load_module_set
 from ...core.topology import topology
-from ..learners import make_learner
+from ..learners import learner_class, make_learner
 from ..learners.base import OUTCOME, Learner
 from .identity import CheckedTask, check_stored, run_identity
+from .robust import Robust
 from .store import Store
 from .task import EvaluationTask
 
@@ -50,6 +51,12 @@ class RunSpec:
     modules: str | None = None
     settings: dict = field(default_factory=dict)  # learner settings overriding the paper's
     together: tuple[float, ...] = ()  # directions learned at once from the same evaluations, `direction` among them
+    robust: Robust | None = None  # each candidate judged on robots as built, not on the nominal one
+
+    def __post_init__(self) -> None:
+        if self.robust and self.robust.aggregate != "mean" and learner_class(self.learner).told_outcomes:
+            raise SettingsError(f"{self.learner} is told outcomes, and of several robots it models their mean: aggregate "
+                                f"{self.robust.aggregate!r} is for learners told fitnesses (--aggregate mean, or another --learner)")
 
     def config(self) -> dict:
         body = load_body(self.body)
@@ -59,6 +66,10 @@ class RunSpec:
             data["together"] = [float(d) for d in self.together]
         else:
             del data["together"]  # the ids of runs of one direction stay as they were before `together`
+        if self.robust:
+            data["robust"] = self.robust.config()
+        else:
+            del data["robust"]  # nor those of nominal runs before `robust`
         data.update(body=body.name, fingerprint=topology(body).fingerprint, modules=load_module_set(self.modules).name)
         return data
 
@@ -72,9 +83,9 @@ class RunSpec:
         return hashlib.sha256(json.dumps(self.config(), sort_keys=True).encode()).hexdigest()[:12]
 
     def label(self) -> str:
-        if self.together:
-            return f"{load_body(self.body).name} {','.join(f'{d:+g}' for d in self.together)} deg {self.learner} seed {self.seed}"
-        return f"{load_body(self.body).name} {self.direction:+g} deg {self.learner} seed {self.seed}"
+        directions = ','.join(f'{d:+g}' for d in self.together) if self.together else f"{self.direction:+g}"
+        robust = f" robust x{self.robust.robots} {self.robust.aggregate}" if self.robust else ""
+        return f"{load_body(self.body).name} {directions} deg {self.learner}{robust} seed {self.seed}"
 
 
 @dataclass
@@ -119,6 +130,7 @@ def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progre
     amplitude = load_module_set(spec.modules).hinge.range_rad
     views = spec.views()
     learner = make_learner(spec.learner, topo, spec.seed, tuple(v.direction for v in views), **spec.settings)
+    robots = spec.robust.draw(body, spec.modules, spec.seed) if spec.robust else ()
     identity = {}
     for view in views:
         identity = resumable(view, store)
@@ -136,7 +148,7 @@ def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progre
             index += size
             continue
         points = learner.ask()[:size]
-        results = _evaluate_batch(spec, views, body, amplitude, points, index, stored, store, pool, evaluate, progress)
+        results = _evaluate_batch(spec, views, body, amplitude, robots, points, index, stored, store, pool, evaluate, progress)
         if size == learner.batch_size:
             learner.tell(points, _told(learner, results))
         index += size
@@ -169,7 +181,7 @@ def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
     return [{**common, **score} for score in result["scores"]]
 
 
-def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, pool, evaluate, progress) -> list[dict]:
+def _evaluate_batch(spec, views, body, amplitude, robots, points, start, stored, store, pool, evaluate, progress) -> list[dict]:
     """The batch's evaluations (those stored, and the rest evaluated and stored), each as the run's direction has it."""
     evaluations: list[dict] = [{}] * len(points)
     pending: dict[Future, int] = {}
@@ -182,7 +194,8 @@ def _evaluate_batch(spec, views, body, amplitude, points, start, stored, store, 
             progress.update(stored[i][0]["fitness"])
             continue
         task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules,
-                              together=tuple(float(d) for d in spec.together))
+                              together=tuple(float(d) for d in spec.together), robots=robots,
+                              aggregate=spec.robust.aggregate if spec.robust else "mean")
         pending[pool.submit(evaluate, task)] = k
     submitted = dict(pending)
     try:
@@ -234,5 +247,6 @@ def best_controller(spec: RunSpec, store: Store) -> Controller:
             "duration_s": spec.duration,
             "modules": load_module_set(spec.modules).name,
             "tool": f"robotctl {version('robotctl')}",
+            **({"robust": spec.robust.config()} if spec.robust else {}),  # sim_fitness: on these robots as built
         },
     )

@@ -12,7 +12,9 @@ import numpy as np
 from ...core.body import Body
 from ...core.controller import Controller
 from ...core.topology import topology
+from ..as_built import AsBuilt
 from ..learners.base import to_weights
+from .robust import combine
 
 TRAJECTORY_HZ = 2.0  # stored trajectory rate (the fitness itself uses every control tick)
 
@@ -27,17 +29,21 @@ class EvaluationTask:
     modules: str | None = None
     seed: int = 0
     together: tuple[float, ...] = ()  # directions all scored from this one trajectory (`direction` first)
+    robots: tuple[AsBuilt, ...] = ()  # judged on these robots as built (`robust`), not on the nominal one
+    aggregate: str = "mean"  # how their scores make one (`robust.combine`)
 
 
 def sim_config(modules: str | None):
     """The simulator settings every learning evaluation uses (and a run's identity records)."""
-    from ..simulator import SimConfig  # loads pybullet: only where evaluations are made or checked
+    # Loads pybullet: only where evaluations are made or checked.
+    from ..simulator import SimConfig
 
     return SimConfig(modules=modules)
 
 
 def run_task(task: EvaluationTask) -> dict:
-    """Evaluate one point; a broken simulation is reported, never scored."""
+    """Evaluate one point (on each of its robots as built, scores combined); a broken simulation is reported,
+    never scored."""
     from ...core.fitness import score
     from ..simulator import SimulationError, evaluate
 
@@ -45,19 +51,22 @@ def run_task(task: EvaluationTask) -> dict:
     weights = to_weights(np.array(task.point))
     controller = Controller(topology(task.body), weights, task.direction, task.amplitude_rad)
     result = {"weights": [float(w) for w in weights], "worker": f"{socket.gethostname()}:{os.getpid()}"}
-    try:
-        evaluation = evaluate(task.body, controller, task.direction, task.duration, task.seed, sim_config(task.modules))
-    except SimulationError as exc:
-        result.update(error=str(exc), wall_s=time.perf_counter() - started)
-        return result
-    traj = evaluation.trajectory
-    step = max(1, int(round(controller.rate_hz / TRAJECTORY_HZ)))
-    result.update(
-        _fields(evaluation.score),
-        trajectory=[[round(float(v), 5) for v in row] for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])],
-    )
+    rows, together = [], []
+    for k, robot in enumerate(task.robots or (None,)):
+        try:
+            evaluation = evaluate(task.body, controller, task.direction, task.duration, task.seed, sim_config(task.modules), as_built=robot)
+        except SimulationError as exc:
+            result.update(error=f"robot as built {k + 1} of {len(task.robots)}: {exc}" if robot else str(exc), wall_s=time.perf_counter() - started)
+            return result
+        if k == 0:
+            traj = evaluation.trajectory
+            step = max(1, round(controller.rate_hz / TRAJECTORY_HZ))
+            result["trajectory"] = [[round(float(v), 5) for v in row] for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])]
+        rows.append(_fields(evaluation.score))
+        together.append([_fields(score(evaluation.trajectory, d)) for d in task.together])
+    result.update(combine(rows, task.aggregate))
     if task.together:
-        result["scores"] = [_fields(score(traj, d)) for d in task.together]
+        result["scores"] = [combine([scores[i] for scores in together], task.aggregate) for i in range(len(task.together))]
     result["wall_s"] = time.perf_counter() - started
     return result
 

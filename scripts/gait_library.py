@@ -1,0 +1,105 @@
+"""The gait library (examples/gaits/BODY/DIRECTION.json): for each suite body, one robust run of turbo learning
+the paper's five directions together, each candidate judged on 2 robots as built after the servo wizard
+(default gap), seed 0, 600 evaluations of 60 s:
+
+    robotctl learn BODY --directions 40,20,0,-20,-40 --learner turbo --evaluations 600 --robust
+
+and each direction's best controller is shipped. On gecko7 and babyA the same run with 1 robot (`robust1`)
+measures what the second robot buys. Measured in parts, each committed as an export, so that it continues on
+a fresh machine:
+
+    python scripts/gait_library.py run [--db gait-library/gait-library.sqlite]   # one per core: they share the pieces
+    python scripts/gait_library.py export    # docs/data/gait-library/BODY.jsonl.gz, no trajectories
+    python scripts/gait_library.py write     # examples/gaits/BODY/DIRECTION.json, from each run's best
+    python scripts/gait_library.py status    # each piece's evaluations done, and the core-hours left
+
+On a fresh machine: install the versions of docs/data/learning-table-versions.txt, `robotctl db merge
+docs/data/gait-library/*.jsonl.gz --db DB`, then `run` continues each piece where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+from learning_table import ORDER, claimed, export
+from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
+from robotctl.sim.learning.robust import Robust
+from robotctl.sim.learning.run import RunSpec, best_controller
+from robotctl.sim.learning.store import Store
+
+ROOT = Path(__file__).resolve().parent.parent
+EXPORTS, GAITS = ROOT / "docs" / "data" / "gait-library", ROOT / "examples" / "gaits"
+EVALUATIONS = 600
+PIECES = [("robust2", body) for body in ORDER] + [("robust1", body) for body in ("gecko7", "babyA")]
+
+
+def spec(piece: str, body: str, evaluations: int = EVALUATIONS) -> RunSpec:
+    robots = int(piece.removeprefix("robust"))
+    return RunSpec(body, PAPER_DIRECTIONS[0], "turbo", 0, evaluations, together=PAPER_DIRECTIONS, robust=Robust(robots=robots))
+
+
+def done(store: Store, piece: str, body: str) -> int:
+    return len(store.evaluations(spec(piece, body).run_id))
+
+
+def run(db: Path) -> None:
+    """Each piece not complete and not held by another `run` on the same database, in order."""
+    db.parent.mkdir(parents=True, exist_ok=True)
+    for piece, body in PIECES:
+        with claimed(db, f"{piece}-{body}") as mine:
+            if not mine or done(Store(db), piece, body) >= EVALUATIONS:
+                continue
+            robots = piece.removeprefix("robust")
+            subprocess.run([sys.executable, "-m", "robotctl.host", "learn", body, "--directions", "40,20,0,-20,-40", "--learner", "turbo",
+                            "--evaluations", str(EVALUATIONS), "--robust", "--robots", robots, "--workers", "1", "--db", str(db),
+                            "-o", str(db.parent / piece / body / "best.json"), "--force"], check=True, close_fds=False)
+
+
+def status(db: Path) -> list[str]:
+    store = Store(db)
+    lines, left = [], 0.0
+    for piece, body in PIECES:
+        evaluations = store.evaluations(spec(piece, body).run_id)
+        seconds = [e["wall_s"] for e in evaluations.values() if e["wall_s"]]
+        each = statistics.median(seconds) if seconds else float("nan")
+        left += (EVALUATIONS - len(evaluations)) * (each if seconds else 0.0)
+        lines.append(f"{piece} {body:9s} {len(evaluations):4d}/{EVALUATIONS}  {each:.2f} s per evaluation")
+    lines.append(f"left: about {left / 3600:.1f} core-hours (pieces not started not counted)")
+    return lines
+
+
+def write(db: Path) -> list[str]:
+    """Each complete robust2 run's best controller per direction, as examples/gaits/BODY/+40.json, ..."""
+    store, written = Store(db), []
+    for piece, body in PIECES:
+        if piece != "robust2" or done(store, piece, body) < EVALUATIONS:
+            continue
+        for view in spec(piece, body).views():
+            path = GAITS / body / f"{view.direction:+g}.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            best_controller(view, store).save(path)
+            written.append(str(path.relative_to(ROOT)))
+    return written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("action", choices=("run", "export", "write", "status"))
+    parser.add_argument("--db", type=Path, default=ROOT / "gait-library" / "gait-library.sqlite")
+    args = parser.parse_args()
+    if args.action == "run":
+        run(args.db)
+    elif args.action == "export":
+        print("\n".join(export(args.db, EXPORTS)))
+    elif args.action == "status":
+        print("\n".join(status(args.db)))
+    else:
+        print("\n".join(write(args.db)))
+
+
+if __name__ == "__main__":
+    main()
