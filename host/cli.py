@@ -15,6 +15,7 @@ from .commands import (
     fitness,
     lab,
     learning,
+    refine,
     robot,
     sim,
     trial,
@@ -26,7 +27,7 @@ SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in 
     "Simulation and learning": ("sim", "learn", "experiment", "report", "db"),
     "Robots": ("status", "stop", "upload", "delete"),
     "Calibration": ("calibrate", "markers"),
-    "Trials": ("trial", "score"),
+    "Trials": ("trial", "score", "refine"),
     "Without a robot": ("lab",),
 }
 
@@ -78,6 +79,7 @@ cli.add_command(robot.upload)
 cli.add_command(robot.delete)
 cli.add_command(trial.trial)
 cli.add_command(trial.score)
+cli.add_command(refine.refine)
 cli.add_command(calibrate.calibrate)
 cli.add_command(calibrate_camera.markers)
 calibrate.calibrate.add_command(calibrate_camera.camera)

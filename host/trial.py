@@ -67,11 +67,18 @@ class TrialPlan:
     duration_s: float = 60.0
     rest_s: float = 3.0  # in view, limp, before the start command: the camera's solve (the start pose is robotd's rest)
     tail_s: float = 1.0  # captured after the trial's end
+    controller: str | None = None  # the stored controller to run, by name; None: the one held for the direction
 
 
-def held_controller(link: Link, direction_deg: float) -> tuple[str, dict]:
-    """The controller the robot holds for a direction, or a refusal naming what it does hold."""
+def held_controller(link: Link, direction_deg: float, name: str | None = None) -> tuple[str, dict]:
+    """The controller the robot holds for a direction (or under `name`, for that direction), or a refusal naming
+    what it does hold."""
     held = link.call("list")["controllers"]
+    if name is not None:
+        if name not in held or abs(held[name]["direction_deg"] - direction_deg) > 1e-9:
+            what = f"is for {held[name]['direction_deg']:g} deg" if name in held else "is not stored"
+            raise TrialError(f"{link.name}: controller {name!r} {what}, not for direction {direction_deg:g} deg")
+        return name, held[name]
     matches = for_direction(held, direction_deg)
     if len(matches) > 1:
         raise TrialError(f"{link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
@@ -119,7 +126,7 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
     the rest, into the trial (up to its duration), or since its duration ended. `check(log)`, if given, runs once the
     robot has ended its trial, with its log, before anything is written: it raises TrialError for a trial that cannot
     be trusted."""
-    name, controller = held_controller(link, plan.direction_deg)
+    name, controller = held_controller(link, plan.direction_deg, plan.controller)
     offset, offset_uncertainty = clock_offset(link)
     track = TrialTrack(arena.with_robot_id(entry.marker_id))
     folder.parent.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ import base64
 import hashlib
 from pathlib import Path
 
-from ..core.controller import ControllerError, parse_controller
+from ..core.controller import Controller, ControllerError, parse_controller
 from ..core.errors import SettingsError
 from ..core.protocol import CONTROLLER_NAME, MAX_UPLOAD
 from ..core.topology import topology
@@ -109,6 +109,13 @@ def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], n
         for other in displaced[name]:
             link.call("delete", name=other)
     return link.call("list")
+
+
+def send_controller(link: Link, entry: RobotEntry, controller: Controller, name: str) -> None:
+    """One controller stored as `name` beside what the robot holds, even for the same direction: for a caller that
+    starts it by name and deletes it after (`refine`'s candidates)."""
+    controller.check_body(topology(entry.body), name)
+    _send(link, name, controller.dumps().encode())
 
 
 def delete_controllers(link: Link, names: list[str]) -> dict:

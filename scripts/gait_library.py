@@ -53,10 +53,11 @@ def run(db: Path) -> None:
         with claimed(db, f"{piece}-{body}") as mine:
             if not mine or done(Store(db), piece, body) >= EVALUATIONS:
                 continue
-            robots = piece.removeprefix("robust")
+            robots, out = piece.removeprefix("robust"), db.parent / piece / body
+            out.mkdir(parents=True, exist_ok=True)
             subprocess.run([sys.executable, "-m", "robotctl.host", "learn", body, "--directions", "40,20,0,-20,-40", "--learner", "turbo",
                             "--evaluations", str(EVALUATIONS), "--robust", "--robots", robots, "--workers", "1", "--db", str(db),
-                            "-o", str(db.parent / piece / body / "best.json"), "--force"], check=True, close_fds=False)
+                            "-o", str(out / "best.json"), "--force"], check=True, close_fds=False)
 
 
 def status(db: Path) -> list[str]:

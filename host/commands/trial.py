@@ -100,6 +100,39 @@ OUTPUT = click.option("-o", "--output", "out", type=click.Path(file_okay=False, 
                       help="Folder for the trial folders and the trials database.")
 
 
+def one_trial(link, entry, source: tuple[str | None, Path | None], arena, plan, folder: Path, trials, lab: dict | None):
+    """One trial from the camera or video `source`, with its live status line; in a virtual lab (`lab`, its state)
+    refused if the lab's timing could not be trusted (`LabTiming`)."""
+    from ..capture import open_source
+    from ..trial import run_trial
+
+    check = None
+    if lab is not None:
+        from ..lab.fidelity import LabTiming
+
+        check = LabTiming(lab).check
+    status = _Status(plan.duration_s)
+    with open_source(camera=source[0], video=source[1], live=True) as frames:
+        try:
+            return run_trial(link, entry, frames, arena, plan, folder, trials, status, check)
+        finally:
+            status.done()
+
+
+def lab_camera(camera: str | None, video: Path | None = None, video_option: bool = True) -> str | None:
+    """--camera as given, or in a virtual lab's folder the lab's camera; exactly one of it and --video (if the
+    command has one)."""
+    from ..lab.running import running_lab
+
+    if camera is None and video is None:
+        here = running_lab(Path.cwd())
+        camera = here and here["camera"]
+    if (camera is None) == (video is None):
+        video_too = " or --video (a file played as the camera)" if video_option else ""
+        raise click.UsageError(f"give --camera (an index or URL){video_too}; in a virtual lab's folder the lab's camera is the default")
+    return camera
+
+
 @click.command()
 @ROBOT
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees; the robot must hold a controller for it.")
@@ -118,18 +151,12 @@ OUTPUT = click.option("-o", "--output", "out", type=click.Path(file_okay=False, 
 def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry) -> None:
     """Run ROBOT (default: the registry's default robot) toward DIRECTION, track it with the overhead camera,
     score it; writes a trial folder."""
-    from ..capture import open_source
-    from ..lab.running import lab_of_robot, running_lab
+    from ..lab.running import lab_of_robot
     from ..link import connect
     from ..registry import load_registry, registry_path
-    from ..trial import TrialInterrupted, TrialPlan, held_controller, run_trial
+    from ..trial import TrialInterrupted, TrialPlan, held_controller
 
-    if camera is None and video is None:
-        here = running_lab(Path.cwd())
-        camera = here and here["camera"]
-    if (camera is None) == (video is None):
-        raise click.UsageError("give --camera (an index or URL) or --video (a file played as the camera); in a virtual lab's "
-                               "folder the lab's camera is the default")
+    camera = lab_camera(camera, video)
     entry = load_registry(registry_path(registry)).robot(robot)
     arena = _arena(arena_path, intrinsics)
     trials = _output(out, db)
@@ -142,17 +169,7 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
                 if repetition and not yes:
                     click.pause(f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...", err=True)
                 folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")
-                status = _Status(duration)
-                check = None
-                if lab is not None:
-                    from ..lab.fidelity import LabTiming
-
-                    check = LabTiming(lab).check
-                with open_source(camera=camera, video=video, live=True) as source:
-                    try:
-                        result = run_trial(link, entry, source, arena, TrialPlan(direction, duration, rest), folder, trials, status, check)
-                    finally:
-                        status.done()
+                result = one_trial(link, entry, (camera, video), arena, TrialPlan(direction, duration, rest), folder, trials, lab)
                 summary = result.summary()
                 summaries.append({"folder": str(folder), **summary})
                 if not as_json:
