@@ -12,6 +12,11 @@ a fresh machine:
     python scripts/gait_library.py export    # docs/data/gait-library/BODY.jsonl.gz, no trajectories
     python scripts/gait_library.py write     # examples/gaits/BODY/DIRECTION.json, from each run's best
     python scripts/gait_library.py status    # each piece's evaluations done, and the core-hours left
+    python scripts/gait_library.py holdout [--bodies gecko7,babyA]   # robust against nominal, on held-out robots
+
+`holdout` judges each direction's best controller of the nominal turbo x5 run (the learning table's, from its
+export), the robust1 run and the robust2 run on HOLDOUT_ROBOTS robots as built that no run learned on (the same
+gap after the wizard, another seed), and nominally; rows in docs/data/gait-library-holdout.jsonl (resumable).
 
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt, `robotctl db merge
 docs/data/gait-library/*.jsonl.gz --db DB`, then `run` continues each piece where it stopped.
@@ -23,6 +28,7 @@ import argparse
 import statistics
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from learning_table import ORDER, claimed, export
@@ -34,6 +40,8 @@ from robotctl.sim.learning.store import Store
 ROOT = Path(__file__).resolve().parent.parent
 EXPORTS, GAITS = ROOT / "docs" / "data" / "gait-library", ROOT / "examples" / "gaits"
 EVALUATIONS = 600
+HOLDOUT_ROBOTS, HOLDOUT_SEED = 8, 1000  # robots no run learns on (runs learn on seed 0's)
+HOLDOUT = ROOT / "docs" / "data" / "gait-library-holdout.jsonl"
 PIECES = [("robust2", body) for body in ORDER] + [("robust1", body) for body in ("gecko7", "babyA")]
 
 
@@ -87,15 +95,65 @@ def write(db: Path) -> list[str]:
     return written
 
 
+def holdout(db: Path, bodies: list[str]) -> list[str]:
+    """Each variant's best controllers on the held-out robots and nominally, appended to HOLDOUT as measured;
+    then the summary per variant: the median over the cases of the held-out mean over the nominal fitness,
+    the lowest case's worst robot over its nominal, and the mean held-out fitness."""
+    import json
+    import tempfile
+
+    from robotctl.core.body import load_body
+    from robotctl.sim.learning.transfer import merge_runs
+    from robotctl.sim.simulator import evaluate
+
+    rows = [json.loads(line) for line in HOLDOUT.read_text().splitlines()] if HOLDOUT.exists() else []
+    done = {(r["body"], r["variant"], r["direction"]) for r in rows}
+    store = Store(db)
+    with tempfile.TemporaryDirectory() as tmp:
+        nominal = Store(Path(tmp) / "nominal.sqlite")
+        for body in bodies:
+            merge_runs(nominal, ROOT / "docs" / "data" / "learning-table" / f"{body}.jsonl.gz")
+            robots = Robust(robots=HOLDOUT_ROBOTS).draw(load_body(body), None, HOLDOUT_SEED)
+            for variant, source, run in (("nominal", nominal, replace(spec("robust2", body), robust=None)),
+                                         ("robust1", store, spec("robust1", body)), ("robust2", store, spec("robust2", body))):
+                if len(source.evaluations(run.run_id)) < EVALUATIONS:
+                    continue
+                for view in run.views():
+                    if (body, variant, view.direction) in done:
+                        continue
+                    controller = best_controller(view, source)
+                    row = {"body": body, "variant": variant, "direction": view.direction,
+                           "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
+                           "heldout": [evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness for r in robots]}
+                    with HOLDOUT.open("a") as f:
+                        f.write(json.dumps(row) + "\n")
+                    rows.append(row)
+                    print(f"{body} {variant} {view.direction:+g}: nominal {row['nominal']:.2f}, held-out "
+                          f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})", flush=True)
+    lines = []
+    for variant in ("nominal", "robust1", "robust2"):
+        mine = [r for r in rows if r["variant"] == variant and r["body"] in bodies]
+        if mine:
+            kept = [statistics.fmean(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
+            worst = [min(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
+            lines.append(f"{variant}: {len(mine)} cases, held-out mean / nominal: median {statistics.median(kept):.2f}; worst robot / "
+                         f"nominal: lowest case {min(worst):.2f}; held-out mean fitness {statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f}, "
+                         f"nominal {statistics.fmean(r['nominal'] for r in mine):.2f}")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=("run", "export", "write", "status"))
+    parser.add_argument("action", choices=("run", "export", "write", "status", "holdout"))
+    parser.add_argument("--bodies", default=",".join(ORDER), help="holdout: comma-separated")
     parser.add_argument("--db", type=Path, default=ROOT / "gait-library" / "gait-library.sqlite")
     args = parser.parse_args()
     if args.action == "run":
         run(args.db)
     elif args.action == "export":
         print("\n".join(export(args.db, EXPORTS)))
+    elif args.action == "holdout":
+        print("\n".join(holdout(args.db, args.bodies.split(","))))
     elif args.action == "status":
         print("\n".join(status(args.db)))
     else:

@@ -1,19 +1,25 @@
-"""The reality gap, measured in the virtual lab (docs/lab.md, "The reality gap"): for each controller in
-CONTROLLERS (`robotctl experiment --config docs/data/reality-gap-grid.toml --output CONTROLLERS`), the
-simulator's fitness against a virtual-lab trial's of the same duration, in three phases:
+"""The reality gap, measured in the virtual lab (docs/lab.md, "The reality gap"): for each controller under
+CONTROLLERS (a folder of controller files, searched to any depth), the simulator's fitness against a
+virtual-lab trial's of the same duration, in phases. A phase is a gap, and whether the servo wizard
+calibrated the robot first:
 
-    none      `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera, the tracker)
-    default   the default gap, the robot uncalibrated
-    wizard    the default gap, after the servo wizard (`LabPerson` at `robotctl calibrate servos`, the robot on a stand)
+    none            `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera, the tracker)
+    default         the default gap, the robot uncalibrated
+    wizard          the default gap, after the servo wizard (`LabPerson` at the wizard, the robot on a stand)
+    servos, floor   after the wizard, on examples/gaps/worse-servos.toml and examples/gaps/worse-floor.toml
 
-One lab per body and phase (a lab of several robots would have them walk into each other); the robot is put
-back at its start before each trial; each phase and body has its own lab folder (WORK/PHASE/BODY: its
-robot's state, its trials and their database). Resumable: each trial's result is appended to RESULTS (JSON lines) as
-soon as it is measured, and a (phase, body, direction) already there is not run again. `robotctl report
-trials --db WORK/PHASE/BODY/trials/trials.sqlite` draws Fig. 13 and 14 from a lab's trials.
+Each (phase, lab seed, body) has a lab of its own (`robotctl lab BODY --gap G --seed S`, WORK/PHASE[-sS]/BODY:
+the robot's state with its calibration, its trials and their database); the robot is carried back to its start
+(`robotctl lab reset`) before each trial (`robotctl trial`, through the lab's camera). Resumable: each trial's
+result is appended to RESULTS (JSON lines) as soon as it is measured, and a (phase, seed, body, direction) already
+there is not run again. `--refine CASES` runs `robotctl refine` (10 trials of 60 s) on cases (BODY:DIRECTION) of
+one phase and seed, from their controller under CONTROLLERS, and appends each refinement's trials.
 
-    python scripts/reality_gap.py CONTROLLERS [--results docs/data/reality-gap.jsonl] [--work reality-gap] [--duration 60]
-    python scripts/reality_gap.py --table [--results docs/data/reality-gap.jsonl] [--spread CONTROLLERS]
+    python scripts/reality_gap.py docs/data/reality-gap-controllers [--phases none,default,wizard]   # the 2026 study
+    python scripts/reality_gap.py examples/gaits --phases wizard,servos,floor --results docs/data/shipped-gaits.jsonl --work shipped-gaits
+    python scripts/reality_gap.py examples/gaits --phases wizard --seed 1 --cases gecko7:+40,babyA:-20 --results ...
+    python scripts/reality_gap.py examples/gaits --phases wizard --refine babyA:+40,... --results docs/data/shipped-refined.jsonl ...
+    python scripts/reality_gap.py --table [--results ...] [--spread CONTROLLERS]
     python scripts/reality_gap.py --figures OUT [--work reality-gap]    # Fig. 13 and 14 per phase, by `robotctl report trials`
 
 With `--spread CONTROLLERS` the table also gives the simulator's own spread for each controller: its fitness
@@ -26,108 +32,161 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 from robotctl.core.body import load_body
-from robotctl.core.controller import load_controller
+from robotctl.core.controller import Controller, load_controller
 from robotctl.core.errors import WizardAborted
-from robotctl.host.calibration.charuco import BoardSpec
 from robotctl.host.calibration.servo_wizard import ServoWizard
-from robotctl.sim.as_built import GAPS
 from robotctl.host.lab.person import LabPerson
-from robotctl.host.lab.session import MAPPING, Lab
+from robotctl.host.lab.session import MAPPING
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
 from robotctl.host.trial_report import write_trial_report
 from robotctl.host.trials_db import TrialsDB
 from robotctl.sim.simulator import SimConfig, evaluate
 
-PHASES = ("none", "default", "wizard")
+ROOT = Path(__file__).resolve().parent.parent
+PHASES = {  # name: (gap, calibrated by the wizard first)
+    "none": ("none", False),
+    "default": ("default", False),
+    "wizard": ("default", True),
+    "servos": (str(ROOT / "examples" / "gaps" / "worse-servos.toml"), True),
+    "floor": (str(ROOT / "examples" / "gaps" / "worse-floor.toml"), True),
+}
+DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
 SPREAD_SEEDS, SPREAD_NOISE_RAD = 5, 0.002
+REFINE_TRIALS = 10
 
 
 def robotctl(folder: Path, *args: str) -> str:
-    done = subprocess.run([sys.executable, "-m", "robotctl.host", *args], cwd=folder, capture_output=True, text=True,
+    done = subprocess.run([sys.executable, "-m", "robotctl.host", *args], cwd=folder, capture_output=True, text=True, check=False,
                           stdin=subprocess.DEVNULL)
     if done.returncode != 0:
         raise RuntimeError(f"robotctl {' '.join(args)} failed: {done.stderr.strip()}")
     return done.stdout
 
 
-def open_lab(folder: Path, body: str, phase: str, stand: bool = False) -> Lab:
-    gap = "none" if phase == "none" else "default"
-    lab = Lab(folder, [(load_body(body), body)], GAPS[gap], gap, BoardSpec().board(), seed=0, camera_port=0, stand=stand)
-    lab.start()
-    return lab
-
-
-def calibrate(folder: Path, body: str) -> dict:
-    """The servo wizard, played by `LabPerson`, with the robot on a stand; the calibration stays in the lab
-    folder's state for the next lab there (same seed: the same robot)."""
-    lab = open_lab(folder, body, "wizard", stand=True)
-    stop = threading.Event()
-    status = threading.Thread(target=lab.serve, args=(stop,), daemon=True)  # status.json, what the person looks at
-    status.start()
+@contextmanager
+def lab(folder: Path, body: str, phase: str, seed: int, stand: bool = False) -> Iterator[dict]:
+    """`robotctl lab BODY` for the phase's gap and seed in `folder`, until the block ends: its lab.json."""
+    folder.mkdir(parents=True, exist_ok=True)
+    process = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", body, "--dir", str(folder), "--gap", PHASES[phase][0],
+                                "--seed", str(seed), "--camera-port", "0", *(["--stand"] if stand else [])],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
+        for line in process.stdout:
+            if line.startswith("lab ready"):
+                break
+        else:
+            raise RuntimeError(f"the lab in {folder} did not start (exit {process.wait()})")
+        threading.Thread(target=process.stdout.read, daemon=True).start()  # the rest of its output, so that it never blocks
+        yield json.loads((folder / "lab.json").read_text())
+    finally:
+        if process.poll() is None:
+            robotctl(folder, "lab", "stop", "--dir", str(folder))
+        process.wait()
+
+
+def calibrate(folder: Path, body: str, phase: str, seed: int) -> dict:
+    """The servo wizard, played by `LabPerson`, with the robot on a stand; the calibration stays in the lab
+    folder's robot state for the phase's labs there (same gap and seed: the same robot)."""
+    with lab(folder, body, phase, seed, stand=True):
         entry = load_registry(folder / "robots.toml").robot(body)
         with connect(entry) as link:
             return ServoWizard(link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json").run()
-    finally:
-        stop.set()
-        status.join()
-        lab.close()
 
 
-def measure(controllers: Path, results: Path, work: Path, duration: float) -> None:
-    work = work.resolve()
-    done = {(r["phase"], r["body"], r["direction"]) for r in read(results)}
-    files = sorted(controllers.resolve().glob("*.json"))
-    bodies = sorted({load_controller(f).body_name for f in files})
-    for phase in PHASES:
-        for body in bodies:
-            mine = [f for f in files if load_controller(f).body_name == body]
-            todo = [f for f in mine if (phase, body, load_controller(f).direction_deg) not in done]
-            if not todo:
+def controllers_of(folder: Path) -> list[tuple[Path, Controller]]:
+    return [(path, load_controller(path)) for path in sorted(folder.resolve().rglob("*.json"))]
+
+
+def simulated(controller: Controller, duration: float) -> dict:
+    sim = evaluate(load_body(controller.body_name), controller, duration=duration).score
+    return {"sim_fitness": sim.fitness, "sim_displacement_m": sim.displacement_m, "sim_deviation_deg": sim.deviation_deg}
+
+
+def folder_of(work: Path, phase: str, seed: int, body: str) -> Path:
+    return work.resolve() / (phase if seed == 0 else f"{phase}-s{seed}") / body
+
+
+def ready(folder: Path, body: str, phase: str, seed: int) -> bool:
+    """The phase's robot as the phase has it: calibrated first where it says so (once; said if the wizard gives up)."""
+    if not PHASES[phase][1] or (folder / "calibration.json").exists():
+        return True
+    try:
+        calibrate(folder, body, phase, seed)
+    except WizardAborted as exc:
+        print(f"{phase} seed {seed} {body}: the wizard did not calibrate it: {exc}", flush=True)
+        return False
+    print(f"{phase} seed {seed} {body}: calibrated by the wizard", flush=True)
+    return True
+
+
+def measure(controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None) -> None:
+    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in read(results) if "refine" not in r}
+    files = [(p, c) for p, c in controllers_of(controllers) if cases is None or (c.body_name, c.direction_deg) in cases]
+    for phase in phases:
+        for body in sorted({c.body_name for _, c in files}):
+            todo = [(p, c) for p, c in files if c.body_name == body and (phase, seed, body, c.direction_deg) not in done]
+            folder = folder_of(work, phase, seed, body)
+            if not todo or not ready(folder, body, phase, seed):
                 continue
-            folder = work / phase / body  # the wizard's lab: the default gap's robot (same seed), calibrated there
-            if phase == "wizard" and not (folder / "calibration.json").exists():
-                try:
-                    calibrate(folder, body)
-                except WizardAborted as exc:  # said, and the phase left out for this body
-                    print(f"{body}: the wizard did not calibrate it: {exc}", flush=True)
-                    continue
-                print(f"{body}: calibrated by the wizard", flush=True)
-            lab = open_lab(folder, body, phase)
-            try:
-                robotctl(folder, "upload", body, *map(str, mine), "--replace")
-                for path in todo:
-                    controller = load_controller(path)
-                    lab.world.put_back(body)
-                    time.sleep(1.0)  # at rest on the floor again
-                    sim = evaluate(load_body(body), controller, duration=duration).score
-                    row = {"phase": phase, "body": body, "direction": controller.direction_deg, "duration_s": duration,
-                           "sim_fitness": sim.fitness, "sim_displacement_m": sim.displacement_m, "sim_deviation_deg": sim.deviation_deg}
+            with lab(folder, body, phase, seed) as state:
+                robotctl(folder, "upload", body, *(str(p) for p, _ in todo), "--replace")
+                for path, controller in todo:
+                    robotctl(folder, "lab", "reset")
+                    time.sleep(1.5)  # at rest on the floor again
+                    row = {"phase": phase, "seed": seed, "gap": PHASES[phase][0], "body": body, "direction": controller.direction_deg,
+                           "duration_s": duration, "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
+                           **simulated(controller, duration)}
                     try:
-                        trial = json.loads(robotctl(folder, "trial", body, "--direction", f"{controller.direction_deg:g}",
-                                                    "--duration", f"{duration:g}", "--rest", "1", "--camera", lab.camera_url,
-                                                    "--yes", "--json"))[0]
+                        trial = json.loads(robotctl(folder, "trial", body, "--direction", f"{controller.direction_deg:g}", "--duration",
+                                                    f"{duration:g}", "--rest", "1", "--camera", state["camera"], "--yes", "--json"))[0]
                         row.update(lab_fitness=trial["fitness"], lab_displacement_m=trial["score"]["displacement_m"],
                                    lab_deviation_deg=trial["score"]["deviation_deg"],
-                                   trial=str((folder / trial["folder"]).relative_to(work)))
+                                   trial=str((folder / trial["folder"]).relative_to(work.resolve())))
                     except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
                         row["refused"] = str(exc)[-400:]
-                    with results.open("a") as f:
-                        f.write(json.dumps(row) + "\n")
+                    append(results, row)
                     lab_result = f"lab {row['lab_fitness']:.3f}" if "lab_fitness" in row else f"refused ({row['refused'][-120:]})"
-                    print(f"{phase:>8} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}", flush=True)
-            finally:
-                lab.close()
+                    print(f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}",
+                          flush=True)
+
+
+def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
+    """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its controller."""
+    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in read(results) if "refine" in r}
+    for path, controller in controllers_of(controllers):
+        body, direction = controller.body_name, controller.direction_deg
+        folder = folder_of(work, phase, seed, body)
+        if (body, direction) not in cases or (phase, seed, body, direction) in done or not ready(folder, body, phase, seed):
+            continue
+        with lab(folder, body, phase, seed) as state:
+            summary = json.loads(robotctl(folder, "refine", body, "--direction", f"{direction:g}", "--from", str(path), "--trials",
+                                          str(REFINE_TRIALS), "--duration", f"{duration:g}", "--rest", "1", "--camera", state["camera"],
+                                          "-o", "refine", "--json"))
+        nominal = simulated(controller, duration)["sim_fitness"]
+        row = {"phase": phase, "seed": seed, "body": body, "direction": direction, "duration_s": duration, "refine": summary,
+               "sim_fitness": nominal, "trials": [t["fitness"] for t in summary["trials"]]}
+        append(results, row)
+        print(f"refined {phase} s{seed} {body} {direction:+g} deg: " + ", ".join(f"{f:.3f}" for f in row["trials"])
+              + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)", flush=True)
+
+
+def append(results: Path, row: dict) -> None:
+    results.parent.mkdir(parents=True, exist_ok=True)
+    with results.open("a") as f:
+        f.write(json.dumps(row) + "\n")
 
 
 def read(results: Path) -> list[dict]:
@@ -138,8 +197,7 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
     """(body, direction) -> the simulator's fitness over SPREAD_SEEDS noisy runs (cached beside the results)."""
     cache = results.with_name(results.stem + "-spread.json")
     known = json.loads(cache.read_text()) if cache.exists() else {}
-    for path in sorted(controllers.glob("*.json")):
-        controller = load_controller(path)
+    for _, controller in controllers_of(controllers):
         key = f"{controller.body_name} {controller.direction_deg:+g}"
         if key not in known:
             config = replace(SimConfig(), target_noise_rad=SPREAD_NOISE_RAD)
@@ -151,29 +209,40 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
 
 def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
     rows = read(results)
-    print("| phase | body | " + " | ".join(f"{d:+g} deg" for d in (40, 20, 0, -20, -40)) + " | lab / sim (median) |")
+    print("| phase | body | " + " | ".join(f"{d:+g} deg" for d in DIRECTIONS) + " | lab / sim (median, lowest) |")
     print("| --- | --- |" + " --- |" * 6)
     if spread:
         print("| sim, noisy | (min-max of " + f"{SPREAD_SEEDS} runs) |" + " |" * 6)
         for body in sorted({r["body"] for r in rows}):
-            cells = [f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-"
-                     for d in (40, 20, 0, -20, -40)]
+            cells = [f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-" for d in DIRECTIONS]
             print(f"| sim, noisy | {body} | " + " | ".join(cells) + " | |")
-    for phase in PHASES:
+    for phase, seed in sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])):
+        label = phase if seed == 0 else f"{phase}, seed {seed}"
         for body in sorted({r["body"] for r in rows}):
-            mine = {r["direction"]: r for r in rows if r["phase"] == phase and r["body"] == body}
+            mine = {r["direction"]: r for r in rows if (r["phase"], r.get("seed", 0), r["body"]) == (phase, seed, body)}
             if not mine:
                 continue
-            cells = [("refused" if "refused" in mine[d] else f"{mine[d]['lab_fitness']:.2f} / {mine[d]['sim_fitness']:.2f}")
-                     if d in mine else "-" for d in (40, 20, 0, -20, -40)]
-            ratios = [r["lab_fitness"] / r["sim_fitness"] for r in mine.values() if "lab_fitness" in r and r["sim_fitness"] > 0]
-            ratio = f"{statistics.median(ratios):.2f}" if ratios else "-"
-            print(f"| {phase} | {body} | " + " | ".join(cells) + f" | {ratio} |")
+            cells = [_cell(mine[d]) if d in mine else "-" for d in DIRECTIONS]
+            ratios = [_ratio(r) for r in mine.values() if _ratio(r) is not None]
+            ratio = f"{statistics.median(ratios):.2f}, {min(ratios):.2f}" if ratios else "-"
+            print(f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | " + " | ".join(cells) + f" | {ratio} |")
+
+
+def _lab(row: dict) -> float | None:
+    return row["refine"]["after"]["robot_fitness"] if "refine" in row else row.get("lab_fitness")
+
+
+def _cell(row: dict) -> str:
+    return "refused" if _lab(row) is None else f"{_lab(row):.2f} / {row['sim_fitness']:.2f}"
+
+
+def _ratio(row: dict) -> float | None:
+    return _lab(row) / row["sim_fitness"] if _lab(row) is not None and row["sim_fitness"] > 0 else None
 
 
 def figures(work: Path, out: Path) -> None:
     """Per phase, the trials of every body's lab in one `robotctl report trials` (a panel per robot)."""
-    for phase in PHASES:
+    for phase in sorted(p.name for p in work.iterdir() if p.is_dir()):
         trials = []
         for db in sorted((work / phase).glob("*/trials/trials.sqlite")):
             store = TrialsDB(db)
@@ -184,24 +253,39 @@ def figures(work: Path, out: Path) -> None:
                 print(path)
 
 
+def _cases(text: str | None) -> set | None:
+    return None if text is None else {(body, float(direction)) for body, _, direction in (c.partition(":") for c in text.split(","))}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("controllers", type=Path, nargs="?")
-    parser.add_argument("--results", type=Path, default=Path("docs/data/reality-gap.jsonl"))
+    parser.add_argument("--results", type=Path, default=ROOT / "docs" / "data" / "reality-gap.jsonl")
     parser.add_argument("--work", type=Path, default=Path("reality-gap"))
     parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--phases", default="none,default,wizard", help=f"comma-separated, of {', '.join(PHASES)}")
+    parser.add_argument("--seed", type=int, default=0, help="the labs' seed (their robots' hidden truth)")
+    parser.add_argument("--cases", help="only these, comma-separated BODY:DIRECTION (e.g. babyA:+40)")
+    parser.add_argument("--refine", metavar="CASES", help="refine these cases (BODY:DIRECTION,...) in the one phase given")
     parser.add_argument("--table", action="store_true", help="Print the table of the results so far.")
     parser.add_argument("--figures", type=Path, metavar="OUT", help="Fig. 13 and 14 of each phase's trials, into OUT/PHASE.")
     parser.add_argument("--spread", type=Path, metavar="CONTROLLERS", help="With --table: the simulator's own spread too.")
     args = parser.parse_args()
+    phases = args.phases.split(",")
+    if unknown := [p for p in phases if p not in PHASES]:
+        parser.error(f"unknown phase(s) {', '.join(unknown)}: the phases are {', '.join(PHASES)}")
     if args.figures:
         figures(args.work, args.figures)
     elif args.table:
         table(args.results, spreads(args.spread, args.results, args.duration) if args.spread else None)
     elif args.controllers is None:
         parser.error("give CONTROLLERS (or --table)")
+    elif args.refine:
+        if len(phases) != 1:
+            parser.error("--refine: give the one phase whose labs the cases are refined in (--phases wizard)")
+        refine(args.controllers, args.results, args.work, args.duration, phases[0], args.seed, _cases(args.refine))
     else:
-        measure(args.controllers, args.results, args.work, args.duration)
+        measure(args.controllers, args.results, args.work, args.duration, phases, args.seed, _cases(args.cases))
 
 
 if __name__ == "__main__":
