@@ -552,6 +552,44 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
         _kill_lab(lab, folder)
 
 
+@pytest.mark.slow  # the lab, and a person straightening 11 hinges of worse servos
+def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsys):
+    """gecko12 on the worse-servos gap (examples/gaps/worse-servos.toml: 6-us deadband, 1.6 deg of backlash,
+    60-us neutral errors): the person's first nudges can be taken up by the play, so they nudge on until the
+    hinge has clearly moved, and probe again if a move turns it the other way than meant; on the stand no limb
+    bears weight (its spine hinges could not hold the rest out straight). Every hinge is calibrated, every flip
+    found, each offset within what a deadband and play leave to an eye (docs/lab.md)."""
+    from robotctl.host.calibration.servo_wizard import ServoWizard
+    from robotctl.host.lab.person import LabPerson
+    from robotctl.host.lab.session import MAPPING
+    from robotctl.host.link import connect
+    from robotctl.host.registry import load_registry
+
+    folder = tmp_path / "lab"
+    lab = start_lab(folder, str(ROOT / "examples" / "gaps" / "worse-servos.toml"), "--stand", "gecko12")
+    try:
+        entry = load_registry(folder / "robots.toml").robot("gecko12")
+        with connect(entry) as link:
+            document = ServoWizard(link, "gecko12", entry.body, LabPerson(folder, "gecko12", MAPPING.degrees_per_us),
+                                   tmp_path / "calibration.json").run()
+        truth = json.loads((folder / ".truth.json").read_text())["robots"]["gecko12"]["servos"]
+        stored = document["servos"]
+        errors = {h: stored[h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth}
+        with capsys.disabled():
+            print("\nworse servos, gecko12: recovered - true neutral error, us: " + ", ".join(f"{h} {e:+.1f}" for h, e in errors.items()))
+        assert {h: stored[h]["direction"] for h in truth} == {h: truth[h]["direction"] for h in truth}
+        assert any(t["direction"] == -1 for t in truth.values())
+        assert all(abs(e) <= 20.0 for e in errors.values()), errors  # 2 deg: the eye's 0.5 deg, the deadband and the play
+    finally:
+        if lab.poll() is None:
+            lab.kill()
+            lab.wait()
+        if (folder / "lab.json").exists():
+            for robot in json.loads((folder / "lab.json").read_text())["robots"].values():
+                if _alive(robot["robotd_pid"]):
+                    os.kill(robot["robotd_pid"], 9)
+
+
 @pytest.mark.slow  # the lab, and 15 s of the board held before the camera
 def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, capsys):
     """`robotctl calibrate camera` on the board's stream recovers the virtual lens (focal length within 1 %,

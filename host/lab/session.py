@@ -57,12 +57,17 @@ CAMERA_FPS = 25.0  # FFmpeg reports 25 for any MJPEG stream (it carries no rate)
 CAMERA_PORT = 8181  # the board's stream is on the next port
 STATUS_S = 0.2
 BLUR_PX, NOISE = 0.7, 3.0
-ROBOT_MARKER_M = 0.08  # the robot marker's black square, on the core's top; robot i has ArUco id i
-FLOOR_MARKER_M = 0.20
+# The robot marker's black square, a card on the core's top (robot i has ArUco id i), and the floor markers: 30 cm,
+# so that from the camera that sees the whole arena (10.4 m up, 10.6-12.4 m from the robot) they span 24+ px, as
+# the tracker needs (benchmarks/tracker.py: 59 of 60 frames found at 20 px, 4 of 60 at 11 px).
+ROBOT_MARKER_M = 0.30
+FLOOR_MARKER_M = 0.30
 FLOOR_ID0 = 10  # the floor markers' first id (after the robots' ids)
-# The floor markers' outline around the robots' start places (x = i * SPACING_M, y = 0; forward is +x): room
-# for a 60-s walk of about 2.3 m straight on, and for the sideways drift of the +-40-degree directions.
-BEHIND_M, AHEAD_M, SIDE_M = 0.6, 2.8, 1.3
+# The floor markers' outline around the robots' start places (x = i * SPACING_M, y = 0): room for 60 s of every
+# shipped gait (examples/gaits) toward its direction, with 15 % to spare: their simulated paths reach x -1.0
+# to 6.0 m and y -5.6 to 1.3 m (babyB the furthest, at 6 m/min; a body's forward, the start heading, is a few
+# degrees to 25 degrees right of +x, so the paths lean to -y).
+BEHIND_M, AHEAD_M, LEFT_M, RIGHT_M = 1.2, 7.0, 2.0, 6.4
 FLOOR_STEP_M = 1.7  # at most this between floor markers along the long edges
 
 
@@ -207,12 +212,13 @@ class Lab:
 
     def _floor(self) -> list[tuple[int, float, float]]:
         """The floor markers (id, x, y): around the rectangle from BEHIND_M behind the first robot to AHEAD_M
-        ahead of the last, SIDE_M to each side."""
+        ahead of the last, LEFT_M to its left (+y) and RIGHT_M to its right, at most FLOOR_STEP_M apart."""
         x0, x1 = -BEHIND_M, (len(self.names) - 1) * SPACING_M + AHEAD_M
         xs = np.linspace(x0, x1, int(np.ceil((x1 - x0) / FLOOR_STEP_M)) + 1)
-        places = [(x, y) for x in xs for y in (-SIDE_M, SIDE_M)] + [(x0, 0.0), (x1, 0.0)]
+        ys = np.linspace(-RIGHT_M, LEFT_M, int(np.ceil((LEFT_M + RIGHT_M) / FLOOR_STEP_M)) + 1)[1:-1]
+        places = [(x, y) for x in xs for y in (-RIGHT_M, LEFT_M)] + [(x, float(y)) for x in (x0, x1) for y in ys]
         first = max(FLOOR_ID0, len(self.names))
-        return [(first + i, round(float(x), 3), y) for i, (x, y) in enumerate(places)]
+        return [(first + i, round(float(x), 3), round(float(y), 3)) for i, (x, y) in enumerate(places)]
 
     def _arena_toml(self) -> str:
         body = self.specs[self.names[0]].body

@@ -78,8 +78,10 @@ class LabWorld:
     """The arena: `start()` opens the servo sockets and starts physics; `stop()` ends both."""
 
     def __init__(self, robots: Sequence[RobotSpec], config: SimConfig = SimConfig(), control_hz: float = 50.0, stand: bool = False) -> None:
-        """`stand`: every robot's core held STAND_M above its place, limbs free, as a robot is put on a stand to
-        calibrate its servos (no limb bears weight or touches the floor)."""
+        """`stand`: every robot's core held STAND_M above its place, limbs free and unloaded, as a robot is put on
+        a calibration stand (no limb bears weight or touches the floor: gravity is off, for a long body's spine
+        hinges could not hold the rest of it out straight, and would drag it on the floor; and a servo is
+        calibrated where its load does not bend it)."""
         if not robots:
             raise ValueError("a lab needs at least one robot")
         names = [r.name for r in robots]
@@ -88,6 +90,8 @@ class LabWorld:
         modules = load_module_set(config.modules)
         self.config, self.dt, self.stand = config, 1.0 / config.physics_hz, stand
         self.cid = open_arena(config, modules.friction)
+        if stand:
+            pybullet.setGravity(0, 0, 0, physicsClientId=self.cid)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
