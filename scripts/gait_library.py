@@ -4,13 +4,18 @@ the paper's five directions together, each candidate judged on 2 robots as built
 
     robotctl learn BODY --directions 40,20,0,-20,-40 --learner turbo --evaluations 600 --robust
 
-and each direction's best controller is shipped. On gecko7 and babyA the same run with 1 robot (`robust1`)
-measures what the second robot buys. Measured in parts, each committed as an export, so that it continues on
+and then each direction's gait is chosen by validation (`select`): candidates are the run's 8 best, the 8 best
+of the nominal turbo x5 run and the 4 best of the paper's BO (300 evaluations) of the learning table (its export);
+each is simulated nominally and on VALIDATION_ROBOTS robots as built that no run learned on, and the one whose
+worst of these is highest is shipped (docs/data/gait-library-selection.jsonl holds every candidate's figures).
+The best of 2 robots alone was measured to pick gaits that are fragile (gecko7 -40 deg: 0.27 nominal, 0.69-5.13
+on held-out robots). On gecko7 and babyA the same run with 1 robot (`robust1`) measures what the second robot buys. Measured in parts, each committed as an export, so that it continues on
 a fresh machine:
 
     python scripts/gait_library.py run [--db gait-library/gait-library.sqlite]   # one per core: they share the pieces
+    python scripts/gait_library.py select [--bodies gecko7]   # the candidates' validation (run does it after each body)
     python scripts/gait_library.py export    # docs/data/gait-library/BODY.jsonl.gz, no trajectories
-    python scripts/gait_library.py write     # examples/gaits/BODY/DIRECTION.json, from each run's best
+    python scripts/gait_library.py write     # examples/gaits/BODY/DIRECTION.json, the chosen of each case
     python scripts/gait_library.py status    # each piece's evaluations done, and the core-hours left
     python scripts/gait_library.py holdout [--bodies gecko7,babyA]   # robust against nominal, on held-out robots
 
@@ -36,11 +41,15 @@ from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
 from robotctl.sim.learning.robust import Robust
 from robotctl.sim.learning.run import RunSpec, best_controller
 from robotctl.sim.learning.store import Store
+from robotctl.sim.learning.transfer import merge_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPORTS, GAITS = ROOT / "docs" / "data" / "gait-library", ROOT / "examples" / "gaits"
 EVALUATIONS = 600
 HOLDOUT_ROBOTS, HOLDOUT_SEED = 8, 1000  # robots no run learns on (runs learn on seed 0's)
+VALIDATION_ROBOTS, VALIDATION_SEED = 4, 2000  # the selection's robots: neither the runs' nor the holdout's
+CANDIDATES = {"robust2": 8, "nominal": 8, "bo": 4}  # per case, each source's best
+SELECTION = ROOT / "docs" / "data" / "gait-library-selection.jsonl"
 HOLDOUT = ROOT / "docs" / "data" / "gait-library-holdout.jsonl"
 PIECES = [("robust2", body) for body in ORDER] + [("robust1", body) for body in ("gecko7", "babyA")]
 
@@ -55,17 +64,22 @@ def done(store: Store, piece: str, body: str) -> int:
 
 
 def run(db: Path) -> None:
-    """Each piece not complete and not held by another `run` on the same database, in order."""
+    """Each piece not complete and not held by another `run` on the same database, in order, and each complete
+    robust2 run's selection; twice over, for the pieces others held the first time."""
     db.parent.mkdir(parents=True, exist_ok=True)
-    for piece, body in PIECES:
-        with claimed(db, f"{piece}-{body}") as mine:
-            if not mine or done(Store(db), piece, body) >= EVALUATIONS:
-                continue
-            robots, out = piece.removeprefix("robust"), db.parent / piece / body
-            out.mkdir(parents=True, exist_ok=True)
-            subprocess.run([sys.executable, "-m", "robotctl.host", "learn", body, "--directions", "40,20,0,-20,-40", "--learner", "turbo",
-                            "--evaluations", str(EVALUATIONS), "--robust", "--robots", robots, "--workers", "1", "--db", str(db),
-                            "-o", str(out / "best.json"), "--force"], check=True, close_fds=False)
+    for _ in range(2):
+        for piece, body in PIECES:
+            with claimed(db, f"{piece}-{body}") as mine:
+                if mine and done(Store(db), piece, body) < EVALUATIONS:
+                    robots, out = piece.removeprefix("robust"), db.parent / piece / body
+                    out.mkdir(parents=True, exist_ok=True)
+                    subprocess.run([sys.executable, "-m", "robotctl.host", "learn", body, "--directions", "40,20,0,-20,-40", "--learner",
+                                    "turbo", "--evaluations", str(EVALUATIONS), "--robust", "--robots", robots, "--workers", "1",
+                                    "--db", str(db), "-o", str(out / "best.json"), "--force"], check=True, close_fds=False)
+            if piece == "robust2" and done(Store(db), piece, body) >= EVALUATIONS:
+                with claimed(db, f"select-{body}") as mine:
+                    if mine:
+                        select(db, body)
 
 
 def status(db: Path) -> list[str]:
@@ -81,17 +95,89 @@ def status(db: Path) -> list[str]:
     return lines
 
 
+def candidates(db: Path, body: str, nominal: Store) -> list[tuple[str, RunSpec, dict]]:
+    """(source, run, evaluation) of each case's candidates: each source's CANDIDATES best."""
+    runs = {"robust2": (Store(db), spec("robust2", body).views()), "nominal": (nominal, replace(spec("robust2", body), robust=None).views()),
+            "bo": (nominal, [RunSpec(body, d, "bo", 0, 300) for d in PAPER_DIRECTIONS])}
+    return [(source, view, evaluation) for source, (store, views) in runs.items() for view in views
+            for evaluation in store.best(view.run_id, CANDIDATES[source])]
+
+
+def select(db: Path, body: str) -> None:
+    """Every candidate of the body's cases simulated nominally and on the validation robots, appended to SELECTION
+    as measured (resumable), in parallel on the cores."""
+    import json
+    import os
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+
+    rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
+    done = {(r["body"], r["direction"], r["source"], r["idx"]) for r in rows}
+    with tempfile.TemporaryDirectory() as tmp:
+        nominal = Store(Path(tmp) / "nominal.sqlite")
+        merge_runs(nominal, ROOT / "docs" / "data" / "learning-table" / f"{body}.jsonl.gz")
+        todo = [(source, view, e) for source, view, e in candidates(db, body, nominal) if (body, view.direction, source, e["idx"]) not in done]
+    with ProcessPoolExecutor(os.cpu_count()) as pool:
+        for (source, view, e), (fitness, validation) in zip(todo, pool.map(_judge, [(body, view.direction, e["weights"]) for _, view, e in todo])):
+            row = {"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
+                   "trained": e["fitness"], "nominal": fitness, "validation": validation, "weights": e["weights"]}
+            with SELECTION.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(f"select {body} {view.direction:+g} {source} #{e['idx']}: nominal {fitness:.2f}, validation "
+                  f"{min(validation):.2f}-{max(validation):.2f}", flush=True)
+
+
+def _judge(job: tuple[str, float, list[float]]) -> tuple[float, list[float]]:
+    """A candidate's 60-s fitness nominally and on each validation robot."""
+    from robotctl.core.body import load_body
+    from robotctl.core.controller import Controller
+    from robotctl.core.modules import load_module_set
+    from robotctl.core.topology import topology
+    from robotctl.sim.simulator import evaluate
+
+    name, direction, weights = job
+    body = load_body(name)
+    controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
+    robots = Robust(robots=VALIDATION_ROBOTS).draw(body, None, VALIDATION_SEED)
+    return (evaluate(body, controller, duration=60.0).score.fitness,
+            [evaluate(body, controller, duration=60.0, as_built=r).score.fitness for r in robots])
+
+
+def chosen() -> dict[tuple[str, float], dict]:
+    """Each case's candidate whose worst of its nominal and validation fitness is highest."""
+    import json
+
+    best: dict[tuple[str, float], dict] = {}
+    for row in (json.loads(line) for line in SELECTION.read_text().splitlines()) if SELECTION.exists() else ():
+        key, worst = (row["body"], row["direction"]), min(row["nominal"], *row["validation"])
+        if key not in best or worst > min(best[key]["nominal"], *best[key]["validation"]):
+            best[key] = row
+    return best
+
+
 def write(db: Path) -> list[str]:
-    """Each complete robust2 run's best controller per direction, as examples/gaits/BODY/+40.json, ..."""
-    store, written = Store(db), []
-    for piece, body in PIECES:
-        if piece != "robust2" or done(store, piece, body) < EVALUATIONS:
+    """Each case chosen from its complete selection, as examples/gaits/BODY/+40.json, ..."""
+    from importlib.metadata import version
+
+    from robotctl.core.body import load_body
+    from robotctl.core.controller import Controller
+    from robotctl.core.modules import load_module_set
+    from robotctl.core.topology import topology
+
+    written = []
+    complete = {body for body in ORDER if len([1 for (b, _) in chosen() if b == body]) == len(PAPER_DIRECTIONS)}
+    for (body, direction), row in sorted(chosen().items()):
+        if body not in complete:
             continue
-        for view in spec(piece, body).views():
-            path = GAITS / body / f"{view.direction:+g}.json"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            best_controller(view, store).save(path)
-            written.append(str(path.relative_to(ROOT)))
+        provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
+                      "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
+                      "validation_fitness": row["validation"], "modules": load_module_set(None).name,
+                      "chosen_by": "scripts/gait_library.py: the highest worst of nominal and 4 validation robots as built",
+                      "tool": f"robotctl {version('robotctl')}"}
+        path = GAITS / body / f"{direction:+g}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Controller(topology(load_body(body)), row["weights"], direction, load_module_set(None).hinge.range_rad, provenance=provenance).save(path)
+        written.append(str(path.relative_to(ROOT)))
     return written
 
 
@@ -103,7 +189,6 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
     import tempfile
 
     from robotctl.core.body import load_body
-    from robotctl.sim.learning.transfer import merge_runs
     from robotctl.sim.simulator import evaluate
 
     rows = [json.loads(line) for line in HOLDOUT.read_text().splitlines()] if HOLDOUT.exists() else []
@@ -144,7 +229,7 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=("run", "export", "write", "status", "holdout"))
+    parser.add_argument("action", choices=("run", "select", "export", "write", "status", "holdout"))
     parser.add_argument("--bodies", default=",".join(ORDER), help="holdout: comma-separated")
     parser.add_argument("--db", type=Path, default=ROOT / "gait-library" / "gait-library.sqlite")
     args = parser.parse_args()
@@ -152,6 +237,9 @@ def main() -> None:
         run(args.db)
     elif args.action == "export":
         print("\n".join(export(args.db, EXPORTS)))
+    elif args.action == "select":
+        for body in args.bodies.split(","):
+            select(args.db, body)
     elif args.action == "holdout":
         print("\n".join(holdout(args.db, args.bodies.split(","))))
     elif args.action == "status":

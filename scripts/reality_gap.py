@@ -119,27 +119,37 @@ def folder_of(work: Path, phase: str, seed: int, body: str) -> Path:
     return work.resolve() / (phase if seed == 0 else f"{phase}-s{seed}") / body
 
 
-def ready(folder: Path, body: str, phase: str, seed: int) -> bool:
-    """The phase's robot as the phase has it: calibrated first where it says so (once; said if the wizard gives up)."""
+def ready(folder: Path, body: str, phase: str, seed: int, results: Path) -> bool:
+    """The phase's robot as the phase has it: calibrated first where it says so (once; its result, or the wizard
+    giving up, appended to RESULTS as a `wizard` row)."""
     if not PHASES[phase][1] or (folder / "calibration.json").exists():
         return True
+    started = time.monotonic()
+    row = {"phase": phase, "seed": seed, "body": body}
     try:
-        calibrate(folder, body, phase, seed)
+        document = calibrate(folder, body, phase, seed)
     except WizardAborted as exc:
+        append(results, {**row, "wizard": {"aborted": str(exc)}})
         print(f"{phase} seed {seed} {body}: the wizard did not calibrate it: {exc}", flush=True)
         return False
-    print(f"{phase} seed {seed} {body}: calibrated by the wizard", flush=True)
+    truth = json.loads((folder / ".truth.json").read_text())["robots"][body]["servos"]
+    errors = [document["servos"][h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth]
+    physics = json.loads((folder / "status.json").read_text())["physics"]
+    append(results, {**row, "wizard": {"seconds": round(time.monotonic() - started), "offset_error_us": [min(errors), max(errors)],
+                                       "flips_found": all(document["servos"][h]["direction"] == truth[h]["direction"] for h in truth),
+                                       "late_steps": physics["late_steps"], "steps": physics["steps"]}})
+    print(f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us from the truth", flush=True)
     return True
 
 
 def measure(controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None) -> None:
-    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in read(results) if "refine" not in r}
+    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" not in r}
     files = [(p, c) for p, c in controllers_of(controllers) if cases is None or (c.body_name, c.direction_deg) in cases]
     for phase in phases:
         for body in sorted({c.body_name for _, c in files}):
             todo = [(p, c) for p, c in files if c.body_name == body and (phase, seed, body, c.direction_deg) not in done]
             folder = folder_of(work, phase, seed, body)
-            if not todo or not ready(folder, body, phase, seed):
+            if not todo or not ready(folder, body, phase, seed, results):
                 continue
             with lab(folder, body, phase, seed) as state:
                 robotctl(folder, "upload", body, *(str(p) for p, _ in todo), "--replace")
@@ -165,11 +175,11 @@ def measure(controllers: Path, results: Path, work: Path, duration: float, phase
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
     """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its controller."""
-    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in read(results) if "refine" in r}
+    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" in r}
     for path, controller in controllers_of(controllers):
         body, direction = controller.body_name, controller.direction_deg
         folder = folder_of(work, phase, seed, body)
-        if (body, direction) not in cases or (phase, seed, body, direction) in done or not ready(folder, body, phase, seed):
+        if (body, direction) not in cases or (phase, seed, body, direction) in done or not ready(folder, body, phase, seed, results):
             continue
         with lab(folder, body, phase, seed) as state:
             summary = json.loads(robotctl(folder, "refine", body, "--direction", f"{direction:g}", "--from", str(path), "--trials",
@@ -193,6 +203,11 @@ def read(results: Path) -> list[dict]:
     return [json.loads(line) for line in results.read_text().splitlines() if line.strip()] if results.exists() else []
 
 
+def trials_of(results: Path) -> list[dict]:
+    """The rows of trials and refinements (not the wizard's)."""
+    return [r for r in read(results) if "wizard" not in r]
+
+
 def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list[float]]:
     """(body, direction) -> the simulator's fitness over SPREAD_SEEDS noisy runs (cached beside the results)."""
     cache = results.with_name(results.stem + "-spread.json")
@@ -208,7 +223,13 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
 
 
 def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
-    rows = read(results)
+    for row in (r for r in read(results) if "wizard" in r):
+        w = row["wizard"]
+        what = f"gave up: {w['aborted']}" if "aborted" in w else (
+            f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, "
+            f"flips {'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} physics steps late)")
+        print(f"wizard, {row['phase']} seed {row['seed']}, {row['body']}: {what}")
+    rows = trials_of(results)
     print("| phase | body | " + " | ".join(f"{d:+g} deg" for d in DIRECTIONS) + " | lab / sim (median, lowest) |")
     print("| --- | --- |" + " --- |" * 6)
     if spread:
