@@ -32,6 +32,7 @@ from ..core.errors import LinkError, RobotRefused, SettingsError, TrialError
 from ..sim.learners.base import to_weights
 from .link import Link
 from .registry import RobotEntry
+from .trial_record import TrialResult
 
 SIGMA = 0.05  # the first step's standard deviation per weight, in the unit cube (a weight's whole range is 1)
 GROW, SHRINK = 1.5, 1.5 ** -0.25  # the 1/5 success rule: one success in five keeps the step's size
@@ -148,7 +149,7 @@ class Robot:
 
     link: Link
     entry: RobotEntry
-    trial: Callable[[str, Path], object]
+    trial: Callable[[str, Path], TrialResult]
     back_to_start: Callable[[int, int], None]
 
 
@@ -200,8 +201,9 @@ def refine(robot: Robot, plan: Plan, trials: int, out: Path, simulate: Callable[
         _delete_candidate(robot.link)
     first, best = record.trials[0], record.best()
     refined = plan.controller(np.array(best["point"]), {
-        **plan.start.provenance, "refined_from": plan.start_source, "refine_record": str(record.path), "refine_trial": best["trial"],
-        "robot_fitness": best["fitness"], "sim_fitness": best["sim_fitness"], "sim_duration_s": plan.duration_s})
+        "refined_from": plan.start_source, "start_provenance": plan.start.provenance, "refine_record": str(record.path),
+        "refine_trial": best["trial"], "robot_fitness": best["fitness"], "sim_fitness": best["sim_fitness"],
+        "sim_duration_s": plan.duration_s, "modules": plan.start.provenance.get("modules")})
     path = out / f"{record.path.stem}_best.json"
     refined.save(path)
     upload_controllers(robot.link, robot.entry, [path], replace=True)
@@ -211,7 +213,7 @@ def refine(robot: Robot, plan: Plan, trials: int, out: Path, simulate: Callable[
             "after": {"sim_fitness": best["sim_fitness"], "robot_fitness": best["fitness"], "trial": best["trial"]}}
 
 
-def _delete_candidate(link) -> None:
+def _delete_candidate(link: Link) -> None:
     """The candidate off the robot, so that the direction has its one controller again (`robotctl trial` starts
     it); a robot out of reach keeps it, and the next refinement or upload replaces it."""
     try:

@@ -3,8 +3,8 @@ what a person sees of the limb) and press the keys a person would, so that `robo
 run against hinges that really move, unattended (for tests and the reality-gap measurement).
 
 At each hinge they learn which way + turns it from coarse nudges (on until it has clearly moved: play and a
-deadband take up the first ones; and again if a later move turns it clearly the other way than meant), then press the nudges that should bring
-the limb straight - coarse (10 us) and fine (1 us) - look again once it has settled, and repeat until it is
+deadband take up the first ones; and again if a later move turns it clearly the other way than meant), then
+press the nudges that should bring the limb straight - coarse (10 us) and fine (1 us) - look again once it has settled, and repeat until it is
 within half a fine nudge of straight (or, with a deadband or backlash in the way, within GOOD_ENOUGH_DEG),
 always coming up to straight with + nudges (half way at a time), as one does against backlash; the direction
 check they answer by whether the hinge turned the way the body calls + (its true angle grew); they set no safe
@@ -127,8 +127,10 @@ class LabPerson:
                 needed /= 2
             coarse = int(needed / COARSE_US)
             fine = round(needed - coarse * COARSE_US)
-            keys = ["+" if coarse > 0 else "-"] * abs(coarse) + ["]" if fine > 0 else "["] * abs(fine) or ["]" if needed > 0 else "["]
-            pulse = coarse * COARSE_US + (fine or (1 if needed > 0 else -1)) * FINE_US
+            keys = ["+" if coarse > 0 else "-"] * abs(coarse) + ["]" if fine > 0 else "["] * abs(fine)
+            pulse = coarse * COARSE_US + fine * FINE_US
+            if not keys:  # less than half a fine nudge to go, and not straight enough: one fine nudge
+                keys, pulse = ["]" if needed > 0 else "["], (FINE_US if needed > 0 else -FINE_US)
         self.meant = (angle, self.sign * pulse * self.degrees_per_us)
         return keys
 
