@@ -6,11 +6,13 @@ the paper's five directions together, each candidate judged on 2 robots as built
 
 and then each direction's gait is chosen by validation (`select`): candidates are the run's 8 best, the 8 best
 of the nominal turbo x5 run and the 4 best of the paper's BO (300 evaluations) of the learning table (its export);
-each is simulated nominally and on VALIDATION_ROBOTS robots as built that no run learned on, and the one whose
-worst of these is highest is shipped (docs/data/gait-library-selection.jsonl holds every candidate's figures).
+each is simulated nominally and on VALIDATION_ROBOTS robots as built that no run learned on, and the gait shipped
+meets the issue's two goals where a candidate does (`chosen`: nominally at least 0.85 of the BO's, each validation
+robot keeping 0.85 of that), the highest worst of its five among them (docs/data/gait-library-selection.jsonl
+holds every candidate's figures).
 The best of 2 robots alone was measured to pick gaits that are fragile (gecko7 -40 deg: 0.27 nominal, 0.69-5.13
-on held-out robots). On gecko7 and babyA the same run with 1 robot (`robust1`) measures what the second robot buys. Measured in parts, each committed as an export, so that it continues on
-a fresh machine:
+on held-out robots). On gecko7 and babyA the same run with 1 robot (`robust1`) measures what the second robot
+buys. Measured in parts, each committed as an export, so that it continues on a fresh machine:
 
     python scripts/gait_library.py run [--db gait-library/gait-library.sqlite]   # one per core: they share the pieces
     python scripts/gait_library.py select [--bodies gecko7]   # the candidates' validation (run does it after each body)
@@ -30,18 +32,28 @@ docs/data/gait-library/*.jsonl.gz --db DB`, then `run` continues each piece wher
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
 import subprocess
 import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
+from importlib.metadata import version
 from pathlib import Path
 
 from learning_table import ORDER, claimed, export
+from robotctl.core.body import load_body
+from robotctl.core.controller import Controller
+from robotctl.core.modules import load_module_set
+from robotctl.core.topology import topology
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
 from robotctl.sim.learning.robust import Robust
 from robotctl.sim.learning.run import RunSpec, best_controller
 from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.transfer import merge_runs
+from robotctl.sim.simulator import evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPORTS, GAITS = ROOT / "docs" / "data" / "gait-library", ROOT / "examples" / "gaits"
@@ -106,11 +118,6 @@ def candidates(db: Path, body: str, nominal: Store) -> list[tuple[str, RunSpec, 
 def select(db: Path, body: str) -> None:
     """Every candidate of the body's cases simulated nominally and on the validation robots, appended to SELECTION
     as measured (resumable), in parallel on the cores."""
-    import json
-    import os
-    import tempfile
-    from concurrent.futures import ProcessPoolExecutor
-
     rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
     done = {(r["body"], r["direction"], r["source"], r["idx"]) for r in rows}
     with tempfile.TemporaryDirectory() as tmp:
@@ -129,12 +136,6 @@ def select(db: Path, body: str) -> None:
 
 def _judge(job: tuple[str, float, list[float]]) -> tuple[float, list[float]]:
     """A candidate's 60-s fitness nominally and on each validation robot."""
-    from robotctl.core.body import load_body
-    from robotctl.core.controller import Controller
-    from robotctl.core.modules import load_module_set
-    from robotctl.core.topology import topology
-    from robotctl.sim.simulator import evaluate
-
     name, direction, weights = job
     body = load_body(name)
     controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
@@ -143,36 +144,42 @@ def _judge(job: tuple[str, float, list[float]]) -> tuple[float, list[float]]:
             [evaluate(body, controller, duration=60.0, as_built=r).score.fitness for r in robots])
 
 
-def chosen() -> dict[tuple[str, float], dict]:
-    """Each case's candidate whose worst of its nominal and validation fitness is highest."""
-    import json
+BAR, KEPT = 0.85, 0.85  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
 
+
+def chosen() -> dict[tuple[str, float], dict]:
+    """Each case's gait, for the two goals a shipped gait must meet: among the candidates whose nominal fitness is
+    at least BAR of the paper's BO at 300 evaluations (the best of the case's `bo` rows) and whose every validation
+    robot keeps KEPT of it, the one whose worst of nominal and validation is highest; failing that, of those above
+    the bar, the one whose worst robot keeps the most; failing that, the highest worst."""
+    rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
     best: dict[tuple[str, float], dict] = {}
-    for row in (json.loads(line) for line in SELECTION.read_text().splitlines()) if SELECTION.exists() else ():
-        key, worst = (row["body"], row["direction"]), min(row["nominal"], *row["validation"])
-        if key not in best or worst > min(best[key]["nominal"], *best[key]["validation"]):
-            best[key] = row
+    for key in sorted({(r["body"], r["direction"]) for r in rows}):
+        mine = [r for r in rows if (r["body"], r["direction"]) == key]
+        bar = BAR * max((r["nominal"] for r in mine if r["source"] == "bo"), default=0.0)
+        above = [r for r in mine if r["nominal"] >= bar and r["nominal"] > 0]
+        kept = [r for r in above if min(r["validation"]) >= KEPT * r["nominal"]]
+        if kept:
+            best[key] = max(kept, key=lambda r: min(r["nominal"], *r["validation"]))
+        elif above:
+            best[key] = max(above, key=lambda r: min(r["validation"]) / r["nominal"])
+        else:
+            best[key] = max(mine, key=lambda r: min(r["nominal"], *r["validation"]))
     return best
 
 
 def write(db: Path) -> list[str]:
-    """Each case chosen from its complete selection, as examples/gaits/BODY/+40.json, ..."""
-    from importlib.metadata import version
-
-    from robotctl.core.body import load_body
-    from robotctl.core.controller import Controller
-    from robotctl.core.modules import load_module_set
-    from robotctl.core.topology import topology
-
+    """Each case chosen once its body's selection is complete (every candidate judged), as examples/gaits/BODY/+40.json, ..."""
     written = []
-    complete = {body for body in ORDER if len([1 for (b, _) in chosen() if b == body]) == len(PAPER_DIRECTIONS)}
+    rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
+    complete = {body for body in ORDER if sum(r["body"] == body for r in rows) >= len(PAPER_DIRECTIONS) * sum(CANDIDATES.values())}
     for (body, direction), row in sorted(chosen().items()):
         if body not in complete:
             continue
         provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
                       "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
                       "validation_fitness": row["validation"], "modules": load_module_set(None).name,
-                      "chosen_by": "scripts/gait_library.py: the highest worst of nominal and 4 validation robots as built",
+                      "chosen_by": "scripts/gait_library.py chosen(): above the BO bar, kept on 4 validation robots as built",
                       "tool": f"robotctl {version('robotctl')}"}
         path = GAITS / body / f"{direction:+g}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -185,12 +192,6 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
     """Each variant's best controllers on the held-out robots and nominally, appended to HOLDOUT as measured;
     then the summary per variant: the median over the cases of the held-out mean over the nominal fitness,
     the lowest case's worst robot over its nominal, and the mean held-out fitness."""
-    import json
-    import tempfile
-
-    from robotctl.core.body import load_body
-    from robotctl.sim.simulator import evaluate
-
     rows = [json.loads(line) for line in HOLDOUT.read_text().splitlines()] if HOLDOUT.exists() else []
     done = {(r["body"], r["variant"], r["direction"]) for r in rows}
     store = Store(db)
