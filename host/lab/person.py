@@ -26,8 +26,9 @@ FINE_US, COARSE_US = 1.0, 10.0
 SETTLE_S = 0.3  # after the last key, for the servo to get there
 STILL_DEG, STILL_TIMEOUT_S = 0.005, 5.0
 # A servo with a deadband or backlash cannot be put within half a fine nudge of straight: once nudges no
-# longer move it, or after PATIENT_LOOKS looks, the person settles for what an eye judges straight; after
-# MAX_LOOKS they give up (the session is quit).
+# longer move it, or after PATIENT_LOOKS looks, the person settles for what an eye judges straight, and for a
+# quarter of it more at each further look (a 6-us deadband moves a limb in jumps of 0.6 deg); after MAX_LOOKS they
+# give up (the session is quit).
 PATIENT_LOOKS, GOOD_ENOUGH_DEG, MAX_LOOKS = 6, 0.5, 16
 PROBE_NUDGES = 3  # 30 us, about 3 deg; then one more at a time until the hinge has moved PROBE_DEG, at most PROBE_MAX in all
 PROBE_DEG, PROBE_MAX = 1.0, 12  # more than what the play and deadband of worse servos take up (1.6 deg and 6 us: 2.2 of 30 us's 2.9 deg)
@@ -115,7 +116,8 @@ class LabPerson:
             return ["q"]
         stuck = self.last is not None and abs(angle - self.last) < STILL_DEG  # the last nudges did not move it (a deadband)
         self.last = angle
-        tolerance = 0.5 * FINE_US * self.degrees_per_us if self.looks <= PATIENT_LOOKS and not stuck else GOOD_ENOUGH_DEG
+        tolerance = 0.5 * FINE_US * self.degrees_per_us if self.looks <= PATIENT_LOOKS and not stuck else (
+            GOOD_ENOUGH_DEG * (1 + max(0, self.looks - PATIENT_LOOKS) / 4))  # a worse servo's jumps may never land within it
         if abs(angle) <= tolerance:
             self.before_check = angle
             return ["enter"]
