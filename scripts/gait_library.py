@@ -6,10 +6,11 @@ the paper's five directions together, each candidate judged on 2 robots as built
 
 and then each direction's gait is chosen by validation (`select`): candidates are the run's 8 best, the 8 best
 of the nominal turbo x5 run and the 4 best of the paper's BO (300 evaluations) of the learning table (its export);
-each is simulated nominally and on VALIDATION_ROBOTS robots as built that no run learned on, and the gait shipped
-meets the issue's two goals where a candidate does (`chosen`: nominally at least 0.85 of the BO's, each validation
-robot keeping 0.85 of that), the highest worst of its five among them (docs/data/gait-library-selection.jsonl
-holds every candidate's figures).
+each is simulated nominally and, from the highest nominal down, on the VALIDATION robots as built that no run
+learned on (4 of the default gap, 2 of each of the gap files the gaits are claimed for, after the wizard), and the
+gait shipped meets the issue's two goals where a candidate does (`chosen`: nominally at least 0.85 of the BO's,
+each validation robot keeping 0.85 of that), the highest worst of its nine among them; the candidates that could
+not beat it are not judged on robots (`pending`). docs/data/gait-library-selection.jsonl holds every figure.
 The best of 2 robots alone was measured to pick gaits that are fragile (gecko7 -40 deg: 0.27 nominal, 0.69-5.13
 on held-out robots). On gecko7 and babyA the same run with 1 robot (`robust1`) measures what the second robot
 buys. Measured in parts, each committed as an export, so that it continues on a fresh machine:
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -48,6 +50,7 @@ from robotctl.core.body import load_body
 from robotctl.core.controller import Controller
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
+from robotctl.sim.as_built import load_gap
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
 from robotctl.sim.learning.robust import Robust
 from robotctl.sim.learning.run import RunSpec, best_controller
@@ -59,7 +62,11 @@ ROOT = Path(__file__).resolve().parent.parent
 EXPORTS, GAITS = ROOT / "docs" / "data" / "gait-library", ROOT / "examples" / "gaits"
 EVALUATIONS = 600
 HOLDOUT_ROBOTS, HOLDOUT_SEED = 8, 1000  # robots no run learns on (runs learn on seed 0's)
-VALIDATION_ROBOTS, VALIDATION_SEED = 4, 2000  # the selection's robots: neither the runs' nor the holdout's
+VALIDATION_SEED = 2000  # the selection's robots: neither the runs' nor the holdout's
+WORSE_RESIDUAL_US = 15.0  # the wizard's offsets on worse servos lay within -13.4..+14.5 us of the truth (shipped-gaits.jsonl)
+VALIDATION = {"default": Robust(robots=4),  # the robots of each gap a gait is claimed for, after the wizard
+              "worse-servos": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-servos.toml")).after_wizard(WORSE_RESIDUAL_US)),
+              "worse-floor": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-floor.toml")).after_wizard())}
 CANDIDATES = {"robust2": 8, "nominal": 8, "bo": 4}  # per case, each source's best
 SELECTION = ROOT / "docs" / "data" / "gait-library-selection.jsonl"
 HOLDOUT = ROOT / "docs" / "data" / "gait-library-holdout.jsonl"
@@ -116,70 +123,113 @@ def candidates(db: Path, body: str, nominal: Store) -> list[tuple[str, RunSpec, 
 
 
 def select(db: Path, body: str) -> None:
-    """Every candidate of the body's cases simulated nominally and on the validation robots, appended to SELECTION
-    as measured (resumable), in parallel on the cores."""
-    rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
-    done = {(r["body"], r["direction"], r["source"], r["idx"]) for r in rows}
+    """The body's cases' candidates judged, appended to SELECTION as measured (resumable; a later row of a
+    candidate adds to its earlier ones): first each one's nominal fitness, then, in each case from the highest
+    nominal down, each one's validation robots, until no candidate left can beat the chosen (`pending`)."""
     with tempfile.TemporaryDirectory() as tmp:
         nominal = Store(Path(tmp) / "nominal.sqlite")
         merge_runs(nominal, ROOT / "docs" / "data" / "learning-table" / f"{body}.jsonl.gz")
-        todo = [(source, view, e) for source, view, e in candidates(db, body, nominal) if (body, view.direction, source, e["idx"]) not in done]
+        found = candidates(db, body, nominal)
     with ProcessPoolExecutor(os.cpu_count()) as pool:
-        for (source, view, e), (fitness, validation) in zip(todo, pool.map(_judge, [(body, view.direction, e["weights"]) for _, view, e in todo])):
-            row = {"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
-                   "trained": e["fitness"], "nominal": fitness, "validation": validation, "weights": e["weights"]}
-            with SELECTION.open("a") as f:
-                f.write(json.dumps(row) + "\n")
-            print(f"select {body} {view.direction:+g} {source} #{e['idx']}: nominal {fitness:.2f}, validation "
-                  f"{min(validation):.2f}-{max(validation):.2f}", flush=True)
+        judged = selection()
+        todo = [(source, view, e) for source, view, e in found if (body, view.direction, source, e["idx"]) not in judged]
+        jobs = [(body, view.direction, e["weights"], None, 0) for _, view, e in todo]
+        for (source, view, e), fitness in zip(todo, pool.map(_judge, jobs)):
+            _append({"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
+                     "trained": e["fitness"], "nominal": fitness, "weights": e["weights"]})
+            print(f"select {body} {view.direction:+g} {source} #{e['idx']}: nominal {fitness:.2f}", flush=True)
+        for direction in PAPER_DIRECTIONS:
+            while (row := pending(selection(), body, direction)) is not None:
+                jobs = [(body, direction, row["weights"], gap, k) for gap, robust in VALIDATION.items() if gap not in row
+                        for k in range(robust.robots)]
+                fitness = list(pool.map(_judge, jobs))
+                found = {gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row}
+                _append({key: row[key] for key in ("body", "direction", "source", "idx")} | found)
+                print(f"select {body} {direction:+g} {row['source']} #{row['idx']}: nominal {row['nominal']:.2f}, "
+                      + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in found.items()), flush=True)
 
 
-def _judge(job: tuple[str, float, list[float]]) -> tuple[float, list[float]]:
-    """A candidate's 60-s fitness nominally and on each validation robot."""
-    name, direction, weights = job
+def _append(row: dict) -> None:
+    with SELECTION.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def selection() -> dict[tuple[str, float, str, int], dict]:
+    """SELECTION's candidates by (body, direction, source, idx), each row's fields merged into the earlier ones'."""
+    merged: dict[tuple[str, float, str, int], dict] = {}
+    for line in SELECTION.read_text().splitlines() if SELECTION.exists() else []:
+        row = json.loads(line)
+        merged.setdefault((row["body"], row["direction"], row["source"], row["idx"]), {}).update(row)
+    return merged
+
+
+def _judge(job: tuple[str, float, list[float], str | None, int]) -> float:
+    """A candidate's 60-s fitness nominally (gap None) or on robot k of a gap's validation robots."""
+    name, direction, weights, gap, k = job
     body = load_body(name)
     controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
-    robots = Robust(robots=VALIDATION_ROBOTS).draw(body, None, VALIDATION_SEED)
-    return (evaluate(body, controller, duration=60.0).score.fitness,
-            [evaluate(body, controller, duration=60.0, as_built=r).score.fitness for r in robots])
+    robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
+    return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
 
 
 BAR, KEPT = 0.85, 0.85  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
 
 
+def robots(row: dict) -> list[float] | None:
+    """A candidate's fitness on every validation robot, None until all are judged."""
+    return [f for gap in VALIDATION for f in row[gap]] if all(gap in row for gap in VALIDATION) else None
+
+
+def pending(rows: dict, body: str, direction: float) -> dict | None:
+    """The case's next candidate to judge on the validation robots: of those above the bar, the highest nominal
+    not yet judged, unless one judged already keeps KEPT on every robot with a worst (of nominal and robots) no
+    lower than that nominal; None when the case's choice is decided."""
+    mine = [r for r in rows.values() if (r["body"], r["direction"]) == (body, direction)]
+    bar = BAR * max((r["nominal"] for r in mine if r["source"] == "bo"), default=0.0)
+    best = -math.inf
+    for row in sorted((r for r in mine if r["nominal"] >= bar and r["nominal"] > 0), key=lambda r: -r["nominal"]):
+        if row["nominal"] <= best:
+            return None
+        if (judged := robots(row)) is None:
+            return row
+        if min(judged) >= KEPT * row["nominal"]:
+            best = max(best, min(row["nominal"], *judged))
+    return None
+
+
 def chosen() -> dict[tuple[str, float], dict]:
     """Each case's gait, for the two goals a shipped gait must meet: among the candidates whose nominal fitness is
     at least BAR of the paper's BO at 300 evaluations (the best of the case's `bo` rows) and whose every validation
-    robot keeps KEPT of it, the one whose worst of nominal and validation is highest; failing that, of those above
-    the bar, the one whose worst robot keeps the most; failing that, the highest worst."""
-    rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
+    robot keeps KEPT of it, the one whose worst of nominal and robots is highest; failing that, of those above the
+    bar, the one whose worst robot keeps the most (the best BO is always above the bar)."""
+    rows = selection()
     best: dict[tuple[str, float], dict] = {}
-    for key in sorted({(r["body"], r["direction"]) for r in rows}):
-        mine = [r for r in rows if (r["body"], r["direction"]) == key]
-        bar = BAR * max((r["nominal"] for r in mine if r["source"] == "bo"), default=0.0)
+    for key in sorted({(r["body"], r["direction"]) for r in rows.values()}):
+        mine = [r for r in rows.values() if (r["body"], r["direction"]) == key and robots(r) is not None]
+        if not mine:
+            continue
+        bar = BAR * max((r["nominal"] for r in rows.values() if (r["body"], r["direction"]) == key and r["source"] == "bo"), default=0.0)
         above = [r for r in mine if r["nominal"] >= bar and r["nominal"] > 0]
-        kept = [r for r in above if min(r["validation"]) >= KEPT * r["nominal"]]
+        kept = [r for r in above if min(robots(r)) >= KEPT * r["nominal"]]
         if kept:
-            best[key] = max(kept, key=lambda r: min(r["nominal"], *r["validation"]))
+            best[key] = max(kept, key=lambda r: min(r["nominal"], *robots(r)))
         elif above:
-            best[key] = max(above, key=lambda r: min(r["validation"]) / r["nominal"])
-        else:
-            best[key] = max(mine, key=lambda r: min(r["nominal"], *r["validation"]))
+            best[key] = max(above, key=lambda r: min(robots(r)) / r["nominal"])
     return best
 
 
 def write(db: Path) -> list[str]:
     """Each case chosen once its body's selection is complete (every candidate judged), as examples/gaits/BODY/+40.json, ..."""
-    written = []
-    rows = [json.loads(line) for line in SELECTION.read_text().splitlines()] if SELECTION.exists() else []
-    complete = {body for body in ORDER if sum(r["body"] == body for r in rows) >= len(PAPER_DIRECTIONS) * sum(CANDIDATES.values())}
+    written, rows = [], selection()
+    complete = {body for body in ORDER if sum(r["body"] == body for r in rows.values()) >= len(PAPER_DIRECTIONS) * sum(CANDIDATES.values())
+                and all(pending(rows, body, direction) is None for direction in PAPER_DIRECTIONS)}
     for (body, direction), row in sorted(chosen().items()):
         if body not in complete:
             continue
         provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
                       "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
-                      "validation_fitness": row["validation"], "modules": load_module_set(None).name,
-                      "chosen_by": "scripts/gait_library.py chosen(): above the BO bar, kept on 4 validation robots as built",
+                      "validation_fitness": {gap: row[gap] for gap in VALIDATION}, "modules": load_module_set(None).name,
+                      "chosen_by": "scripts/gait_library.py chosen(): above the BO bar, kept on 8 validation robots as built of 3 gaps",
                       "tool": f"robotctl {version('robotctl')}"}
         path = GAITS / body / f"{direction:+g}.json"
         path.parent.mkdir(parents=True, exist_ok=True)

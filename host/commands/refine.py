@@ -77,14 +77,14 @@ def refine(robot, direction, start, trials, duration, seed, rest, camera, arena_
     from ..refine import refine as run_refinement
     from ..registry import load_registry, registry_path
     from ..trial import TrialInterrupted, TrialPlan
-    from .trial import _arena, _output
+    from .trial import trial_arena, trials_output
 
     camera = lab_camera(camera, video_option=False)
     entry = load_registry(registry_path(registry)).robot(robot)
     controller, named = start_controller(start, entry.body, direction)
     plan = Plan(entry.name, direction, duration, seed, controller, named)
-    arena = _arena(arena_path, intrinsics)
-    trials_db = _output(out, db)
+    arena = trial_arena(arena_path, intrinsics)
+    trials_db = trials_output(out, db)
     lab = lab_of_robot(entry.link)
 
     def back_to_start(k: int, total: int) -> None:

@@ -57,7 +57,8 @@ def _print_result(summary: dict, folder: Path) -> None:
         click.echo(f"  warning    {warning}", err=True)
 
 
-def _arena(path: Path, camera_file: Path | None):
+def trial_arena(path: Path, camera_file: Path | None):
+    """The arena file, with the camera file's intrinsics when given (a trial's and a refinement's)."""
     from ..arena import load_arena
     from ..camera import load_intrinsics
 
@@ -69,7 +70,7 @@ def _arena(path: Path, camera_file: Path | None):
     return arena
 
 
-def _output(out: Path, db: Path | None):
+def trials_output(out: Path, db: Path | None):
     """The trials database, OUT made and checked writable first: before any work, so that a trial or a
     video's tracking is never lost to an output folder that cannot be written."""
     from ...core.errors import OutputError
@@ -158,8 +159,8 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
 
     camera = lab_camera(camera, video)
     entry = load_registry(registry_path(registry)).robot(robot)
-    arena = _arena(arena_path, intrinsics)
-    trials = _output(out, db)
+    arena = trial_arena(arena_path, intrinsics)
+    trials = trials_output(out, db)
     lab = lab_of_robot(entry.link)
     summaries = []
     try:
@@ -201,8 +202,8 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
     from ..score_video import score_video
     from ..trial_record import write_trial
 
-    arena = _arena(arena_path, intrinsics).with_robot_id(robot_marker)
-    trials = _output(out, db)
+    arena = trial_arena(arena_path, intrinsics).with_robot_id(robot_marker)
+    trials = trials_output(out, db)
     status = _Status()
     try:
         result, track = score_video(video, direction, arena, start_s, duration, lambda fix, t: status("video", t, fix))
