@@ -21,6 +21,7 @@ buys. Measured in parts, each committed as an export, so that it continues on a 
     python scripts/gait_library.py write     # examples/gaits/BODY/DIRECTION.json, the chosen of each case
     python scripts/gait_library.py status    # each piece's evaluations done, and the core-hours left
     python scripts/gait_library.py holdout [--bodies gecko7,babyA]   # robust against nominal, on held-out robots
+    python scripts/gait_library.py reach     # whether the lab's arena fits 60 s of every written gait
 
 `holdout` judges each direction's best controller of the nominal turbo x5 run (the learning table's, from its
 export), the robust1 run and the robust2 run on HOLDOUT_ROBOTS robots as built that no run learned on (the same
@@ -47,7 +48,7 @@ from pathlib import Path
 
 from learning_table import ORDER, claimed, export
 from robotctl.core.body import load_body
-from robotctl.core.controller import Controller
+from robotctl.core.controller import Controller, load_controller
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 from robotctl.sim.as_built import load_gap
@@ -132,7 +133,7 @@ def select(db: Path, body: str) -> None:
         found = candidates(db, body, nominal)
     with ProcessPoolExecutor(os.cpu_count()) as pool:
         judged = selection()
-        todo = [(source, view, e) for source, view, e in found if (body, view.direction, source, e["idx"]) not in judged]
+        todo = [(source, view, e) for source, view, e in found if "nominal" not in judged.get((body, view.direction, source, e["idx"]), {})]
         jobs = [(body, view.direction, e["weights"], None, 0) for _, view, e in todo]
         for (source, view, e), fitness in zip(todo, pool.map(_judge, jobs)):
             _append({"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
@@ -278,9 +279,43 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
     return lines
 
 
+def reach() -> list[str]:
+    """Whether the lab's arena fits 60 s of every shipped gait (the issue's item 6): each one's path nominally and
+    on its fastest validation robot, from the start at the origin, against the floor markers' outline around it."""
+    from robotctl.host.lab.session import AHEAD_M, BEHIND_M, LEFT_M, RIGHT_M
+
+    jobs = []
+    for path in sorted(GAITS.glob("*/*.json")):
+        row = json.loads(path.read_text())["provenance"]
+        fastest = max(((gap, k) for gap in VALIDATION for k in range(VALIDATION[gap].robots)),
+                      key=lambda gk: row["validation_fitness"][gk[0]][gk[1]])
+        jobs += [(path, None, 0), (path, *fastest)]
+    with ProcessPoolExecutor(os.cpu_count()) as pool:
+        paths = list(pool.map(_path, jobs))
+    lines, worst = [], [0.0, 0.0, 0.0, 0.0]
+    for (path, gap, k), (x0, x1, y0, y1) in zip(jobs, paths):
+        worst = [min(worst[0], x0), max(worst[1], x1), min(worst[2], y0), max(worst[3], y1)]
+        lines.append(f"{path.parent.name} {path.stem} {gap or 'nominal'}{'' if gap is None else f' #{k}'}: "
+                     f"x {x0:+.2f}..{x1:+.2f} m, y {y0:+.2f}..{y1:+.2f} m")
+    fits = worst[0] > -BEHIND_M and worst[1] < AHEAD_M and worst[2] > -RIGHT_M and worst[3] < LEFT_M
+    lines.append(f"all: x {worst[0]:+.2f}..{worst[1]:+.2f} m, y {worst[2]:+.2f}..{worst[3]:+.2f} m; the arena: x "
+                 f"{-BEHIND_M:+.1f}..{AHEAD_M:+.1f}, y {-RIGHT_M:+.1f}..{LEFT_M:+.1f}: {'fits' if fits else 'DOES NOT FIT'}")
+    return lines
+
+
+def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float]:
+    """A shipped gait's 60-s path's extent (x0, x1, y0, y1), nominally (gap None) or on a validation robot."""
+    path, gap, k = job
+    body = load_body(path.parent.name)
+    controller = load_controller(path)
+    robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
+    trajectory = evaluate(body, controller, duration=60.0, as_built=robot).trajectory
+    return float(min(trajectory.x)), float(max(trajectory.x)), float(min(trajectory.y)), float(max(trajectory.y))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("action", choices=("run", "select", "export", "write", "status", "holdout"))
+    parser.add_argument("action", choices=("run", "select", "export", "write", "status", "holdout", "reach"))
     parser.add_argument("--bodies", default=",".join(ORDER), help="holdout: comma-separated")
     parser.add_argument("--db", type=Path, default=ROOT / "gait-library" / "gait-library.sqlite")
     args = parser.parse_args()
@@ -293,6 +328,8 @@ def main() -> None:
             select(args.db, body)
     elif args.action == "holdout":
         print("\n".join(holdout(args.db, args.bodies.split(","))))
+    elif args.action == "reach":
+        print("\n".join(reach()))
     elif args.action == "status":
         print("\n".join(status(args.db)))
     else:
