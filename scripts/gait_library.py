@@ -4,7 +4,7 @@ the paper's five directions together, each candidate judged on 2 robots as built
 
     robotctl learn BODY --directions 40,20,0,-20,-40 --learner turbo --evaluations 600 --robust
 
-and then each direction's gait is chosen by validation (`select`): candidates are the run's 8 best, the 8 best
+and then each direction's gait is chosen by validation (`select`): candidates are the run's 24 best, the 8 best
 of the nominal turbo x5 run and the 4 best of the paper's BO (300 evaluations) of the learning table (its export);
 each is simulated nominally and, from the highest nominal down, on the VALIDATION robots as built that no run
 learned on (4 of the default gap, 2 of each of the gap files the gaits are claimed for, after the wizard), and the
@@ -68,7 +68,7 @@ WORSE_RESIDUAL_US = 15.0  # the wizard's offsets on worse servos lay within -13.
 VALIDATION = {"default": Robust(robots=4),  # the robots of each gap a gait is claimed for, after the wizard
               "worse-servos": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-servos.toml")).after_wizard(WORSE_RESIDUAL_US)),
               "worse-floor": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-floor.toml")).after_wizard())}
-CANDIDATES = {"robust2": 8, "nominal": 8, "bo": 4}  # per case, each source's best
+CANDIDATES = {"robust2": 24, "nominal": 8, "bo": 4}  # per case, each source's best (robust2 keeps 0.85 on the stiffest floors 11 times in 24, nominal once in 51)
 SELECTION = ROOT / "docs" / "data" / "gait-library-selection.jsonl"
 HOLDOUT = ROOT / "docs" / "data" / "gait-library-holdout.jsonl"
 PIECES = [("robust2", body) for body in ORDER] + [("robust1", body) for body in ("gecko7", "babyA")]
