@@ -181,19 +181,29 @@ def robots(row: dict) -> list[float] | None:
     return [f for gap in VALIDATION for f in row[gap]] if all(gap in row for gap in VALIDATION) else None
 
 
+def bo_best(rows: dict, body: str, direction: float) -> float:
+    """The best nominal fitness of the case's BO candidates: the paper's BO at 300 evaluations, the bar's base."""
+    return max((r["nominal"] for r in rows.values() if (r["body"], r["direction"], r["source"]) == (body, direction, "bo")), default=0.0)
+
+
+def kept(row: dict) -> bool:
+    """Whether every validation robot keeps KEPT of the candidate's nominal fitness."""
+    return min(robots(row)) >= KEPT * row["nominal"]
+
+
 def pending(rows: dict, body: str, direction: float) -> dict | None:
     """The case's next candidate to judge on the validation robots: of those above the bar, the highest nominal
     not yet judged, unless one judged already keeps KEPT on every robot with a worst (of nominal and robots) no
     lower than that nominal; None when the case's choice is decided."""
     mine = [r for r in rows.values() if (r["body"], r["direction"]) == (body, direction)]
-    bar = BAR * max((r["nominal"] for r in mine if r["source"] == "bo"), default=0.0)
+    bar = BAR * bo_best(rows, body, direction)
     best = -math.inf
     for row in sorted((r for r in mine if r["nominal"] >= bar and r["nominal"] > 0), key=lambda r: -r["nominal"]):
         if row["nominal"] <= best:
             return None
         if (judged := robots(row)) is None:
             return row
-        if min(judged) >= KEPT * row["nominal"]:
+        if kept(row):
             best = max(best, min(row["nominal"], *judged))
     return None
 
@@ -209,11 +219,9 @@ def chosen() -> dict[tuple[str, float], dict]:
         mine = [r for r in rows.values() if (r["body"], r["direction"]) == key and robots(r) is not None]
         if not mine:
             continue
-        bar = BAR * max((r["nominal"] for r in rows.values() if (r["body"], r["direction"]) == key and r["source"] == "bo"), default=0.0)
-        above = [r for r in mine if r["nominal"] >= bar and r["nominal"] > 0]
-        kept = [r for r in above if min(robots(r)) >= KEPT * r["nominal"]]
-        if kept:
-            best[key] = max(kept, key=lambda r: min(r["nominal"], *robots(r)))
+        above = [r for r in mine if r["nominal"] >= BAR * bo_best(rows, *key) and r["nominal"] > 0]
+        if good := [r for r in above if kept(r)]:
+            best[key] = max(good, key=lambda r: min(r["nominal"], *robots(r)))
         elif above:
             best[key] = max(above, key=lambda r: min(robots(r)) / r["nominal"])
     return best
@@ -227,10 +235,13 @@ def write(db: Path) -> list[str]:
     for (body, direction), row in sorted(chosen().items()):
         if body not in complete:
             continue
+        rule = (f"kept {KEPT} of its nominal fitness on every validation robot" if kept(row) else
+                f"no candidate kept {KEPT} on every validation robot: the one whose worst robot kept the most")
         provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
                       "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
-                      "validation_fitness": {gap: row[gap] for gap in VALIDATION}, "modules": load_module_set(None).name,
-                      "chosen_by": "scripts/gait_library.py chosen(): above the BO bar, kept on 8 validation robots as built of 3 gaps",
+                      "validation_fitness": {gap: row[gap] for gap in VALIDATION}, "bo300_fitness": bo_best(rows, body, direction),
+                      "modules": load_module_set(None).name,
+                      "chosen_by": f"scripts/gait_library.py: nominal >= {BAR} of bo300_fitness, {rule}",
                       "tool": f"robotctl {version('robotctl')}"}
         path = GAITS / body / f"{direction:+g}.json"
         path.parent.mkdir(parents=True, exist_ok=True)

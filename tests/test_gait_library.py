@@ -1,0 +1,43 @@
+"""The shipped gaits (examples/gaits/BODY/DIRECTION.json, scripts/gait_library.py): each one uploads to its body
+as a person would (the file checks against the body, for the direction its name says), meets the issue's bar
+against the paper's BO, and the simulator still gives the fitness the library recorded for it."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from robotctl.core.body import load_body
+from robotctl.core.controller import load_controller
+from robotctl.core.topology import topology
+from robotctl.sim.simulator import evaluate
+
+GAITS = sorted((Path(__file__).resolve().parent.parent / "examples" / "gaits").glob("*/*.json"))
+BAR = 0.85  # the issue's: a shipped gait's nominal fitness >= 0.85 of the paper's BO at 300 evaluations
+
+
+def test_the_library_holds_gaits():
+    assert len(GAITS) >= 5
+
+
+@pytest.mark.parametrize("path", GAITS, ids=lambda p: f"{p.parent.name}{p.stem}")
+def test_a_shipped_gait_is_for_its_body_and_direction(path: Path):
+    controller = load_controller(path)
+    controller.check_body(topology(load_body(path.parent.name)), str(path))
+    assert controller.body_name == path.parent.name
+    assert controller.direction_deg == float(path.stem)
+    provenance = controller.provenance
+    assert provenance["sim_fitness"] >= BAR * provenance["bo300_fitness"] > 0
+    assert set(provenance["validation_fitness"]) == {"default", "worse-servos", "worse-floor"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", GAITS, ids=lambda p: f"{p.parent.name}{p.stem}")
+def test_a_shipped_gait_walks_as_recorded(path: Path):
+    """60 s nominally: the fitness the library chose it by (the simulator deterministic, its settings unchanged)."""
+    controller = load_controller(path)
+    fitness = evaluate(load_body(path.parent.name), controller, duration=60.0).score.fitness
+    assert math.isclose(fitness, controller.provenance["sim_fitness"], rel_tol=1e-6), json.dumps(controller.provenance)
