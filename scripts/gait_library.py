@@ -24,7 +24,7 @@ buys. Measured in parts, each committed as an export, so that it continues on a 
     python scripts/gait_library.py reach     # whether the lab's arena fits 60 s of every written gait
 
 `holdout` judges each direction's best controller of the nominal turbo x5 run (the learning table's, from its
-export), the robust1 run and the robust2 run on HOLDOUT_ROBOTS robots as built that no run learned on (the same
+export), the robust1 run and the robust2 run, and the shipped gait, on HOLDOUT_ROBOTS robots as built that no run learned on (the same
 gap after the wizard, another seed), and nominally; rows in docs/data/gait-library-holdout.jsonl (resumable).
 
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt, `robotctl db merge
@@ -41,6 +41,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from importlib.metadata import version
@@ -262,24 +263,19 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
         for body in bodies:
             merge_runs(nominal, ROOT / "docs" / "data" / "learning-table" / f"{body}.jsonl.gz")
             robots = Robust(robots=HOLDOUT_ROBOTS).draw(load_body(body), None, HOLDOUT_SEED)
-            for variant, source, run in (("nominal", nominal, replace(spec("robust2", body), robust=None)),
-                                         ("robust1", store, spec("robust1", body)), ("robust2", store, spec("robust2", body))):
-                if len(source.evaluations(run.run_id)) < EVALUATIONS:
+            for variant, direction, controller in _variants(body, nominal, store):
+                if (body, variant, direction) in done:
                     continue
-                for view in run.views():
-                    if (body, variant, view.direction) in done:
-                        continue
-                    controller = best_controller(view, source)
-                    row = {"body": body, "variant": variant, "direction": view.direction,
-                           "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
-                           "heldout": [evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness for r in robots]}
-                    with HOLDOUT.open("a") as f:
-                        f.write(json.dumps(row) + "\n")
-                    rows.append(row)
-                    print(f"{body} {variant} {view.direction:+g}: nominal {row['nominal']:.2f}, held-out "
-                          f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})", flush=True)
+                row = {"body": body, "variant": variant, "direction": direction,
+                       "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
+                       "heldout": [evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness for r in robots]}
+                with HOLDOUT.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
+                rows.append(row)
+                print(f"{body} {variant} {direction:+g}: nominal {row['nominal']:.2f}, held-out "
+                      f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})", flush=True)
     lines = []
-    for variant in ("nominal", "robust1", "robust2"):
+    for variant in ("nominal", "robust1", "robust2", "shipped"):
         mine = [r for r in rows if r["variant"] == variant and r["body"] in bodies]
         if mine:
             kept = [statistics.fmean(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
@@ -322,6 +318,18 @@ def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float
     robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
     trajectory = evaluate(body, controller, duration=60.0, as_built=robot).trajectory
     return float(min(trajectory.x)), float(max(trajectory.x)), float(min(trajectory.y)), float(max(trajectory.y))
+
+
+def _variants(body: str, nominal: Store, store: Store) -> Iterator[tuple[str, float, Controller]]:
+    """(variant, direction, controller): each complete run's best per direction, then the shipped gaits."""
+    for variant, source, run in (("nominal", nominal, replace(spec("robust2", body), robust=None)),
+                                 ("robust1", store, spec("robust1", body)), ("robust2", store, spec("robust2", body))):
+        if len(source.evaluations(run.run_id)) >= EVALUATIONS:
+            for view in run.views():
+                yield variant, view.direction, best_controller(view, source)
+    for path in sorted((GAITS / body).glob("*.json")):
+        controller = load_controller(path)
+        yield "shipped", controller.direction_deg, controller
 
 
 def main() -> None:
