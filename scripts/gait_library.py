@@ -12,7 +12,7 @@ gait shipped meets the issue's two goals where a candidate does (`chosen`: nomin
 each validation robot keeping 0.85 of that), the highest worst of its nine among them; the candidates that could
 not beat it are not judged on robots (`pending`). docs/data/gait-library-selection.jsonl holds every figure.
 The best of 2 robots alone was measured to pick gaits that are fragile (gecko7 -40 deg: 0.27 nominal, 0.69-5.13
-on held-out robots). On gecko7 and babyA the same run with 1 robot (`robust1`) measures what the second robot
+on held-out robots). On gecko7 the same run with 1 robot (`robust1`) measures what the second robot
 buys. Measured in parts, each committed as an export, so that it continues on a fresh machine:
 
     python scripts/gait_library.py run [--db gait-library/gait-library.sqlite]   # one per core: they share the pieces
@@ -20,7 +20,7 @@ buys. Measured in parts, each committed as an export, so that it continues on a 
     python scripts/gait_library.py export    # docs/data/gait-library/BODY.jsonl.gz, no trajectories
     python scripts/gait_library.py write     # examples/gaits/BODY/DIRECTION.json, the chosen of each case
     python scripts/gait_library.py status    # each piece's evaluations done, and the core-hours left
-    python scripts/gait_library.py holdout [--bodies gecko7,babyA]   # robust against nominal, on held-out robots
+    python scripts/gait_library.py holdout [--bodies gecko7]   # robust against nominal, on held-out robots
     python scripts/gait_library.py reach     # whether the lab's arena fits 60 s of every written gait
 
 `holdout` judges each direction's best controller of the nominal turbo x5 run (the learning table's, from its
@@ -72,7 +72,7 @@ VALIDATION = {"default": Robust(robots=4),  # the robots of each gap a gait is c
 CANDIDATES = {"robust2": 24, "nominal": 8, "bo": 4}  # per case, each source's best (robust2 keeps 0.85 on the stiffest floors 11 times in 24, nominal once in 51)
 SELECTION = ROOT / "docs" / "data" / "gait-library-selection.jsonl"
 HOLDOUT = ROOT / "docs" / "data" / "gait-library-holdout.jsonl"
-PIECES = [("robust2", body) for body in ORDER] + [("robust1", body) for body in ("gecko7", "babyA")]
+PIECES = [("robust2", body) for body in ORDER] + [("robust1", "gecko7")]
 
 
 def spec(piece: str, body: str, evaluations: int = EVALUATIONS) -> RunSpec:
