@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
+from .schema import rule
 
 
 @dataclass(frozen=True)
@@ -35,20 +36,16 @@ class ServoMapping:
 
 @dataclass(frozen=True)
 class ServoCalibration:
+    """A servo's calibration (the servo wizard's): its neutral's offset, which way it turns, its safe limits."""
+
     offset_us: float = 0.0
-    direction: int = 1  # +1 or -1
-    safe_min_us: float = -math.inf
-    safe_max_us: float = math.inf
+    direction: int = rule("+1 or -1", lambda v: v in (1, -1), 1)
+    safe_min_us: float = rule("a pulse width in us, or -Infinity", lambda v: not math.isnan(v), -math.inf, finite=False)
+    safe_max_us: float = rule("a pulse width in us, or Infinity", lambda v: not math.isnan(v), math.inf, finite=False)
 
     def __post_init__(self) -> None:
-        for name in ("offset_us", "safe_min_us", "safe_max_us"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-                raise ConfigError(f"calibration {name}: {value!r} is not a number")
-        if not math.isfinite(self.offset_us):
-            raise ConfigError(f"calibration offset_us: {self.offset_us!r} is not a finite number")
-        if isinstance(self.direction, bool) or self.direction not in (1, -1) or not self.safe_min_us < self.safe_max_us:
-            raise ConfigError(f"calibration needs direction +1 or -1 and safe_min < safe_max, got {self}")
+        if not self.safe_min_us < self.safe_max_us:
+            raise ConfigError(f"calibration needs safe_min_us < safe_max_us, got {self.safe_min_us:g} and {self.safe_max_us:g}")
 
     def limits(self, mapping: ServoMapping) -> tuple[float, float]:
         """The pulses this servo may be sent: its configured range within its safe limits."""

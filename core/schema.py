@@ -22,16 +22,22 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from .errors import FileFormatError
+from .errors import FileFormatError, RobotctlError
 from .files import suggestions
 
 T = TypeVar("T")
+
+
+class _Unbounded(float):
+    """The hint of a `rule(..., finite=False)` field: any float, infinities and NaN included."""
+
 _ALWAYS: Callable[[Any], object] = lambda value: True  # noqa: E731
 
 
-def rule(expected: str, ok: Callable[[Any], object] = _ALWAYS, default: Any = dataclasses.MISSING) -> Any:
-    """A field whose value must also satisfy `ok`; `expected` says what that is ("seconds in (0, 3600]")."""
-    return dataclasses.field(default=default, metadata={"expected": expected, "ok": ok})
+def rule(expected: str, ok: Callable[[Any], object] = _ALWAYS, default: Any = dataclasses.MISSING, finite: bool = True) -> Any:
+    """A field whose value must also satisfy `ok`; `expected` says what that is ("seconds in (0, 3600]").
+    `finite=False`: a float field that also takes infinities and NaN (an open limit, a time not yet known)."""
+    return dataclasses.field(default=default, metadata={"expected": expected, "ok": ok, "finite": finite})
 
 
 def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileFormatError, path: str = "") -> T:
@@ -51,11 +57,15 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise error(f"{source}: field {key!r} is missing ({expected(f, hints[name])})")
             continue
-        value = _value(hints[name], data[name], source, error, key)
+        hint = hints[name] if f.metadata.get("finite", True) else _Unbounded
+        value = _value(hint, data[name], source, error, key, f.metadata.get("expected"))
         if value is not None and not f.metadata.get("ok", _ALWAYS)(value):
             raise error(f"{source}: field {key!r}: {shown(data[name])} is not {expected(f, hints[name])}")
         values[name] = value
-    return schema(**values)
+    try:
+        return schema(**values)
+    except RobotctlError as exc:  # the schema's own check of its fields together (`__post_init__`)
+        raise error(f"{source}: {_named(path)}{exc}") from None
 
 
 def dump(instance: Any) -> Any:
@@ -74,7 +84,8 @@ def expected(f: dataclasses.Field, hint: Any) -> str:
     return f.metadata.get("expected") or _expected_type(hint)
 
 
-def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str) -> Any:
+def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str, words: str | None = None) -> Any:
+    """`value` as of `hint`; `words`: what the field's rule says it must be, for the error of a wrong scalar."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -98,8 +109,8 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str)
     if dataclasses.is_dataclass(hint):
         return load(hint, value, source, error, key)  # type: ignore[arg-type]
     if not _accepts(hint, value):
-        raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")
-    if hint is float:
+        raise error(f"{source}: field {key!r}: {shown(value)} is not {words or _expected_type(hint)}")
+    if hint in (float, _Unbounded):
         return float(value)
     return Path(value) if hint is Path else value
 
@@ -121,6 +132,8 @@ def _accepts(hint: Any, value: Any) -> bool:
         return isinstance(value, int) and not isinstance(value, bool)
     if hint is float:
         return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if hint is _Unbounded:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
     if hint in (str, Path):
         return isinstance(value, str)
     return isinstance(value, hint)
@@ -141,7 +154,8 @@ def _expected_type(hint: Any) -> str:
         return f"a table of {_plural(_expected_type(args[1]))}"
     if dataclasses.is_dataclass(hint):
         return f"a table of {', '.join(f.name for f in dataclasses.fields(hint))}"
-    words = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string", Path: "a path", Any: "a value"}
+    words = {bool: "true or false", int: "an integer", float: "a finite number", _Unbounded: "a number", str: "a string", Path: "a path",
+             Any: "a value"}
     return words.get(hint, getattr(hint, "__name__", str(hint)))
 
 

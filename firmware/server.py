@@ -14,8 +14,9 @@ from collections.abc import Callable
 
 from ..core.errors import CommandError
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
-from . import requests
-from .requests import reply_id, shown
+from ..core.contract import Auth, Challenge, Nonce
+from ..core.schema import dump, shown
+from .requests import parse, reply_id
 from .robot import Robot
 
 log = logging.getLogger("robotd")
@@ -33,22 +34,22 @@ class Session:
     def handle(self, robot: Robot, message: dict) -> dict:
         reply = {"id": reply_id(message)}
         try:
-            command = requests.command(message)
-            if command in ("challenge", "auth"):
-                return {**reply, **self._authenticate(command, requests.check(message))}
+            request = parse(message)
+            if isinstance(request, (Challenge, Auth)):
+                return {**reply, **self._authenticate(request)}
         except CommandError as exc:
             return {**reply, "ok": False, "error": str(exc)}
         if not self.authenticated:
             return {**reply, "ok": False, "error": "authentication required: send challenge, then auth"}
         return robot.handle(message)
 
-    def _authenticate(self, command: str, fields: dict) -> dict:
-        if command == "challenge":
+    def _authenticate(self, request: Challenge | Auth) -> dict:
+        if isinstance(request, Challenge):
             self.nonce = secrets.token_bytes(32)
-            return {"ok": True, "nonce": self.nonce.hex()}
+            return {"ok": True, **dump(Nonce(self.nonce.hex()))}
         expected = hmac.new(self.token or b"", self.nonce, hashlib.sha256).hexdigest() if self.nonce else None
         self.nonce = None  # one try per challenge
-        if expected is None or not hmac.compare_digest(expected, fields["hmac"]):
+        if expected is None or not hmac.compare_digest(expected, request.hmac):
             log.warning("%s: authentication refused (wrong token or no challenge)", self.peer)
             return {"ok": False, "error": "authentication refused"}
         self.authenticated = True

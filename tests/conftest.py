@@ -27,6 +27,25 @@ EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.
 TOKEN = "a-shared-secret-of-the-lab-1234"
 
 
+def request_fields(command: str) -> dict[str, tuple[str, object]]:
+    """Each field of a contract request (`core.contract`): its kind (number, string, flag or object) and its
+    default (`dataclasses.MISSING`: the field is required)."""
+    import dataclasses
+    import typing
+
+    from robotctl.core.contract import COMMANDS
+
+    schema = COMMANDS[command]
+    hints = typing.get_type_hints(schema)
+    out = {}
+    for f in dataclasses.fields(schema):
+        args = typing.get_args(hints[f.name]) or (hints[f.name],)
+        kind = ("object" if any(dataclasses.is_dataclass(a) for a in args) else "flag" if bool in args
+                else "number" if int in args or float in args else "string")
+        out[f.name] = (kind, f.default)
+    return out
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -267,7 +267,7 @@ def test_robotd_starts_with_a_broken_calibration_and_status_says_how_to_fix_it(t
         (tmp_path / "robots.toml").write_text(f'[robots.spider9-a]\nbody = "spider9"\nlink = "socket://127.0.0.1:{port}"\n')
         result = CliRunner().invoke(cli, ["status", "--registry", str(tmp_path / "robots.toml")])
         assert result.exit_code == 0, result.output
-        assert "calibration BROKEN, trials refused" in result.output and "offset_us: '12' is not a number" in result.output
+        assert "calibration BROKEN, trials refused" in result.output and "offset_us': '12' is not a finite number" in result.output
         assert "robotctl calibrate servos spider9-a" in result.output
         assert process.poll() is None
     finally:

@@ -13,9 +13,9 @@ import threading
 import time
 import zlib
 
-from conftest import TOKEN
+from conftest import TOKEN, request_fields
 from robotctl.core.protocol import CRC, HEADER, MAGIC, REPLY, REQUEST, VERSION, Decoder, Frame, encode
-from robotctl.firmware.requests import COMMANDS
+from robotctl.core.contract import COMMANDS
 from test_firmware_daemon import controller_bytes, link
 
 HINGE = "Leg00Joint"
@@ -44,14 +44,10 @@ VALID = {  # a request of each command with fields that pass (one field is then 
 
 
 def bad_values(command: str, field: str) -> list[str]:
-    kinds = COMMANDS[command][field].kinds
+    kind = request_fields(command)[field][0]
     if command == "auth":
         return BAD_HMACS
-    if dict in kinds:
-        return BAD_OBJECTS
-    if bool in kinds:
-        return BAD_FLAGS
-    return BAD_NUMBERS if int in kinds else BAD_STRINGS
+    return {"object": BAD_OBJECTS, "flag": BAD_FLAGS, "number": BAD_NUMBERS, "string": BAD_STRINGS}[kind]
 
 
 def frame(payload: bytes, kind: int = REQUEST) -> bytes:

@@ -69,7 +69,7 @@ def test_a_stop_during_the_ramp_in_or_the_trial_ramps_out_from_where_the_servos_
     ends_limp_after_neutral(robot)
     # Ramping in, the whole record is ramps; mid-trial, the CPG's own moves come before the stop
     assert fastest(robot.chip.history, since=0.0 if when_s < 0.5 else stopped_at) <= limit(robot)
-    assert robot.last_log.stopped_by == "stop"
+    assert robot.trials.last_log.stopped_by == "stop"
 
 
 @pytest.mark.parametrize("how", [*STOPS, "lost host"])

@@ -4,6 +4,7 @@ checks `auth` the same way before authentication, and a bug in a handler is an e
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import socket
@@ -11,7 +12,8 @@ import threading
 
 import pytest
 from robotctl.core.protocol import REQUEST, Decoder, Frame, encode
-from robotctl.firmware.requests import COMMANDS, REQUIRED
+from conftest import request_fields
+from robotctl.core.contract import COMMANDS, List
 from robotctl.firmware.server import Session, serve_stream
 from test_firmware_link_fuzz import VALID
 from test_firmware_robot import robot  # noqa: F401 (the fixture)
@@ -25,15 +27,14 @@ BAD = {  # per kind of field: values no field of that kind accepts
 
 
 def kind(command: str, field: str) -> str:
-    kinds = COMMANDS[command][field].kinds
-    return "object" if dict in kinds else "flag" if bool in kinds else "number" if int in kinds else "string"
+    return request_fields(command)[field][0]
 
 
 def files(directory) -> dict:
     return {str(p): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
 
 
-CASES = [(command, field) for command, fields in COMMANDS.items() if command not in ("challenge", "auth") for field in fields]
+CASES = [(command, field) for command in COMMANDS if command not in ("challenge", "auth") for field in request_fields(command)]
 
 
 @pytest.mark.parametrize("command, field", CASES)
@@ -41,7 +42,7 @@ def test_every_bad_value_of_every_field_is_refused_naming_it(robot, command, fie
     before = files(robot.config.state_dir)
     robot.chip.history.clear()
     for value in BAD[kind(command, field)]:
-        if value is None and COMMANDS[command][field].default is None:
+        if value is None and request_fields(command)[field][1] is None:
             continue  # null is "not given" for start's name and direction
         reply = robot.handle({"id": 5, "cmd": command, **VALID.get(command, {}), field: value})
         assert reply["ok"] is False and reply["id"] == 5, (field, value)
@@ -60,8 +61,8 @@ def test_an_unknown_field_is_refused_with_a_suggestion(robot, command):  # noqa:
     assert robot.chip.history == [] and not robot.running
 
 
-@pytest.mark.parametrize("command, field", [(c, f) for c, fs in COMMANDS.items() for f, spec in fs.items()
-                                            if spec.default is REQUIRED and c != "auth"])
+@pytest.mark.parametrize("command, field", [(c, f) for c in COMMANDS for f, (_, default) in request_fields(c).items()
+                                            if default is dataclasses.MISSING and c != "auth"])
 def test_a_missing_field_is_named(robot, command, field):  # noqa: F811
     request = {"cmd": command, **VALID[command]}
     del request[field]
@@ -70,14 +71,14 @@ def test_a_missing_field_is_named(robot, command, field):  # noqa: F811
 
 
 @pytest.mark.parametrize("servos, message", [
-    ({"Leg00Joint": {"offset_us": "abc"}}, "offset_us: 'abc' is not a number"),
-    ({"Leg00Joint": {"offset_us": math.nan}}, "offset_us: nan is not a number"),
+    ({"Leg00Joint": {"offset_us": "abc"}}, "field 'calibration.servos.Leg00Joint.offset_us': 'abc' is not a finite number"),
+    ({"Leg00Joint": {"offset_us": math.nan}}, "offset_us': nan is not a finite number"),
     ({"Leg00Joint": {"offset_us": math.inf}}, "not a finite number"),
     ({"Leg00Joint": {"offset_us": 900.0}}, "outside"),
     ({"Leg00Joint": {"safe_min_us": 100.0}}, "outside the servo's"),
-    ({"Leg00Joint": {"direction": True}}, "direction +1 or -1"),
-    ({"Leg00Joint": {"offsett_us": 1.0}}, "unknown keys"),
-    ({"Leg00Joint": [1]}, "expected an object"),
+    ({"Leg00Joint": {"direction": True}}, "True is not +1 or -1"),
+    ({"Leg00Joint": {"offsett_us": 1.0}}, "unknown field 'calibration.servos.Leg00Joint.offsett_us': did you mean 'offset_us'"),
+    ({"Leg00Joint": [1]}, "[1] is not a table of offset_us, direction, safe_min_us, safe_max_us"),
     ({"Nope": {}}, "every hinge"),
 ])
 def test_a_calibration_is_checked_for_every_hinge_before_it_is_written(robot, servos, message):  # noqa: F811
@@ -107,7 +108,7 @@ def test_auth_with_an_ill_typed_hmac_is_refused_before_authentication(robot, val
 
 
 def test_a_bug_in_a_command_is_an_error_reply_and_the_link_keeps_serving(robot, monkeypatch, caplog):  # noqa: F811
-    monkeypatch.setattr(robot, "cmd_list", lambda request: 1 / 0)
+    monkeypatch.setitem(robot._handlers, List, lambda request: 1 / 0)
     host, robot_end = socket.socketpair()
     robot_end.settimeout(0.1)
     closed = threading.Event()

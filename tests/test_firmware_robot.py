@@ -69,7 +69,7 @@ def test_a_chunked_upload_is_stored_and_listed(robot):
     assert reply["ok"] and reply["stored"] == "minus20"
     listed = robot.handle({"cmd": "list"})["controllers"]
     assert listed["minus20"]["direction_deg"] == -20.0 and listed["minus20"]["sim_fitness"] == 0.5
-    assert (robot.controllers_dir / "minus20.json").read_bytes() == data
+    assert (robot.controllers.folder / "minus20.json").read_bytes() == data
 
 
 def test_get_gives_back_the_stored_file_and_list_the_duration_it_was_simulated_for(robot):
@@ -93,7 +93,7 @@ def test_a_bad_upload_is_refused_and_the_previous_controller_stays(robot, data, 
     upload(robot, "minus20", good)
     reply = upload(robot, "minus20", data, sha=sha)
     assert not reply["ok"] and message in reply["error"]
-    assert (robot.controllers_dir / "minus20.json").read_bytes() == good
+    assert (robot.controllers.folder / "minus20.json").read_bytes() == good
 
 
 def test_chunks_out_of_order_are_refused(robot):
@@ -101,7 +101,7 @@ def test_chunks_out_of_order_are_refused(robot):
     robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
     reply = robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 2, "data": "", "last": True})
     assert not reply["ok"] and "out of order" in reply["error"]
-    assert not (robot.controllers_dir / "x.json").exists()
+    assert not (robot.controllers.folder / "x.json").exists()
 
 
 def test_chunk_0_starts_the_upload_afresh(robot):
@@ -112,7 +112,7 @@ def test_chunk_0_starts_the_upload_afresh(robot):
     robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 1, "data": base64.b64encode(data[10:20]).decode(), "last": False})
     reply = upload(robot, "x", data)
     assert reply["ok"] and reply["stored"] == "x"
-    assert (robot.controllers_dir / "x.json").read_bytes() == data
+    assert (robot.controllers.folder / "x.json").read_bytes() == data
 
 
 @pytest.mark.parametrize("command", ["hello", "status"])
@@ -146,7 +146,7 @@ def test_a_trial_by_direction_runs_reports_and_ends_relaxed(robot):
     status = robot.handle({"cmd": "status"})
     assert status["running"] is True
     assert not robot.handle({"cmd": "start", "direction": -20})["ok"]  # one trial at a time
-    robot._trial.join(timeout=20)
+    robot.trials.join(timeout=20)
     status = robot.handle({"cmd": "status"})
     assert status["running"] is False and status["stopped_by"] == "end" and status["last_error"] == ""
     log = robot.handle({"cmd": "log"})["log"]
@@ -170,7 +170,7 @@ def test_a_heartbeat_trial_stops_when_the_host_goes_quiet(robot):
     for _ in range(3):
         time.sleep(0.3)
         robot.handle({"cmd": "heartbeat"})
-    robot._trial.join(timeout=10)
+    robot.trials.join(timeout=10)
     assert robot.handle({"cmd": "status"})["stopped_by"] == "heartbeat"
 
 
@@ -245,7 +245,7 @@ def test_a_trial_cancels_the_held_pose(robot):
     robot.chip.history.clear()
     robot.handle({"cmd": "start", "name": "a", "duration": 1.0})
     robot.clock.advance(0.5)  # mid-trial, well past the 0.2-s hold
-    robot._trial.join(timeout=20)
+    robot.trials.join(timeout=20)
     widths = [w for _, c, w in robot.chip.history if c == 0]
     assert widths.count(0.0) == 1 and widths[-1] == 0.0  # relaxed once: by the trial's end
 
@@ -266,13 +266,13 @@ def test_calibration_reports_when_it_was_written_and_the_servo_mappings(robot):
         assert reply["calibrated"] is True and reply["calibrated_at"] == written_at
     again = Robot(robot.config, robot.servos, pin_factory=MockFactory())  # robotd restarted: read back
     again.pose_hold.close()
-    assert again.calibrated_at == written_at and again.calibration[0].offset_us == 5.0
+    assert again.calibration.written_at == written_at and again.calibration.servos[0].offset_us == 5.0
     path = robot.config.calibration_file  # written by hand, without written_at: dated by the file
     path.write_text(json.dumps({"servos": servos}))
     os.utime(path, (1.7e9, 1.7e9))
     again = Robot(robot.config, robot.servos, pin_factory=MockFactory())
     again.pose_hold.close()
-    assert again.calibrated_at == "2023-11-14T22:13:20Z"
+    assert again.calibration.written_at == "2023-11-14T22:13:20Z"
 
 def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot):
     upload(robot, "a", controller_bytes(direction=0.0))
@@ -285,7 +285,7 @@ def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot
     assert led.state is True  # lit while the trial runs
     button.drive_low()  # pressed (the button pulls up; pressing grounds it)
     button.drive_high()
-    robot._trial.join(timeout=10)
+    robot.trials.join(timeout=10)
     assert robot.handle({"cmd": "status"})["stopped_by"] == "stop" and led.state is False
     button.drive_low()  # pressed again: the same trial starts again
     button.drive_high()
@@ -310,9 +310,10 @@ GOOD_SERVO = {"offset_us": 10.0, "direction": 1, "safe_min_us": 1000.0, "safe_ma
 @pytest.mark.parametrize("stored, reason", [
     ('{"servos": {"SomeOtherJoint": {}}}', "must give every hinge"),  # a calibration for another body
     ("{not json", "Expecting property name"),
-    ('{"servos": {"Leg00Joint": {"offset_us": "10"}}}', "must give every hinge"),
-    ("ALL:" + json.dumps({"offset_us": "abc", "direction": 1}), "offset_us: 'abc' is not a number"),
-    ("ALL:" + json.dumps({"offset_us": float("nan"), "direction": 1}), "offset_us: nan is not a number"),
+    ('{"servos": {"Leg00Joint": {"offset_us": "10"}}}', "field 'servos.Leg00Joint.offset_us': '10' is not a finite number"),
+    ('{"servos": {"Leg00Joint": {"offset_us": 10}}}', "must give every hinge"),
+    ("ALL:" + json.dumps({"offset_us": "abc", "direction": 1}), "offset_us': 'abc' is not a finite number"),
+    ("ALL:" + json.dumps({"offset_us": float("nan"), "direction": 1}), "offset_us': nan is not a finite number"),
     ("ALL:" + json.dumps({"offset_us": 900.0, "direction": 1}), "calibrated neutral 2433 us"),
 ])
 def test_a_broken_stored_calibration_never_stops_robotd(tmp_path, stored, reason):
@@ -327,7 +328,7 @@ def test_a_broken_stored_calibration_never_stops_robotd(tmp_path, stored, reason
             error = robot.handle({"cmd": cmd})["calibration_error"]
             assert "calibration.json: not a usable calibration for body spider9" in error and reason in error, error
             assert "robotctl calibrate servos spider9-a" in error
-        robot.controllers_dir.joinpath("d0.json").write_text(random_controller("spider9", 1, 0.0).dumps())
+        robot.controllers.folder.joinpath("d0.json").write_text(random_controller("spider9", 1, 0.0).dumps())
         refused = robot.handle({"cmd": "start", "direction": 0, "duration": 1})
         assert not refused["ok"] and "stored calibration is broken" in refused["error"]
         assert robot.handle({"cmd": "set_pulse", "hinge": "Leg00Joint", "pulse_us": 1600})["ok"]
@@ -340,16 +341,17 @@ def test_a_broken_stored_calibration_never_stops_robotd(tmp_path, stored, reason
 
 
 @pytest.mark.parametrize("change, reason", [
-    ({"offset_us": "12"}, "offset_us: '12' is not a number"),
-    ({"offset_us": float("nan")}, "offset_us: nan is not a number"),
-    ({"offset_us": float("inf")}, "offset_us: inf is not a finite number"),
-    ({"direction": True}, "direction +1 or -1"),
-    ({"direction": 2}, "direction +1 or -1"),
-    ({"safe_min_us": None}, "safe_min_us: None is not a number"),
+    ({"offset_us": "12"}, "offset_us': '12' is not a finite number"),
+    ({"offset_us": float("nan")}, "offset_us': nan is not a finite number"),
+    ({"offset_us": float("inf")}, "offset_us': inf is not a finite number"),
+    ({"direction": True}, "direction': True is not +1 or -1"),
+    ({"direction": 2}, "direction': 2 is not +1 or -1"),
+    ({"safe_min_us": None}, "safe_min_us': None is not a pulse width in us, or -Infinity"),
+    ({"safe_min_us": 1700.0, "safe_max_us": 1600.0}, "needs safe_min_us < safe_max_us"),
     ({"offset_us": 700.0}, "calibrated neutral 2233 us"),
     ({"safe_min_us": 1600.0, "safe_max_us": 1700.0}, "is outside 1600 .. 1700 us"),
     ({"safe_max_us": 2500.0}, "safe_max_us 2500 us is outside the servo's 900 .. 2160 us"),
-    ({"speed": 3}, "unknown keys"),
+    ({"speed": 3}, ".speed': the fields are offset_us, direction, safe_min_us, safe_max_us"),
 ])
 def test_a_bad_calibration_is_refused_before_it_is_written(robot, change, reason):
     hinges = [o.hinge_id for o in robot.topology.oscillators]
@@ -358,7 +360,7 @@ def test_a_bad_calibration_is_refused_before_it_is_written(robot, change, reason
     stored = robot.config.calibration_file.read_bytes()
     servos[hinges[2]] = {**GOOD_SERVO, **change}
     reply = robot.handle({"cmd": "set_calibration", "calibration": {"servos": servos}})
-    assert not reply["ok"] and f"hinge {hinges[2]}" in reply["error"] and reason in reply["error"], reply
+    assert not reply["ok"] and hinges[2] in reply["error"] and reason in reply["error"], reply
     assert robot.config.calibration_file.read_bytes() == stored  # nothing written
     assert robot.handle({"cmd": "hello"})["calibration_error"] is None
 
@@ -369,10 +371,11 @@ def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
 
     ticks = 3001  # 60 s at 50 Hz
     rng = np.random.default_rng(0)
-    robot.last_log = TrialLog(50.0, start_wall=1.5e9, ticks=ticks, stopped_by="end", times=np.arange(ticks) / 50.0,
+    robot.trials.last_log = TrialLog(50.0, start_wall=1.5e9, ticks=ticks, stopped_by="end", times=np.arange(ticks) / 50.0,
                               steps=np.full(ticks, 0.02), outputs=rng.uniform(-1, 1, (ticks, 8)), pulses=rng.uniform(900, 2100, (ticks, 8)))
     header = robot.handle({"cmd": "log", "arrays": False})["log"]
-    assert header == {"rate_hz": 50.0, "rest_wall": math.nan, "start_wall": 1.5e9, "ticks": ticks, "overruns": 0, "stopped_by": "end"}
+    assert {k: v for k, v in header.items() if v != []} == {"rate_hz": 50.0, "rest_wall": math.nan, "start_wall": 1.5e9, "ticks": ticks,
+                                                           "overruns": 0, "stopped_by": "end"}
     offset, pulses, pages = 0, [], 0
     while offset is not None:
         reply = robot.handle({"cmd": "log", "offset": offset})
@@ -380,7 +383,7 @@ def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
         pulses += reply["log"]["pulses"]
         offset, pages = reply["next_offset"], pages + 1
     assert pages > 1
-    np.testing.assert_array_equal(np.array(pulses), robot.last_log.pulses)
+    np.testing.assert_array_equal(np.array(pulses), robot.trials.last_log.pulses)
     assert "field 'offset': -3 is not a tick index" in robot.handle({"cmd": "log", "offset": -3})["error"]
 
 

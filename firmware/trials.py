@@ -1,0 +1,77 @@
+"""The trial runner: one trial at a time on the control loop, in a thread of its own (SCHED_FIFO where
+permitted), stopped by a stop request, the panel's button, or the host's heartbeats when they stop coming."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+from ..core.controller import Controller
+from ..core.cpg import Cpg
+from ..core.errors import CommandError
+from . import realtime
+from .loop import ControlLoop, TrialLog
+
+log = logging.getLogger("robotd")
+
+
+class TrialRunner:
+    def __init__(self, loop: ControlLoop, heartbeat_s: float, show: Callable[[bool], None]) -> None:
+        self.loop, self.heartbeat_s, self.show = loop, heartbeat_s, show
+        self.last_log: TrialLog | None = None
+        self.last_error = ""
+        self.started_at = 0.0  # the robot's clock (time.time()) at tick 0
+        self.heartbeat_at = time.monotonic()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self, controller: Controller, duration: float, delay: float, heartbeat: bool,
+              launch: Callable[[Callable[[], None]], None]) -> None:
+        """A trial's thread, started by `launch` (the pose hold, once it has let go of the servos)."""
+        with self._lock:
+            if self.running:
+                raise CommandError("a trial is already running; stop it first")
+            self._stop.clear()
+            self.heartbeat_at = time.monotonic()
+            self.started_at = time.time() + delay
+            args = (controller.cpg(), controller.rate_hz, duration, delay, heartbeat, self.heartbeat_at)
+            self._thread = threading.Thread(target=self._run, args=args, name="trial", daemon=True)
+            launch(self._thread.start)
+
+    def beat(self) -> None:
+        self.heartbeat_at = time.monotonic()
+
+    def stop(self) -> None:
+        """Stop a running trial (its ramp out to neutral) and wait for it."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def join(self, timeout: float) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def _run(self, cpg: Cpg, rate_hz: float, duration: float, delay: float, heartbeat: bool, started: float) -> None:
+        realtime.apply_to_current_thread()  # SCHED_FIFO and the trial's cpu, where permitted
+        if self._stop.wait(delay):
+            return
+        alive = (lambda: time.monotonic() - self.heartbeat_at < self.heartbeat_s) if heartbeat else None
+        self.show(True)
+        try:
+            with realtime.trial_gc():
+                self.last_log = self.loop.run(cpg, rate_hz, duration, self._stop, alive)
+            self.last_error = ""
+            if self.last_log.stopped_by == "heartbeat":
+                log.warning("trial stopped: no heartbeat for link.heartbeat_s (%g s); the last came %.2f s after the start command",
+                            self.heartbeat_s, self.heartbeat_at - started)
+        except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
+            self.last_error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.show(False)
