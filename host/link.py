@@ -1,11 +1,11 @@
 """The host side of the link protocol (docs/protocol.md) over pyserial: a serial device or socket://host:port.
 
-`Link.call` sends one request and waits for the reply with its id. A timeout or a corrupted reply frame
-fails the attempt; an idempotent request is then sent again with a new id (a late reply to an earlier
-attempt of the same call is still accepted). A request that must not run twice (`start`) is sent with
-`retry=False`. Calls from several threads (a trial's heartbeats beside its frame loop) take turns: one request
-and its reply at a time. `connect` opens a registry entry's link, authenticates when the robot asks for it, and
-refuses a robot whose body is not the registry's.
+`Link.send` sends one request of the contract (`core.contract`) and waits for the reply with its id, returned as
+the command's reply type. A timeout or a corrupted reply frame fails the attempt; an idempotent request is then
+sent again with a new id (a late reply to an earlier attempt of the same call is still accepted); one that must
+not run twice (`start`, its `retry` false) is not. Calls from several threads (a trial's heartbeats beside its
+frame loop) take turns: one request and its reply at a time. `connect` opens a registry entry's link,
+authenticates when the robot asks for it, and refuses a robot whose body is not the registry's.
 """
 
 from __future__ import annotations
@@ -18,8 +18,10 @@ from typing import Self
 
 import serial
 
+from ..core.contract import Auth, Challenge, Hello, Identity, R, Request
 from ..core.errors import FileFormatError, LinkError, NoReply, RobotRefused
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
+from ..core.schema import dump, load
 from ..core.topology import topology
 from .registry import RegistryError, RobotEntry
 
@@ -37,7 +39,7 @@ class Link:
     def __init__(self, url: str, baudrate: int = 115200, timeout: float = 5.0, retries: int = 3, name: str | None = None) -> None:
         self.url, self.timeout, self.retries = url, timeout, retries
         self.name = name or url
-        self.hello: dict | None = None
+        self.hello: Identity | None = None
         self._decoder = Decoder()
         self._next_id = 0
         self._turn = threading.RLock()  # one request and its reply at a time; re-entrant for `authenticate`
@@ -46,14 +48,21 @@ class Link:
         except (OSError, ValueError) as exc:  # pyserial's SerialException is an OSError
             raise LinkError(f"{self.name}: cannot open the link {url}: {exc}; {_check(url)}") from None
 
-    def call(self, cmd: str, retry: bool = True, **args) -> dict:
-        """One request; its reply (ok) or RobotRefused (not ok) or NoReply."""
+    def send(self, request: Request[R]) -> R:
+        """One request; its reply as the command's reply type (`core.contract`), or RobotRefused (not ok),
+        NoReply, or a LinkError when the reply is not what the contract says (another robotd version)."""
+        reply = self._exchange(request.command, dump(request), request.retry)
+        fields = {k: v for k, v in reply.items() if k not in ("id", "ok")}
+        return load(request.Reply, fields, f"{self.name}'s reply to {request.command!r} (is robotd of another version?)", LinkError)
+
+    def _exchange(self, cmd: str, fields: dict, retry: bool) -> dict:
+        """One request's reply message (ok), or RobotRefused (not ok) or NoReply."""
         attempts, ids = 1 + (self.retries if retry else 0), set()
         for _ in range(attempts):
             with self._turn:
                 self._next_id += 1
                 ids.add(self._next_id)
-                self._write(encode(REQUEST, {"id": self._next_id, "cmd": cmd, **args}))
+                self._write(encode(REQUEST, {"id": self._next_id, "cmd": cmd, **fields}))
                 reply = self._receive(ids)
             if reply is not None:
                 if reply.get("ok") is not True:
@@ -67,9 +76,9 @@ class Link:
         """Challenge-response (HMAC-SHA256 of the robot's nonce). `auth` is not retried (a nonce allows one
         try); a lost auth reply repeats the whole exchange with a fresh challenge."""
         for attempt in range(1 + self.retries):
-            nonce = bytes.fromhex(self.call("challenge")["nonce"])
+            nonce = bytes.fromhex(self.send(Challenge()).nonce)
             try:
-                self.call("auth", retry=False, hmac=hmac.new(token, nonce, hashlib.sha256).hexdigest())
+                self.send(Auth(hmac.new(token, nonce, hashlib.sha256).hexdigest()))
                 return
             except NoReply:
                 if attempt == self.retries:
@@ -122,9 +131,9 @@ def connect(entry: RobotEntry, timeout: float = 5.0, retries: int = 3) -> Link:
     try:
         link.hello = _hello(link, entry, token)
         expected = topology(entry.body).fingerprint
-        if link.hello["fingerprint"] != expected:
+        if link.hello.fingerprint != expected:
             raise RegistryError(
-                f"robot {entry.name} at {entry.link} runs body {link.hello['body']!r} ({link.hello['fingerprint']}), but "
+                f"robot {entry.name} at {entry.link} runs body {link.hello.body!r} ({link.hello.fingerprint}), but "
                 f"{entry.source} field 'robots.{entry.name}.body' gives {entry.body.name!r} ({expected}); fix the registry "
                 f"or the robot's robotd.toml"
             )
@@ -134,10 +143,10 @@ def connect(entry: RobotEntry, timeout: float = 5.0, retries: int = 3) -> Link:
     return link
 
 
-def _hello(link: Link, entry: RobotEntry, token: bytes | None) -> dict:
+def _hello(link: Link, entry: RobotEntry, token: bytes | None) -> Identity:
     """`hello`, authenticating first if the robot requires it (TCP with a token; the serial line never does)."""
     try:
-        return link.call("hello")
+        return link.send(Hello())
     except RobotRefused as exc:
         if not exc.error.startswith(AUTH_REQUIRED):
             raise
@@ -147,4 +156,4 @@ def _hello(link: Link, entry: RobotEntry, token: bytes | None) -> dict:
         link.authenticate(token)
     except RobotRefused as exc:
         raise RobotRefused(f"wrong token for robot {entry.name} (token file {entry.token_file}): the robot refused authentication", exc.error) from None
-    return link.call("hello")
+    return link.send(Hello())
