@@ -14,9 +14,10 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, TypeVar
 
+from .errors import CommandError
 from .protocol import CONTROLLER_NAME, MAX_PAYLOAD, MAX_UPLOAD
 from .pulses import ServoCalibration, ServoMapping
-from .schema import rule
+from .schema import dump, load, rule, shown
 
 R = TypeVar("R")
 HEX64 = re.compile(r"[0-9a-f]{64}")
@@ -309,5 +310,22 @@ class Pulses:
     pulses: list[float]  # one width (us) per hinge, in hinge order
 
 
-SERVO_MESSAGES: dict[str, type] = {"hello": ServoHello, "pulses": Pulses, "relax": Empty}
+@dataclass(frozen=True)
+class ServoRelax:
+    """Every servo limp."""
 
+
+SERVO_MESSAGES: dict[str, type] = {"hello": ServoHello, "pulses": Pulses, "relax": ServoRelax}
+
+
+def servo_frame(message: ServoHello | Pulses | ServoRelax) -> dict:
+    """A servo message as it travels: `{"cmd": NAME, fields}`."""
+    return {"cmd": next(name for name, kind in SERVO_MESSAGES.items() if isinstance(message, kind)), **dump(message)}
+
+
+def servo_message(data: dict, source: str) -> ServoHello | Pulses | ServoRelax:
+    """A servo message off the socket, checked (CommandError names what is wrong)."""
+    kind = SERVO_MESSAGES.get(data.get("cmd"))  # type: ignore[arg-type]
+    if kind is None:
+        raise CommandError(f"{source}: unknown command {shown(data.get('cmd'))} (expected {', '.join(SERVO_MESSAGES)})")
+    return load(kind, {k: v for k, v in data.items() if k != "cmd"}, source, CommandError)

@@ -31,7 +31,7 @@ T = TypeVar("T")
 class _Unbounded(float):
     """The hint of a `rule(..., finite=False)` field: any float, infinities and NaN included."""
 
-_ALWAYS: Callable[[Any], object] = lambda value: True  # noqa: E731
+_ALWAYS: Callable[[Any], object] = lambda value: True
 
 
 def rule(expected: str, ok: Callable[[Any], object] = _ALWAYS, default: Any = dataclasses.MISSING, finite: bool = True) -> Any:
@@ -92,8 +92,8 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str,
             return None
         for member in (a for a in args if a is not type(None)):
             if _accepts(member, value):
-                return _value(member, value, source, error, key)
-        raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")
+                return _value(member, value, source, error, key, words)
+        raise error(f"{source}: field {key!r}: {shown(value)} is not {words or _expected_type(hint)}")
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
             raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")

@@ -1,55 +1,23 @@
-"""Typed reads of robotd.toml tables, for the configuration and the servo backends alike: each error names
-the file, the table, the key, the value and what was expected ("robotd.toml.driver.address: ...")."""
+"""What the configuration and the servo backends check beyond their schemas: one output per hinge, and
+gpiozero's pins opened with errors that name the table and the fix."""
 
 from __future__ import annotations
 
 import contextlib
 import warnings
 from collections.abc import Iterator
-from typing import Any
 
 from ..core.body import Body
 from ..core.errors import ConfigError
 
-MISSING = object()
 
-
-def typed(table: dict, key: str, kinds: type | tuple[type, ...], where: str, default: Any = MISSING) -> Any:
-    """`table[key]` if it is of `kinds` (a bool is never a number), else `default`; missing without a
-    default, or of the wrong type, is a ConfigError naming `where` and the key."""
-    if key not in table:
-        if default is MISSING:
-            raise ConfigError(f"{where}.{key}: missing")
-        return default
-    value = table[key]
-    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
-    if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
-        raise ConfigError(f"{where}.{key}: {value!r} is not {' or '.join(k.__name__ for k in kinds)}")
-    return value
-
-
-def outputs(table: dict, key: str, kinds: type | tuple[type, ...], body: Body, where: str) -> tuple:
+def check_outputs(values: tuple, body: Body, source: str, key: str) -> None:
     """One output (a channel or a pin) per hinge, in hinge order, none twice."""
-    values = tuple(typed(table, key, list, where))
     hinges = [h.id for h in body.hinges]
     if len(values) != len(hinges):
-        raise ConfigError(f"{where}.{key}: {len(values)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})")
-    for value in values:
-        typed({key: value}, key, kinds, where)
+        raise ConfigError(f"{source}: field {key!r}: {len(values)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})")
     if len(set(values)) != len(values):
-        raise ConfigError(f"{where}.{key}: {list(values)} names an output twice")
-    return values
-
-
-PIN_FACTORIES = ("default", "mock")  # gpiozero's pins: the Pi's own, or MockFactory's for a robot without GPIO
-
-
-def pin_factory(table: dict, where: str) -> str:
-    """The `pin_factory` key of a table that drives gpiozero devices (the servos on GPIO, the status panel)."""
-    factory = typed(table, "pin_factory", str, where, "default")
-    if factory not in PIN_FACTORIES:
-        raise ConfigError(f"{where}.pin_factory: {factory!r} is not one of {', '.join(PIN_FACTORIES)}")
-    return factory
+        raise ConfigError(f"{source}: field {key!r}: {list(values)} names an output twice")
 
 
 @contextlib.contextmanager

@@ -34,13 +34,10 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from ..core.errors import ConfigError
-from ..core.files import refuse_unknown_keys
-from .fields import typed
+from ..core.schema import rule
 
 log = logging.getLogger("robotd")
 
-KEYS = ("priority", "cpu", "lock_memory", "pause_gc")
 MAX_PRIORITY = 99  # SCHED_FIFO's range on Linux is 1-99
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux (x86, ARM)
 CAP_IPC_LOCK = 14
@@ -48,24 +45,12 @@ CAP_IPC_LOCK = 14
 
 @dataclass(frozen=True)
 class RealtimeConfig:
-    priority: int = 50  # SCHED_FIFO priority of the trial thread; 0 = the normal scheduler
-    cpu: int | None = None  # the trial thread's cpu; None = any
+    """robotd.toml's `[realtime]` table."""
+
+    priority: int = rule(f"a SCHED_FIFO priority within 0 (off) .. {MAX_PRIORITY}", lambda v: 0 <= v <= MAX_PRIORITY, 50)  # the trial thread's
+    cpu: int | None = rule("a cpu number (0, 1, ...)", lambda v: v >= 0, None)  # the trial thread's cpu; None = any
     lock_memory: bool = True  # mlockall
     pause_gc: bool = True  # no garbage collection during a trial
-
-
-def parse(table: dict, where: str) -> RealtimeConfig:
-    """The `[realtime]` table of robotd.toml (`where` names it: "robotd.toml.realtime")."""
-    refuse_unknown_keys(table, KEYS, where, ConfigError)
-    default = RealtimeConfig()
-    priority = typed(table, "priority", int, where, default.priority)
-    if not 0 <= priority <= MAX_PRIORITY:
-        raise ConfigError(f"{where}.priority: {priority} is not within 0 (off) .. {MAX_PRIORITY}")
-    cpu = typed(table, "cpu", int, where, default.cpu)
-    if cpu is not None and cpu < 0:
-        raise ConfigError(f"{where}.cpu: {cpu} is not a cpu number (0, 1, ...)")
-    return RealtimeConfig(priority, cpu, typed(table, "lock_memory", bool, where, default.lock_memory),
-                          typed(table, "pause_gc", bool, where, default.pause_gc))
 
 
 _applied: RealtimeConfig | None = None  # what apply() was given; None: apply() has not run (tests, tools)

@@ -54,14 +54,15 @@ class Robot:
         }
 
     def _panel(self, pin_factory) -> Panel | None:
-        if (self.config.led_pin, self.config.button_pin) == (None, None):
+        status = self.config.status
+        if (status.led_pin, status.button_pin) == (None, None):
             return None
-        if pin_factory is None and self.config.pin_factory == "mock":  # a robot without GPIO: a dry run
+        if pin_factory is None and status.pin_factory == "mock":  # a robot without GPIO: a dry run
             from gpiozero.pins.mock import MockFactory
 
             pin_factory = MockFactory()
         with opening_pins(f"{self.config.source}.status"):
-            return Panel(self.config.led_pin, self.config.button_pin, self.button_pressed, pin_factory)
+            return Panel(status.led_pin, status.button_pin, self.button_pressed, pin_factory)
 
     @property
     def running(self) -> bool:

@@ -12,9 +12,9 @@ import threading
 import time
 from collections.abc import Callable
 
+from ..core.contract import Auth, Challenge, Nonce
 from ..core.errors import CommandError
 from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
-from ..core.contract import Auth, Challenge, Nonce
 from ..core.schema import dump, shown
 from .requests import parse, reply_id
 from .robot import Robot
@@ -129,7 +129,7 @@ def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event, l
     line = serial.serial_for_url(device, baudrate=baud, timeout=IDLE_S)
     # Read what has arrived, or wait (up to IDLE_S) for one byte: a request is answered when it is whole, not
     # when the read's timeout runs out.
-    read = lambda: line.read(max(1, line.in_waiting))  # noqa: E731
+    read = lambda: line.read(max(1, line.in_waiting))
 
     def serve() -> None:
         try:

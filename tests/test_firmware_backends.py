@@ -30,38 +30,38 @@ def test_a_backend_name_nobody_knows_lists_the_ones_there_are(tmp_path):
     with pytest.raises(ConfigError) as info:
         config_with(tmp_path, '[driver]\ntype = "gpiozero"\npins = [1, 2, 3, 4, 5, 6, 7, 8]')
     message = str(info.value)
-    assert "robotd.toml.driver.type" in message and "'gpiozero'" in message
+    assert "robotd.toml: field 'driver.type'" in message and "'gpiozero'" in message
     assert all(repr(name) in message for name in BACKENDS)
 
 
 @pytest.mark.parametrize("driver, fragment", [
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nadress = 0x41', "unknown key 'adress' (did you mean 'address'?)"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\npins = [1]', "unknown key 'pins'"),
-    ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\nchannels = [0]', "unknown key 'channels'"),
-    ('type = "fake"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nrecrod = "x.json"', "did you mean 'record'?"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 16]', "channels 0..15"),
+    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nadress = 0x41', "unknown field 'driver.adress': did you mean 'address'"),
+    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\npins = [1]', "unknown field 'driver.pins'"),
+    ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\nchannels = [0]', "unknown field 'driver.channels'"),
+    ('type = "fake"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nrecrod = "x.json"', "did you mean 'record'"),
+    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 16]', "[0, 1, 2, 3, 4, 5, 6, 16] is not a PCA9685 channel 0..15 per hinge"),
     ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 6]', "names an output twice"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nfrequency = 2000', "24..1526 Hz"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\ni2c_bus = "one"', "driver.i2c_bus: 'one' is not int"),
-    ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\npin_factory = "lgpio"', "pin_factory"),
+    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nfrequency = 2000', "field 'driver.frequency': 2000 is not a frequency in the PCA9685's 24..1526 Hz"),
+    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\ni2c_bus = "one"', "field 'driver.i2c_bus': 'one' is not a bus number"),
+    ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\npin_factory = "lgpio"', "field 'driver.pin_factory': 'lgpio' is not one of 'default', 'mock'"),
 ])
 def test_each_backend_refuses_what_its_table_does_not_have(tmp_path, driver, fragment):
     with pytest.raises(ConfigError) as info:
         config_with(tmp_path, "[driver]\n" + driver)
-    assert "robotd.toml.driver" in str(info.value) and fragment in str(info.value)
+    assert "robotd.toml: " in str(info.value) and "driver" in str(info.value) and fragment in str(info.value), str(info.value)
 
 
 def test_servo_mappings_must_lie_within_what_the_backend_produces(tmp_path):
     path = tmp_path / "robotd.toml"
     gpio = '[driver]\ntype = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\n'
     path.write_text(EXAMPLE.replace(DRIVER, gpio).replace("min_us = 900.0", "min_us = 400.0"))
-    with pytest.raises(ConfigError, match=r"servo: min_us 400 .. max_us 2160 is not within what the servo backend produces \(500 .. 2500 us\)"):
+    with pytest.raises(ConfigError, match=r"field 'servo': min_us 400 .. max_us 2160 is not within what the servo backend produces \(500 .. 2500 us\)"):
         load_config(path)
 
 
 def test_the_pca9685_backend_opens_the_configured_bus(tmp_path, monkeypatch):
     config = config_with(tmp_path, '[driver]\ntype = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\ni2c_bus = 7')
-    with pytest.raises(ConfigError, match=r"robotd.toml.driver.i2c_bus: cannot open /dev/i2c-7"):
+    with pytest.raises(ConfigError, match=r"robotd.toml: field 'driver.i2c_bus': cannot open /dev/i2c-7"):
         config.servo_bank()  # this machine has no I2C bus 7: Blinka's own error, with the key that chose it
     opened = []
 

@@ -47,7 +47,7 @@ GOOD = EXAMPLE.read_text()
     (("[servo.Leg01Joint]", "[servo.Leg99Joint]"), "no hinge named Leg99Joint"),
     (("neutral_us = 1510.0", "neutral_us = 3000.0"), "servo.Leg01Joint"),
     (("degrees_per_us = 0.096", 'degrees_per_us = "fast"'), "servo.degrees_per_us"),
-    (('name = "spider9-a"', ""), "name: missing"),
+    (('name = "spider9-a"', ""), "field 'name' is missing"),
     (('modules = "v1"', 'modules = "v9"'), "modules"),
     (("baud = 115200", "baud = 115200\nstray = 1\n[bad"), "not valid TOML"),
 ])
@@ -75,11 +75,11 @@ def test_the_fake_driver_needs_no_hardware(tmp_path):
 
 def test_a_missing_or_short_token_file_is_an_error_naming_its_key(tmp_path):
     text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "missing.token"}"')
-    with pytest.raises(ConfigError, match=r"robotd\.toml\.link\.token_file: .*missing\.token: No such file or directory"):
+    with pytest.raises(ConfigError, match=r"robotd\.toml: field 'link\.token_file': .*missing\.token: No such file or directory"):
         load_config(write(tmp_path, text)).link_token()
     (tmp_path / "short.token").write_text("too short")
     text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "short.token"}"')
-    with pytest.raises(ConfigError, match=r"link\.token_file: .*short\.token: the token must be at least 16 bytes"):
+    with pytest.raises(ConfigError, match=r"field 'link\.token_file': .*short\.token: the token must be at least 16 bytes"):
         load_config(write(tmp_path, text)).link_token()
     (tmp_path / "good.token").write_text("a-shared-secret-of-the-lab-1234\n")
     text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "good.token"}"')
@@ -88,7 +88,7 @@ def test_a_missing_or_short_token_file_is_an_error_naming_its_key(tmp_path):
 
 def test_tcp_off_loopback_without_a_token_is_refused_naming_the_interface(tmp_path):
     text = GOOD.replace('token_file = "/etc/robotd.token"\n', "")
-    with pytest.raises(ConfigError, match=r"robotd\.toml\.link\.tcp_interface: '0\.0\.0\.0' is not loopback"):
+    with pytest.raises(ConfigError, match=r"robotd\.toml: field 'link\.tcp_interface': '0\.0\.0\.0' is not loopback"):
         load_config(write(tmp_path, text))
     assert load_config(write(tmp_path, text.replace('"0.0.0.0"', '"127.0.0.1"'))).link_token() is None
 
@@ -97,21 +97,21 @@ def test_the_realtime_table_defaults_and_values(tmp_path):
     assert load_config(EXAMPLE).realtime == RealtimeConfig(priority=50, cpu=None, lock_memory=True, pause_gc=True)
     without = GOOD[: GOOD.index("[realtime]")]
     assert load_config(write(tmp_path, without)).realtime == RealtimeConfig()
-    with pytest.raises(ConfigError, match=r"robotd\.toml\.realtime: 1 is not dict"):
+    with pytest.raises(ConfigError, match=r"robotd\.toml: field 'realtime': 1 is not a table of priority, cpu, lock_memory, pause_gc"):
         load_config(write(tmp_path, 'realtime = 1\n' + without))
     text = GOOD.replace("priority = 50", "priority = 0").replace("# cpu = 3", "cpu = 3").replace("pause_gc = true", "pause_gc = false")
     assert load_config(write(tmp_path, text)).realtime == RealtimeConfig(priority=0, cpu=3, lock_memory=True, pause_gc=False)
 
 
 @pytest.mark.parametrize("change, message", [
-    (("priority = 50", "priorty = 50"), r"robotd\.toml\.realtime: unknown key 'priorty' \(did you mean 'priority'\?\)"),
-    (("priority = 50", 'priority = "high"'), r"robotd\.toml\.realtime\.priority: 'high' is not int"),
-    (("priority = 50", "priority = 100"), r"robotd\.toml\.realtime\.priority: 100 is not within 0 \(off\) \.\. 99"),
-    (("priority = 50", "priority = true"), r"robotd\.toml\.realtime\.priority: True is not int"),
-    (("# cpu = 3", "cpu = -1"), r"robotd\.toml\.realtime\.cpu: -1 is not a cpu number"),
-    (("# cpu = 3", "cpu = 1.5"), r"robotd\.toml\.realtime\.cpu: 1\.5 is not int"),
-    (("lock_memory = true", "lock_memory = 1"), r"robotd\.toml\.realtime\.lock_memory: 1 is not bool"),
-    (("pause_gc = true", 'pause_gc = "yes"'), r"robotd\.toml\.realtime\.pause_gc: 'yes' is not bool"),
+    (("priority = 50", "priorty = 50"), r"robotd\.toml: unknown field 'realtime\.priorty': did you mean 'priority'"),
+    (("priority = 50", 'priority = "high"'), r"robotd\.toml: field 'realtime\.priority': 'high' is not a SCHED_FIFO priority within 0 \(off\) \.\. 99"),
+    (("priority = 50", "priority = 100"), r"field 'realtime\.priority': 100 is not a SCHED_FIFO priority within 0 \(off\) \.\. 99"),
+    (("priority = 50", "priority = true"), r"field 'realtime\.priority': True is not a SCHED_FIFO priority"),
+    (("# cpu = 3", "cpu = -1"), r"field 'realtime\.cpu': -1 is not a cpu number"),
+    (("# cpu = 3", "cpu = 1.5"), r"field 'realtime\.cpu': 1\.5 is not a cpu number"),
+    (("lock_memory = true", "lock_memory = 1"), r"field 'realtime\.lock_memory': 1 is not true or false"),
+    (("pause_gc = true", 'pause_gc = "yes"'), r"field 'realtime\.pause_gc': 'yes' is not true or false"),
 ])
 def test_a_bad_realtime_table_names_the_field(tmp_path, change, message):
     text = GOOD.replace(*change)

@@ -1,8 +1,7 @@
 """Servo outputs: one interface (`ServoBank`), one small module per backend, chosen once by name.
 
 gpiozero's pin factories are the model: `[driver] type = NAME` in robotd.toml picks the module
-`robotctl.firmware.servos.NAME`, whose `Config` reads and checks the rest of its own table and opens the
-bank. Nothing outside a backend knows which one runs. A new backend is a module with a `Config` and a line
+`robotctl.firmware.servos.NAME`, whose `Config` is the schema of the rest of its table and opens the bank. Nothing outside a backend knows which one runs. A new backend is a module with a `Config` and a line
 in `BACKENDS`.
 """
 
@@ -31,11 +30,11 @@ class BackendConfig(Protocol):
     def open(self, **overrides: Any) -> ServoBank: ...
 
 
-def parse_backend(table: dict, body: Body, where: str) -> BackendConfig:
-    """The `[driver]` table: its `type` names the backend, which validates the rest."""
+def parse_backend(table: dict, body: Body, source: str) -> BackendConfig:
+    """The `[driver]` table: its `type` names the backend, whose `Config` schema validates the rest."""
     kind = table.get("type")
     if kind not in BACKENDS:
         names = ", ".join(f"{name!r} ({what})" for name, what in BACKENDS.items())
-        raise ConfigError(f"{where}.type: {kind!r} is not a servo backend; expected one of {names}")
+        raise ConfigError(f"{source}: field 'driver.type': {kind!r} is not a servo backend; expected one of {names}")
     module = importlib.import_module(f".{kind}", __package__)
-    return module.Config.parse({k: v for k, v in table.items() if k != "type"}, body, where)
+    return module.Config.parse({k: v for k, v in table.items() if k != "type"}, body, source)

@@ -8,9 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ...core.body import Body
-from ...core.errors import ConfigError
-from ..fields import typed
+from ...core.schema import rule
 from . import pca9685
 from .fake_pca9685 import FakeI2C, FakePCA9685
 
@@ -19,17 +17,7 @@ from .fake_pca9685 import FakeI2C, FakePCA9685
 class Config(pca9685.Config):
     """The pca9685 backend's keys and `record`."""
 
-    record: str | None = None
-
-    KEYS = (*pca9685.Config.KEYS, "record")
-
-    @classmethod
-    def parse(cls, table: dict, body: Body, where: str, keys=KEYS) -> Config:
-        chip = pca9685.Config.parse({k: v for k, v in table.items() if k != "record"}, body, where, keys)
-        record = typed(table, "record", str, where, None)
-        if record == "":
-            raise ConfigError(f"{where}.record: give a file name, or leave the key out")
-        return cls(where, chip.channels, chip.address, chip.frequency, chip.i2c_bus, record)
+    record: str | None = rule("a file name (or leave the key out)", lambda v: v != "", None)
 
     def open(self, i2c=None) -> FakeServos:
         bus = i2c if i2c is not None else FakeI2C(FakePCA9685(address=self.address))

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 from gpiozero import Servo
 
 from ...core.body import Body
 from ...core.errors import ConfigError
-from ...core.files import refuse_unknown_keys
-from ..fields import opening_pins, outputs, pin_factory, typed
+from ...core.schema import load, rule
+from ..fields import check_outputs, opening_pins
 from .base import ServoBank
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the pulse map clamps tighter
@@ -21,21 +22,17 @@ class Config:
     """`[driver] type = "gpio"`: pins (one per hinge, hinge order, gpiozero pin names or numbers), frequency,
     pin_factory."""
 
-    where: str
     pins: tuple[int | str, ...]
-    frequency: float = 50.0
-    pin_factory: str = "default"
-
-    KEYS = ("pins", "frequency", "pin_factory")
+    frequency: float = rule(f"a frequency in Hz whose period holds a {MAX_US:g}-us pulse", lambda v: v > 0 and 1e6 / v > MAX_US, 50.0)
+    pin_factory: Literal["default", "mock"] = "default"  # gpiozero's pins: the Pi's own, or MockFactory's (a dry run)
+    source: str = field(default="robotd.toml", init=False, compare=False)
 
     @classmethod
-    def parse(cls, table: dict, body: Body, where: str) -> Config:
-        refuse_unknown_keys(table, cls.KEYS, where, ConfigError)
-        pins = outputs(table, "pins", (int, str), body, where)
-        frequency = float(typed(table, "frequency", (int, float), where, 50.0))
-        if not 1e6 / frequency > MAX_US:
-            raise ConfigError(f"{where}.frequency: {frequency:g} Hz leaves no room for a {MAX_US:g}-us pulse")
-        return cls(where, pins, frequency, pin_factory(table, where))
+    def parse(cls, table: dict, body: Body, source: str) -> Config:
+        config = load(cls, table, source, ConfigError, "driver")
+        check_outputs(config.pins, body, source, "driver.pins")
+        object.__setattr__(config, "source", source)
+        return config
 
     @property
     def pulse_range_us(self) -> tuple[float, float]:
@@ -46,7 +43,7 @@ class Config:
             from gpiozero.pins.mock import MockFactory, MockPWMPin
 
             pin_factory = MockFactory(pin_class=MockPWMPin)
-        with opening_pins(self.where):
+        with opening_pins(f"{self.source} [driver]"):
             return GpioServos(self.pins, frame_width_s=1.0 / self.frequency, pin_factory=pin_factory)
 
 

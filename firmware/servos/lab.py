@@ -4,7 +4,7 @@ loopback TCP socket, so robotd runs unchanged against a body that really moves.
 On open the bank connects to the arena's servo socket for this robot (`address`), says `hello` with the robot's
 name and hinge count and waits for the arena's answer; then every `write` is one frame of the link's framing
 (`core.protocol`, a REQUEST) `{"cmd": "pulses", "pulses": [...]}` in hinge order and every `relax` one
-`{"cmd": "relax"}`. The pulses are sent as a PCA9685 at 50 Hz would put them out, in whole counts of
+`{"cmd": "relax"}` (`core.contract`'s servo messages). The pulses are sent as a PCA9685 at 50 Hz would put them out, in whole counts of
 20000 / 4096 us (about 0.47 deg of a servo at 0.096 deg/us), so the lab's servos get the real board's
 resolution. A write is one `sendall` of a small frame with a short timeout: it never holds robotd's
 control loop for long, and an arena that is gone is an OSError the loop already handles (it relaxes and ends
@@ -16,13 +16,14 @@ from __future__ import annotations
 import socket
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ...core.body import Body
+from ...core.contract import Pulses, ServoHello, ServoRelax, servo_frame
 from ...core.errors import ConfigError
-from ...core.files import refuse_unknown_keys
 from ...core.protocol import REPLY, REQUEST, Decoder, Frame, encode
-from ..fields import outputs, typed
+from ...core.schema import load, rule
+from ..fields import check_outputs
 from .base import ServoBank
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take, as the gpio backend; the pulse map clamps tighter
@@ -31,34 +32,36 @@ SEND_S = 1.0  # one frame's send: an arena that takes longer is treated as gone
 COUNT_US = 1e6 / 50.0 / 4096  # a PCA9685 count at 50 Hz: the pulse resolution of the board the lab stands for
 
 
+def _host_port(address: str) -> bool:
+    host, _, port = address.rpartition(":")
+    return bool(host) and port.isdigit() and 0 < int(port) < 65536
+
+
 @dataclass(frozen=True)
 class Config:
     """`[driver] type = "lab"`: channels (one per hinge, hinge order, checked as pca9685's so a robot's
     robotd.toml runs in the lab by changing the driver table alone; the pulses travel in hinge order), address
     ("HOST:PORT", the arena's servo socket for this robot), robot (its name in the arena)."""
 
-    where: str
-    channels: tuple[int, ...]
-    host: str
-    port: int
-    robot: str
-
-    KEYS = ("channels", "address", "robot")
+    channels: tuple[int, ...] = rule("a servo board channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v))
+    address: str = rule('HOST:PORT (the lab arena\'s servo socket, e.g. "127.0.0.1:40123")', _host_port)
+    robot: str = rule("the robot's name in the lab arena", lambda v: bool(v.strip()))
+    source: str = field(default="robotd.toml", init=False, compare=False)
 
     @classmethod
-    def parse(cls, table: dict, body: Body, where: str) -> Config:
-        refuse_unknown_keys(table, cls.KEYS, where, ConfigError)
-        channels = outputs(table, "channels", int, body, where)
-        if not all(0 <= c < 16 for c in channels):
-            raise ConfigError(f"{where}.channels: {list(channels)}: a servo board has channels 0..15")
-        address = typed(table, "address", str, where)
-        host, _, port = address.rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"{where}.address: {address!r} is not HOST:PORT (the lab arena's servo socket, e.g. \"127.0.0.1:40123\")")
-        robot = typed(table, "robot", str, where)
-        if not robot.strip():
-            raise ConfigError(f"{where}.robot: give the robot's name in the lab arena")
-        return cls(where, channels, host, int(port), robot)
+    def parse(cls, table: dict, body: Body, source: str) -> Config:
+        config = load(cls, table, source, ConfigError, "driver")
+        check_outputs(config.channels, body, source, "driver.channels")
+        object.__setattr__(config, "source", source)
+        return config
+
+    @property
+    def host(self) -> str:
+        return self.address.rpartition(":")[0]
+
+    @property
+    def port(self) -> int:
+        return int(self.address.rpartition(":")[2])
 
     @property
     def pulse_range_us(self) -> tuple[float, float]:
@@ -70,17 +73,17 @@ class Config:
         try:
             sock = socket.create_connection((self.host, self.port), timeout=CONNECT_S)
         except OSError as exc:
-            raise ConfigError(f"{self.where}.address: cannot reach the lab arena at {address} ({exc.strerror or exc}); "
+            raise ConfigError(f"{self.source}: field 'driver.address': cannot reach the lab arena at {address} ({exc.strerror or exc}); "
                               f"is `robotctl lab` running?") from None
         try:
-            sock.sendall(encode(REQUEST, {"cmd": "hello", "robot": self.robot, "hinges": len(self.channels)}))
+            sock.sendall(encode(REQUEST, servo_frame(ServoHello(self.robot, len(self.channels)))))
             answer = _reply(sock)
         except OSError as exc:
             sock.close()
-            raise ConfigError(f"{self.where}.address: the lab arena at {address} did not answer hello ({exc.strerror or exc})") from None
+            raise ConfigError(f"{self.source}: field 'driver.address': the lab arena at {address} did not answer hello ({exc.strerror or exc})") from None
         if answer.get("ok") is not True:
             sock.close()
-            raise ConfigError(f"{self.where}.robot: the lab arena at {address} refused robot {self.robot!r}: {answer.get('error')}")
+            raise ConfigError(f"{self.source}: field 'driver.robot': the lab arena at {address} refused robot {self.robot!r}: {answer.get('error')}")
         sock.settimeout(SEND_S)
         return LabServos(sock, len(self.channels), address)
 
@@ -109,13 +112,13 @@ class LabServos(ServoBank):
         for pulse in pulses_us:
             if not MIN_US <= pulse <= MAX_US:  # False for NaN too
                 raise ValueError(f"pulse {pulse} us is outside the lab servos' {MIN_US:g}..{MAX_US:g} us")
-        self._send({"cmd": "pulses", "pulses": [round(float(p) / COUNT_US) * COUNT_US for p in pulses_us]})
+        self._send(Pulses([round(float(p) / COUNT_US) * COUNT_US for p in pulses_us]))
 
     def relax(self) -> None:
-        self._send({"cmd": "relax"})
+        self._send(ServoRelax())
 
-    def _send(self, message: dict) -> None:
-        frame = encode(REQUEST, message)
+    def _send(self, message: Pulses | ServoRelax) -> None:
+        frame = encode(REQUEST, servo_frame(message))
         with self._lock:
             try:
                 self.sock.sendall(frame)

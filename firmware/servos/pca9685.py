@@ -8,14 +8,14 @@ instead of one per channel. The bus is `/dev/i2c-<i2c_bus>` (Blinka's ExtendedI2
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from adafruit_pca9685 import PCA9685
 
 from ...core.body import Body
 from ...core.errors import ConfigError
-from ...core.files import refuse_unknown_keys
-from ..fields import outputs, typed
+from ...core.schema import load, rule
+from ..fields import check_outputs
 from .base import ServoBank
 
 LED0_ON_L = 0x06
@@ -27,30 +27,18 @@ MIN_HZ, MAX_HZ = 24.0, 1526.0  # the prescaler's range with the internal 25 MHz 
 class Config:
     """`[driver] type = "pca9685"`: channels (one per hinge, hinge order), address, frequency, i2c_bus."""
 
-    where: str
-    channels: tuple[int, ...]
-    address: int = 0x40
-    frequency: float = 50.0
-    i2c_bus: int = 1
-
-    KEYS = ("channels", "address", "frequency", "i2c_bus")
+    channels: tuple[int, ...] = rule("a PCA9685 channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v))
+    address: int = rule("a 7-bit I2C device address (0x03..0x77)", lambda v: 0x03 <= v <= 0x77, 0x40)
+    frequency: float = rule(f"a frequency in the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz", lambda v: MIN_HZ <= v <= MAX_HZ, 50.0)
+    i2c_bus: int = rule("a bus number (/dev/i2c-N)", lambda v: v >= 0, 1)
+    source: str = field(default="robotd.toml", init=False, compare=False)  # the file, for errors when the bank opens
 
     @classmethod
-    def parse(cls, table: dict, body: Body, where: str, keys: Sequence[str] = KEYS) -> Config:
-        refuse_unknown_keys(table, keys, where, ConfigError)
-        channels = outputs(table, "channels", int, body, where)
-        if not all(0 <= c < 16 for c in channels):
-            raise ConfigError(f"{where}.channels: {list(channels)}: a PCA9685 has channels 0..15")
-        address = typed(table, "address", int, where, 0x40)
-        if not 0x03 <= address <= 0x77:
-            raise ConfigError(f"{where}.address: {address:#x} is not a 7-bit I2C device address (0x03..0x77)")
-        frequency = float(typed(table, "frequency", (int, float), where, 50.0))
-        if not MIN_HZ <= frequency <= MAX_HZ:
-            raise ConfigError(f"{where}.frequency: {frequency:g} Hz is outside the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz")
-        i2c_bus = typed(table, "i2c_bus", int, where, 1)
-        if i2c_bus < 0:
-            raise ConfigError(f"{where}.i2c_bus: {i2c_bus} is not a bus number (/dev/i2c-N)")
-        return cls(where, channels, address, frequency, i2c_bus)
+    def parse(cls, table: dict, body: Body, source: str) -> Config:
+        config = load(cls, table, source, ConfigError, "driver")
+        check_outputs(config.channels, body, source, "driver.channels")
+        object.__setattr__(config, "source", source)
+        return config
 
     @property
     def pulse_range_us(self) -> tuple[float, float]:
@@ -67,7 +55,7 @@ class Config:
             return ExtendedI2C(self.i2c_bus)
         except (OSError, ValueError) as exc:  # Blinka says ValueError("No device found for /dev/i2c-N")
             raise ConfigError(
-                f"{self.where}.i2c_bus: cannot open /dev/i2c-{self.i2c_bus} ({exc}); enable I2C (raspi-config) or set "
+                f"{self.source}: field 'driver.i2c_bus': cannot open /dev/i2c-{self.i2c_bus} ({exc}); enable I2C (raspi-config) or set "
                 f"the bus the PCA9685 is on"
             ) from None
 

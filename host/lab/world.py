@@ -32,12 +32,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...core.body import BRICK, CORE, HINGE, Body
+from ...core.contract import Pulses, ServoHello, ServoRelax, servo_frame, servo_message
+from ...core.errors import CommandError
 from ...core.modules import load_module_set
 from ...core.protocol import REPLY, Decoder, Frame, encode
 from ...core.pulses import ServoMapping
-from ...sim.geometry import build_geometry
 from ...sim.as_built import NONE, Gap, RobotTruth, TrueServos, vary
-from ...sim.simulator import SimConfig, World, open_arena, pybullet  # pybullet as the simulator imported it: quietly
+from ...sim.geometry import build_geometry
+from ...sim.simulator import (  # pybullet as the simulator imported it: quietly
+    SimConfig,
+    World,
+    open_arena,
+    pybullet,
+)
 from .camera import Box, RobotMarker
 
 log = logging.getLogger("robotctl.lab")
@@ -281,20 +288,22 @@ def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServ
                         if not isinstance(frame, Frame):
                             log.warning("%s: servo socket: bad frame (%s)", name, frame.reason)
                             continue
-                        problem = _problem(frame.message, greeted, name, count)
-                        if problem:
-                            log.warning("%s: servo socket: %s; closing it", name, problem)
+                        try:
+                            message = servo_message(frame.message, f"{name}: servo socket")
+                            _check(message, greeted, name, count)
+                        except CommandError as exc:
+                            log.warning("%s; closing it", exc)
                             if not greeted:
-                                self.request.sendall(encode(REPLY, {"ok": False, "error": problem}))
+                                self.request.sendall(encode(REPLY, {"ok": False, "error": str(exc)}))
                             return
                         if not greeted:
                             greeted = robot.connected = True
                             robot.connection = self.request
                             self.request.sendall(encode(REPLY, {"ok": True}))
-                        elif frame.message["cmd"] == "relax":
+                        elif isinstance(message, ServoRelax):
                             lab._command(name, "relax")
-                        else:
-                            lab._command(name, np.array(frame.message["pulses"], dtype=float))
+                        elif isinstance(message, Pulses):
+                            lab._command(name, np.array(message.pulses, dtype=float))
             except OSError as exc:
                 log.info("%s: servo socket lost (%s)", name, exc)
             finally:
@@ -308,23 +317,17 @@ def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServ
     return server
 
 
-def _problem(message: dict, greeted: bool, name: str, count: int) -> str | None:
-    """What is wrong with a servo-socket message, or None."""
-    cmd = message.get("cmd")
+def _check(message: ServoHello | Pulses | ServoRelax, greeted: bool, name: str, count: int) -> None:
+    """What the contract cannot say of a servo message: hello first, for this socket's robot and its hinges."""
+    where = f"{name}: servo socket"
     if not greeted:
-        if cmd != "hello":
-            return f"expected hello first, got {cmd!r}"
-        if message.get("robot") != name:
-            return f"this socket is robot {name!r}'s, not {message.get('robot')!r}"
-        if message.get("hinges") != count:
-            return f"robot {name} has {count} hinges, hello says {message.get('hinges')!r}"
-        return None
-    if cmd == "relax":
-        return None
-    if cmd != "pulses":
-        return f"unknown command {cmd!r} (expected pulses or relax)"
-    pulses = message.get("pulses")
-    if not isinstance(pulses, list) or len(pulses) != count or not all(
-            isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) for p in pulses):
-        return f"pulses: expected {count} finite numbers, got {pulses!r}"
-    return None
+        if not isinstance(message, ServoHello):
+            raise CommandError(f"{where}: expected hello first, got {servo_frame(message)['cmd']!r}")
+        if message.robot != name:
+            raise CommandError(f"{where}: this socket is robot {name!r}'s, not {message.robot!r}")
+        if message.hinges != count:
+            raise CommandError(f"{where}: robot {name} has {count} hinges, hello says {message.hinges}")
+    elif isinstance(message, Pulses) and len(message.pulses) != count:
+        raise CommandError(f"{where}: pulses: expected {count} numbers, got {len(message.pulses)}")
+    elif isinstance(message, ServoHello):
+        raise CommandError(f"{where}: hello again (expected pulses or relax)")
