@@ -8,16 +8,19 @@ checked against a body without trusting its name.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import InitVar, dataclass, field
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
 from .cpg import Cpg
 from .errors import ControllerError
-from .files import read_text, refuse_unknown_keys
+from .files import read_text
+from .schema import load, rule
 from .topology import Oscillator, Topology
 
 SCHEMA = "robotctl/controller"
@@ -25,11 +28,6 @@ VERSION = 2
 MAX_WEIGHT = 1.5  # learners map the unit cube to [-1.5, 1.5], as in the paper's robot files
 DEFAULT_RATE_HZ = 50.0
 MAX_AMPLITUDE_RAD = math.pi / 2
-KEYS = ("schema", "version", "body", "oscillators", "couplings", "weights", "control_rate_hz", "output", "direction_deg",
-        "provenance")  # `provenance` is free-form: who made the file, and how
-BODY_KEYS = ("name", "fingerprint")
-OSCILLATOR_KEYS = ("hinge", "cell", "axis", "output")
-OUTPUT_KEYS = ("function", "amplitude_rad")
 
 
 @dataclass
@@ -53,6 +51,11 @@ class Controller:
     @property
     def fingerprint(self) -> str:
         return self.topology.fingerprint
+
+    @property
+    def weights_sha256(self) -> str:
+        """How robotd lists a stored controller's weights: the host compares it with a file's."""
+        return hashlib.sha256(json.dumps([float(w) for w in self.weights]).encode()).hexdigest()[:16]
 
     def cpg(self) -> Cpg:
         return Cpg.from_weights(len(self.topology.oscillators), self.topology.couplings, self.weights, self.amplitude_rad)
@@ -94,94 +97,68 @@ def load_controller(path: str | Path) -> Controller:
     return parse_controller(read_text(path, ControllerError, "controller file"), source=str(path))
 
 
+@dataclass(frozen=True)
+class _BodyRef:
+    name: str
+    fingerprint: str
+
+
+@dataclass(frozen=True)
+class _OscillatorEntry:
+    hinge: str
+    cell: tuple[int, int]
+    axis: tuple[int, int, int] = rule("a unit axis such as [1, 0, 0]", lambda axis: sorted(map(abs, axis)) == [0, 0, 1])
+    output: int = rule("the oscillator's index (outputs are numbered in order)")
+
+
+@dataclass(frozen=True)
+class _Output:
+    function: Literal["tanh"]
+    amplitude_rad: float
+
+
+@dataclass(frozen=True)
+class ControllerFile:
+    """The file as written (its values' ranges are `Controller`'s, checked once it is built)."""
+
+    schema: Literal["robotctl/controller"]
+    version: int = rule(f"version {VERSION}, the one this toolkit reads", lambda v: v == VERSION)
+    body: _BodyRef
+    oscillators: tuple[_OscillatorEntry, ...]
+    couplings: tuple[tuple[int, int], ...]
+    weights: tuple[float, ...]
+    control_rate_hz: float
+    output: _Output
+    direction_deg: float
+    provenance: dict[str, Any] = field(default_factory=dict)  # free-form: who made the file, and how
+
+
 def parse_controller(text: str, source: str = "<string>") -> Controller:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ControllerError(f"{source}: not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
-    if not isinstance(data, dict):
-        raise ControllerError(f"{source}: expected a JSON object, got {type(data).__name__}")
-    get = _Fields(data, source, "", KEYS)
-    if get("schema", str) != SCHEMA:
-        raise ControllerError(f"{source}: field 'schema': {data['schema']!r} is not {SCHEMA!r}")
-    version = get("version", int)
-    if version == 1:
+    if isinstance(data, dict) and data.get("version") == 1:
         raise ControllerError(
             f"{source}: field 'version': a version 1 file, whose fingerprint does not cover the joint axes; this toolkit "
             f"reads version {VERSION}: learn the controller again, or rebuild it with `robotctl controller`"
         )
-    if version != VERSION:
-        raise ControllerError(f"{source}: field 'version': unknown schema version {version!r} (this toolkit reads version {VERSION})")
-    body = _Fields(get("body", dict), source, "body.", BODY_KEYS)
-    name, declared = body("name", str), body("fingerprint", str)
-    oscillators = []
-    for i, entry in enumerate(get("oscillators", list)):
-        f = _Fields(entry, source, f"oscillators[{i}].", OSCILLATOR_KEYS)
-        cell = f("cell", list)
-        if len(cell) != 2 or not all(isinstance(c, int) and not isinstance(c, bool) for c in cell):
-            raise ControllerError(f"{source}: field 'oscillators[{i}].cell': expected two integers, got {cell!r}")
-        axis = f("axis", list)
-        if not all(isinstance(a, int) and not isinstance(a, bool) for a in axis) or sorted(map(abs, axis)) != [0, 0, 1]:
-            raise ControllerError(f"{source}: field 'oscillators[{i}].axis': expected a unit axis such as [1, 0, 0], got {axis!r}")
-        output = f("output", int)
-        if output != i:
-            raise ControllerError(f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got {output!r}")
-        oscillators.append(Oscillator(f("hinge", str), (cell[0], cell[1]), output, (axis[0], axis[1], axis[2])))
-    couplings = []
-    for k, pair in enumerate(get("couplings", list)):
-        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in pair)):
-            raise ControllerError(f"{source}: field 'couplings[{k}]': expected a pair of oscillator indices, got {pair!r}")
-        if not 0 <= pair[0] < pair[1] < len(oscillators):
-            raise ControllerError(f"{source}: field 'couplings[{k}]': {pair!r} must be indices i < j below {len(oscillators)}")
-        couplings.append((pair[0], pair[1]))
-    weights = get("weights", list)
-    for i, w in enumerate(weights):
-        if isinstance(w, bool) or not isinstance(w, (int, float)):
-            raise ControllerError(f"{source}: field 'weights[{i}]': expected a number, got {w!r}")
-    output = _Fields(get("output", dict), source, "output.", OUTPUT_KEYS)
-    function = output("function", str)
-    if function != "tanh":
-        raise ControllerError(f"{source}: field 'output.function': {function!r} is not supported (expected 'tanh')")
-    provenance = data.get("provenance", {})
-    if not isinstance(provenance, dict):
-        raise ControllerError(f"{source}: field 'provenance': expected an object, got {type(provenance).__name__}")
-    topology = Topology(name, tuple(oscillators), tuple(couplings))
-    if declared != topology.fingerprint:
+    file = load(ControllerFile, data, source, ControllerError)
+    for i, entry in enumerate(file.oscillators):
+        if entry.output != i:
+            raise ControllerError(f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got {entry.output}")
+    for k, pair in enumerate(file.couplings):
+        if not 0 <= pair[0] < pair[1] < len(file.oscillators):
+            raise ControllerError(f"{source}: field 'couplings[{k}]': {list(pair)} must be indices i < j below {len(file.oscillators)}")
+    oscillators = tuple(Oscillator(e.hinge, e.cell, e.output, e.axis) for e in file.oscillators)
+    topology = Topology(file.body.name, oscillators, file.couplings)
+    if file.body.fingerprint != topology.fingerprint:
         raise ControllerError(
-            f"{source}: field 'body.fingerprint': {declared!r} does not match the file's own oscillators and couplings "
+            f"{source}: field 'body.fingerprint': {file.body.fingerprint!r} does not match the file's own oscillators and couplings "
             f"({topology.fingerprint}); the file was edited or corrupted"
         )
-    return Controller(
-        topology=topology,
-        weights=weights,
-        direction_deg=float(get("direction_deg", (int, float))),
-        amplitude_rad=float(output("amplitude_rad", (int, float))),
-        rate_hz=float(get("control_rate_hz", (int, float))),
-        provenance=provenance,
-        source=source,
-    )
-
-
-class _Fields:
-    """Typed access to a JSON object's fields, with errors that name the field; a key the format does not
-    have is refused."""
-
-    def __init__(self, data, source: str, prefix: str, known: tuple[str, ...]) -> None:
-        where = f"{source}: field '{prefix.rstrip('.') or '<root>'}'"
-        if not isinstance(data, dict):
-            raise ControllerError(f"{where}: expected an object, got {data!r}")
-        refuse_unknown_keys(data, known, where, ControllerError)
-        self.data, self.source, self.prefix = data, source, prefix
-
-    def __call__(self, key: str, kind):
-        if key not in self.data:
-            raise ControllerError(f"{self.source}: field '{self.prefix}{key}': missing")
-        value = self.data[key]
-        kinds = kind if isinstance(kind, tuple) else (kind,)
-        if isinstance(value, bool) or not isinstance(value, kinds):
-            expected = " or ".join(k.__name__ for k in kinds)
-            raise ControllerError(f"{self.source}: field '{self.prefix}{key}': expected {expected}, got {value!r}")
-        return value
+    return Controller(topology, list(file.weights), file.direction_deg, file.output.amplitude_rad, file.control_rate_hz,
+                      file.provenance, source)
 
 
 def _validate(c: Controller, source: str) -> None:

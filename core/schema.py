@@ -147,7 +147,8 @@ def _expected_type(hint: Any) -> str:
     if origin is Literal:
         return "one of " + ", ".join(repr(a) for a in args)
     if origin is tuple and args[-1] is not Ellipsis:
-        return f"a list of {len(args)}: " + ", ".join(_expected_type(a) for a in args)
+        words = [_expected_type(a) for a in args]
+        return f"a list of {len(args)} {_plural(words[0])}" if len(set(words)) == 1 else f"a list of {', '.join(words)}"
     if origin in (tuple, list):
         return f"a list of {_plural(_expected_type(args[0]))}"
     if origin is dict:

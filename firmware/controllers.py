@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 
 from ..core.contract import StoredController
@@ -45,7 +43,7 @@ class ControllerStore:
         out = {}
         for name in self.names():
             controller = self.get(name)
-            out[name] = StoredController(controller.direction_deg, weights_sha256(controller),
+            out[name] = StoredController(controller.direction_deg, controller.weights_sha256,
                                          controller.provenance.get("sim_fitness"), controller.provenance.get("duration_s"))
         return out
 
@@ -69,7 +67,3 @@ class ControllerStore:
     def delete(self, name: str) -> None:
         self.path(name).unlink()
 
-
-def weights_sha256(controller: Controller) -> str:
-    """How a stored controller's weights are named (the host compares it with a file's)."""
-    return hashlib.sha256(json.dumps([float(w) for w in controller.weights]).encode()).hexdigest()[:16]

@@ -141,17 +141,17 @@ def test_weight_at_the_range_edge_is_allowed(good, edge):
 @pytest.mark.parametrize("bad", ["0.5", None, True, [0.5], {"w": 1}])
 def test_non_number_weight(good, bad):
     good["weights"][2] = bad
-    refused(good, "'weights[2]'", "expected a number")
+    refused(good, "'weights[2]'", "is not a finite number")
 
 
 def test_weights_not_a_list(good):
     good["weights"] = {"a": 1}
-    refused(good, "'weights'", "expected list")
+    refused(good, "'weights'", "is not a list of finite numbers")
 
 
 def test_unknown_schema_version(good):
     good["version"] = 3
-    refused(good, "'version'", "unknown schema version 3")
+    refused(good, "'version'", "3 is not version 2, the one this toolkit reads")
 
 
 def test_a_version_1_file_is_refused_with_what_to_do(good):
@@ -162,7 +162,7 @@ def test_a_version_1_file_is_refused_with_what_to_do(good):
 @pytest.mark.parametrize("axis", [[1, 0], [1, 1, 0], [0, 0, 2], [True, 0, 0], "x"])
 def test_a_bad_axis_is_refused(good, axis):
     good["oscillators"][3]["axis"] = axis
-    refused(good, "'oscillators[3].axis'")
+    refused(good, "'oscillators[3].axis")
 
 
 def test_an_edited_axis_no_longer_matches_the_fingerprint(good):
@@ -232,7 +232,7 @@ def test_coupling_index_out_of_range(good, pair):
 @pytest.mark.parametrize("pair", [[0], [0, 1, 2], [0, "1"], [0, 1.0], [True, 2], "0,1"])
 def test_coupling_not_a_pair_of_indices(good, pair):
     good["couplings"][0] = pair
-    refused(good, "'couplings[0]'", "pair of oscillator indices")
+    refused(good, "'couplings[0]", "is not a list of 2 integers" if not isinstance(pair, list) or len(pair) != 2 else "is not an integer")
 
 
 def test_oscillator_output_out_of_order(good):
@@ -242,7 +242,7 @@ def test_oscillator_output_out_of_order(good):
 
 def test_oscillator_cell_not_two_integers(good):
     good["oscillators"][1]["cell"] = [0, 1, 2]
-    refused(good, "'oscillators[1].cell'", "two integers")
+    refused(good, "'oscillators[1].cell'", "is not a list of 2 integers")
 
 
 def test_invalid_json_names_the_line(controller):
@@ -260,7 +260,7 @@ def test_truncated_json_names_a_line(controller):
 
 @pytest.mark.parametrize("text", ["[]", "42", '"controller"', "null"])
 def test_json_that_is_not_an_object(text):
-    refused(text, "expected a JSON object")
+    refused(text, "is not a table of schema, version, body")
 
 
 def test_unsupported_output_function(good):
@@ -369,14 +369,14 @@ def test_dumps_does_not_share_state(controller):
 
 
 @pytest.mark.parametrize("where, key, field", [
-    (lambda d: d, "weigths", "'<root>'"),
-    (lambda d: d["body"], "fingerprnt", "'body'"),
-    (lambda d: d["oscillators"][2], "axes", "'oscillators[2]'"),
-    (lambda d: d["output"], "amplitude", "'output'"),
+    (lambda d: d, "weigths", "'weigths'"),
+    (lambda d: d["body"], "fingerprnt", "'body.fingerprnt'"),
+    (lambda d: d["oscillators"][2], "axes", "'oscillators[2].axes'"),
+    (lambda d: d["output"], "amplitude", "'output.amplitude'"),
 ])
 def test_an_unknown_key_is_refused_naming_where_it_is(good, where, key, field):
     where(good)[key] = 1
-    message = refused(good, f"field {field}", f"unknown key {key!r}")
+    message = refused(good, f"unknown field {field}")
     assert "did you mean" in message
 
 
