@@ -12,28 +12,33 @@ servo wizard has calibrated such a robot: residual neutral errors of a few micro
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import FileFormatError, SettingsError
-from ..core.files import read_toml, refuse_unknown_keys
+from ..core.files import read_toml
 from ..core.pulses import ServoMapping
+from ..core.schema import load, rule
 
 RESIDUAL_US = 7.0  # the servo wizard's offsets lay within -7.5..+7.0 us of the hidden errors (the lab, default gap)
 
 
+_AT_LEAST_0 = "a finite number >= 0"
+_SHARE = "a number in [0, 1)"
+
+
 @dataclass(frozen=True)
 class Gap:
-    neutral_error_us: float = 40.0  # each servo's neutral off by up to this, uniformly
-    flipped_share: float = 0.25  # this share of a robot's servos (at least one, when above 0) mounted the other way round
+    neutral_error_us: float = rule(_AT_LEAST_0, lambda v: v >= 0, 40.0)  # each servo's neutral off by up to this, uniformly
+    flipped_share: float = rule(_SHARE, lambda v: 0 <= v < 1, 0.25)  # this share of a robot's servos (at least one, when above 0) mounted the other way round
     torque_speed_line: bool = True  # the servo model's parts (SimConfig's), on every servo
-    deadband_us: float = 4.0  # a hobby servo's deadband: 3-8 us
-    backlash_deg: float = 1.0
-    latency_s: float = 0.02  # a PWM frame and the servo's own processing; whole physics steps
-    friction_spread: float = 0.2  # the robot's friction is the spec's times a uniform draw in 1 +- this
-    mass_spread: float = 0.05  # each link's mass and inertia, times a uniform draw in 1 +- this
+    deadband_us: float = rule(_AT_LEAST_0, lambda v: v >= 0, 4.0)  # a hobby servo's deadband: 3-8 us
+    backlash_deg: float = rule(_AT_LEAST_0, lambda v: v >= 0, 1.0)
+    latency_s: float = rule(_AT_LEAST_0, lambda v: v >= 0, 0.02)  # a PWM frame and the servo's own processing; whole physics steps
+    friction_spread: float = rule(_SHARE, lambda v: 0 <= v < 1, 0.2)  # the robot's friction is the spec's times a uniform draw in 1 +- this
+    mass_spread: float = rule(_SHARE, lambda v: 0 <= v < 1, 0.05)  # each link's mass and inertia, times a uniform draw in 1 +- this
 
     def servo_config(self, config, degrees_per_us: float):
         """`config` (a `SimConfig`) with this gap's servo model (the deadband turned from pulse to joint angle)."""
@@ -55,18 +60,7 @@ def load_gap(name_or_path: str) -> Gap:
         return GAPS[name_or_path]
     if not Path(name_or_path).is_file():
         raise SettingsError(f"gap {name_or_path!r}: expected {', '.join(GAPS)} or a TOML file of gap settings (no such file)")
-    table = read_toml(name_or_path, FileFormatError, "gap file")
-    refuse_unknown_keys(table, [f.name for f in fields(Gap)], name_or_path)
-    for key, value in table.items():
-        kind = bool if key == "torque_speed_line" else float
-        if kind is bool and not isinstance(value, bool) or kind is float and (
-                isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0):
-            what = "true or false" if kind is bool else "a finite number >= 0"
-            raise FileFormatError(f"{name_or_path}: {key} = {value!r}: expected {what}")
-    for key in ("flipped_share", "friction_spread", "mass_spread"):
-        if table.get(key, 0.0) >= 1.0:
-            raise FileFormatError(f"{name_or_path}: {key} = {table[key]!r}: expected a number in [0, 1)")
-    return Gap(**{k: float(v) if not isinstance(v, bool) else v for k, v in table.items()})
+    return load(Gap, read_toml(name_or_path, FileFormatError, "gap file"), name_or_path, FileFormatError)
 
 
 @dataclass(frozen=True)

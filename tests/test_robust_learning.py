@@ -110,7 +110,7 @@ def test_a_gap_file_with_a_bad_value_and_the_worst_robot_for_turbo_are_refused(t
     bad = tmp_path / "gap.toml"
     bad.write_text("backlash_deg = -1\n")
     result = CliRunner().invoke(cli, ["learn", "gecko7", "--direction", "0", "--learner", "random", "--robust", "--gap", str(bad)])
-    assert result.exit_code == 2 and f"{bad}: backlash_deg = -1: expected a finite number >= 0" in result.output
+    assert result.exit_code == 2 and f"{bad}: field 'backlash_deg': -1 is not a finite number >= 0" in result.output
     result = CliRunner().invoke(cli, ["learn", "gecko7", "--directions", "0,20", "--learner", "turbo", "--robust", "--aggregate", "min"])
     assert result.exit_code == 1 and "turbo is told outcomes" in result.output and "--aggregate mean" in result.output
     with pytest.raises(SettingsError, match="robots = 'two'"):
