@@ -152,7 +152,7 @@ def _expected_type(hint: Any) -> str:
     if origin in (tuple, list):
         return f"a list of {_plural(_expected_type(args[0]))}"
     if origin is dict:
-        return f"a table of {_plural(_expected_type(args[1]))}"
+        return "a table" if args[1] is Any else f"a table of {_plural(_expected_type(args[1]))}"
     if dataclasses.is_dataclass(hint):
         return f"a table of {', '.join(f.name for f in dataclasses.fields(hint))}"
     words = {bool: "true or false", int: "an integer", float: "a finite number", _Unbounded: "a number", str: "a string", Path: "a path",

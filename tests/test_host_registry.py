@@ -65,9 +65,10 @@ def test_unknown_robots_and_no_default(tmp_path):
 
 @pytest.mark.parametrize("text, field, expected", [
     ('[robots.a]\nbody = spider9\n', "not valid TOML", "at line 2"),
-    ('robot = {}\n' + GOOD, "unknown top-level field(s) robot", "expected 'default' and [robots.NAME] tables"),
-    ('default = "a"\n', "field 'robots'", "expected at least one [robots.NAME] table"),
-    ('[robots]\na = 3\n', "field 'robots.a'", "expected a table, got 3"),
+    ('robot = {}\n' + GOOD, "unknown field 'robot'", "did you mean 'robots'"),
+    ('default = "a"\n', "field 'robots' is missing", "at least one [robots.NAME] table"),
+    ('[robots]\n', "field 'robots': {}", "is not at least one [robots.NAME] table"),
+    ('[robots]\na = 3\n', "field 'robots.a'", "3 is not a table"),
     ('default = "z"\n' + GOOD, "field 'default': 'z'", "expected one of: a"),
 ])
 def test_a_bad_registry_file_is_refused_naming_the_field(tmp_path, text, field, expected):
@@ -78,8 +79,8 @@ def test_a_bad_registry_file_is_refused_naming_the_field(tmp_path, text, field, 
 
 
 @pytest.mark.parametrize("entry, field, expected", [
-    ('body = "spider9"\n', "robots.a.link': missing", "a serial device path (e.g. /dev/ttyACM0) or socket://HOST:PORT"),
-    ('link = "/dev/ttyACM0"\n', "robots.a.body': missing", "a suite robot (spider9, spider13"),
+    ('body = "spider9"\n', "robots.a.link' is missing", "a serial device path (e.g. /dev/ttyACM0) or socket://HOST:PORT"),
+    ('link = "/dev/ttyACM0"\n', "robots.a.body' is missing", "a suite robot (spider9, spider13"),
     ('body = 9\nlink = "/dev/ttyACM0"\n', "robots.a.body': 9", "is not a suite robot"),
     ('body = "nope.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'nope.yaml' is not a suite robot (spider9, spider13", "there is no file"),
     ('body = "bad.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'bad.yaml'", "field 'type': unknown module type 'Wheel'"),
@@ -92,7 +93,7 @@ def test_a_bad_registry_file_is_refused_naming_the_field(tmp_path, text, field, 
     ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = "7"\n', "robots.a.marker_id': '7'", "a non-negative integer"),
     ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = true\n', "robots.a.marker_id': True", "a non-negative integer"),
     ('body = "spider9"\nlink = "/dev/ttyACM0"\ntoken_file = 5\n', "robots.a.token_file': 5", "a path to the shared token"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker = 7\n', "robots.a': unknown field(s) marker", "expected body, link, baud, token_file, marker_id"),
+    ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker = 7\n', "unknown field 'robots.a.marker'", "did you mean 'marker_id'"),
 ])
 def test_a_bad_entry_is_refused_naming_file_field_value_and_expectation(tmp_path, entry, field, expected):
     (tmp_path / "bad.yaml").write_text("body:\n  id: C\n  type: Core\n  children:\n    1:\n      id: H\n      type: Wheel\n")
@@ -100,4 +101,4 @@ def test_a_bad_entry_is_refused_naming_file_field_value_and_expectation(tmp_path
     with pytest.raises(RegistryError) as refused:
         registry.robot("a")
     message = str(refused.value)
-    assert message.startswith(f"{tmp_path / 'robots.toml'}: field '") and field in message and expected in message
+    assert message.startswith(f"{tmp_path / 'robots.toml'}: ") and field in message and expected in message
