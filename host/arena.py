@@ -20,8 +20,9 @@
     size_m = 0.20
     yaw_deg = 0.0                        # optional: 0 = the marker's top edge faces +y
 
-Paths are relative to the arena file. Errors name the file, the field, the value and what was expected; a
-key not listed above is refused, naming its table (a misspelled one must not be dropped without a word).
+Paths are relative to the arena file. The file's schema is `ArenaFile` (`core.schema`): errors name the file, the
+field, the value and what was expected; a key not listed above is refused (a misspelling must not be dropped
+without a word).
 """
 
 from __future__ import annotations
@@ -34,14 +35,11 @@ import cv2
 import numpy as np
 
 from ..core.errors import ArenaError
-from ..core.files import read_toml, refuse_unknown_keys
+from ..core.files import read_toml
+from ..core.schema import load, rule
 from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
-TOP_KEYS = ("dictionary", "size_m", "camera", "pose", "max_speed_m_s", "robot_marker", "floor_marker")
-ROBOT_MARKER_KEYS = ("id", "size_m", "height_m", "mounting")
-MOUNTING_KEYS = ("yaw_deg", "x_m", "y_m")
-FLOOR_MARKER_KEYS = ("id", "x", "y", "size_m", "yaw_deg")
 
 
 def is_aruco_dictionary(name: object) -> bool:
@@ -131,81 +129,58 @@ class Arena:
         return replace(self, robot=replace(self.robot, id=marker_id))
 
 
-def _number(table: dict, key: str, where: str, default: float | None = None, positive: bool = False) -> float:
-    if key not in table:
-        if default is None:
-            raise ArenaError(f"{where}.{key}: missing")
-        return default
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ArenaError(f"{where}.{key}: {value!r} is not a number")
-    if positive and value <= 0:
-        raise ArenaError(f"{where}.{key}: {value!r} must be positive")
-    return float(value)
+_ID = "a marker id (a non-negative integer)"
+_SIZE = "a side in metres, > 0"
 
 
-def _id(table: dict, where: str) -> int:
-    value = table.get("id")
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ArenaError(f"{where}.id: {value!r} is not a marker id (a non-negative integer)")
-    return value
+@dataclass(frozen=True)
+class _RobotMarkerTable:
+    id: int = rule(_ID, lambda v: v >= 0)
+    size_m: float = rule(_SIZE, lambda v: v > 0)
+    height_m: float = rule("its top face's height above the floor, metres")
+    mounting: Mounting = Mounting()
+
+
+@dataclass(frozen=True)
+class _FloorMarkerTable:
+    id: int = rule(_ID, lambda v: v >= 0)
+    x: float = rule("the square's centre in the arena frame, metres")
+    y: float = rule("the square's centre in the arena frame, metres")
+    size_m: float = rule(_SIZE, lambda v: v > 0)
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class ArenaFile:
+    """The arena file as written (see the module's docstring)."""
+
+    robot_marker: _RobotMarkerTable
+    floor_marker: tuple[_FloorMarkerTable, ...] = rule(
+        "at least 4 floor markers spread over the floor ([[floor_marker]] tables): the camera pose needs them", lambda v: len(v) >= 4, ())
+    dictionary: str = rule(f"an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})", is_aruco_dictionary, DEFAULT_DICTIONARY)
+    size_m: tuple[float, float] | None = rule("[width, depth] in metres", lambda v: min(v) > 0, None)
+    camera: str | None = None  # relative to the arena file
+    pose: str | None = None
+    max_speed_m_s: float = rule("a speed in m/s, > 0", lambda v: v > 0, 0.5)
 
 
 def load_arena(path: str | Path) -> Arena:
     path = Path(path)
     src = str(path)
-    data = read_toml(path, ArenaError, "arena file")
-    refuse_unknown_keys(data, TOP_KEYS, f"{src} (top level)", ArenaError)
-    dictionary = data.get("dictionary", DEFAULT_DICTIONARY)
-    if not is_aruco_dictionary(dictionary):
-        raise ArenaError(f"{src}.dictionary: {dictionary!r} is not an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})")
-    robot_table = data.get("robot_marker")
-    if not isinstance(robot_table, dict):
-        raise ArenaError(f"{src}.robot_marker: missing (a table with id, size_m, height_m)")
-    refuse_unknown_keys(robot_table, ROBOT_MARKER_KEYS, f"{src} [robot_marker]", ArenaError)
-    where = f"{src}.robot_marker"
-    robot = Marker(_id(robot_table, where), _number(robot_table, "size_m", where, positive=True), height_m=_number(robot_table, "height_m", where))
-    mounting = _mounting(robot_table.get("mounting", {}), src)
-    floor_tables = data.get("floor_marker", [])
-    if not isinstance(floor_tables, list) or not all(isinstance(table, dict) for table in floor_tables):
-        raise ArenaError(f"{src}.floor_marker: must be an array of tables ([[floor_marker]])")
-    floor = []
-    for i, table in enumerate(floor_tables):
-        refuse_unknown_keys(table, FLOOR_MARKER_KEYS, f"{src} [floor_marker[{i}]]", ArenaError)
-        where = f"{src}.floor_marker[{i}]"
-        floor.append(Marker(_id(table, where), _number(table, "size_m", where, positive=True), _number(table, "x", where),
-                            _number(table, "y", where), 0.0, _number(table, "yaw_deg", where, 0.0)))
+    file = load(ArenaFile, read_toml(path, ArenaError, "arena file"), src, ArenaError)
+    table = file.robot_marker
+    robot = Marker(table.id, table.size_m, height_m=table.height_m)
+    floor = [Marker(m.id, m.size_m, m.x, m.y, 0.0, m.yaw_deg) for m in file.floor_marker]
     ids = [m.id for m in floor]
     duplicates = sorted({i for i in ids if ids.count(i) > 1})
     if duplicates:
-        raise ArenaError(f"{src}.floor_marker: id(s) {', '.join(map(str, duplicates))} used more than once")
+        raise ArenaError(f"{src}: field 'floor_marker': id(s) {', '.join(map(str, duplicates))} used more than once")
     if robot.id in ids:
-        raise ArenaError(f"{src}.robot_marker.id: {robot.id} is also a floor marker")
-    if len(floor) < 4:
-        raise ArenaError(f"{src}.floor_marker: {len(floor)} given; the camera pose needs at least 4 floor markers spread over the floor")
-    size = data.get("size_m")
-    if size is not None and (not isinstance(size, list) or len(size) != 2 or not all(isinstance(v, (int, float)) and v > 0 for v in size)):
-        raise ArenaError(f"{src}.size_m: {size!r} is not [width, depth] in metres")
-    intrinsics = None
-    if "camera" in data:
-        if not isinstance(data["camera"], str):
-            raise ArenaError(f"{src}.camera: {data['camera']!r} is not a path")
-        intrinsics = load_intrinsics(path.parent / data["camera"])
-    pose = data.get("pose")
-    if pose is not None and not isinstance(pose, str):
-        raise ArenaError(f"{src}.pose: {pose!r} is not a path")
-    pose_file = path.parent / pose if pose else pose_path(path)
-    saved = load_solution(pose_file) if pose or pose_file.exists() else None
-    return Arena(src, dictionary, tuple(floor), robot, tuple(size) if size else None, intrinsics,
-                 _number(data, "max_speed_m_s", src, 0.5, positive=True), saved, mounting)
-
-
-def _mounting(table: object, src: str) -> Mounting:
-    where = f"{src}.robot_marker.mounting"
-    if not isinstance(table, dict):
-        raise ArenaError(f"{where}: {table!r} is not a table (expected mounting = {{yaw_deg = 0.0, x_m = 0.0, y_m = 0.0}})")
-    refuse_unknown_keys(table, MOUNTING_KEYS, f"{src} [robot_marker.mounting]", ArenaError)
-    return Mounting(*(_number(table, key, where, 0.0) for key in MOUNTING_KEYS))
+        raise ArenaError(f"{src}: field 'robot_marker.id': {robot.id} is also a floor marker")
+    intrinsics = load_intrinsics(path.parent / file.camera) if file.camera is not None else None
+    pose_file = path.parent / file.pose if file.pose else pose_path(path)
+    saved = load_solution(pose_file) if file.pose or pose_file.exists() else None
+    return Arena(src, file.dictionary, tuple(floor), robot, file.size_m, intrinsics, file.max_speed_m_s, saved, table.mounting)
 
 
 def pose_path(arena_path: str | Path) -> Path:

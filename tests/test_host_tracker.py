@@ -181,19 +181,19 @@ def test_a_video_that_ends_before_the_trial_is_refused(recorded):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda t: t.replace('dictionary = "DICT_APRILTAG_36h11"', 'dictionary = "DICT_NOPE"'), r"\.dictionary: 'DICT_NOPE' is not an OpenCV ArUco"),
-        (lambda t: t.replace("[robot_marker]\nid = 0\nsize_m = 0.08\nheight_m = 0.062\n", ""), r"\.robot_marker: missing"),
-        (lambda t: t.replace("size_m = 0.08", "size_m = -1"), r"robot_marker\.size_m: -1 must be positive"),
-        (lambda t: t.replace("id = 11\n", "id = 10\n"), r"floor_marker: id\(s\) 10 used more than once"),
-        (lambda t: t.replace("id = 11\n", "id = 0\n"), r"robot_marker\.id: 0 is also a floor marker"),
-        (lambda t: t.replace("x = 0.0\n", 'x = "middle"\n', 1), r"floor_marker\[2\]\.x: 'middle' is not a number"),
+        (lambda t: t.replace('dictionary = "DICT_APRILTAG_36h11"', 'dictionary = "DICT_NOPE"'), r"field 'dictionary': 'DICT_NOPE' is not an OpenCV ArUco"),
+        (lambda t: t.replace("[robot_marker]\nid = 0\nsize_m = 0.08\nheight_m = 0.062\n", ""), r"field 'robot_marker' is missing"),
+        (lambda t: t.replace("size_m = 0.08", "size_m = -1"), r"field 'robot_marker\.size_m': -1 is not a side in metres, > 0"),
+        (lambda t: t.replace("id = 11\n", "id = 10\n"), r"field 'floor_marker': id\(s\) 10 used more than once"),
+        (lambda t: t.replace("id = 11\n", "id = 0\n"), r"field 'robot_marker\.id': 0 is also a floor marker"),
+        (lambda t: t.replace("x = 0.0\n", 'x = "middle"\n', 1), r"field 'floor_marker\[2\]\.x': 'middle' is not the square's centre"),
         (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw = 5.0}\n"),
-         r"\[robot_marker\.mounting\]: unknown key 'yaw' \(did you mean 'yaw_deg'\?\)"),
+         r"unknown field 'robot_marker\.mounting\.yaw': did you mean 'yaw_deg'"),
         (lambda t: t.replace("height_m = 0.062\n", 'height_m = 0.062\nmounting = {x_m = "left"}\n'),
-         r"\.robot_marker\.mounting\.x_m: 'left' is not a number"),
+         r"field 'robot_marker\.mounting\.x_m': 'left' is not a finite number"),
         (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw_deg = nan}\n"),
-         r"\.robot_marker\.mounting\.yaw_deg: nan is not a number"),
-        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = 5\n"), r"\.robot_marker\.mounting: 5 is not a table"),
+         r"field 'robot_marker\.mounting\.yaw_deg': nan is not a finite number"),
+        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = 5\n"), r"field 'robot_marker\.mounting': 5 is not a table of yaw_deg, x_m, y_m"),
     ],
 )
 def test_bad_arena_files_name_the_field(tmp_path, edit, message):
@@ -211,7 +211,7 @@ def test_the_registry_marker_id_keeps_the_arenas_mounting(tmp_path):
 
 
 def test_an_arena_needs_four_floor_markers_and_a_readable_camera_file(tmp_path):
-    with pytest.raises(ArenaError, match="3 given; the camera pose needs at least 4"):
+    with pytest.raises(ArenaError, match="is not at least 4 floor markers spread over the floor"):
         arena(tmp_path, floor=[(10, 0, 0), (11, 1, 0), (12, 0, 1)])
     path = write_arena(tmp_path)
     path.write_text('camera = "nowhere.toml"\n' + path.read_text())
