@@ -96,10 +96,10 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str,
         raise error(f"{source}: field {key!r}: {shown(value)} is not {words or _expected_type(hint)}")
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
-            raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")
+            raise error(f"{source}: field {key!r}: {shown(value)} is not {words or _expected_type(hint)}")
         each = args if origin is tuple and args[-1] is not Ellipsis else (args[0],) * len(value)
         if len(each) != len(value):
-            raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")
+            raise error(f"{source}: field {key!r}: {shown(value)} is not {words or _expected_type(hint)}")
         items = [_value(a, v, source, error, f"{key}[{i}]") for i, (a, v) in enumerate(zip(each, value))]
         return tuple(items) if origin is tuple else items
     if origin is dict:
@@ -161,7 +161,11 @@ def _expected_type(hint: Any) -> str:
 
 
 def _plural(words: str) -> str:
-    return words.removeprefix("an ").removeprefix("a ") + "s" if words.startswith(("a ", "an ")) else words
+    """ "an integer" -> "integers", "a list of 3 integers" -> "lists of 3 integers"."""
+    if not words.startswith(("a ", "an ")):
+        return words
+    head, of, tail = words.split(" ", 1)[1].partition(" of ")
+    return f"{head}s{of}{tail}"
 
 
 def _join(path: str, key: str) -> str:

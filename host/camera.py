@@ -5,26 +5,63 @@ The arena frame has z up and the floor at z = 0. A pose maps arena points to cam
 X_cam = R X_arena + t (OpenCV's rvec/tvec convention). The TOML form (`camera.toml`, written by
 `robotctl calibrate camera`) holds `image_size = [w, h]`, `matrix` (3 x 3) and `distortion` (k1 k2 p1 p2 k3),
 and for the record how they were obtained; the camera pose file (`robotctl calibrate arena`) adds the pose and
-the floor markers' residuals. Any other key is refused: a misspelled one must not be dropped without a word.
+the floor markers' residuals (their schemas `CameraFile`, `PoseFile`; any other key is refused: a misspelled
+one must not be dropped without a word).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
+import tomli_w
 
 from ..core.errors import CameraError
-from ..core.files import read_toml, refuse_unknown_keys
+from ..core.files import read_toml
+from ..core.schema import load, rule
 
-INTRINSICS_KEYS = ("image_size", "matrix", "distortion")
-# What `robotctl calibrate camera` records beside them (CalibrationResult.camera_toml).
-CALIBRATION_RECORD_KEYS = ("calibrated", "rms_px", "views", "corners", "coverage",
-                           "board_squares", "board_square_m", "board_marker_m", "board_dictionary")
-# What `robotctl calibrate arena` writes (CameraSolution.to_toml with the arena file's path).
-POSE_KEYS = (*INTRINSICS_KEYS, "arena", "rvec", "tvec", "self_calibrated", "focal_uncertainty", "residuals_mm")
+_Row = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class CameraFile:
+    """camera.toml: the intrinsics, and for the record how `robotctl calibrate camera` obtained them."""
+
+    image_size: tuple[int, int] = rule("[width, height] in pixels", lambda v: min(v) > 0)
+    matrix: tuple[_Row, _Row, _Row] = rule("a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0)
+    distortion: tuple[float, ...] = rule("4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14),
+                                         (0.0,) * 5)
+    calibrated: str | None = None  # when (ISO)
+    rms_px: float | None = None
+    views: int | None = None
+    corners: int | None = None
+    coverage: float | None = None  # of the image by the board's corners
+    board_squares: tuple[int, int] | None = None
+    board_square_m: float | None = None
+    board_marker_m: float | None = None
+    board_dictionary: str | None = None
+
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics(np.array(self.matrix, dtype=float), np.array(self.distortion, dtype=float), self.image_size)
+
+
+@dataclass(frozen=True)
+class PoseFile:
+    """The camera pose file (`robotctl calibrate arena`): the intrinsics it was solved with, the pose, the
+    floor markers' residuals."""
+
+    image_size: tuple[int, int] = rule("[width, height] in pixels", lambda v: min(v) > 0)
+    matrix: tuple[_Row, _Row, _Row] = rule("a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0)
+    rvec: _Row = rule("three numbers (a Rodrigues vector, arena -> camera)")
+    tvec: _Row = rule("three numbers (metres, arena -> camera)")
+    distortion: tuple[float, ...] = rule("4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14),
+                                         (0.0,) * 5)
+    arena: str | None = None  # the arena file it was solved for
+    self_calibrated: bool = False
+    focal_uncertainty: float = 0.0
+    residuals_mm: dict[str, float] = field(default_factory=dict)  # per floor marker id
 
 
 @dataclass(frozen=True)
@@ -59,41 +96,15 @@ class Intrinsics:
         return cv2.undistortPoints(points, self.matrix, self.distortion, None, None, None, criteria).reshape(-1, 2)
 
     def to_toml(self, extra: dict | None = None) -> str:
-        lines = [f"{k} = {_toml_value(v)}" for k, v in (extra or {}).items()]
-        lines += [
-            f"image_size = [{self.image_size[0]}, {self.image_size[1]}]",
-            "matrix = [" + ", ".join("[" + ", ".join(f"{v:.6f}" for v in row) + "]" for row in self.matrix) + "]",
-            "distortion = [" + ", ".join(f"{v:.8f}" for v in self.distortion.ravel()) + "]",
-        ]
-        return "\n".join(lines) + "\n"
+        return tomli_w.dumps({**(extra or {}), **self.fields()})
 
-
-def _toml_value(v) -> str:
-    return f'"{v}"' if isinstance(v, str) else repr(v)
+    def fields(self) -> dict:
+        """As the camera files hold them."""
+        return {"image_size": list(self.image_size), "matrix": self.matrix.tolist(), "distortion": self.distortion.ravel().tolist()}
 
 
 def load_intrinsics(path: str | Path) -> Intrinsics:
-    path = Path(path)
-    data = read_toml(path, CameraError, "camera file")
-    refuse_unknown_keys(data, INTRINSICS_KEYS + CALIBRATION_RECORD_KEYS, f"{path} (top level)", CameraError)
-    return _intrinsics(data, path)
-
-
-def _intrinsics(data: dict, path: Path) -> Intrinsics:
-    """The intrinsics of a camera file or a camera pose file (both hold them the same way)."""
-    try:
-        matrix = np.array(data["matrix"], dtype=float)
-        distortion = np.array(data.get("distortion", [0.0] * 5), dtype=float).ravel()
-        width, height = (int(v) for v in data["image_size"])
-    except KeyError as exc:
-        raise CameraError(f"{path}: missing field {exc.args[0]!r} (expected image_size, matrix, distortion)") from None
-    except (TypeError, ValueError) as exc:
-        raise CameraError(f"{path}: malformed field: {exc}") from None
-    if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)) or matrix[0, 0] <= 0 or matrix[1, 1] <= 0:
-        raise CameraError(f"{path}: field 'matrix' must be a 3 x 3 camera matrix with positive focal lengths")
-    if distortion.size not in (4, 5, 8, 12, 14):
-        raise CameraError(f"{path}: field 'distortion' has {distortion.size} coefficients (expected 4, 5, 8, 12 or 14)")
-    return Intrinsics(matrix, distortion, (width, height))
+    return load(CameraFile, read_toml(path, CameraError, "camera file"), str(path), CameraError).intrinsics()
 
 
 @dataclass(frozen=True)
@@ -163,26 +174,14 @@ class CameraSolution:
         }
 
     def to_toml(self, extra: dict | None = None) -> str:
-        pose = [f"rvec = [{', '.join(f'{v:.9f}' for v in np.ravel(self.pose.rvec))}]",
-                f"tvec = [{', '.join(f'{v:.9f}' for v in np.ravel(self.pose.tvec))}]",
-                f"self_calibrated = {str(self.self_calibrated).lower()}", f"focal_uncertainty = {self.focal_uncertainty:.6f}"]
-        residuals = ["[residuals_mm]"] + [f'"{k}" = {v:.3f}' for k, v in sorted(self.residuals_mm.items())]
-        return self.intrinsics.to_toml(extra) + "\n".join(pose + residuals) + "\n"
+        return tomli_w.dumps({**(extra or {}), **self.intrinsics.fields(), "rvec": np.ravel(self.pose.rvec).tolist(),
+                              "tvec": np.ravel(self.pose.tvec).tolist(), "self_calibrated": self.self_calibrated,
+                              "focal_uncertainty": self.focal_uncertainty,
+                              "residuals_mm": {str(k): v for k, v in sorted(self.residuals_mm.items())}})
 
 
 def load_solution(path: str | Path) -> CameraSolution:
-    path = Path(path)
-    data = read_toml(path, CameraError, "camera pose file")
-    refuse_unknown_keys(data, POSE_KEYS, f"{path} (top level)", CameraError)
-    intrinsics = _intrinsics(data, path)
-    try:
-        rvec, tvec = np.array(data["rvec"], dtype=float), np.array(data["tvec"], dtype=float)
-        residuals = {int(k): float(v) for k, v in data.get("residuals_mm", {}).items()}
-    except KeyError as exc:
-        raise CameraError(f"{path}: missing field {exc.args[0]!r} (a camera pose file from `robotctl calibrate arena`)") from None
-    except (TypeError, ValueError) as exc:
-        raise CameraError(f"{path}: malformed field: {exc}") from None
-    if rvec.shape != (3,) or tvec.shape != (3,):
-        raise CameraError(f"{path}: fields 'rvec' and 'tvec' must hold three numbers each")
-    return CameraSolution(intrinsics, CameraPose(rvec, tvec), residuals, bool(data.get("self_calibrated", False)),
-                          float(data.get("focal_uncertainty", 0.0)), f"saved in {path}")
+    file = load(PoseFile, read_toml(path, CameraError, "camera pose file"), str(path), CameraError)
+    intrinsics = Intrinsics(np.array(file.matrix, dtype=float), np.array(file.distortion, dtype=float), file.image_size)
+    return CameraSolution(intrinsics, CameraPose(np.array(file.rvec), np.array(file.tvec)), {int(k): v for k, v in file.residuals_mm.items()},
+                          file.self_calibrated, file.focal_uncertainty, f"saved in {path}")

@@ -219,7 +219,7 @@ def test_an_arena_needs_four_floor_markers_and_a_readable_camera_file(tmp_path):
         load_arena(path)
     (tmp_path / "bad.toml").write_text("image_size = [640, 480]\nmatrix = [[1, 0], [0, 1]]\n")
     path.write_text(path.read_text().replace("nowhere.toml", "bad.toml"))
-    with pytest.raises(CameraError, match="'matrix' must be a 3 x 3"):
+    with pytest.raises(CameraError, match="field 'matrix': .* is not a 3 x 3 camera matrix"):
         load_arena(path)
 
 
