@@ -34,10 +34,12 @@ class _Unbounded(float):
 _ALWAYS: Callable[[Any], object] = lambda value: True
 
 
-def rule(expected: str, ok: Callable[[Any], object] = _ALWAYS, default: Any = dataclasses.MISSING, finite: bool = True) -> Any:
+def rule(expected: str, ok: Callable[[Any], object] = _ALWAYS, default: Any = dataclasses.MISSING, finite: bool = True,
+         factory: Any = dataclasses.MISSING) -> Any:
     """A field whose value must also satisfy `ok`; `expected` says what that is ("seconds in (0, 3600]").
-    `finite=False`: a float field that also takes infinities and NaN (an open limit, a time not yet known)."""
-    return dataclasses.field(default=default, metadata={"expected": expected, "ok": ok, "finite": finite})
+    `finite=False`: a float field that also takes infinities and NaN (an open limit, a time not yet known);
+    `factory`: the default's factory (a mutable default)."""
+    return dataclasses.field(default=default, default_factory=factory, metadata={"expected": expected, "ok": ok, "finite": finite})
 
 
 def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileFormatError, path: str = "") -> T:
@@ -105,6 +107,11 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str,
     if origin is dict:
         if not isinstance(value, dict):
             raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")
+        names = typing.get_args(args[0]) if typing.get_origin(args[0]) is Literal else None
+        unknown = [k for k in value if names is not None and k not in names]
+        if unknown:  # keys that are names (a Literal): a misspelt one is refused like an unknown field
+            raise error(f"{source}: unknown field {_join(key, str(unknown[0]))!r}: {suggestions(unknown[:1], names)}"
+                        f"the fields are {', '.join(names)}")
         return {str(k): _value(args[1], v, source, error, _join(key, str(k))) for k, v in value.items()}
     if dataclasses.is_dataclass(hint):
         return load(hint, value, source, error, key)  # type: ignore[arg-type]

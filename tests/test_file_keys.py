@@ -90,9 +90,9 @@ CASES = {
     "board file": ("board.toml", lambda t: t.replace("marker_m =", "markers_m ="), load_board_spec, CalibrationError,
                    ["unknown key(s) markers_m at the top level", "did you mean 'marker_m'"]),
     "grid top level": ("grid.toml", lambda t: t.replace("evaluations =", "evaluation ="), load_grid, GridError,
-                       ["unknown field(s) evaluation at the top level", "did you mean 'evaluations'"]),
+                       ["unknown field 'evaluation'", "did you mean 'evaluations'"]),
     "grid settings": ("grid.toml", lambda t: t.replace("[settings.random]", "[settings.randon]"), load_grid, GridError,
-                      ["[settings]", "unknown key 'randon'", "did you mean 'random'"]),
+                      ["unknown field 'settings.randon'", "did you mean 'random'"]),
 }
 
 

@@ -122,7 +122,7 @@ def test_a_grid_names_its_robust_table_and_refuses_an_unknown_key_in_it(tmp_path
     grid.write_text('bodies = ["gecko7"]\ndirections = [0.0]\nlearners = ["bo"]\n[robust]\nrobots = 3\n')
     assert [spec.robust for spec in load_grid(grid).runs()] == [Robust(robots=3)]
     grid.write_text('bodies = ["gecko7"]\ndirections = [0.0]\nlearners = ["bo"]\n[robust]\nrobot = 3\n')
-    with pytest.raises(GridError, match=r"\[robust\]: unknown key 'robot' \(did you mean 'robots'\?\)"):
+    with pytest.raises(GridError, match=r"unknown field 'robust.robot': did you mean 'robots'"):
         load_grid(grid)
 
 

@@ -10,20 +10,23 @@ none starts.
 from __future__ import annotations
 
 from concurrent.futures import Executor, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, Literal
 
 from ...core.body import SUITE, load_body
 from ...core.controller import Controller
 from ...core.errors import FileFormatError, GridError, RunChanged, SettingsError
-from ...core.files import read_toml, refuse_unknown_keys, suggestions
+from ...core.files import read_toml
+from ...core.schema import load
 from ..learners import LEARNERS, MULTI_DIRECTION, check_settings
 from .executors import FairShare
-from .robust import Robust
+from .robust import DEFAULT_ROBOTS, Robust
 from .run import Progress, RunSpec, learn_together, resumable
 from .store import Store
 
 PAPER_DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
+LearnerName = Literal[tuple(LEARNERS)]  # type: ignore[valid-type]  # a grid's [settings.NAME] names a learner
 
 
 @dataclass
@@ -36,7 +39,7 @@ class Grid:
     duration: float = 60.0
     first_seed: int = 0
     modules: str | None = None
-    settings: dict[str, dict] = field(default_factory=dict)  # learner name -> settings
+    settings: dict[LearnerName, dict[str, Any]] = field(default_factory=dict)  # [settings.LEARNER] tables
     together: bool = False  # each body, learner and seed: one run learning every direction from the same evaluations
     robust: Robust | None = None  # every run judges its candidates on robots as built (a `[robust]` table in TOML)
 
@@ -87,35 +90,29 @@ class Grid:
         ]
 
 
+@dataclass(frozen=True)
+class _RobustTable:
+    """A grid file's `[robust]` table: `Robust.named`'s options."""
+
+    robots: int = DEFAULT_ROBOTS
+    gap: str = "default"
+    aggregate: str = "mean"
+
+
 def load_grid(path: str | Path, **overrides) -> Grid:
-    """A grid from a TOML file (keys as `Grid`'s fields, `[settings.bo]` tables for learner settings). A key the
-    format does not know is refused, naming its table: a misspelled one must not be dropped without a word. The
+    """A grid from a TOML file (keys as `Grid`'s fields, `[settings.bo]` tables for learner settings, a `[robust]`
+    table), loaded with `Grid` as its schema: a key the format does not know is refused, naming its table. The
     setting names inside a `[settings.NAME]` table are the learner's to check."""
-    path = Path(path)
     data = read_toml(path, GridError, "experiment grid")
-    known = list(Grid.__dataclass_fields__)
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise GridError(f"{path}: unknown field(s) {', '.join(unknown)} at the top level "
-                        f"({suggestions(unknown, known)}expected {', '.join(known)})")
-    settings = data.get("settings", {})
-    if not isinstance(settings, dict):
-        raise GridError(f"{path} [settings]: {settings!r} is not a table of [settings.LEARNER] tables")
-    refuse_unknown_keys(settings, LEARNERS, f"{path} [settings]", GridError)
-    for learner, table in settings.items():
-        if not isinstance(table, dict):
-            raise GridError(f"{path} [settings.{learner}]: {table!r} is not a table of the learner's settings")
-    if "robust" in data:
-        table = data["robust"]
-        if not isinstance(table, dict):
-            raise GridError(f"{path} [robust]: {table!r} is not a table of robots, gap and aggregate")
-        refuse_unknown_keys(table, ["robots", "gap", "aggregate"], f"{path} [robust]", GridError)
+    robust = data.pop("robust", None)
+    if robust is not None:
+        table = load(_RobustTable, robust, str(path), GridError, "robust")
         try:
-            data["robust"] = Robust.named(**table)
+            robust = Robust.named(table.robots, table.gap, table.aggregate)
         except (SettingsError, FileFormatError) as exc:
-            raise GridError(f"{path} [robust]: {exc}") from None
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    return Grid(**data)
+            raise GridError(f"{path}: field 'robust': {exc}") from None
+    grid = load(Grid, data, str(path), GridError)
+    return replace(grid, robust=robust, **{k: v for k, v in overrides.items() if v is not None})
 
 
 def run_experiment(
