@@ -208,7 +208,7 @@ def test_a_board_file_and_its_errors(tmp_path):
     assert load_board_spec(good) == BoardSpec(9, 6, 0.03, 0.022)
     bad = tmp_path / "bad.toml"
     bad.write_text("squares = [7, 5]\n")
-    with pytest.raises(CalibrationError, match=r"bad.toml: unknown key\(s\) squares"):
+    with pytest.raises(CalibrationError, match=r"bad.toml: unknown field 'squares'"):
         load_board_spec(bad)
     bad.write_text("square_m = 0.02\n")
     with pytest.raises(CalibrationError, match=r"bad.toml: board marker_m: 0.03 must be smaller than square_m \(0.02\)"):

@@ -88,7 +88,7 @@ CASES = {
     "camera pose file": ("arena.pose.toml", lambda t: t.replace("tvec =", "tvecs ="), load_solution, CameraError,
                          ["unknown field 'tvecs'", "did you mean 'tvec'"]),
     "board file": ("board.toml", lambda t: t.replace("marker_m =", "markers_m ="), load_board_spec, CalibrationError,
-                   ["unknown key(s) markers_m at the top level", "did you mean 'marker_m'"]),
+                   ["unknown field 'markers_m'", "did you mean 'marker_m'"]),
     "grid top level": ("grid.toml", lambda t: t.replace("evaluations =", "evaluation ="), load_grid, GridError,
                        ["unknown field 'evaluation'", "did you mean 'evaluations'"]),
     "grid settings": ("grid.toml", lambda t: t.replace("[settings.random]", "[settings.randon]"), load_grid, GridError,

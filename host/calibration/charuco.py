@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -26,7 +26,8 @@ import cv2
 import numpy as np
 
 from ...core.errors import CalibrationError
-from ...core.files import read_toml, suggestions
+from ...core.files import read_toml
+from ...core.schema import load
 from ..arena import aruco_dictionary, is_aruco_dictionary
 from ..camera import Intrinsics
 from ..tracker import grey
@@ -101,17 +102,7 @@ class BoardSpec:
 
 def load_board_spec(path: str | Path) -> BoardSpec:
     """A board TOML: any of squares_x, squares_y, square_m, marker_m, dictionary (the rest default)."""
-    path = Path(path)
-    data = read_toml(path, CalibrationError, "board file")
-    known = sorted(f.name for f in fields(BoardSpec))
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise CalibrationError(f"{path}: unknown key(s) {', '.join(unknown)} at the top level "
-                               f"({suggestions(unknown, known)}expected {', '.join(known)})")
-    try:
-        return BoardSpec(**data)
-    except CalibrationError as exc:
-        raise CalibrationError(f"{path}: {exc}") from None
+    return load(BoardSpec, read_toml(path, CalibrationError, "board file"), str(path), CalibrationError)
 
 
 @dataclass(frozen=True)
