@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -16,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..core.errors import ConfigError, RobotctlError
+from ..core.files import write_atomic
 from . import realtime
 from .config import RobotConfig, load_config
 from .robot import Robot
@@ -45,6 +48,7 @@ def make_robot(config: RobotConfig) -> Robot:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="robotd", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=DEFAULT_CONFIG, help=f"the robot's configuration (default: {DEFAULT_CONFIG})")
+    parser.add_argument("--ready-file", type=Path, help="write this JSON file once ready: pid, robot, tcp port (for a supervisor)")
     args = parser.parse_args(argv)
     if not Path(args.config).exists():
         print(f"robotd: {args.config}: no such file; give the robot's configuration with --config FILE "
@@ -62,10 +66,10 @@ def main(argv: list[str] | None = None) -> int:
             closed.set()
 
         if link.tcp_port is not None:
-            with _naming(f"{config.source}.link.tcp_port", f"{link.tcp_interface}:{link.tcp_port}"):
+            with _naming(f"{config.source}: field 'link.tcp_port'", f"{link.tcp_interface}:{link.tcp_port}"):
                 server = tcp_server(robot, link.tcp_interface, link.tcp_port, config.link_token())
         if link.serial:
-            with _naming(f"{config.source}.link.serial", link.serial):
+            with _naming(f"{config.source}: field 'link.serial'", link.serial):
                 serial_link(robot, link.serial, link.baud, closed, lost)
     except (RobotctlError, OSError) as exc:  # a bad file or a missing device
         print(f"robotd: {exc}", file=sys.stderr)
@@ -83,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
         log.info("serving %s at %d baud", config.link.serial, config.link.baud)
     realtime.announce(robot.realtime)
     print(f"robotd ready: {config.name} ({config.body.name})", flush=True)
+    if args.ready_file is not None:
+        ready = {"pid": os.getpid(), "robot": config.name, "tcp_port": server.server_address[1] if server else None}
+        write_atomic(args.ready_file, json.dumps(ready).encode())
     closed.wait()
     log.info("stopping: servos to neutral, then relaxed")
     robot.shutdown()

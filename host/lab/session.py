@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import secrets
 import shutil
 import signal
@@ -29,11 +28,13 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from ...core.body import Body
 from ...core.files import write_atomic
 from ...core.modules import load_module_set
 from ...core.pulses import ServoMapping
+from ...sim.as_built import Gap, hidden_truth, truth_document
 from ...sim.geometry import build_geometry
 from ...sim.simulator import SimConfig
 from ..arena import load_arena
@@ -41,15 +42,14 @@ from ..camera import Intrinsics
 from ..registry import FILENAME
 from .arena_process import ArenaProcess, raise_priority
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
-from ...sim.as_built import Gap, hidden_truth, truth_document
 from .running import STATE, STOP_S, LabError, announce, holder, running_lab, withdraw
 from .world import SPACING_M, RobotSpec
 
 STATUS, TRUTH = "status.json", ".truth.json"
 ARENA, CAMERA = "arena.toml", "camera.toml"
 MAPPING = ServoMapping(neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096)  # every lab servo's [servo]
-READY_S = 90.0  # for a robotd to say "robotd ready" (a loaded machine imports numpy slowly)
-LISTENING = re.compile(r"listening on 127\.0\.0\.1:(\d+)")
+READY_S = 90.0  # for a robotd to get ready (a loaded machine imports numpy slowly)
+READY = "robotd.ready.json"  # in each robot's folder: robotd writes it once it serves its link (`--ready-file`)
 # The virtual camera: 1280x960, a barrel lens, tilted over the arena (host/lab/camera.py).
 LENS = Intrinsics(np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]]),
                   np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))
@@ -224,14 +224,12 @@ class Lab:
         body = self.specs[self.names[0]].body
         modules = load_module_set(SimConfig().modules)
         top = -build_geometry(body, modules).lowest_point + modules.core.size[2] / 2  # the core's top, standing
-        lines = ["# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and the",
-                 "# robot marker on each core's top (the registry's marker_id gives each robot's id).",
-                 'dictionary = "DICT_APRILTAG_36h11"', f'camera = "{CAMERA}"                # the virtual lens\'s true intrinsics',
-                 "max_speed_m_s = 0.5", "", "[robot_marker]", "id = 0", f"size_m = {ROBOT_MARKER_M}",
-                 f"height_m = {top:.4f}                 # the core's top: the marker lies on it, centred, top edge forward", ""]
-        for marker_id, x, y in self._floor():
-            lines += ["[[floor_marker]]", f"id = {marker_id}", f"x = {x}", f"y = {y}", f"size_m = {FLOOR_MARKER_M}", ""]
-        return "\n".join(lines)
+        arena = {"dictionary": "DICT_APRILTAG_36h11", "camera": CAMERA, "max_speed_m_s": 0.5,
+                 "robot_marker": {"id": 0, "size_m": ROBOT_MARKER_M, "height_m": round(top, 4)},  # on the core's top, top edge forward
+                 "floor_marker": [{"id": i, "x": x, "y": y, "size_m": FLOOR_MARKER_M} for i, x, y in self._floor()]}
+        return ("# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and the robot\n"
+                "# marker on each core's top (the registry's marker_id gives each robot's id); camera: the lens's true intrinsics.\n"
+                + tomli_w.dumps(arena))
 
     def _start_robotd(self, name: str) -> subprocess.Popen:
         home = self.folder / name
@@ -243,66 +241,40 @@ class Lab:
         write_atomic(config, self._robotd_toml(name, token).encode())
         with (home / "robotd.log").open("w") as log:
             # A session of its own: a Ctrl-C in the lab's terminal reaches the lab, which stops robotd in order.
-            process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+            (home / READY).unlink(missing_ok=True)
+            process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config), "--ready-file",
+                                        str(home / READY)],
                                        stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         self.priorities[name] = raise_priority(process.pid)
         return process
 
     def _robotd_toml(self, name: str, token: Path) -> str:
         count = len(self.specs[name].body.hinges)
-        return f"""# robotd of the virtual robot {name}, written by `robotctl lab`: its servos are the lab arena's.
-name = "{name}"
-body = {json.dumps(self.body_specs[name])}
-state_dir = {json.dumps(str(self.folder / name / "state"))}
-
-[driver]
-type = "lab"
-channels = {list(range(count))}
-address = "127.0.0.1:{self.servo_ports[name]}"
-robot = "{name}"
-
-[servo]
-neutral_us = {MAPPING.neutral_us}
-min_us = {MAPPING.min_us}
-max_us = {MAPPING.max_us}
-degrees_per_us = {MAPPING.degrees_per_us}
-
-[status]
-pin_factory = "mock"
-
-[link]
-tcp_port = 0                     # robotd takes a free port; robots.toml gets the one it listens on
-tcp_interface = "127.0.0.1"
-token_file = {json.dumps(str(token))}
-
-[realtime]                       # a lab machine shares its cpus: no SCHED_FIFO, no locked memory
-priority = 0
-lock_memory = false
-"""
+        config = {"name": name, "body": self.body_specs[name], "state_dir": str(self.folder / name / "state"),
+                  "driver": {"type": "lab", "channels": list(range(count)), "address": f"127.0.0.1:{self.servo_ports[name]}", "robot": name},
+                  "servo": asdict(MAPPING), "status": {"pin_factory": "mock"},
+                  "link": {"tcp_port": 0, "tcp_interface": "127.0.0.1", "token_file": str(token)},  # a free port, in the ready file
+                  "realtime": {"priority": 0, "lock_memory": False}}  # a lab machine shares its cpus: no SCHED_FIFO, no locked memory
+        return f"# robotd of the virtual robot {name}, written by `robotctl lab`: its servos are the lab arena's.\n" + tomli_w.dumps(config)
 
     def _wait_ready(self, name: str) -> int:
-        """The robotd's TCP port, once it has said "robotd ready"; its log's tail if it exits or takes too long."""
-        log, process = self.folder / name / "robotd.log", self.processes[name]
+        """The robotd's TCP port, once it has written its ready file; its log's tail if it exits or takes too long."""
+        ready, log, process = self.folder / name / READY, self.folder / name / "robotd.log", self.processes[name]
         deadline = time.monotonic() + READY_S
         while time.monotonic() < deadline:
-            text = log.read_text()
-            port = LISTENING.search(text)
-            if "robotd ready" in text and port:
-                return int(port.group(1))
+            if ready.exists():
+                return int(json.loads(ready.read_text())["tcp_port"])
             if process.poll() is not None:
                 raise LabError(f"robotd of {name} exited with status {process.returncode} before it was ready; "
-                               f"{log}:\n{_tail(text)}")
+                               f"{log}:\n{_tail(log.read_text())}")
             time.sleep(0.1)
         raise LabError(f"robotd of {name} did not get ready in {READY_S:g} s; {log}:\n{_tail(log.read_text())}")
 
     def _write_registry(self) -> None:
-        lines = ["# The virtual lab's robots, written by `robotctl lab`: run robotctl from this folder.",
-                 f'default = "{self.names[0]}"', ""]
-        for name in self.names:
-            lines += [f"[robots.{name}]", f"body = {json.dumps(self.body_specs[name])}",
-                      f'link = "socket://127.0.0.1:{self.ports[name]}"', f'token_file = "{name}.token"',
-                      f"marker_id = {self.marker_ids[name]}", ""]
-        write_atomic(self.folder / FILENAME, "\n".join(lines).encode())
+        robots = {name: {"body": self.body_specs[name], "link": f"socket://127.0.0.1:{self.ports[name]}", "token_file": f"{name}.token",
+                         "marker_id": self.marker_ids[name]} for name in self.names}
+        text = "# The virtual lab's robots, written by `robotctl lab`: run robotctl from this folder.\n"
+        write_atomic(self.folder / FILENAME, (text + tomli_w.dumps({"default": self.names[0], "robots": robots})).encode())
 
     def _state(self) -> dict:
         """lab.json, and the lab's entry in the machine's list: its pids, ports and streams."""
