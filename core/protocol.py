@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import socketserver
 import struct
 import zlib
 from collections.abc import Iterator
@@ -132,6 +133,14 @@ def _integer(digits: str) -> int:
     if len(digits.lstrip("-")) > MAX_DIGITS:
         raise ValueError(f"an integer of {len(digits)} digits (at most {MAX_DIGITS})")
     return int(digits)
+
+
+class TcpServer(socketserver.ThreadingTCPServer):
+    """The link's and the lab's servo socket's server: a thread per connection, rebinding a port in TIME_WAIT
+    at once (a restarted robotd must not wait a minute for its port)."""
+
+    allow_reuse_address = True
+    daemon_threads = True
 
 
 def read_token(path: str | None) -> bytes | None:

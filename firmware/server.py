@@ -14,7 +14,16 @@ from collections.abc import Callable
 
 from ..core.contract import Auth, Challenge, Nonce
 from ..core.errors import CommandError
-from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
+from ..core.protocol import (
+    IDLE_S,
+    REPLY,
+    REQUEST,
+    BadFrame,
+    Decoder,
+    Frame,
+    TcpServer,
+    encode,
+)
 from ..core.schema import dump, shown
 from .requests import parse, reply_id
 from .robot import Robot
@@ -115,9 +124,7 @@ def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -
             except OSError as exc:  # the client hung up or the network went away: nothing to answer any more
                 log.info("%s: connection lost (%s)", peer, exc.strerror or type(exc).__name__)
 
-    socketserver.ThreadingTCPServer.allow_reuse_address = True
-    server = socketserver.ThreadingTCPServer((host, port), Handler)
-    server.daemon_threads = True
+    server = TcpServer((host, port), Handler)
     return server
 
 

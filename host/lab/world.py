@@ -35,7 +35,7 @@ from ...core.body import BRICK, CORE, HINGE, Body
 from ...core.contract import Pulses, ServoHello, ServoRelax, servo_frame, servo_message
 from ...core.errors import CommandError
 from ...core.modules import load_module_set
-from ...core.protocol import REPLY, Decoder, Frame, encode
+from ...core.protocol import REPLY, Decoder, Frame, TcpServer, encode
 from ...core.pulses import ServoMapping
 from ...sim.as_built import NONE, Gap, RobotTruth, TrueServos, vary
 from ...sim.geometry import build_geometry
@@ -311,9 +311,7 @@ def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServ
                     robot.connected, robot.connection = False, None
                     lab._command(name, "relax")
 
-    socketserver.ThreadingTCPServer.allow_reuse_address = True
-    server = socketserver.ThreadingTCPServer(("127.0.0.1", 0), Handler)
-    server.daemon_threads = True
+    server = TcpServer(("127.0.0.1", 0), Handler)
     return server
 
 
