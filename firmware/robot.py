@@ -2,7 +2,7 @@
 
 `Robot.handle(message)` answers one request with a reply dict and never raises for bad input (the reply says
 what was wrong). What it composes holds the state: the controller store, the upload assembler, the calibration
-store, the control loop and its trial runner, the pose hold of the servo wizard's moves, the status panel.
+store, the control loop and its trial runner, the servo wizard's moves (held by the pose hold), the status panel.
 """
 
 from __future__ import annotations
@@ -15,15 +15,15 @@ from typing import Any
 from ..core import contract as c
 from ..core.errors import CommandError, ControllerError
 from ..core.protocol import MAX_PAYLOAD, VERSION
-from ..core.schema import dump, shown
+from ..core.schema import dump
 from ..core.topology import topology
 from .calibration import CalibrationStore
 from .config import RobotConfig
 from .controllers import ControllerStore
 from .fields import opening_pins
 from .loop import ControlLoop
+from .moves import ServoMoves
 from .panel import Panel
-from .pose_hold import PoseHold
 from .requests import parse, reply_id
 from .servos.base import ServoBank
 from .trials import TrialRunner
@@ -41,7 +41,8 @@ class Robot:
         self.calibration = CalibrationStore(config.calibration_file, self.hinges, config.mappings, config.body.name, config.name)
         self.servos = servos or config.servo_bank()
         self.loop = ControlLoop(config.pulse_map(self.calibration.servos), self.servos)
-        self.pose_hold = PoseHold(config.link.heartbeat_s, self._settle, clock)  # `clock`: the hold's deadlines (tests)
+        self.moves = ServoMoves(self.loop, self.hinges, config.body.name, config.link.heartbeat_s, lambda: self.running, clock)
+        self.pose_hold = self.moves.pose_hold
         self.panel = self._panel(pin_factory)
         self.trials = TrialRunner(self.loop, config.link.heartbeat_s, self.panel.show if self.panel else lambda running: None)
         self.realtime: dict = {}  # what robotd's real-time set-up was permitted (`realtime.apply`), for `hello`
@@ -49,8 +50,8 @@ class Robot:
         self._handlers: dict[type, Callable[[Any], object]] = {
             c.Hello: self.hello, c.Heartbeat: self.heartbeat, c.List: self.list, c.GetStatus: self.status, c.Upload: self.upload,
             c.Delete: self.delete, c.Get: self.get, c.Start: self.start, c.Stop: self.stop, c.Log: self.log,
-            c.GetCalibration: self.get_calibration, c.SetCalibration: self.set_calibration, c.SetPulse: self.set_pulse,
-            c.Neutral: self.neutral, c.Relax: self.relax,
+            c.GetCalibration: self.get_calibration, c.SetCalibration: self.set_calibration, c.SetPulse: self.moves.set_pulse,
+            c.Neutral: self.moves.neutral, c.Relax: self.moves.relax,
         }
 
     def _panel(self, pin_factory) -> Panel | None:
@@ -145,7 +146,7 @@ class Robot:
         """Stop a trial (its ramp out) or a held pose (`settle`): from where the servos are to neutral at the ramp
         speed, then limp."""
         self.trials.stop()
-        self.pose_hold.cancel(then=self._settle)
+        self.pose_hold.cancel(then=self.moves.settle)
         return c.Stopped(self.trials.last_log.stopped_by if self.trials.last_log else "")
 
     def log(self, request: c.Log) -> c.LogPage:
@@ -167,50 +168,10 @@ class Robot:
                                     dict(zip(self.hinges, self.config.mappings)))
 
     def set_calibration(self, request: c.SetCalibration) -> c.Calibrated:
-        self._idle("set_calibration")
+        self.moves.idle("set_calibration")
         written_at = self.calibration.set(request.calibration)
         self.loop.output.pulse_map = self.config.pulse_map(self.calibration.servos)  # the output keeps where the servos are
         return c.Calibrated(written_at)
-
-    def set_pulse(self, request: c.SetPulse) -> c.Held:
-        """One servo to a pulse width within its limits, the others at neutral, held unless renewed."""
-        if request.hinge not in self.hinges:
-            raise CommandError(f"set_pulse: field 'hinge': {shown(request.hinge)} is not a hinge of body {self.config.body.name} "
-                               f"({', '.join(self.hinges)})")
-        k = self.hinges.index(request.hinge)
-        pulses = self.loop.pulse_map.pose(k, request.pulse_us)
-        self._held("set_pulse", lambda: self.loop.output.write(pulses))
-        return c.Held(self.pose_hold.timeout_s, float(pulses[k]))
-
-    def neutral(self, request: c.Neutral) -> c.Held:
-        self._held("neutral", lambda: self.loop.output.write(self.loop.pulse_map.neutral))
-        return c.Held(self.pose_hold.timeout_s)
-
-    def relax(self, request: c.Relax) -> c.Empty:
-        def relax() -> None:
-            self._idle("relax")
-            self.loop.output.relax()
-
-        self.pose_hold.cancel(then=relax)
-        return c.Empty()
-
-    def _held(self, command: str, move: Callable[[], None]) -> None:
-        """A move outside trials, held by the watchdog; idleness is checked under the hold's lock, which `start`
-        takes too, so no held pose outlives the start of a trial."""
-        def idle_move() -> None:
-            self._idle(command)
-            move()
-
-        self.pose_hold.hold(idle_move)
-
-    def _settle(self) -> None:
-        """A held pose (or none) ramped to neutral, then the servos limp; a running trial owns the servos."""
-        if not self.running:
-            self.loop.settle()
-
-    def _idle(self, command: str) -> None:
-        if self.running:
-            raise CommandError(f"{command}: a trial is running; stop it first")
 
     def shutdown(self) -> None:
         """Stop any trial (neutral, then relaxed) and release the servos: SIGTERM, SIGINT, exit."""
