@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 
+from ..core import contract
 from .link import Link
 
 HEARTBEAT_S = 0.25  # four per second of robotd's default 1-s window
@@ -39,7 +40,7 @@ class Heartbeat:
             sent = time.monotonic()
             self.longest_gap = max(self.longest_gap, sent - self._last)
             try:
-                self.link.call("heartbeat")
+                self.link.send(contract.Heartbeat())
             except BaseException as exc:  # the link's errors, and bugs: both reach the trial's thread
                 self.error = exc
                 return

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.contract import Delete, List
 from ..core.controller import MAX_WEIGHT, Controller
 from ..core.errors import LinkError, RobotRefused, SettingsError, TrialError
 from ..sim.learners.base import to_weights
@@ -217,7 +218,7 @@ def _delete_candidate(link: Link) -> None:
     """The candidate off the robot, so that the direction has its one controller again (`robotctl trial` starts
     it); a robot out of reach keeps it, and the next refinement or upload replaces it."""
     try:
-        if CANDIDATE in link.call("list")["controllers"]:
-            link.call("delete", name=CANDIDATE)
+        if CANDIDATE in link.send(List()).controllers:
+            link.send(Delete(CANDIDATE))
     except (LinkError, RobotRefused):
         pass

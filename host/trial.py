@@ -25,8 +25,10 @@ from pathlib import Path
 import cv2
 
 from ..core.body import Body
+from ..core.contract import Get, GetStatus, List, Log, Start, Stop, StoredController, TrialLog
 from ..core.controller import parse_controller
 from ..core.errors import CaptureError, LinkError, NoReply, TrialError
+from ..core.schema import dump
 from .arena import Arena
 from .capture import FrameSource
 from .heartbeat import HEARTBEAT_S, Heartbeat
@@ -70,13 +72,13 @@ class TrialPlan:
     controller: str | None = None  # the stored controller to run, by name; None: the one held for the direction
 
 
-def held_controller(link: Link, direction_deg: float, name: str | None = None) -> tuple[str, dict]:
+def held_controller(link: Link, direction_deg: float, name: str | None = None) -> tuple[str, StoredController]:
     """The controller the robot holds for a direction (or under `name`, for that direction), or a refusal naming
     what it does hold."""
-    held = link.call("list")["controllers"]
+    held = link.send(List()).controllers
     if name is not None:
-        if name not in held or abs(held[name]["direction_deg"] - direction_deg) > 1e-9:
-            what = f"is for {held[name]['direction_deg']:g} deg" if name in held else "is not stored"
+        if name not in held or abs(held[name].direction_deg - direction_deg) > 1e-9:
+            what = f"is for {held[name].direction_deg:g} deg" if name in held else "is not stored"
             raise TrialError(f"{link.name}: controller {name!r} {what}, not for direction {direction_deg:g} deg")
         return name, held[name]
     matches = for_direction(held, direction_deg)
@@ -85,7 +87,7 @@ def held_controller(link: Link, direction_deg: float, name: str | None = None) -
                          f"({', '.join(matches)}): delete all but one (robotctl delete ROBOT NAME)")
     if matches:
         return matches[0], held[matches[0]]
-    holds = ", ".join(f"{n} ({i['direction_deg']:g} deg)" for n, i in held.items()) or "none"
+    holds = ", ".join(f"{n} ({i.direction_deg:g} deg)" for n, i in held.items()) or "none"
     raise TrialError(f"{link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
                      f"upload one with `robotctl upload`")
 
@@ -95,23 +97,23 @@ def clock_offset(link: Link) -> tuple[float, float]:
     best = None
     for _ in range(CLOCK_PINGS):
         sent = time.time()
-        robot_time = link.call("status")["time"]
+        robot_time = link.send(GetStatus()).time
         received = time.time()
         if best is None or received - sent < best[1]:
             best = (robot_time - (sent + received) / 2, received - sent)
     return best[0], best[1] / 2
 
 
-def simulated(link: Link, name: str, held: dict, body: Body, plan: TrialPlan) -> dict:
+def simulated(link: Link, name: str, held: StoredController, body: Body, plan: TrialPlan) -> dict:
     """What the simulator gives the controller for this trial's direction and duration: the learning run's own
     figure when it evaluated as long, else a simulation of the controller the robot holds (fetched with `get`).
     A fitness of another duration is not comparable: a 20-s trial goes a third of a 60-s one's way."""
-    if held.get("sim_fitness") is not None and held.get("sim_duration_s") == plan.duration_s:
-        return {"sim_fitness": held["sim_fitness"], "sim_duration_s": plan.duration_s, "sim_by": "the learning run"}
+    if held.sim_fitness is not None and held.sim_duration_s == plan.duration_s:
+        return {"sim_fitness": held.sim_fitness, "sim_duration_s": plan.duration_s, "sim_by": "the learning run"}
     from ..sim.simulator import SimConfig, evaluate
 
     try:
-        text = link.call("get", name=name)["controller"]
+        text = link.send(Get(name)).controller
     except RobotRefused as exc:  # a robotd from before `get`
         return {"sim_fitness": None, "sim_duration_s": None, "sim_by": f"not comparable: {exc.error}"}
     controller = parse_controller(text, f"{link.name}:{name}")
@@ -121,7 +123,7 @@ def simulated(link: Link, name: str, held: dict, body: Body, plan: TrialPlan) ->
 
 def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, plan: TrialPlan, folder: Path, db: TrialsDB,
               progress: Callable[[str, float, Fix | None], None] | None = None,
-              check: Callable[[dict], None] | None = None) -> TrialResult:
+              check: Callable[[TrialLog], None] | None = None) -> TrialResult:
     """One trial, written to `folder` and `db` once scored. `progress(phase, seconds, fix)` per frame: seconds into
     the rest, into the trial (up to its duration), or since its duration ended. `check(log)`, if given, runs once the
     robot has ended its trial, with its log, before anything is written: it raises TrialError for a trial that cannot
@@ -148,14 +150,14 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
             now = time.time()
             if phase is Phase.REST and stamp - first >= plan.rest_s:
                 phase = Phase.TRIAL
-                link.call("start", retry=False, name=name, duration=plan.duration_s, heartbeat=True)
+                link.send(Start(name=name, duration=plan.duration_s, heartbeat=True))
                 heartbeat.start()  # the start command was the first
                 started_at = now = time.time()
             elif phase.moving and now - started_at >= plan.duration_s:
                 phase = Phase.ENDING
                 if now - polled_at >= HEARTBEAT_S:
                     polled_at = now
-                    if not link.call("status")["running"]:
+                    if not link.send(GetStatus()).running:
                         phase, ended_at = Phase.ENDED, stamp
             if progress:
                 if phase is Phase.REST:
@@ -172,19 +174,21 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         heartbeat.stop()
         writer.release()
         writer = None
-        log = link.call("log", arrays=False)["log"]
-        if log["stopped_by"] != "end":
-            why = f"; {_no_heartbeat(heartbeat.longest_gap)}" if log["stopped_by"] == "heartbeat" else ""
-            raise TrialError(f"{link.name} stopped the trial early (stopped by: {log['stopped_by']}){why}; it is not scored")
+        log = link.send(Log(arrays=False)).log
+        if log.stopped_by != "end":
+            why = f"; {_no_heartbeat(heartbeat.longest_gap)}" if log.stopped_by == "heartbeat" else ""
+            raise TrialError(f"{link.name} stopped the trial early (stopped by: {log.stopped_by}){why}; it is not scored")
         if check is not None:
             check(log)
         track.finish()
-        track.t0 = track.rest_until = log["start_wall"] - offset
-        track.rest_from = max(log["rest_wall"] - offset, track.t0 - START_POSE_S)  # the end of robotd's rest after its ramp in: the start pose
+        track.t0 = track.rest_until = log.start_wall - offset
+        # the end of robotd's rest after its ramp in: the start pose
+        track.rest_from = max(log.rest_wall - offset, track.t0 - START_POSE_S)
         info = {
-            "robot": entry.name, "body": entry.body.name, "repetition": db.next_repetition(entry.name, controller["weights_sha256"], plan.direction_deg),
-            "controller": {"name": name, **controller, **simulated(link, name, controller, entry.body, plan)},
-            "started_at": track.t0, "stopped_by": log["stopped_by"], "overruns": log["overruns"],
+            "robot": entry.name, "body": entry.body.name,
+            "repetition": db.next_repetition(entry.name, controller.weights_sha256, plan.direction_deg),
+            "controller": {"name": name, **dump(controller), **simulated(link, name, controller, entry.body, plan)},
+            "started_at": track.t0, "stopped_by": log.stopped_by, "overruns": log.overruns,
             "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty}, "camera_source": source.name,
             "camera_fps": source.fps, "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(heartbeat.longest_gap, 4)},
         }
@@ -238,7 +242,7 @@ def _link_lost(robot: str, phase: Phase, exc: LinkError) -> str:
 def _stop_quietly(link: Link) -> str:
     """Stops the robot's trial (ramp to neutral, then relaxed); what became of it, for a refusal's message."""
     try:
-        link.call("stop")
+        link.send(Stop())
         return f"; {link.name} was stopped: its servos ramp to neutral and relax"
     except (OSError, RobotRefused) as exc:
         return f"; stopping {link.name} failed ({exc}): its heartbeat watchdog stops it and relaxes the servos"

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import base64
 import hashlib
+from dataclasses import dataclass
 from pathlib import Path
 
+from ..core.contract import Controllers, Delete, List, StoredController, Upload
 from ..core.controller import Controller, ControllerError, parse_controller
 from ..core.errors import SettingsError
 from ..core.protocol import CONTROLLER_NAME, MAX_UPLOAD
@@ -24,14 +26,21 @@ from .registry import RobotEntry
 CHUNK = 4096  # bytes of file per frame: well under a second at 115200 baud
 
 
+@dataclass(frozen=True)
+class _Chunk(Upload):
+    """An `upload` the link does not send again after a lost reply: `_send` restarts the whole file instead."""
+
+    retry = False
+
+
 def direction_name(direction_deg: float) -> str:
     """The stored name of a direction's controller (`d-20`, `d40`, `d0`): a new one replaces the old."""
     return f"d{direction_deg + 0.0:g}"  # + 0.0: -0.0 is d0
 
 
-def for_direction(held: dict[str, dict], direction_deg: float) -> list[str]:
+def for_direction(held: dict[str, StoredController], direction_deg: float) -> list[str]:
     """The names of the held controllers (a robot's `list` reply) for a direction."""
-    return [name for name, info in held.items() if abs(info["direction_deg"] - direction_deg) < 1e-9]
+    return [name for name, info in held.items() if abs(info.direction_deg - direction_deg) < 1e-9]
 
 
 def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> list[tuple[Path, str, bytes, float]]:
@@ -71,15 +80,16 @@ def _send(link: Link, name: str, data: bytes) -> None:
     for attempt in range(1 + link.retries):
         try:
             for index, piece in enumerate(pieces):
-                link.call("upload", retry=False, name=name, sha256=sha, index=index,
-                          data=base64.b64encode(piece).decode(), last=index == len(pieces) - 1)
+                link.send(_Chunk(name=name, sha256=sha, index=index, data=base64.b64encode(piece).decode(),
+                                 last=index == len(pieces) - 1))
             return
         except NoReply:
             if attempt == link.retries:
                 raise
 
 
-def _displaced(held: dict[str, dict], files: list[tuple[Path, str, bytes, float]], replace: bool) -> dict[str, list[str]]:
+def _displaced(held: dict[str, StoredController], files: list[tuple[Path, str, bytes, float]],
+               replace: bool) -> dict[str, list[str]]:
     """Per file name, the stored controllers of another name for its direction: refused unless `replace`."""
     displaced = {}
     for path, name, _, direction in files:
@@ -95,20 +105,20 @@ def _displaced(held: dict[str, dict], files: list[tuple[Path, str, bytes, float]
 
 
 def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], names: list[str] | None = None,
-                       replace: bool = False) -> dict:
+                       replace: bool = False) -> Controllers:
     """Validate all files (nothing is sent if any is bad or would sit beside another controller for its
     direction, unless `replace`), store each as `d<direction>` (or the name given), delete what each
     replaces, and return the robot's `list` reply."""
     files = _checked(entry, [Path(p) for p in paths], names)
-    displaced = _displaced(link.call("list")["controllers"], files, replace)
+    displaced = _displaced(link.send(List()).controllers, files, replace)
     for path, name, data, _ in files:
         try:
             _send(link, name, data)
         except RobotRefused as exc:
             raise RobotRefused(f"{path}: {exc}", exc.error) from None
         for other in displaced[name]:
-            link.call("delete", name=other)
-    return link.call("list")
+            link.send(Delete(other))
+    return link.send(List())
 
 
 def send_controller(link: Link, entry: RobotEntry, controller: Controller, name: str) -> None:
@@ -118,13 +128,13 @@ def send_controller(link: Link, entry: RobotEntry, controller: Controller, name:
     _send(link, name, controller.dumps().encode())
 
 
-def delete_controllers(link: Link, names: list[str]) -> dict:
+def delete_controllers(link: Link, names: list[str]) -> Controllers:
     """Delete the named controllers (every name is checked to be stored first) and return the `list` reply."""
-    held = link.call("list")["controllers"]
+    held = link.send(List()).controllers
     missing = [n for n in names if n not in held]
     if missing:
         raise SettingsError(f"the robot holds no controller named {', '.join(map(repr, missing))} "
                             f"(it holds: {', '.join(held) or 'none'})")
     for name in names:
-        link.call("delete", name=name)
-    return link.call("list")
+        link.send(Delete(name))
+    return link.send(List())

@@ -3,18 +3,23 @@ with the fake PCA9685: scripted sessions, a redone hinge, a quit, a lost link an
 hinge order and names it goes by."""
 
 import json
+import math
 import re
 import signal
 import socket
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import pexpect
 import pytest
 from click.testing import CliRunner
 from conftest import start_robotd
 from robotctl.core.body import load_body
+from robotctl.core.contract import Calibration, CalibrationInForce, GetCalibration, Neutral, SetCalibration
+from robotctl.core.pulses import ServoCalibration
+from robotctl.core.schema import dump
 from robotctl.host.calibration.hinges import hinge_places
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
@@ -82,19 +87,19 @@ class Wizard:
         return self.child.before
 
 
-def stored(robotd, tmp_path) -> dict:
+def stored(robotd, tmp_path) -> CalibrationInForce:
     """What robotd holds, asked over a fresh connection: get_calibration's reply."""
     (directory := tmp_path / "check").mkdir(exist_ok=True)
     with connect(load_registry(robotd.registry(directory)).robot(None)) as link:
-        return link.call("get_calibration")
+        return link.send(GetCalibration())
 
 
 def set_calibration(robotd, tmp_path, offset: float = 7.0) -> bytes:
     """A previous calibration (every hinge `offset` us, limits 1000-2000 us); the robot's file's bytes."""
-    servos = {h: {"offset_us": offset, "direction": 1, "safe_min_us": 1000.0, "safe_max_us": 2000.0} for h in HINGES}
+    servos = {h: ServoCalibration(offset_us=offset, direction=1, safe_min_us=1000.0, safe_max_us=2000.0) for h in HINGES}
     (directory := tmp_path / "setup").mkdir(exist_ok=True)
     with connect(load_registry(robotd.registry(directory)).robot(None)) as link:
-        link.call("set_calibration", calibration={"servos": servos})
+        link.send(SetCalibration(Calibration(servos=servos)))
     return (robotd.state_dir / "calibration.json").read_bytes()
 
 
@@ -128,28 +133,28 @@ def test_a_scripted_session_stores_the_calibration_and_drives_the_chip(robotd, t
     finished = time.monotonic()
 
     reply = stored(robotd, tmp_path)
-    servos = reply["calibration"]["servos"]
-    assert servos["Leg00Joint"] == {"offset_us": 32.0, "direction": 1, "safe_min_us": -float("inf"), "safe_max_us": float("inf")}
-    assert servos["Leg01Joint"]["offset_us"] == -21.0 and servos["Leg01Joint"]["direction"] == -1
-    assert servos["Leg10Joint"] == {"offset_us": 3.0, "direction": 1, "safe_min_us": 1506.0, "safe_max_us": 1557.0}
-    assert all(servos[h]["offset_us"] == 0.0 and servos[h]["direction"] == 1 for h in HINGES[3:])
-    assert reply["calibrated"] and reply["calibrated_at"] == reply["calibration"]["written_at"]
+    servos = reply.calibration.servos
+    assert servos["Leg00Joint"] == ServoCalibration(offset_us=32.0, direction=1, safe_min_us=-math.inf, safe_max_us=math.inf)
+    assert servos["Leg01Joint"].offset_us == -21.0 and servos["Leg01Joint"].direction == -1
+    assert servos["Leg10Joint"] == ServoCalibration(offset_us=3.0, direction=1, safe_min_us=1506.0, safe_max_us=1557.0)
+    assert all(servos[h].offset_us == 0.0 and servos[h].direction == 1 for h in HINGES[3:])
+    assert reply.calibrated and reply.calibrated_at == reply.calibration.written_at
     on_robot = json.loads((robotd.state_dir / "calibration.json").read_text())
-    assert on_robot["servos"] == servos and on_robot["written_at"] == reply["calibrated_at"]
+    assert on_robot["servos"] == dump(servos) and on_robot["written_at"] == reply.calibrated_at
     local = json.loads((tmp_path / "calibration" / "spider9-a.json").read_text())
-    assert local["servos"] == servos and local["written_at"] == reply["calibrated_at"]
+    assert local["servos"] == dump(servos) and local["written_at"] == reply.calibrated_at
     assert local["robot"] == "spider9-a" and local["body"] == "spider9" and local["fingerprint"].startswith("sha256:")
 
     result = CliRunner().invoke(cli, ["status", "--registry", str(registry)])
-    assert f"calibrated: yes, written {reply['calibrated_at']}" in result.output
+    assert f"calibrated: yes, written {reply.calibrated_at}" in result.output
     with connect(load_registry(registry).robot(None)) as link:
         before_neutral = time.monotonic()
-        link.call("neutral")
+        link.send(Neutral())
         after_neutral = time.monotonic()
     history = recorded(robotd)
     assert [width_at(history, c, before_neutral) for c in range(8)] == [0.0] * 8  # the wizard left them relaxed
     neutral = [width_at(history, c, after_neutral) for c in range(8)]
-    expected = [NEUTRAL[h] + servos[h]["offset_us"] for h in HINGES]
+    expected = [NEUTRAL[h] + servos[h].offset_us for h in HINGES]
     assert neutral == pytest.approx(expected, abs=CHIP_US)  # the daemon maps angle 0 through the calibration
     leg00 = [w for t, c, w in history if c == 0 and t < finished]
     assert any(abs(w - (1533 + 32 + 104.2)) < CHIP_US for w in leg00)  # the direction check: +10 deg = 104 us
@@ -157,15 +162,15 @@ def test_a_scripted_session_stores_the_calibration_and_drives_the_chip(robotd, t
 
 def test_hinge_redoes_one_and_keeps_the_others(robotd, tmp_path):
     set_calibration(robotd, tmp_path, offset=7.0)
-    before = stored(robotd, tmp_path)["calibration"]["servos"]
+    before = stored(robotd, tmp_path).calibration.servos
     wizard = Wizard(robotd.registry(tmp_path), "--hinge", "Leg10Joint")
     wizard.expect("1 of 8 hinge(s)")
     wizard.hinge(1, "Leg10Joint", ["+", "+"], offset=7.0, direction="n", total=1)
     wizard.expect_row("Leg00Joint", "+7", "+0.67", "+1", "1000", "2000", "(kept)")
     wizard.expect_row("Leg10Joint", "+27", "+2.59", "-1", "1000", "2000\r\n")
     assert wizard.finish() == 0, wizard.output
-    after = stored(robotd, tmp_path)["calibration"]["servos"]
-    assert after["Leg10Joint"] == {**before["Leg10Joint"], "offset_us": 27.0, "direction": -1}  # limits kept
+    after = stored(robotd, tmp_path).calibration.servos
+    assert after["Leg10Joint"] == replace(before["Leg10Joint"], offset_us=27.0, direction=-1)  # limits kept
     assert {h: c for h, c in after.items() if h != "Leg10Joint"} == {h: c for h, c in before.items() if h != "Leg10Joint"}
 
 
@@ -272,7 +277,7 @@ def test_a_killed_robotd_leaves_the_old_calibration(robotd, tmp_path):
     assert "calibration lost the link at Leg10Joint (hinge 3 of 8)" in wizard.output and "nothing was written" in wizard.output
     assert (robotd.state_dir / "calibration.json").read_bytes() == old
     robotd.process = start_robotd(robotd.state_dir / "robotd.toml", robotd.state_dir / "robotd-again.log")  # back up
-    assert stored(robotd, tmp_path)["calibration"]["servos"]["Leg01Joint"]["offset_us"] == 7.0
+    assert stored(robotd, tmp_path).calibration.servos["Leg01Joint"].offset_us == 7.0
 
 
 def test_the_wizard_needs_a_terminal_and_a_hinge_of_the_body(tmp_path):

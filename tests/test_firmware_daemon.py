@@ -21,6 +21,7 @@ from click.testing import CliRunner
 from conftest import TOKEN, free_port, robotd_config, start_robotd
 from controllers import random_controller
 from robotctl.core.body import load_body
+from robotctl.core.contract import Auth, GetStatus, Hello, Log, Request, Start, Upload
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.core.runtime import REST_S
 from robotctl.firmware.config import load_config
@@ -44,9 +45,9 @@ def next_reply(host: Link) -> dict:
     raise TimeoutError("no reply")
 
 
-def refusal(host: Link, cmd: str, **args) -> str:
+def refusal(host: Link, request: Request) -> str:
     with pytest.raises(RobotRefused) as refused:
-        host.call(cmd, **args)
+        host.send(request)
     return refused.value.error
 
 
@@ -56,15 +57,15 @@ def controller_bytes(direction=-20.0) -> bytes:
 
 def test_tcp_needs_the_token(robotd):
     host = link(robotd.tcp_url)
-    assert "authentication required" in refusal(host, "hello")
-    assert refusal(host, "auth", hmac="00" * 32) == "authentication refused"  # no challenge yet
+    assert "authentication required" in refusal(host, Hello())
+    assert refusal(host, Auth(hmac="00" * 32)) == "authentication refused"  # no challenge yet
     with pytest.raises(RobotRefused, match="wrong token"):
         host.authenticate(b"the-wrong-secret-entirely-0000")
-    assert "authentication required" in refusal(host, "start", direction=0)
+    assert "authentication required" in refusal(host, Start(direction=0))
     host.authenticate(TOKEN.encode())
-    assert host.call("hello")["robot"] == "spider9-a"
+    assert host.send(Hello()).robot == "spider9-a"
     other = link(robotd.tcp_url)  # authentication is per connection
-    assert "authentication required" in refusal(other, "hello")
+    assert "authentication required" in refusal(other, Hello())
     robotd.process.terminate()
     robotd.process.wait(timeout=15)
     assert "authentication refused" in robotd.log.read_text()
@@ -74,24 +75,24 @@ def test_tcp_needs_the_token(robotd):
 def test_a_full_cycle_over_tcp_and_a_clean_sigterm(robotd):
     host = link(robotd.tcp_url)
     host.authenticate(TOKEN.encode())
-    hello = host.call("hello")
-    assert hello["robot"] == "spider9-a" and hello["controllers"] == {}
+    hello = host.send(Hello())
+    assert hello.robot == "spider9-a" and hello.controllers == {}
     data = controller_bytes()
     for index in range(0, 3):
         piece = data[index * len(data) // 3 : (index + 1) * len(data) // 3]
-        reply = host.call("upload", name="m20", sha256=hashlib.sha256(data).hexdigest(), index=index,
-                          data=base64.b64encode(piece).decode(), last=index == 2)
-    assert reply["stored"] == "m20"
-    started = host.call("start", retry=False, direction=-20, duration=1.0)
-    assert host.call("status")["running"] is True
+        reply = host.send(Upload(name="m20", sha256=hashlib.sha256(data).hexdigest(), index=index,
+                                 data=base64.b64encode(piece).decode(), last=index == 2))
+    assert reply.stored == "m20"
+    started = host.send(Start(direction=-20, duration=1.0))
+    assert host.send(GetStatus()).running is True
     deadline = time.monotonic() + 15  # ramp out, 1 s of trial, ramp back
-    while (status := host.call("status"))["running"] and time.monotonic() < deadline:
+    while (status := host.send(GetStatus())).running and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert status["running"] is False and status["stopped_by"] == "end"
-    log = host.call("log")["log"]
-    assert log["ticks"] > 40 and 0 <= log["rest_wall"] - started["start_time"] < 1.0  # the ramp in, then the rest
-    assert log["start_wall"] - log["rest_wall"] == pytest.approx(REST_S, abs=0.05)
-    host.call("start", retry=False, name="m20", duration=30)
+    assert status.running is False and status.stopped_by == "end"
+    log = host.send(Log()).log
+    assert log.ticks > 40 and 0 <= log.rest_wall - started.start_time < 1.0  # the ramp in, then the rest
+    assert log.start_wall - log.rest_wall == pytest.approx(REST_S, abs=0.05)
+    host.send(Start(name="m20", duration=30))
     time.sleep(0.3)
     robotd.process.send_signal(15)  # SIGTERM mid-trial
     assert robotd.process.wait(timeout=15) == 0
@@ -112,16 +113,17 @@ def test_garbage_gets_an_error_reply_and_the_daemon_keeps_answering(robotd):
     host.line.write(b"\x00garbage" + bytes(broken))
     reply = next_reply(host)
     assert reply["id"] is None and "bad frame" in reply["error"]
-    assert host.call("hello")["ok"]
-    assert "unknown command" in refusal(host, "launch")
+    host.send(Hello())
+    with pytest.raises(RobotRefused, match="unknown command"):
+        host._exchange("launch", {}, retry=False)  # no request type has it
 
 
 def test_the_serial_link_over_a_pty(robotd):
     """robotd opens its pty's device path like a real serial port, and so does the host (the null modem of
     tests/conftest.py joins them); the serial line needs no token."""
     with link(robotd.serial_url) as host:
-        hello = host.call("hello")
-    assert hello["robot"] == "spider9-a" and hello["body"] == "spider9"
+        hello = host.send(Hello())
+    assert hello.robot == "spider9-a" and hello.body == "spider9"
 
 
 def test_a_serial_device_that_cannot_be_opened_is_a_clear_error(tmp_path):
@@ -159,8 +161,8 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path, qu
             requests = [{"name": "c", "sha256": hashlib.sha256(data).hexdigest(), "index": index,
                          "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1} for index, piece in enumerate(pieces)]
             if attempt == 0:  # the first version must be stored whole: every reply is awaited
-                replies = [host.call("upload", **request) for request in requests]
-                assert replies[-1]["stored"] == "c"
+                replies = [host.send(Upload(**request)) for request in requests]
+                assert replies[-1].stored == "c"
             else:  # the chunks up to a random one are sent without waiting, then robotd is killed
                 kill_after = rng.randint(1, len(pieces) + 1)
                 for request in requests[:kill_after]:
@@ -246,7 +248,7 @@ def test_a_client_that_hangs_up_is_one_log_line(tmp_path, caplog, capsys):
                 client.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))  # close = reset
                 client.close()
             with Link(f"socket://127.0.0.1:{server.server_address[1]}") as link:
-                assert link.call("hello")["body"] == "spider9"
+                assert link.send(Hello()).body == "spider9"
         lost = [r for r in caplog.records if "connection lost" in r.getMessage()]
         assert 1 <= len(lost) <= 5 and all("\n" not in r.getMessage() for r in lost)
         assert "Traceback" not in capsys.readouterr().err

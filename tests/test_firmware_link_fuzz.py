@@ -15,7 +15,8 @@ import zlib
 
 from conftest import TOKEN, request_fields
 from robotctl.core.protocol import CRC, HEADER, MAGIC, REPLY, REQUEST, VERSION, Decoder, Frame, encode
-from robotctl.core.contract import COMMANDS
+from robotctl.core.contract import COMMANDS, Calibration, GetCalibration, GetStatus, Hello, SetCalibration, Upload
+from robotctl.core.pulses import ServoCalibration
 from test_firmware_daemon import controller_bytes, link
 
 HINGE = "Leg00Joint"
@@ -131,8 +132,10 @@ def test_more_than_ten_thousand_fuzzed_frames_over_both_links(robotd):
     with link(robotd.tcp_url) as host:
         host.authenticate(TOKEN.encode())
         data = controller_bytes(direction=40.0)  # a stored controller the fuzz must leave alone (and must not start)
-        host.call("upload", name="plus40", sha256=hashlib.sha256(data).hexdigest(), index=0, data=base64.b64encode(data).decode(), last=True)
-        host.call("set_calibration", calibration={"servos": {h: {"offset_us": 4.0} for h in host.call("get_calibration")["mappings"]}})
+        host.send(Upload(name="plus40", sha256=hashlib.sha256(data).hexdigest(), index=0, data=base64.b64encode(data).decode(),
+                         last=True))
+        servos = {h: ServoCalibration(offset_us=4.0) for h in host.send(GetCalibration()).mappings}
+        host.send(SetCalibration(Calibration(servos=servos)))
     before = stored_files(robotd.state_dir)
     rng = random.Random(12)
     sent = 0
@@ -157,8 +160,8 @@ def test_more_than_ten_thousand_fuzzed_frames_over_both_links(robotd):
     assert sent >= 10_000
     with link(robotd.tcp_url) as host:
         host.authenticate(TOKEN.encode())
-        assert host.call("hello")["robot"] == "spider9-a"
-        assert host.call("status")["running"] is False
+        assert host.send(Hello()).robot == "spider9-a"
+        assert host.send(GetStatus()).running is False
     assert stored_files(robotd.state_dir) == before  # no controller, calibration or upload changed
     robotd.process.terminate()
     assert robotd.process.wait(timeout=15) == 0

@@ -10,6 +10,7 @@ import time
 
 import pytest
 from conftest import TOKEN
+from robotctl.core.contract import SetPulse
 from robotctl.core.pulses import ServoCalibration
 from robotctl.firmware.config import load_config
 from test_firmware_daemon import link
@@ -105,7 +106,7 @@ def test_sigterm_to_robotd_while_a_pose_is_held_ramps_it_down(robotd):
     """The real daemon process: SIGTERM while the wizard holds a servo at 2100 us."""
     with link(robotd.tcp_url) as host:
         host.authenticate(TOKEN.encode())
-        assert host.call("set_pulse", hinge="Leg10Joint", pulse_us=2100)["pulse_us"] == 2100
+        assert host.send(SetPulse(hinge="Leg10Joint", pulse_us=2100)).pulse_us == 2100
         robotd.process.send_signal(signal.SIGTERM)
         assert robotd.process.wait(timeout=15) == 0
     history = json.loads(robotd.record.read_text())["0x40"]

@@ -14,6 +14,7 @@ import threading
 
 import pytest
 from conftest import free_port, robotd_config, start_robotd
+from robotctl.core.contract import Hello
 from robotctl.firmware import daemon, realtime
 from robotctl.firmware.config import load_config
 from robotctl.firmware.realtime import RealtimeConfig
@@ -184,11 +185,11 @@ def test_robotd_logs_its_real_time_and_hello_reports_it(tmp_path):
     process = start_robotd(config, tmp_path / "robotd.log")
     try:
         with Link(f"socket://127.0.0.1:{port}", timeout=10, retries=0) as host:
-            hello = host.call("hello")
+            hello = host.send(Hello())
     finally:
         process.terminate()
         process.wait(timeout=15)
     log = (tmp_path / "robotd.log").read_text()
     assert "real time: affinity: cpu 4096 is not one of this process's cpus" in log and "real time: trials at " in log
-    assert hello["realtime"]["affinity"] is None
-    assert any(f.startswith("affinity: cpu 4096") for f in hello["realtime"]["fallbacks"])
+    assert hello.realtime["affinity"] is None
+    assert any(f.startswith("affinity: cpu 4096") for f in hello.realtime["fallbacks"])

@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 from scene import video_prefix, write_arena
 
+from robotctl.core.contract import GetStatus, List
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
@@ -66,9 +67,9 @@ def test_trial_end_to_end(robotd, tmp_path, camera_video):
     # 60-s evaluation, is not comparable).
     entry = load_registry(registry).robot("spider9-a")
     with connect(entry) as link:
-        held = link.call("list")["controllers"]["d0"]
-        assert link.call("status")["running"] is False
-    assert summary["controller"]["weights_sha256"] == held["weights_sha256"] and held["sim_duration_s"] == 60.0
+        held = link.send(List()).controllers["d0"]
+        assert link.send(GetStatus()).running is False
+    assert summary["controller"]["weights_sha256"] == held.weights_sha256 and held.sim_duration_s == 60.0
     simulated = evaluate(entry.body, load_controller(GAIT), 0.0, 4.0).score.fitness
     assert summary["controller"]["sim_fitness"] == pytest.approx(simulated, abs=1e-9)
     assert summary["controller"]["sim_duration_s"] == 4.0 and summary["controller"]["sim_by"] == "simulated for this trial"
@@ -114,8 +115,8 @@ def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robot
                      "--output", out, "--registry", registry)
     assert code != 0 and "the frames ended before the trial did" in text
     with connect(load_registry(registry).robot(None)) as link:
-        status = link.call("status")
-    assert status["running"] is False and status["stopped_by"] == "stop"
+        status = link.send(GetStatus())
+    assert status.running is False and status.stopped_by == "stop"
     assert [p.name for p in out.iterdir()] == ["trials.sqlite"] and TrialsDB(out / "trials.sqlite").trials() == []
 
 

@@ -13,8 +13,10 @@ from conftest import free_port
 from controllers import random_controller
 
 import robotctl.host.upload
+from robotctl.core.contract import Delete, GetStatus, List, Start, Stop, StoredController
 from robotctl.core.controller import ControllerError
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
+from robotctl.core.schema import dump
 from robotctl.host.cli import cli
 from robotctl.host.link import Link, LinkError, NoReply, RobotRefused, connect
 from robotctl.host.registry import RegistryError, load_registry
@@ -30,11 +32,11 @@ def run(*args):
     return CliRunner().invoke(cli, [str(a) for a in args])
 
 
-def held(robotd) -> dict:
+def held(robotd) -> dict[str, StoredController]:
     """What the robot stores, asked over a fresh connection."""
     (directory := robotd.state_dir.parent / "check").mkdir(exist_ok=True)
     with connect(load_registry(robotd.registry(directory)).robot(None)) as link:
-        return link.call("list")["controllers"]
+        return link.send(List()).controllers
 
 
 @pytest.fixture
@@ -70,11 +72,11 @@ def test_upload_through_the_cli_then_status_shows_it(robotd, tmp_path, over):
 def test_upload_through_the_library_replaces_a_directions_controller(robotd, tmp_path):
     entry = load_registry(robotd.registry(tmp_path)).robot("spider9-a")
     with connect(entry) as link:
-        assert link.hello["robot"] == "spider9-a" and link.hello["time"] > 0
-        first = upload_controllers(link, entry, [controller_file(tmp_path / "a.json", seed=1)])["controllers"]
-        second = upload_controllers(link, entry, [controller_file(tmp_path / "b.json", seed=2)])["controllers"]
-        named = upload_controllers(link, entry, [tmp_path / "a.json"], names=["keep"], replace=True)["controllers"]
-    assert list(first) == list(second) == ["d-20"] and first["d-20"]["weights_sha256"] != second["d-20"]["weights_sha256"]
+        assert link.hello.robot == "spider9-a" and link.hello.time > 0
+        first = upload_controllers(link, entry, [controller_file(tmp_path / "a.json", seed=1)]).controllers
+        second = upload_controllers(link, entry, [controller_file(tmp_path / "b.json", seed=2)]).controllers
+        named = upload_controllers(link, entry, [tmp_path / "a.json"], names=["keep"], replace=True).controllers
+    assert list(first) == list(second) == ["d-20"] and first["d-20"].weights_sha256 != second["d-20"].weights_sha256
     assert named == {"keep": first["d-20"]}  # one controller per direction: the replaced d-20 is gone
 
 
@@ -88,8 +90,8 @@ def test_upload_json_and_a_name(robotd, tmp_path):
 def test_stop_ends_a_running_trial(robotd, tmp_path, stored):
     registry = robotd.registry(tmp_path)
     with connect(load_registry(registry).robot(None)) as link:
-        link.call("start", retry=False, direction=-20, duration=60)
-        assert link.call("status")["running"] is True
+        link.send(Start(direction=-20, duration=60))
+        assert link.send(GetStatus()).running is True
     result = run("stop", "spider9-a", "--registry", registry)
     assert result.exit_code == 0 and "spider9-a: trial stopped" in result.output
     status = json.loads(run("status", "--registry", registry, "--json").output)
@@ -223,7 +225,7 @@ def test_a_transient_link_error_is_retried_and_the_upload_succeeds(robotd, tmp_p
     entry = load_registry(robotd.registry(tmp_path, link=proxy.url)).robot(None)
     path = controller_file(tmp_path / "c.json", 40.0)
     with connect(entry, timeout=1) as link:  # a lost reply costs one timeout
-        controllers = upload_controllers(link, entry, [path])["controllers"]
+        controllers = upload_controllers(link, entry, [path]).controllers
     assert proxy.eaten == 1
     assert list(controllers) == ["d40"] and (robotd.state_dir / "controllers" / "d40.json").read_bytes() == path.read_bytes()
 
@@ -234,16 +236,16 @@ def test_a_start_is_not_sent_twice(robotd, tmp_path, stored):
     entry = load_registry(robotd.registry(tmp_path, link=proxy.url)).robot(None)
     with connect(entry, timeout=1) as link:  # a lost reply costs one timeout
         with pytest.raises(NoReply, match="'start' may or may not have been carried out"):
-            link.call("start", retry=False, direction=-20, duration=60)
-        assert link.call("status")["running"] is True  # it was: the reply alone was lost
-        link.call("stop")
+            link.send(Start(direction=-20, duration=60))
+        assert link.send(GetStatus()).running is True  # it was: the reply alone was lost
+        link.send(Stop())
 
 
 def test_the_errors_are_the_documented_types(robotd, tmp_path):
     assert issubclass(NoReply, LinkError) and issubclass(LinkError, OSError)
     assert issubclass(RegistryError, ValueError) and issubclass(RobotRefused, RuntimeError)
     with Link(robotd.serial_url, timeout=5) as link, pytest.raises(RobotRefused) as refusal:
-        link.call("delete", name="nothing-here")
+        link.send(Delete("nothing-here"))
     assert refusal.value.error == "no controller named 'nothing-here'" and "refused 'delete'" in str(refusal.value)
     entry = load_registry(robotd.registry(tmp_path)).robot(None)
     with connect(entry) as link, pytest.raises(ControllerError, match="cannot read controller file"):
@@ -260,8 +262,8 @@ def test_a_second_controller_for_a_direction_is_refused_unless_it_replaces(robot
     result = run("upload", "spider9-a", new, "--name", "gait2", "--replace", "--json", "--registry", registry)
     assert result.exit_code == 0, result.output
     now = json.loads(result.output)["controllers"]
-    assert list(now) == ["gait2"] and now["gait2"]["weights_sha256"] != stored["d-20"]["weights_sha256"]
-    assert held(robotd) == now
+    assert list(now) == ["gait2"] and now["gait2"]["weights_sha256"] != stored["d-20"].weights_sha256
+    assert dump(held(robotd)) == now
 
 
 def test_delete_removes_named_controllers_and_refuses_unknown_ones(robotd, tmp_path, stored):

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from robotctl.core.body import load_body
+from robotctl.core.contract import GetStatus, Start, TrialLog
 from robotctl.core.errors import ConfigError
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.firmware.servos import parse_backend
@@ -356,9 +357,9 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
 
         start = core()
         link = connect(load_registry(folder / "robots.toml").robot("spider9"))
-        link.call("start", retry=False, name="d0", duration=4)
-        wait_for(lambda: not link.call("status")["running"], timeout=60, what="the trial's end")
-        assert link.call("status")["stopped_by"] == "end"
+        link.send(Start(name="d0", duration=4))
+        wait_for(lambda: not link.send(GetStatus()).running, timeout=60, what="the trial's end")
+        assert link.send(GetStatus()).stopped_by == "end"
         link.close()
         time.sleep(2.5)  # status.json is written every second
         moved = float(np.linalg.norm(core() - start))
@@ -644,8 +645,8 @@ def test_a_trial_during_which_the_lab_s_physics_or_robotd_fell_behind_is_refused
     if refused:
         with pytest.raises(TrialError, match=rf"physics did not keep the wall clock during it \({late} of 4000 steps .* "
                                              rf"{dropped:.2f} s given up\)"):
-            watch.check({"ticks": 1000, "overruns": 0})
+            watch.check(TrialLog(rate_hz=50.0, ticks=1000, overruns=0))
     else:
-        watch.check({"ticks": 1000, "overruns": 10})
+        watch.check(TrialLog(rate_hz=50.0, ticks=1000, overruns=10))
     with pytest.raises(TrialError, match=r"robotd missed 11 of its 1000 control ticks"):
-        watch.check({"ticks": 1000, "overruns": 11})
+        watch.check(TrialLog(rate_hz=50.0, ticks=1000, overruns=11))

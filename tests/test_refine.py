@@ -101,6 +101,7 @@ def test_refine_starts_from_the_best_run_of_a_results_database_for_the_body_and_
 
 @pytest.mark.slow  # the virtual lab, and three 10-s trials (and one killed)
 def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_best(tmp_path):
+    from robotctl.core.contract import GetStatus, List
     from robotctl.host.link import connect
     from robotctl.host.registry import load_registry
     from test_lab import _kill_lab, start_lab, wait_for
@@ -120,7 +121,7 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
         first.wait()
         entry = load_registry(folder / "robots.toml").robot("spider9")
         with connect(entry) as link:  # robotd's watchdog stops a trial whose host died
-            wait_for(lambda: not link.call("status")["running"], timeout=10, what="robotd stopping the orphaned trial")
+            wait_for(lambda: not link.send(GetStatus()).running, timeout=10, what="robotd stopping the orphaned trial")
 
         resumed = subprocess.run(command, cwd=folder, capture_output=True, text=True, env=env, timeout=300)
         assert resumed.returncode == 0, resumed.stderr
@@ -137,10 +138,10 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
                                          capture_output=True, text=True).stdout)
         assert sorted(r[0] for r in rows) == sorted(t["fitness"] for t in summary["trials"])  # the killed trial wrote nothing
         with connect(entry) as link:
-            held = link.call("list")["controllers"]
+            held = link.send(List()).controllers
         assert set(held) == {"d0"}  # the candidate is gone; the best holds the direction
         refined = load_controller(folder / summary["controller"])  # as given: relative to where the command ran
-        assert held["d0"]["weights_sha256"] == weights_sha256(refined.weights)
+        assert held["d0"].weights_sha256 == weights_sha256(refined.weights)
         assert np.allclose(to_point(refined.weights), best["point"])
         assert refined.provenance["robot_fitness"] == best["fitness"]
     finally:

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from robotctl.core.contract import GetStatus, Heartbeat, Status
 from robotctl.host.capture import STALL_S, open_source
 from robotctl.host.cli import cli
 from robotctl.host.lab.camera import MjpegServer
@@ -84,7 +85,7 @@ class MidTrial:
     def _watch(self) -> None:
         try:
             deadline = time.monotonic() + 120
-            while not self.link.call("status")["running"]:
+            while not self.link.send(GetStatus()).running:
                 assert time.monotonic() < deadline, "the trial never started"
                 time.sleep(0.05)
             time.sleep(FAULT_AFTER_S)
@@ -124,11 +125,11 @@ def nothing_written(out: Path) -> None:
     assert TrialsDB(out / "trials.sqlite").trials() == []
 
 
-def robot_status(robotd, until_stopped_s: float = 30.0) -> dict:
+def robot_status(robotd, until_stopped_s: float = 30.0) -> Status:
     """robotd's status over the serial line, once its trial is no longer running."""
     with Link(robotd.serial_url, timeout=10.0, name="checker") as link:
         deadline = time.monotonic() + until_stopped_s
-        while (status := link.call("status"))["running"]:
+        while (status := link.send(GetStatus())).running:
             assert time.monotonic() < deadline, "robotd's trial never stopped"
             time.sleep(0.1)
     return status
@@ -165,7 +166,7 @@ def test_a_stalled_camera_refuses_the_trial_and_the_robot_is_stopped(robotd, tmp
     assert "no trial folder or database row was written" in text
     assert took < 60
     status = robot_status(robotd)
-    assert status["stopped_by"] == "stop"  # by the host, not by robotd's heartbeat watchdog: heartbeats went on
+    assert status.stopped_by == "stop"  # by the host, not by robotd's heartbeat watchdog: heartbeats went on
     stopped = time.monotonic()
     nothing_written(out)
     assert_ramped_to_neutral_and_relaxed(pulses(robotd), stopped)
@@ -191,7 +192,7 @@ def test_ctrl_c_mid_trial_stops_the_robot_and_says_so_and_what_was_kept(robotd, 
     assert text.strip().endswith("trial interrupted; robot spider9-a was stopped: its servos ramp to neutral and relax; "
                                  "no trial folder or database row was written"), text
     assert "Aborted!" not in text
-    assert robot_status(robotd)["stopped_by"] == "stop"
+    assert robot_status(robotd).stopped_by == "stop"
     nothing_written(out)
 
 
@@ -209,7 +210,7 @@ def test_a_cut_link_refuses_the_trial_and_robotd_relaxes_by_its_watchdog(robotd,
     assert "no trial folder or database row was written" in text
     assert took < 60
     status = robot_status(robotd)
-    assert status["stopped_by"] == "heartbeat"  # robotd stopped by itself
+    assert status.stopped_by == "heartbeat"  # robotd stopped by itself
     stopped = time.monotonic()
     nothing_written(out)
     assert_ramped_to_neutral_and_relaxed(pulses(robotd), stopped)
@@ -263,15 +264,15 @@ def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_pa
     this host's heartbeats were that far apart, so the busy side is known. robotd logs when the last one came."""
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
-    busy, call = threading.Event(), Link.call
+    busy, send = threading.Event(), Link.send
 
-    def held_up_once(self, cmd, *args, **kwargs):
-        if cmd == "heartbeat" and busy.is_set():
+    def held_up_once(self, request):
+        if isinstance(request, Heartbeat) and busy.is_set():
             busy.clear()
             time.sleep(BUSY_S)
-        return call(self, cmd, *args, **kwargs)
+        return send(self, request)
 
-    monkeypatch.setattr(Link, "call", held_up_once)
+    monkeypatch.setattr(Link, "send", held_up_once)
     fault = MidTrial(robotd, busy.set)
     code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
                         "--arena", write_arena(tmp_path), "--output", out, "--registry", registry)
@@ -285,7 +286,7 @@ def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_pa
     last = re.search(r"trial stopped: no heartbeat for link\.heartbeat_s \(1 s\); the last came (\d+\.\d\d) s after the start command",
                      robotd.log.read_text())
     assert last and 0.5 < float(last[1]) < 5, robotd.log.read_text()  # mid-trial: about when the fault came
-    assert robot_status(robotd)["stopped_by"] == "heartbeat"
+    assert robot_status(robotd).stopped_by == "heartbeat"
     nothing_written(out)
 
 

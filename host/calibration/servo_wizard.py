@@ -28,16 +28,18 @@ import termios
 import threading
 import tty
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
 import click
 
 from ...core.body import Body
+from ...core.contract import Calibration, GetCalibration, GetStatus, Heartbeat, Held, R, Relax, Request, SetCalibration, SetPulse
 from ...core.errors import OutputError, WizardAborted
 from ...core.files import write_atomic
 from ...core.pulses import ServoCalibration, ServoMapping
+from ...core.schema import dump
 from ...core.topology import topology
 from ..link import Link, LinkError, RobotRefused
 from .hinges import HingePlace, hinge_places, select
@@ -50,6 +52,13 @@ DIRECTION_CHECK_DEG = 10.0
 
 class Quit(Exception):
     """The person pressed q."""
+
+
+@dataclass(frozen=True)
+class _RelaxOnce(Relax):
+    """`relax` without the link's retries: after a link error, the wizard does not wait them out."""
+
+    retry = False
 
 
 class Terminal(Protocol):
@@ -80,13 +89,13 @@ class HeldLink:
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._beat, name="heartbeat", daemon=True)
 
-    def call(self, cmd: str, **args) -> dict:
+    def send(self, request: Request[R]) -> R:
         if self.lost is not None:
             raise self.lost
         with self._lock:
-            reply = self.link.call(cmd, **args)
-        if "hold_s" in reply and self.hold_s is None:
-            self.hold_s = reply["hold_s"]
+            reply = self.link.send(request)
+        if isinstance(reply, Held) and self.hold_s is None:
+            self.hold_s = reply.hold_s
             self._thread.start()
         return reply
 
@@ -94,7 +103,7 @@ class HeldLink:
         """`relax`, whatever happened before (one attempt when the link is in doubt); whether it was done."""
         try:
             with self._lock:
-                self.link.call("relax", retry=retry)
+                self.link.send(Relax() if retry else _RelaxOnce())
             return True
         except (LinkError, RobotRefused):
             return False
@@ -103,7 +112,7 @@ class HeldLink:
         while not self._closed.wait(self.hold_s / 4):
             try:
                 with self._lock:
-                    self.link.call("heartbeat")
+                    self.link.send(Heartbeat())
             except LinkError as exc:
                 self.lost = exc
                 self.on_lost()
@@ -148,12 +157,12 @@ class ServoWizard:
                              f"keeps its previous calibration; {relaxed}")
 
     def _run(self) -> dict:
-        state = self.session.call("get_calibration")
-        if self.session.call("status")["running"]:
+        state = self.session.send(GetCalibration())
+        if self.session.send(GetStatus()).running:
             raise WizardAborted(f"robot {self.robot} is running a trial: stop it first (robotctl stop {self.robot})")
-        self.mappings = {h: ServoMapping(**m) for h, m in state["mappings"].items()}
-        self.calibration = {h: ServoCalibration(**c) for h, c in state["calibration"]["servos"].items()}
-        when = f"calibrated {state['calibrated_at']}" if state["calibrated"] else "not calibrated yet"
+        self.mappings = dict(state.mappings)
+        self.calibration = dict(state.calibration.servos)
+        when = f"calibrated {state.calibrated_at}" if state.calibrated else "not calibrated yet"
         self.terminal.show(f"Servo calibration of {self.robot} (body {self.body.name}, {when}): "
                            f"{len(self.todo)} of {len(self.places)} hinge(s), in hinge order (robotctl inspect {self.body.name}).")
         self.terminal.show(KEYS_HELP)
@@ -163,24 +172,24 @@ class ServoWizard:
             self.terminal.show(f"[{number}/{len(self.todo)}] {place.name}")
             self.calibration[place.id] = self._hinge(place)
         self.where = "the summary"
-        self.session.call("relax")
+        self.session.send(Relax())
         self.terminal.show("")
         for line in summary_table(self.places, self.calibration, self.mappings, {p.id for p in self.todo}):
             self.terminal.show(line)
         if not self._ask(f"Write this calibration to {self.robot}? [y/n]", default=None):
             raise Quit
-        servos = {p.id: vars(self.calibration[p.id]) for p in self.places}
-        self.session.call("set_calibration", calibration={"servos": servos})
-        stored = self.session.call("get_calibration")["calibration"]
-        if stored["servos"] != servos:  # robotd applied something else: say so rather than save a wrong copy
-            raise WizardAborted(f"robot {self.robot} holds a calibration other than the one sent: {stored['servos']}")
-        document = {"robot": self.robot, "body": self.body.name, "fingerprint": topology(self.body).fingerprint, **stored}
+        servos = {p.id: self.calibration[p.id] for p in self.places}
+        self.session.send(SetCalibration(Calibration(servos=servos)))
+        stored = self.session.send(GetCalibration()).calibration
+        if stored.servos != servos:  # robotd applied something else: say so rather than save a wrong copy
+            raise WizardAborted(f"robot {self.robot} holds a calibration other than the one sent: {dump(stored.servos)}")
+        document = {"robot": self.robot, "body": self.body.name, "fingerprint": topology(self.body).fingerprint, **dump(stored)}
         try:
             self.local_copy.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(self.local_copy, json.dumps(document, indent=2).encode())
         except OSError as exc:
             raise OutputError(f"the calibration is written to robot {self.robot}, but not its local copy {self.local_copy}: {exc}") from None
-        self.terminal.show(f"Written to {self.robot} ({stored['written_at']}); local copy {self.local_copy}; servos relaxed.")
+        self.terminal.show(f"Written to {self.robot} ({stored.written_at}); local copy {self.local_copy}; servos relaxed.")
         return document
 
     # --- one hinge --------------------------------------------------------------------------------------
@@ -233,7 +242,7 @@ class ServoWizard:
     # --- keys and moves ---------------------------------------------------------------------------------
 
     def _drive(self, hinge: str, pulse: float) -> float:
-        return self.session.call("set_pulse", hinge=hinge, pulse_us=pulse)["pulse_us"]
+        return self.session.send(SetPulse(hinge, pulse)).pulse_us
 
     def _nudge(self, hinge: str, start: float, low: float, high: float, text: Callable[[float], str]) -> float:
         """Drive `hinge` from `start` by the person's nudges within [low, high]; the pulse confirmed."""

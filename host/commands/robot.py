@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from ...core.contract import GetStatus, Stop, StoredController
+from ...core.schema import dump
 from ..link import Link, connect
 from ..registry import RobotEntry, load_registry, registry_path
 from ..upload import delete_controllers, upload_controllers
@@ -17,14 +19,14 @@ def _connect(robot: str | None, registry: Path | None) -> tuple[RobotEntry, Link
     return entry, connect(entry)
 
 
-def _print_controllers(controllers: dict[str, dict]) -> None:
+def _print_controllers(controllers: dict[str, StoredController]) -> None:
     if not controllers:
         click.echo("  controllers: none")
         return
     click.echo(f"  {'controller':<16}{'direction':>10}  {'weights sha256':<18}{'sim fitness':>12}")
     for name, c in controllers.items():
-        fitness = "-" if c.get("sim_fitness") is None else f"{c['sim_fitness']:.4f}"
-        click.echo(f"  {name:<16}{c['direction_deg']:>6g} deg  {c['weights_sha256']:<18}{fitness:>12}")
+        fitness = "-" if c.sim_fitness is None else f"{c.sim_fitness:.4f}"
+        click.echo(f"  {name:<16}{c.direction_deg:>6g} deg  {c.weights_sha256:<18}{fitness:>12}")
 
 
 @click.command()
@@ -35,13 +37,13 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     """Show ROBOT (default: the registry's default robot): body, firmware, calibration, controllers, trial."""
     entry, link = _connect(robot, registry)
     with link:
-        hello, state = link.hello, link.call("status")
+        hello, state = link.hello, link.send(GetStatus())
     info = {
-        "robot": hello["robot"], "registry_name": entry.name, "link": entry.link, "body": hello["body"],
-        "fingerprint": hello["fingerprint"], "firmware": hello["firmware"], "calibrated": hello["calibrated"],
-        "calibrated_at": hello.get("calibrated_at"), "calibration_error": hello.get("calibration_error"),
-        "controllers": hello["controllers"],
-        **{k: state[k] for k in ("running", "elapsed_s", "overruns", "stopped_by", "last_error")},
+        "robot": hello.robot, "registry_name": entry.name, "link": entry.link, "body": hello.body,
+        "fingerprint": hello.fingerprint, "firmware": hello.firmware, "calibrated": hello.calibrated,
+        "calibrated_at": hello.calibrated_at, "calibration_error": hello.calibration_error,
+        "controllers": dump(hello.controllers),
+        **{k: getattr(state, k) for k in ("running", "elapsed_s", "overruns", "stopped_by", "last_error")},
     }
     if as_json:
         echo_json(info)
@@ -52,7 +54,7 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     click.echo(f"  calibrated: {'yes' + when if info['calibrated'] else 'no (neutral pulses from robotd.toml)'}")
     if info["calibration_error"]:
         click.echo(f"  calibration BROKEN, trials refused: {info['calibration_error']}")
-    _print_controllers(info["controllers"])
+    _print_controllers(hello.controllers)
     if info["running"]:
         click.echo(f"  trial: running, {info['elapsed_s']:.1f} s elapsed, {info['overruns']} overruns")
     else:
@@ -67,8 +69,8 @@ def stop(robot: str | None, registry: Path | None) -> None:
     """Stop ROBOT's trial (default robot if none is named): servos to neutral, then relaxed."""
     entry, link = _connect(robot, registry)
     with link:
-        running = link.call("status")["running"]
-        link.call("stop")
+        running = link.send(GetStatus()).running
+        link.send(Stop())
     click.echo(f"{entry.name}: {'trial stopped' if running else 'no trial was running'}")
 
 
@@ -87,7 +89,7 @@ def upload(robot: str, files: tuple[Path, ...], names: tuple[str, ...], replace:
         raise click.UsageError(f"give --name once per FILE ({len(files)} file(s), {len(names)} name(s))")
     entry, link = _connect(robot, registry)
     with link:
-        held = upload_controllers(link, entry, list(files), list(names) or None, replace)["controllers"]
+        held = upload_controllers(link, entry, list(files), list(names) or None, replace).controllers
     _show_held(entry, held, as_json)
 
 
@@ -100,13 +102,13 @@ def delete(robot: str, names: tuple[str, ...], registry: Path | None, as_json: b
     """Delete the controllers NAMES from ROBOT (`robotctl status` lists them) and show what it holds."""
     entry, link = _connect(robot, registry)
     with link:
-        held = delete_controllers(link, list(names))["controllers"]
+        held = delete_controllers(link, list(names)).controllers
     _show_held(entry, held, as_json)
 
 
-def _show_held(entry: RobotEntry, held: dict[str, dict], as_json: bool) -> None:
+def _show_held(entry: RobotEntry, held: dict[str, StoredController], as_json: bool) -> None:
     if as_json:
-        echo_json({"robot": entry.name, "controllers": held})
+        echo_json({"robot": entry.name, "controllers": dump(held)})
         return
     click.echo(f"{entry.name} now holds:")
     _print_controllers(held)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ...core.contract import TrialLog
 from ...core.errors import TrialError
 from .session import STATUS
 from .world import LATE_S
@@ -31,11 +32,11 @@ class LabTiming:
     def _physics(self) -> dict:
         return json.loads(self.path.read_text())["physics"]
 
-    def check(self, log: dict) -> None:
+    def check(self, log: TrialLog) -> None:
         """`log`: robotd's log of the trial (its `ticks` and `overruns`, the ticks its loop missed)."""
-        if log["overruns"] > LATE_FRACTION * max(log["ticks"], 1):
+        if log.overruns > LATE_FRACTION * max(log.ticks, 1):
             raise TrialError(
-                f"trial refused: the virtual lab's robotd missed {log['overruns']} of its {log['ticks']} control ticks (this "
+                f"trial refused: the virtual lab's robotd missed {log.overruns} of its {log.ticks} control ticks (this "
                 f"host was too busy for it), so the robot did not walk as it would; it is not scored. Run trials on a "
                 f"quieter host (or give the lab's processes a higher priority: docs/lab.md)")
         end = self._physics()
