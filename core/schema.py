@@ -15,6 +15,7 @@ and the rules here (a bool is never a number, finite floats, values quoted short
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -51,7 +52,7 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
     if unknown:
         raise error(f"{source}: unknown field {_join(path, str(unknown[0]))!r}: {suggestions(unknown[:1], known)}"
                     f"the fields are {', '.join(known) or 'none'}")
-    hints = typing.get_type_hints(schema)
+    hints = _hints(schema)
     values = {}
     for name, f in known.items():
         key = _join(path, name)
@@ -68,6 +69,12 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
         return schema(**values)
     except RobotctlError as exc:  # the schema's own check of its fields together (`__post_init__`)
         raise error(f"{source}: {_named(path)}{exc}") from None
+
+
+@functools.cache
+def _hints(schema: type) -> dict[str, Any]:
+    """A schema's resolved field types, once per schema (a message is loaded at every tick of a trial)."""
+    return typing.get_type_hints(schema)
 
 
 def dump(instance: Any) -> Any:

@@ -32,7 +32,7 @@ class LinkConfig:
 
     serial: str | None = None
     baud: int = rule("a baud rate > 0", lambda v: v > 0, 115200)
-    tcp_port: int | None = rule("a TCP port 1..65535", lambda v: 0 < v < 65536, None)
+    tcp_port: int | None = rule("a TCP port 0..65535 (0: a free one, told in the ready file)", lambda v: 0 <= v < 65536, None)
     tcp_interface: str = "127.0.0.1"
     token_file: str | None = None
     heartbeat_s: float = rule("seconds > 0", lambda v: v > 0, 1.0)
