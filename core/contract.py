@@ -140,7 +140,7 @@ class Uploaded:
 class Upload(Request[Uploaded]):
     """A chunk of a controller file; stored only when whole and valid. Chunk 0 discards an unfinished upload."""
 
-    command, Reply = "upload", Uploaded
+    command, Reply, retry = "upload", Uploaded, False  # a chunk sent again arrives out of order: the host sends the file again
     name: str = _name()
     sha256: str = rule("64 lower-case hex digits (SHA-256 of the whole file)", HEX64.fullmatch)
     index: int = rule(f"a chunk index 0 .. {MAX_UPLOAD}", lambda v: 0 <= v <= MAX_UPLOAD)

@@ -15,6 +15,7 @@ and the rules here (a bool is never a number, finite floats, values quoted short
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import math
 import types
@@ -24,7 +25,6 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from .errors import FileFormatError, RobotctlError
-from .files import suggestions
 
 T = TypeVar("T")
 
@@ -50,7 +50,7 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
     known = {f.name: f for f in dataclasses.fields(schema) if f.init}  # type: ignore[arg-type]
     unknown = [key for key in data if key not in known]
     if unknown:
-        raise error(f"{source}: unknown field {_join(path, str(unknown[0]))!r}: {suggestions(unknown[:1], known)}"
+        raise error(f"{source}: unknown field {_join(path, str(unknown[0]))!r}: {_did_you_mean(unknown[0], known)}"
                     f"the fields are {', '.join(known) or 'none'}")
     hints = _hints(schema)
     values = {}
@@ -117,7 +117,7 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str,
         names = typing.get_args(args[0]) if typing.get_origin(args[0]) is Literal else None
         unknown = [k for k in value if names is not None and k not in names]
         if unknown:  # keys that are names (a Literal): a misspelt one is refused like an unknown field
-            raise error(f"{source}: unknown field {_join(key, str(unknown[0]))!r}: {suggestions(unknown[:1], names)}"
+            raise error(f"{source}: unknown field {_join(key, str(unknown[0]))!r}: {_did_you_mean(unknown[0], names)}"
                         f"the fields are {', '.join(names)}")
         return {str(k): _value(args[1], v, source, error, _join(key, str(k))) for k, v in value.items()}
     if dataclasses.is_dataclass(hint):
@@ -180,6 +180,11 @@ def _plural(words: str) -> str:
         return words
     head, of, tail = words.split(" ", 1)[1].partition(" of ")
     return f"{head}s{of}{tail}"
+
+
+def _did_you_mean(key: object, known: typing.Iterable[str]) -> str:
+    close = difflib.get_close_matches(str(key), list(known), n=1)
+    return f"did you mean {close[0]!r}? " if close else ""
 
 
 def _join(path: str, key: str) -> str:

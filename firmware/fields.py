@@ -21,10 +21,10 @@ def check_outputs(values: tuple, body: Body, source: str, key: str) -> None:
 
 
 @contextlib.contextmanager
-def opening_pins(where: str) -> Iterator[None]:
-    """gpiozero devices opened for table `where`: a machine without GPIO (no pin factory loads) or a pin it does
-    not have is a one-line ConfigError that names the fix, not gpiozero's traceback (nor its warnings about each
-    pin library it tried; they are passed on when a factory did load)."""
+def opening_pins(source: str, table: str) -> Iterator[None]:
+    """gpiozero devices opened for `table` of robotd.toml (`source`): a machine without GPIO (no pin factory
+    loads) or a pin it does not have is a one-line ConfigError that names the fix, not gpiozero's traceback (nor
+    its warnings about each pin library it tried; they are passed on when a factory did load)."""
     from gpiozero.exc import BadPinFactory, PinError
 
     try:
@@ -32,9 +32,9 @@ def opening_pins(where: str) -> Iterator[None]:
             warnings.simplefilter("always")
             yield
     except BadPinFactory:
-        raise ConfigError(f"{where}: this machine has no GPIO (gpiozero loads no pin factory); run robotd on the "
-                          f"robot's Pi, or set {where}.pin_factory = \"mock\" for a dry run") from None
+        raise ConfigError(f"{source}: field '{table}': this machine has no GPIO (gpiozero loads no pin factory); run robotd on "
+                          f"the robot's Pi, or set {table}.pin_factory = \"mock\" for a dry run") from None
     except PinError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{source}: field '{table}': {exc}") from None
     for warning in tried:
         warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)

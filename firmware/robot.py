@@ -62,7 +62,7 @@ class Robot:
             from gpiozero.pins.mock import MockFactory
 
             pin_factory = MockFactory()
-        with opening_pins(f"{self.config.source}.status"):
+        with opening_pins(self.config.source, "status"):
             return Panel(status.led_pin, status.button_pin, self.button_pressed, pin_factory)
 
     @property

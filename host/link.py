@@ -20,7 +20,15 @@ import serial
 
 from ..core.contract import Auth, Challenge, Hello, Identity, R, Request
 from ..core.errors import FileFormatError, LinkError, NoReply, RobotRefused
-from ..core.protocol import IDLE_S, REPLY, REQUEST, BadFrame, Decoder, encode, read_token
+from ..core.protocol import (
+    IDLE_S,
+    REPLY,
+    REQUEST,
+    BadFrame,
+    Decoder,
+    encode,
+    read_token,
+)
 from ..core.schema import dump, load
 from ..core.topology import topology
 from .registry import RegistryError, RobotEntry
@@ -48,10 +56,11 @@ class Link:
         except (OSError, ValueError) as exc:  # pyserial's SerialException is an OSError
             raise LinkError(f"{self.name}: cannot open the link {url}: {exc}; {_check(url)}") from None
 
-    def send(self, request: Request[R]) -> R:
+    def send(self, request: Request[R], retry: bool | None = None) -> R:
         """One request; its reply as the command's reply type (`core.contract`), or RobotRefused (not ok),
-        NoReply, or a LinkError when the reply is not what the contract says (another robotd version)."""
-        reply = self._exchange(request.command, dump(request), request.retry)
+        NoReply, or a LinkError when the reply is not what the contract says (another robotd version).
+        `retry`: whether to send it again after a lost reply (default: the request's own `retry`)."""
+        reply = self._exchange(request.command, dump(request), request.retry if retry is None else retry)
         fields = {k: v for k, v in reply.items() if k not in ("id", "ok")}
         return load(request.Reply, fields, f"{self.name}'s reply to {request.command!r} (is robotd of another version?)", LinkError)
 

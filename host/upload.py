@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import base64
 import hashlib
-from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.contract import Controllers, Delete, List, StoredController, Upload
@@ -24,13 +23,6 @@ from .link import Link, NoReply, RobotRefused
 from .registry import RobotEntry
 
 CHUNK = 4096  # bytes of file per frame: well under a second at 115200 baud
-
-
-@dataclass(frozen=True)
-class _Chunk(Upload):
-    """An `upload` the link does not send again after a lost reply: `_send` restarts the whole file instead."""
-
-    retry = False
 
 
 def direction_name(direction_deg: float) -> str:
@@ -80,8 +72,8 @@ def _send(link: Link, name: str, data: bytes) -> None:
     for attempt in range(1 + link.retries):
         try:
             for index, piece in enumerate(pieces):
-                link.send(_Chunk(name=name, sha256=sha, index=index, data=base64.b64encode(piece).decode(),
-                                 last=index == len(pieces) - 1))
+                link.send(Upload(name=name, sha256=sha, index=index, data=base64.b64encode(piece).decode(),
+                                 last=index == len(pieces) - 1))  # not sent again: a lost reply restarts the file
             return
         except NoReply:
             if attempt == link.retries:

@@ -191,10 +191,10 @@ def daemon_config(tmp_path, **replace) -> Path:
 
 
 @pytest.mark.parametrize("replace, line", [
-    ({'serial = "/dev/ttyGS0"': 'serial = "/dev/no-such-tty"'}, r"robotd\.toml\.link\.serial: cannot open /dev/no-such-tty: "),
-    ({"tcp_port = 7531": "tcp_port = PORT"}, r"robotd\.toml\.link\.tcp_port: cannot open 127\.0\.0\.1:\d+: Address already in use"),
+    ({'serial = "/dev/ttyGS0"': 'serial = "/dev/no-such-tty"'}, r"robotd\.toml: field 'link\.serial': cannot open /dev/no-such-tty: "),
+    ({"tcp_port = 7531": "tcp_port = PORT"}, r"robotd\.toml: field 'link\.tcp_port': cannot open 127\.0\.0\.1:\d+: Address already in use"),
     ({'tcp_interface = "127.0.0.1"': 'tcp_interface = "127.0.0.1"\ntoken_file = "/no/such.token"'},
-     r"robotd\.toml\.link\.token_file: /no/such\.token: No such file or directory"),
+     r"robotd\.toml: field 'link\.token_file': /no/such\.token: No such file or directory"),
 ])
 def test_a_link_that_cannot_be_opened_is_one_line_naming_its_key(tmp_path, replace, line):
     with socket.socket() as taken:
@@ -223,7 +223,7 @@ def test_gpio_on_a_machine_without_gpio_is_one_line_naming_the_fix(tmp_path, rep
                             capture_output=True, text=True, timeout=60, env=env)
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr, result.stderr
-    assert result.stderr.startswith(f"robotd: {config}.{key}: this machine has no GPIO"), result.stderr
+    assert result.stderr.startswith(f"robotd: {config}: field '{key}': this machine has no GPIO"), result.stderr
     assert f'{key}.pin_factory = "mock"' in result.stderr
 
 

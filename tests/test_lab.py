@@ -26,7 +26,7 @@ from robotctl.host.cli import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 SPIDER9 = load_body("spider9")
-WHERE = "robotd.toml.driver"
+WHERE = "robotd.toml"
 
 
 def lab_table(port: int, robot: str = "spider9", **extra) -> dict:
@@ -120,12 +120,12 @@ def test_the_lab_backend_fails_as_an_os_error_once_the_arena_is_gone():
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"frequency": 50.0}, r"robotd\.toml\.driver: unknown key.*frequency"),
-    ({"address": "127.0.0.1"}, r"robotd\.toml\.driver\.address: '127\.0\.0\.1' is not HOST:PORT"),
-    ({"address": "127.0.0.1:70000"}, r"robotd\.toml\.driver\.address: '127\.0\.0\.1:70000' is not HOST:PORT"),
-    ({"robot": " "}, r"robotd\.toml\.driver\.robot: give the robot's name"),
-    ({"channels": [0, 1, 2]}, r"robotd\.toml\.driver\.channels: 3 given, but body spider9 has 8 hinges"),
-    ({"channels": [0, 1, 2, 3, 4, 5, 6, 16]}, r"robotd\.toml\.driver\.channels: .*channels 0\.\.15"),
+    ({"frequency": 50.0}, r"robotd\.toml: unknown field 'driver\.frequency'"),
+    ({"address": "127.0.0.1"}, r"robotd\.toml: field 'driver\.address': '127\.0\.0\.1' is not HOST:PORT"),
+    ({"address": "127.0.0.1:70000"}, r"robotd\.toml: field 'driver\.address': '127\.0\.0\.1:70000' is not HOST:PORT"),
+    ({"robot": " "}, r"robotd\.toml: field 'driver\.robot': ' ' is not the robot's name in the lab arena"),
+    ({"channels": [0, 1, 2]}, r"robotd\.toml: field 'driver\.channels': 3 given, but body spider9 has 8 hinges"),
+    ({"channels": [0, 1, 2, 3, 4, 5, 6, 16]}, r"robotd\.toml: field 'driver\.channels': .* is not a servo board channel 0\.\.15"),
 ])
 def test_the_lab_backend_checks_its_keys(change, message):
     with pytest.raises(ConfigError, match=message):
@@ -136,10 +136,10 @@ def test_the_lab_backend_names_the_key_when_the_arena_is_missing_or_refuses():
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    with pytest.raises(ConfigError, match=r"driver\.address: cannot reach the lab arena at 127\.0\.0\.1:\d+"):
+    with pytest.raises(ConfigError, match=r"field 'driver\.address': cannot reach the lab arena at 127\.0\.0\.1:\d+"):
         parse_backend(lab_table(port), SPIDER9, WHERE).open()
     arena = FakeArena(refuse="this socket is robot 'gecko7''s")
-    with pytest.raises(ConfigError, match=r"driver\.robot: the lab arena .* refused robot 'spider9': this socket is robot"):
+    with pytest.raises(ConfigError, match=r"field 'driver\.robot': the lab arena .* refused robot 'spider9': this socket is robot"):
         parse_backend(lab_table(arena.port), SPIDER9, WHERE).open()
     arena.close()
 
@@ -160,10 +160,11 @@ def test_the_hidden_truth_is_seeded_and_none_without_a_gap():
 
 
 @pytest.mark.parametrize("text, message", [
-    ("deadband = 3\nbaklash_deg = 1\n", "unknown key 'baklash_deg' (did you mean 'backlash_deg'?)"),
-    ("latency_s = -0.02\n", "latency_s = -0.02: expected a finite number >= 0"),
-    ("torque_speed_line = 1\n", "torque_speed_line = 1: expected true or false"),
-    ("mass_spread = 1.5\n", "mass_spread = 1.5: expected a number in [0, 1)"),
+    ("deadband = 3\nbaklash_deg = 1\n", "unknown field 'baklash_deg': did you mean 'backlash_deg'? the fields are neutral_error_us, flipped_share, "
+                                             "torque_speed_line, deadband_us, backlash_deg, latency_s, friction_spread, mass_spread"),
+    ("latency_s = -0.02\n", "field 'latency_s': -0.02 is not a finite number >= 0"),
+    ("torque_speed_line = 1\n", "field 'torque_speed_line': 1 is not true or false"),
+    ("mass_spread = 1.5\n", "field 'mass_spread': 1.5 is not a number in [0, 1)"),
 ])
 def test_a_gap_file_is_checked_key_by_key(tmp_path, text, message):
     from robotctl.core.errors import FileFormatError

@@ -43,7 +43,7 @@ class Config:
             from gpiozero.pins.mock import MockFactory, MockPWMPin
 
             pin_factory = MockFactory(pin_class=MockPWMPin)
-        with opening_pins(f"{self.source} [driver]"):
+        with opening_pins(self.source, "driver"):
             return GpioServos(self.pins, frame_width_s=1.0 / self.frequency, pin_factory=pin_factory)
 
 

@@ -28,14 +28,25 @@ import termios
 import threading
 import tty
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Protocol
 
 import click
 
 from ...core.body import Body
-from ...core.contract import Calibration, GetCalibration, GetStatus, Heartbeat, Held, R, Relax, Request, SetCalibration, SetPulse
+from ...core.contract import (
+    Calibration,
+    GetCalibration,
+    GetStatus,
+    Heartbeat,
+    Held,
+    R,
+    Relax,
+    Request,
+    SetCalibration,
+    SetPulse,
+)
 from ...core.errors import OutputError, WizardAborted
 from ...core.files import write_atomic
 from ...core.pulses import ServoCalibration, ServoMapping
@@ -52,13 +63,6 @@ DIRECTION_CHECK_DEG = 10.0
 
 class Quit(Exception):
     """The person pressed q."""
-
-
-@dataclass(frozen=True)
-class _RelaxOnce(Relax):
-    """`relax` without the link's retries: after a link error, the wizard does not wait them out."""
-
-    retry = False
 
 
 class Terminal(Protocol):
@@ -103,7 +107,7 @@ class HeldLink:
         """`relax`, whatever happened before (one attempt when the link is in doubt); whether it was done."""
         try:
             with self._lock:
-                self.link.send(Relax() if retry else _RelaxOnce())
+                self.link.send(Relax(), retry)  # after a link error, once: the wizard does not wait the retries out
             return True
         except (LinkError, RobotRefused):
             return False
