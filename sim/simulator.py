@@ -40,7 +40,7 @@ from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from ..core.topology import topology
 from ..core.trajectory import Trajectory
 from .as_built import AsBuilt, TrueServos, vary
-from .geometry import Geometry, build_geometry
+from ..core.geometry import Geometry, build_geometry
 from .urdf import to_urdf
 
 

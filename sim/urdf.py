@@ -8,7 +8,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .geometry import Geometry
+from ..core.geometry import Geometry
 
 COLOURS = {"core": "0.85 0.2 0.2 1", "brick": "0.2 0.3 0.85 1", "hinge": "0.9 0.9 0.9 1"}
 

@@ -9,7 +9,7 @@ from robotctl.core.body import load_body
 from robotctl.core.controller import load_controller
 from robotctl.core.modules import load_module_set
 from robotctl.sim.as_built import GAPS, NONE, AsBuilt, RobotTruth, ServoTruth
-from robotctl.sim.geometry import build_geometry
+from robotctl.core.geometry import build_geometry
 from robotctl.sim.simulator import evaluate
 
 GAIT = load_controller(Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json")

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from robotctl.core.body import parse_body
 from robotctl.core.modules import load_module_set
-from robotctl.sim.geometry import build_geometry
+from robotctl.core.geometry import build_geometry
 from robotctl.sim.simulator import SimConfig, World
 
 # Wide and flat (0.215 m across, 0.060 m tall), so it slides rather than tips even at mu = 1.5.

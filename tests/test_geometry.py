@@ -1,4 +1,4 @@
-"""Neutral-pose geometry of `robotctl.sim.geometry` and its URDF export (`robotctl.sim.urdf`)."""
+"""Neutral-pose geometry of `robotctl.core.geometry` and its URDF export (`robotctl.sim.urdf`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from robotctl.core.body import BRICK, CORE, HINGE, SUITE, BodyError, load_body, parse_body
 from robotctl.core.modules import load_module_set, module_set_names
-from robotctl.sim.geometry import OVERLAP_TOLERANCE, Box, Geometry, _check_overlaps, build_geometry
+from robotctl.core.geometry import OVERLAP_TOLERANCE, Box, Geometry, _check_overlaps, build_geometry
 from robotctl.sim.urdf import to_urdf
 from scipy.spatial.transform import Rotation
 

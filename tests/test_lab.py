@@ -266,7 +266,7 @@ def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_t
     from robotctl.core.pulses import ServoMapping
     from robotctl.sim.as_built import RobotTruth, ServoTruth
     from robotctl.host.lab.world import LabWorld, RobotSpec
-    from robotctl.sim.geometry import build_geometry
+    from robotctl.core.geometry import build_geometry
 
     lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, RobotTruth((ServoTruth(),) * 8))])
     try:

@@ -16,7 +16,7 @@ from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.errors import SettingsError
 from robotctl.core.modules import load_module_set
-from robotctl.sim.geometry import build_geometry
+from robotctl.core.geometry import build_geometry
 from robotctl.sim.simulator import SimConfig, World, evaluate, pybullet
 
 BODY = load_body("spider9")

@@ -24,7 +24,7 @@ from ...core.body import BRICK, CORE, HINGE, Body, Module
 from ...core.errors import SettingsError
 from ...core.modules import load_module_set
 from ...core.topology import topology
-from ...sim.geometry import build_geometry
+from ...core.geometry import build_geometry
 
 SIDES = {0: "front", 1: "left", 2: "back", 3: "right"}  # grid headings N, W, S, E in the core frame
 ROLES = ("hip", "knee", "ankle")

@@ -35,7 +35,7 @@ from ...core.files import write_atomic
 from ...core.modules import load_module_set
 from ...core.pulses import ServoMapping
 from ...sim.as_built import Gap, hidden_truth, truth_document
-from ...sim.geometry import build_geometry
+from ...core.geometry import build_geometry
 from ...sim.simulator import SimConfig
 from ..arena import load_arena
 from ..camera import Intrinsics

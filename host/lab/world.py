@@ -38,7 +38,7 @@ from ...core.modules import load_module_set
 from ...core.protocol import REPLY, Decoder, Frame, TcpServer, encode
 from ...core.pulses import ServoMapping
 from ...sim.as_built import NONE, Gap, RobotTruth, TrueServos, vary
-from ...sim.geometry import build_geometry
+from ...core.geometry import build_geometry
 from ...sim.simulator import (  # pybullet as the simulator imported it: quietly
     SimConfig,
     World,

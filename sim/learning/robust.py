@@ -18,7 +18,7 @@ from ...core.body import Body
 from ...core.errors import SettingsError
 from ...core.modules import load_module_set
 from ..as_built import AsBuilt, Gap, load_gap
-from ..geometry import build_geometry
+from ...core.geometry import build_geometry
 
 AGGREGATES = ("mean", "min")
 STREAM = 2612  # the robots' random stream, apart from the lab's ([seed, robot]): a learner must not meet the lab's robots

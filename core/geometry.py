@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.body import BRICK, CORE, HINGE, Body, BodyError
-from ..core.frames import SLOT_NORMAL, module_rotations
-from ..core.modules import ModuleSet
+from .body import BRICK, CORE, HINGE, Body, BodyError
+from .frames import SLOT_NORMAL, module_rotations
+from .modules import ModuleSet
 
 # Boxes of modules not attached to each other may interpenetrate this much (m): the paper-era bricks overlap
 # each neighbour by 1.5 mm per face by design (0.041 m boxes 0.038 m apart), so two diagonal neighbours 3 mm.
