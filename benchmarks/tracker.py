@@ -23,12 +23,12 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from scene import POSE, arena  # noqa: E402  (the tests' scene: the same arena and camera)
-
+from robotctl.calibration.arena import Marker  # noqa: E402
+from robotctl.calibration.camera import CameraPose, Intrinsics  # noqa: E402
+from robotctl.calibration.pose import detect, detector, grey, solve_camera  # noqa: E402
 from robotctl.host import synthetic  # noqa: E402
-from robotctl.host.arena import Marker  # noqa: E402
-from robotctl.host.camera import CameraPose, Intrinsics  # noqa: E402
-from robotctl.host.tracker import Tracker, detect, detector, grey, solve_camera  # noqa: E402
+from robotctl.host.tracker import Tracker  # noqa: E402
+from scene import POSE, arena  # noqa: E402  (the tests' scene: the same arena and camera)
 
 
 def frames_and_truth(scene, intrinsics: Intrinsics, pose: CameraPose, count: int, fps: float = 10.0):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from .errors import CommandError
 from .protocol import CONTROLLER_NAME, MAX_PAYLOAD, MAX_UPLOAD
@@ -36,6 +36,12 @@ class Request(Generic[R]):
     command: ClassVar[str]
     Reply: ClassVar[type]
     retry: ClassVar[bool] = True
+
+
+class RobotLink(Protocol):
+    """What talks to a robot: the host's link (`host.link.Link`), or anything that answers the same requests."""
+
+    def send(self, request: Request[R], retry: bool | None = None) -> R: ...
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,6 @@ from .commands import (
     trial,
 )
 
-
 SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in the order of a lab's work
     "Bodies and controllers": ("robots", "inspect", "controller", "fitness"),
     "Simulation and learning": ("sim", "learn", "experiment", "report", "db"),

@@ -109,3 +109,8 @@ def _entry(path: Path, name: str, data: dict) -> RobotEntry:
         raise RegistryError(f"{path}: field 'robots.{name}.body': {table.body!r}: {exc}") from None
     return RobotEntry(name, body, table.link, table.baud, None if table.token_file is None else path.parent / table.token_file,
                       table.marker_id, str(path))
+
+
+def local_copy_path(registry: Path, robot: str) -> Path:
+    """`calibration/<robot>.json` next to the registry file."""
+    return registry.parent / "calibration" / f"{robot}.json"

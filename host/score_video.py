@@ -6,11 +6,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from ..core.errors import SettingsError
-from .arena import Arena
-from .capture import open_source
+from ..calibration.arena import Arena
+from ..calibration.capture import open_source
+from ..core.errors import SettingsError, TrackingError
 from .track import TrialTrack
-from .tracker import Fix, TrackingError
+from .tracker import Fix
 from .trial_record import TrialResult
 
 

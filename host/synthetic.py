@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..calibration.arena import Arena, marker_corners
+from ..calibration.camera import CameraPose, Intrinsics, project
 from ..core.errors import OutputError
-from .arena import Arena, marker_corners
-from .camera import CameraPose, Intrinsics, project
 
 
 @dataclass(frozen=True)

@@ -27,11 +27,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..calibration.arena import Arena
+from ..calibration.camera import CameraSolution
+from ..calibration.pose import check_saved_camera, detect, detector, grey, solve_camera
+from ..core.errors import TrackingError
 from ..core.fitness import SEGMENTS
 from ..core.trajectory import Trajectory
-from .arena import Arena
-from .camera import CameraSolution
-from .tracker import Fix, Tracker, TrackingError, check_saved_camera, detect, detector, grey, solve_camera
+from .tracker import Fix, Tracker
 
 SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the camera pose
 # The longest the marker may be lost around a sample point: the frames not tracked times the frame period,

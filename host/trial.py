@@ -24,18 +24,27 @@ from pathlib import Path
 
 import cv2
 
+from ..calibration.arena import Arena
+from ..calibration.capture import FrameSource
 from ..core.body import Body
-from ..core.contract import Get, GetStatus, List, Log, Start, Stop, StoredController, TrialLog
+from ..core.contract import (
+    Get,
+    GetStatus,
+    List,
+    Log,
+    Start,
+    Stop,
+    StoredController,
+    TrialLog,
+)
 from ..core.controller import parse_controller
-from ..core.errors import CaptureError, LinkError, NoReply, TrialError
+from ..core.errors import CaptureError, LinkError, NoReply, TrackingError, TrialError
 from ..core.schema import dump
-from .arena import Arena
-from .capture import FrameSource
 from .heartbeat import HEARTBEAT_S, Heartbeat
 from .link import Link, RobotRefused
 from .registry import RobotEntry
 from .track import TrialTrack
-from .tracker import Fix, TrackingError
+from .tracker import Fix
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
 from .upload import for_direction

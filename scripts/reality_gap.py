@@ -46,7 +46,7 @@ from pathlib import Path
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
 from robotctl.core.errors import WizardAborted
-from robotctl.host.calibration.servo_wizard import ServoWizard
+from robotctl.calibration.servo_wizard import ServoWizard
 from robotctl.host.lab.person import LabPerson
 from robotctl.host.lab.session import MAPPING
 from robotctl.host.link import connect

@@ -217,9 +217,8 @@ def walk_video(_walk_video_rendering) -> Walk:
     """The overhead video of tests/scene.py's walk (scene.WALK_*), rendered once per test run for the
     tracker, scoring, trial and arena-calibration tests. Only read from it: a test that changes a scene's
     files makes its own (scene.write_arena into its tmp_path)."""
+    from robotctl.calibration.arena import load_arena
     from scene import WALK_DURATION_S, WALK_FPS, WALK_REST_S, truth_walk
-
-    from robotctl.host.arena import load_arena
 
     folder, process = _walk_video_rendering
     assert process.wait(timeout=600) == 0, f"rendering the walk video failed:\n{(folder / 'render.log').read_text()}"

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
-from robotctl.core.controller import Controller
 from robotctl.core.body import load_body
+from robotctl.core.controller import Controller
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 

@@ -16,10 +16,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-
+from robotctl.calibration.arena import Arena, load_arena
+from robotctl.calibration.camera import CameraPose, Intrinsics
 from robotctl.host import synthetic
-from robotctl.host.arena import Arena, load_arena
-from robotctl.host.camera import CameraPose, Intrinsics
 from robotctl.host.track import TrialTrack
 
 INTRINSICS = Intrinsics.guess(1280, 960, 1000.0)

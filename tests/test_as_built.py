@@ -4,12 +4,11 @@ evaluation can run instead of the nominal one, as the virtual lab runs its robot
 from pathlib import Path
 
 import pytest
-
 from robotctl.core.body import load_body
 from robotctl.core.controller import load_controller
+from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
 from robotctl.sim.as_built import GAPS, NONE, AsBuilt, RobotTruth, ServoTruth
-from robotctl.core.geometry import build_geometry
 from robotctl.sim.simulator import evaluate
 
 GAIT = load_controller(Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json")

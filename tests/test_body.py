@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from robotctl.core.body import (
     BRICK,
     CORE,

@@ -8,13 +8,22 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from scene import FLOOR, INTRINSICS, POSE, WALK_REST_S, arena, floor_render, truth_walk, write_arena, write_video
-
-from robotctl.host.arena import load_arena, pose_path
-from robotctl.host.camera import CameraPose, Intrinsics
+from robotctl.calibration.arena import load_arena, pose_path
+from robotctl.calibration.camera import CameraPose, Intrinsics
+from robotctl.core.errors import TrackingError
 from robotctl.host.cli import cli
 from robotctl.host.score_video import score_video
-from robotctl.host.tracker import TrackingError
+from scene import (
+    FLOOR,
+    INTRINSICS,
+    POSE,
+    WALK_REST_S,
+    arena,
+    floor_render,
+    truth_walk,
+    write_arena,
+    write_video,
+)
 
 DISTORTED = Intrinsics(INTRINSICS.matrix, np.array([-0.22, 0.06, 0.0008, -0.0005, 0.0]), INTRINSICS.image_size)
 

@@ -9,11 +9,16 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
-from robotctl.host.calibration.camera_views import views_from_camera
-from robotctl.host.calibration.charuco import BoardDetector, BoardSpec, CalibrationError, calibrate, load_board_spec
+from robotctl.calibration.camera import Intrinsics, load_intrinsics
+from robotctl.calibration.camera_views import views_from_camera
+from robotctl.calibration.charuco import (
+    BoardDetector,
+    BoardSpec,
+    CalibrationError,
+    calibrate,
+    load_board_spec,
+)
 from robotctl.host import synthetic
-from robotctl.host.camera import Intrinsics, load_intrinsics
 from robotctl.host.cli import cli
 
 TRUE = Intrinsics(np.array([[1000.0, 0, 636.5], [0, 1000.0, 482.0], [0, 0, 1]]), np.array([-0.25, 0.08, 0.001, -0.0005, 0.0]), (1280, 960))

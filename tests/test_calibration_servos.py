@@ -16,11 +16,17 @@ import pexpect
 import pytest
 from click.testing import CliRunner
 from conftest import start_robotd
+from robotctl.calibration.hinges import hinge_places
 from robotctl.core.body import load_body
-from robotctl.core.contract import Calibration, CalibrationInForce, GetCalibration, Neutral, SetCalibration
+from robotctl.core.contract import (
+    Calibration,
+    CalibrationInForce,
+    GetCalibration,
+    Neutral,
+    SetCalibration,
+)
 from robotctl.core.pulses import ServoCalibration
 from robotctl.core.schema import dump
-from robotctl.host.calibration.hinges import hinge_places
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry

@@ -7,7 +7,6 @@ from xml.etree import ElementTree as ET
 import cv2
 import pytest
 from click.testing import CliRunner
-
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 

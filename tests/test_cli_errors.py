@@ -6,7 +6,6 @@ import errno
 import click
 import pytest
 from click.testing import CliRunner
-
 from robotctl.core.errors import RobotctlError, SimulationError
 from robotctl.host.cli import _Group, cli
 

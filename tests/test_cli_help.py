@@ -3,7 +3,6 @@
 import click
 import pytest
 from click.testing import CliRunner
-
 from robotctl.host.cli import SECTIONS, cli
 
 

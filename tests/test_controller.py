@@ -8,10 +8,14 @@ import math
 
 import numpy as np
 import pytest
-
-from robotctl.core.controller import Controller, ControllerError, load_controller, parse_controller
-from robotctl.core.cpg import Cpg, cpg_matrix
 from robotctl.core.body import load_body
+from robotctl.core.controller import (
+    Controller,
+    ControllerError,
+    load_controller,
+    parse_controller,
+)
+from robotctl.core.cpg import Cpg, cpg_matrix
 from robotctl.core.topology import topology
 
 

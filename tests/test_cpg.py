@@ -7,7 +7,6 @@ from itertools import combinations
 
 import numpy as np
 import pytest
-
 from robotctl.core.cpg import INITIAL_X, INITIAL_Y, Cpg, cpg_matrix
 
 RATE_HZ = 50.0

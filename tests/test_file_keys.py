@@ -7,11 +7,28 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from robotctl.core.errors import ArenaError, CalibrationError, CameraError, GridError, RegistryError
-from robotctl.host.arena import load_arena
-from robotctl.host.calibration.charuco import CORNERS, BoardSpec, CalibrationResult, Coverage, load_board_spec
-from robotctl.host.camera import CameraPose, CameraSolution, Intrinsics, load_intrinsics, load_solution
+from robotctl.calibration.arena import load_arena
+from robotctl.calibration.camera import (
+    CameraPose,
+    CameraSolution,
+    Intrinsics,
+    load_intrinsics,
+    load_solution,
+)
+from robotctl.calibration.charuco import (
+    CORNERS,
+    BoardSpec,
+    CalibrationResult,
+    Coverage,
+    load_board_spec,
+)
+from robotctl.core.errors import (
+    ArenaError,
+    CalibrationError,
+    CameraError,
+    GridError,
+    RegistryError,
+)
 from robotctl.host.registry import load_registry
 from robotctl.sim.learning.experiment import load_grid
 

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 from gpiozero.pins.mock import MockPWMPin
-
 from robotctl.core.errors import ConfigError
 from robotctl.firmware.config import load_config
 from robotctl.firmware.servos import BACKENDS

@@ -14,8 +14,26 @@ import time
 import zlib
 
 from conftest import TOKEN, request_fields
-from robotctl.core.protocol import CRC, HEADER, MAGIC, REPLY, REQUEST, VERSION, Decoder, Frame, encode
-from robotctl.core.contract import COMMANDS, Calibration, GetCalibration, GetStatus, Hello, SetCalibration, Upload
+from robotctl.core.contract import (
+    COMMANDS,
+    Calibration,
+    GetCalibration,
+    GetStatus,
+    Hello,
+    SetCalibration,
+    Upload,
+)
+from robotctl.core.protocol import (
+    CRC,
+    HEADER,
+    MAGIC,
+    REPLY,
+    REQUEST,
+    VERSION,
+    Decoder,
+    Frame,
+    encode,
+)
 from robotctl.core.pulses import ServoCalibration
 from test_firmware_daemon import controller_bytes, link
 

@@ -5,8 +5,16 @@ import struct
 import zlib
 
 import pytest
-
-from robotctl.core.protocol import MAGIC, MAX_PAYLOAD, REPLY, REQUEST, BadFrame, Decoder, Frame, encode
+from robotctl.core.protocol import (
+    MAGIC,
+    MAX_PAYLOAD,
+    REPLY,
+    REQUEST,
+    BadFrame,
+    Decoder,
+    Frame,
+    encode,
+)
 
 
 def frames(data: bytes, chunk: int | None = None) -> list:

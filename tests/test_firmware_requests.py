@@ -11,9 +11,9 @@ import socket
 import threading
 
 import pytest
-from robotctl.core.protocol import REQUEST, Decoder, Frame, encode
 from conftest import request_fields
 from robotctl.core.contract import COMMANDS, List
+from robotctl.core.protocol import REQUEST, Decoder, Frame, encode
 from robotctl.firmware.server import Session, serve_stream
 from test_firmware_link_fuzz import VALID
 from test_firmware_robot import robot  # noqa: F401 (the fixture)

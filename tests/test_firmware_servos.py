@@ -4,7 +4,6 @@ chip, and gpiozero servos on its MockFactory."""
 import pytest
 from adafruit_pca9685 import PCA9685
 from gpiozero.pins.mock import MockFactory, MockPWMPin
-
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.gpio import GpioServos
 from robotctl.firmware.servos.pca9685 import Pca9685Servos

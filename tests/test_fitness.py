@@ -11,9 +11,13 @@ import math
 
 import numpy as np
 import pytest
-
 from robotctl.core.fitness import EPSILON, OMEGA, directed_fitness, score
-from robotctl.core.trajectory import Trajectory, TrajectoryError, parse_trajectory_csv, read_trajectory_csv
+from robotctl.core.trajectory import (
+    Trajectory,
+    TrajectoryError,
+    parse_trajectory_csv,
+    read_trajectory_csv,
+)
 
 SQ2 = math.sqrt(2)
 

@@ -15,8 +15,8 @@ import textwrap
 import numpy as np
 import pytest
 from robotctl.core.body import parse_body
-from robotctl.core.modules import load_module_set
 from robotctl.core.geometry import build_geometry
+from robotctl.core.modules import load_module_set
 from robotctl.sim.simulator import SimConfig, World
 
 # Wide and flat (0.215 m across, 0.060 m tall), so it slides rather than tips even at mu = 1.5.

@@ -9,9 +9,23 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
-from robotctl.core.body import BRICK, CORE, HINGE, SUITE, BodyError, load_body, parse_body
+from robotctl.core.body import (
+    BRICK,
+    CORE,
+    HINGE,
+    SUITE,
+    BodyError,
+    load_body,
+    parse_body,
+)
+from robotctl.core.geometry import (
+    OVERLAP_TOLERANCE,
+    Box,
+    Geometry,
+    _check_overlaps,
+    build_geometry,
+)
 from robotctl.core.modules import load_module_set, module_set_names
-from robotctl.core.geometry import OVERLAP_TOLERANCE, Box, Geometry, _check_overlaps, build_geometry
 from robotctl.sim.urdf import to_urdf
 from scipy.spatial.transform import Rotation
 

@@ -4,7 +4,6 @@ mistyped learner setting are refused before anything is written or run."""
 import pytest
 from click.testing import CliRunner
 from controllers import random_controller
-
 from robotctl.core.body import load_body
 from robotctl.core.errors import GridError, SettingsError
 from robotctl.core.topology import topology

@@ -3,7 +3,6 @@
 from pathlib import Path
 
 import pytest
-
 from robotctl.host.registry import RegistryError, load_registry, registry_path
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robots.toml"

@@ -5,18 +5,39 @@ import math
 
 import numpy as np
 import pytest
-from scene import (INTRINSICS, POSE, WALK_DURATION_S, WALK_FPS, WALK_OCCLUDED, WALK_REST_S, arena, floor_render, heading_error_deg,
-                   median, renderer, robot_frames, tracked, write_arena)
-
-from robotctl.host import synthetic
-from robotctl.host.arena import ArenaError, Mounting, load_arena
-from robotctl.host.camera import CameraError, CameraPose, Intrinsics, project, rays_to_plane
-from robotctl.host.capture import CaptureError, open_source
-from robotctl.host.score_video import score_video
-from robotctl.host.tracker import Fix, Tracker, TrackingError, detect, detector, grey, solve_camera
-from robotctl.host.trial_record import TrialResult
+from robotctl.calibration.arena import ArenaError, Mounting, load_arena
+from robotctl.calibration.camera import (
+    CameraError,
+    CameraPose,
+    Intrinsics,
+    project,
+    rays_to_plane,
+)
+from robotctl.calibration.capture import CaptureError, open_source
+from robotctl.calibration.pose import detect, detector, grey, solve_camera
+from robotctl.core.errors import TrackingError
 from robotctl.core.fitness import score
 from robotctl.core.trajectory import Trajectory
+from robotctl.host import synthetic
+from robotctl.host.score_video import score_video
+from robotctl.host.tracker import Fix, Tracker
+from robotctl.host.trial_record import TrialResult
+from scene import (
+    INTRINSICS,
+    POSE,
+    WALK_DURATION_S,
+    WALK_FPS,
+    WALK_OCCLUDED,
+    WALK_REST_S,
+    arena,
+    floor_render,
+    heading_error_deg,
+    median,
+    renderer,
+    robot_frames,
+    tracked,
+    write_arena,
+)
 
 OCCLUDED = WALK_OCCLUDED
 REST_S, DURATION_S, FPS = WALK_REST_S, WALK_DURATION_S, WALK_FPS
@@ -255,8 +276,8 @@ def test_a_marker_that_rises_with_the_gait_is_placed_by_its_size_not_on_the_fixe
     """A walking core's top rises and falls (the lab's gecko7 rests 6 cm above its joints-at-zero height): on
     the fixed plane z = height_m the fix moves by the parallax, away from the point under the camera; measured
     from the marker's apparent size (less the bias `place` finds with the robot as placed) it stays put."""
-    from robotctl.host.camera import CameraSolution
-    from robotctl.host.tracker import marker_height
+    from robotctl.calibration.camera import CameraSolution
+    from robotctl.calibration.pose import marker_height
 
     scene = arena(tmp_path)
     robot = scene.robot

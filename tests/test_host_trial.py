@@ -9,17 +9,16 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from scene import video_prefix, write_arena
-
 from robotctl.core.contract import GetStatus, List
+from robotctl.core.controller import load_controller
+from robotctl.core.fitness import score
+from robotctl.core.trajectory import read_trajectory_csv
 from robotctl.host.cli import cli
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
 from robotctl.host.trials_db import TrialsDB
-from robotctl.core.controller import load_controller
-from robotctl.core.fitness import score
 from robotctl.sim.simulator import evaluate
-from robotctl.core.trajectory import read_trajectory_csv
+from scene import video_prefix, write_arena
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
 
@@ -188,7 +187,7 @@ def test_repeated_trials_count_their_repetitions(robotd, tmp_path, camera_video)
 def test_a_camera_url_is_stamped_on_the_wall_clock(camera_video):
     import time
 
-    from robotctl.host.capture import open_source
+    from robotctl.calibration.capture import open_source
 
     video, _ = camera_video
     with open_source(camera=str(video)) as source:  # OpenCV opens a file path given as a camera URL too

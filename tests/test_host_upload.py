@@ -8,12 +8,18 @@ import threading
 import tty
 
 import pytest
+import robotctl.host.upload
 from click.testing import CliRunner
 from conftest import free_port
 from controllers import random_controller
-
-import robotctl.host.upload
-from robotctl.core.contract import Delete, GetStatus, List, Start, Stop, StoredController
+from robotctl.core.contract import (
+    Delete,
+    GetStatus,
+    List,
+    Start,
+    Stop,
+    StoredController,
+)
 from robotctl.core.controller import ControllerError
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.core.schema import dump

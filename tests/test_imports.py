@@ -1,5 +1,6 @@
-"""The import rule, read from every module's imports (relative ones resolved): core at the bottom, firmware
-and sim on core only, host on top; and robotd in an interpreter without the lab's packages."""
+"""The import rule, read from every module's imports (relative ones resolved): core at the bottom, firmware,
+sim and calibration on core only, host on top (core <- firmware | sim | calibration <- host); and robotd in an
+interpreter without the lab's packages."""
 
 import ast
 import subprocess
@@ -9,19 +10,21 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PARTS = ("core", "sim", "firmware", "host")
+PARTS = ("core", "sim", "firmware", "calibration", "host")
 # Third-party packages each part may import (the standard library is always allowed).
 THIRD_PARTY = {
     "core": {"numpy", "yaml"},
     "firmware": {"numpy", "yaml", "serial", "gpiozero", "adafruit_pca9685", "adafruit_extended_bus"},
     "sim": None,  # the lab's packages: anything installed
+    "calibration": {"numpy", "yaml", "cv2", "tomli_w", "matplotlib"},  # OpenCV, and the sheets' PDF
     "host": None,
 }
 ROBOTCTL = {  # which parts of robotctl each part may import
     "core": {"core"},
     "firmware": {"core", "firmware"},
     "sim": {"core", "sim"},
-    "host": {"core", "sim", "host"},
+    "calibration": {"core", "calibration"},
+    "host": {"core", "sim", "calibration", "host"},
 }
 
 
@@ -97,20 +100,6 @@ def test_the_checker_sees_relative_and_late_imports():
     assert "robotctl.firmware.servos.base" in found and "robotctl.core.errors" in found
     late = [target for target, _ in imports(ROOT / "host" / "commands" / "sim.py")]
     assert "robotctl.sim.simulator" in late  # imported inside the command function
-
-
-def test_host_calibration_is_used_by_the_commands_and_never_imports_them_back():
-    """Calibration is host-side code that may use host's library; only host's commands call it, so the two
-    never import each other in a circle."""
-    callers = set()
-    for path in sources("host"):
-        name = module_name(path)
-        for target, _ in imports(path):
-            if target.startswith("robotctl.host.calibration") and not name.startswith("robotctl.host.calibration"):
-                callers.add(name)
-    assert callers and all(name.startswith("robotctl.host.commands") for name in callers), callers
-    for path in sources("host/calibration"):
-        assert not [t for t, _ in imports(path) if t.startswith(("robotctl.host.commands", "robotctl.host.cli"))]
 
 
 BLOCKED = ("pybullet", "scipy", "cv2", "click", "matplotlib", "PIL")

@@ -193,8 +193,8 @@ def test_the_gap_puts_the_servo_model_friction_and_masses_on_the_lab_body():
     """Default gap: the World runs the simulator's servo model with the gap's parts (a 4-us deadband is
     0.38 deg at 0.096 deg/us); the links weigh what the truth says; relaxed, no motor gives torque."""
     from robotctl.core.pulses import ServoMapping
-    from robotctl.sim.as_built import GAPS, hidden_truth
     from robotctl.host.lab.world import LabWorld, RobotSpec
+    from robotctl.sim.as_built import GAPS, hidden_truth
 
     gap = GAPS["default"]
     truth = hidden_truth(8, 9, gap, np.random.default_rng(3))
@@ -224,8 +224,8 @@ def test_the_arena_turns_pulses_into_the_angles_of_the_true_servos_and_relaxes_t
     """Hinge 1's servo is mounted the other way round and its neutral is 30 us off: 1700 us turns it to
     -(1700 - 1530) x 0.096 = -16.3 deg, where the configuration alone would say +19.2 deg."""
     from robotctl.core.pulses import ServoMapping
-    from robotctl.sim.as_built import RobotTruth, ServoTruth
     from robotctl.host.lab.world import LabWorld, RobotSpec
+    from robotctl.sim.as_built import RobotTruth, ServoTruth
 
     truth = [ServoTruth()] * 8
     truth[1] = ServoTruth(neutral_error_us=30.0, direction=-1)
@@ -262,11 +262,11 @@ def test_the_arena_turns_pulses_into_the_angles_of_the_true_servos_and_relaxes_t
 def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_top():
     """The boxes are the simulator's geometry boxes (spider9: 33) posed by the link states: at rest the core
     box stands on the floor, and the marker lies at the centre of its top face, turned with the core."""
+    from robotctl.core.geometry import build_geometry
     from robotctl.core.modules import load_module_set
     from robotctl.core.pulses import ServoMapping
-    from robotctl.sim.as_built import RobotTruth, ServoTruth
     from robotctl.host.lab.world import LabWorld, RobotSpec
-    from robotctl.core.geometry import build_geometry
+    from robotctl.sim.as_built import RobotTruth, ServoTruth
 
     lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, RobotTruth((ServoTruth(),) * 8))])
     try:
@@ -320,8 +320,8 @@ def start_lab(folder: Path, gap: str = "none", *options: str) -> subprocess.Pope
 def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
     """arena.toml names camera.toml (the lens's true intrinsics) and the robot marker on the core's top;
     robots.toml gives the robot its marker id; the camera stream opens like a network camera."""
-    from robotctl.host.arena import load_arena
-    from robotctl.host.capture import open_source
+    from robotctl.calibration.arena import load_arena
+    from robotctl.calibration.capture import open_source
     from robotctl.host.lab.session import LENS
     from robotctl.host.registry import load_registry
 
@@ -523,7 +523,7 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
     stored offsets are the hidden neutral errors within one PCA9685 count (20000 / 4096 us at 50 Hz) and the
     directions the true ones. The gap has the servos' neutral errors and flips but no servo model: a
     deadband or backlash would hide a straight limb's last microseconds from anyone (docs/lab.md)."""
-    from robotctl.host.calibration.servo_wizard import ServoWizard
+    from robotctl.calibration.servo_wizard import ServoWizard
     from robotctl.host.lab.person import LabPerson
     from robotctl.host.lab.session import MAPPING
     from robotctl.host.link import connect
@@ -561,7 +561,7 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
     hinge has clearly moved, and probe again if a move turns it the other way than meant; on the stand no limb
     bears weight (its spine hinges could not hold the rest out straight). Every hinge is calibrated, every flip
     found, each offset within what a deadband and play leave to an eye (docs/lab.md)."""
-    from robotctl.host.calibration.servo_wizard import ServoWizard
+    from robotctl.calibration.servo_wizard import ServoWizard
     from robotctl.host.lab.person import LabPerson
     from robotctl.host.lab.session import MAPPING
     from robotctl.host.link import connect
@@ -597,7 +597,7 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
     """`robotctl calibrate camera` on the board's stream recovers the virtual lens (focal length within 1 %,
     k1 within 0.01), and `robotctl calibrate arena` on the camera's stream, with that calibration, the
     camera's true place (within 1.5 % of its height) with every floor marker's residual within 15 mm."""
-    from robotctl.host.arena import load_arena
+    from robotctl.calibration.arena import load_arena
     from robotctl.host.lab.camera import overhead_pose
     from robotctl.host.lab.session import FLOOR_MARKER_M, LENS
 

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from PIL import Image
-from scene import write_arena
-
-from robotctl.host.calibration.charuco import BoardDetector, BoardSpec
-from robotctl.host.calibration.markers import INCH_M, MarkerError, marker_sheet
+from robotctl.calibration.charuco import BoardDetector, BoardSpec
+from robotctl.calibration.sheets import INCH_M, MarkerError, marker_sheet
 from robotctl.host.cli import cli
+from scene import write_arena
 
 POINTS_PER_M = 72 / INCH_M
 A4 = (0.210, 0.297)

@@ -14,7 +14,15 @@ import pytest
 from click.testing import CliRunner
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
-from robotctl.host.refine import SCREEN, Plan, Record, Strategy, record_path, to_point, weights_sha256
+from robotctl.host.refine import (
+    SCREEN,
+    Plan,
+    Record,
+    Strategy,
+    record_path,
+    to_point,
+    weights_sha256,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 GAIT = ROOT / "examples" / "spider9-forward.json"

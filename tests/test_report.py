@@ -9,14 +9,17 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from PIL import Image
-
-from robotctl.host.cli import cli
 from robotctl.core.fitness import score
+from robotctl.core.trajectory import Trajectory
+from robotctl.host.cli import cli
 from robotctl.sim.learners.base import to_weights
-from robotctl.sim.learning.report import best_so_far, evaluations_to_fraction, write_report
+from robotctl.sim.learning.report import (
+    best_so_far,
+    evaluations_to_fraction,
+    write_report,
+)
 from robotctl.sim.learning.run import RunSpec
 from robotctl.sim.learning.store import Store
-from robotctl.core.trajectory import Trajectory
 
 BODIES = ("gecko7", "spider9")
 DIRECTIONS = (0.0, 20.0)
@@ -316,7 +319,7 @@ def grid_file(tmp_path, extra=""):
         (["experiment", "--bodies", "spider9", "--directions", "0,left", "--learners", "bo", "--db", "{tmp}/db.sqlite"], 2, "'0,left' is not a comma-separated list of floats"),
         (["experiment", "--bodies", "spider9", "--directions", "0", "--learners", "bo", "--evaluations", "0", "--db", "{tmp}/db.sqlite"], 1, "must be at least 1"),
         (["experiment", "--bodies", "spider9", "--directions", "0", "--learners", "bo", "--db", "{tmp}/missing/db.sqlite"], 1, "cannot open the results database"),
-        (["experiment", "--config", "{grid}", "--db", "{tmp}/db.sqlite"], 1, "unknown field(s) colour"),
+        (["experiment", "--config", "{grid}", "--db", "{tmp}/db.sqlite"], 1, "unknown field 'colour'"),
         (["experiment", "--config", "{tmp}/absent.toml", "--db", "{tmp}/db.sqlite"], 2, "does not exist"),
     ],
 )

@@ -99,7 +99,7 @@ CHANGES = {  # a change -> what the refusal says changed
     "setting-added": (_a_setting_added, "the simulator settings (servo_model added) changed"),
     "setting-changed": (_a_setting_changed, "the simulator settings (physics_hz 200.0 -> 240.0) changed"),
     "simulator-code": (_edited("simulator.py"), "the simulator's code (sim/simulator.py) changed"),
-    "geometry-code": (_edited("geometry.py"), "the simulator's code (sim/geometry.py) changed"),
+    "geometry-code": (_edited("geometry.py"), "the simulator's code (core/geometry.py) changed"),
     "learner-code": (_edited("bayesian.py"), "the learner's code (sim/learners/bayesian.py) changed"),
     "driver-code": (_edited("run.py"), "the learner's code (sim/learning/run.py) changed"),
     "pybullet": (_other_version("pybullet"), f"the simulator's libraries (pybullet {PYBULLET} -> 0.0) changed"),

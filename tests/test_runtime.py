@@ -7,7 +7,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from controllers import random_controller
-
 from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set

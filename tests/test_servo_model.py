@@ -15,8 +15,8 @@ import pytest
 from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.errors import SettingsError
-from robotctl.core.modules import load_module_set
 from robotctl.core.geometry import build_geometry
+from robotctl.core.modules import load_module_set
 from robotctl.sim.simulator import SimConfig, World, evaluate, pybullet
 
 BODY = load_body("spider9")
@@ -169,7 +169,6 @@ def test_bad_servo_settings_are_refused(config, message):
 
 def test_sim_eval_takes_the_servo_model_options_and_checks_them():
     from click.testing import CliRunner
-
     from robotctl.host.cli import cli
 
     example = str(Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json")

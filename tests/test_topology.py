@@ -7,7 +7,6 @@ import textwrap
 
 import pytest
 import yaml
-
 from robotctl.core.body import SUITE, load_body, parse_body, suite_path
 from robotctl.core.topology import topology
 

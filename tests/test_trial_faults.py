@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from robotctl.calibration.capture import STALL_S, open_source
 from robotctl.core.contract import GetStatus, Heartbeat, Status
-from robotctl.host.capture import STALL_S, open_source
 from robotctl.host.cli import cli
 from robotctl.host.lab.camera import MjpegServer
 from robotctl.host.link import Link
@@ -387,7 +387,7 @@ def test_a_camera_that_cannot_be_opened_is_robotctl_s_one_line_not_ffmpeg_s_log(
     with socket.socket() as closed:
         closed.bind(("127.0.0.1", 0))
         port = closed.getsockname()[1]  # nothing listens on it once the socket is closed
-    code = ("from robotctl.host.capture import open_source\n"
+    code = ("from robotctl.calibration.capture import open_source\n"
             f"open_source(camera='http://127.0.0.1:{port}/stream.mjpg')\n")
     env = {k: v for k, v in os.environ.items() if k not in ("OPENCV_FFMPEG_LOGLEVEL", "OPENCV_LOG_LEVEL")}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)

@@ -10,13 +10,13 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from scene import INTRINSICS, POSE, WALK_REST_S, arena, rewritten_video, write_arena
-
-from robotctl.host.camera import CameraSolution, project
+from robotctl.calibration.camera import CameraSolution, project
+from robotctl.core.errors import TrackingError
 from robotctl.host.cli import cli
 from robotctl.host.track import TrialTrack
-from robotctl.host.tracker import Fix, Tracker, TrackingError
+from robotctl.host.tracker import Fix, Tracker
 from robotctl.host.trial_record import TrialResult
+from scene import INTRINSICS, POSE, WALK_REST_S, arena, rewritten_video, write_arena
 
 DURATION_S = 12.0  # sample points every 1.2 s
 
@@ -130,7 +130,7 @@ def test_a_hand_over_the_marker_for_2_5_s_refuses_the_trial_naming_the_times(wal
 
 def track_of(stamps, statuses):
     """A TrialTrack holding these frames (the arena is only needed to detect markers, which this one never does)."""
-    from robotctl.host.arena import load_arena
+    from robotctl.calibration.arena import load_arena
     from robotctl.host.track import TrialTrack
     from robotctl.host.tracker import Fix
 

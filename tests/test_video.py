@@ -14,7 +14,6 @@ import pybullet_data
 import pytest
 from click.testing import CliRunner
 from pybullet_utils.bullet_client import BulletClient
-
 from robotctl.core.body import load_body
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli

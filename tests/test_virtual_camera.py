@@ -9,11 +9,19 @@ import time
 import cv2
 import numpy as np
 import pytest
-from robotctl.host.calibration.charuco import BoardDetector, BoardSpec, calibrate
-from robotctl.host.camera import Intrinsics
-from robotctl.host.capture import open_source
-from robotctl.host.lab.camera import Box, CharucoFrames, MjpegServer, VirtualCamera, jpeg, spider_boxes
-from robotctl.host.tracker import Tracker, detect, detector, grey, solve_camera
+from robotctl.calibration.camera import Intrinsics
+from robotctl.calibration.capture import open_source
+from robotctl.calibration.charuco import BoardDetector, BoardSpec, calibrate
+from robotctl.calibration.pose import detect, detector, grey, solve_camera
+from robotctl.host.lab.camera import (
+    Box,
+    CharucoFrames,
+    MjpegServer,
+    VirtualCamera,
+    jpeg,
+    spider_boxes,
+)
+from robotctl.host.tracker import Tracker
 from scene import FLOOR, POSE, arena, heading_error_deg
 
 LENS = Intrinsics(np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]), np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))

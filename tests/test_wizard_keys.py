@@ -13,8 +13,8 @@ from types import SimpleNamespace
 
 import pexpect
 import pytest
-from robotctl.host.calibration.keys import ESCAPE_WAIT_S, KeyReader, KeySplitter
-from robotctl.host.calibration.servo_wizard import ClickTerminal
+from robotctl.core.schema import dump
+from robotctl.host.terminal import ESCAPE_WAIT_S, ClickTerminal, KeyReader, KeySplitter
 from test_calibration_servos import ENTER, HINGES, LEFT, RIGHT, Cable, Wizard, stored
 
 # every key the wizard binds, each way a terminal sends it, and the escape sequences it must not read as keys
@@ -181,7 +181,7 @@ def test_keys_pasted_and_typed_ahead_over_a_slow_link_are_stored_exactly(robotd,
     expected["Leg00Joint"] = {"offset_us": 152.0, "direction": 1, **unlimited}
     expected["Leg01Joint"] = {"offset_us": -21.0, "direction": -1, **unlimited}
     expected["Leg10Joint"] = {"offset_us": 3.0, "direction": 1, "safe_min_us": 1506.0, "safe_max_us": 1557.0}
-    assert stored(robotd, tmp_path)["calibration"]["servos"] == expected
+    assert dump(stored(robotd, tmp_path).calibration.servos) == expected
 
 
 def test_ctrl_c_typed_during_a_pending_reply_quits_and_restores_the_terminal(robotd, tmp_path):
@@ -193,4 +193,4 @@ def test_ctrl_c_typed_during_a_pending_reply_quits_and_restores_the_terminal(rob
     assert mode & termios.ICANON and mode & termios.ECHO
     assert wizard.exit() == 1
     assert "calibration quit at Leg00Joint (hinge 1 of 8); nothing was written" in output
-    assert not stored(robotd, tmp_path)["calibrated"]
+    assert not stored(robotd, tmp_path).calibrated

@@ -35,8 +35,8 @@ def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | Non
     loaded = load_body(body)
     info = inspect_body(loaded, modules)
     if urdf_path is not None:
-        from ...core.modules import load_module_set
         from ...core.geometry import build_geometry
+        from ...core.modules import load_module_set
         from ...sim.urdf import to_urdf
 
         urdf_path.write_text(to_urdf(build_geometry(loaded, load_module_set(modules))))

@@ -28,8 +28,10 @@ def servos(robot: str | None, hinge: str | None, registry: Path | None) -> None:
     """Interactive wizard: per hinge of ROBOT (default: the registry's default robot) the straight position,
     the direction and optional safe limits; then writes the calibration to the robot and a local copy
     (calibration/ROBOT.json next to the registry)."""
-    from ..calibration.hinges import hinge_places, select
-    from ..calibration.servo_wizard import ClickTerminal, ServoWizard, WizardAborted, local_copy_path
+    from ...calibration.hinges import hinge_places, select
+    from ...calibration.servo_wizard import ServoWizard, WizardAborted
+    from ..registry import local_copy_path
+    from ..terminal import ClickTerminal
 
     path = registry_path(registry)
     entry = load_registry(path).robot(robot)

@@ -13,7 +13,7 @@ from .common import echo_json
 def _frames(camera: str | None, images: tuple[Path, ...], video: Path | None, count: int) -> list:
     import cv2
 
-    from ..capture import CaptureError, open_source
+    from ...calibration.capture import CaptureError, open_source
 
     if sum(map(bool, (camera, images, video))) != 1:
         raise click.UsageError("give one of --camera, --image (one or more) or --video")
@@ -42,9 +42,9 @@ def arena(arena_path, camera, images, video, count, output, as_json) -> None:
     """Solve the camera's pose from every floor marker, report each one's residual (mm), save it for the tracker."""
     from dataclasses import replace
 
+    from ...calibration.arena import load_arena, pose_path
+    from ...calibration.pose import MAX_RESIDUAL_MM, calibrate_arena
     from ...core.files import write_atomic
-    from ..arena import load_arena, pose_path
-    from ..calibration.arena import MAX_RESIDUAL_MM, calibrate_arena
 
     scene = replace(load_arena(arena_path), saved_camera=None)  # calibrating: never start from the old pose
     solution = calibrate_arena(scene, _frames(camera, images, video, count))

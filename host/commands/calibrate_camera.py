@@ -32,7 +32,7 @@ def board_options(f):
 
 
 def board_spec(board_file: Path | None, squares: str | None, square_m: float | None, marker_m: float | None, dictionary: str | None):
-    from ..calibration.charuco import BoardSpec, load_board_spec
+    from ...calibration.charuco import BoardSpec, load_board_spec
 
     spec = load_board_spec(board_file) if board_file else BoardSpec()
     changes = {k: v for k, v in (("square_m", square_m), ("marker_m", marker_m), ("dictionary", dictionary)) if v is not None}
@@ -105,9 +105,9 @@ def camera(camera_source, video, images, output, board_file, squares, square_m, 
            interval, as_json) -> None:
     """Calibrate the camera (focal length, principal point, distortion) from views of a ChArUco board;
     writes camera.toml for the arena file's `camera` or `--intrinsics`."""
-    from ..calibration import camera_views
-    from ..calibration.charuco import BoardDetector, calibrate
-    from ..capture import open_source
+    from ...calibration import camera_views
+    from ...calibration.capture import open_source
+    from ...calibration.charuco import BoardDetector, calibrate
 
     if sum(v is not None for v in (camera_source, video, images)) != 1:
         raise click.UsageError("give one of --camera, --video or --images")
@@ -151,8 +151,8 @@ def camera(camera_source, video, images, output, board_file, squares, square_m, 
               help="Folder for the sheets.")
 def markers(arena_path, robot_ids, no_board, board_file, squares, square_m, marker_m, board_dictionary, fmt, dpi, output) -> None:
     """Printable sheets at true scale: the ChArUco board for `calibrate camera` and the arena's markers."""
-    from ..arena import load_arena
-    from ..calibration import markers as sheets_module
+    from ...calibration import sheets as sheets_module
+    from ...calibration.arena import load_arena
 
     if robot_ids and arena_path is None:
         raise click.UsageError("--robot-marker needs --arena (the robot marker's size and dictionary)")

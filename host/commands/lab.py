@@ -52,7 +52,7 @@ def lab() -> None:
 def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_port: int, stand: bool) -> None:
     """Start a lab of BODY robots (suite names or body YAML files; default spider9) in --dir, until Ctrl-C or
     `robotctl lab stop`."""
-    from ..calibration.charuco import BoardSpec
+    from ...calibration.charuco import BoardSpec
     from ...sim.as_built import load_gap
     from ..lab.session import Lab
 

@@ -59,8 +59,8 @@ def _print_result(summary: dict, folder: Path) -> None:
 
 def trial_arena(path: Path, camera_file: Path | None):
     """The arena file, with the camera file's intrinsics when given (a trial's and a refinement's)."""
-    from ..arena import load_arena
-    from ..camera import load_intrinsics
+    from ...calibration.arena import load_arena
+    from ...calibration.camera import load_intrinsics
 
     arena = load_arena(path)
     if camera_file is not None:
@@ -104,7 +104,7 @@ OUTPUT = click.option("-o", "--output", "out", type=click.Path(file_okay=False, 
 def one_trial(link, entry, source: tuple[str | None, Path | None], arena, plan, folder: Path, trials, lab: dict | None):
     """One trial from the camera or video `source`, with its live status line; in a virtual lab (`lab`, its state)
     refused if the lab's timing could not be trusted (`LabTiming`)."""
-    from ..capture import open_source
+    from ...calibration.capture import open_source
     from ..trial import run_trial
 
     check = None

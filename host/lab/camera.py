@@ -23,8 +23,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from ..arena import Arena
-from ..camera import CameraPose, Intrinsics, project
+from ...calibration.arena import Arena
+from ...calibration.camera import CameraPose, Intrinsics, project
 from ..synthetic import (
     Renderer,
     TexturedPlane,

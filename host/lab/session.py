@@ -30,15 +30,15 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from ...calibration.arena import load_arena
+from ...calibration.camera import Intrinsics
 from ...core.body import Body
 from ...core.files import write_atomic
+from ...core.geometry import build_geometry
 from ...core.modules import load_module_set
 from ...core.pulses import ServoMapping
 from ...sim.as_built import Gap, hidden_truth, truth_document
-from ...core.geometry import build_geometry
 from ...sim.simulator import SimConfig
-from ..arena import load_arena
-from ..camera import Intrinsics
 from ..registry import FILENAME
 from .arena_process import ArenaProcess, raise_priority
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose

@@ -34,11 +34,11 @@ import numpy as np
 from ...core.body import BRICK, CORE, HINGE, Body
 from ...core.contract import Pulses, ServoHello, ServoRelax, servo_frame, servo_message
 from ...core.errors import CommandError
+from ...core.geometry import build_geometry
 from ...core.modules import load_module_set
 from ...core.protocol import REPLY, Decoder, Frame, TcpServer, encode
 from ...core.pulses import ServoMapping
 from ...sim.as_built import NONE, Gap, RobotTruth, TrueServos, vary
-from ...core.geometry import build_geometry
 from ...sim.simulator import (  # pybullet as the simulator imported it: quietly
     SimConfig,
     World,

@@ -2,7 +2,7 @@
 found by a person nudging one servo at a time over the robot link.
 
 The logic (`ServoWizard`) talks to a `Link` and a small `Terminal` (keys in, lines out), so it runs the same
-under a real terminal (`ClickTerminal`) and under tests. Per hinge, in hinge order (`hinges`):
+under a real terminal (the host's `ClickTerminal`) and under tests. Per hinge, in hinge order (`hinges`):
 
 1. the hinge goes to its current calibrated neutral, every other servo holds its own (robotd's `set_pulse`);
    the person nudges it - coarse 10 us (+/- or the right/left arrows), fine 1 us (]/[) - until the limb is
@@ -23,19 +23,14 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-import termios
 import threading
-import tty
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Protocol
 
-import click
-
-from ...core.body import Body
-from ...core.contract import (
+from ..core.body import Body
+from ..core.contract import (
     Calibration,
     GetCalibration,
     GetStatus,
@@ -44,17 +39,16 @@ from ...core.contract import (
     R,
     Relax,
     Request,
+    RobotLink,
     SetCalibration,
     SetPulse,
 )
-from ...core.errors import OutputError, WizardAborted
-from ...core.files import write_atomic
-from ...core.pulses import ServoCalibration, ServoMapping
-from ...core.schema import dump
-from ...core.topology import topology
-from ..link import Link, LinkError, RobotRefused
+from ..core.errors import LinkError, OutputError, RobotRefused, WizardAborted
+from ..core.files import write_atomic
+from ..core.pulses import ServoCalibration, ServoMapping
+from ..core.schema import dump
+from ..core.topology import topology
 from .hinges import HingePlace, hinge_places, select
-from .keys import KeyReader
 
 NUDGES = {"+": 10.0, "right": 10.0, "-": -10.0, "left": -10.0, "]": 1.0, "[": -1.0}
 KEYS_HELP = "Keys: + or right arrow / - or left arrow: 10 us; ] / [: 1 us; Enter: confirm; q: quit (nothing is written)."
@@ -85,7 +79,7 @@ class HeldLink:
     the robot's hold time (`hold_s` in the replies of set_pulse), so robotd keeps a pose while the person
     looks at it. A failed heartbeat is kept in `lost` and reported through `on_lost`."""
 
-    def __init__(self, link: Link, on_lost: Callable[[], None]) -> None:
+    def __init__(self, link: RobotLink, on_lost: Callable[[], None]) -> None:
         self.link, self.on_lost = link, on_lost
         self.lost: LinkError | None = None
         self.hold_s: float | None = None  # robotd's pose-hold time, from the first held move
@@ -129,7 +123,7 @@ class HeldLink:
 
 
 class ServoWizard:
-    def __init__(self, link: Link, robot: str, body: Body, terminal: Terminal, local_copy: Path, only: str | None = None) -> None:
+    def __init__(self, link: RobotLink, robot: str, body: Body, terminal: Terminal, local_copy: Path, only: str | None = None) -> None:
         self.robot, self.body, self.terminal, self.local_copy = robot, body, terminal, local_copy
         self.places = hinge_places(body)
         self.todo = select(self.places, only)
@@ -292,51 +286,3 @@ def _limit(pulse: float) -> str:
 
 
 # --- the real terminal -------------------------------------------------------------------------------------
-
-class ClickTerminal:
-    """The terminal for people: stdin in cbreak mode for the whole session (echo off, so keys typed while the
-    robot moves do not litter the screen; entered and left without flushing input, so no typed key is lost),
-    keys from a `KeyReader` on it, lines by click.echo. Ctrl-C stays a signal (KeyboardInterrupt wherever
-    the wizard is); the previous mode is restored however the session ends."""
-
-    def __init__(self) -> None:
-        self._status_open = False
-
-    def __enter__(self) -> ClickTerminal:
-        fd = sys.stdin.fileno()
-        self._saved = termios.tcgetattr(fd)
-        tty.setcbreak(fd, termios.TCSANOW)
-        self._reader = KeyReader(fd)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        termios.tcsetattr(self._reader.fd, termios.TCSADRAIN, self._saved)  # drains output; input stays
-        self._reader.close()
-        if self._status_open:
-            click.echo("")
-
-    def show(self, text: str) -> None:
-        if self._status_open:
-            click.echo("")
-            self._status_open = False
-        click.echo(text)
-
-    def status(self, text: str) -> None:
-        click.echo(f"\r{text}\x1b[K", nl=False)
-        self._status_open = True
-
-    def key(self) -> str:
-        key = self._reader.key()
-        if key == "\x03":
-            raise KeyboardInterrupt
-        if key == "\x04":
-            raise EOFError
-        return key
-
-    def interrupt(self) -> None:
-        self._reader.interrupt()
-
-
-def local_copy_path(registry: Path, robot: str) -> Path:
-    """`calibration/<robot>.json` next to the registry file."""
-    return registry.parent / "calibration" / f"{robot}.json"

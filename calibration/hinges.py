@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...core.body import BRICK, CORE, HINGE, Body, Module
-from ...core.errors import SettingsError
-from ...core.modules import load_module_set
-from ...core.topology import topology
-from ...core.geometry import build_geometry
+from ..core.body import BRICK, CORE, HINGE, Body, Module
+from ..core.errors import SettingsError
+from ..core.geometry import build_geometry
+from ..core.modules import load_module_set
+from ..core.topology import topology
 
 SIDES = {0: "front", 1: "left", 2: "back", 3: "right"}  # grid headings N, W, S, E in the core frame
 ROLES = ("hip", "knee", "ankle")

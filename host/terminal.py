@@ -1,4 +1,5 @@
-"""Keys from a terminal (or any fd) that are never lost, cut or invented.
+"""The terminal: keys from it (or any fd) that are never lost, cut or invented, and `ClickTerminal`, the servo
+wizard's terminal on the command line.
 
 A terminal sends a key as one character or as an escape sequence (an arrow: ESC [ C), and a held key or a
 paste as many at once, in reads of any size: a read may end inside a sequence. `KeySplitter` therefore
@@ -13,8 +14,13 @@ from __future__ import annotations
 import codecs
 import os
 import select
+import sys
+import termios
 import threading
+import tty
 from collections import deque
+
+import click
 
 ESC = "\x1b"
 ESCAPE_WAIT_S = 0.05  # a terminal sends a sequence in one go: an ESC this long alone is the Escape key
@@ -140,3 +146,48 @@ class KeyReader:
         """Closes the wake pipe (not `fd`, which is the caller's)."""
         os.close(self._wake_r)
         os.close(self._wake_w)
+
+
+class ClickTerminal:
+    """The terminal for people: stdin in cbreak mode for the whole session (echo off, so keys typed while the
+    robot moves do not litter the screen; entered and left without flushing input, so no typed key is lost),
+    keys from a `KeyReader` on it, lines by click.echo. Ctrl-C stays a signal (KeyboardInterrupt wherever
+    the wizard is); the previous mode is restored however the session ends."""
+
+    def __init__(self) -> None:
+        self._status_open = False
+
+    def __enter__(self) -> ClickTerminal:
+        fd = sys.stdin.fileno()
+        self._saved = termios.tcgetattr(fd)
+        tty.setcbreak(fd, termios.TCSANOW)
+        self._reader = KeyReader(fd)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        termios.tcsetattr(self._reader.fd, termios.TCSADRAIN, self._saved)  # drains output; input stays
+        self._reader.close()
+        if self._status_open:
+            click.echo("")
+
+    def show(self, text: str) -> None:
+        if self._status_open:
+            click.echo("")
+            self._status_open = False
+        click.echo(text)
+
+    def status(self, text: str) -> None:
+        click.echo(f"\r{text}\x1b[K", nl=False)
+        self._status_open = True
+
+    def key(self) -> str:
+        key = self._reader.key()
+        if key == "\x03":
+            raise KeyboardInterrupt
+        if key == "\x04":
+            raise EOFError
+        return key
+
+    def interrupt(self) -> None:
+        self._reader.interrupt()
+

@@ -25,12 +25,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...core.errors import CalibrationError
-from ...core.files import read_toml
-from ...core.schema import load
-from ..arena import aruco_dictionary, is_aruco_dictionary
-from ..camera import Intrinsics
-from ..tracker import grey
+from ..core.errors import CalibrationError
+from ..core.files import read_toml
+from ..core.schema import load
+from .arena import aruco_dictionary, is_aruco_dictionary
+from .camera import Intrinsics
+from .pose import grey
 
 DEFAULT_MAX_RMS_PX = 1.0
 MIN_VIEWS = 8

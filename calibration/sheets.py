@@ -20,8 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ...core.errors import MarkerError
-from ..arena import Arena, aruco_dictionary
+from ..core.errors import MarkerError
+from .arena import Arena, aruco_dictionary
 from .charuco import BoardSpec
 
 INCH_M = 0.0254
