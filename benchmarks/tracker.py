@@ -2,7 +2,7 @@
 
     python benchmarks/tracker.py [--frames 60]
 
-Synthetic frames (robotctl.host.synthetic: a tilted pinhole camera 2.4 m over a textured floor with floor
+Synthetic frames (robotctl.host.tracking.synthetic: a tilted pinhole camera 2.4 m over a textured floor with floor
 markers, blur and noise, the robot marker 62 mm up) with exact ground truth. Speed: the time of
 `Tracker.locate` per frame, median over the frames, both while tracking (the marker searched near its last
 place) and when it must be found in the whole frame. Error: median position and heading error over a walk.
@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from robotctl.calibration.arena import Marker  # noqa: E402
 from robotctl.calibration.camera import CameraPose, Intrinsics  # noqa: E402
 from robotctl.calibration.pose import detect, detector, grey, solve_camera  # noqa: E402
-from robotctl.host import synthetic  # noqa: E402
-from robotctl.host.tracker import Tracker  # noqa: E402
+from robotctl.host.tracking import synthetic  # noqa: E402
+from robotctl.host.tracking.tracker import Tracker  # noqa: E402
 from scene import POSE, arena  # noqa: E402  (the tests' scene: the same arena and camera)
 
 

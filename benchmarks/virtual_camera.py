@@ -24,7 +24,7 @@ from robotctl.calibration.arena import load_arena
 from robotctl.calibration.camera import CameraPose, Intrinsics
 from robotctl.calibration.pose import detect, detector, grey, solve_camera
 from robotctl.host.lab.camera import MjpegServer, VirtualCamera, jpeg, spider_boxes
-from robotctl.host.tracker import Tracker
+from robotctl.host.tracking.tracker import Tracker
 
 ARENA = Path(__file__).resolve().parent.parent / "examples" / "arena.toml"
 LENS = Intrinsics(np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]), np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))

@@ -43,16 +43,16 @@ from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
+from robotctl.calibration.servo_wizard import ServoWizard
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
 from robotctl.core.errors import WizardAborted
-from robotctl.calibration.servo_wizard import ServoWizard
 from robotctl.host.lab.person import LabPerson
 from robotctl.host.lab.session import MAPPING
-from robotctl.host.link import connect
-from robotctl.host.registry import load_registry
-from robotctl.host.trial_report import write_trial_report
-from robotctl.host.trials_db import TrialsDB
+from robotctl.host.robots.link import connect
+from robotctl.host.robots.registry import load_registry
+from robotctl.host.trials.trial_report import write_trial_report
+from robotctl.host.trials.trials_db import TrialsDB
 from robotctl.sim.simulator import SimConfig, evaluate
 
 ROOT = Path(__file__).resolve().parent.parent

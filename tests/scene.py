@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 from robotctl.calibration.arena import Arena, load_arena
 from robotctl.calibration.camera import CameraPose, Intrinsics
-from robotctl.host import synthetic
-from robotctl.host.track import TrialTrack
+from robotctl.host.tracking import synthetic
+from robotctl.host.tracking.track import TrialTrack
 
 INTRINSICS = Intrinsics.guess(1280, 960, 1000.0)
 POSE = CameraPose.looking_at((0.4, -0.6, 2.4), (0.0, 0.0, 0.0))

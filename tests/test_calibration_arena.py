@@ -12,7 +12,7 @@ from robotctl.calibration.arena import load_arena, pose_path
 from robotctl.calibration.camera import CameraPose, Intrinsics
 from robotctl.core.errors import TrackingError
 from robotctl.host.cli import cli
-from robotctl.host.score_video import score_video
+from robotctl.host.tracking.score_video import score_video
 from scene import (
     FLOOR,
     INTRINSICS,

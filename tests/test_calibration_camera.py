@@ -18,7 +18,7 @@ from robotctl.calibration.charuco import (
     calibrate,
     load_board_spec,
 )
-from robotctl.host import synthetic
+from robotctl.host.tracking import synthetic
 from robotctl.host.cli import cli
 
 TRUE = Intrinsics(np.array([[1000.0, 0, 636.5], [0, 1000.0, 482.0], [0, 0, 1]]), np.array([-0.25, 0.08, 0.001, -0.0005, 0.0]), (1280, 960))

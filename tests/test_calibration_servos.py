@@ -28,8 +28,8 @@ from robotctl.core.contract import (
 from robotctl.core.pulses import ServoCalibration
 from robotctl.core.schema import dump
 from robotctl.host.cli import cli
-from robotctl.host.link import connect
-from robotctl.host.registry import load_registry
+from robotctl.host.robots.link import connect
+from robotctl.host.robots.registry import load_registry
 
 HINGES = ["Leg00Joint", "Leg01Joint", "Leg10Joint", "Leg11Joint", "Leg20Joint", "Leg21Joint", "Leg30Joint", "Leg31Joint"]
 NEUTRAL = {h: 1510.0 if h == "Leg01Joint" else 1533.0 for h in HINGES}  # examples/robotd-spider9.toml

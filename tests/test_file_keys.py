@@ -29,7 +29,7 @@ from robotctl.core.errors import (
     GridError,
     RegistryError,
 )
-from robotctl.host.registry import load_registry
+from robotctl.host.robots.registry import load_registry
 from robotctl.sim.learning.experiment import load_grid
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"

@@ -28,7 +28,7 @@ from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.server import tcp_server
 from robotctl.host.cli import cli
-from robotctl.host.link import Link, RobotRefused
+from robotctl.host.robots.link import Link, RobotRefused
 
 
 def link(url: str) -> Link:

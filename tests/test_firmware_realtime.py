@@ -18,7 +18,7 @@ from robotctl.core.contract import Hello
 from robotctl.firmware import daemon, realtime
 from robotctl.firmware.config import load_config
 from robotctl.firmware.realtime import RealtimeConfig
-from robotctl.host.link import Link
+from robotctl.host.robots.link import Link
 
 CPUS = sorted(os.sched_getaffinity(0))
 

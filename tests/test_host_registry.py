@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import pytest
-from robotctl.host.registry import RegistryError, load_registry, registry_path
+from robotctl.host.robots.registry import RegistryError, load_registry, registry_path
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robots.toml"
 GOOD = '[robots.a]\nbody = "spider9"\nlink = "socket://127.0.0.1:7531"\n'

@@ -18,10 +18,10 @@ from robotctl.calibration.pose import detect, detector, grey, solve_camera
 from robotctl.core.errors import TrackingError
 from robotctl.core.fitness import score
 from robotctl.core.trajectory import Trajectory
-from robotctl.host import synthetic
-from robotctl.host.score_video import score_video
-from robotctl.host.tracker import Fix, Tracker
-from robotctl.host.trial_record import TrialResult
+from robotctl.host.tracking import synthetic
+from robotctl.host.tracking.score_video import score_video
+from robotctl.host.tracking.tracker import Fix, Tracker
+from robotctl.host.trials.trial_record import TrialResult
 from scene import (
     INTRINSICS,
     POSE,
@@ -255,7 +255,7 @@ def test_a_fix_reports_the_marker_size_in_pixels(recorded):
 
 
 def test_a_robot_that_moved_before_the_start_is_warned_about(recorded):
-    from robotctl.host.trial_record import TrialResult
+    from robotctl.host.trials.trial_record import TrialResult
 
     folder, scene, truth, video = recorded
     result, track = score_video(video, 0.0, scene, start_s=REST_S + 2.0)  # "rest" frames include 2 s of walking

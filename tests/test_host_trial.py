@@ -14,9 +14,9 @@ from robotctl.core.controller import load_controller
 from robotctl.core.fitness import score
 from robotctl.core.trajectory import read_trajectory_csv
 from robotctl.host.cli import cli
-from robotctl.host.link import connect
-from robotctl.host.registry import load_registry
-from robotctl.host.trials_db import TrialsDB
+from robotctl.host.robots.link import connect
+from robotctl.host.robots.registry import load_registry
+from robotctl.host.trials.trials_db import TrialsDB
 from robotctl.sim.simulator import evaluate
 from scene import video_prefix, write_arena
 
@@ -145,12 +145,12 @@ def summary_without_folder(printed: dict) -> dict:
 
 
 def test_score_refuses_an_unwritable_output_before_tracking(tmp_path, camera_video, monkeypatch):
-    import robotctl.host.score_video
+    import robotctl.host.tracking.score_video
 
     def not_now(*args, **kwargs):
         raise AssertionError("the video was tracked before the output was checked")
 
-    monkeypatch.setattr(robotctl.host.score_video, "score_video", not_now)
+    monkeypatch.setattr(robotctl.host.tracking.score_video, "score_video", not_now)
     blocker = tmp_path / "trials"
     blocker.write_text("a file where the output folder's parent should be")
     out = blocker / "scored"

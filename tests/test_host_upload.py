@@ -8,7 +8,7 @@ import threading
 import tty
 
 import pytest
-import robotctl.host.upload
+import robotctl.host.robots.upload
 from click.testing import CliRunner
 from conftest import free_port
 from controllers import random_controller
@@ -24,9 +24,9 @@ from robotctl.core.controller import ControllerError
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.core.schema import dump
 from robotctl.host.cli import cli
-from robotctl.host.link import Link, LinkError, NoReply, RobotRefused, connect
-from robotctl.host.registry import RegistryError, load_registry
-from robotctl.host.upload import direction_name, upload_controllers
+from robotctl.host.robots.link import Link, LinkError, NoReply, RobotRefused, connect
+from robotctl.host.robots.registry import RegistryError, load_registry
+from robotctl.host.robots.upload import direction_name, upload_controllers
 
 
 def controller_file(path, direction=-20.0, seed=1, body="spider9", fitness=0.5):
@@ -226,7 +226,7 @@ class ReplyEater:
     (lambda m: m["cmd"] == "list", True),
 ], ids=["hello lost", "chunk lost", "chunk corrupted", "last chunk corrupted", "list corrupted"])
 def test_a_transient_link_error_is_retried_and_the_upload_succeeds(robotd, tmp_path, monkeypatch, victim, corrupt):
-    monkeypatch.setattr(robotctl.host.upload, "CHUNK", 512)  # several chunks per file
+    monkeypatch.setattr(robotctl.host.robots.upload, "CHUNK", 512)  # several chunks per file
     proxy = ReplyEater(int(robotd.tcp_url.rsplit(":", 1)[1]), victim, corrupt)
     entry = load_registry(robotd.registry(tmp_path, link=proxy.url)).robot(None)
     path = controller_file(tmp_path / "c.json", 40.0)

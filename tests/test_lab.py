@@ -323,7 +323,7 @@ def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
     from robotctl.calibration.arena import load_arena
     from robotctl.calibration.capture import open_source
     from robotctl.host.lab.session import LENS
-    from robotctl.host.registry import load_registry
+    from robotctl.host.robots.registry import load_registry
 
     arena = load_arena(folder / "arena.toml")
     np.testing.assert_allclose(arena.intrinsics.matrix, LENS.matrix)
@@ -335,8 +335,8 @@ def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
 
 
 def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_path, monkeypatch):
-    from robotctl.host.link import connect
-    from robotctl.host.registry import load_registry
+    from robotctl.host.robots.link import connect
+    from robotctl.host.robots.registry import load_registry
 
     folder = tmp_path / "lab"
     lab = start_lab(folder)
@@ -526,8 +526,8 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
     from robotctl.calibration.servo_wizard import ServoWizard
     from robotctl.host.lab.person import LabPerson
     from robotctl.host.lab.session import MAPPING
-    from robotctl.host.link import connect
-    from robotctl.host.registry import load_registry
+    from robotctl.host.robots.link import connect
+    from robotctl.host.robots.registry import load_registry
 
     gap = tmp_path / "gap.toml"
     gap.write_text("torque_speed_line = false\ndeadband_us = 0\nbacklash_deg = 0\nlatency_s = 0\n"
@@ -564,8 +564,8 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
     from robotctl.calibration.servo_wizard import ServoWizard
     from robotctl.host.lab.person import LabPerson
     from robotctl.host.lab.session import MAPPING
-    from robotctl.host.link import connect
-    from robotctl.host.registry import load_registry
+    from robotctl.host.robots.link import connect
+    from robotctl.host.robots.registry import load_registry
 
     folder = tmp_path / "lab"
     lab = start_lab(folder, str(ROOT / "examples" / "gaps" / "worse-servos.toml"), "--stand", "gecko12")

@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
-from robotctl.host.refine import (
+from robotctl.host.trials.refine import (
     SCREEN,
     Plan,
     Record,
@@ -110,8 +110,8 @@ def test_refine_starts_from_the_best_run_of_a_results_database_for_the_body_and_
 @pytest.mark.slow  # the virtual lab, and three 10-s trials (and one killed)
 def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_best(tmp_path):
     from robotctl.core.contract import GetStatus, List
-    from robotctl.host.link import connect
-    from robotctl.host.registry import load_registry
+    from robotctl.host.robots.link import connect
+    from robotctl.host.robots.registry import load_registry
     from test_lab import _kill_lab, start_lab, wait_for
 
     folder = tmp_path / "lab"

@@ -27,8 +27,8 @@ from robotctl.calibration.capture import STALL_S, open_source
 from robotctl.core.contract import GetStatus, Heartbeat, Status
 from robotctl.host.cli import cli
 from robotctl.host.lab.camera import MjpegServer
-from robotctl.host.link import Link
-from robotctl.host.trials_db import TrialsDB
+from robotctl.host.robots.link import Link
+from robotctl.host.trials.trials_db import TrialsDB
 from scene import write_arena
 from test_calibration_servos import NEUTRAL, Cable, width_at
 
@@ -173,7 +173,7 @@ def test_a_stalled_camera_refuses_the_trial_and_the_robot_is_stopped(robotd, tmp
 
 
 def test_ctrl_c_mid_trial_stops_the_robot_and_says_so_and_what_was_kept(robotd, tmp_path, camera, monkeypatch):
-    from robotctl.host.track import TrialTrack
+    from robotctl.host.tracking.track import TrialTrack
 
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
@@ -235,7 +235,7 @@ def test_a_frame_loop_that_blocks_mid_trial_does_not_starve_the_heartbeats(robot
     """The host's frame loop blocks mid-trial for longer than robotd's heartbeat window (a slow tracking step, as
     on a host busy with other work): the heartbeats come from a thread of their own, so the trial runs to its end
     and is scored, and its summary gives their longest gap, well inside the window."""
-    from robotctl.host.track import TrialTrack
+    from robotctl.host.tracking.track import TrialTrack
 
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
@@ -328,7 +328,7 @@ def test_a_stall_before_any_trial_names_the_camera_and_the_silence():
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory):
     """A scored trial (test_trial_gaps' synthetic fixes, no video) to write."""
-    from robotctl.host.trial_record import TrialResult
+    from robotctl.host.trials.trial_record import TrialResult
     from scene import arena
     from test_trial_gaps import DURATION_S, walked
 
@@ -339,7 +339,7 @@ def scored(tmp_path_factory):
 def test_the_folder_and_its_row_are_written_both_or_neither(tmp_path, scored):
     import contextlib
 
-    from robotctl.host.trial_record import write_trial
+    from robotctl.host.trials.trial_record import write_trial
 
     result, track = scored
     db = TrialsDB(tmp_path / "trials.sqlite")

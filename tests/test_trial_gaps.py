@@ -13,9 +13,9 @@ from click.testing import CliRunner
 from robotctl.calibration.camera import CameraSolution, project
 from robotctl.core.errors import TrackingError
 from robotctl.host.cli import cli
-from robotctl.host.track import TrialTrack
-from robotctl.host.tracker import Fix, Tracker
-from robotctl.host.trial_record import TrialResult
+from robotctl.host.tracking.track import TrialTrack
+from robotctl.host.tracking.tracker import Fix, Tracker
+from robotctl.host.trials.trial_record import TrialResult
 from scene import INTRINSICS, POSE, WALK_REST_S, arena, rewritten_video, write_arena
 
 DURATION_S = 12.0  # sample points every 1.2 s
@@ -131,8 +131,8 @@ def test_a_hand_over_the_marker_for_2_5_s_refuses_the_trial_naming_the_times(wal
 def track_of(stamps, statuses):
     """A TrialTrack holding these frames (the arena is only needed to detect markers, which this one never does)."""
     from robotctl.calibration.arena import load_arena
-    from robotctl.host.track import TrialTrack
-    from robotctl.host.tracker import Fix
+    from robotctl.host.tracking.track import TrialTrack
+    from robotctl.host.tracking.tracker import Fix
 
     track = TrialTrack(load_arena(Path(__file__).resolve().parent.parent / "examples" / "arena.toml"))
     track.fixes = [Fix(t, status, t, 0.0, 0.0) if status == "ok" else Fix(t, status) for t, status in zip(stamps, statuses)]

@@ -21,7 +21,7 @@ from robotctl.host.lab.camera import (
     jpeg,
     spider_boxes,
 )
-from robotctl.host.tracker import Tracker
+from robotctl.host.tracking.tracker import Tracker
 from scene import FLOOR, POSE, arena, heading_error_deg
 
 LENS = Intrinsics(np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]), np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))

@@ -14,7 +14,12 @@ from types import SimpleNamespace
 import pexpect
 import pytest
 from robotctl.core.schema import dump
-from robotctl.host.terminal import ESCAPE_WAIT_S, ClickTerminal, KeyReader, KeySplitter
+from robotctl.host.commands.terminal import (
+    ESCAPE_WAIT_S,
+    ClickTerminal,
+    KeyReader,
+    KeySplitter,
+)
 from test_calibration_servos import ENTER, HINGES, LEFT, RIGHT, Cable, Wizard, stored
 
 # every key the wizard binds, each way a terminal sends it, and the escape sequences it must not read as keys

@@ -10,8 +10,8 @@ import click
 
 from ...core.errors import SettingsError
 from ..lab.running import lab_of_robot
-from ..link import connect
-from ..registry import load_registry, registry_path
+from ..robots.link import connect
+from ..robots.registry import load_registry, registry_path
 from .common import registry_option
 
 
@@ -30,8 +30,8 @@ def servos(robot: str | None, hinge: str | None, registry: Path | None) -> None:
     (calibration/ROBOT.json next to the registry)."""
     from ...calibration.hinges import hinge_places, select
     from ...calibration.servo_wizard import ServoWizard, WizardAborted
-    from ..registry import local_copy_path
-    from ..terminal import ClickTerminal
+    from ..robots.registry import local_copy_path
+    from .terminal import ClickTerminal
 
     path = registry_path(registry)
     entry = load_registry(path).robot(robot)

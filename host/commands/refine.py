@@ -72,11 +72,11 @@ def refine(robot, direction, start, trials, duration, seed, rest, camera, arena_
     the best uploaded for the direction at the end; resumes where it stopped."""
     from ...sim.simulator import SimConfig, evaluate
     from ..lab.running import lab_of_robot, reset_lab
-    from ..link import connect
-    from ..refine import Plan, Robot
-    from ..refine import refine as run_refinement
-    from ..registry import load_registry, registry_path
-    from ..trial import TrialInterrupted, TrialPlan
+    from ..robots.link import connect
+    from ..robots.registry import load_registry, registry_path
+    from ..trials.refine import Plan, Robot
+    from ..trials.refine import refine as run_refinement
+    from ..trials.trial import TrialInterrupted, TrialPlan
     from .trial import trial_arena, trials_output
 
     camera = lab_camera(camera, video_option=False)

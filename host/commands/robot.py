@@ -8,9 +8,9 @@ import click
 
 from ...core.contract import GetStatus, Stop, StoredController
 from ...core.schema import dump
-from ..link import Link, connect
-from ..registry import RobotEntry, load_registry, registry_path
-from ..upload import delete_controllers, upload_controllers
+from ..robots.link import Link, connect
+from ..robots.registry import RobotEntry, load_registry, registry_path
+from ..robots.upload import delete_controllers, upload_controllers
 from .common import echo_json, registry_option
 
 

@@ -74,7 +74,7 @@ def trials_output(out: Path, db: Path | None):
     """The trials database, OUT made and checked writable first: before any work, so that a trial or a
     video's tracking is never lost to an output folder that cannot be written."""
     from ...core.errors import OutputError
-    from ..trials_db import TrialsDB
+    from ..trials.trials_db import TrialsDB
 
     out.mkdir(parents=True, exist_ok=True)
     if not os.access(out, os.W_OK | os.X_OK):
@@ -105,7 +105,7 @@ def one_trial(link, entry, source: tuple[str | None, Path | None], arena, plan, 
     """One trial from the camera or video `source`, with its live status line; in a virtual lab (`lab`, its state)
     refused if the lab's timing could not be trusted (`LabTiming`)."""
     from ...calibration.capture import open_source
-    from ..trial import run_trial
+    from ..trials.trial import run_trial
 
     check = None
     if lab is not None:
@@ -153,9 +153,9 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
     """Run ROBOT (default: the registry's default robot) toward DIRECTION, track it with the overhead camera,
     score it; writes a trial folder."""
     from ..lab.running import lab_of_robot
-    from ..link import connect
-    from ..registry import load_registry, registry_path
-    from ..trial import TrialInterrupted, TrialPlan, held_controller
+    from ..robots.link import connect
+    from ..robots.registry import load_registry, registry_path
+    from ..trials.trial import TrialInterrupted, TrialPlan, held_controller
 
     camera = lab_camera(camera, video)
     entry = load_registry(registry_path(registry)).robot(robot)
@@ -199,8 +199,8 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def score(video, direction, arena_path, intrinsics, start_s, duration, robot_marker, out, db, as_json) -> None:
     """Score a recorded overhead VIDEO offline, with the same outputs as a live trial."""
-    from ..score_video import score_video
-    from ..trial_record import write_trial
+    from ..tracking.score_video import score_video
+    from ..trials.trial_record import write_trial
 
     arena = trial_arena(arena_path, intrinsics).with_robot_id(robot_marker)
     trials = trials_output(out, db)
@@ -224,8 +224,8 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
               help="Folder for the figures and the table.")
 def report_trials(db, output) -> None:
     """Real trials: simulated vs real fitness (Fig 13), mean trajectories (Fig 14) and Table 5."""
-    from ..trial_report import write_trial_report
-    from ..trials_db import TrialsDB
+    from ..trials.trial_report import write_trial_report
+    from ..trials.trials_db import TrialsDB
 
     for path in write_trial_report(TrialsDB(db).trials(), output):
         click.echo(str(path))

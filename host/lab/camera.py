@@ -25,7 +25,7 @@ import numpy as np
 
 from ...calibration.arena import Arena
 from ...calibration.camera import CameraPose, Intrinsics, project
-from ..synthetic import (
+from ..tracking.synthetic import (
     Renderer,
     TexturedPlane,
     board_poses,

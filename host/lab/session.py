@@ -39,7 +39,7 @@ from ...core.modules import load_module_set
 from ...core.pulses import ServoMapping
 from ...sim.as_built import Gap, hidden_truth, truth_document
 from ...sim.simulator import SimConfig
-from ..registry import FILENAME
+from ..robots.registry import FILENAME
 from .arena_process import ArenaProcess, raise_priority
 from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
 from .running import STATE, STOP_S, LabError, announce, holder, running_lab, withdraw

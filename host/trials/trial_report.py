@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import FileFormatError
-from ..core.fitness import score
-from ..sim.learning.experiment import PAPER_DIRECTIONS
-from ..sim.learning.report import colour, start_frame, start_frame_axes, write_table
+from ...core.errors import FileFormatError
+from ...core.fitness import score
+from ...sim.learning.experiment import PAPER_DIRECTIONS
+from ...sim.learning.report import colour, start_frame, start_frame_axes, write_table
 
 RESAMPLE = 61  # points along each trial for averaging trajectories of different frame counts
 

@@ -18,9 +18,9 @@ from typing import Self
 
 import serial
 
-from ..core.contract import Auth, Challenge, Hello, Identity, R, Request
-from ..core.errors import FileFormatError, LinkError, NoReply, RobotRefused
-from ..core.protocol import (
+from ...core.contract import Auth, Challenge, Hello, Identity, R, Request
+from ...core.errors import FileFormatError, LinkError, NoReply, RobotRefused
+from ...core.protocol import (
     IDLE_S,
     REPLY,
     REQUEST,
@@ -29,8 +29,8 @@ from ..core.protocol import (
     encode,
     read_token,
 )
-from ..core.schema import dump, load
-from ..core.topology import topology
+from ...core.schema import dump, load
+from ...core.topology import topology
 from .registry import RegistryError, RobotEntry
 
 AUTH_REQUIRED = "authentication required"  # the robot's refusal before a token-protected session is opened

@@ -19,9 +19,9 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..core.fitness import Score, score
-from ..core.trajectory import Trajectory
-from .track import SamplePoint, StartPose, TrialTrack
+from ...core.fitness import Score, score
+from ...core.trajectory import Trajectory
+from ..tracking.track import SamplePoint, StartPose, TrialTrack
 from .trials_db import TrialsDB
 
 SCHEMA = "robotctl/trial"

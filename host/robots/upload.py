@@ -14,11 +14,11 @@ import base64
 import hashlib
 from pathlib import Path
 
-from ..core.contract import Controllers, Delete, List, StoredController, Upload
-from ..core.controller import Controller, ControllerError, parse_controller
-from ..core.errors import SettingsError
-from ..core.protocol import CONTROLLER_NAME, MAX_UPLOAD
-from ..core.topology import topology
+from ...core.contract import Controllers, Delete, List, StoredController, Upload
+from ...core.controller import Controller, ControllerError, parse_controller
+from ...core.errors import SettingsError
+from ...core.protocol import CONTROLLER_NAME, MAX_UPLOAD
+from ...core.topology import topology
 from .link import Link, NoReply, RobotRefused
 from .registry import RobotEntry
 

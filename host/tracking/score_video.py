@@ -6,12 +6,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from ..calibration.arena import Arena
-from ..calibration.capture import open_source
-from ..core.errors import SettingsError, TrackingError
+from ...calibration.arena import Arena
+from ...calibration.capture import open_source
+from ...core.errors import SettingsError, TrackingError
+from ..trials.trial_record import TrialResult
 from .track import TrialTrack
 from .tracker import Fix
-from .trial_record import TrialResult
 
 
 def score_video(video: str | Path, direction_deg: float, arena: Arena, start_s: float = 0.0, duration_s: float | None = None,

@@ -12,8 +12,8 @@ import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
-from ..core.errors import StoreError
-from ..core.trajectory import Trajectory
+from ...core.errors import StoreError
+from ...core.trajectory import Trajectory
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS trials (

@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..calibration.arena import Arena
-from ..calibration.camera import CameraSolution, rays_to_plane
-from ..calibration.pose import detect, detector, grey, marker_height, refine_corners
+from ...calibration.arena import Arena
+from ...calibration.camera import CameraSolution, rays_to_plane
+from ...calibration.pose import detect, detector, grey, marker_height, refine_corners
 
 JUMP_TOLERANCE_M = 0.02
 MAX_TURN_RAD_S = math.pi

@@ -27,12 +27,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..calibration.arena import Arena
-from ..calibration.camera import CameraSolution
-from ..calibration.pose import check_saved_camera, detect, detector, grey, solve_camera
-from ..core.errors import TrackingError
-from ..core.fitness import SEGMENTS
-from ..core.trajectory import Trajectory
+from ...calibration.arena import Arena
+from ...calibration.camera import CameraSolution
+from ...calibration.pose import check_saved_camera, detect, detector, grey, solve_camera
+from ...core.errors import TrackingError
+from ...core.fitness import SEGMENTS
+from ...core.trajectory import Trajectory
 from .tracker import Fix, Tracker
 
 SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the camera pose

@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 
-from ..core import contract
+from ...core import contract
 from .link import Link
 
 HEARTBEAT_S = 0.25  # four per second of robotd's default 1-s window

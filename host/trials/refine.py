@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.contract import Delete, List
-from ..core.controller import MAX_WEIGHT, Controller
-from ..core.errors import LinkError, RobotRefused, SettingsError, TrialError
-from ..sim.learners.base import to_weights
-from .link import Link
-from .registry import RobotEntry
+from ...core.contract import Delete, List
+from ...core.controller import MAX_WEIGHT, Controller
+from ...core.errors import LinkError, RobotRefused, SettingsError, TrialError
+from ...sim.learners.base import to_weights
+from ..robots.link import Link
+from ..robots.registry import RobotEntry
 from .trial_record import TrialResult
 
 SIGMA = 0.05  # the first step's standard deviation per weight, in the unit cube (a weight's whole range is 1)
@@ -161,7 +161,7 @@ def refine(robot: Robot, plan: Plan, trials: int, out: Path, simulate: Callable[
            said: Callable[[str], None] = print) -> dict:
     """Run (or resume) the refinement to `trials` trials, upload the best trial's controller for the direction,
     and return the summary: every trial's scores, and the simulator's and the robot's fitness before and after."""
-    from .upload import direction_name, send_controller, upload_controllers
+    from ..robots.upload import direction_name, send_controller, upload_controllers
 
     if trials < 1:
         raise SettingsError(f"--trials must be at least 1, got {trials}")

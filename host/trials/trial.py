@@ -24,10 +24,10 @@ from pathlib import Path
 
 import cv2
 
-from ..calibration.arena import Arena
-from ..calibration.capture import FrameSource
-from ..core.body import Body
-from ..core.contract import (
+from ...calibration.arena import Arena
+from ...calibration.capture import FrameSource
+from ...core.body import Body
+from ...core.contract import (
     Get,
     GetStatus,
     List,
@@ -37,17 +37,17 @@ from ..core.contract import (
     StoredController,
     TrialLog,
 )
-from ..core.controller import parse_controller
-from ..core.errors import CaptureError, LinkError, NoReply, TrackingError, TrialError
-from ..core.schema import dump
-from .heartbeat import HEARTBEAT_S, Heartbeat
-from .link import Link, RobotRefused
-from .registry import RobotEntry
-from .track import TrialTrack
-from .tracker import Fix
+from ...core.controller import parse_controller
+from ...core.errors import CaptureError, LinkError, NoReply, TrackingError, TrialError
+from ...core.schema import dump
+from ..robots.heartbeat import HEARTBEAT_S, Heartbeat
+from ..robots.link import Link, RobotRefused
+from ..robots.registry import RobotEntry
+from ..robots.upload import for_direction
+from ..tracking.track import TrialTrack
+from ..tracking.tracker import Fix
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
-from .upload import for_direction
 
 CLOCK_PINGS = 7
 # The start pose is the mean over the last START_POSE_S of robotd's rest (REST_S, 0.5 s), not all of it: in the
@@ -119,7 +119,7 @@ def simulated(link: Link, name: str, held: StoredController, body: Body, plan: T
     A fitness of another duration is not comparable: a 20-s trial goes a third of a 60-s one's way."""
     if held.sim_fitness is not None and held.sim_duration_s == plan.duration_s:
         return {"sim_fitness": held.sim_fitness, "sim_duration_s": plan.duration_s, "sim_by": "the learning run"}
-    from ..sim.simulator import SimConfig, evaluate
+    from ...sim.simulator import SimConfig, evaluate
 
     try:
         text = link.send(Get(name)).controller

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..calibration.arena import Arena, marker_corners
-from ..calibration.camera import CameraPose, Intrinsics, project
-from ..core.errors import OutputError
+from ...calibration.arena import Arena, marker_corners
+from ...calibration.camera import CameraPose, Intrinsics, project
+from ...core.errors import OutputError
 
 
 @dataclass(frozen=True)

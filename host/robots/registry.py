@@ -14,10 +14,10 @@ from typing import Any
 
 import click
 
-from ..core.body import SUITE, Body, BodyError, load_body
-from ..core.errors import RegistryError
-from ..core.files import read_toml
-from ..core.schema import load, rule
+from ...core.body import SUITE, Body, BodyError, load_body
+from ...core.errors import RegistryError
+from ...core.files import read_toml
+from ...core.schema import load, rule
 
 FILENAME = "robots.toml"
 SOCKET_URL = re.compile(r"^socket://(?P<host>[^:/]+):(?P<port>\d+)$")
