@@ -19,10 +19,11 @@ import statistics
 import time
 
 import numpy as np
+from scipy.linalg import cho_factor
+
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import _sq_dist, matern52
 from robotctl.sim.learners.turbo import TrustRegionBO
-from scipy.linalg import cho_factor
 
 
 def history(dim: int, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -30,7 +31,7 @@ def history(dim: int, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     scored by a smooth objective with its optimum inside the cube."""
     rng = np.random.default_rng(seed)
     centre = rng.uniform(0.3, 0.7, dim)
-    objective = lambda x: 2.0 * np.exp(-np.sum((x - centre) ** 2, axis=-1) / 0.5) - 0.2  # noqa: E731
+    objective = lambda x: 2.0 * np.exp(-np.sum((x - centre) ** 2, axis=-1) / 0.5) - 0.2
     x = list(rng.random((min(n, 50), dim)))
     y = [objective(p) for p in x]
     while len(x) < n:
@@ -76,8 +77,11 @@ def main() -> None:
             proposal = statistics.median(time_proposal(bo, x[n + k], y[n + k]) for k in range(args.repeats))
             refactor = statistics.median(time_refactor(x[: n + k + 1], bo) for k in range(args.repeats))
             rows.append({"dim": dim, "n": n, "proposal_ms": 1000 * proposal, "refactor_only_ms": 1000 * refactor})
-            print(f"D={dim:2d} n={n:5d}  proposal {1000 * proposal:7.1f} ms (incremental GP + batched acquisition)   "
-                  f"GP refactored from scratch alone {1000 * refactor:7.1f} ms", flush=True)
+            print(
+                f"D={dim:2d} n={n:5d}  proposal {1000 * proposal:7.1f} ms (incremental GP + batched acquisition)   "
+                f"GP refactored from scratch alone {1000 * refactor:7.1f} ms",
+                flush=True,
+            )
     comparison = []
     for dim, n in ((18, 50), (34, 50), (18, 300), (34, 300), (18, 1500)):
         for seed in range(3):
@@ -90,9 +94,22 @@ def main() -> None:
             point_d = direct.maximise_acquisition()
             time_d = time.perf_counter() - start
             value_b, value_d = float(batched.acquisition(point_b)[0]), float(batched.acquisition(point_d)[0])
-            comparison.append({"dim": dim, "n": n, "seed": seed, "batched": value_b, "direct_l": value_d, "batched_s": time_b, "direct_l_s": time_d})
-            print(f"D={dim:2d} n={n:5d} data {seed}  max UCB found: batched {value_b:.5f} in {time_b:.3f} s, "
-                  f"DIRECT-L {value_d:.5f} in {time_d:.2f} s  ({100 * (value_b - value_d) / abs(value_d):+.3f} %)", flush=True)
+            comparison.append(
+                {
+                    "dim": dim,
+                    "n": n,
+                    "seed": seed,
+                    "batched": value_b,
+                    "direct_l": value_d,
+                    "batched_s": time_b,
+                    "direct_l_s": time_d,
+                }
+            )
+            print(
+                f"D={dim:2d} n={n:5d} data {seed}  max UCB found: batched {value_b:.5f} in {time_b:.3f} s, "
+                f"DIRECT-L {value_d:.5f} in {time_d:.2f} s  ({100 * (value_b - value_d) / abs(value_d):+.3f} %)",
+                flush=True,
+            )
     wins = sum(c["batched"] >= c["direct_l"] for c in comparison)
     worst = min(100 * (c["batched"] - c["direct_l"]) / abs(c["direct_l"]) for c in comparison)
     print(f"batched >= DIRECT-L in {wins} of {len(comparison)} cases; worst shortfall {worst:+.3f} %")
@@ -141,11 +158,24 @@ def turbo_overhead() -> list[dict]:
                 for _ in range(cycle):
                     learner.tell(learner.ask(), told)
                 per = (time.perf_counter() - start) / cycle
-                rows.append({"dim": dim, "directions": len(directions), "regions": tasks, "n": n, "proposal_ms": 1000 * per, "evaluation_s": seconds,
-                             "share": per / seconds})
-                print(f"turbo D={dim:2d} directions={len(directions)} regions={tasks} n={n:3d}  {1000 * per:6.1f} ms per proposal (mean over {cycle}) = "
-                      f"{100 * per / seconds:4.1f} % of a 60-s {body} evaluation ({seconds:.2f} s)", flush=True)
+                rows.append(
+                    {
+                        "dim": dim,
+                        "directions": len(directions),
+                        "regions": tasks,
+                        "n": n,
+                        "proposal_ms": 1000 * per,
+                        "evaluation_s": seconds,
+                        "share": per / seconds,
+                    }
+                )
+                print(
+                    f"turbo D={dim:2d} directions={len(directions)} regions={tasks} n={n:3d}  {1000 * per:6.1f} ms per proposal (mean over {cycle}) = "
+                    f"{100 * per / seconds:4.1f} % of a 60-s {body} evaluation ({seconds:.2f} s)",
+                    flush=True,
+                )
     return rows
+
 
 if __name__ == "__main__":
     main()

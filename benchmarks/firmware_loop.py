@@ -24,6 +24,7 @@ import threading
 import time
 
 import numpy as np
+
 from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set
@@ -35,7 +36,16 @@ from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
 
 RATE_HZ = 50.0
-FIGURES = ("late_ms_p50", "late_ms_p99", "late_ms_max", "late_ms_over_2", "cpu_ms_median", "cpu_ms_p99", "overruns", "overrun_ticks")
+FIGURES = (
+    "late_ms_p50",
+    "late_ms_p99",
+    "late_ms_max",
+    "late_ms_over_2",
+    "cpu_ms_median",
+    "cpu_ms_p99",
+    "overruns",
+    "overrun_ticks",
+)
 
 
 class RecordingClock:
@@ -62,7 +72,9 @@ def busy(cpu: int | None, ready) -> None:
         pass
 
 
-def lateness(times: np.ndarray, work: np.ndarray, waits: list[tuple[float, float]], planned: int) -> tuple[np.ndarray, int]:
+def lateness(
+    times: np.ndarray, work: np.ndarray, waits: list[tuple[float, float]], planned: int
+) -> tuple[np.ndarray, int]:
     """Each tick's lateness (s) after tick 0, against its own deadline, and how many ticks ran without a wait
     (overrun ticks). `times`: the log's tick times (s since tick 0); `work`: time.monotonic() when each tick's
     CPG step began (ticks 1..); `waits`: (deadline, returned) of every wait, the ramps' too; `planned`: the
@@ -88,9 +100,15 @@ def one_trial(duration: float, use_realtime: bool, settings: realtime.RealtimeCo
     servos = Pca9685Servos(FakeI2C(chip), channels=list(range(n)))
     spec = load_module_set()
     clock = RecordingClock()
-    loop = ControlLoop(PulseMap([ServoMapping()] * n, [ServoCalibration()] * n, spec.hinge.range_rad), servos,
-                       ramp_speed_rad_s=50.0, clock=clock)
-    cpg = Cpg.from_weights(n, topo.couplings, np.random.default_rng(1).uniform(-1.5, 1.5, topo.n_weights), spec.hinge.range_rad)
+    loop = ControlLoop(
+        PulseMap([ServoMapping()] * n, [ServoCalibration()] * n, spec.hinge.range_rad),
+        servos,
+        ramp_speed_rad_s=50.0,
+        clock=clock,
+    )
+    cpg = Cpg.from_weights(
+        n, topo.couplings, np.random.default_rng(1).uniform(-1.5, 1.5, topo.n_weights), spec.hinge.range_rad
+    )
     # when each tick's work began, and its CPU time: from the CPG step (after the wait) to the end of the I2C write
     work, cpu, started, sent = [], [], [0.0], []
     original_step, original_write = cpg.step, servos.write
@@ -126,11 +144,18 @@ def one_trial(duration: float, use_realtime: bool, settings: realtime.RealtimeCo
     late, overrun_ticks = lateness(log.times[: log.ticks], np.array(work), clock.waits, int(round(duration * RATE_HZ)))
     late_ms, cpu_ms = late * 1000.0, np.array(cpu) * 1000.0
     return {
-        "hinges": n, "ticks": log.ticks, "overruns": log.overruns, "overrun_ticks": overrun_ticks,
-        "late_ms_p50": float(np.percentile(late_ms, 50)), "late_ms_p99": float(np.percentile(late_ms, 99)),
-        "late_ms_max": float(late_ms.max()), "worst_tick": int(np.argmax(late_ms)) + 1, "late_ms_over_2": int((late_ms > 2.0).sum()),
+        "hinges": n,
+        "ticks": log.ticks,
+        "overruns": log.overruns,
+        "overrun_ticks": overrun_ticks,
+        "late_ms_p50": float(np.percentile(late_ms, 50)),
+        "late_ms_p99": float(np.percentile(late_ms, 99)),
+        "late_ms_max": float(late_ms.max()),
+        "worst_tick": int(np.argmax(late_ms)) + 1,
+        "late_ms_over_2": int((late_ms > 2.0).sum()),
         "cpu_ms_median": float(np.median(cpu_ms)),
-        "cpu_ms_p99": float(np.percentile(cpu_ms, 99)), "i2c_bytes_per_tick": float(np.median(sent)),
+        "cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
+        "i2c_bytes_per_tick": float(np.median(sent)),
         "trial_thread": result.get("thread"),
     }
 
@@ -159,7 +184,9 @@ def loaded(cpus: list[int | None], run):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per trial")
-    parser.add_argument("--repeat", type=int, default=1, help="times each condition runs (alternating); figures are medians")
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="times each condition runs (alternating); figures are medians"
+    )
     parser.add_argument("--realtime", choices=("on", "off", "both"), default="on")
     parser.add_argument("--cpu", type=int, default=None, help="the loop's cpu (default: the last of this process's)")
     parser.add_argument("--priority", type=int, default=50)
@@ -179,7 +206,7 @@ def main() -> None:
         for _ in range(args.repeat):
             for load in (False, True):
                 name = f"{'realtime' if use_realtime else 'plain'}, {'load' if load else 'no load'}"
-                run = lambda: one_trial(args.duration, use_realtime, settings)  # noqa: E731
+                run = lambda: one_trial(args.duration, use_realtime, settings)
                 runs.setdefault(name, []).append(loaded(load_cpus, run) if load else run())
     summary = {}
     for name, results in runs.items():
@@ -191,29 +218,53 @@ def main() -> None:
         quiet, busy_ = summary[f"{prefix}, no load"], summary[f"{prefix}, load"]
         summary[f"{prefix}, ratio"] = {f: busy_[f] / quiet[f] if quiet[f] else None for f in FIGURES}
     first = next(iter(runs.values()))[0]
-    print(f"{first['hinges']} hinges at {RATE_HZ:g} Hz, {args.duration:g} s per trial, {args.repeat} repeat(s); "
-          f"the loop on cpu {loop_cpu}, load: {len(load_cpus)} busy loop(s) on cpu(s) "
-          f"{', '.join('any' if c is None else str(c) for c in load_cpus)}; I2C {first['i2c_bytes_per_tick']:.1f} bytes per tick")
+    print(
+        f"{first['hinges']} hinges at {RATE_HZ:g} Hz, {args.duration:g} s per trial, {args.repeat} repeat(s); "
+        f"the loop on cpu {loop_cpu}, load: {len(load_cpus)} busy loop(s) on cpu(s) "
+        f"{', '.join('any' if c is None else str(c) for c in load_cpus)}; I2C {first['i2c_bytes_per_tick']:.1f} bytes per tick"
+    )
     if report is not None:
-        permitted = [f"SCHED_FIFO {report['sched_fifo']}" if report["sched_fifo"] else "",
-                     f"affinity {report['affinity']}" if report["affinity"] else "", "mlockall" if report["mlockall"] else "",
-                     "gc frozen"]
+        permitted = [
+            f"SCHED_FIFO {report['sched_fifo']}" if report["sched_fifo"] else "",
+            f"affinity {report['affinity']}" if report["affinity"] else "",
+            "mlockall" if report["mlockall"] else "",
+            "gc frozen",
+        ]
         print(f"real time permitted: {', '.join(p for p in permitted if p)}")
         for fallback in report["fallbacks"]:
             print(f"  fallback: {fallback}")
-    print(f"{'':22} {'late p50':>9} {'p99':>8} {'max':>8} {'> 2 ms':>7}  {'cpu med':>8} {'p99':>7}  {'overruns':>8} (ticks)")
+    print(
+        f"{'':22} {'late p50':>9} {'p99':>8} {'max':>8} {'> 2 ms':>7}  {'cpu med':>8} {'p99':>7}  {'overruns':>8} (ticks)"
+    )
     for name, row in summary.items():
         if name.endswith("ratio"):
             cells = [f"x{row[f]:.2f}" if row[f] is not None else "-" for f in FIGURES]
-            print(f"{name:22} {cells[0]:>9} {cells[1]:>8} {cells[2]:>8} {cells[3]:>7}  {cells[4]:>8} {cells[5]:>7}  {cells[6]:>8}")
+            print(
+                f"{name:22} {cells[0]:>9} {cells[1]:>8} {cells[2]:>8} {cells[3]:>7}  {cells[4]:>8} {cells[5]:>7}  {cells[6]:>8}"
+            )
         else:
-            print(f"{name:22} {row['late_ms_p50']:>6.3f} ms {row['late_ms_p99']:>5.3f} ms {row['late_ms_max']:>5.2f} ms "
-                  f"{row['late_ms_over_2']:>7g}  "
-                  f"{row['cpu_ms_median']:>5.3f} ms {row['cpu_ms_p99']:>7.3f}  {row['overruns']:>8g} ({row['overrun_ticks']:g})")
+            print(
+                f"{name:22} {row['late_ms_p50']:>6.3f} ms {row['late_ms_p99']:>5.3f} ms {row['late_ms_max']:>5.2f} ms "
+                f"{row['late_ms_over_2']:>7g}  "
+                f"{row['cpu_ms_median']:>5.3f} ms {row['cpu_ms_p99']:>7.3f}  {row['overruns']:>8g} ({row['overrun_ticks']:g})"
+            )
     if args.json:
-        print(json.dumps({"hinges": first["hinges"], "rate_hz": RATE_HZ, "duration_s": args.duration, "repeat": args.repeat,
-                          "loop_cpu": loop_cpu, "load_cpus": load_cpus, "realtime": report, "conditions": summary,
-                          "runs": runs}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "hinges": first["hinges"],
+                    "rate_hz": RATE_HZ,
+                    "duration_s": args.duration,
+                    "repeat": args.repeat,
+                    "loop_cpu": loop_cpu,
+                    "load_cpus": load_cpus,
+                    "realtime": report,
+                    "conditions": summary,
+                    "runs": runs,
+                },
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -54,24 +54,64 @@ def one_trial(folder: Path, body: str, direction: float, duration: float) -> dic
     robotctl(folder, "lab", "reset")
     time.sleep(1.0)  # the robot settles at its start place
     before = physics(folder)
-    result = robotctl(folder, "trial", body, "--direction", f"{direction:g}", "--duration", f"{duration:g}", "--rest", "1", "--json",
-                      check=False)
+    result = robotctl(
+        folder,
+        "trial",
+        body,
+        "--direction",
+        f"{direction:g}",
+        "--duration",
+        f"{duration:g}",
+        "--rest",
+        "1",
+        "--json",
+        check=False,
+    )
     after = physics(folder)
-    timing = {"late_steps": after["late_steps"] - before["late_steps"], "steps": after["steps"] - before["steps"],
-              "dropped_s": round(after["dropped_s"] - before["dropped_s"], 3)}
+    timing = {
+        "late_steps": after["late_steps"] - before["late_steps"],
+        "steps": after["steps"] - before["steps"],
+        "dropped_s": round(after["dropped_s"] - before["dropped_s"], 3),
+    }
     if result.returncode != 0:
         return {"refused": result.stderr.strip().splitlines()[-1], **timing}
     (summary,) = json.loads(result.stdout)
-    return {"fitness": summary["fitness"], "sim_fitness": summary["controller"]["sim_fitness"],
-            "ratio": summary["fitness"] / summary["controller"]["sim_fitness"],
-            "heartbeat_gap_s": summary["heartbeat"]["longest_gap_s"], "robotd_overruns": summary["overruns"], **timing}
+    return {
+        "fitness": summary["fitness"],
+        "sim_fitness": summary["controller"]["sim_fitness"],
+        "ratio": summary["fitness"] / summary["controller"]["sim_fitness"],
+        "heartbeat_gap_s": summary["heartbeat"]["longest_gap_s"],
+        "robotd_overruns": summary["overruns"],
+        **timing,
+    }
 
 
 def load(folder: Path, workers: int) -> subprocess.Popen:
     """Learning on every core (and more): a run of simulated evaluations that outlasts the trials."""
-    return subprocess.Popen([sys.executable, "-m", "robotctl.host", "learn", "spider9", "--direction", "0", "--learner", "random",
-                             "--evaluations", "100000", "--workers", str(workers), "--db", str(folder / "load.sqlite"),
-                             "-o", str(folder / "load.json")], cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "robotctl.host",
+            "learn",
+            "spider9",
+            "--direction",
+            "0",
+            "--learner",
+            "random",
+            "--evaluations",
+            "100000",
+            "--workers",
+            str(workers),
+            "--db",
+            str(folder / "load.sqlite"),
+            "-o",
+            str(folder / "load.json"),
+        ],
+        cwd=folder,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
 
 
 def simulator_spread(body: str, controller: Path, duration: float) -> list[float]:
@@ -82,8 +122,11 @@ def simulator_spread(body: str, controller: Path, duration: float) -> list[float
 
     loaded, built = load_controller(controller), load_body(body)
     clean = evaluate(built, loaded, duration=duration).score.fitness
-    return [evaluate(built, loaded, duration=duration, seed=seed, config=SimConfig(target_noise_rad=0.002)).score.fitness / clean
-            for seed in range(NOISE_SEEDS)]
+    return [
+        evaluate(built, loaded, duration=duration, seed=seed, config=SimConfig(target_noise_rad=0.002)).score.fitness
+        / clean
+        for seed in range(NOISE_SEEDS)
+    ]
 
 
 def median(rows: list[dict], key: str) -> float | None:
@@ -94,7 +137,9 @@ def median(rows: list[dict], key: str) -> float | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--body", default="gecko7")
-    parser.add_argument("--controller", type=Path, help="default: the reality-gap study's BO gait for BODY toward 0 deg")
+    parser.add_argument(
+        "--controller", type=Path, help="default: the reality-gap study's BO gait for BODY toward 0 deg"
+    )
     parser.add_argument("--trials", type=int, default=3, help="trials of each condition")
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--json", action="store_true")
@@ -104,8 +149,24 @@ def main() -> None:
     workers = 2 * (os.cpu_count() or 1)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "lab"
-        lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", args.body, "--dir", str(folder), "--gap", "none",
-                                "--camera-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        lab = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "robotctl.host",
+                "lab",
+                args.body,
+                "--dir",
+                str(folder),
+                "--gap",
+                "none",
+                "--camera-port",
+                "0",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         try:
             wait_for(folder / "lab.json", lab)
             priority = json.loads((folder / "lab.json").read_text())["arena"]["priority"]
@@ -135,21 +196,46 @@ def main() -> None:
         for row in condition_rows:
             if "ratio" in row:
                 row["ratio_to_noisy_median"] = row["ratio"] / noisy
-    report = {"body": args.body, "controller": str(controller), "duration_s": args.duration, "arena_priority": priority,
-              "simulator_spread": {"min": round(min(spread), 4), "median": round(noisy, 4), "max": round(max(spread), 4)},
-              "load_workers": workers, "trials": rows,
-              "median": {c: {k: median(r, k) for k in ("ratio", "ratio_to_noisy_median", "heartbeat_gap_s", "late_steps", "dropped_s", "robotd_overruns")} for c, r in rows.items()},
-              "refused": {c: sum("refused" in r for r in rows[c]) for c in rows}}
+    report = {
+        "body": args.body,
+        "controller": str(controller),
+        "duration_s": args.duration,
+        "arena_priority": priority,
+        "simulator_spread": {"min": round(min(spread), 4), "median": round(noisy, 4), "max": round(max(spread), 4)},
+        "load_workers": workers,
+        "trials": rows,
+        "median": {
+            c: {
+                k: median(r, k)
+                for k in (
+                    "ratio",
+                    "ratio_to_noisy_median",
+                    "heartbeat_gap_s",
+                    "late_steps",
+                    "dropped_s",
+                    "robotd_overruns",
+                )
+            }
+            for c, r in rows.items()
+        },
+        "refused": {c: sum("refused" in r for r in rows[c]) for c in rows},
+    }
     if args.json:
         print(json.dumps(report, indent=2))
         return
     s = report["simulator_spread"]
-    print(f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with {workers} workers")
-    print(f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free fitness, median {s['median']}")
+    print(
+        f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with {workers} workers"
+    )
+    print(
+        f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free fitness, median {s['median']}"
+    )
     for condition, m in report["median"].items():
-        print(f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), heartbeat gap "
-              f"{m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped {m['dropped_s']} s, robotd overruns "
-              f"{m['robotd_overruns']} (medians); refused {report['refused'][condition]} of {len(rows[condition])}")
+        print(
+            f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), heartbeat gap "
+            f"{m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped {m['dropped_s']} s, robotd overruns "
+            f"{m['robotd_overruns']} (medians); refused {report['refused'][condition]} of {len(rows[condition])}"
+        )
 
 
 if __name__ == "__main__":

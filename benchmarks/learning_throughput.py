@@ -46,9 +46,19 @@ def main() -> None:
             for workers in (1, 2):
                 for kind in ("local", "dask"):
                     rate = measure(body, kind, workers, args.evaluations, Path(folder))
-                    rows.append({"body": body, "executor": kind, "workers": workers, "evaluations_per_s": rate,
-                                 "per_core": rate / workers})
-                    print(f"{body:<9} {kind:<6} {workers} worker(s): {rate:.3f} evaluations/s, {rate / workers:.3f} per core", flush=True)
+                    rows.append(
+                        {
+                            "body": body,
+                            "executor": kind,
+                            "workers": workers,
+                            "evaluations_per_s": rate,
+                            "per_core": rate / workers,
+                        }
+                    )
+                    print(
+                        f"{body:<9} {kind:<6} {workers} worker(s): {rate:.3f} evaluations/s, {rate / workers:.3f} per core",
+                        flush=True,
+                    )
             by = {(r["executor"], r["workers"]): r["evaluations_per_s"] for r in rows if r["body"] == body}
             for kind in ("local", "dask"):
                 print(f"{body} {kind}: 2 workers / 1 worker = {by[(kind, 2)] / by[(kind, 1)]:.2f}x")

@@ -17,6 +17,7 @@ import statistics
 import time
 
 import numpy as np
+
 from robotctl.core.body import SUITE, load_body
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
@@ -52,13 +53,23 @@ def main() -> None:
         row["ratio"] = row["robust_s"] / row["nominal_s"]
         rows.append(row)
         if not args.json:
-            print(f"{name:9s} nominal {row['nominal_s']:.2f} s  robust x{args.robots} {row['robust_s']:.2f} s  ratio {row['ratio']:.2f}", flush=True)
-    summary = {"robots": args.robots, "candidates": args.candidates, "bodies": rows,
-               "median_ratio": statistics.median(r["ratio"] for r in rows), "max_ratio": max(r["ratio"] for r in rows)}
+            print(
+                f"{name:9s} nominal {row['nominal_s']:.2f} s  robust x{args.robots} {row['robust_s']:.2f} s  ratio {row['ratio']:.2f}",
+                flush=True,
+            )
+    summary = {
+        "robots": args.robots,
+        "candidates": args.candidates,
+        "bodies": rows,
+        "median_ratio": statistics.median(r["ratio"] for r in rows),
+        "max_ratio": max(r["ratio"] for r in rows),
+    }
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"median ratio {summary['median_ratio']:.2f}, largest {summary['max_ratio']:.2f} (robust x{args.robots} / nominal CPU seconds)")
+        print(
+            f"median ratio {summary['median_ratio']:.2f}, largest {summary['max_ratio']:.2f} (robust x{args.robots} / nominal CPU seconds)"
+        )
 
 
 if __name__ == "__main__":

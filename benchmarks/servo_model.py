@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import MAX_WEIGHT, Controller, load_controller
 from robotctl.core.modules import load_module_set
@@ -61,19 +62,26 @@ def measure(duration: float = 60.0, random_bodies: list[str] = ()) -> list[dict]
         for model, settings in {"ideal": {}, **PARTS}.items():
             start = time.perf_counter()
             result = evaluate(body, controller, duration=duration, config=replace(IDEAL, **settings))
-            rows.append({
-                "controller": name, "model": model, "seconds": time.perf_counter() - start,
-                "displacement_m": result.score.displacement_m, "fitness": result.score.fitness,
-            })
+            rows.append(
+                {
+                    "controller": name,
+                    "model": model,
+                    "seconds": time.perf_counter() - start,
+                    "displacement_m": result.score.displacement_m,
+                    "fitness": result.score.fitness,
+                }
+            )
     return rows
 
 
 def table(rows: list[dict]) -> str:
     ideal = {r["controller"]: r for r in rows if r["model"] == "ideal"}
-    lines = [f"{'controller':28s} {'servo model':18s} {'displacement m':>14s} {'change':>8s} {'fitness':>8s} {'change':>8s} {'wall s':>7s}"]
+    lines = [
+        f"{'controller':28s} {'servo model':18s} {'displacement m':>14s} {'change':>8s} {'fitness':>8s} {'change':>8s} {'wall s':>7s}"
+    ]
     for r in rows:
         base = ideal[r["controller"]]
-        change = lambda key: 100 * (r[key] / base[key] - 1) if base[key] else math.nan  # noqa: E731
+        change = lambda key: 100 * (r[key] / base[key] - 1) if base[key] else math.nan
         lines.append(
             f"{r['controller']:28s} {r['model']:18s} {r['displacement_m']:14.4f} {change('displacement_m'):+7.1f}% "
             f"{r['fitness']:8.4f} {change('fitness'):+7.1f}% {r['seconds']:7.2f}"
@@ -84,7 +92,9 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of each simulated trial")
-    parser.add_argument("--random", nargs="*", default=[], metavar="BODY", help="also a seeded random controller on these bodies")
+    parser.add_argument(
+        "--random", nargs="*", default=[], metavar="BODY", help="also a seeded random controller on these bodies"
+    )
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = parser.parse_args()
     rows = measure(args.duration, args.random)

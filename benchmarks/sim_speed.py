@@ -27,6 +27,7 @@ REFERENCE = {"physics_hz": 1000.0, "solver_iterations": 100}
 
 # --- the worker: one process per tree, answering one request per line -------------------------------------
 
+
 def serve() -> None:
     """Requests on stdin, one JSON object per line: {"robot": NAME} (a 60-s evaluation of a fixed random
     controller, timed) or {"gait": PATH, "reference": bool}; each answered with one JSON line."""
@@ -34,6 +35,7 @@ def serve() -> None:
     from dataclasses import replace
 
     import numpy as np
+
     from robotctl.core.body import load_body
     from robotctl.core.controller import MAX_WEIGHT, Controller, load_controller
     from robotctl.core.modules import load_module_set
@@ -62,12 +64,19 @@ def serve() -> None:
 
 # --- the driver ----------------------------------------------------------------------------------------------
 
+
 class Worker:
     def __init__(self, label: str, path: Path, cpu: int | None) -> None:
         env = {**os.environ, "PYTHONPATH": str(path), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
         self.label = label
-        self.process = subprocess.Popen([sys.executable, __file__, "--serve"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                        text=True, env=env, cwd=tempfile.gettempdir())
+        self.process = subprocess.Popen(
+            [sys.executable, __file__, "--serve"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+            cwd=tempfile.gettempdir(),
+        )
         if cpu is not None:
             os.sched_setaffinity(self.process.pid, {cpu})
 
@@ -94,7 +103,9 @@ def package_tree(source: Path, folder: Path) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--against", metavar="REV", help="a git revision to measure side by side (e.g. the last release)")
+    parser.add_argument(
+        "--against", metavar="REV", help="a git revision to measure side by side (e.g. the last release)"
+    )
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--robots", default=None, help="comma-separated (default: the suite)")
     parser.add_argument("--json", action="store_true", help="also print all figures as one JSON object")
@@ -111,7 +122,10 @@ def main() -> None:
         trees = {"this tree": package_tree(ROOT, scratch / "this")}
         if args.against:
             checkout = scratch / "against-src"
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", str(checkout), args.against], check=True)
+            subprocess.run(
+                ["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", str(checkout), args.against],
+                check=True,
+            )
             trees[args.against] = package_tree(checkout, scratch / "against")
         workers = {label: Worker(label, path, cpu) for label, path in trees.items()}
         try:
@@ -120,7 +134,9 @@ def main() -> None:
             for worker in workers.values():
                 worker.close()
             if args.against:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(scratch / "against-src")], check=False)
+                subprocess.run(
+                    ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(scratch / "against-src")], check=False
+                )
     if args.json:
         print(json.dumps(result, indent=2))
 
@@ -128,7 +144,11 @@ def main() -> None:
 def measure(workers: dict[str, Worker], robots: list[str], repeats: int) -> dict:
     labels = list(workers)
     print(f"seconds per 60-s evaluation, one core, median of {repeats} (in turns):")
-    print(f"{'robot':<9} {'hinges':>6}  " + "  ".join(f"{label:>22}" for label in labels) + ("  speed-up" if len(labels) > 1 else ""))
+    print(
+        f"{'robot':<9} {'hinges':>6}  "
+        + "  ".join(f"{label:>22}" for label in labels)
+        + ("  speed-up" if len(labels) > 1 else "")
+    )
     speed = []
     for robot in robots:
         times = {label: [] for label in labels}
@@ -139,21 +159,37 @@ def measure(workers: dict[str, Worker], robots: list[str], repeats: int) -> dict
                 times[label].append(answer["seconds"])
                 hinges = answer["hinges"]
         medians = {label: statistics.median(values) for label, values in times.items()}
-        row = {"robot": robot, "hinges": hinges, **{label: {"median_s": m, "realtime_factor": 60.0 / m} for label, m in medians.items()}}
+        row = {
+            "robot": robot,
+            "hinges": hinges,
+            **{label: {"median_s": m, "realtime_factor": 60.0 / m} for label, m in medians.items()},
+        }
         cells = "  ".join(f"{medians[label]:6.3f} s {60 / medians[label]:6.1f}x rt" for label in labels)
         ratio = f"  {medians[labels[1]] / medians[labels[0]]:5.2f}" if len(labels) > 1 else ""
         print(f"{robot:<9} {hinges:>6}  {cells:>22}{ratio}", flush=True)
         speed.append(row)
-    print(f"\nshipped gaits: displacement at the default settings against the reference ({REFERENCE['physics_hz']:g} Hz, "
-          f"{REFERENCE['solver_iterations']} solver iterations):")
+    print(
+        f"\nshipped gaits: displacement at the default settings against the reference ({REFERENCE['physics_hz']:g} Hz, "
+        f"{REFERENCE['solver_iterations']} solver iterations):"
+    )
     accuracy = []
     for gait in sorted((ROOT / "examples").glob("*.json")):
         for label in labels:
             default, reference = (workers[label].ask(gait=str(gait), reference=r) for r in (False, True))
             change = default["displacement_m"] / reference["displacement_m"] - 1
-            print(f"{gait.name:<24} {label:>14}: {default['displacement_m']:.3f} m against {reference['displacement_m']:.3f} m "
-                  f"({100 * change:+.1f} %), fitness {default['fitness']:.3f} against {reference['fitness']:.3f}")
-            accuracy.append({"gait": gait.name, "tree": label, "default": default, "reference": reference, "relative_change": change})
+            print(
+                f"{gait.name:<24} {label:>14}: {default['displacement_m']:.3f} m against {reference['displacement_m']:.3f} m "
+                f"({100 * change:+.1f} %), fitness {default['fitness']:.3f} against {reference['fitness']:.3f}"
+            )
+            accuracy.append(
+                {
+                    "gait": gait.name,
+                    "tree": label,
+                    "default": default,
+                    "reference": reference,
+                    "relative_change": change,
+                }
+            )
     return {"repeats": repeats, "reference": REFERENCE, "speed": speed, "accuracy": accuracy}
 
 

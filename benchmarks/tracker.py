@@ -23,12 +23,13 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from robotctl.calibration.arena import Marker  # noqa: E402
-from robotctl.calibration.camera import CameraPose, Intrinsics  # noqa: E402
-from robotctl.calibration.pose import detect, detector, grey, solve_camera  # noqa: E402
-from robotctl.host.tracking import synthetic  # noqa: E402
-from robotctl.host.tracking.tracker import Tracker  # noqa: E402
-from scene import POSE, arena  # noqa: E402  (the tests' scene: the same arena and camera)
+from scene import POSE, arena
+
+from robotctl.calibration.arena import Marker
+from robotctl.calibration.camera import CameraPose, Intrinsics
+from robotctl.calibration.pose import detect, detector, grey, solve_camera
+from robotctl.host.tracking import synthetic
+from robotctl.host.tracking.tracker import Tracker
 
 
 def frames_and_truth(scene, intrinsics: Intrinsics, pose: CameraPose, count: int, fps: float = 10.0):
@@ -69,9 +70,13 @@ def main() -> None:
         tracking, _, _, sizes = track(scene, intrinsics, frames, truth)
         searching, *_ = track(scene, intrinsics, frames, truth, lost=True)
         t, s = statistics.median(tracking), statistics.median(searching)
-        print(f"| {width}x{height} | {intrinsics.focal_px:.0f} | {statistics.median(sizes):.1f} | {t * 1e3:.2f} | {1 / t:.0f} | {s * 1e3:.2f} | {1 / s:.0f} |")
+        print(
+            f"| {width}x{height} | {intrinsics.focal_px:.0f} | {statistics.median(sizes):.1f} | {t * 1e3:.2f} | {1 / t:.0f} | {s * 1e3:.2f} | {1 / s:.0f} |"
+        )
     print("\nLocalisation error against marker size (1280x960, camera 2.4 m up, marker size varied)\n")
-    print("| marker (m) | marker px | frames found | position error median (mm) | 95th pct (mm) | heading error median (deg) | 95th pct (deg) |")
+    print(
+        "| marker (m) | marker px | frames found | position error median (mm) | 95th pct (mm) | heading error median (deg) | 95th pct (deg) |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     intrinsics = Intrinsics.guess(1280, 960, 1000.0)
     for size in (0.03, 0.04, 0.05, 0.065, 0.08, 0.10, 0.12):
@@ -83,8 +88,10 @@ def main() -> None:
             print(f"| {size:.3f} | - | 0/{len(frames)} | - | - | - | - |")
             continue
         p, h = np.array(position) * 1000, np.array(heading)
-        print(f"| {size:.3f} | {np.median(sizes):.1f} | {len(position)}/{len(frames)} | {np.median(p):.2f} | {np.percentile(p, 95):.2f} "
-              f"| {np.median(h):.2f} | {np.percentile(h, 95):.2f} |")
+        print(
+            f"| {size:.3f} | {np.median(sizes):.1f} | {len(position)}/{len(frames)} | {np.median(p):.2f} | {np.percentile(p, 95):.2f} "
+            f"| {np.median(h):.2f} | {np.percentile(h, 95):.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from robotctl.calibration.arena import load_arena
 from robotctl.calibration.camera import CameraPose, Intrinsics
 from robotctl.calibration.pose import detect, detector, grey, solve_camera
@@ -27,7 +28,11 @@ from robotctl.host.lab.camera import MjpegServer, VirtualCamera, jpeg, spider_bo
 from robotctl.host.tracking.tracker import Tracker
 
 ARENA = Path(__file__).resolve().parent.parent / "examples" / "arena.toml"
-LENS = Intrinsics(np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]), np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))
+LENS = Intrinsics(
+    np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]),
+    np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]),
+    (1280, 960),
+)
 POSE = CameraPose.looking_at((2.0, 0.2, 3.4), (2.0, 1.5, 0.0))
 
 
@@ -57,20 +62,29 @@ def main() -> None:
     x, y, heading = walker(0.0)
     boxes, markers = spider_boxes(x, y, heading), [(arena.robot.id, x, y, heading, height)]
     frame = camera.render(boxes, markers)
-    clean, full = median_ms(lambda: camera.render_clean(boxes, markers)), median_ms(lambda: camera.render(boxes, markers))
+    clean, full = (
+        median_ms(lambda: camera.render_clean(boxes, markers)),
+        median_ms(lambda: camera.render(boxes, markers)),
+    )
     encode = median_ms(lambda: jpeg(frame))
-    print(f"render at 1280x960, 17 boxes: {clean:.1f} ms the moving things, {full:.1f} ms with blur and noise, "
-          f"+ {encode:.1f} ms JPEG = {full + encode:.1f} ms a frame ({1000 / (full + encode):.0f} fps in one thread)")
+    print(
+        f"render at 1280x960, 17 boxes: {clean:.1f} ms the moving things, {full:.1f} ms with blur and noise, "
+        f"+ {encode:.1f} ms JPEG = {full + encode:.1f} ms a frame ({1000 / (full + encode):.0f} fps in one thread)"
+    )
 
     solution = solve_camera(arena, [detect(detector(arena), grey(camera.render([], [])))], LENS.image_size, LENS)
     position, turn = [], []
     for t in np.linspace(0, 20, 6):
         x, y, heading = walker(t)
-        fix = Tracker(arena, solution).locate(0.0, camera.render(spider_boxes(x, y, heading), [(arena.robot.id, x, y, heading, height)]))
+        fix = Tracker(arena, solution).locate(
+            0.0, camera.render(spider_boxes(x, y, heading), [(arena.robot.id, x, y, heading, height)])
+        )
         position.append(math.hypot(fix.x - x, fix.y - y) * 1000)
         turn.append(abs(math.degrees(math.remainder(fix.heading - heading, 2 * math.pi))))
-    print(f"tracked ({fix.marker_px:.0f}-px marker, {len(solution.residuals_mm)} floor markers, worst residual "
-          f"{max(solution.residuals_mm.values()):.1f} mm): position error max {max(position):.2f} mm, heading max {max(turn):.3f} deg")
+    print(
+        f"tracked ({fix.marker_px:.0f}-px marker, {len(solution.residuals_mm)} floor markers, worst residual "
+        f"{max(solution.residuals_mm.values()):.1f} mm): position error max {max(position):.2f} mm, heading max {max(turn):.3f} deg"
+    )
 
     begun = time.monotonic()
 
@@ -87,7 +101,9 @@ def main() -> None:
             count += ok
         elapsed = time.perf_counter() - first
         capture.release()
-    print(f"served: {count / elapsed:.1f} fps read by cv2.VideoCapture({server.url!r}) over {elapsed:.1f} s (asked for {args.fps:g})")
+    print(
+        f"served: {count / elapsed:.1f} fps read by cv2.VideoCapture({server.url!r}) over {elapsed:.1f} s (asked for {args.fps:g})"
+    )
 
 
 if __name__ == "__main__":

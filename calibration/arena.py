@@ -156,8 +156,13 @@ class ArenaFile:
 
     robot_marker: _RobotMarkerTable
     floor_marker: tuple[_FloorMarkerTable, ...] = rule(
-        "at least 4 floor markers spread over the floor ([[floor_marker]] tables): the camera pose needs them", lambda v: len(v) >= 4, ())
-    dictionary: str = rule(f"an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})", is_aruco_dictionary, DEFAULT_DICTIONARY)
+        "at least 4 floor markers spread over the floor ([[floor_marker]] tables): the camera pose needs them",
+        lambda v: len(v) >= 4,
+        (),
+    )
+    dictionary: str = rule(
+        f"an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})", is_aruco_dictionary, DEFAULT_DICTIONARY
+    )
     size_m: tuple[float, float] | None = rule("[width, depth] in metres", lambda v: min(v) > 0, None)
     camera: str | None = None  # relative to the arena file
     pose: str | None = None
@@ -180,7 +185,9 @@ def load_arena(path: str | Path) -> Arena:
     intrinsics = load_intrinsics(path.parent / file.camera) if file.camera is not None else None
     pose_file = path.parent / file.pose if file.pose else pose_path(path)
     saved = load_solution(pose_file) if file.pose or pose_file.exists() else None
-    return Arena(src, file.dictionary, tuple(floor), robot, file.size_m, intrinsics, file.max_speed_m_s, saved, table.mounting)
+    return Arena(
+        src, file.dictionary, tuple(floor), robot, file.size_m, intrinsics, file.max_speed_m_s, saved, table.mounting
+    )
 
 
 def pose_path(arena_path: str | Path) -> Path:

@@ -30,9 +30,12 @@ class CameraFile:
     """camera.toml: the intrinsics, and for the record how `robotctl calibrate camera` obtained them."""
 
     image_size: tuple[int, int] = rule("[width, height] in pixels", lambda v: min(v) > 0)
-    matrix: tuple[_Row, _Row, _Row] = rule("a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0)
-    distortion: tuple[float, ...] = rule("4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14),
-                                         (0.0,) * 5)
+    matrix: tuple[_Row, _Row, _Row] = rule(
+        "a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0
+    )
+    distortion: tuple[float, ...] = rule(
+        "4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14), (0.0,) * 5
+    )
     calibrated: str | None = None  # when (ISO)
     rms_px: float | None = None
     views: int | None = None
@@ -53,11 +56,14 @@ class PoseFile:
     floor markers' residuals."""
 
     image_size: tuple[int, int] = rule("[width, height] in pixels", lambda v: min(v) > 0)
-    matrix: tuple[_Row, _Row, _Row] = rule("a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0)
+    matrix: tuple[_Row, _Row, _Row] = rule(
+        "a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0
+    )
     rvec: _Row = rule("three numbers (a Rodrigues vector, arena -> camera)")
     tvec: _Row = rule("three numbers (metres, arena -> camera)")
-    distortion: tuple[float, ...] = rule("4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14),
-                                         (0.0,) * 5)
+    distortion: tuple[float, ...] = rule(
+        "4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14), (0.0,) * 5
+    )
     arena: str | None = None  # the arena file it was solved for
     self_calibrated: bool = False
     focal_uncertainty: float = 0.0
@@ -74,7 +80,9 @@ class Intrinsics:
     def guess(cls, width: int, height: int, focal_px: float | None = None) -> Intrinsics:
         """A starting point when nothing is calibrated: centred principal point, square pixels, no distortion."""
         f = focal_px or float(max(width, height))
-        return cls(np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]]), np.zeros(5), (width, height))
+        return cls(
+            np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]]), np.zeros(5), (width, height)
+        )
 
     @property
     def focal_px(self) -> float:
@@ -100,7 +108,11 @@ class Intrinsics:
 
     def fields(self) -> dict:
         """As the camera files hold them."""
-        return {"image_size": list(self.image_size), "matrix": self.matrix.tolist(), "distortion": self.distortion.ravel().tolist()}
+        return {
+            "image_size": list(self.image_size),
+            "matrix": self.matrix.tolist(),
+            "distortion": self.distortion.ravel().tolist(),
+        }
 
 
 def load_intrinsics(path: str | Path) -> Intrinsics:
@@ -136,8 +148,13 @@ class CameraPose:
 
 def project(points: np.ndarray, intrinsics: Intrinsics, pose: CameraPose) -> np.ndarray:
     """Arena points (n, 3) -> pixels (n, 2), with distortion."""
-    pixels, _ = cv2.projectPoints(np.asarray(points, dtype=np.float64).reshape(-1, 1, 3), pose.rvec, pose.tvec,
-                                  intrinsics.matrix, intrinsics.distortion)
+    pixels, _ = cv2.projectPoints(
+        np.asarray(points, dtype=np.float64).reshape(-1, 1, 3),
+        pose.rvec,
+        pose.tvec,
+        intrinsics.matrix,
+        intrinsics.distortion,
+    )
     return pixels.reshape(-1, 2)
 
 
@@ -166,22 +183,40 @@ class CameraSolution:
 
     def to_dict(self) -> dict:
         return {
-            "source": self.source, "image_size": list(self.intrinsics.image_size), "matrix": self.intrinsics.matrix.tolist(),
-            "distortion": self.intrinsics.distortion.ravel().tolist(), "rvec": np.ravel(self.pose.rvec).tolist(),
-            "tvec": np.ravel(self.pose.tvec).tolist(), "camera_centre_m": self.pose.centre.tolist(),
-            "residuals_mm": {str(k): v for k, v in self.residuals_mm.items()}, "self_calibrated": self.self_calibrated,
+            "source": self.source,
+            "image_size": list(self.intrinsics.image_size),
+            "matrix": self.intrinsics.matrix.tolist(),
+            "distortion": self.intrinsics.distortion.ravel().tolist(),
+            "rvec": np.ravel(self.pose.rvec).tolist(),
+            "tvec": np.ravel(self.pose.tvec).tolist(),
+            "camera_centre_m": self.pose.centre.tolist(),
+            "residuals_mm": {str(k): v for k, v in self.residuals_mm.items()},
+            "self_calibrated": self.self_calibrated,
             "focal_uncertainty": self.focal_uncertainty,
         }
 
     def to_toml(self, extra: dict | None = None) -> str:
-        return tomli_w.dumps({**(extra or {}), **self.intrinsics.fields(), "rvec": np.ravel(self.pose.rvec).tolist(),
-                              "tvec": np.ravel(self.pose.tvec).tolist(), "self_calibrated": self.self_calibrated,
-                              "focal_uncertainty": self.focal_uncertainty,
-                              "residuals_mm": {str(k): v for k, v in sorted(self.residuals_mm.items())}})
+        return tomli_w.dumps(
+            {
+                **(extra or {}),
+                **self.intrinsics.fields(),
+                "rvec": np.ravel(self.pose.rvec).tolist(),
+                "tvec": np.ravel(self.pose.tvec).tolist(),
+                "self_calibrated": self.self_calibrated,
+                "focal_uncertainty": self.focal_uncertainty,
+                "residuals_mm": {str(k): v for k, v in sorted(self.residuals_mm.items())},
+            }
+        )
 
 
 def load_solution(path: str | Path) -> CameraSolution:
     file = load(PoseFile, read_toml(path, CameraError, "camera pose file"), str(path), CameraError)
     intrinsics = Intrinsics(np.array(file.matrix, dtype=float), np.array(file.distortion, dtype=float), file.image_size)
-    return CameraSolution(intrinsics, CameraPose(np.array(file.rvec), np.array(file.tvec)), {int(k): v for k, v in file.residuals_mm.items()},
-                          file.self_calibrated, file.focal_uncertainty, f"saved in {path}")
+    return CameraSolution(
+        intrinsics,
+        CameraPose(np.array(file.rvec), np.array(file.tvec)),
+        {int(k): v for k, v in file.residuals_mm.items()},
+        file.self_calibrated,
+        file.focal_uncertainty,
+        f"saved in {path}",
+    )

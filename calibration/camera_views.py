@@ -49,8 +49,10 @@ class ViewSet:
         if self.image_size is None:
             self.image_size = size
         elif size != self.image_size:
-            raise CalibrationError(f"{view.name}: {size[0]} x {size[1]} pixels, the views before it "
-                                   f"{self.image_size[0]} x {self.image_size[1]}: calibrate one camera mode at a time")
+            raise CalibrationError(
+                f"{view.name}: {size[0]} x {size[1]} pixels, the views before it "
+                f"{self.image_size[0]} x {self.image_size[1]}: calibrate one camera mode at a time"
+            )
         self.views.append(view)
 
 
@@ -105,8 +107,9 @@ def views_from_images(folder: str | Path, detector: BoardDetector, progress: Pro
     return views
 
 
-def views_from_video(path: str | Path, detector: BoardDetector, max_views: int = DEFAULT_MAX_VIEWS,
-                     progress: Progress | None = None) -> ViewSet:
+def views_from_video(
+    path: str | Path, detector: BoardDetector, max_views: int = DEFAULT_MAX_VIEWS, progress: Progress | None = None
+) -> ViewSet:
     """Frames spread over the whole video (about CANDIDATES_PER_VIEW x max_views examined), near-duplicates
     skipped; if more than `max_views` remain, `max_views` of them evenly spread."""
     with open_source(video=path) as source:
@@ -115,7 +118,12 @@ def views_from_video(path: str | Path, detector: BoardDetector, max_views: int =
         views = ViewSet(f"frames sampled from {path}")
         for index, (t, frame) in enumerate(source.frames()):
             if index % step == 0:
-                _keep(views, detector.detect(frame, f"frame {index} ({t:.2f} s)"), (frame.shape[1], frame.shape[0]), progress)
+                _keep(
+                    views,
+                    detector.detect(frame, f"frame {index} ({t:.2f} s)"),
+                    (frame.shape[1], frame.shape[0]),
+                    progress,
+                )
     boards = views.with_board
     if len(boards) > max_views:
         chosen = {id(boards[i]) for i in np.linspace(0, len(boards) - 1, max_views).round().astype(int)}
@@ -123,9 +131,15 @@ def views_from_video(path: str | Path, detector: BoardDetector, max_views: int =
     return views
 
 
-def views_from_camera(frames: Iterable[tuple[float, np.ndarray]], detector: BoardDetector, commands: queue.Queue,
-                      interval_s: float | None = None, max_views: int = DEFAULT_MAX_VIEWS, source: str = "camera",
-                      progress: Progress | None = None) -> ViewSet:
+def views_from_camera(
+    frames: Iterable[tuple[float, np.ndarray]],
+    detector: BoardDetector,
+    commands: queue.Queue,
+    interval_s: float | None = None,
+    max_views: int = DEFAULT_MAX_VIEWS,
+    source: str = "camera",
+    progress: Progress | None = None,
+) -> ViewSet:
     """Views grabbed from live frames: one per "" in `commands` (the user pressed Enter), or, with
     `interval_s`, one every `interval_s` seconds of frame time; "q" in `commands`, the end of the frames or
     `max_views` views end it, and so does "eof" (stdin closed) unless grabbing by interval."""
@@ -144,7 +158,12 @@ def views_from_camera(frames: Iterable[tuple[float, np.ndarray]], detector: Boar
         if not grab:
             continue
         last = t
-        _keep(views, detector.detect(frame, f"view {len(views.views) + views.duplicates + 1}"), (frame.shape[1], frame.shape[0]), progress)
+        _keep(
+            views,
+            detector.detect(frame, f"view {len(views.views) + views.duplicates + 1}"),
+            (frame.shape[1], frame.shape[0]),
+            progress,
+        )
         if len(views.with_board) >= max_views:
             break
     return views

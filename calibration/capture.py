@@ -38,7 +38,7 @@ if "OPENCV_LOG_LEVEL" not in os.environ:
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
 
 STALL_S = 1.0  # a live camera silent this long has stalled: 10 frame periods at 10 fps, 15 at 15; the tracker
-               # bridges a lost marker for 2 s, so a trial loses nothing to a shorter hiccup
+# bridges a lost marker for 2 s, so a trial loses nothing to a shorter hiccup
 FPS_FRAMES = 10  # the first frames of a live camera, whose median interval is its frame rate
 QUEUE_FRAMES = 8  # frames a live camera's reader holds ahead of the consumer; when full it waits (as read() did)
 WAIT_SLICE_S = 0.05  # a wait for a frame (or for room in the queue) looks again this often
@@ -110,7 +110,9 @@ class FrameSource:
             except queue.Empty:
                 silent = time.monotonic() - waited_from
                 if silent >= STALL_S and started:
-                    raise CaptureError(f"{self.name}: no frame for {silent:.1f} s (the camera stream stalled; limit {STALL_S:g} s)") from None
+                    raise CaptureError(
+                        f"{self.name}: no frame for {silent:.1f} s (the camera stream stalled; limit {STALL_S:g} s)"
+                    ) from None
                 if silent >= URL_OPEN_TIMEOUT_MS / 1000:  # not one frame yet: the stream never started
                     raise CaptureError(f"{self.name}: no frame for {silent:.1f} s after it was opened") from None
                 continue
@@ -178,10 +180,15 @@ def open_source(camera: str | int | None = None, video: str | Path | None = None
         return FrameSource(capture, str(path), True, live)
     target = int(camera) if str(camera).isdigit() else str(camera)
     if isinstance(target, str) and "://" in target:  # a network stream: FFmpeg's timeouts bound a dead one
-        capture = cv2.VideoCapture(target, cv2.CAP_FFMPEG, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, URL_OPEN_TIMEOUT_MS,
-                                                            cv2.CAP_PROP_READ_TIMEOUT_MSEC, URL_READ_TIMEOUT_MS])
+        capture = cv2.VideoCapture(
+            target,
+            cv2.CAP_FFMPEG,
+            [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, URL_OPEN_TIMEOUT_MS, cv2.CAP_PROP_READ_TIMEOUT_MSEC, URL_READ_TIMEOUT_MS],
+        )
     else:
         capture = cv2.VideoCapture(target)
     if not capture.isOpened():
-        raise CaptureError(f"camera {camera}: cannot open it (check the index or URL and that no other program holds it)")
+        raise CaptureError(
+            f"camera {camera}: cannot open it (check the index or URL and that no other program holds it)"
+        )
     return FrameSource(capture, f"camera {camera}", False, True)

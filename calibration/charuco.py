@@ -65,11 +65,15 @@ class BoardSpec:
         if self.marker_m >= self.square_m:
             raise CalibrationError(f"board marker_m: {self.marker_m} must be smaller than square_m ({self.square_m})")
         if not is_aruco_dictionary(self.dictionary):
-            raise CalibrationError(f"board dictionary: {self.dictionary!r} is not an OpenCV ArUco dictionary (for example DICT_5X5_100)")
+            raise CalibrationError(
+                f"board dictionary: {self.dictionary!r} is not an OpenCV ArUco dictionary (for example DICT_5X5_100)"
+            )
         available = self.aruco_dictionary().bytesList.shape[0]
         if self.markers > available:
-            raise CalibrationError(f"board: {self.squares_x} x {self.squares_y} squares need {self.markers} markers; "
-                                   f"{self.dictionary} has {available}")
+            raise CalibrationError(
+                f"board: {self.squares_x} x {self.squares_y} squares need {self.markers} markers; "
+                f"{self.dictionary} has {available}"
+            )
 
     @property
     def markers(self) -> int:
@@ -88,16 +92,24 @@ class BoardSpec:
         return aruco_dictionary(self.dictionary)
 
     def board(self) -> cv2.aruco.CharucoBoard:
-        return cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m, self.marker_m, self.aruco_dictionary())
+        return cv2.aruco.CharucoBoard(
+            (self.squares_x, self.squares_y), self.square_m, self.marker_m, self.aruco_dictionary()
+        )
 
     def describe(self) -> str:
-        return (f"a {self.squares_x} x {self.squares_y} ChArUco board of {self.square_m * 1000:g} mm squares "
-                f"with {self.marker_m * 1000:g} mm {self.dictionary} markers")
+        return (
+            f"a {self.squares_x} x {self.squares_y} ChArUco board of {self.square_m * 1000:g} mm squares "
+            f"with {self.marker_m * 1000:g} mm {self.dictionary} markers"
+        )
 
     def toml_fields(self) -> dict:
         """The spec as `camera.toml` records it (flat keys: the camera file has no tables)."""
-        return {"board_squares": [self.squares_x, self.squares_y], "board_square_m": self.square_m,
-                "board_marker_m": self.marker_m, "board_dictionary": self.dictionary}
+        return {
+            "board_squares": [self.squares_x, self.squares_y],
+            "board_square_m": self.square_m,
+            "board_marker_m": self.marker_m,
+            "board_dictionary": self.dictionary,
+        }
 
 
 def load_board_spec(path: str | Path) -> BoardSpec:
@@ -157,7 +169,7 @@ class Coverage:
         names = []
         for r, row in enumerate(REGIONS):
             for c, name in enumerate(row):
-                cells = self.occupied[r * rows // 3:(r + 1) * rows // 3, c * columns // 3:(c + 1) * columns // 3]
+                cells = self.occupied[r * rows // 3 : (r + 1) * rows // 3, c * columns // 3 : (c + 1) * columns // 3]
                 if cells.size and (~cells).mean() >= 0.5:
                     names.append(name)
         return names
@@ -167,19 +179,27 @@ class Coverage:
         found = []
         if self.fraction < MIN_COVERAGE:
             where = self.empty_regions()
-            found.append(f"the views put corners in only {self.fraction:.0%} of the image ({columns} x {rows} cells); "
-                         + (f"none in the {', '.join(where)}" if where else "gaps all over it")
-                         + ": add views with the board there")
+            found.append(
+                f"the views put corners in only {self.fraction:.0%} of the image ({columns} x {rows} cells); "
+                + (f"none in the {', '.join(where)}" if where else "gaps all over it")
+                + ": add views with the board there"
+            )
         missing = [name for name in CORNERS if not self.band_reached[name]]
         if missing:
-            found.append(f"no corners near the image's {', '.join(missing)} corner{'s' if len(missing) > 1 else ''}, where distortion "
-                         "is strongest (it is extrapolated there): add views with the board reaching into them")
+            found.append(
+                f"no corners near the image's {', '.join(missing)} corner{'s' if len(missing) > 1 else ''}, where distortion "
+                "is strongest (it is extrapolated there): add views with the board reaching into them"
+            )
         return found
 
     def to_dict(self) -> dict:
         rows, columns = self.occupied.shape
-        return {"grid": [columns, rows], "fraction": round(self.fraction, 4), "empty_regions": self.empty_regions(),
-                "outer_band": dict(self.band_reached)}
+        return {
+            "grid": [columns, rows],
+            "fraction": round(self.fraction, 4),
+            "empty_regions": self.empty_regions(),
+            "outer_band": dict(self.band_reached),
+        }
 
 
 def coverage(views: Sequence[View], image_size: tuple[int, int], grid: tuple[int, int] = COVERAGE_GRID) -> Coverage:
@@ -194,7 +214,12 @@ def coverage(views: Sequence[View], image_size: tuple[int, int], grid: tuple[int
     offset = points - centre
     in_band = np.hypot(*offset.T) >= OUTER_BAND * math.hypot(width / 2, height / 2)
     left, top = offset[:, 0] < 0, offset[:, 1] < 0
-    quadrant = {"top-left": left & top, "top-right": ~left & top, "bottom-left": left & ~top, "bottom-right": ~left & ~top}
+    quadrant = {
+        "top-left": left & top,
+        "top-right": ~left & top,
+        "bottom-left": left & ~top,
+        "bottom-right": ~left & ~top,
+    }
     return Coverage(occupied, {name: bool(np.any(in_band & quadrant[name])) for name in CORNERS})
 
 
@@ -218,36 +243,59 @@ class CalibrationResult:
 
     def camera_toml(self, spec: BoardSpec, when: datetime | None = None) -> str:
         """`camera.toml`: the intrinsics (which `load_intrinsics` reads) and how they were obtained."""
-        extra = {"calibrated": (when or datetime.now()).isoformat(timespec="seconds"), "rms_px": round(self.rms_px, 4),
-                 "views": self.views_used, "corners": self.corners_used, "coverage": round(self.coverage.fraction, 3),
-                 **spec.toml_fields()}
+        extra = {
+            "calibrated": (when or datetime.now()).isoformat(timespec="seconds"),
+            "rms_px": round(self.rms_px, 4),
+            "views": self.views_used,
+            "corners": self.corners_used,
+            "coverage": round(self.coverage.fraction, 3),
+            **spec.toml_fields(),
+        }
         return self.intrinsics.to_toml(extra=extra)
 
     def to_dict(self) -> dict:
         return {
-            "image_size": list(self.intrinsics.image_size), "matrix": self.intrinsics.matrix.tolist(),
-            "distortion": self.intrinsics.distortion.ravel().tolist(), "rms_px": self.rms_px,
-            "intrinsics_std": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), self.intrinsics_std.tolist())),
-            "views_used": self.views_used, "views_examined": self.views_examined, "corners_used": self.corners_used,
-            "per_view_rms_px": self.per_view_rms_px, "unusable_views": list(self.unusable),
-            "coverage": self.coverage.to_dict(), "warnings": self.coverage.warnings(),
+            "image_size": list(self.intrinsics.image_size),
+            "matrix": self.intrinsics.matrix.tolist(),
+            "distortion": self.intrinsics.distortion.ravel().tolist(),
+            "rms_px": self.rms_px,
+            "intrinsics_std": dict(
+                zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), self.intrinsics_std.tolist())
+            ),
+            "views_used": self.views_used,
+            "views_examined": self.views_examined,
+            "corners_used": self.corners_used,
+            "per_view_rms_px": self.per_view_rms_px,
+            "unusable_views": list(self.unusable),
+            "coverage": self.coverage.to_dict(),
+            "warnings": self.coverage.warnings(),
         }
 
 
-def calibrate(views: Sequence[View], image_size: tuple[int, int], spec: BoardSpec, max_rms_px: float = DEFAULT_MAX_RMS_PX,
-              source: str = "views", min_views: int = MIN_VIEWS, min_corners: int = MIN_CORNERS) -> CalibrationResult:
+def calibrate(
+    views: Sequence[View],
+    image_size: tuple[int, int],
+    spec: BoardSpec,
+    max_rms_px: float = DEFAULT_MAX_RMS_PX,
+    source: str = "views",
+    min_views: int = MIN_VIEWS,
+    min_corners: int = MIN_CORNERS,
+) -> CalibrationResult:
     """Intrinsics and distortion from the board's corners in `views` (every view examined, with or without
     a board; `source` names them in errors, e.g. "images in shots/")."""
     with_board = [v for v in views if len(v.ids)]
     if not with_board:
-        raise CalibrationError(f"no ChArUco board found in any of {len(views)} {source} (looked for {spec.describe()}): "
-                               "check that the board options match the printed board and that it is in view, lit and in focus")
+        raise CalibrationError(
+            f"no ChArUco board found in any of {len(views)} {source} (looked for {spec.describe()}): "
+            "check that the board options match the printed board and that it is in view, lit and in focus"
+        )
     good = [v for v in with_board if usable(v, spec, min_corners)]
     if len(good) < min_views:
         raise CalibrationError(
             f"only {len(good)} usable view(s) among {len(views)} {source} ({len(with_board)} show the board; a usable view has at "
             f"least {min_corners} of its {spec.corners} corners, not all on one line); calibration needs at least {min_views}: "
-            "add views of the whole board at different places in the image, distances and tilts")
+            "add views of the whole board at different places in the image, distances and tilts"
+        )
     board = spec.board()
     object_points, image_points = [], []
     for view in good:
@@ -256,19 +304,29 @@ def calibrate(views: Sequence[View], image_size: tuple[int, int], spec: BoardSpe
         image_points.append(img.astype(np.float32))
     try:
         rms, matrix, distortion, _, _, std, _, per_view = cv2.calibrateCameraExtended(
-            object_points, image_points, tuple(image_size), None, None)
+            object_points, image_points, tuple(image_size), None, None
+        )
     except cv2.error as exc:
-        raise CalibrationError(f"OpenCV could not calibrate from {len(good)} {source}: {exc.err}; "
-                               "add views of the board at different tilts") from None
+        raise CalibrationError(
+            f"OpenCV could not calibrate from {len(good)} {source}: {exc.err}; "
+            "add views of the board at different tilts"
+        ) from None
     per_view_rms = {v.name: float(e) for v, e in zip(good, per_view.ravel())}
-    result = CalibrationResult(Intrinsics(matrix, distortion.ravel()[:5], tuple(image_size)), float(rms), per_view_rms,
-                               sum(len(v.ids) for v in good), len(views),
-                               tuple(v.name for v in with_board if not usable(v, spec, min_corners)),
-                               coverage(good, image_size), std.ravel()[:9])
+    result = CalibrationResult(
+        Intrinsics(matrix, distortion.ravel()[:5], tuple(image_size)),
+        float(rms),
+        per_view_rms,
+        sum(len(v.ids) for v in good),
+        len(views),
+        tuple(v.name for v in with_board if not usable(v, spec, min_corners)),
+        coverage(good, image_size),
+        std.ravel()[:9],
+    )
     if not math.isfinite(result.rms_px) or result.rms_px > max_rms_px:
         worst = ", ".join(f"{name} {e:.2f} px" for name, e in result.worst_views())
         raise CalibrationError(
             f"RMS reprojection error {result.rms_px:.3f} px is above the limit of {max_rms_px:g} px (worst views: {worst}): "
             "drop blurred views or views where the board moved or bent, check that the board options match the printed "
-            "board (square and marker sizes), or raise the limit with --max-rms")
+            "board (square and marker sizes), or raise the limit with --max-rms"
+        )
     return result

@@ -43,7 +43,9 @@ class HingePlace:
     @property
     def name(self) -> str:
         """E.g. 'Leg00Joint - yaw hinge (hip), 1st on the limb at core slot 0 (back)'."""
-        return f"{self.id} - {self.joint} hinge ({self.role}), {_ordinal(self.ordinal)} on the {self.chain} at {self.base}"
+        return (
+            f"{self.id} - {self.joint} hinge ({self.role}), {_ordinal(self.ordinal)} on the {self.chain} at {self.base}"
+        )
 
 
 def hinge_places(body: Body) -> list[HingePlace]:
@@ -62,13 +64,17 @@ def hinge_places(body: Body) -> list[HingePlace]:
         joint = joints[hinge.id]
         rotation = links[joint.parent].rotation @ joint.rotation  # the hinge frame in the core frame
         chain = "spine" if spine else "limb"
-        places.append(HingePlace(
-            id=hinge.id, joint=joint.kind,
-            role="spine" if spine else (ROLES[ordinal - 1] if ordinal <= len(ROLES) else f"joint {ordinal}"),
-            ordinal=ordinal, chain=chain,
-            base=f"{f'core slot {first.slot}' if base.kind == CORE else f'slot {first.slot} of {base.kind} {base.id}'} ({SIDES[first.direction]})",
-            positive=_positive(rotation[:, 0], rotation[:, 1], "the body beyond it" if spine else "the limb"),
-        ))
+        places.append(
+            HingePlace(
+                id=hinge.id,
+                joint=joint.kind,
+                role="spine" if spine else (ROLES[ordinal - 1] if ordinal <= len(ROLES) else f"joint {ordinal}"),
+                ordinal=ordinal,
+                chain=chain,
+                base=f"{f'core slot {first.slot}' if base.kind == CORE else f'slot {first.slot} of {base.kind} {base.id}'} ({SIDES[first.direction]})",
+                positive=_positive(rotation[:, 0], rotation[:, 1], "the body beyond it" if spine else "the limb"),
+            )
+        )
     return places
 
 

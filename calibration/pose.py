@@ -54,7 +54,10 @@ def calibrate_arena(arena: Arena, frames: Iterable[np.ndarray]) -> CameraSolutio
             f"{arena.source}: floor marker(s) {', '.join(map(str, missing))} not found in the image(s) (found: "
             f"{', '.join(map(str, found)) or 'none'}); check that each is in view, uncovered, lit evenly and printed with the right id"
         )
-    return replace(solve_camera(arena, views, size, arena.intrinsics), source=f"robotctl calibrate arena over {len(views)} frame(s)")
+    return replace(
+        solve_camera(arena, views, size, arena.intrinsics),
+        source=f"robotctl calibrate arena over {len(views)} frame(s)",
+    )
 
 
 def detector(arena: Arena) -> cv2.aruco.ArucoDetector:
@@ -105,8 +108,9 @@ def refine_corners(image: np.ndarray, corners: np.ndarray, dictionary: str, mark
     offset = np.array([x0, y0], np.float64)
     guess = cv2.getPerspectiveTransform(template_corners, (corners - offset).astype(np.float32)).astype(np.float32)
     try:
-        _, warp = cv2.findTransformECC(template, image[y0:y1, x0:x1].astype(np.float32), guess, cv2.MOTION_HOMOGRAPHY,
-                                       ALIGN_CRITERIA, None, 1)
+        _, warp = cv2.findTransformECC(
+            template, image[y0:y1, x0:x1].astype(np.float32), guess, cv2.MOTION_HOMOGRAPHY, ALIGN_CRITERIA, None, 1
+        )
     except cv2.error:  # did not converge
         return corners
     refined = cv2.perspectiveTransform(template_corners[None], warp)[0].astype(np.float64) + offset
@@ -123,17 +127,22 @@ def floor_corners(arena: Arena, views: list[dict[int, np.ndarray]]) -> dict[int,
     return {i: np.mean(seen[i], axis=0) for i in sorted(seen)}
 
 
-def floor_residuals(arena: Arena, corners: dict[int, np.ndarray], intrinsics: Intrinsics, pose: CameraPose) -> dict[int, float]:
+def floor_residuals(
+    arena: Arena, corners: dict[int, np.ndarray], intrinsics: Intrinsics, pose: CameraPose
+) -> dict[int, float]:
     """Per floor marker, millimetres between where its corners' rays meet the floor and where they are."""
     residuals = {}
     for marker_id, image_points in corners.items():
         on_floor = rays_to_plane(intrinsics.normalized(image_points), pose, 0.0)
-        residuals[marker_id] = float(np.linalg.norm(on_floor - arena.floor_marker(marker_id).corners()[:, :2], axis=1).mean() * 1000)
+        residuals[marker_id] = float(
+            np.linalg.norm(on_floor - arena.floor_marker(marker_id).corners()[:, :2], axis=1).mean() * 1000
+        )
     return residuals
 
 
-def solve_camera(arena: Arena, views: list[dict[int, np.ndarray]], image_size: tuple[int, int],
-                 intrinsics: Intrinsics | None = None) -> CameraSolution:
+def solve_camera(
+    arena: Arena, views: list[dict[int, np.ndarray]], image_size: tuple[int, int], intrinsics: Intrinsics | None = None
+) -> CameraSolution:
     """The camera pose from floor-marker detections in one or more frames of a fixed camera.
 
     With no intrinsics the focal length is estimated too (principal point at the centre, square pixels, no
@@ -154,12 +163,16 @@ def solve_camera(arena: Arena, views: list[dict[int, np.ndarray]], image_size: t
         intrinsics, uncertainty = _self_calibrate(object_points, image_points, image_size)
     elif tuple(intrinsics.image_size) != tuple(image_size):
         intrinsics = intrinsics.scaled_to(*image_size)
-    ok, rvec, tvec = cv2.solvePnP(object_points, image_points, intrinsics.matrix, intrinsics.distortion, flags=cv2.SOLVEPNP_IPPE)
+    ok, rvec, tvec = cv2.solvePnP(
+        object_points, image_points, intrinsics.matrix, intrinsics.distortion, flags=cv2.SOLVEPNP_IPPE
+    )
     if not ok:
         raise TrackingError(f"{arena.source}: the floor markers in view do not give a camera pose")
     rvec, tvec = cv2.solvePnPRefineLM(object_points, image_points, intrinsics.matrix, intrinsics.distortion, rvec, tvec)
     pose = CameraPose(rvec.ravel(), tvec.ravel())
-    return CameraSolution(intrinsics, pose, floor_residuals(arena, seen, intrinsics, pose), self_calibrated, uncertainty)
+    return CameraSolution(
+        intrinsics, pose, floor_residuals(arena, seen, intrinsics, pose), self_calibrated, uncertainty
+    )
 
 
 def check_saved_camera(arena: Arena, views: list[dict[int, np.ndarray]], saved: CameraSolution) -> CameraSolution:
@@ -170,22 +183,39 @@ def check_saved_camera(arena: Arena, views: list[dict[int, np.ndarray]], saved: 
     moved = {i: r for i, r in residuals.items() if r > MOVED_MM}
     if moved:
         worst = ", ".join(f"{i}: {r:.0f} mm" for i, r in moved.items())
-        raise TrackingError(f"{arena.source}: the camera has moved since it was calibrated ({saved.source}): floor markers off by {worst}; "
-                            f"run `robotctl calibrate arena` again")
+        raise TrackingError(
+            f"{arena.source}: the camera has moved since it was calibrated ({saved.source}): floor markers off by {worst}; "
+            f"run `robotctl calibrate arena` again"
+        )
     return replace(saved, residuals_mm=residuals)
 
 
-def _self_calibrate(object_points: np.ndarray, image_points: np.ndarray, image_size: tuple[int, int]) -> tuple[Intrinsics, float]:
+def _self_calibrate(
+    object_points: np.ndarray, image_points: np.ndarray, image_size: tuple[int, int]
+) -> tuple[Intrinsics, float]:
     """The focal length that best reprojects the floor markers, and its relative uncertainty.
 
     The uncertainty is measured on the profile of the reprojection error (the pose re-solved at focal
     lengths 2 % either side), not taken from calibrateCamera's covariance, which reports a tiny deviation
     exactly when the focal length is unobservable (a view straight down)."""
     guess = Intrinsics.guess(*image_size)
-    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
-             | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
-    _, matrix, *_ = cv2.calibrateCamera([object_points.astype(np.float32)], [image_points.astype(np.float32)], image_size,
-                                        guess.matrix.copy(), np.zeros(5), flags=flags)
+    flags = (
+        cv2.CALIB_USE_INTRINSIC_GUESS
+        | cv2.CALIB_FIX_PRINCIPAL_POINT
+        | cv2.CALIB_FIX_ASPECT_RATIO
+        | cv2.CALIB_ZERO_TANGENT_DIST
+        | cv2.CALIB_FIX_K1
+        | cv2.CALIB_FIX_K2
+        | cv2.CALIB_FIX_K3
+    )
+    _, matrix, *_ = cv2.calibrateCamera(
+        [object_points.astype(np.float32)],
+        [image_points.astype(np.float32)],
+        image_size,
+        guess.matrix.copy(),
+        np.zeros(5),
+        flags=flags,
+    )
     focal = float(matrix[0, 0])
     uncertainty = rms = math.inf
     if 0.3 < focal / max(image_size) < 5.0:  # a straight-down view drifts to absurd focal lengths

@@ -51,7 +51,9 @@ from ..core.topology import topology
 from .hinges import HingePlace, hinge_places, select
 
 NUDGES = {"+": 10.0, "right": 10.0, "-": -10.0, "left": -10.0, "]": 1.0, "[": -1.0}
-KEYS_HELP = "Keys: + or right arrow / - or left arrow: 10 us; ] / [: 1 us; Enter: confirm; q: quit (nothing is written)."
+KEYS_HELP = (
+    "Keys: + or right arrow / - or left arrow: 10 us; ] / [: 1 us; Enter: confirm; q: quit (nothing is written)."
+)
 DIRECTION_CHECK_DEG = 10.0
 
 
@@ -123,7 +125,9 @@ class HeldLink:
 
 
 class ServoWizard:
-    def __init__(self, link: RobotLink, robot: str, body: Body, terminal: Terminal, local_copy: Path, only: str | None = None) -> None:
+    def __init__(
+        self, link: RobotLink, robot: str, body: Body, terminal: Terminal, local_copy: Path, only: str | None = None
+    ) -> None:
         self.robot, self.body, self.terminal, self.local_copy = robot, body, terminal, local_copy
         self.places = hinge_places(body)
         self.todo = select(self.places, only)
@@ -151,8 +155,10 @@ class ServoWizard:
         else:
             hold = "link.heartbeat_s" if self.session.hold_s is None else f"{self.session.hold_s:g} s"
             relaxed = f"robotd brings a held pose to neutral and relaxes it once {hold} pass without a heartbeat"
-        return WizardAborted(f"calibration {what} at {self.where}{detail}; nothing was written: robot {self.robot} "
-                             f"keeps its previous calibration; {relaxed}")
+        return WizardAborted(
+            f"calibration {what} at {self.where}{detail}; nothing was written: robot {self.robot} "
+            f"keeps its previous calibration; {relaxed}"
+        )
 
     def _run(self) -> dict:
         state = self.session.send(GetCalibration())
@@ -161,8 +167,10 @@ class ServoWizard:
         self.mappings = dict(state.mappings)
         self.calibration = dict(state.calibration.servos)
         when = f"calibrated {state.calibrated_at}" if state.calibrated else "not calibrated yet"
-        self.terminal.show(f"Servo calibration of {self.robot} (body {self.body.name}, {when}): "
-                           f"{len(self.todo)} of {len(self.places)} hinge(s), in hinge order (robotctl inspect {self.body.name}).")
+        self.terminal.show(
+            f"Servo calibration of {self.robot} (body {self.body.name}, {when}): "
+            f"{len(self.todo)} of {len(self.places)} hinge(s), in hinge order (robotctl inspect {self.body.name})."
+        )
         self.terminal.show(KEYS_HELP)
         for number, place in enumerate(self.todo, 1):
             self.where = f"{place.id} (hinge {number} of {len(self.todo)})"
@@ -180,14 +188,25 @@ class ServoWizard:
         self.session.send(SetCalibration(Calibration(servos=servos)))
         stored = self.session.send(GetCalibration()).calibration
         if stored.servos != servos:  # robotd applied something else: say so rather than save a wrong copy
-            raise WizardAborted(f"robot {self.robot} holds a calibration other than the one sent: {dump(stored.servos)}")
-        document = {"robot": self.robot, "body": self.body.name, "fingerprint": topology(self.body).fingerprint, **dump(stored)}
+            raise WizardAborted(
+                f"robot {self.robot} holds a calibration other than the one sent: {dump(stored.servos)}"
+            )
+        document = {
+            "robot": self.robot,
+            "body": self.body.name,
+            "fingerprint": topology(self.body).fingerprint,
+            **dump(stored),
+        }
         try:
             self.local_copy.parent.mkdir(parents=True, exist_ok=True)
             write_atomic(self.local_copy, json.dumps(document, indent=2).encode())
         except OSError as exc:
-            raise OutputError(f"the calibration is written to robot {self.robot}, but not its local copy {self.local_copy}: {exc}") from None
-        self.terminal.show(f"Written to {self.robot} ({stored.written_at}); local copy {self.local_copy}; servos relaxed.")
+            raise OutputError(
+                f"the calibration is written to robot {self.robot}, but not its local copy {self.local_copy}: {exc}"
+            ) from None
+        self.terminal.show(
+            f"Written to {self.robot} ({stored.written_at}); local copy {self.local_copy}; servos relaxed."
+        )
         return document
 
     # --- one hinge --------------------------------------------------------------------------------------
@@ -200,21 +219,27 @@ class ServoWizard:
             offset = pulse - mapping.neutral_us
             return f"  pulse {pulse:g} us   offset {offset:+g} us ({offset * mapping.degrees_per_us:+.2f} deg)"
 
-        centre = self._nudge(place.id, mapping.neutral_us + old.offset_us, mapping.min_us + 1, mapping.max_us - 1, offset_text)
+        centre = self._nudge(
+            place.id, mapping.neutral_us + old.offset_us, mapping.min_us + 1, mapping.max_us - 1, offset_text
+        )
         direction = self._direction(place, mapping, centre, old.direction)
         new = ServoCalibration(offset_us=centre - mapping.neutral_us, direction=direction)
         return self._limits(place, mapping, new, old)
 
     def _direction(self, place: HingePlace, mapping: ServoMapping, centre: float, direction: int) -> int:
         self._drive(place.id, centre + direction * DIRECTION_CHECK_DEG / mapping.degrees_per_us)
-        expected = self._ask(f"  Moved {DIRECTION_CHECK_DEG:g} deg toward +: that should {place.positive}. Did it? [y/n]", default=None)
+        expected = self._ask(
+            f"  Moved {DIRECTION_CHECK_DEG:g} deg toward +: that should {place.positive}. Did it? [y/n]", default=None
+        )
         self._drive(place.id, centre)
         if expected:
             return direction
         self.terminal.show(f"  Direction flipped: {-direction:+d}.")
         return -direction
 
-    def _limits(self, place: HingePlace, mapping: ServoMapping, new: ServoCalibration, old: ServoCalibration) -> ServoCalibration:
+    def _limits(
+        self, place: HingePlace, mapping: ServoMapping, new: ServoCalibration, old: ServoCalibration
+    ) -> ServoCalibration:
         centre = mapping.neutral_us + new.offset_us
         unlimited = (old.safe_min_us, old.safe_max_us) == (-math.inf, math.inf)
         now = "none" if unlimited else f"{_limit(old.safe_min_us)} to {_limit(old.safe_max_us)} us"
@@ -225,7 +250,9 @@ class ServoWizard:
             return new
 
         def limit_text(name: str) -> Callable[[float], str]:
-            return lambda pulse: f"  safe {name} pulse {pulse:g} us   joint {new.direction * (pulse - centre) * mapping.degrees_per_us + 0.0:+.1f} deg"
+            return lambda pulse: (
+                f"  safe {name} pulse {pulse:g} us   joint {new.direction * (pulse - centre) * mapping.degrees_per_us + 0.0:+.1f} deg"
+            )
 
         self.terminal.show("  Nudge to the minimum safe pulse, then Enter.")
         start = old.safe_min_us if mapping.min_us <= old.safe_min_us <= centre else centre
@@ -270,14 +297,20 @@ class ServoWizard:
         return key
 
 
-def summary_table(places: list[HingePlace], calibration: dict[str, ServoCalibration], mappings: dict[str, ServoMapping],
-                  redone: set[str]) -> list[str]:
+def summary_table(
+    places: list[HingePlace],
+    calibration: dict[str, ServoCalibration],
+    mappings: dict[str, ServoMapping],
+    redone: set[str],
+) -> list[str]:
     """Per hinge: offset in us and degrees, direction, safe limits; hinges not redone marked as kept."""
     lines = [f"{'hinge':<14}{'offset us':>10}{'offset deg':>12}{'direction':>11}{'safe min us':>13}{'safe max us':>13}"]
     for place in places:
         c, m = calibration[place.id], mappings[place.id]
-        lines.append(f"{place.id:<14}{c.offset_us:>+10g}{c.offset_us * m.degrees_per_us:>+12.2f}{c.direction:>+11d}"
-                     f"{_limit(c.safe_min_us):>13}{_limit(c.safe_max_us):>13}{'' if place.id in redone else '  (kept)'}")
+        lines.append(
+            f"{place.id:<14}{c.offset_us:>+10g}{c.offset_us * m.degrees_per_us:>+12.2f}{c.direction:>+11d}"
+            f"{_limit(c.safe_min_us):>13}{_limit(c.safe_max_us):>13}{'' if place.id in redone else '  (kept)'}"
+        )
     return lines
 
 

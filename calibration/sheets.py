@@ -51,7 +51,14 @@ class Sheet:
         """The width and height the page needs."""
         side = max(MARGIN_M, self.quiet_m)
         width = max(self.size_m[0], BAR_M + 0.03) + 2 * side
-        height = 2 * MARGIN_M + TITLE_PITCH_M + LINE_PITCH_M * len(self.lines) + 2 * self.quiet_m + self.size_m[1] + BAR_BLOCK_M
+        height = (
+            2 * MARGIN_M
+            + TITLE_PITCH_M
+            + LINE_PITCH_M * len(self.lines)
+            + 2 * self.quiet_m
+            + self.size_m[1]
+            + BAR_BLOCK_M
+        )
         return width, height
 
     def page(self) -> tuple[str, float, float]:
@@ -72,12 +79,18 @@ def board_sheet(spec: BoardSpec) -> Sheet:
     def pattern(px_per_m: float) -> np.ndarray:
         return board.generateImage((round(width * px_per_m), round(height * px_per_m)), marginSize=0, borderBits=1)
 
-    lines = ((f"{spec.squares_x} x {spec.squares_y} squares of {spec.square_m * 1000:g} mm, markers {spec.marker_m * 1000:g} mm, "
-              f"{spec.dictionary} (ids 0-{spec.markers - 1}); board {width * 1000:g} x {height * 1000:g} mm"),
-             (f"robotctl calibrate camera --squares {spec.squares_x}x{spec.squares_y} --square-m {spec.square_m:g} "
-              f"--marker-m {spec.marker_m:g} --board-dictionary {spec.dictionary}"),
-             "Glue the print flat to card, foam board or glass: a bent board spoils the calibration.",
-             PRINT_NOTE)
+    lines = (
+        (
+            f"{spec.squares_x} x {spec.squares_y} squares of {spec.square_m * 1000:g} mm, markers {spec.marker_m * 1000:g} mm, "
+            f"{spec.dictionary} (ids 0-{spec.markers - 1}); board {width * 1000:g} x {height * 1000:g} mm"
+        ),
+        (
+            f"robotctl calibrate camera --squares {spec.squares_x}x{spec.squares_y} --square-m {spec.square_m:g} "
+            f"--marker-m {spec.marker_m:g} --board-dictionary {spec.dictionary}"
+        ),
+        "Glue the print flat to card, foam board or glass: a bent board spoils the calibration.",
+        PRINT_NOTE,
+    )
     return Sheet("charuco-board", "ChArUco calibration board", lines, spec.size_m, QUIET_M, pattern)
 
 
@@ -90,9 +103,15 @@ def marker_sheet(dictionary_name: str, marker_id: int, size_m: float, name: str,
     cell = size_m / (dictionary.markerSize + 2)
 
     def pattern(px_per_m: float) -> np.ndarray:
-        return cv2.aruco.generateImageMarker(dictionary, marker_id, max(round(size_m * px_per_m), dictionary.markerSize + 2), borderBits=1)
+        return cv2.aruco.generateImageMarker(
+            dictionary, marker_id, max(round(size_m * px_per_m), dictionary.markerSize + 2), borderBits=1
+        )
 
-    lines = (f"{dictionary_name} id {marker_id}, black square {size_m * 1000:g} mm (outer edge to outer edge)", where, PRINT_NOTE)
+    lines = (
+        f"{dictionary_name} id {marker_id}, black square {size_m * 1000:g} mm (outer edge to outer edge)",
+        where,
+        PRINT_NOTE,
+    )
     return Sheet(name, title, lines, (size_m, size_m), max(QUIET_M, cell), pattern)
 
 
@@ -101,16 +120,24 @@ def arena_sheets(arena: Arena, robot_ids: Sequence[int] = ()) -> list[Sheet]:
     registry's marker_id overrides the arena file's)."""
     sheets = []
     for m in arena.floor:
-        where = (f"Flat on the floor, centre at x {m.x:.3f} m, y {m.y:.3f} m; top edge toward "
-                 f"{m.yaw_deg + 90:g} deg from +x (yaw_deg {m.yaw_deg:g}; 0 = toward +y)")
+        where = (
+            f"Flat on the floor, centre at x {m.x:.3f} m, y {m.y:.3f} m; top edge toward "
+            f"{m.yaw_deg + 90:g} deg from +x (yaw_deg {m.yaw_deg:g}; 0 = toward +y)"
+        )
         sheets.append(marker_sheet(arena.dictionary, m.id, m.size_m, f"floor-{m.id}", f"Floor marker {m.id}", where))
     robot = arena.robot
-    where = (f"Flat on the core's top ({robot.height_m * 1000:g} mm above the floor), top edge toward the robot's "
-             "forward (the core's +y, slot 1)")
+    where = (
+        f"Flat on the core's top ({robot.height_m * 1000:g} mm above the floor), top edge toward the robot's "
+        "forward (the core's +y, slot 1)"
+    )
     for marker_id in dict.fromkeys([robot.id, *robot_ids]):
         if arena.floor_marker(marker_id):
             raise MarkerError(f"{arena.source}: robot marker id {marker_id} is also a floor marker")
-        sheets.append(marker_sheet(arena.dictionary, marker_id, robot.size_m, f"robot-{marker_id}", f"Robot marker {marker_id}", where))
+        sheets.append(
+            marker_sheet(
+                arena.dictionary, marker_id, robot.size_m, f"robot-{marker_id}", f"Robot marker {marker_id}", where
+            )
+        )
     return sheets
 
 
@@ -132,8 +159,15 @@ def figure(sheet: Sheet, px_per_m: float):
     width, height = sheet.size_m
     x0 = (page_w - width) / 2
     y1 = top - TITLE_PITCH_M - LINE_PITCH_M * len(sheet.lines) - sheet.quiet_m
-    ax.imshow(sheet.pattern(px_per_m), cmap="gray", vmin=0, vmax=255, interpolation="none", aspect="auto",
-              extent=(x0, x0 + width, y1 - height, y1))
+    ax.imshow(
+        sheet.pattern(px_per_m),
+        cmap="gray",
+        vmin=0,
+        vmax=255,
+        interpolation="none",
+        aspect="auto",
+        extent=(x0, x0 + width, y1 - height, y1),
+    )
     _scale_bar(ax, (page_w - BAR_M) / 2, y1 - height - sheet.quiet_m - 0.004)
     return fig
 

@@ -103,7 +103,9 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
     modules: list[Module] = []
     _walk(document["body"], None, None, 0, (0, 0), source, modules, {}, {})
     if modules[0].kind != CORE:
-        raise BodyError(f"{source}: module {modules[0].id!r}: field 'type': the root must be a Core, not {modules[0].type_name!r}")
+        raise BodyError(
+            f"{source}: module {modules[0].id!r}: field 'type': the root must be a Core, not {modules[0].type_name!r}"
+        )
     if not any(m.kind == HINGE for m in modules):
         raise BodyError(f"{source}: the body has no ActiveHinge modules, so there is nothing to control")
     return Body(name=name, source=source, modules=tuple(modules))
@@ -124,7 +126,9 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
     seen_ids[module_id] = parent
     type_name = node.get("type")
     if type_name not in MODULE_TYPES:
-        raise BodyError(f"{where}: field 'type': unknown module type {type_name!r} (expected one of: {', '.join(MODULE_TYPES)})")
+        raise BodyError(
+            f"{where}: field 'type': unknown module type {type_name!r} (expected one of: {', '.join(MODULE_TYPES)})"
+        )
     kind = MODULE_TYPES[type_name]
     if parent is not None and kind == CORE:
         raise BodyError(f"{where}: field 'type': a {type_name} can only be the root")
@@ -138,7 +142,9 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
     seen_cells[cell] = module_id
     children = node.get("children") or {}
     if not isinstance(children, dict):
-        raise BodyError(f"{where}: field 'children': expected a map from slot number to module, got {type(children).__name__}")
+        raise BodyError(
+            f"{where}: field 'children': expected a map from slot number to module, got {type(children).__name__}"
+        )
     slots = []
     for key in children:
         child_slot = _slot_number(key)

@@ -146,12 +146,19 @@ class Uploaded:
 class Upload(Request[Uploaded]):
     """A chunk of a controller file; stored only when whole and valid. Chunk 0 discards an unfinished upload."""
 
-    command, Reply, retry = "upload", Uploaded, False  # a chunk sent again arrives out of order: the host sends the file again
+    command, Reply, retry = (
+        "upload",
+        Uploaded,
+        False,
+    )  # a chunk sent again arrives out of order: the host sends the file again
     name: str = _name()
     sha256: str = rule("64 lower-case hex digits (SHA-256 of the whole file)", HEX64.fullmatch)
     index: int = rule(f"a chunk index 0 .. {MAX_UPLOAD}", lambda v: 0 <= v <= MAX_UPLOAD)
-    data: str = rule(f"base64 text of at most {MAX_PAYLOAD} characters",
-                     lambda v: len(v) <= MAX_PAYLOAD and len(v) % 4 == 0 and BASE64.fullmatch(v), "")
+    data: str = rule(
+        f"base64 text of at most {MAX_PAYLOAD} characters",
+        lambda v: len(v) <= MAX_PAYLOAD and len(v) % 4 == 0 and BASE64.fullmatch(v),
+        "",
+    )
     last: bool = False
 
 
@@ -208,7 +215,9 @@ class TrialLog:
     """The last trial's log, or a page of it: the header, and the arrays of the page's ticks."""
 
     rate_hz: float
-    rest_wall: float = rule("a time or NaN", default=math.nan, finite=False)  # time.time() when the ramp in ended (the start pose)
+    rest_wall: float = rule(
+        "a time or NaN", default=math.nan, finite=False
+    )  # time.time() when the ramp in ended (the start pose)
     start_wall: float = rule("a time or NaN", default=math.nan, finite=False)  # time.time() at tick 0
     ticks: int = 0
     overruns: int = 0
@@ -267,7 +276,9 @@ class Calibrated:
 @dataclass(frozen=True)
 class SetCalibration(Request[Calibrated]):
     command, Reply = "set_calibration", Calibrated
-    calibration: Calibration = rule('an object {"servos": {hinge id: {offset_us, direction, safe_min_us, safe_max_us}}}')
+    calibration: Calibration = rule(
+        'an object {"servos": {hinge id: {offset_us, direction, safe_min_us, safe_max_us}}}'
+    )
 
 
 @dataclass(frozen=True)
@@ -295,9 +306,28 @@ class Relax(Request[Empty]):
     command, Reply = "relax", Empty
 
 
-COMMANDS: dict[str, type[Request]] = {r.command: r for r in (  # type: ignore[misc]
-    Challenge, Auth, Hello, Heartbeat, List, GetStatus, Stop, Neutral, Relax, GetCalibration, Upload, Delete, Get,
-    Start, Log, SetCalibration, SetPulse)}
+COMMANDS: dict[str, type[Request]] = {
+    r.command: r
+    for r in (  # type: ignore[misc]
+        Challenge,
+        Auth,
+        Hello,
+        Heartbeat,
+        List,
+        GetStatus,
+        Stop,
+        Neutral,
+        Relax,
+        GetCalibration,
+        Upload,
+        Delete,
+        Get,
+        Start,
+        Log,
+        SetCalibration,
+        SetPulse,
+    )
+}
 
 
 # --- the lab's servo socket: robotd's lab backend -> the lab's world ----------------------------------------

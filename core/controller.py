@@ -58,7 +58,9 @@ class Controller:
         return hashlib.sha256(json.dumps([float(w) for w in self.weights]).encode()).hexdigest()[:16]
 
     def cpg(self) -> Cpg:
-        return Cpg.from_weights(len(self.topology.oscillators), self.topology.couplings, self.weights, self.amplitude_rad)
+        return Cpg.from_weights(
+            len(self.topology.oscillators), self.topology.couplings, self.weights, self.amplitude_rad
+        )
 
     def check_body(self, body_topology: Topology, source: str = "controller") -> None:
         """Refuse to drive a body whose CPG topology differs from the one these weights were made for."""
@@ -76,7 +78,8 @@ class Controller:
             "version": VERSION,
             "body": {"name": self.body_name, "fingerprint": self.fingerprint},
             "oscillators": [
-                {"hinge": o.hinge_id, "cell": list(o.cell), "axis": list(o.axis), "output": o.output} for o in self.topology.oscillators
+                {"hinge": o.hinge_id, "cell": list(o.cell), "axis": list(o.axis), "output": o.output}
+                for o in self.topology.oscillators
             ],
             "couplings": [list(c) for c in self.topology.couplings],
             "weights": [float(w) for w in self.weights],
@@ -146,10 +149,14 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
     file = load(ControllerFile, data, source, ControllerError)
     for i, entry in enumerate(file.oscillators):
         if entry.output != i:
-            raise ControllerError(f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got {entry.output}")
+            raise ControllerError(
+                f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got {entry.output}"
+            )
     for k, pair in enumerate(file.couplings):
         if not 0 <= pair[0] < pair[1] < len(file.oscillators):
-            raise ControllerError(f"{source}: field 'couplings[{k}]': {list(pair)} must be indices i < j below {len(file.oscillators)}")
+            raise ControllerError(
+                f"{source}: field 'couplings[{k}]': {list(pair)} must be indices i < j below {len(file.oscillators)}"
+            )
     oscillators = tuple(Oscillator(e.hinge, e.cell, e.output, e.axis) for e in file.oscillators)
     topology = Topology(file.body.name, oscillators, file.couplings)
     if file.body.fingerprint != topology.fingerprint:
@@ -157,8 +164,15 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
             f"{source}: field 'body.fingerprint': {file.body.fingerprint!r} does not match the file's own oscillators and couplings "
             f"({topology.fingerprint}); the file was edited or corrupted"
         )
-    return Controller(topology, list(file.weights), file.direction_deg, file.output.amplitude_rad, file.control_rate_hz,
-                      file.provenance, source)
+    return Controller(
+        topology,
+        list(file.weights),
+        file.direction_deg,
+        file.output.amplitude_rad,
+        file.control_rate_hz,
+        file.provenance,
+        source,
+    )
 
 
 def _validate(c: Controller, source: str) -> None:
@@ -172,10 +186,16 @@ def _validate(c: Controller, source: str) -> None:
         if not math.isfinite(w):
             raise ControllerError(f"{source}: field 'weights[{i}]': {w} is not a finite number")
         if abs(w) > MAX_WEIGHT:
-            raise ControllerError(f"{source}: field 'weights[{i}]': {w} is outside the allowed range [-{MAX_WEIGHT}, {MAX_WEIGHT}]")
+            raise ControllerError(
+                f"{source}: field 'weights[{i}]': {w} is outside the allowed range [-{MAX_WEIGHT}, {MAX_WEIGHT}]"
+            )
     if not (math.isfinite(c.direction_deg) and -180.0 <= c.direction_deg <= 180.0):
-        raise ControllerError(f"{source}: field 'direction_deg': {c.direction_deg} is not an angle in [-180, 180] degrees")
+        raise ControllerError(
+            f"{source}: field 'direction_deg': {c.direction_deg} is not an angle in [-180, 180] degrees"
+        )
     if not (math.isfinite(c.amplitude_rad) and 0.0 < c.amplitude_rad <= MAX_AMPLITUDE_RAD):
-        raise ControllerError(f"{source}: field 'output.amplitude_rad': {c.amplitude_rad} is not in (0, {MAX_AMPLITUDE_RAD:.4f}]")
+        raise ControllerError(
+            f"{source}: field 'output.amplitude_rad': {c.amplitude_rad} is not in (0, {MAX_AMPLITUDE_RAD:.4f}]"
+        )
     if not (math.isfinite(c.rate_hz) and 1.0 <= c.rate_hz <= 1000.0):
         raise ControllerError(f"{source}: field 'control_rate_hz': {c.rate_hz} is not in [1, 1000] Hz")

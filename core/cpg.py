@@ -28,7 +28,9 @@ def cpg_matrix(n_oscillators: int, couplings: Sequence[tuple[int, int]], weights
     n = n_oscillators
     w = np.asarray(weights, dtype=float)
     if w.shape != (n + len(couplings),):
-        raise ValueError(f"expected {n + len(couplings)} weights ({n} oscillators + {len(couplings)} couplings), got {w.size}")
+        raise ValueError(
+            f"expected {n + len(couplings)} weights ({n} oscillators + {len(couplings)} couplings), got {w.size}"
+        )
     a = np.zeros((2 * n, 2 * n))
     for i in range(n):
         a[n + i, i] = w[i]  # dy_i/dt = w_xy,i x_i

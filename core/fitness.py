@@ -47,7 +47,9 @@ class Score:
         return c * (x1 - x0) + s * (y1 - y0), c * (y1 - y0) - s * (x1 - x0)
 
 
-def directed_fitness(points: np.ndarray, target_rad: float, omega: float = OMEGA) -> tuple[float, float, float, float, float]:
+def directed_fitness(
+    points: np.ndarray, target_rad: float, omega: float = OMEGA
+) -> tuple[float, float, float, float, float]:
     """Equations 5-9 for sampled positions (first = start, last = end) and an absolute target angle.
 
     Returns (F, delta, D, P, L).

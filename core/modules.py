@@ -62,9 +62,7 @@ def _block(table: dict) -> BlockSpec:
 
 
 def _hinge(table: dict) -> HingeSpec:
-    boxes = tuple(
-        HingeBox(b["side"], tuple(b["size"]), float(b["center"]), float(b["mass"])) for b in table["boxes"]
-    )
+    boxes = tuple(HingeBox(b["side"], tuple(b["size"]), float(b["center"]), float(b["mass"])) for b in table["boxes"])
     return HingeSpec(
         axis_offset=float(table["axis_offset"]),
         child_offset=float(table["child_offset"]),
@@ -90,4 +88,6 @@ def load_module_set(name: str | None = None) -> ModuleSet:
     if name not in table["sets"]:
         raise ModuleSpecError(f"unknown module set {name!r} (expected one of: {', '.join(sorted(table['sets']))})")
     s = table["sets"][name]
-    return ModuleSet(name, s["description"], float(s["friction"]), _block(s["core"]), _block(s["brick"]), _hinge(s["hinge"]))
+    return ModuleSet(
+        name, s["description"], float(s["friction"]), _block(s["core"]), _block(s["brick"]), _hinge(s["hinge"])
+    )

@@ -45,7 +45,9 @@ class ServoCalibration:
 
     def __post_init__(self) -> None:
         if not self.safe_min_us < self.safe_max_us:
-            raise ConfigError(f"calibration needs safe_min_us < safe_max_us, got {self.safe_min_us:g} and {self.safe_max_us:g}")
+            raise ConfigError(
+                f"calibration needs safe_min_us < safe_max_us, got {self.safe_min_us:g} and {self.safe_max_us:g}"
+            )
 
     def limits(self, mapping: ServoMapping) -> tuple[float, float]:
         """The pulses this servo may be sent: its configured range within its safe limits."""
@@ -57,18 +59,24 @@ class ServoCalibration:
         centre = mapping.neutral_us + self.offset_us
         low, high = self.limits(mapping)
         if not low <= centre <= high:
-            raise ConfigError(f"calibrated neutral {centre:g} us (neutral {mapping.neutral_us:g} + offset {self.offset_us:g}) "
-                              f"is outside {low:g} .. {high:g} us")
+            raise ConfigError(
+                f"calibrated neutral {centre:g} us (neutral {mapping.neutral_us:g} + offset {self.offset_us:g}) "
+                f"is outside {low:g} .. {high:g} us"
+            )
         for name in ("safe_min_us", "safe_max_us"):
             value = getattr(self, name)
             if math.isfinite(value) and not mapping.min_us <= value <= mapping.max_us:
-                raise ConfigError(f"calibration {name} {value:g} us is outside the servo's {mapping.min_us:g} .. {mapping.max_us:g} us")
+                raise ConfigError(
+                    f"calibration {name} {value:g} us is outside the servo's {mapping.min_us:g} .. {mapping.max_us:g} us"
+                )
 
 
 class PulseMap:
     """Vectorised angle -> pulse conversion for all hinges, in hinge order."""
 
-    def __init__(self, mappings: Sequence[ServoMapping], calibrations: Sequence[ServoCalibration], joint_range_rad: float) -> None:
+    def __init__(
+        self, mappings: Sequence[ServoMapping], calibrations: Sequence[ServoCalibration], joint_range_rad: float
+    ) -> None:
         if len(mappings) != len(calibrations):
             raise ValueError(f"{len(mappings)} servo mappings but {len(calibrations)} calibrations")
         self.joint_range_deg = math.degrees(joint_range_rad)

@@ -32,15 +32,23 @@ T = TypeVar("T")
 class _Unbounded(float):
     """The hint of a `rule(..., finite=False)` field: any float, infinities and NaN included."""
 
+
 _ALWAYS: Callable[[Any], object] = lambda value: True
 
 
-def rule(expected: str, ok: Callable[[Any], object] = _ALWAYS, default: Any = dataclasses.MISSING, finite: bool = True,
-         factory: Any = dataclasses.MISSING) -> Any:
+def rule(
+    expected: str,
+    ok: Callable[[Any], object] = _ALWAYS,
+    default: Any = dataclasses.MISSING,
+    finite: bool = True,
+    factory: Any = dataclasses.MISSING,
+) -> Any:
     """A field whose value must also satisfy `ok`; `expected` says what that is ("seconds in (0, 3600]").
     `finite=False`: a float field that also takes infinities and NaN (an open limit, a time not yet known);
     `factory`: the default's factory (a mutable default)."""
-    return dataclasses.field(default=default, default_factory=factory, metadata={"expected": expected, "ok": ok, "finite": finite})
+    return dataclasses.field(
+        default=default, default_factory=factory, metadata={"expected": expected, "ok": ok, "finite": finite}
+    )
 
 
 def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileFormatError, path: str = "") -> T:
@@ -50,8 +58,10 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
     known = {f.name: f for f in dataclasses.fields(schema) if f.init}  # type: ignore[arg-type]
     unknown = [key for key in data if key not in known]
     if unknown:
-        raise error(f"{source}: unknown field {_join(path, str(unknown[0]))!r}: {_did_you_mean(unknown[0], known)}"
-                    f"the fields are {', '.join(known) or 'none'}")
+        raise error(
+            f"{source}: unknown field {_join(path, str(unknown[0]))!r}: {_did_you_mean(unknown[0], known)}"
+            f"the fields are {', '.join(known) or 'none'}"
+        )
     hints = _hints(schema)
     values = {}
     for name, f in known.items():
@@ -117,8 +127,10 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str,
         names = typing.get_args(args[0]) if typing.get_origin(args[0]) is Literal else None
         unknown = [k for k in value if names is not None and k not in names]
         if unknown:  # keys that are names (a Literal): a misspelt one is refused like an unknown field
-            raise error(f"{source}: unknown field {_join(key, str(unknown[0]))!r}: {_did_you_mean(unknown[0], names)}"
-                        f"the fields are {', '.join(names)}")
+            raise error(
+                f"{source}: unknown field {_join(key, str(unknown[0]))!r}: {_did_you_mean(unknown[0], names)}"
+                f"the fields are {', '.join(names)}"
+            )
         return {str(k): _value(args[1], v, source, error, _join(key, str(k))) for k, v in value.items()}
     if dataclasses.is_dataclass(hint):
         return load(hint, value, source, error, key)  # type: ignore[arg-type]
@@ -169,8 +181,15 @@ def _expected_type(hint: Any) -> str:
         return "a table" if args[1] is Any else f"a table of {_plural(_expected_type(args[1]))}"
     if dataclasses.is_dataclass(hint):
         return f"a table of {', '.join(f.name for f in dataclasses.fields(hint))}"
-    words = {bool: "true or false", int: "an integer", float: "a finite number", _Unbounded: "a number", str: "a string", Path: "a path",
-             Any: "a value"}
+    words = {
+        bool: "true or false",
+        int: "an integer",
+        float: "a finite number",
+        _Unbounded: "a number",
+        str: "a string",
+        Path: "a path",
+        Any: "a value",
+    }
     return words.get(hint, getattr(hint, "__name__", str(hint)))
 
 

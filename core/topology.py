@@ -70,7 +70,9 @@ class Topology:
 
 
 def topology(body: Body) -> Topology:
-    oscillators = tuple(Oscillator(h.id, h.cell, i, axis) for i, (h, axis) in enumerate(zip(body.hinges, joint_axes(body))))
+    oscillators = tuple(
+        Oscillator(h.id, h.cell, i, axis) for i, (h, axis) in enumerate(zip(body.hinges, joint_axes(body)))
+    )
     couplings = tuple(
         (a.output, b.output)
         for a, b in combinations(oscillators, 2)

@@ -22,7 +22,9 @@ log = logging.getLogger("robotd")
 
 
 class CalibrationStore:
-    def __init__(self, path: Path, hinges: list[str], mappings: tuple[ServoMapping, ...], body: str, robot: str) -> None:
+    def __init__(
+        self, path: Path, hinges: list[str], mappings: tuple[ServoMapping, ...], body: str, robot: str
+    ) -> None:
         self.path, self.hinges, self.mappings = path, hinges, mappings
         self.servos = [ServoCalibration()] * len(hinges)
         self.written_at: str | None = None
@@ -33,8 +35,10 @@ class CalibrationStore:
                 self.servos = self.checked(stored)
                 self.written_at = stored.written_at or _iso_utc(path.stat().st_mtime)
             except (ValueError, OSError) as exc:  # not JSON, a CommandError or an unreadable file
-                self.error = (f"{path}: not a usable calibration for body {body}: {exc}; set a new one (robotctl calibrate "
-                              f"servos {robot}) or delete the file")
+                self.error = (
+                    f"{path}: not a usable calibration for body {body}: {exc}; set a new one (robotctl calibrate "
+                    f"servos {robot}) or delete the file"
+                )
                 log.error("%s", self.error)
 
     @property

@@ -32,7 +32,9 @@ class LinkConfig:
 
     serial: str | None = None
     baud: int = rule("a baud rate > 0", lambda v: v > 0, 115200)
-    tcp_port: int | None = rule("a TCP port 0..65535 (0: a free one, told in the ready file)", lambda v: 0 <= v < 65536, None)
+    tcp_port: int | None = rule(
+        "a TCP port 0..65535 (0: a free one, told in the ready file)", lambda v: 0 <= v < 65536, None
+    )
     tcp_interface: str = "127.0.0.1"
     token_file: str | None = None
     heartbeat_s: float = rule("seconds > 0", lambda v: v > 0, 1.0)
@@ -89,7 +91,9 @@ class RobotConfig:
         try:
             return read_token(self.link.token_file)
         except OSError as exc:
-            raise ConfigError(f"{self.source}: field 'link.token_file': {self.link.token_file}: {exc.strerror or exc}") from None
+            raise ConfigError(
+                f"{self.source}: field 'link.token_file': {self.link.token_file}: {exc.strerror or exc}"
+            ) from None
         except FileFormatError as exc:
             raise ConfigError(f"{self.source}: field 'link.token_file': {exc}") from None
 
@@ -103,8 +107,10 @@ def _mapping(table: dict, source: str, key: str, base: ServoMapping, pulse_range
     mapping = load(ServoMapping, {**asdict(base), **table}, source, ConfigError, key)
     low, high = pulse_range
     if not low <= mapping.min_us < mapping.max_us <= high:
-        raise ConfigError(f"{source}: field {key!r}: min_us {mapping.min_us:g} .. max_us {mapping.max_us:g} is not within what "
-                          f"the servo backend produces ({low:g} .. {high:g} us)")
+        raise ConfigError(
+            f"{source}: field {key!r}: min_us {mapping.min_us:g} .. max_us {mapping.max_us:g} is not within what "
+            f"the servo backend produces ({low:g} .. {high:g} us)"
+        )
     return mapping
 
 
@@ -132,15 +138,30 @@ def load_config(path: str | Path) -> RobotConfig:
     per_hinge = {k: servo.pop(k) for k in list(servo) if isinstance(servo[k], dict)}
     unknown_hinges = set(per_hinge) - set(hinges)
     if unknown_hinges:
-        raise ConfigError(f"{src}: field 'servo': no hinge named {', '.join(sorted(unknown_hinges))} in body {body.name}")
+        raise ConfigError(
+            f"{src}: field 'servo': no hinge named {', '.join(sorted(unknown_hinges))} in body {body.name}"
+        )
     default = _mapping(servo, src, "servo", ServoMapping(), driver.pulse_range_us)
     mappings = tuple(_mapping(per_hinge.get(h, {}), src, f"servo.{h}", default, driver.pulse_range_us) for h in hinges)
     link = file.link
     if link.serial is None and link.tcp_port is None:
         raise ConfigError(f"{src}: field 'link': give a serial device, a tcp_port, or both")
     if link.tcp_port is not None and link.token_file is None and not _is_loopback(link.tcp_interface):
-        raise ConfigError(f"{src}: field 'link.tcp_interface': {link.tcp_interface!r} is not loopback: give link.token_file "
-                          f"(a shared secret) to listen there")
+        raise ConfigError(
+            f"{src}: field 'link.tcp_interface': {link.tcp_interface!r} is not loopback: give link.token_file "
+            f"(a shared secret) to listen there"
+        )
     state_dir, calibration = Path(file.state_dir), Path(file.calibration)
-    return RobotConfig(src, file.name, body, modules, state_dir, calibration if calibration.is_absolute() else state_dir / calibration,
-                       driver, mappings, link, file.status, file.realtime)
+    return RobotConfig(
+        src,
+        file.name,
+        body,
+        modules,
+        state_dir,
+        calibration if calibration.is_absolute() else state_dir / calibration,
+        driver,
+        mappings,
+        link,
+        file.status,
+        file.realtime,
+    )

@@ -43,18 +43,26 @@ class ControllerStore:
         out = {}
         for name in self.names():
             controller = self.get(name)
-            out[name] = StoredController(controller.direction_deg, controller.weights_sha256,
-                                         controller.provenance.get("sim_fitness"), controller.provenance.get("duration_s"))
+            out[name] = StoredController(
+                controller.direction_deg,
+                controller.weights_sha256,
+                controller.provenance.get("sim_fitness"),
+                controller.provenance.get("duration_s"),
+            )
         return out
 
     def for_direction(self, direction: float) -> Controller:
         """The one controller stored for `direction` (degrees)."""
         matches = [name for name in self.names() if abs(self.get(name).direction_deg - direction) < 1e-9]
         if len(matches) > 1:
-            raise CommandError(f"stored controllers {', '.join(matches)} are all for direction {direction:g} deg: start one by "
-                               f"name, or delete the others")
+            raise CommandError(
+                f"stored controllers {', '.join(matches)} are all for direction {direction:g} deg: start one by "
+                f"name, or delete the others"
+            )
         if not matches:
-            raise CommandError(f"no stored controller for direction {direction:g} deg (stored: {', '.join(self.names()) or 'none'})")
+            raise CommandError(
+                f"no stored controller for direction {direction:g} deg (stored: {', '.join(self.names()) or 'none'})"
+            )
         return self.get(matches[0])
 
     def store(self, name: str, data: bytes) -> Controller:
@@ -66,4 +74,3 @@ class ControllerStore:
 
     def delete(self, name: str) -> None:
         self.path(name).unlink()
-

@@ -47,12 +47,19 @@ def make_robot(config: RobotConfig) -> Robot:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="robotd", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default=DEFAULT_CONFIG, help=f"the robot's configuration (default: {DEFAULT_CONFIG})")
-    parser.add_argument("--ready-file", type=Path, help="write this JSON file once ready: pid, robot, tcp port (for a supervisor)")
+    parser.add_argument(
+        "--config", default=DEFAULT_CONFIG, help=f"the robot's configuration (default: {DEFAULT_CONFIG})"
+    )
+    parser.add_argument(
+        "--ready-file", type=Path, help="write this JSON file once ready: pid, robot, tcp port (for a supervisor)"
+    )
     args = parser.parse_args(argv)
     if not Path(args.config).exists():
-        print(f"robotd: {args.config}: no such file; give the robot's configuration with --config FILE "
-              f"(docs/robot.md; an example: examples/robotd-spider9.toml)", file=sys.stderr)
+        print(
+            f"robotd: {args.config}: no such file; give the robot's configuration with --config FILE "
+            f"(docs/robot.md; an example: examples/robotd-spider9.toml)",
+            file=sys.stderr,
+        )
         return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s robotd %(levelname)s %(message)s")
     try:

@@ -15,7 +15,9 @@ def check_outputs(values: tuple, body: Body, source: str, key: str) -> None:
     """One output (a channel or a pin) per hinge, in hinge order, none twice."""
     hinges = [h.id for h in body.hinges]
     if len(values) != len(hinges):
-        raise ConfigError(f"{source}: field {key!r}: {len(values)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})")
+        raise ConfigError(
+            f"{source}: field {key!r}: {len(values)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})"
+        )
     if len(set(values)) != len(values):
         raise ConfigError(f"{source}: field {key!r}: {list(values)} names an output twice")
 
@@ -32,8 +34,10 @@ def opening_pins(source: str, table: str) -> Iterator[None]:
             warnings.simplefilter("always")
             yield
     except BadPinFactory:
-        raise ConfigError(f"{source}: field '{table}': this machine has no GPIO (gpiozero loads no pin factory); run robotd on "
-                          f"the robot's Pi, or set {table}.pin_factory = \"mock\" for a dry run") from None
+        raise ConfigError(
+            f"{source}: field '{table}': this machine has no GPIO (gpiozero loads no pin factory); run robotd on "
+            f'the robot\'s Pi, or set {table}.pin_factory = "mock" for a dry run'
+        ) from None
     except PinError as exc:
         raise ConfigError(f"{source}: field '{table}': {exc}") from None
     for warning in tried:

@@ -48,9 +48,16 @@ class TrialLog:
         """The header and the arrays of ticks [start, end) (all of them by default)."""
         end = self.ticks if end is None else min(end, self.ticks)
         return {
-            "rate_hz": self.rate_hz, "rest_wall": self.rest_wall, "start_wall": self.start_wall, "ticks": self.ticks, "overruns": self.overruns,
-            "stopped_by": self.stopped_by, "times": self.times[start:end].tolist(), "steps": self.steps[start:end].tolist(),
-            "outputs": self.outputs[start:end].tolist(), "pulses": self.pulses[start:end].tolist(),
+            "rate_hz": self.rate_hz,
+            "rest_wall": self.rest_wall,
+            "start_wall": self.start_wall,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "stopped_by": self.stopped_by,
+            "times": self.times[start:end].tolist(),
+            "steps": self.steps[start:end].tolist(),
+            "outputs": self.outputs[start:end].tolist(),
+            "pulses": self.pulses[start:end].tolist(),
         }
 
 
@@ -120,13 +127,18 @@ class ControlLoop:
     def pulse_map(self) -> PulseMap:
         return self.output.pulse_map
 
-    def _ramp(self, step: Callable[[float], bool], rate_hz: float, stop: threading.Event | None = None,
-              alive: Callable[[], bool] | None = None) -> None:
+    def _ramp(
+        self,
+        step: Callable[[float], bool],
+        rate_hz: float,
+        stop: threading.Event | None = None,
+        alive: Callable[[], bool] | None = None,
+    ) -> None:
         """Ramp steps one period apart until the target is reached (or a stop or a lost heartbeat ends the
         ramp where it is)."""
         period, deadline, never = 1.0 / rate_hz, self.clock.now(), threading.Event()
         while not step(period):
-            if stop is not None and stop.is_set() or alive is not None and not alive():
+            if (stop is not None and stop.is_set()) or (alive is not None and not alive()):
                 return
             deadline += period
             self.clock.sleep_until(deadline, stop or never)
@@ -161,7 +173,13 @@ class ControlLoop:
         (a heartbeat from the host); when it returns False the trial stops."""
         ticks = int(round(duration_s * rate_hz))
         n = self.servos.count
-        log = TrialLog(rate_hz, times=np.empty(ticks + 1), steps=np.empty(ticks + 1), outputs=np.empty((ticks + 1, n)), pulses=np.empty((ticks + 1, n)))
+        log = TrialLog(
+            rate_hz,
+            times=np.empty(ticks + 1),
+            steps=np.empty(ticks + 1),
+            outputs=np.empty((ticks + 1, n)),
+            pulses=np.empty((ticks + 1, n)),
+        )
         runtime = ControllerRuntime(cpg, self.output, self.ramp_speed)
         runtime.reset()
         try:
@@ -186,7 +204,7 @@ class ControlLoop:
 
     def _rest(self, stop: threading.Event, alive: Callable[[], bool] | None, log: TrialLog) -> None:
         """Hold the ramp's end for the rest, ending early on a stop or a lost heartbeat."""
-        if stop.is_set() or alive is not None and not alive():
+        if stop.is_set() or (alive is not None and not alive()):
             return
         log.rest_wall = time.time()
         end = self.clock.now() + self.rest_s

@@ -15,16 +15,25 @@ from .pose_hold import PoseHold
 
 
 class ServoMoves:
-    def __init__(self, loop: ControlLoop, hinges: list[str], body: str, hold_s: float, running: Callable[[], bool],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        loop: ControlLoop,
+        hinges: list[str],
+        body: str,
+        hold_s: float,
+        running: Callable[[], bool],
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.loop, self.hinges, self.body, self.running = loop, hinges, body, running
         self.pose_hold = PoseHold(hold_s, self.settle, clock)  # `clock`: the hold's deadlines (tests)
 
     def set_pulse(self, request: c.SetPulse) -> c.Held:
         """One servo to a pulse width within its limits, the others at neutral, held unless renewed."""
         if request.hinge not in self.hinges:
-            raise CommandError(f"set_pulse: field 'hinge': {shown(request.hinge)} is not a hinge of body {self.body} "
-                               f"({', '.join(self.hinges)})")
+            raise CommandError(
+                f"set_pulse: field 'hinge': {shown(request.hinge)} is not a hinge of body {self.body} "
+                f"({', '.join(self.hinges)})"
+            )
         k = self.hinges.index(request.hinge)
         pulses = self.loop.pulse_map.pose(k, request.pulse_us)
         self._held("set_pulse", lambda: self.loop.output.write(pulses))
@@ -54,6 +63,7 @@ class ServoMoves:
     def _held(self, command: str, move: Callable[[], None]) -> None:
         """A move held by the watchdog; idleness is checked under the hold's lock, which `start` takes too, so no
         held pose outlives the start of a trial."""
+
         def idle_move() -> None:
             self.idle(command)
             move()

@@ -7,7 +7,9 @@ from collections.abc import Callable
 
 
 class Panel:
-    def __init__(self, led_pin: int | str | None, button_pin: int | str | None, on_press: Callable[[], None], pin_factory=None) -> None:
+    def __init__(
+        self, led_pin: int | str | None, button_pin: int | str | None, on_press: Callable[[], None], pin_factory=None
+    ) -> None:
         from gpiozero import LED, Button
 
         self.led = LED(led_pin, pin_factory=pin_factory) if led_pin is not None else None

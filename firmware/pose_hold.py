@@ -25,7 +25,9 @@ log = logging.getLogger("robotd")
 
 
 class PoseHold:
-    def __init__(self, timeout_s: float, relax: Callable[[], None], clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, timeout_s: float, relax: Callable[[], None], clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.timeout_s = timeout_s
         self._relax = relax
         self._clock = clock
@@ -90,6 +92,9 @@ class PoseHold:
                 self._deadline = None
                 try:
                     self._relax()
-                    log.warning("pose hold: no set_pulse, neutral or heartbeat for %g s: servos to neutral, then relaxed", self.timeout_s)
+                    log.warning(
+                        "pose hold: no set_pulse, neutral or heartbeat for %g s: servos to neutral, then relaxed",
+                        self.timeout_s,
+                    )
                 except Exception:  # the watchdog must outlive a failing bus; the next hold tries again
                     log.exception("pose hold: relaxing the servos failed")

@@ -47,7 +47,9 @@ CAP_IPC_LOCK = 14
 class RealtimeConfig:
     """robotd.toml's `[realtime]` table."""
 
-    priority: int = rule(f"a SCHED_FIFO priority within 0 (off) .. {MAX_PRIORITY}", lambda v: 0 <= v <= MAX_PRIORITY, 50)  # the trial thread's
+    priority: int = rule(
+        f"a SCHED_FIFO priority within 0 (off) .. {MAX_PRIORITY}", lambda v: 0 <= v <= MAX_PRIORITY, 50
+    )  # the trial thread's
     cpu: int | None = rule("a cpu number (0, 1, ...)", lambda v: v >= 0, None)  # the trial thread's cpu; None = any
     lock_memory: bool = True  # mlockall
     pause_gc: bool = True  # no garbage collection during a trial
@@ -74,16 +76,19 @@ def _set_thread(settings: RealtimeConfig, cpus: set[int]) -> tuple[int | bool, l
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.priority))
                 fifo = settings.priority
             except PermissionError as exc:
-                fallbacks.append(f"sched_fifo: not permitted ({_error_name(exc)}): needs CAP_SYS_NICE or "
-                                 f"RLIMIT_RTPRIO >= {settings.priority} (LimitRTPRIO= in the systemd unit)")
+                fallbacks.append(
+                    f"sched_fifo: not permitted ({_error_name(exc)}): needs CAP_SYS_NICE or "
+                    f"RLIMIT_RTPRIO >= {settings.priority} (LimitRTPRIO= in the systemd unit)"
+                )
             except OSError as exc:
                 fallbacks.append(f"sched_fifo: refused ({_error_name(exc)}: {exc.strerror or exc})")
     if settings.cpu is not None:
         if not hasattr(os, "sched_setaffinity"):
             fallbacks.append("affinity: not supported on this system")
         elif settings.cpu not in cpus:
-            fallbacks.append(f"affinity: cpu {settings.cpu} is not one of this process's cpus "
-                             f"({', '.join(map(str, sorted(cpus)))})")
+            fallbacks.append(
+                f"affinity: cpu {settings.cpu} is not one of this process's cpus ({', '.join(map(str, sorted(cpus)))})"
+            )
         else:
             try:
                 os.sched_setaffinity(0, {settings.cpu})
@@ -96,7 +101,9 @@ def _set_thread(settings: RealtimeConfig, cpus: set[int]) -> tuple[int | bool, l
 def _cpus() -> set[int]:
     global _process_cpus
     if _process_cpus is None:
-        _process_cpus = set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else set(range(os.cpu_count() or 1))
+        _process_cpus = (
+            set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else set(range(os.cpu_count() or 1))
+        )
     return _process_cpus
 
 
@@ -114,8 +121,10 @@ def _may_lock_memory() -> str | None:
         effective = 0
     if effective >> CAP_IPC_LOCK & 1:
         return None
-    return (f"not permitted: RLIMIT_MEMLOCK is {soft // 1024} KiB and no CAP_IPC_LOCK "
-            f"(LimitMEMLOCK=infinity in the systemd unit)")
+    return (
+        f"not permitted: RLIMIT_MEMLOCK is {soft // 1024} KiB and no CAP_IPC_LOCK "
+        f"(LimitMEMLOCK=infinity in the systemd unit)"
+    )
 
 
 def _mlockall() -> int:
@@ -159,8 +168,14 @@ def apply(settings: RealtimeConfig = RealtimeConfig(), log_now: bool = True) -> 
                 reason = f"failed ({errno.errorcode.get(code, code)}: {os.strerror(code)})"
         if reason is not None:
             fallbacks.append(f"mlockall: {reason}")
-    report = {"sched_fifo": fifo, "affinity": pinned, "other_threads": others, "mlockall": locked,
-              "gc": "frozen" if settings.pause_gc else "normal", "fallbacks": fallbacks}
+    report = {
+        "sched_fifo": fifo,
+        "affinity": pinned,
+        "other_threads": others,
+        "mlockall": locked,
+        "gc": "frozen" if settings.pause_gc else "normal",
+        "fallbacks": fallbacks,
+    }
     if log_now:
         announce(report)
     return report
@@ -172,8 +187,13 @@ def announce(report: dict) -> None:
         log.info("real time: %s", fallback)
     fifo = f"SCHED_FIFO {report['sched_fifo']}" if report["sched_fifo"] else "normal scheduling"
     cpu = f"cpu {report['affinity'][0]}" if report["affinity"] else "any cpu"
-    log.info("real time: trials at %s on %s; memory %s; gc %s during trials", fifo, cpu,
-             "locked" if report["mlockall"] else "not locked", "off" if report["gc"] == "frozen" else "on")
+    log.info(
+        "real time: trials at %s on %s; memory %s; gc %s during trials",
+        fifo,
+        cpu,
+        "locked" if report["mlockall"] else "not locked",
+        "off" if report["gc"] == "frozen" else "on",
+    )
 
 
 def apply_to_current_thread(settings: RealtimeConfig | None = None) -> dict:

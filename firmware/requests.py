@@ -19,7 +19,7 @@ def reply_id(message: dict) -> int | str | None:
     value = message.get("id")
     if isinstance(value, bool):
         return None
-    if isinstance(value, int) and abs(value) <= 2**53 or isinstance(value, str) and len(value) <= MAX_ID:
+    if (isinstance(value, int) and abs(value) <= 2**53) or (isinstance(value, str) and len(value) <= MAX_ID):
         return value
     return None
 
@@ -27,7 +27,9 @@ def reply_id(message: dict) -> int | str | None:
 def parse(message: dict) -> Request:
     """The request a message makes, every field checked, defaults filled in."""
     if message.get("id") is not None and reply_id(message) is None:
-        raise CommandError(f"field 'id': {shown(message['id'])} is not an integer or a string of at most {MAX_ID} characters")
+        raise CommandError(
+            f"field 'id': {shown(message['id'])} is not an integer or a string of at most {MAX_ID} characters"
+        )
     name = message.get("cmd")
     if not isinstance(name, str) or name not in COMMANDS:
         hint = suggestions([name], COMMANDS) if isinstance(name, str) else ""

@@ -31,27 +31,49 @@ from .uploads import UploadAssembler
 
 
 class Robot:
-    def __init__(self, config: RobotConfig, servos: ServoBank | None = None, pin_factory=None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        config: RobotConfig,
+        servos: ServoBank | None = None,
+        pin_factory=None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.config = config
         self.topology = topology(config.body)
         self.hinges = [o.hinge_id for o in self.topology.oscillators]
         self.controllers = ControllerStore(config.state_dir / "controllers", self.topology)
         self.uploads = UploadAssembler()
-        self.calibration = CalibrationStore(config.calibration_file, self.hinges, config.mappings, config.body.name, config.name)
+        self.calibration = CalibrationStore(
+            config.calibration_file, self.hinges, config.mappings, config.body.name, config.name
+        )
         self.servos = servos or config.servo_bank()
         self.loop = ControlLoop(config.pulse_map(self.calibration.servos), self.servos)
-        self.moves = ServoMoves(self.loop, self.hinges, config.body.name, config.link.heartbeat_s, lambda: self.running, clock)
+        self.moves = ServoMoves(
+            self.loop, self.hinges, config.body.name, config.link.heartbeat_s, lambda: self.running, clock
+        )
         self.pose_hold = self.moves.pose_hold
         self.panel = self._panel(pin_factory)
-        self.trials = TrialRunner(self.loop, config.link.heartbeat_s, self.panel.show if self.panel else lambda running: None)
+        self.trials = TrialRunner(
+            self.loop, config.link.heartbeat_s, self.panel.show if self.panel else lambda running: None
+        )
         self.realtime: dict = {}  # what robotd's real-time set-up was permitted (`realtime.apply`), for `hello`
         self._last_start: c.Start | None = None
         self._handlers: dict[type, Callable[[Any], object]] = {
-            c.Hello: self.hello, c.Heartbeat: self.heartbeat, c.List: self.list, c.GetStatus: self.status, c.Upload: self.upload,
-            c.Delete: self.delete, c.Get: self.get, c.Start: self.start, c.Stop: self.stop, c.Log: self.log,
-            c.GetCalibration: self.get_calibration, c.SetCalibration: self.set_calibration, c.SetPulse: self.moves.set_pulse,
-            c.Neutral: self.moves.neutral, c.Relax: self.moves.relax,
+            c.Hello: self.hello,
+            c.Heartbeat: self.heartbeat,
+            c.List: self.list,
+            c.GetStatus: self.status,
+            c.Upload: self.upload,
+            c.Delete: self.delete,
+            c.Get: self.get,
+            c.Start: self.start,
+            c.Stop: self.stop,
+            c.Log: self.log,
+            c.GetCalibration: self.get_calibration,
+            c.SetCalibration: self.set_calibration,
+            c.SetPulse: self.moves.set_pulse,
+            c.Neutral: self.moves.neutral,
+            c.Relax: self.moves.relax,
         }
 
     def _panel(self, pin_factory) -> Panel | None:
@@ -90,9 +112,19 @@ class Robot:
     # --- what the robot is and holds ---------------------------------------------------------------------
 
     def hello(self, request: c.Hello) -> c.Identity:
-        return c.Identity(VERSION, version("robotctl"), self.config.name, self.config.body.name, self.topology.fingerprint,
-                          self.controllers.listing(), self.calibration.calibrated, self.calibration.written_at,
-                          self.calibration.error, self.realtime, time.time())
+        return c.Identity(
+            VERSION,
+            version("robotctl"),
+            self.config.name,
+            self.config.body.name,
+            self.topology.fingerprint,
+            self.controllers.listing(),
+            self.calibration.calibrated,
+            self.calibration.written_at,
+            self.calibration.error,
+            self.realtime,
+            time.time(),
+        )
 
     def heartbeat(self, request: c.Heartbeat) -> c.Empty:
         self.trials.beat()
@@ -104,9 +136,17 @@ class Robot:
 
     def status(self, request: c.GetStatus) -> c.Status:
         log, running = self.trials.last_log, self.running
-        return c.Status(running, max(0.0, time.time() - self.trials.started_at) if running else 0.0, log.overruns if log else 0,
-                        log.stopped_by if log and not running else "", self.trials.last_error, self.calibration.calibrated,
-                        self.calibration.written_at, self.calibration.error, time.time())
+        return c.Status(
+            running,
+            max(0.0, time.time() - self.trials.started_at) if running else 0.0,
+            log.overruns if log else 0,
+            log.stopped_by if log and not running else "",
+            self.trials.last_error,
+            self.calibration.calibrated,
+            self.calibration.written_at,
+            self.calibration.error,
+            time.time(),
+        )
 
     # --- controllers -------------------------------------------------------------------------------------
 
@@ -126,7 +166,9 @@ class Robot:
         """The stored file, as uploaded (the host simulates it for a trial of another duration)."""
         text = self.controllers.path(request.name).read_text()
         if len(text) > MAX_PAYLOAD // 2:  # the reply's frame must hold it, JSON-escaped
-            raise CommandError(f"get: controller {request.name!r} is {len(text)} bytes, more than a reply holds ({MAX_PAYLOAD // 2})")
+            raise CommandError(
+                f"get: controller {request.name!r} is {len(text)} bytes, more than a reply holds ({MAX_PAYLOAD // 2})"
+            )
         return c.ControllerText(text)
 
     # --- trials ------------------------------------------------------------------------------------------
@@ -136,9 +178,18 @@ class Robot:
             raise CommandError(f"start: the stored calibration is broken: {self.calibration.error}")
         if (request.name is None) == (request.direction is None):
             raise CommandError("start: give a controller 'name' or a target 'direction' in degrees, not both")
-        controller = self.controllers.get(request.name) if request.name is not None else self.controllers.for_direction(request.direction)
-        self.trials.start(controller, request.duration, request.delay, request.heartbeat,
-                          lambda start: self.pose_hold.cancel(then=start))  # the trial owns the servos now
+        controller = (
+            self.controllers.get(request.name)
+            if request.name is not None
+            else self.controllers.for_direction(request.direction)
+        )
+        self.trials.start(
+            controller,
+            request.duration,
+            request.delay,
+            request.heartbeat,
+            lambda start: self.pose_hold.cancel(then=start),
+        )  # the trial owns the servos now
         self._last_start = request
         return c.Started(self.trials.started_at, controller.direction_deg)
 
@@ -158,19 +209,27 @@ class Robot:
             return c.LogPage(c.TrialLog(**log.to_dict(0, 0)))
         page = max(1, MAX_PAYLOAD // 2 // ((2 + 2 * self.servos.count) * 24))  # 24 characters per number, at most
         end = min(request.offset + page, log.ticks)
-        return c.LogPage(c.TrialLog(**log.to_dict(request.offset, end)), request.offset, end if end < log.ticks else None)
+        return c.LogPage(
+            c.TrialLog(**log.to_dict(request.offset, end)), request.offset, end if end < log.ticks else None
+        )
 
     # --- servos and calibration --------------------------------------------------------------------------
 
     def get_calibration(self, request: c.GetCalibration) -> c.CalibrationInForce:
         """With each hinge's servo mapping from robotd.toml, so the host can turn pulse widths into offsets and degrees."""
-        return c.CalibrationInForce(self.calibration.document(), self.calibration.calibrated, self.calibration.written_at,
-                                    dict(zip(self.hinges, self.config.mappings)))
+        return c.CalibrationInForce(
+            self.calibration.document(),
+            self.calibration.calibrated,
+            self.calibration.written_at,
+            dict(zip(self.hinges, self.config.mappings)),
+        )
 
     def set_calibration(self, request: c.SetCalibration) -> c.Calibrated:
         self.moves.idle("set_calibration")
         written_at = self.calibration.set(request.calibration)
-        self.loop.output.pulse_map = self.config.pulse_map(self.calibration.servos)  # the output keeps where the servos are
+        self.loop.output.pulse_map = self.config.pulse_map(
+            self.calibration.servos
+        )  # the output keeps where the servos are
         return c.Calibrated(written_at)
 
     def shutdown(self) -> None:

@@ -6,7 +6,6 @@ import hashlib
 import hmac
 import logging
 import secrets
-import socket
 import socketserver
 import threading
 import time
@@ -65,8 +64,14 @@ class Session:
         return {"ok": True}
 
 
-def serve_stream(robot: Robot, read: Callable[[], bytes], write: Callable[[bytes], None], closed: threading.Event, peer: str,
-                 token: bytes | None = None) -> None:
+def serve_stream(
+    robot: Robot,
+    read: Callable[[], bytes],
+    write: Callable[[bytes], None],
+    closed: threading.Event,
+    peer: str,
+    token: bytes | None = None,
+) -> None:
     """Answer requests from one byte stream until it closes; `read` returns b"" after IDLE_S of silence."""
     decoder = Decoder()
     session = Session(token, peer)
@@ -97,7 +102,14 @@ def _answer(item: Frame | BadFrame, session: Session, robot: Robot, peer: str) -
         return encode(REPLY, reply)
     except Exception as exc:
         log.exception("%s: internal error answering %s", peer, shown(message.get("cmd")))
-        return encode(REPLY, {"id": reply_id(message), "ok": False, "error": f"internal error in robotd ({type(exc).__name__}); see its log"})
+        return encode(
+            REPLY,
+            {
+                "id": reply_id(message),
+                "ok": False,
+                "error": f"internal error in robotd ({type(exc).__name__}); see its log",
+            },
+        )
 
 
 def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -> socketserver.ThreadingTCPServer:
@@ -112,7 +124,7 @@ def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -
             def read() -> bytes:
                 try:
                     data = self.request.recv(65536)
-                except socket.timeout:
+                except TimeoutError:
                     return b""
                 if not data:
                     closed.set()
@@ -128,7 +140,9 @@ def tcp_server(robot: Robot, host: str, port: int, token: bytes | None = None) -
     return server
 
 
-def serial_link(robot: Robot, device: str, baud: int, closed: threading.Event, lost: Callable[[str], None]) -> threading.Thread:
+def serial_link(
+    robot: Robot, device: str, baud: int, closed: threading.Event, lost: Callable[[str], None]
+) -> threading.Thread:
     """Serve the serial line in a thread; if the line itself fails (the device went away), `lost(reason)`
     is called: robotd then exits with an error, so that its supervisor restarts it, rather than run on deaf."""
     import serial

@@ -32,8 +32,14 @@ class TrialRunner:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def start(self, controller: Controller, duration: float, delay: float, heartbeat: bool,
-              launch: Callable[[Callable[[], None]], None]) -> None:
+    def start(
+        self,
+        controller: Controller,
+        duration: float,
+        delay: float,
+        heartbeat: bool,
+        launch: Callable[[Callable[[], None]], None],
+    ) -> None:
         """A trial's thread, started by `launch` (the pose hold, once it has let go of the servos)."""
         with self._lock:
             if self.running:
@@ -69,8 +75,11 @@ class TrialRunner:
                 self.last_log = self.loop.run(cpg, rate_hz, duration, self._stop, alive)
             self.last_error = ""
             if self.last_log.stopped_by == "heartbeat":
-                log.warning("trial stopped: no heartbeat for link.heartbeat_s (%g s); the last came %.2f s after the start command",
-                            self.heartbeat_s, self.heartbeat_at - started)
+                log.warning(
+                    "trial stopped: no heartbeat for link.heartbeat_s (%g s); the last came %.2f s after the start command",
+                    self.heartbeat_s,
+                    self.heartbeat_at - started,
+                )
         except Exception as exc:  # the loop has already put the servos at neutral and relaxed them
             self.last_error = f"{type(exc).__name__}: {exc}"
         finally:

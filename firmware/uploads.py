@@ -30,7 +30,9 @@ class UploadAssembler:
         partial = self._partial.setdefault(name, _Partial())
         if chunk.index != partial.next:
             self._partial.pop(name, None)
-            raise CommandError(f"upload {name}: chunk {chunk.index} out of order (expected {partial.next}); start again")
+            raise CommandError(
+                f"upload {name}: chunk {chunk.index} out of order (expected {partial.next}); start again"
+            )
         partial.data += base64.b64decode(chunk.data, validate=True)  # checked to be base64
         partial.next += 1
         if len(partial.data) > MAX_UPLOAD:

@@ -40,7 +40,9 @@ class _Group(click.Group):
         listed = [name for names in SECTIONS.values() for name in names]
         unlisted = sorted(set(self.list_commands(ctx)) - set(listed))
         for title, names in (*SECTIONS.items(), ("Other commands", tuple(unlisted))):
-            rows = [(name, self.commands[name].get_short_help_str(limit=1000)) for name in names if name in self.commands]
+            rows = [
+                (name, self.commands[name].get_short_help_str(limit=1000)) for name in names if name in self.commands
+            ]
             if rows:
                 with formatter.section(title):
                     formatter.write_dl(rows)

@@ -76,7 +76,11 @@ def render() -> str:
     root = click.Context(cli, info_name="robotctl", terminal_width=WIDTH, max_content_width=WIDTH)
     sections = [PREAMBLE]
     entries = list(commands(cli, root))
-    sections.append("## Commands\n\n" + "\n".join(f"- [{ctx.command_path}](#{_anchor(ctx.command_path)})" for _, ctx in entries) + "\n")
+    sections.append(
+        "## Commands\n\n"
+        + "\n".join(f"- [{ctx.command_path}](#{_anchor(ctx.command_path)})" for _, ctx in entries)
+        + "\n"
+    )
     for command, ctx in entries:
         with machine_independent_defaults(command):
             text = command.get_help(ctx)

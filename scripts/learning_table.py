@@ -33,6 +33,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+
 from robotctl.core.body import SUITE, load_body
 from robotctl.core.topology import topology
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
@@ -44,29 +45,51 @@ ROOT = Path(__file__).resolve().parent.parent
 EXPORTS = ROOT / "docs" / "data" / "learning-table"
 EVALUATIONS, TOGETHER = 300, 600
 LEARNERS = ("bo", "hyperneat", "turbo", "turbo x5")
-COLOURS = {"bo": "tab:blue", "hyperneat": "tab:orange", "cmaes": "tab:purple", "turbo": "tab:green", "turbo x5": "tab:red"}
+COLOURS = {
+    "bo": "tab:blue",
+    "hyperneat": "tab:orange",
+    "cmaes": "tab:purple",
+    "turbo": "tab:green",
+    "turbo x5": "tab:red",
+}
 STYLES = dict(zip(PAPER_DIRECTIONS, ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))))
 CHECKPOINTS = (50, 100, 300)
 
 
 ORDER = ("gecko7", "spider9", "babyA", "babyB", "gecko12", "spider13", "babyC", "gecko17", "spider17")  # by size
-CMAES_BODIES = ORDER[:2]  # CMA-ES is measured against turbo on these only (the issue asks for bo and hyperneat everywhere)
+CMAES_BODIES = ORDER[
+    :2
+]  # CMA-ES is measured against turbo on these only (the issue asks for bo and hyperneat everywhere)
 
 
-PARTS = {"baselines": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "cmaes": len(PAPER_DIRECTIONS) * EVALUATIONS,
-         "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS, "together": TOGETHER}
-LEARNER_ARGS = {"baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
-                "cmaes": ["--learners", "cmaes", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
-                "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
-                "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"]}
+PARTS = {
+    "baselines": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS,
+    "cmaes": len(PAPER_DIRECTIONS) * EVALUATIONS,
+    "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS,
+    "together": TOGETHER,
+}
+LEARNER_ARGS = {
+    "baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
+    "cmaes": ["--learners", "cmaes", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
+    "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
+    "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"],
+}
 Piece = tuple[str, str, float | None]  # (part, body, direction; None: a together run, one piece for all five)
 
 
 def pieces(selection: str) -> list[Piece]:
     """The pieces of `all` (every body's parts, smallest body first, so that bodies complete one after another)
     or of one part ("turbo:gecko17"): a direction of a part, or a together run whole."""
-    chosen = [(part, body) for body in ORDER for part in _parts(body)] if selection == "all" else [tuple(selection.split(":"))]
-    return [(part, body, direction) for part, body in chosen for direction in ((None,) if part == "together" else PAPER_DIRECTIONS)]
+    chosen = (
+        [(part, body) for body in ORDER for part in _parts(body)]
+        if selection == "all"
+        else [tuple(selection.split(":"))]
+    )
+    return [
+        (part, body, direction)
+        for part, body in chosen
+        for direction in ((None,) if part == "together" else PAPER_DIRECTIONS)
+    ]
 
 
 def run(selection: str, db: Path, workers: int) -> None:
@@ -81,8 +104,25 @@ def run(selection: str, db: Path, workers: int) -> None:
             if not mine or _complete_piece(_scan(db)[0], piece):  # another run has it, or finished it meanwhile
                 continue
             directions = ",".join(f"{d:g}" for d in (PAPER_DIRECTIONS if direction is None else (direction,)))
-            subprocess.run([sys.executable, "-m", "robotctl.host", "experiment", "--bodies", body, "--directions", directions,
-                            *LEARNER_ARGS[part], "--db", str(db), "--workers", str(workers)], check=True, close_fds=False)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "robotctl.host",
+                    "experiment",
+                    "--bodies",
+                    body,
+                    "--directions",
+                    directions,
+                    *LEARNER_ARGS[part],
+                    "--db",
+                    str(db),
+                    "--workers",
+                    str(workers),
+                ],
+                check=True,
+                close_fds=False,
+            )
 
 
 @contextmanager
@@ -117,11 +157,19 @@ def _scan(db: Path) -> tuple[dict[Piece, int], dict[str, list[float]]]:
             c = run["config"]
             if c.get("together") and c["direction"] != c["together"][0]:
                 continue  # a together run's evaluations are stored once per direction: count its first direction's
-            part = "together" if c.get("together") else "baselines" if c["learner"] in ("bo", "hyperneat") else c["learner"]
+            part = (
+                "together"
+                if c.get("together")
+                else "baselines"
+                if c["learner"] in ("bo", "hyperneat")
+                else c["learner"]
+            )
             piece = (part, c["body"], None if part == "together" else c["direction"])
             evaluations = store.evaluations(run["id"])
             done[piece] = done.get(piece, 0) + min(len(evaluations), run["budget"])
-            seconds.setdefault(c["body"], []).extend(e["wall_s"] for e in evaluations.values() if e["wall_s"] is not None)
+            seconds.setdefault(c["body"], []).extend(
+                e["wall_s"] for e in evaluations.values() if e["wall_s"] is not None
+            )
         return done, seconds
     finally:
         store.close()
@@ -143,8 +191,11 @@ def status(db: Path) -> list[str]:
         each = measured.get(body, per_hinge * hinges[body])
         left = sum(PARTS[part] - done[(body, part)] for part in _parts(body))
         left_n, left_s = left_n + left, left_s + left * each
-        lines.append(f"{body:9s} " + "  ".join(f"{part} {done[(body, part)]:4d}/{PARTS[part]}" for part in _parts(body))
-                     + f"  {each:.2f} s per evaluation{'' if body in measured else ' (estimated)'}")
+        lines.append(
+            f"{body:9s} "
+            + "  ".join(f"{part} {done[(body, part)]:4d}/{PARTS[part]}" for part in _parts(body))
+            + f"  {each:.2f} s per evaluation{'' if body in measured else ' (estimated)'}"
+        )
     lines.append(f"left: {left_n} evaluations, about {left_s / 3600:.1f} core-hours")
     return lines
 
@@ -157,8 +208,10 @@ def export(db: Path, folder: Path) -> list[str]:
         for run in store.runs():
             bodies.setdefault(run["config"]["body"], []).append(run["id"])
         folder.mkdir(parents=True, exist_ok=True)
-        return [f"wrote {folder / f'{body}.jsonl.gz'}: {export_runs(store, folder / f'{body}.jsonl.gz', ids, trajectories=False)}"
-                for body, ids in sorted(bodies.items())]
+        return [
+            f"wrote {folder / f'{body}.jsonl.gz'}: {export_runs(store, folder / f'{body}.jsonl.gz', ids, trajectories=False)}"
+            for body, ids in sorted(bodies.items())
+        ]
     finally:
         store.close()
 
@@ -186,38 +239,61 @@ def write(db: Path, out: Path) -> None:
     figures = out.parent / "learning-table"
     figures.mkdir(parents=True, exist_ok=True)
     cases = [(b, d) for b in SUITE for d in PAPER_DIRECTIONS]
-    lines = ["# Learning table", "", "Every suite body x the paper's five directions, 60-s evaluations, physical V1 modules,",
-             "default physics; made and continued by `scripts/learning_table.py` (its docstring says how). Best fitness",
-             "so far at 50, 100 and 300 evaluations (turbo: mean of its seeds; turbo x5: all five directions learned",
-             "together, at 100, 300 and 600 evaluations in total), and the final controller's speed and deviation.",
-             "Restarted when turbo began to model the trials' outcomes (a run's identity covers the learner's and the",
-             "evaluation's code, so no earlier run continues); the table before, with turbo modelling the fitness, is",
-             "the export of commit dd83a3f.", "",
-             "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) | turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "# Learning table",
+        "",
+        "Every suite body x the paper's five directions, 60-s evaluations, physical V1 modules,",
+        "default physics; made and continued by `scripts/learning_table.py` (its docstring says how). Best fitness",
+        "so far at 50, 100 and 300 evaluations (turbo: mean of its seeds; turbo x5: all five directions learned",
+        "together, at 100, 300 and 600 evaluations in total), and the final controller's speed and deviation.",
+        "Restarted when turbo began to model the trials' outcomes (a run's identity covers the learner's and the",
+        "evaluation's code, so no earlier run continues); the table before, with turbo modelling the fitness, is",
+        "the export of commit dd83a3f.",
+        "",
+        "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) | turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
     measured, missing = [], []
     for body, direction in cases:
         row = {learner: data.get((body, direction, learner), []) for learner in LEARNERS}
         if not all(row[learner] for learner in ("bo", "hyperneat", "turbo")):
             missing.append(f"{body} {direction:+g}")
-        cells = [_cell(row["bo"]), _cell(row["hyperneat"]), _cell(row["turbo"], seeds=True), _cell(row["turbo x5"], (100, 300, TOGETHER))]
+        cells = [
+            _cell(row["bo"]),
+            _cell(row["hyperneat"]),
+            _cell(row["turbo"], seeds=True),
+            _cell(row["turbo x5"], (100, 300, TOGETHER)),
+        ]
         final = [r for r in row["turbo"] if len(r["fitness"]) >= EVALUATIONS]
-        quality = (f"{statistics.fmean(r['speed'][EVALUATIONS - 1] for r in final):.2f}, "
-                   f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in final):.1f}") if final else "-"
+        quality = (
+            (
+                f"{statistics.fmean(r['speed'][EVALUATIONS - 1] for r in final):.2f}, "
+                f"{statistics.fmean(r['deviation'][EVALUATIONS - 1] for r in final):.1f}"
+            )
+            if final
+            else "-"
+        )
         lines.append(f"| {body} | {direction:+g} | " + " | ".join(cells) + f" | {quality} |")
         if all(_complete(row[learner]) for learner in ("bo", "hyperneat", "turbo")):
             measured.append((body, direction, row))
     lines += ["", *_goals(measured, len(cases)), "", *_cmaes(data)]
     if missing:
-        lines += [f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
-                  + ", ".join(missing) + ".", ""]
+        lines += [
+            f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
+            + ", ".join(missing)
+            + ".",
+            "",
+        ]
     exported = sum(path.stat().st_size for path in EXPORTS.glob("*.jsonl.gz"))
     size = f" (the export: {exported / 1e6:.2f} MB, no trajectories)" if exported else ""
-    lines += ["To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
-              f"`robotctl db merge docs/data/learning-table/*.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
-              "then `python scripts/learning_table.py run all`, once per core (each takes the next piece - a direction of a part,",
-              "or a together run - that no other holds, and resumes it where it stopped; or one part: `baselines:BODY`,",
-              "`turbo:BODY`, `together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.", ""]
+    lines += [
+        "To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
+        f"`robotctl db merge docs/data/learning-table/*.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
+        "then `python scripts/learning_table.py run all`, once per core (each takes the next piece - a direction of a part,",
+        "or a together run - that no other holds, and resumes it where it stopped; or one part: `baselines:BODY`,",
+        "`turbo:BODY`, `together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.",
+        "",
+    ]
     for body in SUITE:
         if any(key[0] == body for key in data):
             path = _figure(body, data, figures / f"{body}.png")
@@ -244,19 +320,33 @@ def _cmaes(data: dict) -> list[str]:
     cases = [(b, d) for b in CMAES_BODIES for d in PAPER_DIRECTIONS if data.get((b, d, "cmaes"))]
     if not cases:
         return []
-    lines = [f"CMA-ES (`cmaes`, seed 0, measured on {' and '.join(CMAES_BODIES)}), best fitness at 50 / 100 / 300:", "",
-             "| body | direction | cmaes | turbo (seeds) | bo |", "| --- | --- | --- | --- | --- |"]
+    lines = [
+        f"CMA-ES (`cmaes`, seed 0, measured on {' and '.join(CMAES_BODIES)}), best fitness at 50 / 100 / 300:",
+        "",
+        "| body | direction | cmaes | turbo (seeds) | bo |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     complete = []
     for b, d in cases:
         row = {learner: data.get((b, d, learner), []) for learner in ("cmaes", "turbo", "bo")}
-        lines.append(f"| {b} | {d:+g} | {_cell(row['cmaes'])} | {_cell(row['turbo'], seeds=True)} | {_cell(row['bo'])} |")
+        lines.append(
+            f"| {b} | {d:+g} | {_cell(row['cmaes'])} | {_cell(row['turbo'], seeds=True)} | {_cell(row['bo'])} |"
+        )
         if all(_complete(row[learner]) for learner in row):
             complete.append(row)
     if complete:
-        means = {learner: [statistics.fmean(at(r["fitness"], n) for row in complete for r in row[learner]) for n in CHECKPOINTS]
-                 for learner in ("cmaes", "turbo", "bo")}
-        lines += ["", f"Mean over the {len(complete)} complete cases at 50 / 100 / 300: "
-                  + "; ".join(f"{learner} " + " / ".join(f"{v:.2f}" for v in values) for learner, values in means.items()) + "."]
+        means = {
+            learner: [
+                statistics.fmean(at(r["fitness"], n) for row in complete for r in row[learner]) for n in CHECKPOINTS
+            ]
+            for learner in ("cmaes", "turbo", "bo")
+        }
+        lines += [
+            "",
+            f"Mean over the {len(complete)} complete cases at 50 / 100 / 300: "
+            + "; ".join(f"{learner} " + " / ".join(f"{v:.2f}" for v in values) for learner, values in means.items())
+            + ".",
+        ]
     return lines + [""]
 
 
@@ -274,27 +364,44 @@ def _goals(measured: list, total: int) -> list[str]:
 
     def line(goal: str, ours: list[float], theirs: list[float]) -> str:
         mine, baseline = statistics.fmean(ours), statistics.fmean(theirs)
-        test = wilcoxon(ours, theirs).pvalue if len(ours) >= 6 and any(a != b for a, b in zip(ours, theirs)) else math.nan
+        test = (
+            wilcoxon(ours, theirs).pvalue if len(ours) >= 6 and any(a != b for a, b in zip(ours, theirs)) else math.nan
+        )
         met = "missed" if mine <= baseline else "met" if test < 0.05 else "met on the mean, not significantly"
         p = f", Wilcoxon p = {test:.3f}" if not math.isnan(test) else ""
-        return (f"- {goal}: {mine:.3f} against {baseline:.3f}, {met} "
-                f"(ahead in {sum(a > b for a, b in zip(ours, theirs))} of {len(ours)} cases{p})")
+        return (
+            f"- {goal}: {mine:.3f} against {baseline:.3f}, {met} "
+            f"(ahead in {sum(a > b for a, b in zip(ours, theirs))} of {len(ours)} cases{p})"
+        )
 
-    lines = [f"Goals (issue 15) on the mean over the {len(measured)} complete cases of {total}:",
-             line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
-             line("turbo at 300 against BO at 300", turbo300, bo300),
-             line("turbo at 50 against HyperNEAT at 50", turbo50, hn50)]
+    lines = [
+        f"Goals (issue 15) on the mean over the {len(measured)} complete cases of {total}:",
+        line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
+        line("turbo at 300 against BO at 300", turbo300, bo300),
+        line("turbo at 50 against HyperNEAT at 50", turbo50, hn50),
+    ]
     together = [(b, d, row) for b, d, row in measured if _complete(row["turbo x5"], TOGETHER)]
     if together:
         ours = [at(row["turbo x5"][0]["fitness"], TOGETHER) for _, _, row in together]
         theirs = [at(row["bo"][0]["fitness"], 300) for _, _, row in together]
-        lines.append(line(f"turbo x5 at {TOGETHER} in total against BO at 300 per direction ({len(together)} cases)", ours, theirs))
-    misses = [f"{b} {d:+g} (" + ", ".join(f"{r['speed'][EVALUATIONS - 1]:.2f} m/min {r['deviation'][EVALUATIONS - 1]:.1f} deg"
-                                   for r in row["turbo"]) + ")"
-              for b, d, row in measured
-              if not all(r["deviation"][EVALUATIONS - 1] <= 10 and r["speed"][EVALUATIONS - 1] >= 1 for r in row["turbo"])]
-    lines.append("- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, each seed's): "
-                 + (f"missed in {len(misses)}: " + "; ".join(misses) if misses else "met"))
+        lines.append(
+            line(
+                f"turbo x5 at {TOGETHER} in total against BO at 300 per direction ({len(together)} cases)", ours, theirs
+            )
+        )
+    misses = [
+        f"{b} {d:+g} ("
+        + ", ".join(
+            f"{r['speed'][EVALUATIONS - 1]:.2f} m/min {r['deviation'][EVALUATIONS - 1]:.1f} deg" for r in row["turbo"]
+        )
+        + ")"
+        for b, d, row in measured
+        if not all(r["deviation"][EVALUATIONS - 1] <= 10 and r["speed"][EVALUATIONS - 1] >= 1 for r in row["turbo"])
+    ]
+    lines.append(
+        "- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, each seed's): "
+        + (f"missed in {len(misses)}: " + "; ".join(misses) if misses else "met")
+    )
     return lines
 
 
@@ -329,15 +436,21 @@ def _figure(body: str, data, path: Path) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "export", "write", "status"))
-    parser.add_argument("part", nargs="?", help="run: all, or one part: baselines:BODY, cmaes:BODY, turbo:BODY or together:BODY")
+    parser.add_argument(
+        "part", nargs="?", help="run: all, or one part: baselines:BODY, cmaes:BODY, turbo:BODY or together:BODY"
+    )
     parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     if args.action == "run":
         part, _, body = (args.part or "").partition(":")
-        if args.part != "all" and (part not in PARTS or body not in ORDER or (part == "cmaes" and body not in CMAES_BODIES)):
-            parser.error(f"run needs all or PART:BODY (PART one of {', '.join(PARTS)}; BODY one of {', '.join(ORDER)}; "
-                         f"cmaes on {' and '.join(CMAES_BODIES)} only), not {args.part!r}")
+        if args.part != "all" and (
+            part not in PARTS or body not in ORDER or (part == "cmaes" and body not in CMAES_BODIES)
+        ):
+            parser.error(
+                f"run needs all or PART:BODY (PART one of {', '.join(PARTS)}; BODY one of {', '.join(ORDER)}; "
+                f"cmaes on {' and '.join(CMAES_BODIES)} only), not {args.part!r}"
+            )
         run(args.part, args.db, args.workers)
     elif args.action == "export":
         for line in export(args.db, EXPORTS):

@@ -69,8 +69,14 @@ REFINE_TRIALS = 10
 
 
 def robotctl(folder: Path, *args: str) -> str:
-    done = subprocess.run([sys.executable, "-m", "robotctl.host", *args], cwd=folder, capture_output=True, text=True, check=False,
-                          stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [sys.executable, "-m", "robotctl.host", *args],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
     if done.returncode != 0:
         raise RuntimeError(f"robotctl {' '.join(args)} failed: {done.stderr.strip()}")
     return done.stdout
@@ -80,16 +86,37 @@ def robotctl(folder: Path, *args: str) -> str:
 def lab(folder: Path, body: str, phase: str, seed: int, stand: bool = False) -> Iterator[dict]:
     """`robotctl lab BODY` for the phase's gap and seed in `folder`, until the block ends: its lab.json."""
     folder.mkdir(parents=True, exist_ok=True)
-    process = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", body, "--dir", str(folder), "--gap", PHASES[phase][0],
-                                "--seed", str(seed), "--camera-port", "0", *(["--stand"] if stand else [])],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "robotctl.host",
+            "lab",
+            body,
+            "--dir",
+            str(folder),
+            "--gap",
+            PHASES[phase][0],
+            "--seed",
+            str(seed),
+            "--camera-port",
+            "0",
+            *(["--stand"] if stand else []),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         for line in process.stdout:
             if line.startswith("lab ready"):
                 break
         else:
             raise RuntimeError(f"the lab in {folder} did not start (exit {process.wait()})")
-        threading.Thread(target=process.stdout.read, daemon=True).start()  # the rest of its output, so that it never blocks
+        threading.Thread(
+            target=process.stdout.read, daemon=True
+        ).start()  # the rest of its output, so that it never blocks
         yield json.loads((folder / "lab.json").read_text())
     finally:
         if process.poll() is None:
@@ -103,7 +130,9 @@ def calibrate(folder: Path, body: str, phase: str, seed: int) -> dict:
     with lab(folder, body, phase, seed, stand=True):
         entry = load_registry(folder / "robots.toml").robot(body)
         with connect(entry) as link:
-            return ServoWizard(link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json").run()
+            return ServoWizard(
+                link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json"
+            ).run()
 
 
 def controllers_of(folder: Path) -> list[tuple[Path, Controller]]:
@@ -112,7 +141,11 @@ def controllers_of(folder: Path) -> list[tuple[Path, Controller]]:
 
 def simulated(controller: Controller, duration: float) -> dict:
     sim = evaluate(load_body(controller.body_name), controller, duration=duration).score
-    return {"sim_fitness": sim.fitness, "sim_displacement_m": sim.displacement_m, "sim_deviation_deg": sim.deviation_deg}
+    return {
+        "sim_fitness": sim.fitness,
+        "sim_displacement_m": sim.displacement_m,
+        "sim_deviation_deg": sim.deviation_deg,
+    }
 
 
 def folder_of(work: Path, phase: str, seed: int, body: str) -> Path:
@@ -135,19 +168,36 @@ def ready(folder: Path, body: str, phase: str, seed: int, results: Path) -> bool
     truth = json.loads((folder / ".truth.json").read_text())["robots"][body]["servos"]
     errors = [document["servos"][h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth]
     physics = json.loads((folder / "status.json").read_text())["physics"]
-    append(results, {**row, "wizard": {"seconds": round(time.monotonic() - started), "offset_error_us": [min(errors), max(errors)],
-                                       "flips_found": all(document["servos"][h]["direction"] == truth[h]["direction"] for h in truth),
-                                       "late_steps": physics["late_steps"], "steps": physics["steps"]}})
-    print(f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us from the truth", flush=True)
+    append(
+        results,
+        {
+            **row,
+            "wizard": {
+                "seconds": round(time.monotonic() - started),
+                "offset_error_us": [min(errors), max(errors)],
+                "flips_found": all(document["servos"][h]["direction"] == truth[h]["direction"] for h in truth),
+                "late_steps": physics["late_steps"],
+                "steps": physics["steps"],
+            },
+        },
+    )
+    print(
+        f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us from the truth",
+        flush=True,
+    )
     return True
 
 
-def measure(controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None) -> None:
+def measure(
+    controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None
+) -> None:
     done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" not in r}
     files = [(p, c) for p, c in controllers_of(controllers) if cases is None or (c.body_name, c.direction_deg) in cases]
     for phase in phases:
         for body in sorted({c.body_name for _, c in files}):
-            todo = [(p, c) for p, c in files if c.body_name == body and (phase, seed, body, c.direction_deg) not in done]
+            todo = [
+                (p, c) for p, c in files if c.body_name == body and (phase, seed, body, c.direction_deg) not in done
+            ]
             folder = folder_of(work, phase, seed, body)
             if not todo or not ready(folder, body, phase, seed, results):
                 continue
@@ -156,21 +206,54 @@ def measure(controllers: Path, results: Path, work: Path, duration: float, phase
                 for path, controller in todo:
                     robotctl(folder, "lab", "reset")
                     time.sleep(1.5)  # at rest on the floor again
-                    row = {"phase": phase, "seed": seed, "gap": PHASES[phase][0], "body": body, "direction": controller.direction_deg,
-                           "duration_s": duration, "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
-                           **simulated(controller, duration)}
+                    row = {
+                        "phase": phase,
+                        "seed": seed,
+                        "gap": PHASES[phase][0],
+                        "body": body,
+                        "direction": controller.direction_deg,
+                        "duration_s": duration,
+                        "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
+                        **simulated(controller, duration),
+                    }
                     try:
-                        trial = json.loads(robotctl(folder, "trial", body, "--direction", f"{controller.direction_deg:g}", "--duration",
-                                                    f"{duration:g}", "--rest", "1", "--camera", state["camera"], "--yes", "--json"))[0]
-                        row.update(lab_fitness=trial["fitness"], lab_displacement_m=trial["score"]["displacement_m"],
-                                   lab_deviation_deg=trial["score"]["deviation_deg"],
-                                   trial=str((folder / trial["folder"]).relative_to(work.resolve())))
-                    except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
+                        trial = json.loads(
+                            robotctl(
+                                folder,
+                                "trial",
+                                body,
+                                "--direction",
+                                f"{controller.direction_deg:g}",
+                                "--duration",
+                                f"{duration:g}",
+                                "--rest",
+                                "1",
+                                "--camera",
+                                state["camera"],
+                                "--yes",
+                                "--json",
+                            )
+                        )[0]
+                        row.update(
+                            lab_fitness=trial["fitness"],
+                            lab_displacement_m=trial["score"]["displacement_m"],
+                            lab_deviation_deg=trial["score"]["deviation_deg"],
+                            trial=str((folder / trial["folder"]).relative_to(work.resolve())),
+                        )
+                    except (
+                        RuntimeError
+                    ) as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
                         row["refused"] = str(exc)[-400:]
                     append(results, row)
-                    lab_result = f"lab {row['lab_fitness']:.3f}" if "lab_fitness" in row else f"refused ({row['refused'][-120:]})"
-                    print(f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}",
-                          flush=True)
+                    lab_result = (
+                        f"lab {row['lab_fitness']:.3f}"
+                        if "lab_fitness" in row
+                        else f"refused ({row['refused'][-120:]})"
+                    )
+                    print(
+                        f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}",
+                        flush=True,
+                    )
 
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
@@ -179,18 +262,53 @@ def refine(controllers: Path, results: Path, work: Path, duration: float, phase:
     for path, controller in controllers_of(controllers):
         body, direction = controller.body_name, controller.direction_deg
         folder = folder_of(work, phase, seed, body)
-        if (body, direction) not in cases or (phase, seed, body, direction) in done or not ready(folder, body, phase, seed, results):
+        if (
+            (body, direction) not in cases
+            or (phase, seed, body, direction) in done
+            or not ready(folder, body, phase, seed, results)
+        ):
             continue
         with lab(folder, body, phase, seed) as state:
-            summary = json.loads(robotctl(folder, "refine", body, "--direction", f"{direction:g}", "--from", str(path), "--trials",
-                                          str(REFINE_TRIALS), "--duration", f"{duration:g}", "--rest", "1", "--camera", state["camera"],
-                                          "-o", "refine", "--json"))
+            summary = json.loads(
+                robotctl(
+                    folder,
+                    "refine",
+                    body,
+                    "--direction",
+                    f"{direction:g}",
+                    "--from",
+                    str(path),
+                    "--trials",
+                    str(REFINE_TRIALS),
+                    "--duration",
+                    f"{duration:g}",
+                    "--rest",
+                    "1",
+                    "--camera",
+                    state["camera"],
+                    "-o",
+                    "refine",
+                    "--json",
+                )
+            )
         nominal = simulated(controller, duration)["sim_fitness"]
-        row = {"phase": phase, "seed": seed, "body": body, "direction": direction, "duration_s": duration, "refine": summary,
-               "sim_fitness": nominal, "trials": [t["fitness"] for t in summary["trials"]]}
+        row = {
+            "phase": phase,
+            "seed": seed,
+            "body": body,
+            "direction": direction,
+            "duration_s": duration,
+            "refine": summary,
+            "sim_fitness": nominal,
+            "trials": [t["fitness"] for t in summary["trials"]],
+        }
         append(results, row)
-        print(f"refined {phase} s{seed} {body} {direction:+g} deg: " + ", ".join(f"{f:.3f}" for f in row["trials"])
-              + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)", flush=True)
+        print(
+            f"refined {phase} s{seed} {body} {direction:+g} deg: "
+            + ", ".join(f"{f:.3f}" for f in row["trials"])
+            + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)",
+            flush=True,
+        )
 
 
 def append(results: Path, row: dict) -> None:
@@ -216,8 +334,12 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
         key = f"{controller.body_name} {controller.direction_deg:+g}"
         if key not in known:
             config = replace(SimConfig(), target_noise_rad=SPREAD_NOISE_RAD)
-            known[key] = [evaluate(load_body(controller.body_name), controller, duration=duration, seed=seed, config=config).score.fitness
-                          for seed in range(SPREAD_SEEDS)]
+            known[key] = [
+                evaluate(
+                    load_body(controller.body_name), controller, duration=duration, seed=seed, config=config
+                ).score.fitness
+                for seed in range(SPREAD_SEEDS)
+            ]
             cache.write_text(json.dumps(known, indent=1) + "\n")
     return known
 
@@ -225,9 +347,14 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
 def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
     for row in (r for r in read(results) if "wizard" in r):
         w = row["wizard"]
-        what = f"gave up: {w['aborted']}" if "aborted" in w else (
-            f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, "
-            f"flips {'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} physics steps late)")
+        what = (
+            f"gave up: {w['aborted']}"
+            if "aborted" in w
+            else (
+                f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, "
+                f"flips {'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} physics steps late)"
+            )
+        )
         print(f"wizard, {row['phase']} seed {row['seed']}, {row['body']}: {what}")
     rows = trials_of(results)
     print("| phase | body | " + " | ".join(f"{d:+g} deg" for d in DIRECTIONS) + " | lab / sim (median, lowest) |")
@@ -235,9 +362,14 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
     if spread:
         print("| sim, noisy | (min-max of " + f"{SPREAD_SEEDS} runs) |" + " |" * 6)
         for body in sorted({r["body"] for r in rows}):
-            cells = [f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-" for d in DIRECTIONS]
+            cells = [
+                f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-"
+                for d in DIRECTIONS
+            ]
             print(f"| sim, noisy | {body} | " + " | ".join(cells) + " | |")
-    for phase, seed in sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])):
+    for phase, seed in sorted(
+        {(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])
+    ):
         label = phase if seed == 0 else f"{phase}, seed {seed}"
         for body in sorted({r["body"] for r in rows}):
             mine = {r["direction"]: r for r in rows if (r["phase"], r.get("seed", 0), r["body"]) == (phase, seed, body)}
@@ -246,7 +378,11 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
             cells = [_cell(mine[d]) if d in mine else "-" for d in DIRECTIONS]
             ratios = [_ratio(r) for r in mine.values() if _ratio(r) is not None]
             ratio = f"{statistics.median(ratios):.2f}, {min(ratios):.2f}" if ratios else "-"
-            print(f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | " + " | ".join(cells) + f" | {ratio} |")
+            print(
+                f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | "
+                + " | ".join(cells)
+                + f" | {ratio} |"
+            )
 
 
 def _lab(row: dict) -> float | None:
@@ -275,7 +411,11 @@ def figures(work: Path, out: Path) -> None:
 
 
 def _cases(text: str | None) -> set | None:
-    return None if text is None else {(body, float(direction)) for body, _, direction in (c.partition(":") for c in text.split(","))}
+    return (
+        None
+        if text is None
+        else {(body, float(direction)) for body, _, direction in (c.partition(":") for c in text.split(","))}
+    )
 
 
 def main() -> None:
@@ -287,10 +427,16 @@ def main() -> None:
     parser.add_argument("--phases", default="none,default,wizard", help=f"comma-separated, of {', '.join(PHASES)}")
     parser.add_argument("--seed", type=int, default=0, help="the labs' seed (their robots' hidden truth)")
     parser.add_argument("--cases", help="only these, comma-separated BODY:DIRECTION (e.g. babyA:+40)")
-    parser.add_argument("--refine", metavar="CASES", help="refine these cases (BODY:DIRECTION,...) in the one phase given")
+    parser.add_argument(
+        "--refine", metavar="CASES", help="refine these cases (BODY:DIRECTION,...) in the one phase given"
+    )
     parser.add_argument("--table", action="store_true", help="Print the table of the results so far.")
-    parser.add_argument("--figures", type=Path, metavar="OUT", help="Fig. 13 and 14 of each phase's trials, into OUT/PHASE.")
-    parser.add_argument("--spread", type=Path, metavar="CONTROLLERS", help="With --table: the simulator's own spread too.")
+    parser.add_argument(
+        "--figures", type=Path, metavar="OUT", help="Fig. 13 and 14 of each phase's trials, into OUT/PHASE."
+    )
+    parser.add_argument(
+        "--spread", type=Path, metavar="CONTROLLERS", help="With --table: the simulator's own spread too."
+    )
     args = parser.parse_args()
     phases = args.phases.split(",")
     if unknown := [p for p in phases if p not in PHASES]:

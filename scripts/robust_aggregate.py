@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 from gait_library import HOLDOUT_ROBOTS, HOLDOUT_SEED
+
 from robotctl.core.body import load_body
 from robotctl.sim.learning.robust import Robust
 from robotctl.sim.learning.run import RunSpec, best_controller
@@ -36,7 +37,12 @@ ROWS, EXPORT = ROOT / "docs" / "data" / "robust-aggregate.jsonl", ROOT / "docs" 
 
 
 def runs() -> list[RunSpec]:
-    return [RunSpec(BODY, d, "bo", seed, EVALUATIONS, robust=Robust(aggregate=a)) for d in DIRECTIONS for seed in SEEDS for a in AGGREGATES]
+    return [
+        RunSpec(BODY, d, "bo", seed, EVALUATIONS, robust=Robust(aggregate=a))
+        for d in DIRECTIONS
+        for seed in SEEDS
+        for a in AGGREGATES
+    ]
 
 
 def run(db: Path) -> None:
@@ -47,20 +53,53 @@ def run(db: Path) -> None:
     for spec in runs():
         if spec.run_id in done:
             continue
-        subprocess.run([sys.executable, "-m", "robotctl.host", "learn", BODY, "--direction", f"{spec.direction:g}", "--learner", "bo",
-                        "--evaluations", str(EVALUATIONS), "--seed", str(spec.seed), "--robust", "--aggregate", spec.robust.aggregate,
-                        "--workers", "1", "--db", str(db), "-o", str(db.parent / f"{spec.run_id}.json"), "--force"], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "robotctl.host",
+                "learn",
+                BODY,
+                "--direction",
+                f"{spec.direction:g}",
+                "--learner",
+                "bo",
+                "--evaluations",
+                str(EVALUATIONS),
+                "--seed",
+                str(spec.seed),
+                "--robust",
+                "--aggregate",
+                spec.robust.aggregate,
+                "--workers",
+                "1",
+                "--db",
+                str(db),
+                "-o",
+                str(db.parent / f"{spec.run_id}.json"),
+                "--force",
+            ],
+            check=True,
+        )
         store = Store(db)
         controller = best_controller(spec, store)
-        row = {"run_id": spec.run_id, "direction": spec.direction, "seed": spec.seed, "aggregate": spec.robust.aggregate,
-               "nominal": evaluate(body, controller, duration=60.0).score.fitness,
-               "heldout": [evaluate(body, controller, duration=60.0, as_built=r).score.fitness for r in held_out]}
+        row = {
+            "run_id": spec.run_id,
+            "direction": spec.direction,
+            "seed": spec.seed,
+            "aggregate": spec.robust.aggregate,
+            "nominal": evaluate(body, controller, duration=60.0).score.fitness,
+            "heldout": [evaluate(body, controller, duration=60.0, as_built=r).score.fitness for r in held_out],
+        }
         with ROWS.open("a") as f:
             f.write(json.dumps(row) + "\n")
         export_runs(store, EXPORT, [s.run_id for s in runs() if store.evaluations(s.run_id)], trajectories=False)
         store.close()
-        print(f"{spec.robust.aggregate} {spec.direction:+g} seed {spec.seed}: nominal {row['nominal']:.2f}, held-out mean "
-              f"{statistics.fmean(row['heldout']):.2f}, worst {min(row['heldout']):.2f}", flush=True)
+        print(
+            f"{spec.robust.aggregate} {spec.direction:+g} seed {spec.seed}: nominal {row['nominal']:.2f}, held-out mean "
+            f"{statistics.fmean(row['heldout']):.2f}, worst {min(row['heldout']):.2f}",
+            flush=True,
+        )
 
 
 def _rows() -> list[dict]:
@@ -70,15 +109,19 @@ def _rows() -> list[dict]:
 def table() -> list[str]:
     """Per aggregate, over its runs (2 directions x 2 seeds): the held-out mean fitness, its mean over nominal,
     and the worst held-out robot over nominal (mean over the runs and the lowest run)."""
-    lines = ["aggregate | runs | held-out mean fitness | held-out mean / nominal | worst robot / nominal (mean, lowest)",
-             "---|---|---|---|---"]
+    lines = [
+        "aggregate | runs | held-out mean fitness | held-out mean / nominal | worst robot / nominal (mean, lowest)",
+        "---|---|---|---|---",
+    ]
     for aggregate in AGGREGATES:
         mine = [r for r in _rows() if r["aggregate"] == aggregate]
         if mine:
             kept = [statistics.fmean(r["heldout"]) / r["nominal"] for r in mine]
             worst = [min(r["heldout"]) / r["nominal"] for r in mine]
-            lines.append(f"{aggregate} | {len(mine)} | {statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f} | "
-                         f"{statistics.fmean(kept):.2f} | {statistics.fmean(worst):.2f}, {min(worst):.2f}")
+            lines.append(
+                f"{aggregate} | {len(mine)} | {statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f} | "
+                f"{statistics.fmean(kept):.2f} | {statistics.fmean(worst):.2f}, {min(worst):.2f}"
+            )
     return lines
 
 

@@ -31,19 +31,34 @@ _SHARE = "a number in [0, 1)"
 
 @dataclass(frozen=True)
 class Gap:
-    neutral_error_us: float = rule(_AT_LEAST_0, lambda v: v >= 0, 40.0)  # each servo's neutral off by up to this, uniformly
-    flipped_share: float = rule(_SHARE, lambda v: 0 <= v < 1, 0.25)  # this share of a robot's servos (at least one, when above 0) mounted the other way round
+    neutral_error_us: float = rule(
+        _AT_LEAST_0, lambda v: v >= 0, 40.0
+    )  # each servo's neutral off by up to this, uniformly
+    flipped_share: float = rule(
+        _SHARE, lambda v: 0 <= v < 1, 0.25
+    )  # this share of a robot's servos (at least one, when above 0) mounted the other way round
     torque_speed_line: bool = True  # the servo model's parts (SimConfig's), on every servo
     deadband_us: float = rule(_AT_LEAST_0, lambda v: v >= 0, 4.0)  # a hobby servo's deadband: 3-8 us
     backlash_deg: float = rule(_AT_LEAST_0, lambda v: v >= 0, 1.0)
-    latency_s: float = rule(_AT_LEAST_0, lambda v: v >= 0, 0.02)  # a PWM frame and the servo's own processing; whole physics steps
-    friction_spread: float = rule(_SHARE, lambda v: 0 <= v < 1, 0.2)  # the robot's friction is the spec's times a uniform draw in 1 +- this
-    mass_spread: float = rule(_SHARE, lambda v: 0 <= v < 1, 0.05)  # each link's mass and inertia, times a uniform draw in 1 +- this
+    latency_s: float = rule(
+        _AT_LEAST_0, lambda v: v >= 0, 0.02
+    )  # a PWM frame and the servo's own processing; whole physics steps
+    friction_spread: float = rule(
+        _SHARE, lambda v: 0 <= v < 1, 0.2
+    )  # the robot's friction is the spec's times a uniform draw in 1 +- this
+    mass_spread: float = rule(
+        _SHARE, lambda v: 0 <= v < 1, 0.05
+    )  # each link's mass and inertia, times a uniform draw in 1 +- this
 
     def servo_config(self, config, degrees_per_us: float):
         """`config` (a `SimConfig`) with this gap's servo model (the deadband turned from pulse to joint angle)."""
-        return replace(config, torque_speed_line=self.torque_speed_line, deadband_rad=math.radians(self.deadband_us * degrees_per_us),
-                       backlash_rad=math.radians(self.backlash_deg), latency_s=self.latency_s)
+        return replace(
+            config,
+            torque_speed_line=self.torque_speed_line,
+            deadband_rad=math.radians(self.deadband_us * degrees_per_us),
+            backlash_rad=math.radians(self.backlash_deg),
+            latency_s=self.latency_s,
+        )
 
     def after_wizard(self, residual_us: float = RESIDUAL_US) -> Gap:
         """The same robots once the servo wizard has calibrated them: what learning for them should face."""
@@ -59,7 +74,9 @@ def load_gap(name_or_path: str) -> Gap:
     if name_or_path in GAPS:
         return GAPS[name_or_path]
     if not Path(name_or_path).is_file():
-        raise SettingsError(f"gap {name_or_path!r}: expected {', '.join(GAPS)} or a TOML file of gap settings (no such file)")
+        raise SettingsError(
+            f"gap {name_or_path!r}: expected {', '.join(GAPS)} or a TOML file of gap settings (no such file)"
+        )
     return load(Gap, read_toml(name_or_path, FileFormatError, "gap file"), name_or_path, FileFormatError)
 
 
@@ -87,14 +104,24 @@ def hidden_truth(servos: int, links: int, gap: Gap, rng: np.random.Generator) ->
     flipped = set(rng.choice(servos, size=flips, replace=False).tolist())
     truth = tuple(ServoTruth(round(float(e), 1) + 0.0, -1 if i in flipped else 1) for i, e in enumerate(errors))
     friction = float(rng.uniform(1 - gap.friction_spread, 1 + gap.friction_spread))
-    masses = tuple(float(m) for m in rng.uniform(1 - gap.mass_spread, 1 + gap.mass_spread, links)) if gap.mass_spread > 0 else ()
+    masses = (
+        tuple(float(m) for m in rng.uniform(1 - gap.mass_spread, 1 + gap.mass_spread, links))
+        if gap.mass_spread > 0
+        else ()
+    )
     return RobotTruth(truth, friction, masses)
 
 
 def truth_document(truth: RobotTruth, hinge_ids: list[str]) -> dict:
     """The truth as `.truth.json` keeps it."""
-    return {"servos": {h: {"neutral_error_us": t.neutral_error_us, "direction": t.direction} for h, t in zip(hinge_ids, truth.servos)},
-            "friction_scale": truth.friction_scale, "mass_scales": list(truth.mass_scales)}
+    return {
+        "servos": {
+            h: {"neutral_error_us": t.neutral_error_us, "direction": t.direction}
+            for h, t in zip(hinge_ids, truth.servos)
+        },
+        "friction_scale": truth.friction_scale,
+        "mass_scales": list(truth.mass_scales),
+    }
 
 
 class TrueServos:

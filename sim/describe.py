@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from ..core.body import Body
+from ..core.geometry import build_geometry
 from ..core.modules import load_module_set
 from ..core.topology import topology
-from ..core.geometry import build_geometry
 
 INSPECT_SCHEMA = "robotctl/inspect"
 INSPECT_VERSION = 1

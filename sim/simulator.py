@@ -34,13 +34,13 @@ from ..core.body import Body
 from ..core.controller import Controller
 from ..core.errors import ControllerError, SettingsError, SimulationError
 from ..core.fitness import Score, score
+from ..core.geometry import Geometry, build_geometry
 from ..core.modules import load_module_set
 from ..core.pulses import PulseMap, ServoCalibration
 from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from ..core.topology import topology
 from ..core.trajectory import Trajectory
 from .as_built import AsBuilt, TrueServos, vary
-from ..core.geometry import Geometry, build_geometry
 from .urdf import to_urdf
 
 
@@ -82,9 +82,13 @@ class SimConfig:
     modules: str | None = None  # module set name; None = the default (physical V1)
     ramp_speed_rad_s: float = RAMP_SPEED_RAD_S  # joint speed of the runtime's ramp to the first targets
     rest_s: float = REST_S  # rest after the ramp, before t = 0 (robotd's too)
-    target_noise_rad: float = 0.0  # Gaussian noise on every trial tick's joint targets (seeded), clipped by the pulse map
+    target_noise_rad: float = (
+        0.0  # Gaussian noise on every trial tick's joint targets (seeded), clipped by the pulse map
+    )
     # The servo model beyond the ideal position motor (`_Servos`); each part is off by default.
-    torque_speed_line: bool = False  # torque available falls from the spec's (stall) at rest to 0 at its speed (no load)
+    torque_speed_line: bool = (
+        False  # torque available falls from the spec's (stall) at rest to 0 at its speed (no load)
+    )
     deadband_rad: float = 0.0  # a command closer than this to the servo's held target is ignored
     backlash_rad: float = 0.0  # play between motor and output (its whole width)
     latency_s: float = 0.0  # commands reach the servos this much later; a whole number of physics steps
@@ -116,7 +120,11 @@ def open_arena(config: SimConfig, friction: float) -> int:
     c = _Client(cid)
     c.setAdditionalSearchPath(pybullet_data.getDataPath())
     c.setGravity(0, 0, -9.81)
-    c.setPhysicsEngineParameter(fixedTimeStep=1.0 / config.physics_hz, numSolverIterations=config.solver_iterations, deterministicOverlappingPairs=1)
+    c.setPhysicsEngineParameter(
+        fixedTimeStep=1.0 / config.physics_hz,
+        numSolverIterations=config.solver_iterations,
+        deterministicOverlappingPairs=1,
+    )
     c.changeDynamics(c.loadURDF("plane.urdf"), -1, lateralFriction=math.sqrt(friction))
     return cid
 
@@ -127,11 +135,19 @@ class World:
 
     FORWARD_YAW = -math.pi / 2  # core yaw that points the robot's forward axis (core +y) along world +x
 
-    def __init__(self, geometry: Geometry, config: SimConfig, control_dt: float, cid: int | None = None,
-                 origin: tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        geometry: Geometry,
+        config: SimConfig,
+        control_dt: float,
+        cid: int | None = None,
+        origin: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         substeps = config.physics_hz * control_dt
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
-            raise SettingsError(f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s")
+            raise SettingsError(
+                f"physics rate {config.physics_hz} Hz does not divide the control period {control_dt} s"
+            )
         self.geometry, self.config, self.origin = geometry, config, origin
         self.substeps = int(round(substeps))
         self.owns_arena = cid is None
@@ -146,7 +162,9 @@ class World:
         for link in range(-1, c.getNumJoints(self.robot)):
             c.changeDynamics(self.robot, link, lateralFriction=friction)
         for link in range(-1, c.getNumJoints(self.robot)):  # a call of its own: given beside lateralFriction, PyBullet
-            c.changeDynamics(self.robot, link, linearDamping=LINK_DAMPING, angularDamping=LINK_DAMPING)  # 3.2.7 moves the gait
+            c.changeDynamics(
+                self.robot, link, linearDamping=LINK_DAMPING, angularDamping=LINK_DAMPING
+            )  # 3.2.7 moves the gait
         names = {c.getJointInfo(self.robot, j)[1].decode(): j for j in range(c.getNumJoints(self.robot))}
         self.joints = [names[j.hinge_id] for j in geometry.joints]  # PyBullet index of each hinge, hinge order
         # The base's pose is reported at its centre of mass; the core sits at its link frame.
@@ -154,7 +172,13 @@ class World:
         self._com_to_core = c.invertTransform(dynamics[3], dynamics[4])
         # Box corners per link (geometry order: base, then one link per hinge), in the link frame.
         self._corners = [
-            np.vstack([b.position + b.rotation @ (np.array(signs) * b.size / 2) for b in link.boxes for signs in _CORNER_SIGNS])
+            np.vstack(
+                [
+                    b.position + b.rotation @ (np.array(signs) * b.size / 2)
+                    for b in link.boxes
+                    for signs in _CORNER_SIGNS
+                ]
+            )
             for link in geometry.links
         ]
         self.torque = [j.torque for j in geometry.joints]
@@ -169,14 +193,20 @@ class World:
 
     def _spawn_pose(self) -> tuple[list[float], tuple]:
         """Where the robot is placed: just above the floor at its origin, facing +x, joints at zero."""
-        return [*self.origin, -self.geometry.lowest_point + 0.002], self.client.getQuaternionFromEuler([0, 0, self.FORWARD_YAW])
+        return [*self.origin, -self.geometry.lowest_point + 0.002], self.client.getQuaternionFromEuler(
+            [0, 0, self.FORWARD_YAW]
+        )
 
     def _load_robot(self) -> int:
         with tempfile.TemporaryDirectory() as folder:
             path = os.path.join(folder, "robot.urdf")
             with open(path, "w") as f:
                 f.write(to_urdf(self.geometry))
-            flags = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_SELF_COLLISION | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+            flags = (
+                pybullet.URDF_USE_INERTIA_FROM_FILE
+                | pybullet.URDF_USE_SELF_COLLISION
+                | pybullet.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+            )
             return self.client.loadURDF(path, *self._spawn_pose(), flags=flags)
 
     def put_back(self) -> None:
@@ -192,13 +222,21 @@ class World:
         c = self.client
         built = sum(c.getDynamicsInfo(self.robot, link)[0] for link in range(-1, c.getNumJoints(self.robot)))
         if abs(built - self.geometry.mass) > 1e-6 * max(1.0, self.geometry.mass):
-            raise SimulationError(f"built robot weighs {built:.6f} kg, the module spec says {self.geometry.mass:.6f} kg")
+            raise SimulationError(
+                f"built robot weighs {built:.6f} kg, the module spec says {self.geometry.mass:.6f} kg"
+            )
 
     def _limit_speeds(self) -> None:
         """Set each motor's speed limit once: PyBullet keeps it, and the per-tick array call cannot set it."""
         for joint, speed in zip(self.joints, self.speed):
             pybullet.setJointMotorControl2(
-                self.robot, joint, pybullet.POSITION_CONTROL, targetPosition=0.0, force=0.0, maxVelocity=float(speed), physicsClientId=self.cid
+                self.robot,
+                joint,
+                pybullet.POSITION_CONTROL,
+                targetPosition=0.0,
+                force=0.0,
+                maxVelocity=float(speed),
+                physicsClientId=self.cid,
             )
 
     # set_targets, advance and base_pose run every tick: they call pybullet directly, without keywords to merge.
@@ -212,8 +250,14 @@ class World:
     def _drive(self, targets, forces) -> None:
         """PyBullet's position motors: these targets, at most these torques."""
         pybullet.setJointMotorControlArray(
-            self.robot, self.joints, pybullet.POSITION_CONTROL, targetPositions=targets, forces=forces,
-            positionGains=self._gains, velocityGains=self._ones, physicsClientId=self.cid,
+            self.robot,
+            self.joints,
+            pybullet.POSITION_CONTROL,
+            targetPositions=targets,
+            forces=forces,
+            positionGains=self._gains,
+            velocityGains=self._ones,
+            physicsClientId=self.cid,
         )
 
     def advance(self) -> None:
@@ -263,7 +307,9 @@ class World:
         placed = []
         for (position, orientation), link in zip(self._frames(), self.geometry.links):
             turn = np.array(self.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-            placed += [(b.module_id, b.size, np.asarray(position) + turn @ b.position, turn @ b.rotation) for b in link.boxes]
+            placed += [
+                (b.module_id, b.size, np.asarray(position) + turn @ b.position, turn @ b.rotation) for b in link.boxes
+            ]
         return placed
 
     def lowest_point(self, frames: list[tuple] | None = None) -> float:
@@ -286,7 +332,9 @@ class World:
         if not all(math.isfinite(v) for v in (x, y, z, *orientation)):
             raise SimulationError(f"physics produced a non-finite core pose at t = {t:.3f} s")
         if z > self.config.max_core_height:
-            raise SimulationError(f"the core is {z:.3f} m above the floor at t = {t:.3f} s (limit {self.config.max_core_height} m)")
+            raise SimulationError(
+                f"the core is {z:.3f} m above the floor at t = {t:.3f} s (limit {self.config.max_core_height} m)"
+            )
         low = self.lowest_point(frames)
         if low < -self.config.floor_tolerance:
             raise SimulationError(f"part of the robot is {-low:.3f} m below the floor at t = {t:.3f} s")
@@ -325,9 +373,13 @@ class _Servos:
         config, n = world.config, len(world.joints)
         steps = config.latency_s * config.physics_hz
         if config.latency_s < 0 or abs(steps - round(steps)) > 1e-9:
-            raise SettingsError(f"servo latency {config.latency_s} s is not a whole number of physics steps (1/{config.physics_hz:g} s)")
+            raise SettingsError(
+                f"servo latency {config.latency_s} s is not a whole number of physics steps (1/{config.physics_hz:g} s)"
+            )
         if config.deadband_rad < 0 or config.backlash_rad < 0:
-            raise SettingsError(f"servo deadband {config.deadband_rad} and backlash {config.backlash_rad} rad must not be negative")
+            raise SettingsError(
+                f"servo deadband {config.deadband_rad} and backlash {config.backlash_rad} rad must not be negative"
+            )
         self.world, self.delay, self.deadband = world, int(round(steps)), config.deadband_rad
         self.line, self.half_play = config.torque_speed_line, config.backlash_rad / 2
         self.bandwidth, self.dt = config.servo_bandwidth, 1.0 / config.physics_hz
@@ -381,7 +433,8 @@ class _Servos:
         motor, contact, bandwidth = self.motor, self.contact, self.bandwidth
         targets, forces = [], []
         for j, (position, velocity, _, torque), held, stall, no_load in zip(
-                range(len(states)), states, self.held.tolist(), self.stall, self.no_load):  # torque: of the step before
+            range(len(states)), states, self.held.tolist(), self.stall, self.no_load
+        ):  # torque: of the step before
             if h > 0:
                 c = contact[j]
                 if c != 0:
@@ -435,7 +488,9 @@ class SimJoints:
     pulses turn its true servos). Noise, when set, is added to the commanded angles before the pulse map, so it
     is clipped as the robot would clip it."""
 
-    def __init__(self, world: World, pulse_map: PulseMap, rng: np.random.Generator, servos: TrueServos | None = None) -> None:
+    def __init__(
+        self, world: World, pulse_map: PulseMap, rng: np.random.Generator, servos: TrueServos | None = None
+    ) -> None:
         if pulse_map.count != len(world.joints):
             raise ValueError(f"{pulse_map.count} pulse mappings for {len(world.joints)} joints")
         self.world, self.pulse_map, self.rng, self.count, self.servos = world, pulse_map, rng, pulse_map.count, servos
@@ -445,7 +500,9 @@ class SimJoints:
     def command(self, angles: np.ndarray) -> None:
         if self.noise_rad > 0:
             angles = angles + self.rng.normal(0.0, self.noise_rad, angles.shape)
-        self.targets = self.pulse_map.told(angles) if self.servos is None else self.servos.angles(self.pulse_map.pulses(angles))
+        self.targets = (
+            self.pulse_map.told(angles) if self.servos is None else self.servos.angles(self.pulse_map.pulses(angles))
+        )
         self.world.set_targets(self.targets)
 
 

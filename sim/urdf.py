@@ -37,8 +37,12 @@ def to_urdf(geometry: Geometry) -> str:
         ET.SubElement(inertial, "mass", value=f"{link.mass:.9g}")
         i = link.inertia()
         ET.SubElement(
-            inertial, "inertia",
-            **{f"i{a}{b}": _numbers([i["xyz".index(a), "xyz".index(b)]]) for a, b in ("xx", "xy", "xz", "yy", "yz", "zz")},
+            inertial,
+            "inertia",
+            **{
+                f"i{a}{b}": _numbers([i["xyz".index(a), "xyz".index(b)]])
+                for a, b in ("xx", "xy", "xz", "yy", "yz", "zz")
+            },
         )
         for box in link.boxes:
             for tag in ("visual", "collision"):
@@ -54,8 +58,12 @@ def to_urdf(geometry: Geometry) -> str:
         ET.SubElement(element, "child", link=joint.child)
         ET.SubElement(element, "axis", xyz="1 0 0")
         ET.SubElement(
-            element, "limit",
-            lower=f"{joint.lower:.9g}", upper=f"{joint.upper:.9g}", effort=f"{joint.torque:.9g}", velocity=f"{joint.speed:.9g}",
+            element,
+            "limit",
+            lower=f"{joint.lower:.9g}",
+            upper=f"{joint.upper:.9g}",
+            effort=f"{joint.torque:.9g}",
+            velocity=f"{joint.speed:.9g}",
         )
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"

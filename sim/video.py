@@ -38,8 +38,15 @@ class Recorder:
     NEAR, FAR = 0.05, 30.0  # clip planes (m)
     SHADOW = True
 
-    def __init__(self, path: str | Path, direction_deg: float, fps: float = 12.5, size: tuple[int, int] | None = None,
-                 follow_s: float = 0.3, turn_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        direction_deg: float,
+        fps: float = 12.5,
+        size: tuple[int, int] | None = None,
+        follow_s: float = 0.3,
+        turn_s: float = 2.0,
+    ) -> None:
         self.path = Path(path)
         if self.path.suffix.lower() not in (".mp4", ".gif"):
             raise SettingsError(f"{self.path}: video must end in .mp4 or .gif")
@@ -95,8 +102,13 @@ class Recorder:
         """The current camera's RGB image and segmentation mask (body id per pixel) of what `client` (a
         PyBullet client: `World.client`, or a BulletClient) holds."""
         _, _, rgba, _, segmentation = client.getCameraImage(
-            self.width, self.height, _flat(self.view), _flat(self.projection), renderer=pybullet.ER_TINY_RENDERER,
-            shadow=int(self.SHADOW), lightDirection=LIGHT,
+            self.width,
+            self.height,
+            _flat(self.view),
+            _flat(self.projection),
+            renderer=pybullet.ER_TINY_RENDERER,
+            shadow=int(self.SHADOW),
+            lightDirection=LIGHT,
         )
         shape = (self.height, self.width)
         image = np.ascontiguousarray(np.reshape(rgba, (*shape, 4))[:, :, :3], dtype=np.uint8)
@@ -148,7 +160,9 @@ class Recorder:
         marks = image.copy()
         line = np.array([[sx, sy], [sx + self.FAR * u[0], sy + self.FAR * u[1]]])  # as far as the camera sees
         cv2.polylines(marks, self._floor_polylines(line), False, TARGET_RGB, thickness, cv2.LINE_AA)
-        cv2.polylines(marks, self._floor_polylines(np.array(self._path + [(x, y)])), False, PATH_RGB, thickness, cv2.LINE_AA)
+        cv2.polylines(
+            marks, self._floor_polylines(np.array(self._path + [(x, y)])), False, PATH_RGB, thickness, cv2.LINE_AA
+        )
         np.copyto(image, marks, where=floor[:, :, None])
         along = float(np.dot([x - sx, y - sy], u))
         text = f"t = {t:.1f} s   {along:+.2f} m toward the target"
@@ -166,7 +180,9 @@ class Recorder:
         import cv2
 
         if self._writer is None:
-            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (self.width, self.height))
+            self._writer = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (self.width, self.height)
+            )
             if not self._writer.isOpened():
                 raise OutputError(f"{self.path}: OpenCV cannot open an mp4 writer here")
         self._writer.write(image[:, :, ::-1])  # OpenCV wants BGR
@@ -185,8 +201,17 @@ class ChaseRecorder(Recorder):
     """Behind the robot along its smoothed heading, `elevation_deg` above the floor, at a distance that
     frames the robot's reach: a perspective in which a lifted foot shows (and its shadow)."""
 
-    def __init__(self, path: str | Path, direction_deg: float, fps: float = 12.5, size: tuple[int, int] | None = None,
-                 follow_s: float = 0.3, turn_s: float = 2.0, elevation_deg: float = 30.0, fov_deg: float = 45.0) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        direction_deg: float,
+        fps: float = 12.5,
+        size: tuple[int, int] | None = None,
+        follow_s: float = 0.3,
+        turn_s: float = 2.0,
+        elevation_deg: float = 30.0,
+        fov_deg: float = 45.0,
+    ) -> None:
         super().__init__(path, direction_deg, fps, size, follow_s, turn_s)
         self.elevation, self.fov = math.radians(elevation_deg), fov_deg
 
@@ -204,8 +229,15 @@ class TopDownRecorder(Recorder):
     SIZE = (320, 320)
     SHADOW = False  # from straight above a shadow shows nothing, and the tiny renderer's shadow map smears
 
-    def __init__(self, path: str | Path, direction_deg: float, fps: float = 12.5, size: tuple[int, int] | None = None,
-                 follow_s: float = 0.3, view_m: float = 1.2) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        direction_deg: float,
+        fps: float = 12.5,
+        size: tuple[int, int] | None = None,
+        follow_s: float = 0.3,
+        view_m: float = 1.2,
+    ) -> None:
         super().__init__(path, direction_deg, fps, size, follow_s)
         self.view_m = view_m
 

@@ -23,7 +23,9 @@ class Config:
     pin_factory."""
 
     pins: tuple[int | str, ...]
-    frequency: float = rule(f"a frequency in Hz whose period holds a {MAX_US:g}-us pulse", lambda v: v > 0 and 1e6 / v > MAX_US, 50.0)
+    frequency: float = rule(
+        f"a frequency in Hz whose period holds a {MAX_US:g}-us pulse", lambda v: v > 0 and 1e6 / v > MAX_US, 50.0
+    )
     pin_factory: Literal["default", "mock"] = "default"  # gpiozero's pins: the Pi's own, or MockFactory's (a dry run)
     source: str = field(default="robotd.toml", init=False, compare=False)
 
@@ -50,7 +52,14 @@ class Config:
 class GpioServos(ServoBank):
     def __init__(self, pins: Sequence[int | str], frame_width_s: float = 0.02, pin_factory=None) -> None:
         self.servos = [
-            Servo(pin, initial_value=None, min_pulse_width=MIN_US * 1e-6, max_pulse_width=MAX_US * 1e-6, frame_width=frame_width_s, pin_factory=pin_factory)
+            Servo(
+                pin,
+                initial_value=None,
+                min_pulse_width=MIN_US * 1e-6,
+                max_pulse_width=MAX_US * 1e-6,
+                frame_width=frame_width_s,
+                pin_factory=pin_factory,
+            )
             for pin in pins
         ]  # initial_value=None: no pulse until the first write, so nothing moves at start-up
         self.count = len(self.servos)

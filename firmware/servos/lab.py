@@ -43,7 +43,9 @@ class Config:
     robotd.toml runs in the lab by changing the driver table alone; the pulses travel in hinge order), address
     ("HOST:PORT", the arena's servo socket for this robot), robot (its name in the arena)."""
 
-    channels: tuple[int, ...] = rule("a servo board channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v))
+    channels: tuple[int, ...] = rule(
+        "a servo board channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v)
+    )
     address: str = rule('HOST:PORT (the lab arena\'s servo socket, e.g. "127.0.0.1:40123")', _host_port)
     robot: str = rule("the robot's name in the lab arena", lambda v: bool(v.strip()))
     source: str = field(default="robotd.toml", init=False, compare=False)
@@ -73,17 +75,23 @@ class Config:
         try:
             sock = socket.create_connection((self.host, self.port), timeout=CONNECT_S)
         except OSError as exc:
-            raise ConfigError(f"{self.source}: field 'driver.address': cannot reach the lab arena at {address} ({exc.strerror or exc}); "
-                              f"is `robotctl lab` running?") from None
+            raise ConfigError(
+                f"{self.source}: field 'driver.address': cannot reach the lab arena at {address} ({exc.strerror or exc}); "
+                f"is `robotctl lab` running?"
+            ) from None
         try:
             sock.sendall(encode(REQUEST, servo_frame(ServoHello(self.robot, len(self.channels)))))
             answer = _reply(sock)
         except OSError as exc:
             sock.close()
-            raise ConfigError(f"{self.source}: field 'driver.address': the lab arena at {address} did not answer hello ({exc.strerror or exc})") from None
+            raise ConfigError(
+                f"{self.source}: field 'driver.address': the lab arena at {address} did not answer hello ({exc.strerror or exc})"
+            ) from None
         if answer.get("ok") is not True:
             sock.close()
-            raise ConfigError(f"{self.source}: field 'driver.robot': the lab arena at {address} refused robot {self.robot!r}: {answer.get('error')}")
+            raise ConfigError(
+                f"{self.source}: field 'driver.robot': the lab arena at {address} refused robot {self.robot!r}: {answer.get('error')}"
+            )
         sock.settimeout(SEND_S)
         return LabServos(sock, len(self.channels), address)
 
@@ -132,4 +140,3 @@ class LabServos(ServoBank):
             pass  # the arena is gone, and with it every servo it powered: nothing is left to relax
         finally:
             self.sock.close()
-

@@ -27,9 +27,13 @@ MIN_HZ, MAX_HZ = 24.0, 1526.0  # the prescaler's range with the internal 25 MHz 
 class Config:
     """`[driver] type = "pca9685"`: channels (one per hinge, hinge order), address, frequency, i2c_bus."""
 
-    channels: tuple[int, ...] = rule("a PCA9685 channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v))
+    channels: tuple[int, ...] = rule(
+        "a PCA9685 channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v)
+    )
     address: int = rule("a 7-bit I2C device address (0x03..0x77)", lambda v: 0x03 <= v <= 0x77, 0x40)
-    frequency: float = rule(f"a frequency in the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz", lambda v: MIN_HZ <= v <= MAX_HZ, 50.0)
+    frequency: float = rule(
+        f"a frequency in the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz", lambda v: MIN_HZ <= v <= MAX_HZ, 50.0
+    )
     i2c_bus: int = rule("a bus number (/dev/i2c-N)", lambda v: v >= 0, 1)
     source: str = field(default="robotd.toml", init=False, compare=False)  # the file, for errors when the bank opens
 
@@ -76,8 +80,10 @@ class Pca9685Servos(ServoBank):
         """The OFF count of a pulse; a pulse the chip cannot produce (not within one period) is refused."""
         counts = round(pulse_us * 4096 / self.period_us)
         if not 1 <= counts <= 4095:
-            raise ValueError(f"pulse {pulse_us} us is outside what the PCA9685 produces at {self.pca.frequency:g} Hz "
-                             f"(0 to {self.period_us:.0f} us)")
+            raise ValueError(
+                f"pulse {pulse_us} us is outside what the PCA9685 produces at {self.pca.frequency:g} Hz "
+                f"(0 to {self.period_us:.0f} us)"
+            )
         return counts
 
     def write(self, pulses_us: Sequence[float]) -> None:

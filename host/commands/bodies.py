@@ -22,14 +22,18 @@ def robots(modules: str | None, as_json: bool) -> None:
         return
     click.echo(f"{'name':<10}{'bricks':>7}{'hinges':>7}{'couplings':>10}{'weights':>8}{'mass kg':>9}")
     for r in rows:
-        click.echo(f"{r['name']:<10}{r['bricks']:>7}{r['hinges']:>7}{r['couplings']:>10}{r['weights']:>8}{r['mass_kg']:>9.3f}")
+        click.echo(
+            f"{r['name']:<10}{r['bricks']:>7}{r['hinges']:>7}{r['couplings']:>10}{r['weights']:>8}{r['mass_kg']:>9.3f}"
+        )
 
 
 @click.command()
 @click.argument("body")
 @modules_option
 @click.option("--json", "as_json", is_flag=True, help="Print the documented JSON object (README, 'robotctl inspect').")
-@click.option("--urdf", "urdf_path", type=click.Path(dir_okay=False, path_type=Path), help="Also export the body as URDF.")
+@click.option(
+    "--urdf", "urdf_path", type=click.Path(dir_okay=False, path_type=Path), help="Also export the body as URDF."
+)
 def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | None) -> None:
     """Show a body (suite name or YAML path): modules, hinges, couplings, weights, mass."""
     loaded = load_body(body)
@@ -45,7 +49,9 @@ def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | Non
         return
     counts = info["counts"]
     click.echo(f"{info['name']} ({info['source']}), module set {info['module_set']}, {info['mass_kg']:.3f} kg")
-    click.echo(f"  {counts['modules']} modules: {counts['bricks']} bricks, {counts['hinges']} hinges; fingerprint {info['fingerprint']}")
+    click.echo(
+        f"  {counts['modules']} modules: {counts['bricks']} bricks, {counts['hinges']} hinges; fingerprint {info['fingerprint']}"
+    )
     click.echo("  hinges (oscillator order):")
     for h in info["hinges"]:
         click.echo(f"    {h['index']:>2}  {h['id']:<16} cell {tuple(h['cell'])!s:<9} {h['joint']}")

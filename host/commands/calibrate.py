@@ -22,7 +22,9 @@ def calibrate() -> None:
 
 @calibrate.command()
 @click.argument("robot", required=False)
-@click.option("--hinge", help="Redo only this hinge (its id, as `robotctl inspect` lists it); the others keep their values.")
+@click.option(
+    "--hinge", help="Redo only this hinge (its id, as `robotctl inspect` lists it); the others keep their values."
+)
 @registry_option
 def servos(robot: str | None, hinge: str | None, registry: Path | None) -> None:
     """Interactive wizard: per hinge of ROBOT (default: the registry's default robot) the straight position,
@@ -54,10 +56,14 @@ def servos(robot: str | None, hinge: str | None, registry: Path | None) -> None:
 
 def _in_the_lab(lab: dict, robot: str) -> str:
     """How to judge "straight" on a virtual lab's robot, and whether it stands as it should for the wizard."""
-    judge = (f"judge straight by the hinge angles in {lab['folder']}/status.json (robots.{robot}.hinges, radians: 0 is "
-             f"straight), as a person judges by eye")
+    judge = (
+        f"judge straight by the hinge angles in {lab['folder']}/status.json (robots.{robot}.hinges, radians: 0 is "
+        f"straight), as a person judges by eye"
+    )
     if lab.get("stand"):
         return f"{robot} is a virtual lab's robot, on a stand (limbs free): {judge}."
-    return (f"{robot} is a virtual lab's robot standing on the floor: its limbs bear its weight and push it about while you "
-            f"nudge them. Calibrate on a stand: stop the lab (robotctl lab stop) and start it again with --stand (its "
-            f"state, calibration included, stays in its folder); then {judge}.")
+    return (
+        f"{robot} is a virtual lab's robot standing on the floor: its limbs bear its weight and push it about while you "
+        f"nudge them. Calibrate on a stand: stop the lab (robotctl lab stop) and start it again with --stand (its "
+        f"state, calibration included, stays in its folder); then {judge}."
+    )

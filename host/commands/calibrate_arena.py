@@ -30,13 +30,39 @@ def _frames(camera: str | None, images: tuple[Path, ...], video: Path | None, co
 
 
 @click.command()
-@click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("arena.toml"), show_default=True,
-              help="The arena file: its floor markers locate the camera.")
+@click.option(
+    "--arena",
+    "arena_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("arena.toml"),
+    show_default=True,
+    help="The arena file: its floor markers locate the camera.",
+)
 @click.option("--camera", help="Camera index or URL.")
-@click.option("--image", "images", multiple=True, type=click.Path(dir_okay=False, path_type=Path), help="An image of the arena (repeatable).")
-@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the arena (its first frames are used).")
-@click.option("--frames", "count", type=click.IntRange(min=1), default=10, show_default=True, help="Frames to average from a camera or video.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), help="Where to save the pose (default: ARENA.pose.toml beside the arena file).")
+@click.option(
+    "--image",
+    "images",
+    multiple=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="An image of the arena (repeatable).",
+)
+@click.option(
+    "--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the arena (its first frames are used)."
+)
+@click.option(
+    "--frames",
+    "count",
+    type=click.IntRange(min=1),
+    default=10,
+    show_default=True,
+    help="Frames to average from a camera or video.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Where to save the pose (default: ARENA.pose.toml beside the arena file).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def arena(arena_path, camera, images, video, count, output, as_json) -> None:
     """Solve the camera's pose from every floor marker, report each one's residual (mm), save it for the tracker."""
@@ -54,9 +80,15 @@ def arena(arena_path, camera, images, video, count, output, as_json) -> None:
         echo_json({"saved": str(output), **solution.to_dict()})
         return
     centre = solution.pose.centre
-    click.echo(f"camera at x {centre[0]:+.3f} y {centre[1]:+.3f} m, {centre[2]:.3f} m above the floor; focal length "
-               f"{solution.intrinsics.focal_px:.1f} px" + (f" (estimated from the floor, +-{solution.focal_uncertainty:.1%})"
-                                                           if solution.self_calibrated else " (from the camera calibration)"))
+    click.echo(
+        f"camera at x {centre[0]:+.3f} y {centre[1]:+.3f} m, {centre[2]:.3f} m above the floor; focal length "
+        f"{solution.intrinsics.focal_px:.1f} px"
+        + (
+            f" (estimated from the floor, +-{solution.focal_uncertainty:.1%})"
+            if solution.self_calibrated
+            else " (from the camera calibration)"
+        )
+    )
     click.echo("floor marker   residual (mm)")
     for marker_id, residual in solution.residuals_mm.items():
         flag = "   <- check its position, size or the camera model" if residual > MAX_RESIDUAL_MM else ""

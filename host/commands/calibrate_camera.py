@@ -19,8 +19,12 @@ from .common import echo_json
 def board_options(f):
     """The ChArUco board: a board TOML and/or its fields (the defaults are BoardSpec's)."""
     options = (
-        click.option("--board", "board_file", type=click.Path(dir_okay=False, path_type=Path),
-                     help="Board TOML (squares_x, squares_y, square_m, marker_m, dictionary); the options below override it."),
+        click.option(
+            "--board",
+            "board_file",
+            type=click.Path(dir_okay=False, path_type=Path),
+            help="Board TOML (squares_x, squares_y, square_m, marker_m, dictionary); the options below override it.",
+        ),
         click.option("--squares", help="Board squares across x down, e.g. 7x5 (default 7x5)."),
         click.option("--square-m", type=float, help="Board square side in metres (default 0.04)."),
         click.option("--marker-m", type=float, help="Board marker side in metres (default 0.03)."),
@@ -31,16 +35,22 @@ def board_options(f):
     return f
 
 
-def board_spec(board_file: Path | None, squares: str | None, square_m: float | None, marker_m: float | None, dictionary: str | None):
+def board_spec(
+    board_file: Path | None, squares: str | None, square_m: float | None, marker_m: float | None, dictionary: str | None
+):
     from ...calibration.charuco import BoardSpec, load_board_spec
 
     spec = load_board_spec(board_file) if board_file else BoardSpec()
-    changes = {k: v for k, v in (("square_m", square_m), ("marker_m", marker_m), ("dictionary", dictionary)) if v is not None}
+    changes = {
+        k: v for k, v in (("square_m", square_m), ("marker_m", marker_m), ("dictionary", dictionary)) if v is not None
+    }
     if squares is not None:
         try:
             x, y = (int(v) for v in squares.lower().split("x"))
         except ValueError:
-            raise click.BadParameter(f"{squares!r} is not squares across x down, e.g. 7x5", param_hint="--squares") from None
+            raise click.BadParameter(
+                f"{squares!r} is not squares across x down, e.g. 7x5", param_hint="--squares"
+            ) from None
         changes.update(squares_x=x, squares_y=y)
     return replace(spec, **changes)
 
@@ -48,6 +58,7 @@ def board_spec(board_file: Path | None, squares: str | None, square_m: float | N
 def _stdin_commands() -> queue.Queue:
     """Lines typed on stdin ("" for Enter, "q"), then "eof", from a background thread."""
     commands: queue.Queue = queue.Queue()
+
     def read() -> None:
         for line in sys.stdin:
             commands.put(line.strip().lower())
@@ -77,13 +88,17 @@ def _print_result(result, output: Path, limit: float) -> None:
     m, d = result.intrinsics.matrix, result.intrinsics.distortion.ravel()
     width, height = result.intrinsics.image_size
     std = result.intrinsics_std
-    click.echo(f"{output}: {width} x {height} pixels, {result.views_used} views ({result.corners_used} corners), "
-               f"RMS reprojection error {result.rms_px:.3f} px (limit {limit:g} px)")
+    click.echo(
+        f"{output}: {width} x {height} pixels, {result.views_used} views ({result.corners_used} corners), "
+        f"RMS reprojection error {result.rms_px:.3f} px (limit {limit:g} px)"
+    )
     click.echo(f"  focal       fx {m[0, 0]:.1f} +- {std[0]:.1f}  fy {m[1, 1]:.1f} +- {std[1]:.1f} px")
     click.echo(f"  centre      cx {m[0, 2]:.1f} +- {std[2]:.1f}  cy {m[1, 2]:.1f} +- {std[3]:.1f} px")
     click.echo("  distortion  " + "  ".join(f"{name} {v:+.4f}" for name, v in zip(("k1", "k2", "p1", "p2", "k3"), d)))
     band = sum(result.coverage.band_reached.values())
-    click.echo(f"  coverage    {result.coverage.fraction:.0%} of the image's cells, corners near {band} of its 4 corners")
+    click.echo(
+        f"  coverage    {result.coverage.fraction:.0%} of the image's cells, corners near {band} of its 4 corners"
+    )
     click.echo("  worst views " + ", ".join(f"{name} {e:.3f} px" for name, e in result.worst_views()))
     if result.unusable:
         click.echo(f"  not used    {', '.join(result.unusable)} (too few corners)")
@@ -91,18 +106,58 @@ def _print_result(result, output: Path, limit: float) -> None:
 
 @click.command("camera")
 @click.option("--camera", "camera_source", help="Live camera index or URL: Enter grabs a view, q and Enter finishes.")
-@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the board moved around the view.")
-@click.option("--images", type=click.Path(file_okay=False, path_type=Path), help="A folder of images of the board (png, jpg, bmp, tif).")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("camera.toml"), show_default=True,
-              help="The intrinsics file to write (arena.toml's `camera` names it).")
+@click.option(
+    "--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the board moved around the view."
+)
+@click.option(
+    "--images",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="A folder of images of the board (png, jpg, bmp, tif).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("camera.toml"),
+    show_default=True,
+    help="The intrinsics file to write (arena.toml's `camera` names it).",
+)
 @board_options
-@click.option("--max-rms", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
-              help="Refuse a calibration whose RMS reprojection error (pixels) is larger.")
-@click.option("--max-views", type=click.IntRange(min=1), default=40, show_default=True, help="Video and live camera: at most this many views.")
-@click.option("--interval", type=click.FloatRange(min=0), help="Live camera: grab a view every this many seconds instead of on Enter.")
+@click.option(
+    "--max-rms",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Refuse a calibration whose RMS reprojection error (pixels) is larger.",
+)
+@click.option(
+    "--max-views",
+    type=click.IntRange(min=1),
+    default=40,
+    show_default=True,
+    help="Video and live camera: at most this many views.",
+)
+@click.option(
+    "--interval",
+    type=click.FloatRange(min=0),
+    help="Live camera: grab a view every this many seconds instead of on Enter.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the calibration as JSON.")
-def camera(camera_source, video, images, output, board_file, squares, square_m, marker_m, board_dictionary, max_rms, max_views,
-           interval, as_json) -> None:
+def camera(
+    camera_source,
+    video,
+    images,
+    output,
+    board_file,
+    squares,
+    square_m,
+    marker_m,
+    board_dictionary,
+    max_rms,
+    max_views,
+    interval,
+    as_json,
+) -> None:
     """Calibrate the camera (focal length, principal point, distortion) from views of a ChArUco board;
     writes camera.toml for the arena file's `camera` or `--intrinsics`."""
     from ...calibration import camera_views
@@ -121,35 +176,76 @@ def camera(camera_source, video, images, output, board_file, squares, square_m, 
         views = camera_views.views_from_video(video, detector, max_views, progress)
     else:
         how = f"a view every {interval:g} s" if interval is not None else "a view each time you press Enter"
-        click.echo(f"Move the board over the whole view, tilted every way; grabbing {how}; q and Enter to finish.", err=True)
+        click.echo(
+            f"Move the board over the whole view, tilted every way; grabbing {how}; q and Enter to finish.", err=True
+        )
         with open_source(camera=camera_source) as source:
-            views = camera_views.views_from_camera(source.frames(), detector, _stdin_commands(), interval, max_views,
-                                                   source.name, progress)
+            views = camera_views.views_from_camera(
+                source.frames(), detector, _stdin_commands(), interval, max_views, source.name, progress
+            )
     result = calibrate(views.views, views.image_size, spec, max_rms, source=views.description)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(result.camera_toml(spec))
     for warning in result.coverage.warnings():
         click.echo(f"warning: {warning}", err=True)
     if as_json:
-        echo_json({"schema": "robotctl/camera-calibration", "version": 1, "output": str(output), "source": views.description,
-                   "board": asdict(spec), "max_rms_px": max_rms, **result.to_dict()})
+        echo_json(
+            {
+                "schema": "robotctl/camera-calibration",
+                "version": 1,
+                "output": str(output),
+                "source": views.description,
+                "board": asdict(spec),
+                "max_rms_px": max_rms,
+                **result.to_dict(),
+            }
+        )
     else:
         _print_result(result, output, max_rms)
 
 
 @click.command("markers")
-@click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="An arena file: its floor markers and robot marker get a sheet each.")
-@click.option("--robot-marker", "robot_ids", type=click.IntRange(min=0), multiple=True,
-              help="Another robot's marker id (a registry marker_id), at the arena's robot marker size; repeatable.")
+@click.option(
+    "--arena",
+    "arena_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="An arena file: its floor markers and robot marker get a sheet each.",
+)
+@click.option(
+    "--robot-marker",
+    "robot_ids",
+    type=click.IntRange(min=0),
+    multiple=True,
+    help="Another robot's marker id (a registry marker_id), at the arena's robot marker size; repeatable.",
+)
 @click.option("--no-board", is_flag=True, help="Leave out the ChArUco calibration board.")
 @board_options
-@click.option("--format", "fmt", type=click.Choice(["pdf", "png"]), default="pdf", show_default=True,
-              help="One PDF with a page per sheet, or a PNG file per sheet.")
-@click.option("--dpi", type=click.IntRange(min=72, max=2400), default=300, show_default=True, help="PNG resolution, stored in the files.")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("markers"), show_default=True,
-              help="Folder for the sheets.")
-def markers(arena_path, robot_ids, no_board, board_file, squares, square_m, marker_m, board_dictionary, fmt, dpi, output) -> None:
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["pdf", "png"]),
+    default="pdf",
+    show_default=True,
+    help="One PDF with a page per sheet, or a PNG file per sheet.",
+)
+@click.option(
+    "--dpi",
+    type=click.IntRange(min=72, max=2400),
+    default=300,
+    show_default=True,
+    help="PNG resolution, stored in the files.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("markers"),
+    show_default=True,
+    help="Folder for the sheets.",
+)
+def markers(
+    arena_path, robot_ids, no_board, board_file, squares, square_m, marker_m, board_dictionary, fmt, dpi, output
+) -> None:
     """Printable sheets at true scale: the ChArUco board for `calibrate camera` and the arena's markers."""
     from ...calibration import sheets as sheets_module
     from ...calibration.arena import load_arena
@@ -158,7 +254,11 @@ def markers(arena_path, robot_ids, no_board, board_file, squares, square_m, mark
         raise click.UsageError("--robot-marker needs --arena (the robot marker's size and dictionary)")
     if no_board and arena_path is None:
         raise click.UsageError("nothing to print: --no-board without --arena")
-    sheets = [] if no_board else [sheets_module.board_sheet(board_spec(board_file, squares, square_m, marker_m, board_dictionary))]
+    sheets = (
+        []
+        if no_board
+        else [sheets_module.board_sheet(board_spec(board_file, squares, square_m, marker_m, board_dictionary))]
+    )
     if arena_path is not None:
         sheets += sheets_module.arena_sheets(load_arena(arena_path), robot_ids)
     pages = [f"{s.title}, {s.size_m[0] * 1000:g} x {s.size_m[1] * 1000:g} mm on {s.page()[0]}" for s in sheets]

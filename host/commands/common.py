@@ -49,7 +49,9 @@ class _Positive(click.ParamType):
 
 SECONDS = _Positive(float, "seconds")
 EVALUATIONS = _Positive(int, "evaluations")
-ROBOT = click.argument("robot", required=False, metavar="[ROBOT]")  # a registry robot; none: its default, or its only one
+ROBOT = click.argument(
+    "robot", required=False, metavar="[ROBOT]"
+)  # a registry robot; none: its default, or its only one
 
 
 def echo_json(data) -> None:

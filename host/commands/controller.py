@@ -23,14 +23,31 @@ def controller() -> None:
 
 @controller.command("new")
 @click.argument("body")
-@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees, counter-clockwise from forward.")
+@click.option(
+    "--direction", type=DIRECTION, required=True, help="Target direction in degrees, counter-clockwise from forward."
+)
 @click.option("--random", "use_random", is_flag=True, help="Uniform random weights in [-1.5, 1.5] (needs --seed).")
 @click.option("--seed", type=int, help="Seed for --random.")
 @click.option("--weights", help="Comma-separated weights in the layout order of 'robotctl inspect BODY'.")
 @click.option("--rate", type=float, default=50.0, show_default=True, help="Control rate in Hz.")
 @modules_option
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, help="The controller file to write.")
-def new(body: str, direction: float, use_random: bool, seed: int | None, weights: str | None, rate: float, modules: str | None, output: Path) -> None:
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="The controller file to write.",
+)
+def new(
+    body: str,
+    direction: float,
+    use_random: bool,
+    seed: int | None,
+    weights: str | None,
+    rate: float,
+    modules: str | None,
+    output: Path,
+) -> None:
     """Write a controller file for BODY."""
     if use_random == (weights is not None):
         raise click.UsageError("give exactly one of --random (with --seed) or --weights")
@@ -44,7 +61,9 @@ def new(body: str, direction: float, use_random: bool, seed: int | None, weights
         try:
             values = np.array([float(v) for v in weights.split(",")])
         except ValueError:
-            raise click.BadParameter(f"{weights!r} is not a comma-separated list of numbers", param_hint="--weights") from None
+            raise click.BadParameter(
+                f"{weights!r} is not a comma-separated list of numbers", param_hint="--weights"
+            ) from None
         learner = "manual"
     made = Controller(
         topology=topo,
@@ -57,7 +76,7 @@ def new(body: str, direction: float, use_random: bool, seed: int | None, weights
             "seed": seed,
             "evaluation": None,
             "sim_fitness": None,
-            "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "tool": f"robotctl {version('robotctl')}",
         },
     )

@@ -18,10 +18,18 @@ def db() -> None:
 
 @db.command("export")
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--db", "db_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("results.sqlite"),
-              show_default=True, help="Results database to export from.")
+@click.option(
+    "--db",
+    "db_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=Path("results.sqlite"),
+    show_default=True,
+    help="Results database to export from.",
+)
 @click.option("--run", "run_ids", multiple=True, help="A run id to export (repeatable; default: every run).")
-@click.option("--no-trajectories", is_flag=True, help="Leave out the evaluations' trajectories (a fraction of the size).")
+@click.option(
+    "--no-trajectories", is_flag=True, help="Leave out the evaluations' trajectories (a fraction of the size)."
+)
 @click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
 def export(out: Path, db_path: Path, run_ids: tuple[str, ...], no_trajectories: bool, as_json: bool) -> None:
     """Write runs and their evaluations to OUT (gzipped JSON lines, e.g. runs.jsonl.gz)."""
@@ -36,14 +44,22 @@ def export(out: Path, db_path: Path, run_ids: tuple[str, ...], no_trajectories: 
     if as_json:
         echo_json({"out": str(out), **written})
     else:
-        click.echo(f"{out}: {written['runs']} runs, {written['evaluations']} evaluations, {written['bytes'] / 1e6:.2f} MB"
-                   + (" (no trajectories)" if no_trajectories else ""))
+        click.echo(
+            f"{out}: {written['runs']} runs, {written['evaluations']} evaluations, {written['bytes'] / 1e6:.2f} MB"
+            + (" (no trajectories)" if no_trajectories else "")
+        )
 
 
 @db.command()
 @click.argument("exports", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--db", "db_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True,
-              help="Results database to merge into (made if missing).")
+@click.option(
+    "--db",
+    "db_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("results.sqlite"),
+    show_default=True,
+    help="Results database to merge into (made if missing).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print what was merged as JSON.")
 def merge(exports: tuple[Path, ...], db_path: Path, as_json: bool) -> None:
     """Add the runs of EXPORTS (from `robotctl db export`) to --db: each file whole or, on a conflict, not at all."""
@@ -57,8 +73,10 @@ def merge(exports: tuple[Path, ...], db_path: Path, as_json: bool) -> None:
             counts = merge_runs(store, path)
             results.append({"export": str(path), **counts})
             if not as_json:
-                click.echo(f"{path}: {counts['runs_added']} runs added ({counts['runs_present']} already there), "
-                           f"{counts['evaluations_added']} evaluations added ({counts['evaluations_present']} already there)")
+                click.echo(
+                    f"{path}: {counts['runs_added']} runs added ({counts['runs_present']} already there), "
+                    f"{counts['evaluations_added']} evaluations added ({counts['evaluations_present']} already there)"
+                )
     finally:
         store.close()
     if as_json:

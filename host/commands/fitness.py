@@ -16,12 +16,16 @@ def print_score(s: Score) -> None:
     click.echo(f"fitness    {s.fitness:.4f}")
     click.echo(f"speed      {s.speed_m_per_min:.3f} m/min along {s.direction_deg:g} deg")
     click.echo(f"deviation  {s.deviation_deg:.1f} deg")
-    click.echo(f"distance   {s.distance_m:.3f} m along the target, path {s.path_length_m:.3f} m, displacement {s.displacement_m:.3f} m in {s.duration_s:.1f} s")
+    click.echo(
+        f"distance   {s.distance_m:.3f} m along the target, path {s.path_length_m:.3f} m, displacement {s.displacement_m:.3f} m in {s.duration_s:.1f} s"
+    )
 
 
 @click.command()
 @click.argument("trajectory", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees relative to the start heading.")
+@click.option(
+    "--direction", type=DIRECTION, required=True, help="Target direction in degrees relative to the start heading."
+)
 @click.option("--heading", type=float, help="Start heading in degrees (default: the first row's yaw, else 0 = +x).")
 @click.option("--json", "as_json", is_flag=True, help="Print the score as JSON.")
 def fitness(trajectory: Path, direction: float, heading: float | None, as_json: bool) -> None:

@@ -10,9 +10,14 @@ import click
 
 from ...core.body import SUITE, load_body
 
-DIR_OPTION = click.option("--dir", "folder", type=click.Path(file_okay=False, path_type=Path), default=None,
-                          help="The lab folder: robots.toml, tokens, each robot's robotd.toml, state and log (default: the "
-                               "current folder if a lab runs there, else ./lab).")
+DIR_OPTION = click.option(
+    "--dir",
+    "folder",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="The lab folder: robots.toml, tokens, each robot's robotd.toml, state and log (default: the "
+    "current folder if a lab runs there, else ./lab).",
+)
 
 
 def _folder(given: Path | None) -> Path:
@@ -40,15 +45,28 @@ def lab() -> None:
 @lab.command()
 @click.argument("bodies", nargs=-1, metavar="[BODY]...")
 @DIR_OPTION
-@click.option("--gap", default="default", show_default=True,
-              help="The robots' hidden hardware truth: default (neutral errors, flipped servos, the servo model's deadband, "
-                   "backlash, latency and torque-speed line, friction and mass off the spec), none (exactly as the simulator "
-                   "models them), or a TOML file of those settings (docs/lab.md).")
+@click.option(
+    "--gap",
+    default="default",
+    show_default=True,
+    help="The robots' hidden hardware truth: default (neutral errors, flipped servos, the servo model's deadband, "
+    "backlash, latency and torque-speed line, friction and mass off the spec), none (exactly as the simulator "
+    "models them), or a TOML file of those settings (docs/lab.md).",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the hidden servo truth.")
-@click.option("--camera-port", type=click.IntRange(0, 65535), default=8181, show_default=True,
-              help="The virtual camera's MJPEG stream port on 127.0.0.1 (0: any free port); trials open it with --camera URL.")
-@click.option("--stand", is_flag=True, help="Every robot on a stand: its core held in the air, limbs free (to calibrate the servos); "
-                                          "the robots' state, calibration included, stays in --dir for the next lab.")
+@click.option(
+    "--camera-port",
+    type=click.IntRange(0, 65535),
+    default=8181,
+    show_default=True,
+    help="The virtual camera's MJPEG stream port on 127.0.0.1 (0: any free port); trials open it with --camera URL.",
+)
+@click.option(
+    "--stand",
+    is_flag=True,
+    help="Every robot on a stand: its core held in the air, limbs free (to calibrate the servos); "
+    "the robots' state, calibration included, stays in --dir for the next lab.",
+)
 def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_port: int, stand: bool) -> None:
     """Start a lab of BODY robots (suite names or body YAML files; default spider9) in --dir, until Ctrl-C or
     `robotctl lab stop`."""
@@ -59,7 +77,9 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
     folder = _folder(folder)
     settings = load_gap(gap)
     loaded = [(load_body(b), b if b in SUITE else str(Path(b).resolve())) for b in bodies or ("spider9",)]
-    session = Lab(folder, loaded, settings, gap, BoardSpec().board(), seed, camera_port, stand=stand)  # the default board
+    session = Lab(
+        folder, loaded, settings, gap, BoardSpec().board(), seed, camera_port, stand=stand
+    )  # the default board
     stop = threading.Event()
     handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)}
     for signum in (signal.SIGINT, signal.SIGTERM):
@@ -69,17 +89,28 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
         session.start()
         click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}{', robots on stands' if stand else ''}):")
         for name in session.names:
-            click.echo(f"  {name:<12} robotd pid {session.processes[name].pid}, link socket://127.0.0.1:{session.ports[name]}, "
-                       f"servo socket 127.0.0.1:{session.servo_ports[name]}, config {session.folder / name / 'robotd.toml'}")
-        click.echo(f"  camera       {session.camera_url} (1280x960, {session.fps:g} fps; robot marker ids: "
-                   + ", ".join(f"{n} {i}" for n, i in session.marker_ids.items()) + ")")
-        click.echo(f"  board        {session.board_url} (the ChArUco board at {len(session.board_poses)} poses, 1 s each: "
-                   f"robotctl calibrate camera --camera URL --interval 1)")
-        click.echo("files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
-                   "status.json; lab.json (written now: the lab is ready)")
-        click.echo(f"run robotctl from {session.folder} (cd there): robotctl status {session.names[0]}; "
-                   f"robotctl trial {session.names[0]} --direction 0 (the lab's camera is the default there); "
-                   f"robotctl lab reset (every robot back to its start place, between trials); robotctl lab stop (or Ctrl-C here)")
+            click.echo(
+                f"  {name:<12} robotd pid {session.processes[name].pid}, link socket://127.0.0.1:{session.ports[name]}, "
+                f"servo socket 127.0.0.1:{session.servo_ports[name]}, config {session.folder / name / 'robotd.toml'}"
+            )
+        click.echo(
+            f"  camera       {session.camera_url} (1280x960, {session.fps:g} fps; robot marker ids: "
+            + ", ".join(f"{n} {i}" for n, i in session.marker_ids.items())
+            + ")"
+        )
+        click.echo(
+            f"  board        {session.board_url} (the ChArUco board at {len(session.board_poses)} poses, 1 s each: "
+            f"robotctl calibrate camera --camera URL --interval 1)"
+        )
+        click.echo(
+            "files: robots.toml, arena.toml, camera.toml, <robot>.token, <robot>/robotd.toml, <robot>/robotd.log, "
+            "status.json; lab.json (written now: the lab is ready)"
+        )
+        click.echo(
+            f"run robotctl from {session.folder} (cd there): robotctl status {session.names[0]}; "
+            f"robotctl trial {session.names[0]} --direction 0 (the lab's camera is the default there); "
+            f"robotctl lab reset (every robot back to its start place, between trials); robotctl lab stop (or Ctrl-C here)"
+        )
         session.serve(stop)
     finally:
         session.close()

@@ -47,7 +47,9 @@ class _Bar:
         self.best = float("-inf")
         self.lines = not sys.stderr.isatty()
         self.tenths = 0  # tenths of the run reported so far, off a terminal
-        self.bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True, item_show_func=self._show)
+        self.bar = click.progressbar(
+            length=total, label=label, file=sys.stderr, show_pos=True, item_show_func=self._show
+        )
 
     def _rate(self, done: int) -> float:
         elapsed = time.monotonic() - self.started
@@ -62,8 +64,11 @@ class _Bar:
         if self.lines and progress.done * 10 >= (self.tenths + 1) * self.total:
             self.tenths = progress.done * 10 // self.total
             new = max(0, progress.done - self.already)
-            click.echo(f"{self.label}: {progress.done}/{self.total} evaluations ({new} new), best {self.best:.4f}, "
-                       f"{self._rate(progress.done):.2f} eval/s", err=True)
+            click.echo(
+                f"{self.label}: {progress.done}/{self.total} evaluations ({new} new), best {self.best:.4f}, "
+                f"{self._rate(progress.done):.2f} eval/s",
+                err=True,
+            )
 
     def __enter__(self):
         self.bar.__enter__()
@@ -84,8 +89,10 @@ def one_blas_thread():
 def _check_settings(learner: str, settings: dict, directions: int = 1) -> None:
     """A bad --set is a usage error that names the option; so is --directions for a learner of one direction."""
     if directions > 1 and learner not in MULTI_DIRECTION:
-        raise click.BadParameter(f"{learner} learns one direction at a time; several at once: --learner "
-                                 f"{' or '.join(MULTI_DIRECTION)}", param_hint="--directions")
+        raise click.BadParameter(
+            f"{learner} learns one direction at a time; several at once: --learner {' or '.join(MULTI_DIRECTION)}",
+            param_hint="--directions",
+        )
     try:
         check_settings(learner, settings)
     except SettingsError as exc:
@@ -97,7 +104,9 @@ def _check_output(output: Path, run_id: str, force: bool) -> None:
     `force`); the best of this very run (a resumed or extended one) is simply brought up to date."""
     folder = output.parent if str(output.parent) else Path(".")
     if not folder.is_dir() or not os.access(folder, os.W_OK):
-        raise click.BadParameter(f"{output}: cannot write there ({folder} is not a writable folder)", param_hint="-o/--output")
+        raise click.BadParameter(
+            f"{output}: cannot write there ({folder} is not a writable folder)", param_hint="-o/--output"
+        )
     if not output.exists() or force:
         return
     try:
@@ -106,8 +115,10 @@ def _check_output(output: Path, run_id: str, force: bool) -> None:
         held = None
     if held != run_id:
         what = f"the best of run {held}" if held else "a file that is not a learned controller"
-        raise click.BadParameter(f"{output} holds {what}, not of this run ({run_id}): give --force to overwrite it, "
-                                 f"or another -o", param_hint="-o/--output")
+        raise click.BadParameter(
+            f"{output} holds {what}, not of this run ({run_id}): give --force to overwrite it, or another -o",
+            param_hint="-o/--output",
+        )
 
 
 def _stored(store, runs) -> int:
@@ -147,8 +158,11 @@ def _interrupted(db: Path, runs) -> NoReturn:
     stored = _stored(Store(db), runs) if db.is_file() else 0
     which = f"run {runs[0].run_id}" if len(runs) == 1 else f"{len(runs)} runs"
     ctx = click.get_current_context()
-    click.echo(f"interrupted: {stored} of {sum(spec.evaluations for spec in runs)} evaluations stored in {db} ({which}); "
-               f"resume with: {_command_line(ctx)}", err=True)
+    click.echo(
+        f"interrupted: {stored} of {sum(spec.evaluations for spec in runs)} evaluations stored in {db} ({which}); "
+        f"resume with: {_command_line(ctx)}",
+        err=True,
+    )
     ctx.exit(130)
 
 
@@ -176,23 +190,39 @@ def _save(controller, output: Path) -> None:
 
 
 def _robust_options(f):
-    f = click.option("--aggregate", type=click.Choice(["mean", "min"]), help="With --robust: a candidate's value, its robots' mean "
-                     "(default) or the worst (learners told fitnesses).")(f)
-    f = click.option("--gap", metavar="NAME|FILE", help="With --robust: the robots' gap, 'default' (the lab's) or a TOML file of "
-                     "gap settings (docs/lab.md), as the servo wizard leaves it.")(f)
+    f = click.option(
+        "--aggregate",
+        type=click.Choice(["mean", "min"]),
+        help="With --robust: a candidate's value, its robots' mean (default) or the worst (learners told fitnesses).",
+    )(f)
+    f = click.option(
+        "--gap",
+        metavar="NAME|FILE",
+        help="With --robust: the robots' gap, 'default' (the lab's) or a TOML file of "
+        "gap settings (docs/lab.md), as the servo wizard leaves it.",
+    )(f)
     f = click.option("--robots", type=click.IntRange(min=1), help="With --robust: robots per candidate (default 2).")(f)
-    return click.option("--robust", is_flag=True, default=None, help="Judge each candidate on robots as built, drawn from the "
-                        "run's seed, not on the nominal one (docs/learning.md).")(f)
+    return click.option(
+        "--robust",
+        is_flag=True,
+        default=None,
+        help="Judge each candidate on robots as built, drawn from the "
+        "run's seed, not on the nominal one (docs/learning.md).",
+    )(f)
 
 
 def _robust(robust: bool | None, robots: int | None, gap: str | None, aggregate: str | None):
     """The options as a `Robust`, or None; one of them without --robust is a usage error naming it."""
     from ...sim.learning.robust import DEFAULT_ROBOTS, Robust
 
-    given = [name for name, value in (("--robots", robots), ("--gap", gap), ("--aggregate", aggregate)) if value is not None]
+    given = [
+        name for name, value in (("--robots", robots), ("--gap", gap), ("--aggregate", aggregate)) if value is not None
+    ]
     if not robust:
         if given:
-            raise click.UsageError(f"{' and '.join(given)}: only for robust learning (how it judges a candidate): add --robust")
+            raise click.UsageError(
+                f"{' and '.join(given)}: only for robust learning (how it judges a candidate): add --robust"
+            )
         return None
     try:
         return Robust.named(robots or DEFAULT_ROBOTS, gap or "default", aggregate or "mean")
@@ -201,9 +231,17 @@ def _robust(robust: bool | None, robots: int | None, gap: str | None, aggregate:
 
 
 def _common_options(f):
-    f = click.option("--cluster", help="Dask scheduler address, or 'local' for a LocalCluster (default: local processes).")(f)
+    f = click.option(
+        "--cluster", help="Dask scheduler address, or 'local' for a LocalCluster (default: local processes)."
+    )(f)
     f = click.option("--workers", type=int, default=os.cpu_count() or 1, show_default=True, help="Worker processes.")(f)
-    f = click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True, help="Results database (SQLite).")(f)
+    f = click.option(
+        "--db",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=Path("results.sqlite"),
+        show_default=True,
+        help="Results database (SQLite).",
+    )(f)
     f = click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds per evaluation.")(f)
     return modules_option(f)
 
@@ -211,21 +249,66 @@ def _common_options(f):
 @click.command()
 @click.argument("body")
 @click.option("--direction", type=DIRECTION, help="Target direction in degrees.")
-@click.option("--directions", callback=lambda ctx, param, value: _directions(value, param, ctx),
-              help="Several, learned at once from the same evaluations (turbo): e.g. 40,20,0,-20,-40.")
+@click.option(
+    "--directions",
+    callback=lambda ctx, param, value: _directions(value, param, ctx),
+    help="Several, learned at once from the same evaluations (turbo): e.g. 40,20,0,-20,-40.",
+)
 @click.option("--learner", type=click.Choice(LEARNERS), required=True, help="The learner (README: which learner when).")
-@click.option("--evaluations", type=EVALUATIONS, default=1500, show_default=True,
-              help="Simulated trials of the run (with --directions: in total, shared by the directions).")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The run's seed: the same seed, the same run.")
-@click.option("--set", "settings", multiple=True, metavar="NAME=VALUE", help="Override a learner setting (repeatable), e.g. alpha=2.")
+@click.option(
+    "--evaluations",
+    type=EVALUATIONS,
+    default=1500,
+    show_default=True,
+    help="Simulated trials of the run (with --directions: in total, shared by the directions).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="The run's seed: the same seed, the same run.",
+)
+@click.option(
+    "--set",
+    "settings",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="Override a learner setting (repeatable), e.g. alpha=2.",
+)
 @_common_options
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=Path("best.json"), show_default=True,
-              help="Best controller file (with --directions: one per direction, best_+40.json, ...).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("best.json"),
+    show_default=True,
+    help="Best controller file (with --directions: one per direction, best_+40.json, ...).",
+)
 @click.option("--force", is_flag=True, help="Overwrite an output file that holds the best of another run.")
 @_robust_options
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def learn(body, direction, directions, learner, evaluations, seed, settings, modules, duration, db, workers, cluster, output, force,
-          robust, robots, gap, aggregate, as_json) -> None:
+def learn(
+    body,
+    direction,
+    directions,
+    learner,
+    evaluations,
+    seed,
+    settings,
+    modules,
+    duration,
+    db,
+    workers,
+    cluster,
+    output,
+    force,
+    robust,
+    robots,
+    gap,
+    aggregate,
+    as_json,
+) -> None:
     """Learn a controller for BODY and a target direction (or several at once); resumes the same run if it
     was interrupted."""
     from ...sim.learning.executors import executor
@@ -235,11 +318,23 @@ def learn(body, direction, directions, learner, evaluations, seed, settings, mod
     if (direction is None) == (directions is None):
         raise click.UsageError("give --direction DEGREES or --directions D1,D2,...")
     together = tuple(directions) if directions else ()
-    spec = RunSpec(body, directions[0] if directions else direction, learner, seed, evaluations, duration, modules,
-                   _settings(settings), together, _robust(robust, robots, gap, aggregate))
+    spec = RunSpec(
+        body,
+        directions[0] if directions else direction,
+        learner,
+        seed,
+        evaluations,
+        duration,
+        modules,
+        _settings(settings),
+        together,
+        _robust(robust, robots, gap, aggregate),
+    )
     spec.config()  # refuses an unknown body before anything is written
     views = spec.views()
-    outputs = [output.with_name(f"{output.stem}_{v.direction:+g}{output.suffix}") for v in views] if together else [output]
+    outputs = (
+        [output.with_name(f"{output.stem}_{v.direction:+g}{output.suffix}") for v in views] if together else [output]
+    )
     try:  # from here on (the learner's import, the checks, the run), Ctrl-C says how to resume
         _check_settings(learner, spec.settings, len(views) if together else 1)
         for view, path in zip(views, outputs):
@@ -249,8 +344,10 @@ def learn(body, direction, directions, learner, evaluations, seed, settings, mod
             resumable(view, store)
         already = _stored(store, [spec])
         if already:
-            click.echo(f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest",
-                       err=True)
+            click.echo(
+                f"resuming run {spec.run_id}: {already} of {evaluations} evaluations are stored; evaluating the rest",
+                err=True,
+            )
         with _Bar(evaluations, spec.label(), already) as bar, executor(workers, cluster) as pool, one_blas_thread():
             best = learn_together(spec, store, pool, Progress(on_update=bar))
     except KeyboardInterrupt:
@@ -259,16 +356,27 @@ def learn(body, direction, directions, learner, evaluations, seed, settings, mod
     for view, path in zip(views, outputs):
         _save(best[view.run_id], path)
         p = best[view.run_id].provenance
-        summaries.append({"run_id": view.run_id, "direction_deg": view.direction, "controller": str(path), "db": str(db),
-                          "evaluation": p["evaluation"], "fitness": p["sim_fitness"], "speed_m_per_min": p["sim_speed_m_per_min"],
-                          "deviation_deg": p["sim_deviation_deg"]})
+        summaries.append(
+            {
+                "run_id": view.run_id,
+                "direction_deg": view.direction,
+                "controller": str(path),
+                "db": str(db),
+                "evaluation": p["evaluation"],
+                "fitness": p["sim_fitness"],
+                "speed_m_per_min": p["sim_speed_m_per_min"],
+                "deviation_deg": p["sim_deviation_deg"],
+            }
+        )
     if as_json:
         echo_json(summaries if together else summaries[0])
         return
     for summary in summaries:
         towards = f" toward {summary['direction_deg']:+g} deg" if together else ""
-        click.echo(f"best of {evaluations}{towards}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} m/min, "
-                   f"deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote {summary['controller']}")
+        click.echo(
+            f"best of {evaluations}{towards}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} m/min, "
+            f"deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote {summary['controller']}"
+        )
 
 
 def _directions(value, param, ctx) -> list[float] | None:
@@ -277,8 +385,9 @@ def _directions(value, param, ctx) -> list[float] | None:
         return None
     angles = [DIRECTION.convert(v.strip(), param, ctx) for v in value.split(",") if v.strip()]
     if len(angles) < 2 or len(set(angles)) != len(angles):
-        raise click.BadParameter(f"{value!r}: give two or more distinct directions, comma-separated (one: --direction)",
-                                 param=param, ctx=ctx)
+        raise click.BadParameter(
+            f"{value!r}: give two or more distinct directions, comma-separated (one: --direction)", param=param, ctx=ctx
+        )
     return angles
 
 
@@ -290,23 +399,62 @@ def _csv(kind):
             return [kind(v) for v in value.split(",") if v.strip()]
         except ValueError:
             raise click.BadParameter(f"{value!r} is not a comma-separated list of {kind.__name__}s") from None
+
     return parse
 
 
 @click.command()
-@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="Grid as TOML (flags override it).")
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Grid as TOML (flags override it).",
+)
 @click.option("--bodies", callback=_csv(str), help="Comma-separated bodies, or 'suite'.")
 @click.option("--directions", callback=_csv(float), help="Comma-separated directions in degrees.")
 @click.option("--learners", callback=_csv(str), help=f"Comma-separated learners ({', '.join(LEARNERS)}).")
-@click.option("--repetitions", type=int, help="Runs per body, direction and learner, seeds FIRST_SEED, FIRST_SEED+1, ... (default 1).")
+@click.option(
+    "--repetitions",
+    type=int,
+    help="Runs per body, direction and learner, seeds FIRST_SEED, FIRST_SEED+1, ... (default 1).",
+)
 @click.option("--evaluations", type=int, help="Simulated trials per run (default 1500, the paper's).")
 @click.option("--first-seed", type=click.IntRange(min=0), help="The first repetition's seed (default 0).")
 @_common_options
-@click.option("--together", is_flag=True, default=None, help="One run per body, learner and seed learning every direction from the same evaluations (turbo).")
+@click.option(
+    "--together",
+    is_flag=True,
+    default=None,
+    help="One run per body, learner and seed learning every direction from the same evaluations (turbo).",
+)
 @_robust_options
-@click.option("-o", "--output", "out", type=click.Path(file_okay=False, path_type=Path), help="Write each run's best controller to this folder.")
-def experiment(config_file, bodies, directions, learners, repetitions, evaluations, first_seed, modules, duration, db, workers, cluster, together,
-               robust, robots, gap, aggregate, out) -> None:
+@click.option(
+    "-o",
+    "--output",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write each run's best controller to this folder.",
+)
+def experiment(
+    config_file,
+    bodies,
+    directions,
+    learners,
+    repetitions,
+    evaluations,
+    first_seed,
+    modules,
+    duration,
+    db,
+    workers,
+    cluster,
+    together,
+    robust,
+    robots,
+    gap,
+    aggregate,
+    out,
+) -> None:
     """Run a grid of learning runs (resumable); the paper's protocol is
     --bodies suite --directions 40,20,0,-20,-40 --learners bo,hyperneat --repetitions 10 --evaluations 1500."""
     from ...sim.learning.executors import executor
@@ -314,9 +462,17 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
     from ...sim.learning.run import Progress
     from ...sim.learning.store import Store
 
-    flags = {"bodies": bodies, "directions": directions, "learners": learners, "repetitions": repetitions,
-             "evaluations": evaluations, "first_seed": first_seed, "modules": modules, "together": together,
-             "robust": _robust(robust, robots, gap, aggregate)}
+    flags = {
+        "bodies": bodies,
+        "directions": directions,
+        "learners": learners,
+        "repetitions": repetitions,
+        "evaluations": evaluations,
+        "first_seed": first_seed,
+        "modules": modules,
+        "together": together,
+        "robust": _robust(robust, robots, gap, aggregate),
+    }
     if config_file:  # the file's duration unless --duration is given
         typed = click.get_current_context().get_parameter_source("duration") is ParameterSource.COMMANDLINE
         grid = load_grid(config_file, duration=duration if typed else None, **flags)
@@ -330,7 +486,9 @@ def experiment(config_file, bodies, directions, learners, repetitions, evaluatio
         store = Store(db)
         bar = _Bar(sum(r.evaluations for r in runs), f"{len(runs)} runs", _stored(store, runs))
         with bar, executor(workers, cluster) as pool, one_blas_thread(), _sigint_stops(pool):
-            best = run_experiment(grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2, workers=workers)
+            best = run_experiment(
+                grid, store, pool, Progress(on_update=bar), parallel_runs=2 * workers + 2, workers=workers
+            )
     except KeyboardInterrupt:
         _interrupted(db, runs)
     if out:
@@ -350,10 +508,21 @@ def load_name(spec) -> str:
 
 
 @click.group(invoke_without_command=True)
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), default=Path("results.sqlite"), show_default=True,
-              help="Results database (SQLite).")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True,
-              help="Folder for the figures and tables.")
+@click.option(
+    "--db",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("results.sqlite"),
+    show_default=True,
+    help="Results database (SQLite).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("report"),
+    show_default=True,
+    help="Folder for the figures and tables.",
+)
 @click.pass_context
 def report(ctx, db, output) -> None:
     """Draw the paper's figures and tables from the stored runs (`report trials`: from the real trials)."""

@@ -30,44 +30,79 @@ def start_controller(path: Path, body, direction: float):
         controller = load_controller(path)
         controller.check_body(topology(body), str(path))
         if abs(controller.direction_deg - direction) > 1e-9:
-            raise ControllerError(f"{path}: field 'direction_deg': {controller.direction_deg:g} is not the direction refined "
-                                  f"({direction:g}): give --direction {controller.direction_deg:g}, or that direction's controller")
+            raise ControllerError(
+                f"{path}: field 'direction_deg': {controller.direction_deg:g} is not the direction refined "
+                f"({direction:g}): give --direction {controller.direction_deg:g}, or that direction's controller"
+            )
         return controller, str(path)
     store = Store(path)
-    runs = [r for r in store.runs() if r["config"]["body"] == body.name and abs(r["config"]["direction"] - direction) < 1e-9]
+    runs = [
+        r for r in store.runs() if r["config"]["body"] == body.name and abs(r["config"]["direction"] - direction) < 1e-9
+    ]
     best = [(store.best(r["id"]), r) for r in runs]
     best = [(b[0], r) for b, r in best if b]
     if not best:
-        raise ControllerError(f"{path}: no run of body {body.name} toward {direction:g} deg with a successful evaluation "
-                              f"({len(store.runs())} runs there; robotctl report lists them)")
+        raise ControllerError(
+            f"{path}: no run of body {body.name} toward {direction:g} deg with a successful evaluation "
+            f"({len(store.runs())} runs there; robotctl report lists them)"
+        )
     evaluation, run = max(best, key=lambda pair: pair[0]["fitness"])
     config = run["config"]
-    provenance = {"learner": config["learner"], "seed": config["seed"], "run_id": run["id"], "evaluation": evaluation["idx"],
-                  "modules": load_module_set(config.get("modules")).name, "duration_s": config["duration"]}
-    controller = Controller(topology(body), evaluation["weights"], direction, load_module_set(config.get("modules")).hinge.range_rad,
-                            provenance=provenance)
+    provenance = {
+        "learner": config["learner"],
+        "seed": config["seed"],
+        "run_id": run["id"],
+        "evaluation": evaluation["idx"],
+        "modules": load_module_set(config.get("modules")).name,
+        "duration_s": config["duration"],
+    }
+    controller = Controller(
+        topology(body),
+        evaluation["weights"],
+        direction,
+        load_module_set(config.get("modules")).hinge.range_rad,
+        provenance=provenance,
+    )
     return controller, f"{path} run {run['id']} evaluation {evaluation['idx']}"
 
 
 @click.command()
 @ROBOT
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
-@click.option("--from", "start", type=click.Path(exists=True, dir_okay=False, path_type=Path), required=True,
-              help="What the simulator learned: a controller file, or a results database (the best of its runs for the "
-                   "robot's body and this direction).")
-@click.option("--trials", type=click.IntRange(min=1), default=10, show_default=True,
-              help="Trials in all, the first of the start itself (a resumed refinement may be given more).")
+@click.option(
+    "--from",
+    "start",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    required=True,
+    help="What the simulator learned: a controller file, or a results database (the best of its runs for the "
+    "robot's body and this direction).",
+)
+@click.option(
+    "--trials",
+    type=click.IntRange(min=1),
+    default=10,
+    show_default=True,
+    help="Trials in all, the first of the start itself (a resumed refinement may be given more).",
+)
 @click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds per trial.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The refinement's seed: its steps.")
-@click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before each start.")
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The refinement's seed: its steps."
+)
+@click.option(
+    "--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before each start."
+)
 @click.option("--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera).")
 @arena_option
 @camera_file_option
 @OUTPUT
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite).")
+@click.option(
+    "--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite)."
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @registry_option
-def refine(robot, direction, start, trials, duration, seed, rest, camera, arena_path, intrinsics, out, db, as_json, registry) -> None:
+def refine(
+    robot, direction, start, trials, duration, seed, rest, camera, arena_path, intrinsics, out, db, as_json, registry
+) -> None:
     """Refine ROBOT's gait for DIRECTION on the robot itself: camera-scored trials from what the simulator learned,
     the best uploaded for the direction at the end; resumes where it stopped."""
     from ...sim.simulator import SimConfig, evaluate
@@ -100,24 +135,45 @@ def refine(robot, direction, start, trials, duration, seed, rest, camera, arena_
 
     try:
         with connect(entry) as link:
-            def trial(name: str, folder: Path):
-                return one_trial(link, entry, (camera, None), arena, TrialPlan(direction, duration, rest, controller=name), folder,
-                                 trials_db, lab)
 
-            summary = run_refinement(Robot(link, entry, trial, back_to_start), plan, trials, out, simulate,
-                                     lambda line: click.echo(line, err=True))
+            def trial(name: str, folder: Path):
+                return one_trial(
+                    link,
+                    entry,
+                    (camera, None),
+                    arena,
+                    TrialPlan(direction, duration, rest, controller=name),
+                    folder,
+                    trials_db,
+                    lab,
+                )
+
+            summary = run_refinement(
+                Robot(link, entry, trial, back_to_start),
+                plan,
+                trials,
+                out,
+                simulate,
+                lambda line: click.echo(line, err=True),
+            )
     except (TrialInterrupted, click.Abort, KeyboardInterrupt) as exc:
         what = exc if isinstance(exc, TrialInterrupted) else "interrupted between trials"
-        click.echo(f"{what}; the refinement's trials so far are kept in {out}: run the same command to resume it", err=True)
+        click.echo(
+            f"{what}; the refinement's trials so far are kept in {out}: run the same command to resume it", err=True
+        )
         sys.exit(130)
     if as_json:
         echo_json(summary)
         return
     before, after = summary["before"], summary["after"]
-    click.echo(f"before: simulated {before['sim_fitness']:.4f}, robot {before['robot_fitness']:.4f} "
-               f"({_share(before)} of the simulated)")
-    click.echo(f"after:  simulated {after['sim_fitness']:.4f}, robot {after['robot_fitness']:.4f} "
-               f"({_share(after)} of the simulated; trial {after['trial']} of {len(summary['trials'])})")
+    click.echo(
+        f"before: simulated {before['sim_fitness']:.4f}, robot {before['robot_fitness']:.4f} "
+        f"({_share(before)} of the simulated)"
+    )
+    click.echo(
+        f"after:  simulated {after['sim_fitness']:.4f}, robot {after['robot_fitness']:.4f} "
+        f"({_share(after)} of the simulated; trial {after['trial']} of {len(summary['trials'])})"
+    )
     click.echo(f"uploaded {summary['controller']} to {entry.name} as {summary['uploaded_as']}")
 
 

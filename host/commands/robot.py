@@ -39,9 +39,15 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     with link:
         hello, state = link.hello, link.send(GetStatus())
     info = {
-        "robot": hello.robot, "registry_name": entry.name, "link": entry.link, "body": hello.body,
-        "fingerprint": hello.fingerprint, "firmware": hello.firmware, "calibrated": hello.calibrated,
-        "calibrated_at": hello.calibrated_at, "calibration_error": hello.calibration_error,
+        "robot": hello.robot,
+        "registry_name": entry.name,
+        "link": entry.link,
+        "body": hello.body,
+        "fingerprint": hello.fingerprint,
+        "firmware": hello.firmware,
+        "calibrated": hello.calibrated,
+        "calibrated_at": hello.calibrated_at,
+        "calibration_error": hello.calibration_error,
         "controllers": dump(hello.controllers),
         **{k: getattr(state, k) for k in ("running", "elapsed_s", "overruns", "stopped_by", "last_error")},
     }
@@ -49,7 +55,9 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
         echo_json(info)
         return
     alias = "" if info["robot"] == entry.name else f" (robotd calls itself {info['robot']!r})"
-    click.echo(f"{entry.name}{alias} at {entry.link}: body {info['body']} {info['fingerprint']}, firmware {info['firmware']}")
+    click.echo(
+        f"{entry.name}{alias} at {entry.link}: body {info['body']} {info['fingerprint']}, firmware {info['firmware']}"
+    )
     when = f", written {info['calibrated_at']}" if info["calibrated_at"] else ""  # an older robotd does not say when
     click.echo(f"  calibrated: {'yes' + when if info['calibrated'] else 'no (neutral pulses from robotd.toml)'}")
     if info["calibration_error"]:
@@ -58,7 +66,11 @@ def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     if info["running"]:
         click.echo(f"  trial: running, {info['elapsed_s']:.1f} s elapsed, {info['overruns']} overruns")
     else:
-        last = f"last trial ended by {info['stopped_by']}" if info["stopped_by"] else "no trial has run since robotd started"
+        last = (
+            f"last trial ended by {info['stopped_by']}"
+            if info["stopped_by"]
+            else "no trial has run since robotd started"
+        )
         click.echo(f"  trial: idle; {last}" + (f" ({info['last_error']})" if info["last_error"] else ""))
 
 
@@ -81,7 +93,9 @@ def stop(robot: str | None, registry: Path | None) -> None:
 @click.option("--replace", is_flag=True, help="Delete a controller of another name held for a FILE's direction.")
 @registry_option
 @click.option("--json", "as_json", is_flag=True, help="Print what the robot holds as JSON.")
-def upload(robot: str, files: tuple[Path, ...], names: tuple[str, ...], replace: bool, registry: Path | None, as_json: bool) -> None:
+def upload(
+    robot: str, files: tuple[Path, ...], names: tuple[str, ...], replace: bool, registry: Path | None, as_json: bool
+) -> None:
     """Check controller FILEs against ROBOT's body, upload them and show what the robot holds. Each replaces
     the controller of its name (d<direction>); one held for its direction under another name is refused,
     or deleted with --replace."""
@@ -112,4 +126,3 @@ def _show_held(entry: RobotEntry, held: dict[str, StoredController], as_json: bo
         return
     click.echo(f"{entry.name} now holds:")
     _print_controllers(held)
-

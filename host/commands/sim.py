@@ -27,25 +27,66 @@ def sim() -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for simulated noise (if any).")
 @modules_option
 @click.option("--physics-hz", type=float, help="Physics steps per second (default: the simulator's).")
-@click.option("--torque-speed-line", is_flag=True, help="Servo model: torque falls from stall at rest to 0 at the no-load speed.")
-@click.option("--deadband", type=click.FloatRange(min=0), default=0.0, help="Servo model: deadband in degrees (commands closer are ignored).")
-@click.option("--backlash", type=click.FloatRange(min=0), default=0.0, help="Servo model: play between motor and output, degrees.")
-@click.option("--latency", type=click.FloatRange(min=0), default=0.0, help="Servo model: command latency in seconds (whole physics steps).")
-@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="Write a movie of the run (.mp4 or .gif).")
-@click.option("--view", type=click.Choice(["chase", "top"]),
-              help="The movie's camera: chase (640x480, behind the robot, 30 deg up; the default) or top (320x320, from above).")
+@click.option(
+    "--torque-speed-line", is_flag=True, help="Servo model: torque falls from stall at rest to 0 at the no-load speed."
+)
+@click.option(
+    "--deadband",
+    type=click.FloatRange(min=0),
+    default=0.0,
+    help="Servo model: deadband in degrees (commands closer are ignored).",
+)
+@click.option(
+    "--backlash", type=click.FloatRange(min=0), default=0.0, help="Servo model: play between motor and output, degrees."
+)
+@click.option(
+    "--latency",
+    type=click.FloatRange(min=0),
+    default=0.0,
+    help="Servo model: command latency in seconds (whole physics steps).",
+)
+@click.option(
+    "--video", type=click.Path(dir_okay=False, path_type=Path), help="Write a movie of the run (.mp4 or .gif)."
+)
+@click.option(
+    "--view",
+    type=click.Choice(["chase", "top"]),
+    help="The movie's camera: chase (640x480, behind the robot, 30 deg up; the default) or top (320x320, from above).",
+)
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
 @click.option("--json", "as_json", is_flag=True, help="Print the documented JSON result, with the sampled trajectory.")
-def evaluate_command(body, controller_file, direction, duration, seed, modules, physics_hz, torque_speed_line, deadband, backlash,
-                     latency, video, view, gui, as_json) -> None:
+def evaluate_command(
+    body,
+    controller_file,
+    direction,
+    duration,
+    seed,
+    modules,
+    physics_hz,
+    torque_speed_line,
+    deadband,
+    backlash,
+    latency,
+    video,
+    view,
+    gui,
+    as_json,
+) -> None:
     """Run CONTROLLER.json on BODY (suite name or YAML path) and score it; the servo is ideal unless a servo-model
     option is given (docs/simulator.md)."""
     from ...sim.simulator import SimConfig, evaluate
 
     if view is not None and video is None:
         raise click.BadParameter("needs --video", param_hint="--view")
-    config = SimConfig(modules=modules, gui=gui, torque_speed_line=torque_speed_line, deadband_rad=math.radians(deadband),
-                       backlash_rad=math.radians(backlash), latency_s=latency, **({"physics_hz": physics_hz} if physics_hz else {}))
+    config = SimConfig(
+        modules=modules,
+        gui=gui,
+        torque_speed_line=torque_speed_line,
+        deadband_rad=math.radians(deadband),
+        backlash_rad=math.radians(backlash),
+        latency_s=latency,
+        **({"physics_hz": physics_hz} if physics_hz else {}),
+    )
     loaded = load_controller(controller_file)
     direction = loaded.direction_deg if direction is None else direction
     recorder = None
@@ -58,7 +99,9 @@ def evaluate_command(body, controller_file, direction, duration, seed, modules, 
     def observe(world, t: float) -> None:  # a filmed 60-s run takes minutes: say how far it is
         if recorder is not None:
             recorder(world, t)
-        line.show(f"sim eval: {t:.1f}/{duration:g} s simulated" + (f", {recorder.frames} video frames" if recorder else ""))
+        line.show(
+            f"sim eval: {t:.1f}/{duration:g} s simulated" + (f", {recorder.frames} video frames" if recorder else "")
+        )
 
     try:
         result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=observe)

@@ -190,4 +190,3 @@ class ClickTerminal:
 
     def interrupt(self) -> None:
         self._reader.interrupt()
-

@@ -23,10 +23,16 @@ class _Status:
     def __call__(self, phase: str, elapsed: float, fix) -> None:
         if fix is not None and fix.status != "ok":
             self.lost += 1
-        pose = (f"x {fix.x:+.3f} y {fix.y:+.3f} m, heading {math.degrees(fix.heading):+6.1f} deg" if fix is not None and fix.status == "ok"
-                else "marker not in view")
-        at = f"{elapsed:6.1f}/{self.total_s:g} s" if self.total_s and phase == "trial" else (
-            f"{elapsed:+6.1f} s after the end" if phase in ("ending", "ended") else f"{elapsed:6.1f} s")
+        pose = (
+            f"x {fix.x:+.3f} y {fix.y:+.3f} m, heading {math.degrees(fix.heading):+6.1f} deg"
+            if fix is not None and fix.status == "ok"
+            else "marker not in view"
+        )
+        at = (
+            f"{elapsed:6.1f}/{self.total_s:g} s"
+            if self.total_s and phase == "trial"
+            else (f"{elapsed:+6.1f} s after the end" if phase in ("ending", "ended") else f"{elapsed:6.1f} s")
+        )
         self.line.show(f"{phase:6s} {at} | {pose} | {self.lost} frame(s) lost")
 
     def done(self) -> None:
@@ -46,13 +52,17 @@ def _print_result(summary: dict, folder: Path) -> None:
     click.echo(f"  speed      {summary['speed_m_per_min']:.3f} m/min toward {summary['direction_deg']:g} deg")
     click.echo(f"  deviation  {summary['deviation_deg']:.1f} deg")
     start = summary["start_pose"]
-    click.echo(f"  start      heading {start['heading_deg']:.2f} +- {start['heading_uncertainty_deg']:.2f} deg over {start['frames']} rest frame(s)")
+    click.echo(
+        f"  start      heading {start['heading_deg']:.2f} +- {start['heading_uncertainty_deg']:.2f} deg over {start['frames']} rest frame(s)"
+    )
     frames = summary["frames"]
     click.echo(f"  frames     {frames['ok']} tracked, {frames['missing']} missing, {frames['rejected']} rejected")
     for point in summary["sample_points"]:
         if point["bridged"]:
-            click.echo(f"  bridged    the sample at {point['t']:.1f} s: marker lost {point['lost_s']:.2f} s, "
-                       f"interpolated between {point['fix_before_s']:.2f} s and {point['fix_after_s']:.2f} s")
+            click.echo(
+                f"  bridged    the sample at {point['t']:.1f} s: marker lost {point['lost_s']:.2f} s, "
+                f"interpolated between {point['fix_before_s']:.2f} s and {point['fix_after_s']:.2f} s"
+            )
     for warning in summary.get("warnings", []):
         click.echo(f"  warning    {warning}", err=True)
 
@@ -91,14 +101,30 @@ def _fresh(folder: Path) -> Path:
     return candidate
 
 
-arena_option = click.option("--arena", "arena_path", type=click.Path(dir_okay=False, path_type=Path), default=Path("arena.toml"),
-                            show_default=True, help="The arena file: floor markers and the robot marker.")
-camera_file_option = click.option("--intrinsics", type=click.Path(dir_okay=False, path_type=Path),
-                                  help="Camera intrinsics (from `robotctl calibrate camera`), if the arena file names none.")
+arena_option = click.option(
+    "--arena",
+    "arena_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("arena.toml"),
+    show_default=True,
+    help="The arena file: floor markers and the robot marker.",
+)
+camera_file_option = click.option(
+    "--intrinsics",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Camera intrinsics (from `robotctl calibrate camera`), if the arena file names none.",
+)
 
 
-OUTPUT = click.option("-o", "--output", "out", type=click.Path(file_okay=False, path_type=Path), default=Path("trials"), show_default=True,
-                      help="Folder for the trial folders and the trials database.")
+OUTPUT = click.option(
+    "-o",
+    "--output",
+    "out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("trials"),
+    show_default=True,
+    help="Folder for the trial folders and the trials database.",
+)
 
 
 def one_trial(link, entry, source: tuple[str | None, Path | None], arena, plan, folder: Path, trials, lab: dict | None):
@@ -130,26 +156,49 @@ def lab_camera(camera: str | None, video: Path | None = None, video_option: bool
         camera = here and here["camera"]
     if (camera is None) == (video is None):
         video_too = " or --video (a file played as the camera)" if video_option else ""
-        raise click.UsageError(f"give --camera (an index or URL){video_too}; in a virtual lab's folder the lab's camera is the default")
+        raise click.UsageError(
+            f"give --camera (an index or URL){video_too}; in a virtual lab's folder the lab's camera is the default"
+        )
     return camera
 
 
 @click.command()
 @ROBOT
-@click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees; the robot must hold a controller for it.")
+@click.option(
+    "--direction",
+    type=DIRECTION,
+    required=True,
+    help="Target direction in degrees; the robot must hold a controller for it.",
+)
 @click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds.")
-@click.option("--repeat", type=click.IntRange(min=1), default=1, show_default=True, help="Trials in a row (you reposition the robot between them).")
-@click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest after its ramp in).")
+@click.option(
+    "--repeat",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Trials in a row (you reposition the robot between them).",
+)
+@click.option(
+    "--rest",
+    type=click.FloatRange(min=0.5),
+    default=3.0,
+    show_default=True,
+    help="Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest after its ramp in).",
+)
 @click.option("--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera).")
 @click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video file played as the camera.")
 @arena_option
 @camera_file_option
 @OUTPUT
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite).")
+@click.option(
+    "--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite)."
+)
 @click.option("--yes", is_flag=True, help="Do not wait for Enter between repetitions.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summaries as JSON.")
 @registry_option
-def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry) -> None:
+def trial(
+    robot, direction, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry
+) -> None:
     """Run ROBOT (default: the registry's default robot) toward DIRECTION, track it with the overhead camera,
     score it; writes a trial folder."""
     from ..lab.running import lab_of_robot
@@ -168,9 +217,14 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
             held_controller(link, direction)  # refuse before the camera is opened
             for repetition in range(repeat):
                 if repetition and not yes:
-                    click.pause(f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...", err=True)
+                    click.pause(
+                        f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...",
+                        err=True,
+                    )
                 folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")
-                result = one_trial(link, entry, (camera, video), arena, TrialPlan(direction, duration, rest), folder, trials, lab)
+                result = one_trial(
+                    link, entry, (camera, video), arena, TrialPlan(direction, duration, rest), folder, trials, lab
+                )
                 summary = result.summary()
                 summaries.append({"folder": str(folder), **summary})
                 if not as_json:
@@ -190,12 +244,20 @@ def trial(robot, direction, duration, repeat, rest, camera, video, arena_path, i
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
 @arena_option
 @camera_file_option
-@click.option("--start", "start_s", type=click.FloatRange(min=0), default=0.0, show_default=True,
-              help="Seconds into the video where the trial starts; the frames before are the rest period.")
+@click.option(
+    "--start",
+    "start_s",
+    type=click.FloatRange(min=0),
+    default=0.0,
+    show_default=True,
+    help="Seconds into the video where the trial starts; the frames before are the rest period.",
+)
 @click.option("--duration", type=SECONDS, help="Seconds (default: to the video's end).")
 @click.option("--robot-marker", type=int, help="The robot's marker id, if not the arena file's.")
 @OUTPUT
-@click.option("--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite).")
+@click.option(
+    "--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite)."
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def score(video, direction, arena_path, intrinsics, start_s, duration, robot_marker, out, db, as_json) -> None:
     """Score a recorded overhead VIDEO offline, with the same outputs as a live trial."""
@@ -218,10 +280,21 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
 
 
 @click.command("trials")
-@click.option("--db", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=Path("trials/trials.sqlite"), show_default=True,
-              help="The trials database.")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=Path("report"), show_default=True,
-              help="Folder for the figures and the table.")
+@click.option(
+    "--db",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=Path("trials/trials.sqlite"),
+    show_default=True,
+    help="The trials database.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("report"),
+    show_default=True,
+    help="Folder for the figures and the table.",
+)
 def report_trials(db, output) -> None:
     """Real trials: simulated vs real fitness (Fig 13), mean trajectories (Fig 14) and Table 5."""
     from ..trials.trial_report import write_trial_report

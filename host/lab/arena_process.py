@@ -78,8 +78,10 @@ def raise_priority(pid: int = 0) -> dict:
         os.setpriority(os.PRIO_PROCESS, pid, NICE)
         return {"nice": NICE}
     except PermissionError:
-        return {"nice": os.getpriority(os.PRIO_PROCESS, pid),
-                "asked": f"nice {NICE}: not permitted (run the lab as root or give Python CAP_SYS_NICE)"}
+        return {
+            "nice": os.getpriority(os.PRIO_PROCESS, pid),
+            "asked": f"nice {NICE}: not permitted (run the lab as root or give Python CAP_SYS_NICE)",
+        }
 
 
 def _serve(pipe, robots: list[RobotSpec], stand: bool) -> None:

@@ -58,7 +58,10 @@ class Box:
 
     def corners(self) -> np.ndarray:
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        return np.asarray(self.centre, float) + (signs * np.asarray(self.size, float) / 2) @ np.asarray(self.rotation, float).T
+        return (
+            np.asarray(self.centre, float)
+            + (signs * np.asarray(self.size, float) / 2) @ np.asarray(self.rotation, float).T
+        )
 
 
 class RobotMarker(NamedTuple):
@@ -75,8 +78,15 @@ class RobotMarker(NamedTuple):
 class VirtualCamera:
     """The arena through one camera: `render(boxes, robot_markers)` gives a BGR frame of the intrinsics' size."""
 
-    def __init__(self, arena: Arena, intrinsics: Intrinsics, pose: CameraPose, blur_px: float = 0.7, noise: float = 3.0,
-                 seed: int = 0) -> None:
+    def __init__(
+        self,
+        arena: Arena,
+        intrinsics: Intrinsics,
+        pose: CameraPose,
+        blur_px: float = 0.7,
+        noise: float = 3.0,
+        seed: int = 0,
+    ) -> None:
         self.arena, self.intrinsics, self.pose = arena, intrinsics, pose
         self.blur_px, self.noise = blur_px, noise
         self._rng = np.random.default_rng(seed)
@@ -96,7 +106,7 @@ class VirtualCamera:
         for plane in markers:
             x0, y0, x1, y1 = renderer._footprint(plane, pose)
             if x1 > x0 and y1 > y0:
-                renderer._paint(canvas[y0 * s:y1 * s, x0 * s:x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
+                renderer._paint(canvas[y0 * s : y1 * s, x0 * s : x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
         return canvas
 
     def render(self, boxes: Sequence[Box], robot_markers: Iterable[RobotMarker | tuple]) -> np.ndarray:
@@ -115,12 +125,12 @@ class VirtualCamera:
         x0, y0 = min(a[0] for a in seen), min(a[1] for a in seen)
         x1, y1 = max(a[2] for a in seen), max(a[3] for a in seen)
         s = SUPERSAMPLE
-        region = self._floor_ss[y0 * s:y1 * s, x0 * s:x1 * s].copy()
-        self._draw_boxes(region, (x0 * s, y0 * s), boxes, areas[:len(boxes)])
+        region = self._floor_ss[y0 * s : y1 * s, x0 * s : x1 * s].copy()
+        self._draw_boxes(region, (x0 * s, y0 * s), boxes, areas[: len(boxes)])
         for plate in plates:  # the highest thing on a robot: painted over its modules
             px0, py0, px1, py1 = self._renderer._footprint(plate, self.pose)
             if px1 > px0 and py1 > py0:
-                view = region[(py0 - y0) * s:(py1 - y0) * s, (px0 - x0) * s:(px1 - x0) * s]  # painted in place
+                view = region[(py0 - y0) * s : (py1 - y0) * s, (px0 - x0) * s : (px1 - x0) * s]  # painted in place
                 self._renderer._paint(view, plate, self.pose, (px0 * s, py0 * s, px1 * s, py1 * s))
         image[y0:y1, x0:x1] = self._renderer.downsample(region)
         return image
@@ -129,7 +139,9 @@ class VirtualCamera:
         """The marker on the core's white top, placed as the arena's mounting says."""
         m = self.arena.robot
         if marker.marker_id not in self._plates:
-            self._plates[marker.marker_id] = marker_texture(self.arena, marker.marker_id, m.size_m, m.size_m / 8, PLATE_METRES_PER_PX)
+            self._plates[marker.marker_id] = marker_texture(
+                self.arena, marker.marker_id, m.size_m, m.size_m / 8, PLATE_METRES_PER_PX
+            )
         mx, my, heading = self.arena.mounting.marker_pose(marker.x, marker.y, marker.heading)
         return horizontal_plane(self._plates[marker.marker_id], (mx, my), heading, PLATE_METRES_PER_PX, marker.height)
 
@@ -142,8 +154,13 @@ class VirtualCamera:
         x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 3
         return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
 
-    def _draw_boxes(self, region: np.ndarray, offset: tuple[int, int], boxes: Sequence[Box],
-                    areas: Sequence[tuple[int, int, int, int]]) -> None:
+    def _draw_boxes(
+        self,
+        region: np.ndarray,
+        offset: tuple[int, int],
+        boxes: Sequence[Box],
+        areas: Sequence[tuple[int, int, int, int]],
+    ) -> None:
         """Ray-cast each box over the sub-pixels of its own image area (the slab test in the box's frame); a
         sub-pixel takes the nearest box's face, shaded by that face's normal."""
         depth = np.full(region.shape, np.inf, np.float32)
@@ -160,7 +177,11 @@ class VirtualCamera:
             half = np.asarray(box.size, float) / 2
             local, near, far = [], [], []
             for i in range(3):
-                d = rays[..., 0] * np.float32(to_box[0, i]) + rays[..., 1] * np.float32(to_box[1, i]) + np.float32(to_box[2, i])
+                d = (
+                    rays[..., 0] * np.float32(to_box[0, i])
+                    + rays[..., 1] * np.float32(to_box[1, i])
+                    + np.float32(to_box[2, i])
+                )
                 with np.errstate(divide="ignore", invalid="ignore"):
                     ta, tb = (-half[i] - origin[i]) / d, (half[i] - origin[i]) / d
                 local.append(d)
@@ -197,8 +218,14 @@ class MjpegServer:
     PATH = "/stream.mjpg"
     BOUNDARY = "frame"
 
-    def __init__(self, frames: Callable[[], np.ndarray], host: str = "127.0.0.1", port: int = 0, fps: float = 15.0,
-                 quality: int = JPEG_QUALITY) -> None:
+    def __init__(
+        self,
+        frames: Callable[[], np.ndarray],
+        host: str = "127.0.0.1",
+        port: int = 0,
+        fps: float = 15.0,
+        quality: int = JPEG_QUALITY,
+    ) -> None:
         self._frames, self.period, self.quality = frames, 1.0 / fps, quality
         self._latest: bytes | None = None
         self.count = 0  # frames produced
@@ -209,8 +236,10 @@ class MjpegServer:
         self._http.daemon_threads = True
         self.port = self._http.server_address[1]
         self.url = f"http://{host}:{self.port}{self.PATH}"
-        self._threads = [threading.Thread(target=self._produce, name="mjpeg-frames", daemon=True),
-                         threading.Thread(target=self._http.serve_forever, name="mjpeg-http", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._produce, name="mjpeg-frames", daemon=True),
+            threading.Thread(target=self._http.serve_forever, name="mjpeg-http", daemon=True),
+        ]
         for thread in self._threads:
             thread.start()
 
@@ -267,7 +296,9 @@ class MjpegServer:
                 try:
                     while (frame := server._next(seen)) is not None:
                         seen, data = frame
-                        self.wfile.write(f"--{server.BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n\r\n".encode())
+                        self.wfile.write(
+                            f"--{server.BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n\r\n".encode()
+                        )
                         self.wfile.write(data + b"\r\n")
                 except (BrokenPipeError, ConnectionResetError):
                     pass  # the client went away
@@ -302,8 +333,17 @@ class CharucoFrames:
     (`BoardSpec().board()`: what `robotctl calibrate camera` looks for by default). The views are rendered
     once, blurred; each served frame gets fresh sensor noise, as a held board does."""
 
-    def __init__(self, intrinsics: Intrinsics, board: cv2.aruco.CharucoBoard, count: int = 15, hold_s: float = 1.0, seed: int = 0,
-                 blur_px: float = 0.6, noise: float = 2.0, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        intrinsics: Intrinsics,
+        board: cv2.aruco.CharucoBoard,
+        count: int = 15,
+        hold_s: float = 1.0,
+        seed: int = 0,
+        blur_px: float = 0.6,
+        noise: float = 2.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         squares, square = board.getChessboardSize(), board.getSquareLength()
         self.poses = board_poses(intrinsics, (squares[0] * square, squares[1] * square), count, seed)
         self.views = list(charuco_views(board, intrinsics, self.poses, seed, blur_px, noise=0.0))
@@ -318,8 +358,9 @@ class CharucoFrames:
         return cv2.cvtColor(recorded(self.views[self.view_index()], self._rng, 0.0, self.noise), cv2.COLOR_GRAY2BGR)
 
 
-def spider_boxes(x: float, y: float, heading: float, legs: int = 4, segments: int = 4, core_m: float = 0.09,
-                 module_m: float = 0.06) -> list[Box]:
+def spider_boxes(
+    x: float, y: float, heading: float, legs: int = 4, segments: int = 4, core_m: float = 0.09, module_m: float = 0.06
+) -> list[Box]:
     """A spider-like body of 1 + legs * segments boxes around a core at (x, y): the size of spider17, for
     tests and benchmarks (the lab feeds `LabWorld.boxes()`)."""
     boxes = [Box(np.array([core_m, core_m, 0.06]), np.array([x, y, 0.03]), _yaw(heading), grey=215.0)]
@@ -327,8 +368,14 @@ def spider_boxes(x: float, y: float, heading: float, legs: int = 4, segments: in
         angle = heading + 2 * math.pi * leg / legs
         for k in range(segments):
             r = core_m / 2 + module_m * (k + 0.5)
-            boxes.append(Box(np.array([module_m, 0.05, 0.045]), np.array([x + r * math.cos(angle), y + r * math.sin(angle), 0.0225]),
-                             _yaw(angle), grey=150.0 if k % 2 else 200.0))
+            boxes.append(
+                Box(
+                    np.array([module_m, 0.05, 0.045]),
+                    np.array([x + r * math.cos(angle), y + r * math.sin(angle), 0.0225]),
+                    _yaw(angle),
+                    grey=150.0 if k % 2 else 200.0,
+                )
+            )
     return boxes
 
 
@@ -337,7 +384,9 @@ def _yaw(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def overhead_pose(points: np.ndarray, intrinsics: Intrinsics, margin: float = 0.92, tilt: float = 0.25, skew: float = 0.08) -> CameraPose:
+def overhead_pose(
+    points: np.ndarray, intrinsics: Intrinsics, margin: float = 0.92, tilt: float = 0.25, skew: float = 0.08
+) -> CameraPose:
     """A camera above the middle of `points` (arena x, y, z rows) that shows the arena as a map (+x right, +y
     up), tilted: its eye `tilt` of its height behind (-y) and `skew` of it to the side (+x) of the point it
     looks at, as low as keeps every point within `margin` of the undistorted image's half-width and
@@ -348,7 +397,9 @@ def overhead_pose(points: np.ndarray, intrinsics: Intrinsics, margin: float = 0.
     width, height = intrinsics.image_size
     half = margin * np.array([min(cx, width - 1 - cx) / fx, min(cy, height - 1 - cy) / fy])
     for h in np.arange(0.5, 20.0, 0.02):
-        pose = CameraPose.looking_at(target + np.array([skew * h, -tilt * h, h]), target, up=(0.0, -1.0, 0.0))  # image up: +y
+        pose = CameraPose.looking_at(
+            target + np.array([skew * h, -tilt * h, h]), target, up=(0.0, -1.0, 0.0)
+        )  # image up: +y
         seen = points @ pose.rotation.T + np.asarray(pose.tvec, float).ravel()
         if np.all(seen[:, 2] > 0) and np.all(np.abs(seen[:, :2] / seen[:, 2:]) <= half):
             return pose

@@ -18,7 +18,9 @@ from ...core.errors import TrialError
 from .session import STATUS
 from .world import LATE_S
 
-LATE_FRACTION = 0.01  # of the trial's physics steps more than LATE_S behind, or of robotd's ticks missed: more refuses it
+LATE_FRACTION = (
+    0.01  # of the trial's physics steps more than LATE_S behind, or of robotd's ticks missed: more refuses it
+)
 
 
 class LabTiming:
@@ -38,7 +40,8 @@ class LabTiming:
             raise TrialError(
                 f"trial refused: the virtual lab's robotd missed {log.overruns} of its {log.ticks} control ticks (this "
                 f"host was too busy for it), so the robot did not walk as it would; it is not scored. Run trials on a "
-                f"quieter host (or give the lab's processes a higher priority: docs/lab.md)")
+                f"quieter host (or give the lab's processes a higher priority: docs/lab.md)"
+            )
         end = self._physics()
         steps, late = end["steps"] - self.start["steps"], end["late_steps"] - self.start["late_steps"]
         dropped = end["dropped_s"] - self.start["dropped_s"]
@@ -46,4 +49,5 @@ class LabTiming:
             raise TrialError(
                 f"trial refused: the virtual lab's physics did not keep the wall clock during it ({late} of {steps} steps "
                 f"more than {LATE_S:g} s late, {dropped:.2f} s given up), so the robot did not walk as it would; "
-                f"it is not scored. Run trials on a quieter host (or give the lab's arena a higher priority: docs/lab.md)")
+                f"it is not scored. Run trials on a quieter host (or give the lab's arena a higher priority: docs/lab.md)"
+            )

@@ -30,8 +30,13 @@ STILL_DEG, STILL_TIMEOUT_S = 0.005, 5.0
 # quarter of it more at each further look (a 6-us deadband moves a limb in jumps of 0.6 deg); after MAX_LOOKS they
 # give up (the session is quit).
 PATIENT_LOOKS, GOOD_ENOUGH_DEG, MAX_LOOKS = 6, 0.5, 16
-PROBE_NUDGES = 3  # 30 us, about 3 deg; then one more at a time until the hinge has moved PROBE_DEG, at most PROBE_MAX in all
-PROBE_DEG, PROBE_MAX = 1.0, 12  # more than what the play and deadband of worse servos take up (1.6 deg and 6 us: 2.2 of 30 us's 2.9 deg)
+PROBE_NUDGES = (
+    3  # 30 us, about 3 deg; then one more at a time until the hinge has moved PROBE_DEG, at most PROBE_MAX in all
+)
+PROBE_DEG, PROBE_MAX = (
+    1.0,
+    12,
+)  # more than what the play and deadband of worse servos take up (1.6 deg and 6 us: 2.2 of 30 us's 2.9 deg)
 WRONG_WAY_DEG = 1.0  # a move that turned the hinge this much the other way than meant: the sign was wrong, probe again
 
 
@@ -48,7 +53,9 @@ class LabPerson:
         self.last: float | None = None  # the angle at the look before
         self.looks = 0
         self.probed = 0  # nudges of the probe so far
-        self.meant: tuple[float, float] | None = None  # (angle before the last move, the turn it was meant to make), in deg
+        self.meant: tuple[float, float] | None = (
+            None  # (angle before the last move, the turn it was meant to make), in deg
+        )
         self.pressed_at = time.monotonic()
         self.before_check: float | None = None  # the true angle before the direction check's move
 
@@ -56,7 +63,14 @@ class LabPerson:
 
     def show(self, text: str) -> None:
         if (hinge := re.match(r"\[\d+/\d+\] (\S+) - ", text)) is not None:
-            self.hinge, self.sign, self.probe, self.last, self.looks, self.meant = hinge.group(1), 0.0, None, None, 0, None
+            self.hinge, self.sign, self.probe, self.last, self.looks, self.meant = (
+                hinge.group(1),
+                0.0,
+                None,
+                None,
+                0,
+                None,
+            )
         elif "Nudge until it is straight" in text:
             self.mode = "nudge"
         elif text.strip().startswith("Moved "):
@@ -114,15 +128,22 @@ class LabPerson:
         self.looks += 1
         if self.looks > MAX_LOOKS:
             return ["q"]
-        stuck = self.last is not None and abs(angle - self.last) < STILL_DEG  # the last nudges did not move it (a deadband)
+        stuck = (
+            self.last is not None and abs(angle - self.last) < STILL_DEG
+        )  # the last nudges did not move it (a deadband)
         self.last = angle
-        tolerance = 0.5 * FINE_US * self.degrees_per_us if self.looks <= PATIENT_LOOKS and not stuck else (
-            GOOD_ENOUGH_DEG * (1 + max(0, self.looks - PATIENT_LOOKS) / 4))  # a worse servo's jumps may never land within it
+        tolerance = (
+            0.5 * FINE_US * self.degrees_per_us
+            if self.looks <= PATIENT_LOOKS and not stuck
+            else (GOOD_ENOUGH_DEG * (1 + max(0, self.looks - PATIENT_LOOKS) / 4))
+        )  # a worse servo's jumps may never land within it
         if abs(angle) <= tolerance:
             self.before_check = angle
             return ["enter"]
         needed = -angle / (self.sign * self.degrees_per_us)  # us of pulse to straight
-        if needed < -0.5 * FINE_US:  # past it: back well below, to come up to it again (backlash is then taken up one way)
+        if (
+            needed < -0.5 * FINE_US
+        ):  # past it: back well below, to come up to it again (backlash is then taken up one way)
             keys, pulse = ["-"] * (int(-needed / COARSE_US) + 2), -(int(-needed / COARSE_US) + 2) * COARSE_US
         else:
             if needed > COARSE_US:  # half way up: the first move after backing down also takes up the play

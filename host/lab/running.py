@@ -59,8 +59,11 @@ def _runs(state: dict) -> bool:
 
 
 def _robotd_alive(state: dict) -> list[tuple[str, int]]:
-    return [(name, int(robot["robotd_pid"])) for name, robot in state.get("robots", {}).items()
-            if robot.get("robotd_pid") and alive(int(robot["robotd_pid"]), "robotctl.firmware.daemon")]
+    return [
+        (name, int(robot["robotd_pid"]))
+        for name, robot in state.get("robots", {}).items()
+        if robot.get("robotd_pid") and alive(int(robot["robotd_pid"]), "robotctl.firmware.daemon")
+    ]
 
 
 def labs() -> list[dict]:
@@ -110,10 +113,12 @@ def holder(port: int) -> dict | None:
 def lab_of_robot(link_url: str) -> dict | None:
     """The running lab whose robot answers at `link_url` (socket://127.0.0.1:PORT), or None: a real robot."""
     prefix = "socket://127.0.0.1:"
-    if not link_url.startswith(prefix) or not link_url[len(prefix):].isdigit():
+    if not link_url.startswith(prefix) or not link_url[len(prefix) :].isdigit():
         return None
-    port = int(link_url[len(prefix):])
-    return next((s for s in _running_labs() if any(r.get("link_port") == port for r in s.get("robots", {}).values())), None)
+    port = int(link_url[len(prefix) :])
+    return next(
+        (s for s in _running_labs() if any(r.get("link_port") == port for r in s.get("robots", {}).values())), None
+    )
 
 
 def default_folder() -> Path:
@@ -124,7 +129,7 @@ def default_folder() -> Path:
 
 
 def _none_there(folder: Path) -> LabError:
-    """"No lab runs there", with the labs that do run, so a wrong --dir is seen at once."""
+    """ "No lab runs there", with the labs that do run, so a wrong --dir is seen at once."""
     others = [f"{s['folder']} (pid {s['pid']})" for s in _running_labs()]
     where = f"; labs running: {', '.join(others)}" if others else f"; start one with robotctl lab --dir {folder}"
     return LabError(f"{folder.resolve()}: no lab runs there{where}")

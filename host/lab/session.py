@@ -47,13 +47,20 @@ from .world import SPACING_M, RobotSpec
 
 STATUS, TRUTH = "status.json", ".truth.json"
 ARENA, CAMERA = "arena.toml", "camera.toml"
-MAPPING = ServoMapping(neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096)  # every lab servo's [servo]
+MAPPING = ServoMapping(
+    neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096
+)  # every lab servo's [servo]
 READY_S = 90.0  # for a robotd to get ready (a loaded machine imports numpy slowly)
 READY = "robotd.ready.json"  # in each robot's folder: robotd writes it once it serves its link (`--ready-file`)
 # The virtual camera: 1280x960, a barrel lens, tilted over the arena (host/lab/camera.py).
-LENS = Intrinsics(np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]]),
-                  np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))
-CAMERA_FPS = 25.0  # FFmpeg reports 25 for any MJPEG stream (it carries no rate); served at that, the recorded video plays true
+LENS = Intrinsics(
+    np.array([[1000.0, 0.0, 639.5], [0.0, 1000.0, 479.5], [0.0, 0.0, 1.0]]),
+    np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]),
+    (1280, 960),
+)
+CAMERA_FPS = (
+    25.0  # FFmpeg reports 25 for any MJPEG stream (it carries no rate); served at that, the recorded video plays true
+)
 CAMERA_PORT = 8181  # the board's stream is on the next port
 STATUS_S = 0.2
 BLUR_PX, NOISE = 0.7, 3.0
@@ -87,8 +94,18 @@ class Lab:
     """`start()` builds the arena, writes the files and starts the robotd processes; `close()` ends them all:
     each robotd with SIGTERM (its servos to neutral, then relaxed), then the arena."""
 
-    def __init__(self, folder: Path, bodies: list[tuple[Body, str]], gap: Gap, gap_name: str, board, seed: int = 0,
-                 camera_port: int = CAMERA_PORT, fps: float = CAMERA_FPS, stand: bool = False) -> None:
+    def __init__(
+        self,
+        folder: Path,
+        bodies: list[tuple[Body, str]],
+        gap: Gap,
+        gap_name: str,
+        board,
+        seed: int = 0,
+        camera_port: int = CAMERA_PORT,
+        fps: float = CAMERA_FPS,
+        stand: bool = False,
+    ) -> None:
         """`bodies`: each body with what robotd.toml and robots.toml call it (a suite name or an absolute YAML path);
         `gap_name`: what the gap was given as (default, none or its file); `board`: the ChArUco board
         (cv2.aruco.CharucoBoard) the board stream shows; `camera_port`: the camera stream's
@@ -98,7 +115,9 @@ class Lab:
         self.camera_port, self.fps = camera_port, fps
         self.camera: MjpegServer | None = None
         self.board: MjpegServer | None = None
-        self.put_back = threading.Event()  # set (by `robotctl lab reset`'s signal): the robots go back to their start places
+        self.put_back = (
+            threading.Event()
+        )  # set (by `robotctl lab reset`'s signal): the robots go back to their start places
         self._camera_seen: tuple[float, int] | None = None  # (when, frames served) for the status's frame rate
         self._camera_fps: float | None = None
         self.names = robot_names([b for b, _ in bodies])
@@ -123,8 +142,10 @@ class Lab:
         ends what it started and removes what it wrote: the folder is as it was."""
         running = running_lab(self.folder)
         if running is not None:
-            raise LabError(f"{self.folder}: a lab is already running there (pid {running['pid']}); "
-                           f"stop it first: robotctl lab stop --dir {self.folder}")
+            raise LabError(
+                f"{self.folder}: a lab is already running there (pid {running['pid']}); "
+                f"stop it first: robotctl lab stop --dir {self.folder}"
+            )
         self._check_ports()
         existed = set(self.folder.iterdir()) if self.folder.is_dir() else None
         try:
@@ -133,8 +154,18 @@ class Lab:
             self.world = ArenaProcess(list(self.specs.values()), stand=self.stand)
             self.servo_ports = self.world.start()
             self._announce()
-            self._write(TRUTH, {"gap": self.gap_name, "settings": asdict(self.gap), "seed": self.seed, "robots": {
-                name: truth_document(spec.truth, [h.id for h in spec.body.hinges]) for name, spec in self.specs.items()}})
+            self._write(
+                TRUTH,
+                {
+                    "gap": self.gap_name,
+                    "settings": asdict(self.gap),
+                    "seed": self.seed,
+                    "robots": {
+                        name: truth_document(spec.truth, [h.id for h in spec.body.hinges])
+                        for name, spec in self.specs.items()
+                    },
+                },
+            )
             for name in self.names:
                 self.processes[name] = self._start_robotd(name)
                 self._announce()  # its pid, before waiting: `lab stop` finds it even if this process dies now
@@ -174,8 +205,13 @@ class Lab:
         over them, served as an MJPEG stream of the arena as it is at each frame; and the ChArUco board held
         before the same lens at a sequence of poses, on the next port, for `robotctl calibrate camera`."""
         write_atomic(self.folder / ARENA, self._arena_toml().encode())
-        write_atomic(self.folder / CAMERA, ("# The virtual camera's true intrinsics, written by `robotctl lab`: no need to "
-                                            "`robotctl calibrate camera`.\n" + LENS.to_toml()).encode())
+        write_atomic(
+            self.folder / CAMERA,
+            (
+                "# The virtual camera's true intrinsics, written by `robotctl lab`: no need to "
+                "`robotctl calibrate camera`.\n" + LENS.to_toml()
+            ).encode(),
+        )
         arena = load_arena(self.folder / ARENA)
         camera = VirtualCamera(arena, LENS, overhead_pose(self._outline(), LENS), BLUR_PX, NOISE, self.seed)
         ids = self.marker_ids
@@ -208,7 +244,9 @@ class Lab:
     def _outline(self) -> np.ndarray:
         """The floor markers' corners (arena x, y, z = 0): what the camera must see."""
         half = FLOOR_MARKER_M / 2
-        return np.array([[x + dx, y + dy, 0.0] for _, x, y in self._floor() for dx in (-half, half) for dy in (-half, half)])
+        return np.array(
+            [[x + dx, y + dy, 0.0] for _, x, y in self._floor() for dx in (-half, half) for dy in (-half, half)]
+        )
 
     def _floor(self) -> list[tuple[int, float, float]]:
         """The floor markers (id, x, y): around the rectangle from BEHIND_M behind the first robot to AHEAD_M
@@ -224,12 +262,22 @@ class Lab:
         body = self.specs[self.names[0]].body
         modules = load_module_set(SimConfig().modules)
         top = -build_geometry(body, modules).lowest_point + modules.core.size[2] / 2  # the core's top, standing
-        arena = {"dictionary": "DICT_APRILTAG_36h11", "camera": CAMERA, "max_speed_m_s": 0.5,
-                 "robot_marker": {"id": 0, "size_m": ROBOT_MARKER_M, "height_m": round(top, 4)},  # on the core's top, top edge forward
-                 "floor_marker": [{"id": i, "x": x, "y": y, "size_m": FLOOR_MARKER_M} for i, x, y in self._floor()]}
-        return ("# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and the robot\n"
-                "# marker on each core's top (the registry's marker_id gives each robot's id); camera: the lens's true intrinsics.\n"
-                + tomli_w.dumps(arena))
+        arena = {
+            "dictionary": "DICT_APRILTAG_36h11",
+            "camera": CAMERA,
+            "max_speed_m_s": 0.5,
+            "robot_marker": {
+                "id": 0,
+                "size_m": ROBOT_MARKER_M,
+                "height_m": round(top, 4),
+            },  # on the core's top, top edge forward
+            "floor_marker": [{"id": i, "x": x, "y": y, "size_m": FLOOR_MARKER_M} for i, x, y in self._floor()],
+        }
+        return (
+            "# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and the robot\n"
+            "# marker on each core's top (the registry's marker_id gives each robot's id); camera: the lens's true intrinsics.\n"
+            + tomli_w.dumps(arena)
+        )
 
     def _start_robotd(self, name: str) -> subprocess.Popen:
         home = self.folder / name
@@ -242,20 +290,49 @@ class Lab:
         with (home / "robotd.log").open("w") as log:
             # A session of its own: a Ctrl-C in the lab's terminal reaches the lab, which stops robotd in order.
             (home / READY).unlink(missing_ok=True)
-            process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config), "--ready-file",
-                                        str(home / READY)],
-                                       stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            process = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "robotctl.firmware.daemon",
+                    "--config",
+                    str(config),
+                    "--ready-file",
+                    str(home / READY),
+                ],
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         self.priorities[name] = raise_priority(process.pid)
         return process
 
     def _robotd_toml(self, name: str, token: Path) -> str:
         count = len(self.specs[name].body.hinges)
-        config = {"name": name, "body": self.body_specs[name], "state_dir": str(self.folder / name / "state"),
-                  "driver": {"type": "lab", "channels": list(range(count)), "address": f"127.0.0.1:{self.servo_ports[name]}", "robot": name},
-                  "servo": asdict(MAPPING), "status": {"pin_factory": "mock"},
-                  "link": {"tcp_port": 0, "tcp_interface": "127.0.0.1", "token_file": str(token)},  # a free port, in the ready file
-                  "realtime": {"priority": 0, "lock_memory": False}}  # a lab machine shares its cpus: no SCHED_FIFO, no locked memory
-        return f"# robotd of the virtual robot {name}, written by `robotctl lab`: its servos are the lab arena's.\n" + tomli_w.dumps(config)
+        config = {
+            "name": name,
+            "body": self.body_specs[name],
+            "state_dir": str(self.folder / name / "state"),
+            "driver": {
+                "type": "lab",
+                "channels": list(range(count)),
+                "address": f"127.0.0.1:{self.servo_ports[name]}",
+                "robot": name,
+            },
+            "servo": asdict(MAPPING),
+            "status": {"pin_factory": "mock"},
+            "link": {
+                "tcp_port": 0,
+                "tcp_interface": "127.0.0.1",
+                "token_file": str(token),
+            },  # a free port, in the ready file
+            "realtime": {"priority": 0, "lock_memory": False},
+        }  # a lab machine shares its cpus: no SCHED_FIFO, no locked memory
+        return (
+            f"# robotd of the virtual robot {name}, written by `robotctl lab`: its servos are the lab arena's.\n"
+            + tomli_w.dumps(config)
+        )
 
     def _wait_ready(self, name: str) -> int:
         """The robotd's TCP port, once it has written its ready file; its log's tail if it exits or takes too long."""
@@ -265,28 +342,57 @@ class Lab:
             if ready.exists():
                 return int(json.loads(ready.read_text())["tcp_port"])
             if process.poll() is not None:
-                raise LabError(f"robotd of {name} exited with status {process.returncode} before it was ready; "
-                               f"{log}:\n{_tail(log.read_text())}")
+                raise LabError(
+                    f"robotd of {name} exited with status {process.returncode} before it was ready; "
+                    f"{log}:\n{_tail(log.read_text())}"
+                )
             time.sleep(0.1)
         raise LabError(f"robotd of {name} did not get ready in {READY_S:g} s; {log}:\n{_tail(log.read_text())}")
 
     def _write_registry(self) -> None:
-        robots = {name: {"body": self.body_specs[name], "link": f"socket://127.0.0.1:{self.ports[name]}", "token_file": f"{name}.token",
-                         "marker_id": self.marker_ids[name]} for name in self.names}
+        robots = {
+            name: {
+                "body": self.body_specs[name],
+                "link": f"socket://127.0.0.1:{self.ports[name]}",
+                "token_file": f"{name}.token",
+                "marker_id": self.marker_ids[name],
+            }
+            for name in self.names
+        }
         text = "# The virtual lab's robots, written by `robotctl lab`: run robotctl from this folder.\n"
-        write_atomic(self.folder / FILENAME, (text + tomli_w.dumps({"default": self.names[0], "robots": robots})).encode())
+        write_atomic(
+            self.folder / FILENAME, (text + tomli_w.dumps({"default": self.names[0], "robots": robots})).encode()
+        )
 
     def _state(self) -> dict:
         """lab.json, and the lab's entry in the machine's list: its pids, ports and streams."""
         ports = {"camera": self.camera.port if self.camera else None, "board": self.board.port if self.board else None}
         ports.update({f"servo {name}": port for name, port in self.servo_ports.items()})
         ports.update({f"link {name}": port for name, port in self.ports.items()})
-        return {"pid": os.getpid(), "folder": str(self.folder), "gap": self.gap_name, "seed": self.seed, "stand": self.stand,
-                "camera": self.camera_url, "board": self.board_url, "ports": ports,
-                "arena": {"pid": self.world.pid if self.world else None, "priority": self.world.priority if self.world else {}},
-                "robots": {name: {"body": self.body_specs[name], "robotd_pid": p.pid, "link_port": self.ports.get(name),
-                                  "servo_port": self.servo_ports.get(name), "priority": self.priorities.get(name)}
-                           for name, p in self.processes.items()}}
+        return {
+            "pid": os.getpid(),
+            "folder": str(self.folder),
+            "gap": self.gap_name,
+            "seed": self.seed,
+            "stand": self.stand,
+            "camera": self.camera_url,
+            "board": self.board_url,
+            "ports": ports,
+            "arena": {
+                "pid": self.world.pid if self.world else None,
+                "priority": self.world.priority if self.world else {},
+            },
+            "robots": {
+                name: {
+                    "body": self.body_specs[name],
+                    "robotd_pid": p.pid,
+                    "link_port": self.ports.get(name),
+                    "servo_port": self.servo_ports.get(name),
+                    "priority": self.priorities.get(name),
+                }
+                for name, p in self.processes.items()
+            },
+        }
 
     def _announce(self) -> None:
         announce(self._state())
@@ -350,17 +456,26 @@ class Lab:
             for name, code in self.exited().items():
                 if name not in reported:
                     reported.add(name)
-                    print(f"robotd of {name} exited with status {code}; see {self.folder / name / 'robotd.log'}",
-                          file=sys.stderr, flush=True)
+                    print(
+                        f"robotd of {name} exited with status {code}; see {self.folder / name / 'robotd.log'}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
 
 
 def _port_taken(stream: str, port: int, exc: OSError) -> LabError:
     """A stream's port in use: by which lab, if a lab holds it."""
     other = holder(port)
-    who = (f"the lab in {other['folder']} (pid {other['pid']}) holds it; stop that lab (robotctl lab stop --dir "
-           f"{other['folder']}) or" if other else f"{exc.strerror};")
-    return LabError(f"the {stream} stream cannot listen on port {port}: {who} give another port with --camera-port "
-                    f"(the board's is the next; 0: any free ports)")
+    who = (
+        f"the lab in {other['folder']} (pid {other['pid']}) holds it; stop that lab (robotctl lab stop --dir "
+        f"{other['folder']}) or"
+        if other
+        else f"{exc.strerror};"
+    )
+    return LabError(
+        f"the {stream} stream cannot listen on port {port}: {who} give another port with --camera-port "
+        f"(the board's is the next; 0: any free ports)"
+    )
 
 
 def _tail(text: str, lines: int = 10) -> str:

@@ -84,7 +84,13 @@ class _Robot:
 class LabWorld:
     """The arena: `start()` opens the servo sockets and starts physics; `stop()` ends both."""
 
-    def __init__(self, robots: Sequence[RobotSpec], config: SimConfig = SimConfig(), control_hz: float = 50.0, stand: bool = False) -> None:
+    def __init__(
+        self,
+        robots: Sequence[RobotSpec],
+        config: SimConfig = SimConfig(),
+        control_hz: float = 50.0,
+        stand: bool = False,
+    ) -> None:
         """`stand`: every robot's core held STAND_M above its place, limbs free and unloaded, as a robot is put on
         a calibration stand (no limb bears weight or touches the floor: gravity is off, for a long body's spine
         hinges could not hold the rest of it out straight, and would drag it on the floor; and a servo is
@@ -108,10 +114,18 @@ class LabWorld:
         for i, spec in enumerate(robots):
             servos = spec.truth.servos
             if not len(spec.mappings) == len(servos) == len(spec.body.hinges):
-                raise ValueError(f"robot {spec.name}: {len(spec.body.hinges)} hinges, {len(spec.mappings)} servo mappings, "
-                                 f"{len(servos)} servo truths")
+                raise ValueError(
+                    f"robot {spec.name}: {len(spec.body.hinges)} hinges, {len(spec.mappings)} servo mappings, "
+                    f"{len(servos)} servo truths"
+                )
             servo_config = spec.gap.servo_config(config, spec.mappings[0].degrees_per_us)
-            world = World(build_geometry(spec.body, modules), servo_config, 1.0 / control_hz, cid=self.cid, origin=(i * SPACING_M, 0.0))
+            world = World(
+                build_geometry(spec.body, modules),
+                servo_config,
+                1.0 / control_hz,
+                cid=self.cid,
+                origin=(i * SPACING_M, 0.0),
+            )
             vary(world, spec.truth)
             world.relax()  # unpowered until its robotd sends pulses
             if stand:
@@ -124,7 +138,9 @@ class LabWorld:
         """Open each robot's servo socket (loopback, a port the system chooses) and start physics: the ports."""
         for robot in self.robots.values():
             robot.server = _servo_server(self, robot)
-            threading.Thread(target=robot.server.serve_forever, name=f"lab-servos-{robot.spec.name}", daemon=True).start()
+            threading.Thread(
+                target=robot.server.serve_forever, name=f"lab-servos-{robot.spec.name}", daemon=True
+            ).start()
         self._thread = threading.Thread(target=self._run, name="lab-physics", daemon=True)
         self._thread.start()
         return self.ports
@@ -250,17 +266,26 @@ class LabWorld:
 
     def timing(self) -> dict:
         """How well physics kept to the wall clock."""
-        return {"steps": self.steps, "late_steps": self.late_steps, "max_late_s": round(self.max_late_s, 4),
-                "dropped_s": round(self.dropped_s, 3), "late_means": f"more than {LATE_S:g} s behind the wall clock"}
+        return {
+            "steps": self.steps,
+            "late_steps": self.late_steps,
+            "max_late_s": round(self.max_late_s, 4),
+            "dropped_s": round(self.dropped_s, 3),
+            "late_means": f"more than {LATE_S:g} s behind the wall clock",
+        }
 
     def status(self) -> dict:
         """What the lab shows of each robot (not the hidden truth): core pose, hinge angles, servo state."""
         robots = {}
         for name, robot in self.robots.items():
             x, y, z, yaw = self.core_pose(name)
-            robots[name] = {"core": {"x": x, "y": y, "z": z, "heading_deg": math.degrees(yaw)},
-                            "hinges": dict(zip((h.id for h in robot.spec.body.hinges), self.hinge_angles(name))),
-                            "connected": robot.connected, "relaxed": self.relaxed(name), "pulses": robot.pulses}
+            robots[name] = {
+                "core": {"x": x, "y": y, "z": z, "heading_deg": math.degrees(yaw)},
+                "hinges": dict(zip((h.id for h in robot.spec.body.hinges), self.hinge_angles(name))),
+                "connected": robot.connected,
+                "relaxed": self.relaxed(name),
+                "pulses": robot.pulses,
+            }
         return {"time": time.time(), "physics": self.timing(), "robots": robots}
 
 
@@ -268,8 +293,17 @@ def _on_stand(world: World) -> None:
     """The core fixed STAND_M above where it was placed (a stiff constraint: the stand)."""
     c = world.client
     position, orientation = c.getBasePositionAndOrientation(world.robot)
-    stand = c.createConstraint(world.robot, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
-                               [position[0], position[1], position[2] + STAND_M], childFrameOrientation=orientation)
+    stand = c.createConstraint(
+        world.robot,
+        -1,
+        -1,
+        -1,
+        pybullet.JOINT_FIXED,
+        [0, 0, 0],
+        [0, 0, 0],
+        [position[0], position[1], position[2] + STAND_M],
+        childFrameOrientation=orientation,
+    )
     c.changeConstraint(stand, maxForce=1000.0)
     c.resetBasePositionAndOrientation(world.robot, [position[0], position[1], position[2] + STAND_M], orientation)
 

@@ -44,7 +44,9 @@ def _check(url: str) -> str:
 
 
 class Link:
-    def __init__(self, url: str, baudrate: int = 115200, timeout: float = 5.0, retries: int = 3, name: str | None = None) -> None:
+    def __init__(
+        self, url: str, baudrate: int = 115200, timeout: float = 5.0, retries: int = 3, name: str | None = None
+    ) -> None:
         self.url, self.timeout, self.retries = url, timeout, retries
         self.name = name or url
         self.hello: Identity | None = None
@@ -62,7 +64,12 @@ class Link:
         `retry`: whether to send it again after a lost reply (default: the request's own `retry`)."""
         reply = self._exchange(request.command, dump(request), request.retry if retry is None else retry)
         fields = {k: v for k, v in reply.items() if k not in ("id", "ok")}
-        return load(request.Reply, fields, f"{self.name}'s reply to {request.command!r} (is robotd of another version?)", LinkError)
+        return load(
+            request.Reply,
+            fields,
+            f"{self.name}'s reply to {request.command!r} (is robotd of another version?)",
+            LinkError,
+        )
 
     def _exchange(self, cmd: str, fields: dict, retry: bool) -> dict:
         """One request's reply message (ok), or RobotRefused (not ok) or NoReply."""
@@ -79,7 +86,9 @@ class Link:
                     raise RobotRefused(f"{self.name} refused {cmd!r}: {error}", error)
                 return reply
         outcome = "" if retry else f"; {cmd!r} may or may not have been carried out"
-        raise NoReply(f"{self.name} at {self.url} does not answer {cmd!r} ({attempts} attempt(s) of {self.timeout:g} s){outcome}; {_check(self.url)}")
+        raise NoReply(
+            f"{self.name} at {self.url} does not answer {cmd!r} ({attempts} attempt(s) of {self.timeout:g} s){outcome}; {_check(self.url)}"
+        )
 
     def authenticate(self, token: bytes) -> None:
         """Challenge-response (HMAC-SHA256 of the robot's nonce). `auth` is not retried (a nonce allows one
@@ -93,7 +102,9 @@ class Link:
                 if attempt == self.retries:
                     raise
             except RobotRefused as exc:
-                raise RobotRefused(f"wrong token for {self.name}: the robot refused authentication", exc.error) from None
+                raise RobotRefused(
+                    f"wrong token for {self.name}: the robot refused authentication", exc.error
+                ) from None
 
     def _write(self, frame: bytes) -> None:
         try:
@@ -135,7 +146,9 @@ def connect(entry: RobotEntry, timeout: float = 5.0, retries: int = 3) -> Link:
         try:
             token = read_token(str(entry.token_file))
         except (OSError, FileFormatError) as exc:
-            raise RegistryError(f"{entry.source}: field 'robots.{entry.name}.token_file': cannot use {entry.token_file}: {exc}") from None
+            raise RegistryError(
+                f"{entry.source}: field 'robots.{entry.name}.token_file': cannot use {entry.token_file}: {exc}"
+            ) from None
     link = Link(entry.link, baudrate=entry.baud, timeout=timeout, retries=retries, name=f"robot {entry.name}")
     try:
         link.hello = _hello(link, entry, token)
@@ -160,9 +173,14 @@ def _hello(link: Link, entry: RobotEntry, token: bytes | None) -> Identity:
         if not exc.error.startswith(AUTH_REQUIRED):
             raise
     if token is None:
-        raise RobotRefused(f"robot {entry.name} requires a token: set robots.{entry.name}.token_file in {entry.source}", AUTH_REQUIRED)
+        raise RobotRefused(
+            f"robot {entry.name} requires a token: set robots.{entry.name}.token_file in {entry.source}", AUTH_REQUIRED
+        )
     try:
         link.authenticate(token)
     except RobotRefused as exc:
-        raise RobotRefused(f"wrong token for robot {entry.name} (token file {entry.token_file}): the robot refused authentication", exc.error) from None
+        raise RobotRefused(
+            f"wrong token for robot {entry.name} (token file {entry.token_file}): the robot refused authentication",
+            exc.error,
+        ) from None
     return link.send(Hello())

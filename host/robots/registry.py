@@ -78,7 +78,9 @@ class Registry:
         """The entry for `name` (None: the default robot, or the only one), checked and its body loaded."""
         if name is None:
             if self.default is None and len(self._robots) != 1:
-                raise RegistryError(f"{self.path}: no robot named and no 'default' set; give one of: {', '.join(self.names)}")
+                raise RegistryError(
+                    f"{self.path}: no robot named and no 'default' set; give one of: {', '.join(self.names)}"
+                )
             name = self.default or self.names[0]
         if name not in self._robots:
             raise RegistryError(f"{self.path}: no robot {name!r} in [robots] (known: {', '.join(self.names)})")
@@ -94,7 +96,9 @@ def load_registry(path: str | Path) -> Registry:
         )
     file = load(RegistryFile, read_toml(path, RegistryError, "the robot registry"), str(path), RegistryError)
     if file.default is not None and file.default not in file.robots:
-        raise RegistryError(f"{path}: field 'default': {file.default!r} is not a robot in [robots] (expected one of: {', '.join(file.robots)})")
+        raise RegistryError(
+            f"{path}: field 'default': {file.default!r} is not a robot in [robots] (expected one of: {', '.join(file.robots)})"
+        )
     return Registry(path, file.robots, file.default)
 
 
@@ -102,13 +106,22 @@ def _entry(path: Path, name: str, data: dict) -> RobotEntry:
     table = load(RobotTable, data, str(path), RegistryError, f"robots.{name}")
     body_path = path.parent / table.body
     if table.body not in SUITE and not body_path.is_file():
-        raise RegistryError(f"{path}: field 'robots.{name}.body': {table.body!r} is not {BODY_EXPECTED}: there is no file {body_path}")
+        raise RegistryError(
+            f"{path}: field 'robots.{name}.body': {table.body!r} is not {BODY_EXPECTED}: there is no file {body_path}"
+        )
     try:
         body = load_body(table.body if table.body in SUITE else body_path)
     except BodyError as exc:
         raise RegistryError(f"{path}: field 'robots.{name}.body': {table.body!r}: {exc}") from None
-    return RobotEntry(name, body, table.link, table.baud, None if table.token_file is None else path.parent / table.token_file,
-                      table.marker_id, str(path))
+    return RobotEntry(
+        name,
+        body,
+        table.link,
+        table.baud,
+        None if table.token_file is None else path.parent / table.token_file,
+        table.marker_id,
+        str(path),
+    )
 
 
 def local_copy_path(registry: Path, robot: str) -> Path:

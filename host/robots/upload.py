@@ -53,7 +53,9 @@ def _checked(entry: RobotEntry, paths: list[Path], names: list[str] | None) -> l
         controller.check_body(body, str(path))
         direction = controller.direction_deg
         if direction in directions:
-            raise ControllerError(f"{directions[direction]} and {path} are both for direction {direction:g} deg: upload one of them")
+            raise ControllerError(
+                f"{directions[direction]} and {path} are both for direction {direction:g} deg: upload one of them"
+            )
         directions[direction] = path
         name = direction_name(direction) if names is None else names[k]
         if not CONTROLLER_NAME.match(name):
@@ -72,16 +74,24 @@ def _send(link: Link, name: str, data: bytes) -> None:
     for attempt in range(1 + link.retries):
         try:
             for index, piece in enumerate(pieces):
-                link.send(Upload(name=name, sha256=sha, index=index, data=base64.b64encode(piece).decode(),
-                                 last=index == len(pieces) - 1))  # not sent again: a lost reply restarts the file
+                link.send(
+                    Upload(
+                        name=name,
+                        sha256=sha,
+                        index=index,
+                        data=base64.b64encode(piece).decode(),
+                        last=index == len(pieces) - 1,
+                    )
+                )  # not sent again: a lost reply restarts the file
             return
         except NoReply:
             if attempt == link.retries:
                 raise
 
 
-def _displaced(held: dict[str, StoredController], files: list[tuple[Path, str, bytes, float]],
-               replace: bool) -> dict[str, list[str]]:
+def _displaced(
+    held: dict[str, StoredController], files: list[tuple[Path, str, bytes, float]], replace: bool
+) -> dict[str, list[str]]:
     """Per file name, the stored controllers of another name for its direction: refused unless `replace`."""
     displaced = {}
     for path, name, _, direction in files:
@@ -96,8 +106,9 @@ def _displaced(held: dict[str, StoredController], files: list[tuple[Path, str, b
     return displaced
 
 
-def upload_controllers(link: Link, entry: RobotEntry, paths: list[str | Path], names: list[str] | None = None,
-                       replace: bool = False) -> Controllers:
+def upload_controllers(
+    link: Link, entry: RobotEntry, paths: list[str | Path], names: list[str] | None = None, replace: bool = False
+) -> Controllers:
     """Validate all files (nothing is sent if any is bad or would sit beside another controller for its
     direction, unless `replace`), store each as `d<direction>` (or the name given), delete what each
     replaces, and return the robot's `list` reply."""
@@ -125,8 +136,10 @@ def delete_controllers(link: Link, names: list[str]) -> Controllers:
     held = link.send(List()).controllers
     missing = [n for n in names if n not in held]
     if missing:
-        raise SettingsError(f"the robot holds no controller named {', '.join(map(repr, missing))} "
-                            f"(it holds: {', '.join(held) or 'none'})")
+        raise SettingsError(
+            f"the robot holds no controller named {', '.join(map(repr, missing))} "
+            f"(it holds: {', '.join(held) or 'none'})"
+        )
     for name in names:
         link.send(Delete(name))
     return link.send(List())

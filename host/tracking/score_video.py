@@ -14,8 +14,14 @@ from .track import TrialTrack
 from .tracker import Fix
 
 
-def score_video(video: str | Path, direction_deg: float, arena: Arena, start_s: float = 0.0, duration_s: float | None = None,
-                progress: Callable[[Fix | None, float], None] | None = None) -> tuple[TrialResult, TrialTrack]:
+def score_video(
+    video: str | Path,
+    direction_deg: float,
+    arena: Arena,
+    start_s: float = 0.0,
+    duration_s: float | None = None,
+    progress: Callable[[Fix | None, float], None] | None = None,
+) -> tuple[TrialResult, TrialTrack]:
     if start_s < 0 or (duration_s is not None and duration_s <= 0):
         raise SettingsError(f"--start must be >= 0 and --duration > 0 seconds (got {start_s:g}, {duration_s})")
     track = TrialTrack(arena)
@@ -36,5 +42,7 @@ def score_video(video: str | Path, direction_deg: float, arena: Arena, start_s: 
     duration = duration_s if duration_s is not None else last - start_s
     if end is not None and last < end - 0.5 / source.fps:
         raise TrackingError(f"{video}: the video ends at {last:.2f} s, before the trial's end at {end:g} s")
-    result = TrialResult.from_track(track, direction_deg, duration, {"video_source": str(video), "start_in_video_s": start_s})
+    result = TrialResult.from_track(
+        track, direction_deg, duration, {"video_source": str(video), "start_in_video_s": start_s}
+    )
     return result, track

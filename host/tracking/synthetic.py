@@ -34,15 +34,23 @@ class TexturedPlane:
     alpha: np.ndarray | None = None
 
 
-def horizontal_plane(texture: np.ndarray, centre_xy, heading_rad: float, metres_per_px: float, height_m: float,
-                     alpha: np.ndarray | None = None) -> TexturedPlane:
+def horizontal_plane(
+    texture: np.ndarray,
+    centre_xy,
+    heading_rad: float,
+    metres_per_px: float,
+    height_m: float,
+    alpha: np.ndarray | None = None,
+) -> TexturedPlane:
     """A texture lying flat at `height_m`, centred on `centre_xy`, its top (row 0) toward `heading_rad`."""
     h, w = texture.shape
     up = np.array([math.cos(heading_rad), math.sin(heading_rad), 0.0])
     right = np.array([up[1], -up[0], 0.0])
     axis_u, axis_v = right * metres_per_px, -up * metres_per_px
     origin = np.array([*centre_xy, height_m]) - axis_u * (w - 1) / 2 - axis_v * (h - 1) / 2
-    return TexturedPlane(texture.astype(np.float32), origin, axis_u, axis_v, None if alpha is None else alpha.astype(np.float32))
+    return TexturedPlane(
+        texture.astype(np.float32), origin, axis_u, axis_v, None if alpha is None else alpha.astype(np.float32)
+    )
 
 
 def marker_texture(arena: Arena, marker_id: int, size_m: float, margin_m: float, metres_per_px: float) -> np.ndarray:
@@ -76,7 +84,9 @@ class Renderer:
             self._paint(canvas, plane, pose, (0, 0, canvas.shape[1], canvas.shape[0]))
         return canvas
 
-    def render_over(self, base: np.ndarray, base_ss: np.ndarray, planes: list[TexturedPlane], pose: CameraPose) -> np.ndarray:
+    def render_over(
+        self, base: np.ndarray, base_ss: np.ndarray, planes: list[TexturedPlane], pose: CameraPose
+    ) -> np.ndarray:
         """`base` (= downsample(base_ss), an earlier render) with planes painted on top, redrawing only the
         box they project into."""
         boxes = np.array([self._footprint(plane, pose) for plane in planes])
@@ -86,7 +96,7 @@ class Renderer:
         if x1 <= x0 or y1 <= y0:
             return out
         s = self.ss
-        region = base_ss[y0 * s:y1 * s, x0 * s:x1 * s].copy()
+        region = base_ss[y0 * s : y1 * s, x0 * s : x1 * s].copy()
         for plane in planes:
             self._paint(region, plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
         out[y0:y1, x0:x1] = self.downsample(region)
@@ -94,14 +104,18 @@ class Renderer:
 
     def _footprint(self, plane: TexturedPlane, pose: CameraPose) -> tuple[int, int, int, int]:
         h, w = plane.texture.shape
-        corners = np.array([plane.origin + plane.axis_u * u + plane.axis_v * v for u, v in ((0, 0), (w, 0), (w, h), (0, h))])
+        corners = np.array(
+            [plane.origin + plane.axis_u * u + plane.axis_v * v for u, v in ((0, 0), (w, 0), (w, h), (0, h))]
+        )
         px = project(corners, self.intrinsics, pose)
         width, height = self.intrinsics.image_size
         x0, y0 = np.floor(px.min(axis=0)).astype(int) - 3
         x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 3
         return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
 
-    def _paint(self, canvas: np.ndarray, plane: TexturedPlane, pose: CameraPose, box: tuple[int, int, int, int]) -> None:
+    def _paint(
+        self, canvas: np.ndarray, plane: TexturedPlane, pose: CameraPose, box: tuple[int, int, int, int]
+    ) -> None:
         x0, y0, x1, y1 = box
         rays = self._rays[y0:y1, x0:x1].reshape(-1, 2)
         centre = pose.centre
@@ -128,7 +142,9 @@ class Renderer:
         return np.clip(cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA), 0, 255).astype(np.uint8)
 
 
-def floor_planes(arena: Arena, extent_m: tuple[float, float, float, float], metres_per_px: float, seed: int = 0) -> list[TexturedPlane]:
+def floor_planes(
+    arena: Arena, extent_m: tuple[float, float, float, float], metres_per_px: float, seed: int = 0
+) -> list[TexturedPlane]:
     """A mottled floor over (x0, y0, x1, y1) with the arena's floor markers printed on it."""
     rng = np.random.default_rng(seed)
     x0, y0, x1, y1 = extent_m
@@ -142,7 +158,9 @@ def floor_planes(arena: Arena, extent_m: tuple[float, float, float, float], metr
     return planes
 
 
-def robot_planes(arena: Arena, x: float, y: float, heading_rad: float, metres_per_px: float = 0.001) -> list[TexturedPlane]:
+def robot_planes(
+    arena: Arena, x: float, y: float, heading_rad: float, metres_per_px: float = 0.001
+) -> list[TexturedPlane]:
     """A robot (its core at x, y, heading) seen from above: four grey limbs below the core and the marker on
     the core's white top, placed as the arena's `mounting` says."""
     limb = np.full((int(0.04 / metres_per_px), int(0.30 / metres_per_px)), 70, np.float32)
@@ -162,8 +180,17 @@ class GroundTruth:
     visible: np.ndarray  # False where the marker is occluded
 
 
-def walk(rest_s: float, duration_s: float, fps: float, start=(0.0, 0.0), heading0: float = 0.3,
-         speed_m_s: float = 0.04, turn_rad_s: float = 0.02, wobble_rad: float = 0.08, period_s: float = 2.5) -> GroundTruth:
+def walk(
+    rest_s: float,
+    duration_s: float,
+    fps: float,
+    start=(0.0, 0.0),
+    heading0: float = 0.3,
+    speed_m_s: float = 0.04,
+    turn_rad_s: float = 0.02,
+    wobble_rad: float = 0.08,
+    period_s: float = 2.5,
+) -> GroundTruth:
     """A robot resting `rest_s`, then walking a gentle curve with a gait's heading wobble; frames at `fps`."""
     t = np.arange(-rest_s, duration_s + 1e-9, 1.0 / fps)
     moving = np.clip(t, 0, None)
@@ -185,8 +212,16 @@ def recorded(image: np.ndarray, rng: np.random.Generator, blur_px: float, noise:
     return image
 
 
-def overhead_frames(arena: Arena, intrinsics: Intrinsics, pose: CameraPose, truth: GroundTruth, seed: int = 0,
-                    blur_px: float = 0.7, noise: float = 3.0, occluded: tuple[int, ...] = ()) -> Iterator[np.ndarray]:
+def overhead_frames(
+    arena: Arena,
+    intrinsics: Intrinsics,
+    pose: CameraPose,
+    truth: GroundTruth,
+    seed: int = 0,
+    blur_px: float = 0.7,
+    noise: float = 3.0,
+    occluded: tuple[int, ...] = (),
+) -> Iterator[np.ndarray]:
     """BGR frames of the robot following `truth`, with defocus blur, sensor noise and, in the `occluded`
     frames, a dark cable lying across the marker."""
     renderer = Renderer(intrinsics, supersample=2)
@@ -194,18 +229,31 @@ def overhead_frames(arena: Arena, intrinsics: Intrinsics, pose: CameraPose, trut
     xs = [m.x for m in arena.floor]
     ys = [m.y for m in arena.floor]
     pad = 0.5
-    box = (min(xs) - pad, min(ys) - pad, max(xs) + pad, max(ys) + pad) if xs else (-extent[0] / 2, -extent[1] / 2, extent[0] / 2, extent[1] / 2)
+    box = (
+        (min(xs) - pad, min(ys) - pad, max(xs) + pad, max(ys) + pad)
+        if xs
+        else (-extent[0] / 2, -extent[1] / 2, extent[0] / 2, extent[1] / 2)
+    )
     floor_ss = renderer.supersampled(floor_planes(arena, box, 0.002, seed), pose, background=40.0)
     floor = renderer.downsample(floor_ss)
     rng = np.random.default_rng(seed + 1)
     for i in range(len(truth.t)):
-        image = renderer.render_over(floor, floor_ss, robot_planes(arena, truth.x[i], truth.y[i], truth.heading[i]), pose)
+        image = renderer.render_over(
+            floor, floor_ss, robot_planes(arena, truth.x[i], truth.y[i], truth.heading[i]), pose
+        )
         if i in occluded:
             m = arena.robot
-            corners = project(marker_corners(*arena.mounting.marker_pose(truth.x[i], truth.y[i], truth.heading[i]), m.size_m, m.height_m),
-                              intrinsics, pose)
+            corners = project(
+                marker_corners(
+                    *arena.mounting.marker_pose(truth.x[i], truth.y[i], truth.heading[i]), m.size_m, m.height_m
+                ),
+                intrinsics,
+                pose,
+            )
             side = float(np.linalg.norm(corners[1] - corners[0]))
-            cv2.line(image, tuple(int(v) for v in corners[0]), tuple(int(v) for v in corners[2]), 20, max(3, int(side / 3)))
+            cv2.line(
+                image, tuple(int(v) for v in corners[0]), tuple(int(v) for v in corners[2]), 20, max(3, int(side / 3))
+            )
         yield cv2.cvtColor(recorded(image, rng, blur_px, noise), cv2.COLOR_GRAY2BGR)
 
 
@@ -226,9 +274,9 @@ def write_video(path, frames: Iterator[np.ndarray], fps: float) -> int:
     return count
 
 
-
-def charuco_plane(board: cv2.aruco.CharucoBoard, pose: CameraPose, metres_per_px: float = 0.0002,
-                  margin_m: float = 0.01) -> TexturedPlane:
+def charuco_plane(
+    board: cv2.aruco.CharucoBoard, pose: CameraPose, metres_per_px: float = 0.0002, margin_m: float = 0.01
+) -> TexturedPlane:
     """A ChArUco board (`board.generateImage`, on white paper `margin_m` wide) at `pose`, which maps board
     coordinates (origin at the board's top-left corner, x along its rows, y down its columns, metres) into
     the frame the scene is rendered in; render with the camera at the identity pose for `pose` to be the
@@ -247,8 +295,15 @@ def charuco_plane(board: cv2.aruco.CharucoBoard, pose: CameraPose, metres_per_px
     return TexturedPlane(texture, origin, rotation[:, 0] * scale, rotation[:, 1] * scale)
 
 
-def board_poses(intrinsics: Intrinsics, board_size_m: tuple[float, float], count: int, seed: int = 0,
-                max_tilt_deg: float = 40.0, fill: tuple[float, float] = (0.3, 0.5), spread: float = 1.0) -> list[CameraPose]:
+def board_poses(
+    intrinsics: Intrinsics,
+    board_size_m: tuple[float, float],
+    count: int,
+    seed: int = 0,
+    max_tilt_deg: float = 40.0,
+    fill: tuple[float, float] = (0.3, 0.5),
+    spread: float = 1.0,
+) -> list[CameraPose]:
     """`count` varied poses (board -> camera) of a board of `board_size_m` wholly in view: the first four
     near the image's corners, the rest spread over it; tilted up to `max_tilt_deg` about a random axis in
     the board's plane, turned up to 30 degrees in it, at a distance where the board spans a `fill` fraction
@@ -264,14 +319,18 @@ def board_poses(intrinsics: Intrinsics, board_size_m: tuple[float, float], count
         tilt_axis = rng.uniform(0, 2 * np.pi)
         tilt = math.radians(rng.uniform(0, max_tilt_deg))
         spin = math.radians(rng.uniform(-30, 30))
-        rotation = cv2.Rodrigues(np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0]) * tilt)[0] @ \
-            cv2.Rodrigues(np.array([0.0, 0.0, spin]))[0]
+        rotation = (
+            cv2.Rodrigues(np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0]) * tilt)[0]
+            @ cv2.Rodrigues(np.array([0.0, 0.0, spin]))[0]
+        )
         depth = intrinsics.focal_px * board_w / (rng.uniform(*fill) * width)
         target = np.array([0.5 + (fx - 0.5) * spread, 0.5 + (fy - 0.5) * spread])
         for _ in range(50):  # move toward the centre until the whole board is in view
             ray = intrinsics.normalized(target * (width, height))[0]
             centre = np.array([ray[0] * depth, ray[1] * depth, depth])
-            pose = CameraPose(cv2.Rodrigues(rotation)[0].ravel(), centre - rotation @ np.array([board_w / 2, board_h / 2, 0.0]))
+            pose = CameraPose(
+                cv2.Rodrigues(rotation)[0].ravel(), centre - rotation @ np.array([board_w / 2, board_h / 2, 0.0])
+            )
             px = project(outline, intrinsics, pose)
             if np.all(px >= 2) and np.all(px < (width - 2, height - 2)):
                 break
@@ -280,8 +339,15 @@ def board_poses(intrinsics: Intrinsics, board_size_m: tuple[float, float], count
     return poses
 
 
-def charuco_views(board: cv2.aruco.CharucoBoard, intrinsics: Intrinsics, poses: list[CameraPose], seed: int = 0,
-                  blur_px: float = 0.6, noise: float = 2.0, background: float = 70.0) -> Iterator[np.ndarray]:
+def charuco_views(
+    board: cv2.aruco.CharucoBoard,
+    intrinsics: Intrinsics,
+    poses: list[CameraPose],
+    seed: int = 0,
+    blur_px: float = 0.6,
+    noise: float = 2.0,
+    background: float = 70.0,
+) -> Iterator[np.ndarray]:
     """Grey views of the board at each pose (board -> camera) over a plain background, with defocus blur
     and sensor noise."""
     renderer = Renderer(intrinsics, supersample=2)

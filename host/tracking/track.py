@@ -41,7 +41,9 @@ SOLVE_FRAMES = 10  # frames whose floor-marker detections are averaged for the c
 # the frames' times (on a live camera's wall clock they carry 1e-7 s of it).
 MAX_GAP_S = 2.0
 AT_FIX_S = 1e-6  # a sample point this close to a good fix is at that fix: no gap around it
-SILENT_PERIODS = 2.0  # a camera that sent no frame for this many frame periods (beyond the one expected) lost the marker
+SILENT_PERIODS = (
+    2.0  # a camera that sent no frame for this many frame periods (beyond the one expected) lost the marker
+)
 # The tracker's systematic heading error (one standard deviation), in degrees times the marker's side in
 # pixels: what averaging rest frames cannot remove, as the heading error depends on how the marker's edges
 # lie on the pixel grid. Measured on synthetic frames with exact truth (host/synthetic.py: the tests' tilted
@@ -97,8 +99,17 @@ def start_pose(fixes: list[Fix]) -> StartPose:
     heading_std = float(np.std(deviations, ddof=1)) if n > 1 else math.nan
     sem = heading_std / math.sqrt(n) if n > 1 else math.nan
     systematic = HEADING_SYSTEMATIC_DEG_PX / float(np.mean([f.marker_px for f in good]))
-    return StartPose(float(xy[:, 0].mean()), float(xy[:, 1].mean()), mean, n, spread * 1000, heading_std, sem, systematic,
-                     math.hypot(sem, systematic))
+    return StartPose(
+        float(xy[:, 0].mean()),
+        float(xy[:, 1].mean()),
+        mean,
+        n,
+        spread * 1000,
+        heading_std,
+        sem,
+        systematic,
+        math.hypot(sem, systematic),
+    )
 
 
 class TrialTrack:
@@ -143,9 +154,15 @@ class TrialTrack:
         h, w = self._pending[0][1].shape
         saved = self.arena.saved_camera
         if saved is not None and tuple(saved.intrinsics.image_size) != (w, h):
-            raise TrackingError(f"{saved.source}: calibrated for {saved.intrinsics.image_size[0]}x{saved.intrinsics.image_size[1]} images, "
-                                f"these are {w}x{h}; calibrate the arena at this resolution")
-        camera = check_saved_camera(self.arena, views, saved) if saved is not None else solve_camera(self.arena, views, (w, h), self.arena.intrinsics)
+            raise TrackingError(
+                f"{saved.source}: calibrated for {saved.intrinsics.image_size[0]}x{saved.intrinsics.image_size[1]} images, "
+                f"these are {w}x{h}; calibrate the arena at this resolution"
+            )
+        camera = (
+            check_saved_camera(self.arena, views, saved)
+            if saved is not None
+            else solve_camera(self.arena, views, (w, h), self.arena.intrinsics)
+        )
         self.tracker = Tracker(self.arena, camera)
         self.tracker.place([image for _, image in self._pending])  # the robot as placed, before the start
         for t, image in self._pending:
@@ -167,8 +184,15 @@ class TrialTrack:
         good = [f for f in self.fixes if f.status == "ok" and 0 < f.t - self.t0 <= duration_s + 1e-9]
         t = np.array([0.0] + [f.t - self.t0 for f in good])
         if t[-1] < duration_s * (1 - 0.5 / SEGMENTS):
-            raise TrackingError(f"the last good fix is at {t[-1]:.2f} s of a {duration_s:g}-s trial: the end position is unknown")
-        return Trajectory(t, [pose.x] + [f.x for f in good], [pose.y] + [f.y for f in good], [pose.heading] + [f.heading for f in good])
+            raise TrackingError(
+                f"the last good fix is at {t[-1]:.2f} s of a {duration_s:g}-s trial: the end position is unknown"
+            )
+        return Trajectory(
+            t,
+            [pose.x] + [f.x for f in good],
+            [pose.y] + [f.y for f in good],
+            [pose.heading] + [f.heading for f in good],
+        )
 
     def frame_period(self) -> float:
         """Seconds between frames: the median over the frames (a live camera's stamps jitter)."""
@@ -196,7 +220,9 @@ class TrialTrack:
             else:
                 refused.append(f"{at:.2f} s (no fix from {before:.2f} s to {after:.2f} s: {lost:.2f} s lost)")
         if refused:
-            raise TrackingError(f"the marker was lost for more than {MAX_GAP_S:g} s around the sample point(s) {', '.join(refused)}")
+            raise TrackingError(
+                f"the marker was lost for more than {MAX_GAP_S:g} s around the sample point(s) {', '.join(refused)}"
+            )
         return points
 
     def frames_csv(self) -> str:
@@ -206,5 +232,7 @@ class TrialTrack:
         writer.writerow(["t", "status", "x", "y", "yaw", "marker_px"])
         for f in self.fixes:
             values = [f"{v:.6f}" if f.status == "ok" else "" for v in (f.x, f.y, f.heading)]
-            writer.writerow([f"{f.t - self.t0:.6f}", f.status, *values, "" if math.isnan(f.marker_px) else f"{f.marker_px:.2f}"])
+            writer.writerow(
+                [f"{f.t - self.t0:.6f}", f.status, *values, "" if math.isnan(f.marker_px) else f"{f.marker_px:.2f}"]
+            )
         return out.getvalue()

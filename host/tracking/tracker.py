@@ -83,7 +83,9 @@ class Tracker:
         self.height_bias = float(np.median(measured)) - self.arena.robot.height_m if measured else None
 
     def _sized_height(self, normalized: np.ndarray) -> float:
-        return marker_height(rays_to_plane(normalized, self.camera.pose, self.arena.robot.height_m), self.camera.pose, self.arena.robot)
+        return marker_height(
+            rays_to_plane(normalized, self.camera.pose, self.arena.robot.height_m), self.camera.pose, self.arena.robot
+        )
 
     def pose_of(self, t: float, corners: np.ndarray) -> Fix:
         """The core's pose from the robot marker's corners (pixels, ArUco order): where their viewing rays meet
@@ -95,7 +97,9 @@ class Tracker:
         points = rays_to_plane(normalized, self.camera.pose, height)
         centre = points.mean(axis=0)
         forward = (points[0] - points[3]) + (points[1] - points[2])  # bottom edge -> top edge
-        x, y, heading = self.arena.mounting.core_pose(float(centre[0]), float(centre[1]), math.atan2(forward[1], forward[0]))
+        x, y, heading = self.arena.mounting.core_pose(
+            float(centre[0]), float(centre[1]), math.atan2(forward[1], forward[0])
+        )
         side = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
         return Fix(t, "ok", float(x), float(y), heading, side)
 
@@ -111,7 +115,7 @@ class Tracker:
             half = int(6 * self._last.marker_px + 40)
             cx, cy = (int(v) for v in self._last_px)
             x0, y0 = max(cx - half, 0), max(cy - half, 0)
-            window = image[y0:cy + half, x0:cx + half]
+            window = image[y0 : cy + half, x0 : cx + half]
             if window.size:
                 found = detect(self.markers, window, (x0, y0)).get(wanted)
                 if found is not None:
@@ -123,5 +127,7 @@ class Tracker:
         dt = max(fix.t - last.t, 0.0)
         jump = math.hypot(fix.x - last.x, fix.y - last.y)
         turn = abs((fix.heading - last.heading + math.pi) % (2 * math.pi) - math.pi)
-        return jump <= self.arena.max_speed_m_s * dt + JUMP_TOLERANCE_M and turn <= MAX_TURN_RAD_S * dt + TURN_TOLERANCE_RAD
-
+        return (
+            jump <= self.arena.max_speed_m_s * dt + JUMP_TOLERANCE_M
+            and turn <= MAX_TURN_RAD_S * dt + TURN_TOLERANCE_RAD
+        )

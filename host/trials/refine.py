@@ -36,7 +36,7 @@ from ..robots.registry import RobotEntry
 from .trial_record import TrialResult
 
 SIGMA = 0.05  # the first step's standard deviation per weight, in the unit cube (a weight's whole range is 1)
-GROW, SHRINK = 1.5, 1.5 ** -0.25  # the 1/5 success rule: one success in five keeps the step's size
+GROW, SHRINK = 1.5, 1.5**-0.25  # the 1/5 success rule: one success in five keeps the step's size
 SCREEN = 0.8  # a step the simulator scores below this share of the start's is not tried on the robot
 DRAWS = 8  # steps drawn for a trial until one passes the screen (else the one the simulator scores best)
 CANDIDATE = "refine"  # the name a trial's candidate is stored under on the robot
@@ -102,12 +102,19 @@ class Plan:
     start_source: str
 
     def header(self) -> dict:
-        return {"robot": self.robot, "direction_deg": self.direction_deg, "duration_s": self.duration_s, "seed": self.seed,
-                "start_weights_sha256": weights_sha256(self.start.weights), "start": self.start_source}
+        return {
+            "robot": self.robot,
+            "direction_deg": self.direction_deg,
+            "duration_s": self.duration_s,
+            "seed": self.seed,
+            "start_weights_sha256": weights_sha256(self.start.weights),
+            "start": self.start_source,
+        }
 
     def controller(self, point: np.ndarray, provenance: dict) -> Controller:
-        return Controller(self.start.topology, to_weights(point), self.direction_deg, self.start.amplitude_rad,
-                          provenance=provenance)
+        return Controller(
+            self.start.topology, to_weights(point), self.direction_deg, self.start.amplitude_rad, provenance=provenance
+        )
 
 
 class Record:
@@ -124,8 +131,10 @@ class Record:
         lines = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
         if not lines or lines[0].get("refine") != plan.header():
             held = lines[0].get("refine") if lines else None
-            raise SettingsError(f"{path} records another refinement ({held}), not this one ({plan.header()}): give another "
-                                f"--output, or move that record away")
+            raise SettingsError(
+                f"{path} records another refinement ({held}), not this one ({plan.header()}): give another "
+                f"--output, or move that record away"
+            )
         self.trials = lines[1:]
 
     def add(self, trial: dict) -> None:
@@ -157,8 +166,14 @@ class Robot:
 RETRIES = 1  # a refused trial (marker lost, a late lab) is run again once before the refinement stops
 
 
-def refine(robot: Robot, plan: Plan, trials: int, out: Path, simulate: Callable[[Controller], float],
-           said: Callable[[str], None] = print) -> dict:
+def refine(
+    robot: Robot,
+    plan: Plan,
+    trials: int,
+    out: Path,
+    simulate: Callable[[Controller], float],
+    said: Callable[[str], None] = print,
+) -> dict:
     """Run (or resume) the refinement to `trials` trials, upload the best trial's controller for the direction,
     and return the summary: every trial's scores, and the simulator's and the robot's fitness before and after."""
     from ..robots.upload import direction_name, send_controller, upload_controllers
@@ -179,8 +194,14 @@ def refine(robot: Robot, plan: Plan, trials: int, out: Path, simulate: Callable[
         for k in range(len(record.trials), trials):
             bar = SCREEN * record.trials[0]["sim_fitness"] if record.trials else -math.inf  # the start's
             point, sim = strategy.propose(simulated, bar)
-            candidate = plan.controller(point, {"refine": f"trial {k + 1} of {record.path.name}", "sim_fitness": sim,
-                                                "sim_duration_s": plan.duration_s})
+            candidate = plan.controller(
+                point,
+                {
+                    "refine": f"trial {k + 1} of {record.path.name}",
+                    "sim_fitness": sim,
+                    "sim_duration_s": plan.duration_s,
+                },
+            )
             send_controller(robot.link, robot.entry, candidate, CANDIDATE)
             for attempt in range(RETRIES + 1):
                 robot.back_to_start(k + 1, trials)
@@ -193,25 +214,49 @@ def refine(robot: Robot, plan: Plan, trials: int, out: Path, simulate: Callable[
                         raise
                     said(f"trial {k + 1} of {trials} refused ({exc}); running it again")
             summary = result.summary()
-            record.add({"trial": k + 1, "point": [float(p) for p in point], "fitness": summary["fitness"], "sim_fitness": sim,
-                        "speed_m_per_min": summary["speed_m_per_min"], "deviation_deg": summary["deviation_deg"], "folder": str(folder)})
+            record.add(
+                {
+                    "trial": k + 1,
+                    "point": [float(p) for p in point],
+                    "fitness": summary["fitness"],
+                    "sim_fitness": sim,
+                    "speed_m_per_min": summary["speed_m_per_min"],
+                    "deviation_deg": summary["deviation_deg"],
+                    "folder": str(folder),
+                }
+            )
             strategy.tell(point, summary["fitness"])
-            said(f"trial {k + 1} of {trials}: fitness {summary['fitness']:.4f} (simulated {sim:.4f}), "
-                 f"best so far {strategy.best_fitness:.4f}, step {strategy.sigma:.3f}")
+            said(
+                f"trial {k + 1} of {trials}: fitness {summary['fitness']:.4f} (simulated {sim:.4f}), "
+                f"best so far {strategy.best_fitness:.4f}, step {strategy.sigma:.3f}"
+            )
     finally:
         _delete_candidate(robot.link)
     first, best = record.trials[0], record.best()
-    refined = plan.controller(np.array(best["point"]), {
-        "refined_from": plan.start_source, "start_provenance": plan.start.provenance, "refine_record": str(record.path),
-        "refine_trial": best["trial"], "robot_fitness": best["fitness"], "sim_fitness": best["sim_fitness"],
-        "sim_duration_s": plan.duration_s, "modules": plan.start.provenance.get("modules")})
+    refined = plan.controller(
+        np.array(best["point"]),
+        {
+            "refined_from": plan.start_source,
+            "start_provenance": plan.start.provenance,
+            "refine_record": str(record.path),
+            "refine_trial": best["trial"],
+            "robot_fitness": best["fitness"],
+            "sim_fitness": best["sim_fitness"],
+            "sim_duration_s": plan.duration_s,
+            "modules": plan.start.provenance.get("modules"),
+        },
+    )
     path = out / f"{record.path.stem}_best.json"
     refined.save(path)
     upload_controllers(robot.link, robot.entry, [path], replace=True)
-    return {"record": str(record.path), "controller": str(path), "uploaded_as": direction_name(plan.direction_deg),
-            "trials": record.trials,
-            "before": {"sim_fitness": first["sim_fitness"], "robot_fitness": first["fitness"]},
-            "after": {"sim_fitness": best["sim_fitness"], "robot_fitness": best["fitness"], "trial": best["trial"]}}
+    return {
+        "record": str(record.path),
+        "controller": str(path),
+        "uploaded_as": direction_name(plan.direction_deg),
+        "trials": record.trials,
+        "before": {"sim_fitness": first["sim_fitness"], "robot_fitness": first["fitness"]},
+        "after": {"sim_fitness": best["sim_fitness"], "robot_fitness": best["fitness"], "trial": best["trial"]},
+    }
 
 
 def _delete_candidate(link: Link) -> None:

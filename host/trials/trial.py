@@ -92,13 +92,17 @@ def held_controller(link: Link, direction_deg: float, name: str | None = None) -
         return name, held[name]
     matches = for_direction(held, direction_deg)
     if len(matches) > 1:
-        raise TrialError(f"{link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
-                         f"({', '.join(matches)}): delete all but one (robotctl delete ROBOT NAME)")
+        raise TrialError(
+            f"{link.name} holds {len(matches)} controllers for direction {direction_deg:g} deg "
+            f"({', '.join(matches)}): delete all but one (robotctl delete ROBOT NAME)"
+        )
     if matches:
         return matches[0], held[matches[0]]
     holds = ", ".join(f"{n} ({i.direction_deg:g} deg)" for n, i in held.items()) or "none"
-    raise TrialError(f"{link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
-                     f"upload one with `robotctl upload`")
+    raise TrialError(
+        f"{link.name} holds no controller for direction {direction_deg:g} deg (it holds: {holds}); "
+        f"upload one with `robotctl upload`"
+    )
 
 
 def clock_offset(link: Link) -> tuple[float, float]:
@@ -126,13 +130,31 @@ def simulated(link: Link, name: str, held: StoredController, body: Body, plan: T
     except RobotRefused as exc:  # a robotd from before `get`
         return {"sim_fitness": None, "sim_duration_s": None, "sim_by": f"not comparable: {exc.error}"}
     controller = parse_controller(text, f"{link.name}:{name}")
-    result = evaluate(body, controller, plan.direction_deg, plan.duration_s, config=SimConfig(modules=controller.provenance.get("modules")))
-    return {"sim_fitness": result.score.fitness, "sim_duration_s": plan.duration_s, "sim_by": "simulated for this trial"}
+    result = evaluate(
+        body,
+        controller,
+        plan.direction_deg,
+        plan.duration_s,
+        config=SimConfig(modules=controller.provenance.get("modules")),
+    )
+    return {
+        "sim_fitness": result.score.fitness,
+        "sim_duration_s": plan.duration_s,
+        "sim_by": "simulated for this trial",
+    }
 
 
-def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, plan: TrialPlan, folder: Path, db: TrialsDB,
-              progress: Callable[[str, float, Fix | None], None] | None = None,
-              check: Callable[[TrialLog], None] | None = None) -> TrialResult:
+def run_trial(
+    link: Link,
+    entry: RobotEntry,
+    source: FrameSource,
+    arena: Arena,
+    plan: TrialPlan,
+    folder: Path,
+    db: TrialsDB,
+    progress: Callable[[str, float, Fix | None], None] | None = None,
+    check: Callable[[TrialLog], None] | None = None,
+) -> TrialResult:
     """One trial, written to `folder` and `db` once scored. `progress(phase, seconds, fix)` per frame: seconds into
     the rest, into the trial (up to its duration), or since its duration ended. `check(log)`, if given, runs once the
     robot has ended its trial, with its log, before anything is written: it raises TrialError for a trial that cannot
@@ -152,7 +174,9 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         for stamp, frame in source.frames():
             heartbeat.check()
             if writer is None:  # a live camera's fps is measured on its first frames before the first is yielded
-                writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (frame.shape[1], frame.shape[0]))
+                writer = cv2.VideoWriter(
+                    str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (frame.shape[1], frame.shape[0])
+                )
                 first = stamp
             writer.write(frame)
             fix = track.add(stamp, frame)
@@ -186,7 +210,9 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         log = link.send(Log(arrays=False)).log
         if log.stopped_by != "end":
             why = f"; {_no_heartbeat(heartbeat.longest_gap)}" if log.stopped_by == "heartbeat" else ""
-            raise TrialError(f"{link.name} stopped the trial early (stopped by: {log.stopped_by}){why}; it is not scored")
+            raise TrialError(
+                f"{link.name} stopped the trial early (stopped by: {log.stopped_by}){why}; it is not scored"
+            )
         if check is not None:
             check(log)
         track.finish()
@@ -194,12 +220,17 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
         # the end of robotd's rest after its ramp in: the start pose
         track.rest_from = max(log.rest_wall - offset, track.t0 - START_POSE_S)
         info = {
-            "robot": entry.name, "body": entry.body.name,
+            "robot": entry.name,
+            "body": entry.body.name,
             "repetition": db.next_repetition(entry.name, controller.weights_sha256, plan.direction_deg),
             "controller": {"name": name, **dump(controller), **simulated(link, name, controller, entry.body, plan)},
-            "started_at": track.t0, "stopped_by": log.stopped_by, "overruns": log.overruns,
-            "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty}, "camera_source": source.name,
-            "camera_fps": source.fps, "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(heartbeat.longest_gap, 4)},
+            "started_at": track.t0,
+            "stopped_by": log.stopped_by,
+            "overruns": log.overruns,
+            "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty},
+            "camera_source": source.name,
+            "camera_fps": source.fps,
+            "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(heartbeat.longest_gap, 4)},
         }
         try:
             result = TrialResult.from_track(track, plan.direction_deg, plan.duration_s, info)
@@ -215,7 +246,9 @@ def run_trial(link: Link, entry: RobotEntry, source: FrameSource, arena: Arena, 
     except KeyboardInterrupt:
         heartbeat.stop()
         stopped = {Phase.REST: "; the robot had not been started", Phase.ENDED: "; the robot had ended its trial"}
-        raise TrialInterrupted(f"trial interrupted{stopped.get(phase) or _stop_quietly(link)}; {NOTHING_WRITTEN}") from None
+        raise TrialInterrupted(
+            f"trial interrupted{stopped.get(phase) or _stop_quietly(link)}; {NOTHING_WRITTEN}"
+        ) from None
     except BaseException:
         if phase.moving:
             _stop_quietly(link)
@@ -232,9 +265,11 @@ WATCHDOG = "link.heartbeat_s (robotd.toml; 1 s by default)"  # robotd's window w
 
 
 def _no_heartbeat(longest_gap: float) -> str:
-    return (f"its watchdog heard no heartbeat for {WATCHDOG}, and this host's were "
-            f"at most {longest_gap:.2f} s apart (one is sent every {HEARTBEAT_S:g} s): longer than the window, this host "
-            f"was too busy to send them; shorter, the link or robotd delayed them")
+    return (
+        f"its watchdog heard no heartbeat for {WATCHDOG}, and this host's were "
+        f"at most {longest_gap:.2f} s apart (one is sent every {HEARTBEAT_S:g} s): longer than the window, this host "
+        f"was too busy to send them; shorter, the link or robotd delayed them"
+    )
 
 
 def _link_lost(robot: str, phase: Phase, exc: LinkError) -> str:
@@ -243,9 +278,11 @@ def _link_lost(robot: str, phase: Phase, exc: LinkError) -> str:
         return f"robot {robot} {what} before the start ({exc}); the robot was not started; {NOTHING_WRITTEN}"
     if phase is Phase.ENDED:
         return f"robot {robot} {what} after its trial ended ({exc}): its log could not be read; {NOTHING_WRITTEN}. Its servos are relaxed"
-    return (f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by its heartbeat "
-            f"watchdog once no heartbeat has come for {WATCHDOG}, ramps the servos to neutral "
-            f"and relaxes them; if robotd was killed, its servos are limp already (no process drives them)")
+    return (
+        f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by its heartbeat "
+        f"watchdog once no heartbeat has come for {WATCHDOG}, ramps the servos to neutral "
+        f"and relaxes them; if robotd was killed, its servos are limp already (no process drives them)"
+    )
 
 
 def _stop_quietly(link: Link) -> str:

@@ -41,7 +41,9 @@ class TrialResult:
     info: dict = field(default_factory=dict)  # robot, controller, repetition, clock, video...
 
     @classmethod
-    def from_track(cls, track: TrialTrack, direction_deg: float, duration_s: float, info: dict | None = None) -> TrialResult:
+    def from_track(
+        cls, track: TrialTrack, direction_deg: float, duration_s: float, info: dict | None = None
+    ) -> TrialResult:
         """Scores the track; refuses (TrackingError) when the end or a sample point's position is unknown."""
         trajectory = track.trajectory(duration_s)
         scored = score(trajectory, direction_deg)
@@ -49,16 +51,29 @@ class TrialResult:
         start = track.start()
         info = dict(info or {})
         if start.spread_mm > RESTLESS_MM:
-            info["warnings"] = [f"the robot moved during the rest period (position spread {start.spread_mm:.0f} mm): the start pose is uncertain"]
-        return cls(direction_deg, duration_s, trajectory, scored, start, track.counts(), track.camera.to_dict(), points, info)
+            info["warnings"] = [
+                f"the robot moved during the rest period (position spread {start.spread_mm:.0f} mm): the start pose is uncertain"
+            ]
+        return cls(
+            direction_deg, duration_s, trajectory, scored, start, track.counts(), track.camera.to_dict(), points, info
+        )
 
     def summary(self) -> dict:
         s = self.score
         return {
-            "schema": SCHEMA, "version": 1, **self.info, "direction_deg": self.direction_deg, "duration_s": self.duration_s,
-            "fitness": s.fitness, "speed_m_per_min": s.speed_m_per_min, "deviation_deg": s.deviation_deg,
-            "score": s.to_dict(), "sample_points": [p.to_dict() for p in self.sample_points], "start_pose": self.start.to_dict(),
-            "frames": self.frames, "camera": self.camera,
+            "schema": SCHEMA,
+            "version": 1,
+            **self.info,
+            "direction_deg": self.direction_deg,
+            "duration_s": self.duration_s,
+            "fitness": s.fitness,
+            "speed_m_per_min": s.speed_m_per_min,
+            "deviation_deg": s.deviation_deg,
+            "score": s.to_dict(),
+            "sample_points": [p.to_dict() for p in self.sample_points],
+            "start_pose": self.start.to_dict(),
+            "frames": self.frames,
+            "camera": self.camera,
         }
 
 
@@ -75,18 +90,37 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
     ax.plot([p[1] for p in samples], [p[2] for p in samples], "o", color="tab:blue", ms=3, label="10 % samples")
     bridged = [p for p, point in zip(samples, result.sample_points) if point.bridged]
     if bridged:
-        ax.plot([p[1] for p in bridged], [p[2] for p in bridged], "o", mfc="none", color="tab:orange", ms=8, label="bridged (marker lost)")
+        ax.plot(
+            [p[1] for p in bridged],
+            [p[2] for p in bridged],
+            "o",
+            mfc="none",
+            color="tab:orange",
+            ms=8,
+            label="bridged (marker lost)",
+        )
     target = result.start.heading + math.radians(result.direction_deg)
     reach = max(result.score.displacement_m, 0.2) * 1.2
     x0, y0 = t.x[0], t.y[0]
-    ax.plot([x0, x0 + reach * math.cos(target)], [y0, y0 + reach * math.sin(target)], "--", color="tab:red",
-            label=f"target {result.direction_deg:g} deg")
-    ax.annotate("", (x0 + 0.08 * reach * math.cos(result.start.heading), y0 + 0.08 * reach * math.sin(result.start.heading)), (x0, y0),
-                arrowprops={"arrowstyle": "->", "color": "k"})
+    ax.plot(
+        [x0, x0 + reach * math.cos(target)],
+        [y0, y0 + reach * math.sin(target)],
+        "--",
+        color="tab:red",
+        label=f"target {result.direction_deg:g} deg",
+    )
+    ax.annotate(
+        "",
+        (x0 + 0.08 * reach * math.cos(result.start.heading), y0 + 0.08 * reach * math.sin(result.start.heading)),
+        (x0, y0),
+        arrowprops={"arrowstyle": "->", "color": "k"},
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("arena x (m)")
     ax.set_ylabel("arena y (m)")
-    ax.set_title(f"F = {result.score.fitness:.3f}, {result.score.speed_m_per_min:.2f} m/min, deviation {result.score.deviation_deg:.1f} deg")
+    ax.set_title(
+        f"F = {result.score.fitness:.3f}, {result.score.speed_m_per_min:.2f} m/min, deviation {result.score.deviation_deg:.1f} deg"
+    )
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -94,7 +128,9 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
     plt.close(fig)
 
 
-def write_trial(folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None, db: TrialsDB | None = None) -> dict:
+def write_trial(
+    folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None, db: TrialsDB | None = None
+) -> dict:
     """Write the trial folder atomically (a temporary sibling renamed into place); `video`, if given, is
     moved into it as video.mp4 (and named in the result). With `db`, its row is added in one transaction
     around the rename: committed only once the folder is complete and in place, and if the row cannot be

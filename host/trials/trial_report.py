@@ -1,10 +1,10 @@
 """The paper's real-world figures from the trials database (`robotctl report trials`).
 
-  real_vs_sim.png      per robot and direction, each controller's simulated fitness (bar), its mean real
-                       fitness (bar) and every repetition (points) (paper Fig. 13)
-  real_trajectories.png  the mean real trajectory per robot and direction, in the robot's start frame
-                       (forward = up), target directions as grey arrows (Fig. 14)
-  real_directions.csv/.md  every trial's trajectory scored against the five directions (Table 5)
+real_vs_sim.png      per robot and direction, each controller's simulated fitness (bar), its mean real
+                     fitness (bar) and every repetition (points) (paper Fig. 13)
+real_trajectories.png  the mean real trajectory per robot and direction, in the robot's start frame
+                     (forward = up), target directions as grey arrows (Fig. 14)
+real_directions.csv/.md  every trial's trajectory scored against the five directions (Table 5)
 """
 
 from __future__ import annotations
@@ -55,8 +55,21 @@ def plot_real_vs_sim(trials: list[dict], path: Path) -> Path:
                 real = [t["fitness"] for t in reps]
                 if sim is not None:
                     ax.bar(x, sim, 0.4, color="tab:green", label="simulated" if not ticks and x == start else None)
-                ax.bar(x + 0.4, np.mean(real), 0.4, color="tab:orange", label="real, mean" if not ticks and x == start else None)
-                ax.plot([x + 0.4] * len(real), real, "o", color="tab:blue", ms=4, label="real, repetitions" if not ticks and x == start else None)
+                ax.bar(
+                    x + 0.4,
+                    np.mean(real),
+                    0.4,
+                    color="tab:orange",
+                    label="real, mean" if not ticks and x == start else None,
+                )
+                ax.plot(
+                    [x + 0.4] * len(real),
+                    real,
+                    "o",
+                    color="tab:blue",
+                    ms=4,
+                    label="real, repetitions" if not ticks and x == start else None,
+                )
                 x += 1.0
             ticks.append((start + x - 1.0) / 2 + 0.2)
             labels.append(f"{direction:+g} deg")
@@ -105,7 +118,12 @@ def direction_rows(trials: list[dict]) -> list[dict]:
     """Table 5 for real trials: each trial's trajectory scored for every one of the paper's directions."""
     rows = []
     for t in trials:
-        row = {"trial": t["id"], "robot": t.get("robot") or "", "run_for_deg": t["direction_deg"], "repetition": t.get("repetition") or ""}
+        row = {
+            "trial": t["id"],
+            "robot": t.get("robot") or "",
+            "run_for_deg": t["direction_deg"],
+            "repetition": t.get("repetition") or "",
+        }
         row.update({f"scored_for_{d:+g}": score(t["trajectory"], d).fitness for d in PAPER_DIRECTIONS})
         rows.append(row)
     return rows
@@ -119,5 +137,8 @@ def write_trial_report(trials: list[dict], folder: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    written = [plot_real_vs_sim(trials, folder / "real_vs_sim.png"), plot_real_trajectories(trials, folder / "real_trajectories.png")]
+    written = [
+        plot_real_vs_sim(trials, folder / "real_vs_sim.png"),
+        plot_real_trajectories(trials, folder / "real_trajectories.png"),
+    ]
     return written + write_table(direction_rows(trials), folder / "real_directions")

@@ -58,11 +58,28 @@ class TrialsDB:
             cursor = self.db.execute(
                 "INSERT INTO trials (folder, robot, body, direction_deg, repetition, controller_sha256, sim_fitness, fitness,"
                 " speed_m_per_min, deviation_deg, started_at, summary, trajectory) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                (str(folder), summary.get("robot"), summary.get("body"), summary["direction_deg"], summary.get("repetition"),
-                 controller.get("weights_sha256"), controller.get("sim_fitness"), summary["fitness"], summary["speed_m_per_min"],
-                 summary["deviation_deg"], summary.get("started_at"), json.dumps(summary),
-                 json.dumps({"t": trajectory.t.tolist(), "x": trajectory.x.tolist(), "y": trajectory.y.tolist(),
-                             "yaw": trajectory.yaw.tolist()})),
+                (
+                    str(folder),
+                    summary.get("robot"),
+                    summary.get("body"),
+                    summary["direction_deg"],
+                    summary.get("repetition"),
+                    controller.get("weights_sha256"),
+                    controller.get("sim_fitness"),
+                    summary["fitness"],
+                    summary["speed_m_per_min"],
+                    summary["deviation_deg"],
+                    summary.get("started_at"),
+                    json.dumps(summary),
+                    json.dumps(
+                        {
+                            "t": trajectory.t.tolist(),
+                            "x": trajectory.x.tolist(),
+                            "y": trajectory.y.tolist(),
+                            "yaw": trajectory.yaw.tolist(),
+                        }
+                    ),
+                ),
             )
             yield int(cursor.lastrowid)
 
@@ -78,8 +95,14 @@ class TrialsDB:
         out = []
         for trial_id, folder, summary, trajectory in rows:
             data = json.loads(trajectory)
-            out.append({"id": trial_id, "folder": folder, **json.loads(summary),
-                        "trajectory": Trajectory(data["t"], data["x"], data["y"], data["yaw"])})
+            out.append(
+                {
+                    "id": trial_id,
+                    "folder": folder,
+                    **json.loads(summary),
+                    "trajectory": Trajectory(data["t"], data["x"], data["y"], data["yaw"]),
+                }
+            )
         return out
 
     def close(self) -> None:

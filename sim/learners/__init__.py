@@ -12,8 +12,12 @@ from ...core.topology import Topology
 from .base import Learner
 
 LEARNERS = ("bo", "turbo", "hyperneat", "cmaes", "random")
-MULTI_DIRECTION = ("turbo",)  # learners told each point's outcome (`Learner.told_outcomes`), which scores every direction
-DATA_FILES = {"hyperneat": ("neat_config.ini",)}  # files of this package a learner reads: part of its code for a run's identity
+MULTI_DIRECTION = (
+    "turbo",
+)  # learners told each point's outcome (`Learner.told_outcomes`), which scores every direction
+DATA_FILES = {
+    "hyperneat": ("neat_config.ini",)
+}  # files of this package a learner reads: part of its code for a run's identity
 _NOT_SETTINGS = ("self", "dim", "seed", "coordinates", "directions")  # what make_learner passes itself
 
 
@@ -63,7 +67,9 @@ def check_settings(name: str, settings: dict) -> None:
             raise SettingsError(f"{name}: no setting {key!r} ({suggestions([key], known)}its settings are {listing})")
         kind = known[key][0]
         if not _is_instance(value, kind):
-            raise SettingsError(f"{name}: setting {key}={value!r} is not {_type_name(kind)}; its settings are {listing}")
+            raise SettingsError(
+                f"{name}: setting {key}={value!r} is not {_type_name(kind)}; its settings are {listing}"
+            )
 
 
 def _is_instance(value: object, kind: object) -> bool:
@@ -84,7 +90,9 @@ def _type_name(kind: object) -> str:
     return "None" if kind is type(None) else getattr(kind, "__name__", str(kind))
 
 
-def make_learner(name: str, topology: Topology, seed: int, directions: tuple[float, ...] = (0.0,), **settings) -> Learner:
+def make_learner(
+    name: str, topology: Topology, seed: int, directions: tuple[float, ...] = (0.0,), **settings
+) -> Learner:
     """A learner for `topology`'s weights toward `directions` (several: only `MULTI_DIRECTION` learners, which
     score each outcome for each direction themselves); `settings` override the learner's defaults."""
     check_settings(name, settings)
@@ -92,7 +100,9 @@ def make_learner(name: str, topology: Topology, seed: int, directions: tuple[flo
     if name in MULTI_DIRECTION:
         return cls(dim, seed, directions=tuple(directions), **settings)
     if len(directions) > 1:
-        raise SettingsError(f"{name} learns one direction at a time; several directions at once: {', '.join(MULTI_DIRECTION)}")
+        raise SettingsError(
+            f"{name} learns one direction at a time; several directions at once: {', '.join(MULTI_DIRECTION)}"
+        )
     if name == "hyperneat":
         return cls(dim, seed, topology.weight_coordinates(), **settings)
     return cls(dim, seed, **settings)

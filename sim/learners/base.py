@@ -20,7 +20,11 @@ import numpy as np
 from ...core.controller import MAX_WEIGHT
 from ...core.errors import ReplayMismatch, SettingsError
 
-OUTCOME = ("ahead", "left", "path_length")  # an evaluation's displacement in the start heading's frame and path length (m)
+OUTCOME = (
+    "ahead",
+    "left",
+    "path_length",
+)  # an evaluation's displacement in the start heading's frame and path length (m)
 
 
 def to_weights(points: np.ndarray) -> np.ndarray:

@@ -64,7 +64,9 @@ class BayesianOptimisation(Learner):
 
     def ask(self) -> np.ndarray:
         if self.gp.n < self.initial_samples:
-            return qmc.LatinHypercube(d=self.dim, seed=np.random.default_rng([self.seed, 0])).random(self.initial_samples)[self.gp.n :]
+            return qmc.LatinHypercube(d=self.dim, seed=np.random.default_rng([self.seed, 0])).random(
+                self.initial_samples
+            )[self.gp.n :]
         return self.maximise_acquisition()[None, :]
 
     def tell(self, points: np.ndarray, values: np.ndarray) -> None:
@@ -81,8 +83,11 @@ class BayesianOptimisation(Learner):
     def maximise_acquisition(self) -> np.ndarray:
         if self.optimizer == "direct":
             result = direct(
-                lambda x: -float(self.acquisition(x)[0]), [(0.0, 1.0)] * self.dim,
-                locally_biased=True, maxfun=self.direct_maxfun, maxiter=500,
+                lambda x: -float(self.acquisition(x)[0]),
+                [(0.0, 1.0)] * self.dim,
+                locally_biased=True,
+                maxfun=self.direct_maxfun,
+                maxiter=500,
             )
             return np.clip(result.x, 0.0, 1.0)
         rng = self._rng()
@@ -93,11 +98,17 @@ class BayesianOptimisation(Learner):
         # Near the best observations it can rise above the plateau: search there, in shrinking steps.
         seeds = self.gp.x[np.argsort(self.gp.y)[::-1][: max(1, m // 32)]]
         radii = np.exp(rng.uniform(np.log(0.01), np.log(0.3), (m // 2, 1)))
-        near = np.clip(seeds[rng.integers(len(seeds), size=m // 2)] + radii * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
+        near = np.clip(
+            seeds[rng.integers(len(seeds), size=m // 2)] + radii * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0
+        )
         scores = self.acquisition(near)
         for round_ in range(1, self.rounds):
             top = near[np.argsort(scores)[::-1][: max(1, m // 16)]]
-            steps = np.clip(top[rng.integers(len(top), size=m // 2)] + 0.1 / 3**round_ * rng.standard_normal((m // 2, self.dim)), 0.0, 1.0)
+            steps = np.clip(
+                top[rng.integers(len(top), size=m // 2)] + 0.1 / 3**round_ * rng.standard_normal((m // 2, self.dim)),
+                0.0,
+                1.0,
+            )
             near, scores = np.vstack([near, steps]), np.concatenate([scores, self.acquisition(steps)])
         return self._refine(near[np.argsort(scores)[::-1][: self.local_starts]], plateau)
 
@@ -113,8 +124,14 @@ class BayesianOptimisation(Learner):
                 mean, std, dmean, dstd = gp.predict_with_gradient(x)
                 return -(mean + self.alpha * std), -(dmean + self.alpha * dstd)
 
-            result = minimize(negative_ucb, start, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * self.dim,
-                              options={"maxiter": self.local_iterations})
+            result = minimize(
+                negative_ucb,
+                start,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=[(0.0, 1.0)] * self.dim,
+                options={"maxiter": self.local_iterations},
+            )
             refined.append(np.clip(result.x, 0.0, 1.0))
         refined = np.array(refined)
         return refined[int(np.argmax(self.acquisition(refined)))]

@@ -27,7 +27,13 @@ def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 class GaussianProcess:
     def __init__(
-        self, dim: int, variance: float = 1.0, length_scale: float = 0.2, noise: float = 0.001, capacity: int = 256, prior_mean: float | None = None
+        self,
+        dim: int,
+        variance: float = 1.0,
+        length_scale: float = 0.2,
+        noise: float = 0.001,
+        capacity: int = 256,
+        prior_mean: float | None = None,
     ) -> None:
         self.dim, self.variance, self.length_scale, self.noise = dim, variance, length_scale, noise
         self.fixed_prior_mean = prior_mean  # None: the mean of the observations
@@ -61,7 +67,9 @@ class GaussianProcess:
         """The same GP conditioned only on the `size` observations nearest `point`, with this GP's prior
         mean: where the kernel to farther observations is negligible, it predicts nearly the same."""
         nearest = np.sort(np.argsort(np.sum((self.x - point) ** 2, axis=1))[:size])
-        local = GaussianProcess(self.dim, self.variance, self.length_scale, self.noise, size, prior_mean=self.prior_mean)
+        local = GaussianProcess(
+            self.dim, self.variance, self.length_scale, self.noise, size, prior_mean=self.prior_mean
+        )
         x = self.x[nearest]
         kernel = matern52(_sq_dist(x, x), self.variance, self.length_scale) + self.noise * np.eye(size)
         local._chol[:size, :size] = np.linalg.cholesky(kernel)  # one factorisation instead of `size` updates
@@ -98,7 +106,9 @@ class GaussianProcess:
         k = self.variance * (1.0 + r + r * r / 3.0) * np.exp(-r)
         jacobian = (-self.variance * a * a / 3.0 * (1.0 + r) * np.exp(-r))[:, None] * diff  # (n, D)
         weights = solve_triangular(chol, self._alpha, lower=True, trans="T", check_finite=False)  # K^-1 (y - m)
-        k_solved = solve_triangular(chol, solve_triangular(chol, k, lower=True, check_finite=False), lower=True, trans="T", check_finite=False)
+        k_solved = solve_triangular(
+            chol, solve_triangular(chol, k, lower=True, check_finite=False), lower=True, trans="T", check_finite=False
+        )
         dmean = jacobian.T @ weights
         dstd = -(jacobian.T @ k_solved) / max(float(std[0]), 1e-12)
         return float(mean[0]), float(std[0]), dmean, dstd

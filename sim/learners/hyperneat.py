@@ -37,7 +37,9 @@ def neat_config(population: int) -> neat.Config:
     with tempfile.TemporaryDirectory() as folder:  # neat.Config reads only from a file
         path = Path(folder) / "neat.ini"
         path.write_text(text)
-        config = neat.Config(neat.DefaultGenome, neat.DefaultReproduction, neat.DefaultSpeciesSet, neat.DefaultStagnation, str(path))
+        config = neat.Config(
+            neat.DefaultGenome, neat.DefaultReproduction, neat.DefaultSpeciesSet, neat.DefaultStagnation, str(path)
+        )
     config.genome_config.add_activation("signed_step", signed_step)
     config.genome_config.add_activation("signed_gauss", signed_gauss)
     return config
@@ -64,7 +66,9 @@ class HyperNeat(Learner):
         self.config = neat_config(population)
         self.random = GlobalRandomState(seed)
         with self.random.active():
-            self.reproduction = neat.DefaultReproduction(self.config.reproduction_config, neat.reporting.ReporterSet(), None)
+            self.reproduction = neat.DefaultReproduction(
+                self.config.reproduction_config, neat.reporting.ReporterSet(), None
+            )
             self.genomes = self.reproduction.create_new(self.config.genome_type, self.config.genome_config, population)
         self.generation = 0
 

@@ -77,12 +77,26 @@ class TrustRegionBO(Learner):
         refit_every: int = 10,
     ) -> None:
         super().__init__(dim, seed)
-        if not directions or not 1 <= regions <= 18 or initial_samples < 2 or candidates < 1 or samples < 1 or local_size < 2:
-            raise SettingsError(f"turbo: one direction or more, 1 <= regions <= 18, initial_samples >= 2, candidates and samples >= 1, "
-                                f"local_size >= 2 (got {len(directions)}, {regions}, {initial_samples}, {candidates}, {samples}, {local_size})")
+        if (
+            not directions
+            or not 1 <= regions <= 18
+            or initial_samples < 2
+            or candidates < 1
+            or samples < 1
+            or local_size < 2
+        ):
+            raise SettingsError(
+                f"turbo: one direction or more, 1 <= regions <= 18, initial_samples >= 2, candidates and samples >= 1, "
+                f"local_size >= 2 (got {len(directions)}, {regions}, {initial_samples}, {candidates}, {samples}, {local_size})"
+            )
         self.directions = _with_companions(tuple(directions), regions)
         self.targets = [math.radians(d) for d in self.directions]
-        self.tasks, self.initial_samples, self.candidates, self.samples = len(self.directions), initial_samples, candidates, samples
+        self.tasks, self.initial_samples, self.candidates, self.samples = (
+            len(self.directions),
+            initial_samples,
+            candidates,
+            samples,
+        )
         self.length_init, self.length_min, self.length_max = length, length_min, length_max
         self.success_tolerance = success_tolerance
         self.failure_tolerance = failure_tolerance or max(4, dim)  # TuRBO-1's for one point per proposal
@@ -135,7 +149,9 @@ class TrustRegionBO(Learner):
 
     def _append(self, point: np.ndarray, outcome: np.ndarray) -> None:
         if self.n == len(self._x):
-            self._x, self._outcomes, self._y = (np.concatenate([a, np.empty_like(a)]) for a in (self._x, self._outcomes, self._y))
+            self._x, self._outcomes, self._y = (
+                np.concatenate([a, np.empty_like(a)]) for a in (self._x, self._outcomes, self._y)
+            )
         self._x[self.n], self._outcomes[self.n] = point, outcome
         self._y[self.n] = [displacement_fitness(outcome[:2], outcome[2], target)[0] for target in self.targets]
         self.n += 1
@@ -165,7 +181,9 @@ class TrustRegionBO(Learner):
         local = np.arange(since, n)
         centre = since + int(np.argmax(self._y[since:n, task]))
         if len(local) > self.local_size:
-            local = np.sort(np.argsort(np.sum((self._x[local] - self._x[centre]) ** 2, axis=1))[: self.local_size]) + since
+            local = (
+                np.sort(np.argsort(np.sum((self._x[local] - self._x[centre]) ** 2, axis=1))[: self.local_size]) + since
+            )
         return local, centre
 
     def _gp(self, task: int, local: np.ndarray) -> _LocalGP:
@@ -215,13 +233,17 @@ class _LocalGP:
         from sklearn.gaussian_process import GaussianProcessRegressor
 
         def optimise(objective, start, bounds):
-            result = minimize(objective, start, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": iterations})
+            result = minimize(
+                objective, start, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": iterations}
+            )
             return result.x, result.fun
 
         kernel = _kernel(x.shape[1])
         if theta is not None:
             kernel = kernel.clone_with_theta(theta)
-        self.model = GaussianProcessRegressor(kernel, optimizer=None if theta is not None else optimise, normalize_y=True)
+        self.model = GaussianProcessRegressor(
+            kernel, optimizer=None if theta is not None else optimise, normalize_y=True
+        )
         with warnings.catch_warnings():  # a length scale at its bound is expected (an irrelevant weight), not news
             warnings.simplefilter("ignore", ConvergenceWarning)
             self.model.fit(x, y)
@@ -248,4 +270,6 @@ def _kernel(dim: int):
     """The kernel and its parameters' starting values and bounds (TuRBO's bounds)."""
     from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
-    return ConstantKernel(1.0, (0.05, 20.0)) * Matern(np.full(dim, 0.5), (0.005, 2.0), nu=2.5) + WhiteKernel(0.005, (5e-4, 0.2))
+    return ConstantKernel(1.0, (0.05, 20.0)) * Matern(np.full(dim, 0.5), (0.005, 2.0), nu=2.5) + WhiteKernel(
+        0.005, (5e-4, 0.2)
+    )

@@ -72,8 +72,10 @@ class LocalPool(Executor):
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_init, initargs=(os.getpid(),),
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
         )
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
@@ -180,8 +182,12 @@ def dask_cluster(address: str, workers: int) -> Iterator[Executor]:
     if address == "local":
         with _sigint_blocked():
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        with cluster, Client(cluster) as client, _stopped_on_exception(client.get_executor(pure=False)) as pool, \
-                _workers_quiet_on_exception(client):
+        with (
+            cluster,
+            Client(cluster) as client,
+            _stopped_on_exception(client.get_executor(pure=False)) as pool,
+            _workers_quiet_on_exception(client),
+        ):
             yield pool
     else:
         with Client(address) as client, _stopped_on_exception(client.get_executor(pure=False)) as pool:

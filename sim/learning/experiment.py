@@ -53,7 +53,9 @@ class Grid:
                 raise GridError(f"unknown learner {learner!r} (expected one of: {', '.join(LEARNERS)})")
         alone = [learner for learner in self.learners if learner not in MULTI_DIRECTION]
         if self.together and alone:
-            raise GridError(f"together: {', '.join(alone)} learn one direction at a time (together: {', '.join(MULTI_DIRECTION)})")
+            raise GridError(
+                f"together: {', '.join(alone)} learn one direction at a time (together: {', '.join(MULTI_DIRECTION)})"
+            )
         if self.together and (len(self.directions) < 2 or len(set(self.directions)) != len(self.directions)):
             raise GridError(f"together: give two or more distinct directions, not {self.directions}")
         unknown = set(self.settings) - set(self.learners)
@@ -74,15 +76,34 @@ class Grid:
         """The runs to drive; with `together` each stores one run per direction (`RunSpec.views`)."""
         if self.together:
             return [
-                RunSpec(body, float(self.directions[0]), learner, self.first_seed + r, self.evaluations, self.duration, self.modules,
-                        self.settings.get(learner, {}), tuple(float(d) for d in self.directions), self.robust)
+                RunSpec(
+                    body,
+                    float(self.directions[0]),
+                    learner,
+                    self.first_seed + r,
+                    self.evaluations,
+                    self.duration,
+                    self.modules,
+                    self.settings.get(learner, {}),
+                    tuple(float(d) for d in self.directions),
+                    self.robust,
+                )
                 for body in self.bodies
                 for learner in self.learners
                 for r in range(self.repetitions)
             ]
         return [
-            RunSpec(body, float(direction), learner, self.first_seed + r, self.evaluations, self.duration, self.modules,
-                    self.settings.get(learner, {}), robust=self.robust)
+            RunSpec(
+                body,
+                float(direction),
+                learner,
+                self.first_seed + r,
+                self.evaluations,
+                self.duration,
+                self.modules,
+                self.settings.get(learner, {}),
+                robust=self.robust,
+            )
             for body in self.bodies
             for direction in self.directions
             for learner in self.learners
@@ -116,7 +137,12 @@ def load_grid(path: str | Path, **overrides) -> Grid:
 
 
 def run_experiment(
-    grid: Grid, store: Store, pool: Executor, progress: Progress | None = None, parallel_runs: int = 8, workers: int | None = None
+    grid: Grid,
+    store: Store,
+    pool: Executor,
+    progress: Progress | None = None,
+    parallel_runs: int = 8,
+    workers: int | None = None,
 ) -> dict[str, Controller]:
     """Run every run of the grid to its budget; returns the best controller of each run (each view of a run
     learning directions together) by run id.

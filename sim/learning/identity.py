@@ -60,7 +60,11 @@ _MISSING = object()
 
 def run_identity(body: Body, modules: str | None, learner: str) -> dict:
     """Every part of a run's identity, as JSON data (comparable with what the database gives back)."""
-    return {"body": _digest(json.dumps(asdict(body)["modules"]).encode()), **evaluation_identity(modules), **learner_identity(learner)}
+    return {
+        "body": _digest(json.dumps(asdict(body)["modules"]).encode()),
+        **evaluation_identity(modules),
+        **learner_identity(learner),
+    }
 
 
 def evaluation_identity(modules: str | None) -> dict:
@@ -68,12 +72,14 @@ def evaluation_identity(modules: str | None) -> dict:
     files, libraries = _closure(EVALUATION)
     specs = asdict(load_module_set(modules))
     del specs["description"]  # prose: no number depends on it
-    return _json({
-        "module specs": specs,
-        "simulator settings": asdict(sim_config(modules)),
-        "simulator code": _hashes(files),
-        "simulator libraries": {"python": platform.python_version(), **_versions(libraries)},
-    })
+    return _json(
+        {
+            "module specs": specs,
+            "simulator settings": asdict(sim_config(modules)),
+            "simulator code": _hashes(files),
+            "simulator libraries": {"python": platform.python_version(), **_versions(libraries)},
+        }
+    )
 
 
 def learner_identity(learner: str) -> dict:

@@ -1,14 +1,14 @@
 """The paper's figures and tables from stored runs (`robotctl report`).
 
-  fitness.png      best fitness so far vs evaluations, per body; one line per direction and learner,
-                   the mean over repetitions with a band of one standard deviation (paper Fig. 9)
-  speed.png        speed of the best controller so far (Fig. 10)
-  deviation.png    deviation of the best controller so far (Fig. 11)
-  trajectories.png the mean trajectory of the top-3 controllers per body, direction and learner, in the
-                   robot's start frame (forward = up) with the target directions as grey arrows (Fig. 12)
-  directions.csv/.md   each direction's best controller scored against all directions (simulated Table 5)
-  summary.csv/.md  per body x direction x learner: final fitness, speed (m/min), deviation (degrees) and
-                   evaluations to reach 90 % of the final fitness, mean and standard deviation over repetitions
+fitness.png      best fitness so far vs evaluations, per body; one line per direction and learner,
+                 the mean over repetitions with a band of one standard deviation (paper Fig. 9)
+speed.png        speed of the best controller so far (Fig. 10)
+deviation.png    deviation of the best controller so far (Fig. 11)
+trajectories.png the mean trajectory of the top-3 controllers per body, direction and learner, in the
+                 robot's start frame (forward = up) with the target directions as grey arrows (Fig. 12)
+directions.csv/.md   each direction's best controller scored against all directions (simulated Table 5)
+summary.csv/.md  per body x direction x learner: final fitness, speed (m/min), deviation (degrees) and
+                 evaluations to reach 90 % of the final fitness, mean and standard deviation over repetitions
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def _figure(groups, width: float, height: float):
     cols = min(3, len(bodies))
     rows = math.ceil(len(bodies) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False)
-    for ax in list(axes.flat)[len(bodies):]:
+    for ax in list(axes.flat)[len(bodies) :]:
         ax.axis("off")
     return fig, dict(zip(bodies, axes.flat))
 
@@ -106,7 +106,13 @@ def _plot_metric(groups, key: str, ylabel: str, path: Path) -> Path:
             curves = _curves(runs, key)
             x = np.arange(1, curves.shape[1] + 1)
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
-            ax.plot(x, mean, LEARNER_STYLES.get(learner, "-"), color=colour(direction), label=f"{direction:+g} deg {learner} (n={len(runs)})")
+            ax.plot(
+                x,
+                mean,
+                LEARNER_STYLES.get(learner, "-"),
+                color=colour(direction),
+                label=f"{direction:+g} deg {learner} (n={len(runs)})",
+            )
             ax.fill_between(x, mean - std, mean + std, color=colour(direction), alpha=0.12, linewidth=0)
         ax.set_title(body)
         ax.set_xlabel("evaluations")
@@ -131,8 +137,14 @@ def evaluation_path(run: dict, evaluation: dict) -> list[list[float]]:
     if evaluation["trajectory"] is not None:
         return evaluation["trajectory"]
     config = run["config"]
-    task = EvaluationTask(load_body(config["body"]), tuple(evaluation["params"]), config["direction"], config["duration"],
-                          load_module_set(config["modules"]).hinge.range_rad, config["modules"])
+    task = EvaluationTask(
+        load_body(config["body"]),
+        tuple(evaluation["params"]),
+        config["direction"],
+        config["duration"],
+        load_module_set(config["modules"]).hinge.range_rad,
+        config["modules"],
+    )
     return run_task(task)["trajectory"]
 
 
@@ -148,7 +160,13 @@ def _plot_trajectories(store: Store, groups, path: Path) -> Path:
             length = min(len(p) for p in paths)
             mean = np.mean([p[:length] for p in paths], axis=0)
             reach = max(reach, float(np.abs(mean).max()))
-            ax.plot(mean[:, 0], mean[:, 1], LEARNER_STYLES.get(learner, "-"), color=colour(direction), label=f"{direction:+g} deg {learner}")
+            ax.plot(
+                mean[:, 0],
+                mean[:, 1],
+                LEARNER_STYLES.get(learner, "-"),
+                color=colour(direction),
+                label=f"{direction:+g} deg {learner}",
+            )
         start_frame_axes(ax, sorted({d for b, d, _ in groups if b == body}), reach, f"{body} (forward = up)")
     return _save_figure(fig, path)
 
@@ -157,8 +175,12 @@ def start_frame_axes(ax, directions, reach: float, title: str) -> None:
     """Axes for paths in the robot's start frame: forward up, the target directions as grey arrows."""
     for direction in directions:
         angle = math.radians(90 + direction)
-        ax.annotate("", xy=(0.9 * reach * math.cos(angle), 0.9 * reach * math.sin(angle)), xytext=(0, 0),
-                    arrowprops={"arrowstyle": "->", "color": "0.6"})
+        ax.annotate(
+            "",
+            xy=(0.9 * reach * math.cos(angle), 0.9 * reach * math.sin(angle)),
+            xytext=(0, 0),
+            arrowprops={"arrowstyle": "->", "color": "0.6"},
+        )
     ax.set_aspect("equal")
     ax.set_xlim(-reach * 1.05, reach * 1.05)
     ax.set_ylim(-reach * 0.3, reach * 1.05)
@@ -174,7 +196,7 @@ def write_table(rows: list[dict], stem: Path) -> list[Path]:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()
         writer.writerows(rows)
-    cell = lambda v: f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
+    cell = lambda v: f"{v:.3f}" if isinstance(v, float) else str(v)
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(cell(r[c]) for c in columns) + " |" for r in rows]
     stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
@@ -189,14 +211,23 @@ def summary_rows(groups) -> list[dict]:
         speed = [f["speed"][-1] for f in finals]
         deviation = [f["deviation"][-1] for f in finals]
         to90 = [evaluations_to_fraction(f["fitness"]) for f in finals]
-        rows.append({
-            "body": body, "direction_deg": direction, "learner": learner, "repetitions": len(runs),
-            "evaluations": min(len(r["series"]) for r in runs),
-            "fitness_mean": float(np.mean(fitness)), "fitness_std": float(np.std(fitness)),
-            "speed_m_per_min_mean": float(np.mean(speed)), "speed_m_per_min_std": float(np.std(speed)),
-            "deviation_deg_mean": float(np.mean(deviation)), "deviation_deg_std": float(np.std(deviation)),
-            "evals_to_90pct_mean": float(np.mean(to90)), "evals_to_90pct_std": float(np.std(to90)),
-        })
+        rows.append(
+            {
+                "body": body,
+                "direction_deg": direction,
+                "learner": learner,
+                "repetitions": len(runs),
+                "evaluations": min(len(r["series"]) for r in runs),
+                "fitness_mean": float(np.mean(fitness)),
+                "fitness_std": float(np.std(fitness)),
+                "speed_m_per_min_mean": float(np.mean(speed)),
+                "speed_m_per_min_std": float(np.std(speed)),
+                "deviation_deg_mean": float(np.mean(deviation)),
+                "deviation_deg_std": float(np.std(deviation)),
+                "evals_to_90pct_mean": float(np.mean(to90)),
+                "evals_to_90pct_std": float(np.std(to90)),
+            }
+        )
     return rows
 
 

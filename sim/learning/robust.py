@@ -16,14 +16,18 @@ from dataclasses import asdict, dataclass, replace
 
 from ...core.body import Body
 from ...core.errors import SettingsError
+from ...core.geometry import build_geometry
 from ...core.modules import load_module_set
 from ..as_built import AsBuilt, Gap, load_gap
-from ...core.geometry import build_geometry
 
 AGGREGATES = ("mean", "min")
-STREAM = 2612  # the robots' random stream, apart from the lab's ([seed, robot]): a learner must not meet the lab's robots
+STREAM = (
+    2612  # the robots' random stream, apart from the lab's ([seed, robot]): a learner must not meet the lab's robots
+)
 AFTER_WIZARD = Gap().after_wizard()  # the lab's default gap, calibrated
-DEFAULT_ROBOTS = 2  # the most whose evaluations stay within 3x a nominal run's CPU (docs/learning.md, "Robust learning")
+DEFAULT_ROBOTS = (
+    2  # the most whose evaluations stay within 3x a nominal run's CPU (docs/learning.md, "Robust learning")
+)
 
 
 @dataclass(frozen=True)
@@ -34,7 +38,9 @@ class Robust:
 
     def __post_init__(self) -> None:
         if not isinstance(self.robots, int) or isinstance(self.robots, bool) or self.robots < 1:
-            raise SettingsError(f"robots = {self.robots!r}: expected a whole number of robots as built per candidate, at least 1")
+            raise SettingsError(
+                f"robots = {self.robots!r}: expected a whole number of robots as built per candidate, at least 1"
+            )
         if self.aggregate not in AGGREGATES:
             raise SettingsError(f"aggregate {self.aggregate!r}: expected one of {', '.join(AGGREGATES)}")
 

@@ -55,8 +55,10 @@ class RunSpec:
 
     def __post_init__(self) -> None:
         if self.robust and self.robust.aggregate != "mean" and learner_class(self.learner).told_outcomes:
-            raise SettingsError(f"{self.learner} is told outcomes, and of several robots it models their mean: aggregate "
-                                f"{self.robust.aggregate!r} is for learners told fitnesses (--aggregate mean, or another --learner)")
+            raise SettingsError(
+                f"{self.learner} is told outcomes, and of several robots it models their mean: aggregate "
+                f"{self.robust.aggregate!r} is for learners told fitnesses (--aggregate mean, or another --learner)"
+            )
 
     def config(self) -> dict:
         body = load_body(self.body)
@@ -83,7 +85,7 @@ class RunSpec:
         return hashlib.sha256(json.dumps(self.config(), sort_keys=True).encode()).hexdigest()[:12]
 
     def label(self) -> str:
-        directions = ','.join(f'{d:+g}' for d in self.together) if self.together else f"{self.direction:+g}"
+        directions = ",".join(f"{d:+g}" for d in self.together) if self.together else f"{self.direction:+g}"
         robust = f" robust x{self.robust.robots} {self.robust.aggregate}" if self.robust else ""
         return f"{load_body(self.body).name} {directions} deg {self.learner}{robust} seed {self.seed}"
 
@@ -120,7 +122,9 @@ def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None
     return learn_together(spec, store, pool, progress)[spec.run_id]
 
 
-def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None) -> dict[str, Controller]:
+def learn_together(
+    spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None
+) -> dict[str, Controller]:
     """Run (or resume) `spec` and, with `together`, every direction with it; the best controller of each view by run id."""
     if spec.evaluations < 1:
         raise SettingsError(f"evaluations must be at least 1, got {spec.evaluations}")
@@ -148,7 +152,9 @@ def learn_together(spec: RunSpec, store: Store, pool: Executor, progress: Progre
             index += size
             continue
         points = learner.ask()[:size]
-        results = _evaluate_batch(spec, views, body, amplitude, robots, points, index, stored, store, pool, evaluate, progress)
+        results = _evaluate_batch(
+            spec, views, body, amplitude, robots, points, index, stored, store, pool, evaluate, progress
+        )
         if size == learner.batch_size:
             learner.tell(points, _told(learner, results))
         index += size
@@ -168,8 +174,13 @@ def _told(learner: Learner, evaluations: list[dict]) -> np.ndarray:
     outcome (a run stored before outcomes were is refused by its identity). A broken simulation did not move:
     fitness `FAILED_FITNESS`, outcome zeros."""
     if not learner.told_outcomes:
-        return np.array([FAILED_FITNESS if e.get("fitness") is None else e["fitness"] for e in evaluations], dtype=float)
-    return np.array([[0.0] * len(OUTCOME) if e.get("fitness") is None else [e[k] for k in OUTCOME] for e in evaluations], dtype=float)
+        return np.array(
+            [FAILED_FITNESS if e.get("fitness") is None else e["fitness"] for e in evaluations], dtype=float
+        )
+    return np.array(
+        [[0.0] * len(OUTCOME) if e.get("fitness") is None else [e[k] for k in OUTCOME] for e in evaluations],
+        dtype=float,
+    )
 
 
 def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
@@ -181,7 +192,9 @@ def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
     return [{**common, **score} for score in result["scores"]]
 
 
-def _evaluate_batch(spec, views, body, amplitude, robots, points, start, stored, store, pool, evaluate, progress) -> list[dict]:
+def _evaluate_batch(
+    spec, views, body, amplitude, robots, points, start, stored, store, pool, evaluate, progress
+) -> list[dict]:
     """The batch's evaluations (those stored, and the rest evaluated and stored), each as the run's direction has it."""
     evaluations: list[dict] = [{}] * len(points)
     pending: dict[Future, int] = {}
@@ -189,13 +202,23 @@ def _evaluate_batch(spec, views, body, amplitude, robots, points, start, stored,
         i = start + k
         if i in stored:
             if not np.allclose(stored[i][0]["params"], point, rtol=0, atol=1e-12):
-                raise ReplayMismatch(f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent")
+                raise ReplayMismatch(
+                    f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent"
+                )
             evaluations[k] = stored[i][0]
             progress.update(stored[i][0]["fitness"])
             continue
-        task = EvaluationTask(body, tuple(float(p) for p in point), spec.direction, spec.duration, amplitude, spec.modules,
-                              together=tuple(float(d) for d in spec.together), robots=robots,
-                              aggregate=spec.robust.aggregate if spec.robust else "mean")
+        task = EvaluationTask(
+            body,
+            tuple(float(p) for p in point),
+            spec.direction,
+            spec.duration,
+            amplitude,
+            spec.modules,
+            together=tuple(float(d) for d in spec.together),
+            robots=robots,
+            aggregate=spec.robust.aggregate if spec.robust else "mean",
+        )
         pending[pool.submit(evaluate, task)] = k
     submitted = dict(pending)
     try:

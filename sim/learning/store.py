@@ -35,8 +35,25 @@ CREATE TABLE IF NOT EXISTS evaluations (
 """
 
 
-EVALUATION_COLUMNS = ("run_id", "idx", "params", "weights", "fitness", "speed", "deviation", "distance", "path_length",
-                      "heading", "trajectory", "error", "wall_s", "worker", "created", "ahead", "left")
+EVALUATION_COLUMNS = (
+    "run_id",
+    "idx",
+    "params",
+    "weights",
+    "fitness",
+    "speed",
+    "deviation",
+    "distance",
+    "path_length",
+    "heading",
+    "trajectory",
+    "error",
+    "wall_s",
+    "worker",
+    "created",
+    "ahead",
+    "left",
+)
 
 
 class Store:
@@ -46,7 +63,11 @@ class Store:
             self.db = sqlite3.connect(self.path, check_same_thread=False, timeout=30)
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.executescript(SCHEMA)
-            for table, column in (("runs", "identity TEXT"), ("evaluations", "ahead REAL"), ("evaluations", "left REAL")):
+            for table, column in (
+                ("runs", "identity TEXT"),
+                ("evaluations", "ahead REAL"),
+                ("evaluations", "left REAL"),
+            ):
                 if column.split()[0] not in {row[1] for row in self.db.execute(f"PRAGMA table_info({table})")}:
                     self.db.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
         except sqlite3.Error as exc:
@@ -64,11 +85,23 @@ class Store:
             self.db.execute(
                 "INSERT OR IGNORE INTO runs (id, body, fingerprint, direction, learner, seed, duration, budget, config, created)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (run_id, config["body"], config["fingerprint"], config["direction"], config["learner"], config["seed"],
-                 config["duration"], budget, json.dumps(config, sort_keys=True), time.time()),
+                (
+                    run_id,
+                    config["body"],
+                    config["fingerprint"],
+                    config["direction"],
+                    config["learner"],
+                    config["seed"],
+                    config["duration"],
+                    budget,
+                    json.dumps(config, sort_keys=True),
+                    time.time(),
+                ),
             )
-            self.db.execute("UPDATE runs SET budget = MAX(budget, ?), identity = COALESCE(?, identity) WHERE id = ?",
-                            (budget, None if identity is None else json.dumps(identity, sort_keys=True), run_id))
+            self.db.execute(
+                "UPDATE runs SET budget = MAX(budget, ?), identity = COALESCE(?, identity) WHERE id = ?",
+                (budget, None if identity is None else json.dumps(identity, sort_keys=True), run_id),
+            )
 
     def identity(self, run_id: str) -> dict | None:
         """The run's recorded identity; None for a run not stored, or stored before identities were recorded."""
@@ -80,8 +113,11 @@ class Store:
         """Record when the run ended; a run resumed with nothing new to evaluate keeps its time, so that the
         export of a complete run stays the same bytes however often its part is rerun."""
         with self.lock, self.db:
-            self.db.execute("UPDATE runs SET finished = ? WHERE id = ? AND (finished IS NULL OR finished < "
-                            "(SELECT MAX(created) FROM evaluations WHERE run_id = runs.id))", (time.time(), run_id))
+            self.db.execute(
+                "UPDATE runs SET finished = ? WHERE id = ? AND (finished IS NULL OR finished < "
+                "(SELECT MAX(created) FROM evaluations WHERE run_id = runs.id))",
+                (time.time(), run_id),
+            )
 
     def add_evaluations(self, rows: list[tuple[str, int, object, dict]]) -> None:
         """(run id, index, params, result) rows in one transaction: an evaluation stored for several directions
@@ -89,10 +125,28 @@ class Store:
         with self.lock, self.db:
             self.db.executemany(
                 f"INSERT INTO evaluations ({', '.join(EVALUATION_COLUMNS)}) VALUES ({', '.join('?' * len(EVALUATION_COLUMNS))})",
-                [(run_id, idx, json.dumps([float(p) for p in params]), json.dumps(result["weights"]), result.get("fitness"),
-                  result.get("speed"), result.get("deviation"), result.get("distance"), result.get("path_length"),
-                  result.get("heading"), json.dumps(result.get("trajectory")), result.get("error"), result["wall_s"],
-                  result["worker"], time.time(), result.get("ahead"), result.get("left")) for run_id, idx, params, result in rows],
+                [
+                    (
+                        run_id,
+                        idx,
+                        json.dumps([float(p) for p in params]),
+                        json.dumps(result["weights"]),
+                        result.get("fitness"),
+                        result.get("speed"),
+                        result.get("deviation"),
+                        result.get("distance"),
+                        result.get("path_length"),
+                        result.get("heading"),
+                        json.dumps(result.get("trajectory")),
+                        result.get("error"),
+                        result["wall_s"],
+                        result["worker"],
+                        time.time(),
+                        result.get("ahead"),
+                        result.get("left"),
+                    )
+                    for run_id, idx, params, result in rows
+                ],
             )
 
     def evaluations(self, run_id: str) -> dict[int, dict]:
@@ -100,10 +154,23 @@ class Store:
         with self.lock:
             rows = self.db.execute(
                 "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length, wall_s FROM evaluations"
-                " WHERE run_id = ? ORDER BY idx", (run_id,)
+                " WHERE run_id = ? ORDER BY idx",
+                (run_id,),
             ).fetchall()
-        return {r[0]: {"params": json.loads(r[1]), "fitness": r[2], "speed": r[3], "deviation": r[4], "error": r[5], "ahead": r[6],
-                       "left": r[7], "path_length": r[8], "wall_s": r[9]} for r in rows}
+        return {
+            r[0]: {
+                "params": json.loads(r[1]),
+                "fitness": r[2],
+                "speed": r[3],
+                "deviation": r[4],
+                "error": r[5],
+                "ahead": r[6],
+                "left": r[7],
+                "path_length": r[8],
+                "wall_s": r[9],
+            }
+            for r in rows
+        }
 
     def runs(self) -> list[dict]:
         with self.lock:
@@ -116,10 +183,21 @@ class Store:
         with self.lock:
             rows = self.db.execute(
                 "SELECT idx, params, weights, fitness, speed, deviation, trajectory FROM evaluations"
-                " WHERE run_id = ? AND fitness IS NOT NULL ORDER BY fitness DESC, idx LIMIT ?", (run_id, limit),
+                " WHERE run_id = ? AND fitness IS NOT NULL ORDER BY fitness DESC, idx LIMIT ?",
+                (run_id, limit),
             ).fetchall()
-        return [{"idx": r[0], "params": json.loads(r[1]), "weights": json.loads(r[2]), "fitness": r[3], "speed": r[4], "deviation": r[5],
-                 "trajectory": json.loads(r[6])} for r in rows]
+        return [
+            {
+                "idx": r[0],
+                "params": json.loads(r[1]),
+                "weights": json.loads(r[2]),
+                "fitness": r[3],
+                "speed": r[4],
+                "deviation": r[5],
+                "trajectory": json.loads(r[6]),
+            }
+            for r in rows
+        ]
 
     def series(self, run_id: str) -> list[tuple]:
         """(idx, fitness, speed, deviation) of every evaluation in order."""

@@ -54,19 +54,35 @@ def run_task(task: EvaluationTask) -> dict:
     rows, together = [], []
     for k, robot in enumerate(task.robots or (None,)):
         try:
-            evaluation = evaluate(task.body, controller, task.direction, task.duration, task.seed, sim_config(task.modules), as_built=robot)
+            evaluation = evaluate(
+                task.body,
+                controller,
+                task.direction,
+                task.duration,
+                task.seed,
+                sim_config(task.modules),
+                as_built=robot,
+            )
         except SimulationError as exc:
-            result.update(error=f"robot as built {k + 1} of {len(task.robots)}: {exc}" if robot else str(exc), wall_s=time.perf_counter() - started)
+            result.update(
+                error=f"robot as built {k + 1} of {len(task.robots)}: {exc}" if robot else str(exc),
+                wall_s=time.perf_counter() - started,
+            )
             return result
         if k == 0:
             traj = evaluation.trajectory
             step = max(1, round(controller.rate_hz / TRAJECTORY_HZ))
-            result["trajectory"] = [[round(float(v), 5) for v in row] for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])]
+            result["trajectory"] = [
+                [round(float(v), 5) for v in row]
+                for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])
+            ]
         rows.append(_fields(evaluation.score))
         together.append([_fields(score(evaluation.trajectory, d)) for d in task.together])
     result.update(combine(rows, task.aggregate))
     if task.together:
-        result["scores"] = [combine([scores[i] for scores in together], task.aggregate) for i in range(len(task.together))]
+        result["scores"] = [
+            combine([scores[i] for scores in together], task.aggregate) for i in range(len(task.together))
+        ]
     result["wall_s"] = time.perf_counter() - started
     return result
 
@@ -74,5 +90,13 @@ def run_task(task: EvaluationTask) -> dict:
 def _fields(s) -> dict:
     """A score as the store's columns."""
     ahead, left = s.ahead_left_m
-    return {"fitness": s.fitness, "speed": s.speed_m_per_min, "deviation": s.deviation_deg, "distance": s.distance_m,
-            "path_length": s.path_length_m, "heading": s.heading_deg, "ahead": ahead, "left": left}
+    return {
+        "fitness": s.fitness,
+        "speed": s.speed_m_per_min,
+        "deviation": s.deviation_deg,
+        "distance": s.distance_m,
+        "path_length": s.path_length_m,
+        "heading": s.heading_deg,
+        "ahead": ahead,
+        "left": left,
+    }

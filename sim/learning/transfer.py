@@ -26,8 +26,20 @@ from .store import EVALUATION_COLUMNS, Store
 
 SCHEMA, VERSION = "robotctl/runs", 2
 ADDED = {2: ("ahead", "left")}  # evaluation columns by the version that added them: an older export's rows lack them
-RUN_COLUMNS = ("id", "body", "fingerprint", "direction", "learner", "seed", "duration", "budget", "config", "created",
-               "finished", "identity")
+RUN_COLUMNS = (
+    "id",
+    "body",
+    "fingerprint",
+    "direction",
+    "learner",
+    "seed",
+    "duration",
+    "budget",
+    "config",
+    "created",
+    "finished",
+    "identity",
+)
 SAME_RUN = ("body", "fingerprint", "direction", "learner", "seed", "duration", "config", "identity")  # what must agree
 
 
@@ -37,18 +49,24 @@ def export_runs(store: Store, out: Path, run_ids: Iterable[str] | None = None, t
     wanted = known if run_ids is None else list(run_ids)
     missing = [r for r in wanted if r not in known]
     if missing:
-        raise StoreError(f"{store.path}: no run {', '.join(missing)} (it holds {len(known)} runs: robotctl report lists them)")
+        raise StoreError(
+            f"{store.path}: no run {', '.join(missing)} (it holds {len(known)} runs: robotctl report lists them)"
+        )
     count = 0
     partial = out.with_name(f".{out.name}.partial")
     # No time or name in the gzip header: the same runs give the same bytes (a file in git changes only with them).
-    with open(partial, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as packed, \
-            io.TextIOWrapper(packed, encoding="utf-8") as f:
+    with (
+        open(partial, "wb") as raw,
+        gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as packed,
+        io.TextIOWrapper(packed, encoding="utf-8") as f,
+    ):
         f.write(json.dumps({"schema": SCHEMA, "version": VERSION, "trajectories": trajectories}) + "\n")
         for run_id in wanted:
             with store.lock:
                 run = store.db.execute(f"SELECT {', '.join(RUN_COLUMNS)} FROM runs WHERE id = ?", (run_id,)).fetchone()
-                rows = store.db.execute(f"SELECT {', '.join(EVALUATION_COLUMNS)} FROM evaluations WHERE run_id = ? ORDER BY idx",
-                                        (run_id,)).fetchall()
+                rows = store.db.execute(
+                    f"SELECT {', '.join(EVALUATION_COLUMNS)} FROM evaluations WHERE run_id = ? ORDER BY idx", (run_id,)
+                ).fetchall()
             f.write(json.dumps({"run": dict(zip(RUN_COLUMNS, run))}) + "\n")
             for row in rows:
                 evaluation = dict(zip(EVALUATION_COLUMNS, row))
@@ -83,19 +101,26 @@ def read_export(path: Path) -> tuple[list[dict], list[dict]]:
     for number, item in _lines(path):
         where = f"{path}: line {number}"
         if number == 1:
-            header = isinstance(item, dict) and item.get("schema") == SCHEMA and item.get("version") in range(1, VERSION + 1)
+            header = (
+                isinstance(item, dict) and item.get("schema") == SCHEMA and item.get("version") in range(1, VERSION + 1)
+            )
             if not header:
                 raise FileFormatError(f"{where}: expected a {SCHEMA} header of version 1 to {VERSION}, got {item!r}")
             absent = tuple(c for v, added in ADDED.items() if v > item["version"] for c in added)
             continue
         if not isinstance(item, dict) or len(item) != 1 or next(iter(item)) not in ("run", "evaluation"):
-            raise FileFormatError(f"{where}: expected {{\"run\": ...}} or {{\"evaluation\": ...}}, got keys {list(item)}")
+            raise FileFormatError(f'{where}: expected {{"run": ...}} or {{"evaluation": ...}}, got keys {list(item)}')
         kind, row = next(iter(item.items()))
         columns = RUN_COLUMNS if kind == "run" else tuple(c for c in EVALUATION_COLUMNS if c not in absent)
         if not isinstance(row, dict) or set(row) != set(columns):
-            got = (f"without {', '.join(c for c in columns if c not in row) or '-'}, with unknown {', '.join(sorted(set(row) - set(columns))) or '-'}"
-                   if isinstance(row, dict) else f"got {row!r}")
-            raise FileFormatError(f"{where}: {'an' if kind == 'evaluation' else 'a'} {kind} needs the columns {', '.join(columns)}; {got}")
+            got = (
+                f"without {', '.join(c for c in columns if c not in row) or '-'}, with unknown {', '.join(sorted(set(row) - set(columns))) or '-'}"
+                if isinstance(row, dict)
+                else f"got {row!r}"
+            )
+            raise FileFormatError(
+                f"{where}: {'an' if kind == 'evaluation' else 'a'} {kind} needs the columns {', '.join(columns)}; {got}"
+            )
         if kind == "evaluation" and (not runs or row["run_id"] != runs[-1]["id"]):
             raise FileFormatError(f"{where}: evaluation {row['run_id']}#{row['idx']} does not follow its run")
         (runs if kind == "run" else evaluations).append(row if kind == "run" else {**dict.fromkeys(absent), **row})
@@ -109,7 +134,10 @@ def _add(db, table: str, columns: tuple[str, ...], keys: tuple[str, ...], row: d
     where = " AND ".join(f"{k} = ?" for k in keys)
     here = db.execute(f"SELECT {', '.join(columns)} FROM {table} WHERE {where}", [row[k] for k in keys]).fetchone()
     if here is None:
-        db.execute(f"INSERT INTO {table} ({', '.join(columns)}) VALUES ({', '.join('?' * len(columns))})", [row[c] for c in columns])
+        db.execute(
+            f"INSERT INTO {table} ({', '.join(columns)}) VALUES ({', '.join('?' * len(columns))})",
+            [row[c] for c in columns],
+        )
         return None
     return dict(zip(columns, here))
 
@@ -129,9 +157,13 @@ def merge_runs(store: Store, path: Path) -> dict:
                 continue
             differ = [c for c in SAME_RUN if here[c] != run[c]]
             if differ:
-                raise StoreError(f"{path}: run {run['id']} is in {store.path} with another {', '.join(differ)}: {nothing}")
-            db.execute("UPDATE runs SET budget = MAX(budget, ?), finished = COALESCE(finished, ?) WHERE id = ?",
-                       (run["budget"], run["finished"], run["id"]))
+                raise StoreError(
+                    f"{path}: run {run['id']} is in {store.path} with another {', '.join(differ)}: {nothing}"
+                )
+            db.execute(
+                "UPDATE runs SET budget = MAX(budget, ?), finished = COALESCE(finished, ?) WHERE id = ?",
+                (run["budget"], run["finished"], run["id"]),
+            )
             counts["runs_present"] += 1
         for evaluation in evaluations:
             here = _add(db, "evaluations", EVALUATION_COLUMNS, ("run_id", "idx"), evaluation)
@@ -140,10 +172,14 @@ def merge_runs(store: Store, path: Path) -> dict:
                 continue
             differ = [c for c in ("params", "weights", "fitness", "error") if here[c] != evaluation[c]]
             if differ:
-                raise StoreError(f"{path}: evaluation {evaluation['idx']} of run {evaluation['run_id']} differs from "
-                                 f"{store.path}'s in {', '.join(differ)}: {nothing}")
+                raise StoreError(
+                    f"{path}: evaluation {evaluation['idx']} of run {evaluation['run_id']} differs from "
+                    f"{store.path}'s in {', '.join(differ)}: {nothing}"
+                )
             if here["trajectory"] == "null" and evaluation["trajectory"] != "null":
-                db.execute("UPDATE evaluations SET trajectory = ? WHERE run_id = ? AND idx = ?",
-                           (evaluation["trajectory"], evaluation["run_id"], evaluation["idx"]))
+                db.execute(
+                    "UPDATE evaluations SET trajectory = ? WHERE run_id = ? AND idx = ?",
+                    (evaluation["trajectory"], evaluation["run_id"], evaluation["idx"]),
+                )
             counts["evaluations_present"] += 1
     return counts
