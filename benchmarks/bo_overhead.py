@@ -1,8 +1,8 @@
 """BO overhead per proposal: GP update plus acquisition maximisation, at n = 50, 300 and 1500 observations
 for D = 18 and 34, against the original's approach (the GP refactored from scratch every step) measured
 side by side, and the acquisition value the batched maximiser finds against scipy's DIRECT-L. Then turbo's
-overhead per proposal (the mean over a whole refit cycle, one refit per direction; one direction and five) at n = 50 and 300, as a
-share of a 60-s evaluation of spider9 (D = 18) and spider17 (D = 34) timed on the same core.
+overhead per proposal (the mean over a whole refit cycle, one refit per direction; one direction and five) at n = 50
+and 300, as a share of a 60-s evaluation of spider9 (D = 18) and spider17 (D = 34) timed on the same core.
 
     python benchmarks/bo_overhead.py [--repeats 5] [--json]
 """
@@ -170,8 +170,9 @@ def turbo_overhead() -> list[dict]:
                     }
                 )
                 print(
-                    f"turbo D={dim:2d} directions={len(directions)} regions={tasks} n={n:3d}  {1000 * per:6.1f} ms per proposal (mean over {cycle}) = "
-                    f"{100 * per / seconds:4.1f} % of a 60-s {body} evaluation ({seconds:.2f} s)",
+                    f"turbo D={dim:2d} directions={len(directions)} regions={tasks} n={n:3d}  {1000 * per:6.1f} ms "
+                    f"per proposal (mean over {cycle}) = {100 * per / seconds:4.1f} % of a 60-s {body} evaluation "
+                    f"({seconds:.2f} s)",
                     flush=True,
                 )
     return rows

@@ -1,10 +1,11 @@
-"""The control loop at 50 Hz for 16 hinges on the fake PCA9685 driver, without and with a busy loop on every
-other core: each tick's lateness against its own deadline (p50, p99, max, ticks over 2 ms), CPU time per tick, overruns and
-I2C bytes per tick. The loop runs on a thread of its own, as in robotd, with real time as robotd applies it
-(`firmware.realtime`: SCHED_FIFO, the loop pinned to one cpu, memory locked, no gc during the trial) where
-this machine permits it; `--realtime both` also runs every condition without it, first.
+r"""The control loop at 50 Hz for 16 hinges on the fake PCA9685 driver, without and with a busy loop on every
+other core: each tick's lateness against its own deadline (p50, p99, max, ticks over 2 ms), CPU time per tick,
+overruns and I2C bytes per tick. The loop runs on a thread of its own, as in robotd, with real time as robotd applies
+it (`firmware.realtime`: SCHED_FIFO, the loop pinned to one cpu, memory locked, no gc during the trial) where this
+machine permits it; `--realtime both` also runs every condition without it, first.
 
-    python benchmarks/firmware_loop.py [--duration 60] [--repeat 1] [--realtime on|off|both] [--cpu N] [--priority 50] [--json]
+    python benchmarks/firmware_loop.py [--duration 60] [--repeat 1] [--realtime on|off|both] [--cpu N] \
+        [--priority 50] [--json]
 
 Lateness: tick k is due at t0 + k/rate. A tick the loop waited for is late by (when its work began) - (the
 deadline it waited for, recorded by a clock wrapped around the loop's); a tick that found deadlines already
@@ -17,6 +18,7 @@ load / no load.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import multiprocessing
 import os
@@ -206,7 +208,7 @@ def main() -> None:
         for _ in range(args.repeat):
             for load in (False, True):
                 name = f"{'realtime' if use_realtime else 'plain'}, {'load' if load else 'no load'}"
-                run = lambda: one_trial(args.duration, use_realtime, settings)
+                run = functools.partial(one_trial, args.duration, use_realtime, settings)
                 runs.setdefault(name, []).append(loaded(load_cpus, run) if load else run())
     summary = {}
     for name, results in runs.items():
@@ -219,9 +221,10 @@ def main() -> None:
         summary[f"{prefix}, ratio"] = {f: busy_[f] / quiet[f] if quiet[f] else None for f in FIGURES}
     first = next(iter(runs.values()))[0]
     print(
-        f"{first['hinges']} hinges at {RATE_HZ:g} Hz, {args.duration:g} s per trial, {args.repeat} repeat(s); "
-        f"the loop on cpu {loop_cpu}, load: {len(load_cpus)} busy loop(s) on cpu(s) "
-        f"{', '.join('any' if c is None else str(c) for c in load_cpus)}; I2C {first['i2c_bytes_per_tick']:.1f} bytes per tick"
+        f"{first['hinges']} hinges at {RATE_HZ:g} Hz, {args.duration:g} s per trial, {args.repeat} repeat(s); the "
+        f"loop on cpu {loop_cpu}, load: {len(load_cpus)} busy loop(s) on cpu(s) "
+        f"{', '.join('any' if c is None else str(c) for c in load_cpus)}; I2C {first['i2c_bytes_per_tick']:.1f} "
+        "bytes per tick"
     )
     if report is not None:
         permitted = [
@@ -234,19 +237,21 @@ def main() -> None:
         for fallback in report["fallbacks"]:
             print(f"  fallback: {fallback}")
     print(
-        f"{'':22} {'late p50':>9} {'p99':>8} {'max':>8} {'> 2 ms':>7}  {'cpu med':>8} {'p99':>7}  {'overruns':>8} (ticks)"
+        f"{'':22} {'late p50':>9} {'p99':>8} {'max':>8} {'> 2 ms':>7}  {'cpu med':>8} {'p99':>7}  {'overruns':>8} "
+        "(ticks)"
     )
     for name, row in summary.items():
         if name.endswith("ratio"):
             cells = [f"x{row[f]:.2f}" if row[f] is not None else "-" for f in FIGURES]
             print(
-                f"{name:22} {cells[0]:>9} {cells[1]:>8} {cells[2]:>8} {cells[3]:>7}  {cells[4]:>8} {cells[5]:>7}  {cells[6]:>8}"
+                f"{name:22} {cells[0]:>9} {cells[1]:>8} {cells[2]:>8} {cells[3]:>7}  {cells[4]:>8} {cells[5]:>7}  "
+                f"{cells[6]:>8}"
             )
         else:
             print(
-                f"{name:22} {row['late_ms_p50']:>6.3f} ms {row['late_ms_p99']:>5.3f} ms {row['late_ms_max']:>5.2f} ms "
-                f"{row['late_ms_over_2']:>7g}  "
-                f"{row['cpu_ms_median']:>5.3f} ms {row['cpu_ms_p99']:>7.3f}  {row['overruns']:>8g} ({row['overrun_ticks']:g})"
+                f"{name:22} {row['late_ms_p50']:>6.3f} ms {row['late_ms_p99']:>5.3f} ms {row['late_ms_max']:>5.2f} "
+                f"ms {row['late_ms_over_2']:>7g}  {row['cpu_ms_median']:>5.3f} ms {row['cpu_ms_p99']:>7.3f}  "
+                f"{row['overruns']:>8g} ({row['overrun_ticks']:g})"
             )
     if args.json:
         print(

@@ -225,16 +225,19 @@ def main() -> None:
         return
     s = report["simulator_spread"]
     print(
-        f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with {workers} workers"
+        f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with "
+        f"{workers} workers"
     )
     print(
-        f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free fitness, median {s['median']}"
+        f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free "
+        f"fitness, median {s['median']}"
     )
     for condition, m in report["median"].items():
         print(
-            f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), heartbeat gap "
-            f"{m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped {m['dropped_s']} s, robotd overruns "
-            f"{m['robotd_overruns']} (medians); refused {report['refused'][condition]} of {len(rows[condition])}"
+            f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), "
+            f"heartbeat gap {m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped "
+            f"{m['dropped_s']} s, robotd overruns {m['robotd_overruns']} (medians); refused "
+            f"{report['refused'][condition]} of {len(rows[condition])}"
         )
 
 

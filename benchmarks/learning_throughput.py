@@ -56,7 +56,8 @@ def main() -> None:
                         }
                     )
                     print(
-                        f"{body:<9} {kind:<6} {workers} worker(s): {rate:.3f} evaluations/s, {rate / workers:.3f} per core",
+                        f"{body:<9} {kind:<6} {workers} worker(s): {rate:.3f} evaluations/s, {rate / workers:.3f} "
+                        "per core",
                         flush=True,
                     )
             by = {(r["executor"], r["workers"]): r["evaluations_per_s"] for r in rows if r["body"] == body}

@@ -54,7 +54,8 @@ def main() -> None:
         rows.append(row)
         if not args.json:
             print(
-                f"{name:9s} nominal {row['nominal_s']:.2f} s  robust x{args.robots} {row['robust_s']:.2f} s  ratio {row['ratio']:.2f}",
+                f"{name:9s} nominal {row['nominal_s']:.2f} s  robust x{args.robots} {row['robust_s']:.2f} s  ratio "
+                f"{row['ratio']:.2f}",
                 flush=True,
             )
     summary = {
@@ -68,7 +69,8 @@ def main() -> None:
         print(json.dumps(summary, indent=2))
     else:
         print(
-            f"median ratio {summary['median_ratio']:.2f}, largest {summary['max_ratio']:.2f} (robust x{args.robots} / nominal CPU seconds)"
+            f"median ratio {summary['median_ratio']:.2f}, largest {summary['max_ratio']:.2f} (robust "
+            f"x{args.robots} / nominal CPU seconds)"
         )
 
 

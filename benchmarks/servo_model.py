@@ -74,17 +74,23 @@ def measure(duration: float = 60.0, random_bodies: list[str] = ()) -> list[dict]
     return rows
 
 
+def _change(row: dict, base: dict, key: str) -> float:
+    """The change of `row[key]` from `base[key]` in percent (nan where the base is 0)."""
+    return 100 * (row[key] / base[key] - 1) if base[key] else math.nan
+
+
 def table(rows: list[dict]) -> str:
     ideal = {r["controller"]: r for r in rows if r["model"] == "ideal"}
     lines = [
-        f"{'controller':28s} {'servo model':18s} {'displacement m':>14s} {'change':>8s} {'fitness':>8s} {'change':>8s} {'wall s':>7s}"
+        f"{'controller':28s} {'servo model':18s} {'displacement m':>14s} {'change':>8s} {'fitness':>8s} "
+        f"{'change':>8s} {'wall s':>7s}"
     ]
     for r in rows:
         base = ideal[r["controller"]]
-        change = lambda key: 100 * (r[key] / base[key] - 1) if base[key] else math.nan
         lines.append(
-            f"{r['controller']:28s} {r['model']:18s} {r['displacement_m']:14.4f} {change('displacement_m'):+7.1f}% "
-            f"{r['fitness']:8.4f} {change('fitness'):+7.1f}% {r['seconds']:7.2f}"
+            f"{r['controller']:28s} {r['model']:18s} {r['displacement_m']:14.4f} "
+            f"{_change(r, base, 'displacement_m'):+7.1f}% {r['fitness']:8.4f} {_change(r, base, 'fitness'):+7.1f}% "
+            f"{r['seconds']:7.2f}"
         )
     return "\n".join(lines)
 

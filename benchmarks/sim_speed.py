@@ -178,8 +178,9 @@ def measure(workers: dict[str, Worker], robots: list[str], repeats: int) -> dict
             default, reference = (workers[label].ask(gait=str(gait), reference=r) for r in (False, True))
             change = default["displacement_m"] / reference["displacement_m"] - 1
             print(
-                f"{gait.name:<24} {label:>14}: {default['displacement_m']:.3f} m against {reference['displacement_m']:.3f} m "
-                f"({100 * change:+.1f} %), fitness {default['fitness']:.3f} against {reference['fitness']:.3f}"
+                f"{gait.name:<24} {label:>14}: {default['displacement_m']:.3f} m against "
+                f"{reference['displacement_m']:.3f} m ({100 * change:+.1f} %), fitness {default['fitness']:.3f} "
+                f"against {reference['fitness']:.3f}"
             )
             accuracy.append(
                 {

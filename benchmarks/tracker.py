@@ -71,11 +71,13 @@ def main() -> None:
         searching, *_ = track(scene, intrinsics, frames, truth, lost=True)
         t, s = statistics.median(tracking), statistics.median(searching)
         print(
-            f"| {width}x{height} | {intrinsics.focal_px:.0f} | {statistics.median(sizes):.1f} | {t * 1e3:.2f} | {1 / t:.0f} | {s * 1e3:.2f} | {1 / s:.0f} |"
+            f"| {width}x{height} | {intrinsics.focal_px:.0f} | {statistics.median(sizes):.1f} | {t * 1e3:.2f} | "
+            f"{1 / t:.0f} | {s * 1e3:.2f} | {1 / s:.0f} |"
         )
     print("\nLocalisation error against marker size (1280x960, camera 2.4 m up, marker size varied)\n")
     print(
-        "| marker (m) | marker px | frames found | position error median (mm) | 95th pct (mm) | heading error median (deg) | 95th pct (deg) |"
+        "| marker (m) | marker px | frames found | position error median (mm) | 95th pct (mm) | heading error "
+        "median (deg) | 95th pct (deg) |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     intrinsics = Intrinsics.guess(1280, 960, 1000.0)
@@ -89,8 +91,8 @@ def main() -> None:
             continue
         p, h = np.array(position) * 1000, np.array(heading)
         print(
-            f"| {size:.3f} | {np.median(sizes):.1f} | {len(position)}/{len(frames)} | {np.median(p):.2f} | {np.percentile(p, 95):.2f} "
-            f"| {np.median(h):.2f} | {np.percentile(h, 95):.2f} |"
+            f"| {size:.3f} | {np.median(sizes):.1f} | {len(position)}/{len(frames)} | {np.median(p):.2f} | "
+            f"{np.percentile(p, 95):.2f} | {np.median(h):.2f} | {np.percentile(h, 95):.2f} |"
         )
 
 

@@ -83,7 +83,8 @@ def main() -> None:
         turn.append(abs(math.degrees(math.remainder(fix.heading - heading, 2 * math.pi))))
     print(
         f"tracked ({fix.marker_px:.0f}-px marker, {len(solution.residuals_mm)} floor markers, worst residual "
-        f"{max(solution.residuals_mm.values()):.1f} mm): position error max {max(position):.2f} mm, heading max {max(turn):.3f} deg"
+        f"{max(solution.residuals_mm.values()):.1f} mm): position error max {max(position):.2f} mm, heading max "
+        f"{max(turn):.3f} deg"
     )
 
     begun = time.monotonic()
@@ -102,7 +103,8 @@ def main() -> None:
         elapsed = time.perf_counter() - first
         capture.release()
     print(
-        f"served: {count / elapsed:.1f} fps read by cv2.VideoCapture({server.url!r}) over {elapsed:.1f} s (asked for {args.fps:g})"
+        f"served: {count / elapsed:.1f} fps read by cv2.VideoCapture({server.url!r}) over {elapsed:.1f} s (asked "
+        f"for {args.fps:g})"
     )
 
 

@@ -187,8 +187,8 @@ class Coverage:
         missing = [name for name in CORNERS if not self.band_reached[name]]
         if missing:
             found.append(
-                f"no corners near the image's {', '.join(missing)} corner{'s' if len(missing) > 1 else ''}, where distortion "
-                "is strongest (it is extrapolated there): add views with the board reaching into them"
+                f"no corners near the image's {', '.join(missing)} corner{'s' if len(missing) > 1 else ''}, where "
+                "distortion is strongest (it is extrapolated there): add views with the board reaching into them"
             )
         return found
 
@@ -292,9 +292,10 @@ def calibrate(
     good = [v for v in with_board if usable(v, spec, min_corners)]
     if len(good) < min_views:
         raise CalibrationError(
-            f"only {len(good)} usable view(s) among {len(views)} {source} ({len(with_board)} show the board; a usable view has at "
-            f"least {min_corners} of its {spec.corners} corners, not all on one line); calibration needs at least {min_views}: "
-            "add views of the whole board at different places in the image, distances and tilts"
+            f"only {len(good)} usable view(s) among {len(views)} {source} ({len(with_board)} show the board; a "
+            f"usable view has at least {min_corners} of its {spec.corners} corners, not all on one line); "
+            f"calibration needs at least {min_views}: add views of the whole board at different places in the "
+            "image, distances and tilts"
         )
     board = spec.board()
     object_points, image_points = [], []
@@ -325,8 +326,8 @@ def calibrate(
     if not math.isfinite(result.rms_px) or result.rms_px > max_rms_px:
         worst = ", ".join(f"{name} {e:.2f} px" for name, e in result.worst_views())
         raise CalibrationError(
-            f"RMS reprojection error {result.rms_px:.3f} px is above the limit of {max_rms_px:g} px (worst views: {worst}): "
-            "drop blurred views or views where the board moved or bent, check that the board options match the printed "
-            "board (square and marker sizes), or raise the limit with --max-rms"
+            f"RMS reprojection error {result.rms_px:.3f} px is above the limit of {max_rms_px:g} px (worst views: "
+            f"{worst}): drop blurred views or views where the board moved or bent, check that the board options "
+            "match the printed board (square and marker sizes), or raise the limit with --max-rms"
         )
     return result

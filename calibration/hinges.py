@@ -64,6 +64,7 @@ def hinge_places(body: Body) -> list[HingePlace]:
         joint = joints[hinge.id]
         rotation = links[joint.parent].rotation @ joint.rotation  # the hinge frame in the core frame
         chain = "spine" if spine else "limb"
+        slot = f"core slot {first.slot}" if base.kind == CORE else f"slot {first.slot} of {base.kind} {base.id}"
         places.append(
             HingePlace(
                 id=hinge.id,
@@ -71,7 +72,7 @@ def hinge_places(body: Body) -> list[HingePlace]:
                 role="spine" if spine else (ROLES[ordinal - 1] if ordinal <= len(ROLES) else f"joint {ordinal}"),
                 ordinal=ordinal,
                 chain=chain,
-                base=f"{f'core slot {first.slot}' if base.kind == CORE else f'slot {first.slot} of {base.kind} {base.id}'} ({SIDES[first.direction]})",
+                base=f"{slot} ({SIDES[first.direction]})",
                 positive=_positive(rotation[:, 0], rotation[:, 1], "the body beyond it" if spine else "the limb"),
             )
         )

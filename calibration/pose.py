@@ -52,7 +52,8 @@ def calibrate_arena(arena: Arena, frames: Iterable[np.ndarray]) -> CameraSolutio
         found = sorted(i for i in seen if arena.floor_marker(i))
         raise TrackingError(
             f"{arena.source}: floor marker(s) {', '.join(map(str, missing))} not found in the image(s) (found: "
-            f"{', '.join(map(str, found)) or 'none'}); check that each is in view, uncovered, lit evenly and printed with the right id"
+            f"{', '.join(map(str, found)) or 'none'}); check that each is in view, uncovered, lit evenly and "
+            "printed with the right id"
         )
     return replace(
         solve_camera(arena, views, size, arena.intrinsics),
@@ -153,8 +154,9 @@ def solve_camera(
     if len(seen) < needed:
         missing = [m.id for m in arena.floor if m.id not in seen]
         raise TrackingError(
-            f"{arena.source}: {len(seen)} floor marker(s) in view ({', '.join(map(str, seen)) or 'none'}); the camera pose "
-            f"needs at least {needed}{'' if intrinsics else ' without camera intrinsics'}. Not seen: {', '.join(map(str, missing))}"
+            f"{arena.source}: {len(seen)} floor marker(s) in view ({', '.join(map(str, seen)) or 'none'}); the "
+            f"camera pose needs at least {needed}{'' if intrinsics else ' without camera intrinsics'}. Not seen: "
+            f"{', '.join(map(str, missing))}"
         )
     image_points = np.vstack(list(seen.values()))
     object_points = np.vstack([arena.floor_marker(i).corners() for i in seen])
@@ -184,8 +186,8 @@ def check_saved_camera(arena: Arena, views: list[dict[int, np.ndarray]], saved: 
     if moved:
         worst = ", ".join(f"{i}: {r:.0f} mm" for i, r in moved.items())
         raise TrackingError(
-            f"{arena.source}: the camera has moved since it was calibrated ({saved.source}): floor markers off by {worst}; "
-            f"run `robotctl calibrate arena` again"
+            f"{arena.source}: the camera has moved since it was calibrated ({saved.source}): floor markers off by "
+            f"{worst}; run `robotctl calibrate arena` again"
         )
     return replace(saved, residuals_mm=residuals)
 

@@ -251,7 +251,8 @@ class ServoWizard:
 
         def limit_text(name: str) -> Callable[[float], str]:
             return lambda pulse: (
-                f"  safe {name} pulse {pulse:g} us   joint {new.direction * (pulse - centre) * mapping.degrees_per_us + 0.0:+.1f} deg"
+                f"  safe {name} pulse {pulse:g} us   joint "
+                f"{new.direction * (pulse - centre) * mapping.degrees_per_us + 0.0:+.1f} deg"
             )
 
         self.terminal.show("  Nudge to the minimum safe pulse, then Enter.")

@@ -81,8 +81,9 @@ def board_sheet(spec: BoardSpec) -> Sheet:
 
     lines = (
         (
-            f"{spec.squares_x} x {spec.squares_y} squares of {spec.square_m * 1000:g} mm, markers {spec.marker_m * 1000:g} mm, "
-            f"{spec.dictionary} (ids 0-{spec.markers - 1}); board {width * 1000:g} x {height * 1000:g} mm"
+            f"{spec.squares_x} x {spec.squares_y} squares of {spec.square_m * 1000:g} mm, markers "
+            f"{spec.marker_m * 1000:g} mm, {spec.dictionary} (ids 0-{spec.markers - 1}); board {width * 1000:g} x "
+            f"{height * 1000:g} mm"
         ),
         (
             f"robotctl calibrate camera --squares {spec.squares_x}x{spec.squares_y} --square-m {spec.square_m:g} "

@@ -137,7 +137,8 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
         raise BodyError(f"{where}: field 'orientation': {orientation!r} is not a multiple of 90 degrees")
     if cell in seen_cells:
         raise BodyError(
-            f"{where}: field 'children' of {parent!r}, slot {slot}: grid cell {cell} is already taken by module {seen_cells[cell]!r}"
+            f"{where}: field 'children' of {parent!r}, slot {slot}: grid cell {cell} is already taken by module "
+            f"{seen_cells[cell]!r}"
         )
     seen_cells[cell] = module_id
     children = node.get("children") or {}

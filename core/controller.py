@@ -67,9 +67,9 @@ class Controller:
         if body_topology.fingerprint != self.fingerprint:
             raise ControllerError(
                 f"{source}: field 'body.fingerprint': {self.fingerprint} was made for body {self.body_name!r} "
-                f"({len(self.topology.oscillators)} oscillators, {len(self.topology.couplings)} couplings), but body "
-                f"{body_topology.body_name!r} has {body_topology.fingerprint} ({len(body_topology.oscillators)} oscillators, "
-                f"{len(body_topology.couplings)} couplings)"
+                f"({len(self.topology.oscillators)} oscillators, {len(self.topology.couplings)} couplings), but "
+                f"body {body_topology.body_name!r} has {body_topology.fingerprint} "
+                f"({len(body_topology.oscillators)} oscillators, {len(body_topology.couplings)} couplings)"
             )
 
     def to_dict(self) -> dict:
@@ -143,14 +143,15 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         raise ControllerError(f"{source}: not valid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
     if isinstance(data, dict) and data.get("version") == 1:
         raise ControllerError(
-            f"{source}: field 'version': a version 1 file, whose fingerprint does not cover the joint axes; this toolkit "
-            f"reads version {VERSION}: learn the controller again, or rebuild it with `robotctl controller`"
+            f"{source}: field 'version': a version 1 file, whose fingerprint does not cover the joint axes; this "
+            f"toolkit reads version {VERSION}: learn the controller again, or rebuild it with `robotctl controller`"
         )
     file = load(ControllerFile, data, source, ControllerError)
     for i, entry in enumerate(file.oscillators):
         if entry.output != i:
             raise ControllerError(
-                f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got {entry.output}"
+                f"{source}: field 'oscillators[{i}].output': expected {i} (outputs are numbered in order), got "
+                f"{entry.output}"
             )
     for k, pair in enumerate(file.couplings):
         if not 0 <= pair[0] < pair[1] < len(file.oscillators):
@@ -161,8 +162,8 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
     topology = Topology(file.body.name, oscillators, file.couplings)
     if file.body.fingerprint != topology.fingerprint:
         raise ControllerError(
-            f"{source}: field 'body.fingerprint': {file.body.fingerprint!r} does not match the file's own oscillators and couplings "
-            f"({topology.fingerprint}); the file was edited or corrupted"
+            f"{source}: field 'body.fingerprint': {file.body.fingerprint!r} does not match the file's own "
+            f"oscillators and couplings ({topology.fingerprint}); the file was edited or corrupted"
         )
     return Controller(
         topology,

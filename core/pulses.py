@@ -67,7 +67,8 @@ class ServoCalibration:
             value = getattr(self, name)
             if math.isfinite(value) and not mapping.min_us <= value <= mapping.max_us:
                 raise ConfigError(
-                    f"calibration {name} {value:g} us is outside the servo's {mapping.min_us:g} .. {mapping.max_us:g} us"
+                    f"calibration {name} {value:g} us is outside the servo's {mapping.min_us:g} .. "
+                    f"{mapping.max_us:g} us"
                 )
 
 

@@ -9,9 +9,9 @@ A run is
 The ramps move every joint from where it was last commanded toward the target by at most
 `ramp_speed * dt` per step (from neutral to the CPG's first targets before the trial, back to neutral after
 it); the caller then holds that pose for REST_S, so the body has settled when the start pose is taken
-(t = 0, on the robot and in the simulator alike); `start` commands the trial's first targets; each `tick(dt)` integrates the CPG over dt and commands its
-outputs. robotd's loop makes the calls on the wall clock (`firmware.loop`), the simulator on simulated time
-(`sim.simulator`): only the clock and the output differ.
+(t = 0, on the robot and in the simulator alike); `start` commands the trial's first targets; each `tick(dt)`
+integrates the CPG over dt and commands its outputs. robotd's loop makes the calls on the wall clock
+(`firmware.loop`), the simulator on simulated time (`sim.simulator`): only the clock and the output differ.
 """
 
 from __future__ import annotations

@@ -65,7 +65,8 @@ def parse_trajectory_csv(text: str, source: str = "<string>") -> Trajectory:
     missing = [c for c in ("t", "x", "y") if c not in header]
     if missing:
         raise TrajectoryError(
-            f"{source}: header {','.join(header) or '(empty)'!r} lacks column(s) {', '.join(missing)} (expected t,x,y[,yaw])"
+            f"{source}: header {','.join(header) or '(empty)'!r} lacks column(s) {', '.join(missing)} (expected "
+            "t,x,y[,yaw])"
         )
     columns = ["t", "x", "y"] + (["yaw"] if "yaw" in header else [])
     index = [header.index(c) for c in columns]

@@ -16,7 +16,8 @@ def check_outputs(values: tuple, body: Body, source: str, key: str) -> None:
     hinges = [h.id for h in body.hinges]
     if len(values) != len(hinges):
         raise ConfigError(
-            f"{source}: field {key!r}: {len(values)} given, but body {body.name} has {len(hinges)} hinges ({', '.join(hinges)})"
+            f"{source}: field {key!r}: {len(values)} given, but body {body.name} has {len(hinges)} hinges "
+            f"({', '.join(hinges)})"
         )
     if len(set(values)) != len(values):
         raise ConfigError(f"{source}: field {key!r}: {list(values)} names an output twice")

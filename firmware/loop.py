@@ -8,9 +8,9 @@ Too many overruns in a row stop the trial.
 
 Before t0 the runtime ramps the joints from neutral to the CPG's first targets, one ramp step per period
 (a pose held before the trial is first ramped to neutral), and holds them for the rest (`REST_S`, as the
-simulator does): the frames of that rest give the host the start pose, the body settled. After the trial - at its end, on a stop request,
-a lost heartbeat, sustained overruns or an exception, the ramp in included - it ramps them from where they
-are back to neutral and the servos are relaxed. No servo ever moves faster than the ramp speed on the way
+simulator does): the frames of that rest give the host the start pose, the body settled. After the trial - at its end,
+on a stop request, a lost heartbeat, sustained overruns or an exception, the ramp in included - it ramps them from
+where they are back to neutral and the servos are relaxed. No servo ever moves faster than the ramp speed on the way
 in or out: `settle` ramps a pose set outside trials (`set_pulse`) to neutral the same way.
 """
 

@@ -216,7 +216,8 @@ class Robot:
     # --- servos and calibration --------------------------------------------------------------------------
 
     def get_calibration(self, request: c.GetCalibration) -> c.CalibrationInForce:
-        """With each hinge's servo mapping from robotd.toml, so the host can turn pulse widths into offsets and degrees."""
+        """With each hinge's servo mapping from robotd.toml, so the host can turn pulse widths into offsets and
+        degrees."""
         return c.CalibrationInForce(
             self.calibration.document(),
             self.calibration.calibrated,

@@ -76,7 +76,8 @@ class TrialRunner:
             self.last_error = ""
             if self.last_log.stopped_by == "heartbeat":
                 log.warning(
-                    "trial stopped: no heartbeat for link.heartbeat_s (%g s); the last came %.2f s after the start command",
+                    "trial stopped: no heartbeat for link.heartbeat_s (%g s); the last came %.2f s after the start "
+                    "command",
                     self.heartbeat_s,
                     self.heartbeat_at - started,
                 )

@@ -24,8 +24,9 @@ buys. Measured in parts, each committed as an export, so that it continues on a 
     python scripts/gait_library.py reach     # whether the lab's arena fits 60 s of every written gait
 
 `holdout` judges each direction's best controller of the nominal turbo x5 run (the learning table's, from its
-export), the robust1 run and the robust2 run, and the shipped gait, on HOLDOUT_ROBOTS robots as built that no run learned on (the same
-gap after the wizard, another seed), and nominally; rows in docs/data/gait-library-holdout.jsonl (resumable).
+export), the robust1 run and the robust2 run, and the shipped gait, on HOLDOUT_ROBOTS robots as built that no run
+learned on (the same gap after the wizard, another seed), and nominally; rows in docs/data/gait-library-holdout.jsonl
+(resumable).
 
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt, `robotctl db merge
 docs/data/gait-library/*.jsonl.gz --db DB`, then `run` continues each piece where it stopped.
@@ -302,7 +303,8 @@ def chosen() -> dict[tuple[str, float], dict]:
 
 
 def write(db: Path) -> list[str]:
-    """Each case chosen once its body's selection is complete (every candidate judged), as examples/gaits/BODY/+40.json, ..."""
+    """Each case chosen once its body's selection is complete (every candidate judged), as
+    examples/gaits/BODY/+40.json, ..."""
     written, rows = [], selection()
     complete = {
         body
@@ -384,9 +386,10 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
             kept = [statistics.fmean(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
             worst = [min(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
             lines.append(
-                f"{variant}: {len(mine)} cases, held-out mean / nominal: median {statistics.median(kept):.2f}; worst robot / "
-                f"nominal: lowest case {min(worst):.2f}; held-out mean fitness {statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f}, "
-                f"nominal {statistics.fmean(r['nominal'] for r in mine):.2f}"
+                f"{variant}: {len(mine)} cases, held-out mean / nominal: median {statistics.median(kept):.2f}; "
+                f"worst robot / nominal: lowest case {min(worst):.2f}; held-out mean fitness "
+                f"{statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f}, nominal "
+                f"{statistics.fmean(r['nominal'] for r in mine):.2f}"
             )
     return lines
 

@@ -4,7 +4,8 @@ directions together (600 evaluations in total). Measured in parts, each committe
 continues on a fresh machine:
 
     python scripts/learning_table.py run all [--db learning-table/learning-table.sqlite] [--workers 1]
-    python scripts/learning_table.py run all & python scripts/learning_table.py run all   # on two cores, sharing the work
+    python scripts/learning_table.py run all &   # on two cores, sharing the work
+    python scripts/learning_table.py run all
     python scripts/learning_table.py export [--db ...]        # docs/data/learning-table/BODY.jsonl.gz, no trajectories
     python scripts/learning_table.py write [--db ...]         # docs/learning-table.md and its figures
     python scripts/learning_table.py status [--db ...]        # each part's evaluations done, and the core-hours left
@@ -209,7 +210,8 @@ def export(db: Path, folder: Path) -> list[str]:
             bodies.setdefault(run["config"]["body"], []).append(run["id"])
         folder.mkdir(parents=True, exist_ok=True)
         return [
-            f"wrote {folder / f'{body}.jsonl.gz'}: {export_runs(store, folder / f'{body}.jsonl.gz', ids, trajectories=False)}"
+            f"wrote {folder / f'{body}.jsonl.gz'}: "
+            f"{export_runs(store, folder / f'{body}.jsonl.gz', ids, trajectories=False)}"
             for body, ids in sorted(bodies.items())
         ]
     finally:
@@ -250,7 +252,8 @@ def write(db: Path, out: Path) -> None:
         "evaluation's code, so no earlier run continues); the table before, with turbo modelling the fitness, is",
         "the export of commit dd83a3f.",
         "",
-        "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) | turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
+        "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) "
+        "| turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     measured, missing = [], []
@@ -289,9 +292,11 @@ def write(db: Path, out: Path) -> None:
     lines += [
         "To continue, here or on a fresh machine (with the versions of `docs/data/learning-table-versions.txt`):",
         f"`robotctl db merge docs/data/learning-table/*.jsonl.gz --db learning-table/learning-table.sqlite`{size},",
-        "then `python scripts/learning_table.py run all`, once per core (each takes the next piece - a direction of a part,",
+        "then `python scripts/learning_table.py run all`, once per core (each takes the next piece - a direction "
+        "of a part,",
         "or a together run - that no other holds, and resumes it where it stopped; or one part: `baselines:BODY`,",
-        "`turbo:BODY`, `together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says what is left.",
+        "`turbo:BODY`, `together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says "
+        "what is left.",
         "",
     ]
     for body in SUITE:
@@ -347,7 +352,7 @@ def _cmaes(data: dict) -> list[str]:
             + "; ".join(f"{learner} " + " / ".join(f"{v:.2f}" for v in values) for learner, values in means.items())
             + ".",
         ]
-    return lines + [""]
+    return [*lines, ""]
 
 
 def _goals(measured: list, total: int) -> list[str]:

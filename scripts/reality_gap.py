@@ -1,9 +1,10 @@
-"""The reality gap, measured in the virtual lab (docs/lab.md, "The reality gap"): for each controller under
+r"""The reality gap, measured in the virtual lab (docs/lab.md, "The reality gap"): for each controller under
 CONTROLLERS (a folder of controller files, searched to any depth), the simulator's fitness against a
 virtual-lab trial's of the same duration, in phases. A phase is a gap, and whether the servo wizard
 calibrated the robot first:
 
-    none            `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera, the tracker)
+    none            `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera,
+                    the tracker)
     default         the default gap, the robot uncalibrated
     wizard          the default gap, after the servo wizard (`LabPerson` at the wizard, the robot on a stand)
     servos, floor   after the wizard, on examples/gaps/worse-servos.toml and examples/gaps/worse-floor.toml
@@ -16,11 +17,14 @@ there is not run again. `--refine CASES` runs `robotctl refine` (10 trials of 60
 one phase and seed, from their controller under CONTROLLERS, and appends each refinement's trials.
 
     python scripts/reality_gap.py docs/data/reality-gap-controllers [--phases none,default,wizard]   # the 2026 study
-    python scripts/reality_gap.py examples/gaits --phases wizard,servos,floor --results docs/data/shipped-gaits.jsonl --work shipped-gaits
+    python scripts/reality_gap.py examples/gaits --phases wizard,servos,floor --results docs/data/shipped-gaits.jsonl \
+        --work shipped-gaits
     python scripts/reality_gap.py examples/gaits --phases wizard --seed 1 --cases gecko7:+40,babyA:-20 --results ...
-    python scripts/reality_gap.py examples/gaits --phases wizard --refine babyA:+40,... --results docs/data/shipped-refined.jsonl ...
+    python scripts/reality_gap.py examples/gaits --phases wizard --refine babyA:+40,... \
+        --results docs/data/shipped-refined.jsonl ...
     python scripts/reality_gap.py --table [--results ...] [--spread CONTROLLERS]
-    python scripts/reality_gap.py --figures OUT [--work reality-gap]    # Fig. 13 and 14 per phase, by `robotctl report trials`
+    # Fig. 13 and 14 per phase, by `robotctl report trials`:
+    python scripts/reality_gap.py --figures OUT [--work reality-gap]
 
 With `--spread CONTROLLERS` the table also gives the simulator's own spread for each controller: its fitness
 over SPREAD_SEEDS runs with SPREAD_NOISE_RAD of noise on the joint targets (a tenth of a degree, less than
@@ -182,7 +186,8 @@ def ready(folder: Path, body: str, phase: str, seed: int, results: Path) -> bool
         },
     )
     print(
-        f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us from the truth",
+        f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us "
+        "from the truth",
         flush=True,
     )
     return True
@@ -251,13 +256,15 @@ def measure(
                         else f"refused ({row['refused'][-120:]})"
                     )
                     print(
-                        f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}",
+                        f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim "
+                        f"{row['sim_fitness']:.3f}",
                         flush=True,
                     )
 
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
-    """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its controller."""
+    """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its
+    controller."""
     done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" in r}
     for path, controller in controllers_of(controllers):
         body, direction = controller.body_name, controller.direction_deg
@@ -351,8 +358,10 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
             f"gave up: {w['aborted']}"
             if "aborted" in w
             else (
-                f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, "
-                f"flips {'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} physics steps late)"
+                f"calibrated in {w['seconds']} s, offsets "
+                f"{w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, flips "
+                f"{'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} "
+                "physics steps late)"
             )
         )
         print(f"wizard, {row['phase']} seed {row['seed']}, {row['body']}: {what}")

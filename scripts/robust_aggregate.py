@@ -96,8 +96,8 @@ def run(db: Path) -> None:
         export_runs(store, EXPORT, [s.run_id for s in runs() if store.evaluations(s.run_id)], trajectories=False)
         store.close()
         print(
-            f"{spec.robust.aggregate} {spec.direction:+g} seed {spec.seed}: nominal {row['nominal']:.2f}, held-out mean "
-            f"{statistics.fmean(row['heldout']):.2f}, worst {min(row['heldout']):.2f}",
+            f"{spec.robust.aggregate} {spec.direction:+g} seed {spec.seed}: nominal {row['nominal']:.2f}, held-out "
+            f"mean {statistics.fmean(row['heldout']):.2f}, worst {min(row['heldout']):.2f}",
             flush=True,
         )
 

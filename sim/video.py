@@ -161,7 +161,7 @@ class Recorder:
         line = np.array([[sx, sy], [sx + self.FAR * u[0], sy + self.FAR * u[1]]])  # as far as the camera sees
         cv2.polylines(marks, self._floor_polylines(line), False, TARGET_RGB, thickness, cv2.LINE_AA)
         cv2.polylines(
-            marks, self._floor_polylines(np.array(self._path + [(x, y)])), False, PATH_RGB, thickness, cv2.LINE_AA
+            marks, self._floor_polylines(np.array([*self._path, (x, y)])), False, PATH_RGB, thickness, cv2.LINE_AA
         )
         np.copyto(image, marks, where=floor[:, :, None])
         along = float(np.dot([x - sx, y - sy], u))

@@ -1,8 +1,8 @@
 """Servo outputs: one interface (`ServoBank`), one small module per backend, chosen once by name.
 
 gpiozero's pin factories are the model: `[driver] type = NAME` in robotd.toml picks the module
-`robotctl.firmware.servos.NAME`, whose `Config` is the schema of the rest of its table and opens the bank. Nothing outside a backend knows which one runs. A new backend is a module with a `Config` and a line
-in `BACKENDS`.
+`robotctl.firmware.servos.NAME`, whose `Config` is the schema of the rest of its table and opens the bank. Nothing
+outside a backend knows which one runs. A new backend is a module with a `Config` and a line in `BACKENDS`.
 """
 
 from __future__ import annotations

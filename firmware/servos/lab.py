@@ -4,11 +4,10 @@ loopback TCP socket, so robotd runs unchanged against a body that really moves.
 On open the bank connects to the arena's servo socket for this robot (`address`), says `hello` with the robot's
 name and hinge count and waits for the arena's answer; then every `write` is one frame of the link's framing
 (`core.protocol`, a REQUEST) `{"cmd": "pulses", "pulses": [...]}` in hinge order and every `relax` one
-`{"cmd": "relax"}` (`core.contract`'s servo messages). The pulses are sent as a PCA9685 at 50 Hz would put them out, in whole counts of
-20000 / 4096 us (about 0.47 deg of a servo at 0.096 deg/us), so the lab's servos get the real board's
-resolution. A write is one `sendall` of a small frame with a short timeout: it never holds robotd's
-control loop for long, and an arena that is gone is an OSError the loop already handles (it relaxes and ends
-the trial).
+`{"cmd": "relax"}` (`core.contract`'s servo messages). The pulses are sent as a PCA9685 at 50 Hz would put them out,
+in whole counts of 20000 / 4096 us (about 0.47 deg of a servo at 0.096 deg/us), so the lab's servos get the real
+board's resolution. A write is one `sendall` of a small frame with a short timeout: it never holds robotd's control
+loop for long, and an arena that is gone is an OSError the loop already handles (it relaxes and ends the trial).
 """
 
 from __future__ import annotations
@@ -76,8 +75,8 @@ class Config:
             sock = socket.create_connection((self.host, self.port), timeout=CONNECT_S)
         except OSError as exc:
             raise ConfigError(
-                f"{self.source}: field 'driver.address': cannot reach the lab arena at {address} ({exc.strerror or exc}); "
-                f"is `robotctl lab` running?"
+                f"{self.source}: field 'driver.address': cannot reach the lab arena at {address} "
+                f"({exc.strerror or exc}); is `robotctl lab` running?"
             ) from None
         try:
             sock.sendall(encode(REQUEST, servo_frame(ServoHello(self.robot, len(self.channels)))))
@@ -85,12 +84,14 @@ class Config:
         except OSError as exc:
             sock.close()
             raise ConfigError(
-                f"{self.source}: field 'driver.address': the lab arena at {address} did not answer hello ({exc.strerror or exc})"
+                f"{self.source}: field 'driver.address': the lab arena at {address} did not answer hello "
+                f"({exc.strerror or exc})"
             ) from None
         if answer.get("ok") is not True:
             sock.close()
             raise ConfigError(
-                f"{self.source}: field 'driver.robot': the lab arena at {address} refused robot {self.robot!r}: {answer.get('error')}"
+                f"{self.source}: field 'driver.robot': the lab arena at {address} refused robot {self.robot!r}: "
+                f"{answer.get('error')}"
             )
         sock.settimeout(SEND_S)
         return LabServos(sock, len(self.channels), address)

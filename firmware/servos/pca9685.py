@@ -59,8 +59,8 @@ class Config:
             return ExtendedI2C(self.i2c_bus)
         except (OSError, ValueError) as exc:  # Blinka says ValueError("No device found for /dev/i2c-N")
             raise ConfigError(
-                f"{self.source}: field 'driver.i2c_bus': cannot open /dev/i2c-{self.i2c_bus} ({exc}); enable I2C (raspi-config) or set "
-                f"the bus the PCA9685 is on"
+                f"{self.source}: field 'driver.i2c_bus': cannot open /dev/i2c-{self.i2c_bus} ({exc}); enable I2C "
+                "(raspi-config) or set the bus the PCA9685 is on"
             ) from None
 
 

@@ -50,7 +50,8 @@ def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | Non
     counts = info["counts"]
     click.echo(f"{info['name']} ({info['source']}), module set {info['module_set']}, {info['mass_kg']:.3f} kg")
     click.echo(
-        f"  {counts['modules']} modules: {counts['bricks']} bricks, {counts['hinges']} hinges; fingerprint {info['fingerprint']}"
+        f"  {counts['modules']} modules: {counts['bricks']} bricks, {counts['hinges']} hinges; fingerprint "
+        f"{info['fingerprint']}"
     )
     click.echo("  hinges (oscillator order):")
     for h in info["hinges"]:

@@ -63,7 +63,7 @@ def _in_the_lab(lab: dict, robot: str) -> str:
     if lab.get("stand"):
         return f"{robot} is a virtual lab's robot, on a stand (limbs free): {judge}."
     return (
-        f"{robot} is a virtual lab's robot standing on the floor: its limbs bear its weight and push it about while you "
-        f"nudge them. Calibrate on a stand: stop the lab (robotctl lab stop) and start it again with --stand (its "
-        f"state, calibration included, stays in its folder); then {judge}."
+        f"{robot} is a virtual lab's robot standing on the floor: its limbs bear its weight and push it about "
+        "while you nudge them. Calibrate on a stand: stop the lab (robotctl lab stop) and start it again with "
+        f"--stand (its state, calibration included, stays in its folder); then {judge}."
     )

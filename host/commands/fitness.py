@@ -17,7 +17,8 @@ def print_score(s: Score) -> None:
     click.echo(f"speed      {s.speed_m_per_min:.3f} m/min along {s.direction_deg:g} deg")
     click.echo(f"deviation  {s.deviation_deg:.1f} deg")
     click.echo(
-        f"distance   {s.distance_m:.3f} m along the target, path {s.path_length_m:.3f} m, displacement {s.displacement_m:.3f} m in {s.duration_s:.1f} s"
+        f"distance   {s.distance_m:.3f} m along the target, path {s.path_length_m:.3f} m, displacement "
+        f"{s.displacement_m:.3f} m in {s.duration_s:.1f} s"
     )
 
 

@@ -90,8 +90,9 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
         click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}{', robots on stands' if stand else ''}):")
         for name in session.names:
             click.echo(
-                f"  {name:<12} robotd pid {session.processes[name].pid}, link socket://127.0.0.1:{session.ports[name]}, "
-                f"servo socket 127.0.0.1:{session.servo_ports[name]}, config {session.folder / name / 'robotd.toml'}"
+                f"  {name:<12} robotd pid {session.processes[name].pid}, link "
+                f"socket://127.0.0.1:{session.ports[name]}, servo socket 127.0.0.1:{session.servo_ports[name]}, "
+                f"config {session.folder / name / 'robotd.toml'}"
             )
         click.echo(
             f"  camera       {session.camera_url} (1280x960, {session.fps:g} fps; robot marker ids: "
@@ -107,9 +108,9 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
             "status.json; lab.json (written now: the lab is ready)"
         )
         click.echo(
-            f"run robotctl from {session.folder} (cd there): robotctl status {session.names[0]}; "
-            f"robotctl trial {session.names[0]} --direction 0 (the lab's camera is the default there); "
-            f"robotctl lab reset (every robot back to its start place, between trials); robotctl lab stop (or Ctrl-C here)"
+            f"run robotctl from {session.folder} (cd there): robotctl status {session.names[0]}; robotctl trial "
+            f"{session.names[0]} --direction 0 (the lab's camera is the default there); robotctl lab reset (every "
+            "robot back to its start place, between trials); robotctl lab stop (or Ctrl-C here)"
         )
         session.serve(stop)
     finally:

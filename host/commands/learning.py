@@ -374,8 +374,9 @@ def learn(
     for summary in summaries:
         towards = f" toward {summary['direction_deg']:+g} deg" if together else ""
         click.echo(
-            f"best of {evaluations}{towards}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} m/min, "
-            f"deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote {summary['controller']}"
+            f"best of {evaluations}{towards}: fitness {summary['fitness']:.4f}, {summary['speed_m_per_min']:.2f} "
+            f"m/min, deviation {summary['deviation_deg']:.1f} deg (evaluation {summary['evaluation']}); wrote "
+            f"{summary['controller']}"
         )
 
 

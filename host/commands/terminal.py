@@ -39,12 +39,12 @@ def _sequence_end(text: str, start: int) -> int | None:
         return i + 2 if i + 1 < len(text) else None
     if text[i] != "[":
         return i
-    for i in range(i + 1, len(text)):
-        code = ord(text[i])
+    for j in range(i + 1, len(text)):
+        code = ord(text[j])
         if 0x40 <= code <= 0x7E:
-            return i + 1
+            return j + 1
         if not 0x20 <= code <= 0x3F:
-            return i
+            return j
     return None
 
 

@@ -42,7 +42,10 @@ class _Status:
 def _simulated(controller: dict) -> str:
     """The trial's simulated fitness beside its own, at its duration; or why there is none."""
     if controller.get("sim_fitness") is not None:
-        return f"   (simulated {controller['sim_fitness']:.4f}: {controller['sim_by']}, {controller['sim_duration_s']:g} s)"
+        return (
+            f"   (simulated {controller['sim_fitness']:.4f}: {controller['sim_by']}, "
+            f"{controller['sim_duration_s']:g} s)"
+        )
     return f"   (simulated: {controller['sim_by']})" if controller.get("sim_by") else ""
 
 
@@ -53,7 +56,8 @@ def _print_result(summary: dict, folder: Path) -> None:
     click.echo(f"  deviation  {summary['deviation_deg']:.1f} deg")
     start = summary["start_pose"]
     click.echo(
-        f"  start      heading {start['heading_deg']:.2f} +- {start['heading_uncertainty_deg']:.2f} deg over {start['frames']} rest frame(s)"
+        f"  start      heading {start['heading_deg']:.2f} +- {start['heading_uncertainty_deg']:.2f} deg over "
+        f"{start['frames']} rest frame(s)"
     )
     frames = summary["frames"]
     click.echo(f"  frames     {frames['ok']} tracked, {frames['missing']} missing, {frames['rejected']} rejected")
@@ -183,7 +187,10 @@ def lab_camera(camera: str | None, video: Path | None = None, video_option: bool
     type=click.FloatRange(min=0.5),
     default=3.0,
     show_default=True,
-    help="Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest after its ramp in).",
+    help=(
+        "Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest "
+        "after its ramp in)."
+    ),
 )
 @click.option("--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera).")
 @click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video file played as the camera.")
@@ -218,7 +225,8 @@ def trial(
             for repetition in range(repeat):
                 if repetition and not yes:
                     click.pause(
-                        f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of {repeat}...",
+                        f"Put {entry.name} back at its start and press any key for trial {repetition + 1} of "
+                        f"{repeat}...",
                         err=True,
                     )
                 folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")

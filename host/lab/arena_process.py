@@ -3,8 +3,8 @@ own process renders the camera: in one process, the rendering threads held the i
 thread waited for, and on a busy host a thread that holds it is often off the cpu.
 
 The arena process asks the scheduler for a higher priority (a lower nice value) when it is permitted to (root
-or CAP_SYS_NICE), as the lab does for its robotd processes; what it got is in `priority`. The lab's process asks it for scenes (the camera), its status
-and for robots put back, over one pipe.
+or CAP_SYS_NICE), as the lab does for its robotd processes; what it got is in `priority`. The lab's process asks it
+for scenes (the camera), its status and for robots put back, over one pipe.
 """
 
 from __future__ import annotations

@@ -297,7 +297,8 @@ class MjpegServer:
                     while (frame := server._next(seen)) is not None:
                         seen, data = frame
                         self.wfile.write(
-                            f"--{server.BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n\r\n".encode()
+                            f"--{server.BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                            f"{len(data)}\r\n\r\n".encode()
                         )
                         self.wfile.write(data + b"\r\n")
                 except (BrokenPipeError, ConnectionResetError):

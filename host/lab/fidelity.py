@@ -47,7 +47,8 @@ class LabTiming:
         dropped = end["dropped_s"] - self.start["dropped_s"]
         if dropped > 0 or late > LATE_FRACTION * max(steps, 1):
             raise TrialError(
-                f"trial refused: the virtual lab's physics did not keep the wall clock during it ({late} of {steps} steps "
-                f"more than {LATE_S:g} s late, {dropped:.2f} s given up), so the robot did not walk as it would; "
-                f"it is not scored. Run trials on a quieter host (or give the lab's arena a higher priority: docs/lab.md)"
+                f"trial refused: the virtual lab's physics did not keep the wall clock during it ({late} of "
+                f"{steps} steps more than {LATE_S:g} s late, {dropped:.2f} s given up), so the robot did not walk "
+                "as it would; it is not scored. Run trials on a quieter host (or give the lab's arena a higher "
+                "priority: docs/lab.md)"
             )

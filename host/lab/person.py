@@ -4,11 +4,11 @@ run against hinges that really move, unattended (for tests and the reality-gap m
 
 At each hinge they learn which way + turns it from coarse nudges (on until it has clearly moved: play and a
 deadband take up the first ones; and again if a later move turns it clearly the other way than meant), then
-press the nudges that should bring the limb straight - coarse (10 us) and fine (1 us) - look again once it has settled, and repeat until it is
-within half a fine nudge of straight (or, with a deadband or backlash in the way, within GOOD_ENOUGH_DEG),
-always coming up to straight with + nudges (half way at a time), as one does against backlash; the direction
-check they answer by whether the hinge turned the way the body calls + (its true angle grew); they set no safe
-limits and confirm the write.
+press the nudges that should bring the limb straight - coarse (10 us) and fine (1 us) - look again once it has
+settled, and repeat until it is within half a fine nudge of straight (or, with a deadband or backlash in the way,
+within GOOD_ENOUGH_DEG), always coming up to straight with + nudges (half way at a time), as one does against
+backlash; the direction check they answer by whether the hinge turned the way the body calls + (its true angle grew);
+they set no safe limits and confirm the write.
 """
 
 from __future__ import annotations

@@ -274,9 +274,9 @@ class Lab:
             "floor_marker": [{"id": i, "x": x, "y": y, "size_m": FLOOR_MARKER_M} for i, x, y in self._floor()],
         }
         return (
-            "# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and the robot\n"
-            "# marker on each core's top (the registry's marker_id gives each robot's id); camera: the lens's true intrinsics.\n"
-            + tomli_w.dumps(arena)
+            "# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and "
+            "the robot\n# marker on each core's top (the registry's marker_id gives each robot's id); camera: the "
+            "lens's true intrinsics.\n" + tomli_w.dumps(arena)
         )
 
     def _start_robotd(self, name: str) -> subprocess.Popen:

@@ -87,7 +87,8 @@ class Link:
                 return reply
         outcome = "" if retry else f"; {cmd!r} may or may not have been carried out"
         raise NoReply(
-            f"{self.name} at {self.url} does not answer {cmd!r} ({attempts} attempt(s) of {self.timeout:g} s){outcome}; {_check(self.url)}"
+            f"{self.name} at {self.url} does not answer {cmd!r} ({attempts} attempt(s) of {self.timeout:g} "
+            f"s){outcome}; {_check(self.url)}"
         )
 
     def authenticate(self, token: bytes) -> None:
@@ -156,8 +157,8 @@ def connect(entry: RobotEntry, timeout: float = 5.0, retries: int = 3) -> Link:
         if link.hello.fingerprint != expected:
             raise RegistryError(
                 f"robot {entry.name} at {entry.link} runs body {link.hello.body!r} ({link.hello.fingerprint}), but "
-                f"{entry.source} field 'robots.{entry.name}.body' gives {entry.body.name!r} ({expected}); fix the registry "
-                f"or the robot's robotd.toml"
+                f"{entry.source} field 'robots.{entry.name}.body' gives {entry.body.name!r} ({expected}); fix the "
+                "registry or the robot's robotd.toml"
             )
     except BaseException:
         link.close()

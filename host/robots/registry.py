@@ -97,7 +97,8 @@ def load_registry(path: str | Path) -> Registry:
     file = load(RegistryFile, read_toml(path, RegistryError, "the robot registry"), str(path), RegistryError)
     if file.default is not None and file.default not in file.robots:
         raise RegistryError(
-            f"{path}: field 'default': {file.default!r} is not a robot in [robots] (expected one of: {', '.join(file.robots)})"
+            f"{path}: field 'default': {file.default!r} is not a robot in [robots] (expected one of: "
+            f"{', '.join(file.robots)})"
         )
     return Registry(path, file.robots, file.default)
 

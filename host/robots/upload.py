@@ -98,9 +98,9 @@ def _displaced(
         others = [n for n in for_direction(held, direction) if n != name]
         if others and not replace:
             raise SettingsError(
-                f"{path}: the robot holds {', '.join(map(repr, others))} for direction {direction:g} deg; storing it as "
-                f"{name!r} would leave two: give --replace to replace {'it' if len(others) == 1 else 'them'}, or "
-                f"--name {others[0]} to store it under that name"
+                f"{path}: the robot holds {', '.join(map(repr, others))} for direction {direction:g} deg; storing "
+                f"it as {name!r} would leave two: give --replace to replace "
+                f"{'it' if len(others) == 1 else 'them'}, or --name {others[0]} to store it under that name"
             )
         displaced[name] = others
     return displaced

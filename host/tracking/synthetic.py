@@ -168,7 +168,7 @@ def robot_planes(
     m = arena.robot
     top = marker_texture(arena, m.id, m.size_m, m.size_m / 8, metres_per_px)
     mx, my, marker_heading = arena.mounting.marker_pose(x, y, heading_rad)
-    return limbs + [horizontal_plane(top, (mx, my), marker_heading, metres_per_px, m.height_m)]
+    return [*limbs, horizontal_plane(top, (mx, my), marker_heading, metres_per_px, m.height_m)]
 
 
 @dataclass(frozen=True)

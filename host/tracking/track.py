@@ -155,8 +155,8 @@ class TrialTrack:
         saved = self.arena.saved_camera
         if saved is not None and tuple(saved.intrinsics.image_size) != (w, h):
             raise TrackingError(
-                f"{saved.source}: calibrated for {saved.intrinsics.image_size[0]}x{saved.intrinsics.image_size[1]} images, "
-                f"these are {w}x{h}; calibrate the arena at this resolution"
+                f"{saved.source}: calibrated for {saved.intrinsics.image_size[0]}x{saved.intrinsics.image_size[1]} "
+                f"images, these are {w}x{h}; calibrate the arena at this resolution"
             )
         camera = (
             check_saved_camera(self.arena, views, saved)

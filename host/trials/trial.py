@@ -277,11 +277,14 @@ def _link_lost(robot: str, phase: Phase, exc: LinkError) -> str:
     if phase is Phase.REST:
         return f"robot {robot} {what} before the start ({exc}); the robot was not started; {NOTHING_WRITTEN}"
     if phase is Phase.ENDED:
-        return f"robot {robot} {what} after its trial ended ({exc}): its log could not be read; {NOTHING_WRITTEN}. Its servos are relaxed"
+        return (
+            f"robot {robot} {what} after its trial ended ({exc}): its log could not be read; {NOTHING_WRITTEN}. "
+            "Its servos are relaxed"
+        )
     return (
-        f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by its heartbeat "
-        f"watchdog once no heartbeat has come for {WATCHDOG}, ramps the servos to neutral "
-        f"and relaxes them; if robotd was killed, its servos are limp already (no process drives them)"
+        f"robot {robot} {what} mid-trial ({exc}); {NOTHING_WRITTEN}. If robotd still runs, it stops the trial by "
+        f"its heartbeat watchdog once no heartbeat has come for {WATCHDOG}, ramps the servos to neutral and "
+        "relaxes them; if robotd was killed, its servos are limp already (no process drives them)"
     )
 
 

@@ -52,7 +52,8 @@ class TrialResult:
         info = dict(info or {})
         if start.spread_mm > RESTLESS_MM:
             info["warnings"] = [
-                f"the robot moved during the rest period (position spread {start.spread_mm:.0f} mm): the start pose is uncertain"
+                f"the robot moved during the rest period (position spread {start.spread_mm:.0f} mm): the start "
+                "pose is uncertain"
             ]
         return cls(
             direction_deg, duration_s, trajectory, scored, start, track.counts(), track.camera.to_dict(), points, info
@@ -119,7 +120,8 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
     ax.set_xlabel("arena x (m)")
     ax.set_ylabel("arena y (m)")
     ax.set_title(
-        f"F = {result.score.fitness:.3f}, {result.score.speed_m_per_min:.2f} m/min, deviation {result.score.deviation_deg:.1f} deg"
+        f"F = {result.score.fitness:.3f}, {result.score.speed_m_per_min:.2f} m/min, deviation "
+        f"{result.score.deviation_deg:.1f} deg"
     )
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)

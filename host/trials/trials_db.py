@@ -1,7 +1,7 @@
 """The trials database (SQLite): one row per finished real trial, what the trial reports read.
 
-A row is committed only once its folder is complete and in place (`adding`, in one transaction); the full summary and the scored trajectory are kept
-in the row too, so a report does not depend on the folders staying where they were.
+A row is committed only once its folder is complete and in place (`adding`, in one transaction); the full summary and
+the scored trajectory are kept in the row too, so a report does not depend on the folders staying where they were.
 """
 
 from __future__ import annotations
@@ -56,8 +56,9 @@ class TrialsDB:
         controller = summary.get("controller") or {}
         with self.db:
             cursor = self.db.execute(
-                "INSERT INTO trials (folder, robot, body, direction_deg, repetition, controller_sha256, sim_fitness, fitness,"
-                " speed_m_per_min, deviation_deg, started_at, summary, trajectory) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO trials (folder, robot, body, direction_deg, repetition, controller_sha256, "
+                "sim_fitness, fitness, speed_m_per_min, deviation_deg, started_at, summary, trajectory) VALUES "
+                "(?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 (
                     str(folder),
                     summary.get("robot"),

@@ -86,8 +86,9 @@ class TrustRegionBO(Learner):
             or local_size < 2
         ):
             raise SettingsError(
-                f"turbo: one direction or more, 1 <= regions <= 18, initial_samples >= 2, candidates and samples >= 1, "
-                f"local_size >= 2 (got {len(directions)}, {regions}, {initial_samples}, {candidates}, {samples}, {local_size})"
+                "turbo: one direction or more, 1 <= regions <= 18, initial_samples >= 2, candidates and samples "
+                f">= 1, local_size >= 2 (got {len(directions)}, {regions}, {initial_samples}, {candidates}, "
+                f"{samples}, {local_size})"
             )
         self.directions = _with_companions(tuple(directions), regions)
         self.targets = [math.radians(d) for d in self.directions]

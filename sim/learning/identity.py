@@ -116,9 +116,9 @@ def check_stored(run_id: str, label: str, stored: dict | None, current: dict, co
             f"learner and are not resumed: start the run afresh in another database (--db other.sqlite)"
         )
     raise RunChanged(
-        f"run {run_id} ({label}): {_listing(changes(stored, current))} changed since the run began; its {evaluations} "
-        f"were made before and are not mixed with new ones: start the run afresh in another database (--db other.sqlite), "
-        f"or resume it with the code, settings and libraries it began with"
+        f"run {run_id} ({label}): {_listing(changes(stored, current))} changed since the run began; its "
+        f"{evaluations} were made before and are not mixed with new ones: start the run afresh in another database "
+        "(--db other.sqlite), or resume it with the code, settings and libraries it began with"
     )
 
 

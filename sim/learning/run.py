@@ -125,7 +125,8 @@ def learn(spec: RunSpec, store: Store, pool: Executor, progress: Progress | None
 def learn_together(
     spec: RunSpec, store: Store, pool: Executor, progress: Progress | None = None
 ) -> dict[str, Controller]:
-    """Run (or resume) `spec` and, with `together`, every direction with it; the best controller of each view by run id."""
+    """Run (or resume) `spec` and, with `together`, every direction with it; the best controller of each view by
+    run id."""
     if spec.evaluations < 1:
         raise SettingsError(f"evaluations must be at least 1, got {spec.evaluations}")
     progress = progress or Progress()
@@ -203,7 +204,8 @@ def _evaluate_batch(
         if i in stored:
             if not np.allclose(stored[i][0]["params"], point, rtol=0, atol=1e-12):
                 raise ReplayMismatch(
-                    f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored run is inconsistent"
+                    f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored "
+                    "run is inconsistent"
                 )
             evaluations[k] = stored[i][0]
             progress.update(stored[i][0]["fitness"])

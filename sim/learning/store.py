@@ -83,8 +83,8 @@ class Store:
         one is not resumed once it has evaluations."""
         with self.lock, self.db:
             self.db.execute(
-                "INSERT OR IGNORE INTO runs (id, body, fingerprint, direction, learner, seed, duration, budget, config, created)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT OR IGNORE INTO runs (id, body, fingerprint, direction, learner, seed, duration, budget, "
+                "config, created) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     run_id,
                     config["body"],
@@ -124,7 +124,8 @@ class Store:
         (`RunSpec.together`) is stored for all of them or for none."""
         with self.lock, self.db:
             self.db.executemany(
-                f"INSERT INTO evaluations ({', '.join(EVALUATION_COLUMNS)}) VALUES ({', '.join('?' * len(EVALUATION_COLUMNS))})",
+                f"INSERT INTO evaluations ({', '.join(EVALUATION_COLUMNS)}) VALUES "
+                f"({', '.join('?' * len(EVALUATION_COLUMNS))})",
                 [
                     (
                         run_id,
@@ -153,8 +154,8 @@ class Store:
         """Stored evaluations of a run by index."""
         with self.lock:
             rows = self.db.execute(
-                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length, wall_s FROM evaluations"
-                " WHERE run_id = ? ORDER BY idx",
+                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length, wall_s FROM "
+                "evaluations WHERE run_id = ? ORDER BY idx",
                 (run_id,),
             ).fetchall()
         return {

@@ -114,7 +114,8 @@ def read_export(path: Path) -> tuple[list[dict], list[dict]]:
         columns = RUN_COLUMNS if kind == "run" else tuple(c for c in EVALUATION_COLUMNS if c not in absent)
         if not isinstance(row, dict) or set(row) != set(columns):
             got = (
-                f"without {', '.join(c for c in columns if c not in row) or '-'}, with unknown {', '.join(sorted(set(row) - set(columns))) or '-'}"
+                f"without {', '.join(c for c in columns if c not in row) or '-'}, with unknown "
+                f"{', '.join(sorted(set(row) - set(columns))) or '-'}"
                 if isinstance(row, dict)
                 else f"got {row!r}"
             )
