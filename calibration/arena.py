@@ -36,7 +36,7 @@ import numpy as np
 
 from ..core.errors import ArenaError
 from ..core.files import read_toml
-from ..core.schema import load, rule
+from ..core.schema import load, rule, schema
 from .camera import CameraSolution, Intrinsics, load_intrinsics, load_solution
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
@@ -133,7 +133,7 @@ _ID = "a marker id (a non-negative integer)"
 _SIZE = "a side in metres, > 0"
 
 
-@dataclass(frozen=True)
+@schema
 class _RobotMarkerTable:
     id: int = rule(_ID, lambda v: v >= 0)
     size_m: float = rule(_SIZE, lambda v: v > 0)
@@ -141,7 +141,7 @@ class _RobotMarkerTable:
     mounting: Mounting = Mounting()
 
 
-@dataclass(frozen=True)
+@schema
 class _FloorMarkerTable:
     id: int = rule(_ID, lambda v: v >= 0)
     x: float = rule("the square's centre in the arena frame, metres")
@@ -150,7 +150,7 @@ class _FloorMarkerTable:
     yaw_deg: float = 0.0
 
 
-@dataclass(frozen=True)
+@schema
 class ArenaFile:
     """The arena file as written (see the module's docstring)."""
 
@@ -158,15 +158,17 @@ class ArenaFile:
     floor_marker: tuple[_FloorMarkerTable, ...] = rule(
         "at least 4 floor markers spread over the floor ([[floor_marker]] tables): the camera pose needs them",
         lambda v: len(v) >= 4,
-        (),
+        default=(),
     )
     dictionary: str = rule(
-        f"an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})", is_aruco_dictionary, DEFAULT_DICTIONARY
+        f"an OpenCV ArUco dictionary (for example {DEFAULT_DICTIONARY})",
+        is_aruco_dictionary,
+        default=DEFAULT_DICTIONARY,
     )
-    size_m: tuple[float, float] | None = rule("[width, depth] in metres", lambda v: min(v) > 0, None)
+    size_m: tuple[float, float] | None = rule("[width, depth] in metres", lambda v: min(v) > 0, default=None)
     camera: str | None = None  # relative to the arena file
     pose: str | None = None
-    max_speed_m_s: float = rule("a speed in m/s, > 0", lambda v: v > 0, 0.5)
+    max_speed_m_s: float = rule("a speed in m/s, > 0", lambda v: v > 0, default=0.5)
 
 
 def load_arena(path: str | Path) -> Arena:

@@ -20,12 +20,12 @@ import tomli_w
 
 from ..core.errors import CameraError
 from ..core.files import read_toml
-from ..core.schema import load, rule
+from ..core.schema import load, rule, schema
 
 _Row = tuple[float, float, float]
 
 
-@dataclass(frozen=True)
+@schema
 class CameraFile:
     """camera.toml: the intrinsics, and for the record how `robotctl calibrate camera` obtained them."""
 
@@ -34,7 +34,7 @@ class CameraFile:
         "a 3 x 3 camera matrix with positive focal lengths", lambda m: m[0][0] > 0 and m[1][1] > 0
     )
     distortion: tuple[float, ...] = rule(
-        "4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14), (0.0,) * 5
+        "4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14), default=(0.0,) * 5
     )
     calibrated: str | None = None  # when (ISO)
     rms_px: float | None = None
@@ -50,7 +50,7 @@ class CameraFile:
         return Intrinsics(np.array(self.matrix, dtype=float), np.array(self.distortion, dtype=float), self.image_size)
 
 
-@dataclass(frozen=True)
+@schema
 class PoseFile:
     """The camera pose file (`robotctl calibrate arena`): the intrinsics it was solved with, the pose, the
     floor markers' residuals."""
@@ -62,7 +62,7 @@ class PoseFile:
     rvec: _Row = rule("three numbers (a Rodrigues vector, arena -> camera)")
     tvec: _Row = rule("three numbers (metres, arena -> camera)")
     distortion: tuple[float, ...] = rule(
-        "4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14), (0.0,) * 5
+        "4, 5, 8, 12 or 14 coefficients (k1 k2 p1 p2 k3 ...)", lambda d: len(d) in (4, 5, 8, 12, 14), default=(0.0,) * 5
     )
     arena: str | None = None  # the arena file it was solved for
     self_calibrated: bool = False

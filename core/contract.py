@@ -17,7 +17,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 from .errors import CommandError
 from .protocol import CONTROLLER_NAME, MAX_PAYLOAD, MAX_UPLOAD
 from .pulses import ServoCalibration, ServoMapping
-from .schema import dump, load, rule, shown
+from .schema import dump, load, rule, schema, shown
 
 R = TypeVar("R")
 HEX64 = re.compile(r"[0-9a-f]{64}")
@@ -26,7 +26,11 @@ NAME = "1-64 letters, digits or _.+-"
 
 
 def _name(default: Any = ...) -> Any:
-    return rule(NAME, CONTROLLER_NAME.fullmatch) if default is ... else rule(NAME, CONTROLLER_NAME.fullmatch, default)
+    return (
+        rule(NAME, CONTROLLER_NAME.fullmatch)
+        if default is ...
+        else rule(NAME, CONTROLLER_NAME.fullmatch, default=default)
+    )
 
 
 class Request(Generic[R]):
@@ -62,7 +66,7 @@ class Challenge(Request[Nonce]):
     command, Reply = "challenge", Nonce
 
 
-@dataclass(frozen=True)
+@schema
 class Auth(Request[Empty]):
     command, Reply, retry = "auth", Empty, False  # a nonce allows one try
     hmac: str = rule("64 lower-case hex digits (HMAC-SHA256 of the nonce)", HEX64.fullmatch)
@@ -142,7 +146,7 @@ class Uploaded:
     direction_deg: float | None = None
 
 
-@dataclass(frozen=True)
+@schema
 class Upload(Request[Uploaded]):
     """A chunk of a controller file; stored only when whole and valid. Chunk 0 discards an unfinished upload."""
 
@@ -157,7 +161,7 @@ class Upload(Request[Uploaded]):
     data: str = rule(
         f"base64 text of at most {MAX_PAYLOAD} characters",
         lambda v: len(v) <= MAX_PAYLOAD and len(v) % 4 == 0 and BASE64.fullmatch(v),
-        "",
+        default="",
     )
     last: bool = False
 
@@ -188,15 +192,15 @@ class Started:
     direction_deg: float
 
 
-@dataclass(frozen=True)
+@schema
 class Start(Request[Started]):
     """A trial of a stored controller, by name or by its direction (one of them)."""
 
     command, Reply, retry = "start", Started, False
     name: str | None = _name(None)
-    direction: float | None = rule("degrees in [-180, 180]", lambda v: -180 <= v <= 180, None)
-    duration: float = rule("seconds in (0, 3600]", lambda v: 0 < v <= 3600, 60.0)
-    delay: float = rule("seconds in [0, 60]", lambda v: 0 <= v <= 60, 0.0)
+    direction: float | None = rule("degrees in [-180, 180]", lambda v: -180 <= v <= 180, default=None)
+    duration: float = rule("seconds in (0, 3600]", lambda v: 0 < v <= 3600, default=60.0)
+    delay: float = rule("seconds in [0, 60]", lambda v: 0 <= v <= 60, default=0.0)
     heartbeat: bool = False  # stop the trial when the host's heartbeats stop
 
 
@@ -210,7 +214,7 @@ class Stop(Request[Stopped]):
     command, Reply = "stop", Stopped
 
 
-@dataclass(frozen=True)
+@schema
 class TrialLog:
     """The last trial's log, or a page of it: the header, and the arrays of the page's ticks."""
 
@@ -235,12 +239,12 @@ class LogPage:
     next_offset: int | None = None  # null on the last page
 
 
-@dataclass(frozen=True)
+@schema
 class Log(Request[LogPage]):
     """The last trial's log in pages that fit a frame (a 60-s trial's arrays are about 1 MB of JSON)."""
 
     command, Reply = "log", LogPage
-    offset: int = rule("a tick index >= 0", lambda v: 0 <= v < 2**31, 0)
+    offset: int = rule("a tick index >= 0", lambda v: 0 <= v < 2**31, default=0)
     arrays: bool = True
 
 
@@ -273,7 +277,7 @@ class Calibrated:
     calibrated_at: str
 
 
-@dataclass(frozen=True)
+@schema
 class SetCalibration(Request[Calibrated]):
     command, Reply = "set_calibration", Calibrated
     calibration: Calibration = rule(
@@ -287,7 +291,7 @@ class Held:
     pulse_us: float | None = None  # set_pulse: the width sent, within the servo's limits
 
 
-@dataclass(frozen=True)
+@schema
 class SetPulse(Request[Held]):
     """One servo to a pulse width (the servo wizard), the others at neutral."""
 

@@ -20,7 +20,7 @@ import numpy as np
 from .cpg import Cpg
 from .errors import ControllerError
 from .files import read_text
-from .schema import load, rule
+from .schema import load, rule, schema
 from .topology import Oscillator, Topology
 
 SCHEMA = "robotctl/controller"
@@ -106,7 +106,7 @@ class _BodyRef:
     fingerprint: str
 
 
-@dataclass(frozen=True)
+@schema
 class _OscillatorEntry:
     hinge: str
     cell: tuple[int, int]
@@ -120,7 +120,7 @@ class _Output:
     amplitude_rad: float
 
 
-@dataclass(frozen=True)
+@schema
 class ControllerFile:
     """The file as written (its values' ranges are `Controller`'s, checked once it is built)."""
 

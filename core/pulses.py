@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
-from .schema import rule
+from .schema import rule, schema
 
 
 @dataclass(frozen=True)
@@ -34,14 +34,18 @@ class ServoMapping:
             raise ConfigError(f"servo mapping needs min < neutral < max and degrees_per_us > 0, got {self}")
 
 
-@dataclass(frozen=True)
+@schema
 class ServoCalibration:
     """A servo's calibration (the servo wizard's): its neutral's offset, which way it turns, its safe limits."""
 
     offset_us: float = 0.0
-    direction: int = rule("+1 or -1", lambda v: v in (1, -1), 1)
-    safe_min_us: float = rule("a pulse width in us, or -Infinity", lambda v: not math.isnan(v), -math.inf, finite=False)
-    safe_max_us: float = rule("a pulse width in us, or Infinity", lambda v: not math.isnan(v), math.inf, finite=False)
+    direction: int = rule("+1 or -1", lambda v: v in (1, -1), default=1)
+    safe_min_us: float = rule(
+        "a pulse width in us, or -Infinity", lambda v: not math.isnan(v), default=-math.inf, finite=False
+    )
+    safe_max_us: float = rule(
+        "a pulse width in us, or Infinity", lambda v: not math.isnan(v), default=math.inf, finite=False
+    )
 
     def __post_init__(self) -> None:
         if not self.safe_min_us < self.safe_max_us:

@@ -39,9 +39,10 @@ _ALWAYS: Callable[[Any], object] = lambda value: True
 def rule(
     expected: str,
     ok: Callable[[Any], object] = _ALWAYS,
+    *,
     default: Any = dataclasses.MISSING,
-    finite: bool = True,
     factory: Any = dataclasses.MISSING,
+    finite: bool = True,
 ) -> Any:
     """A field whose value must also satisfy `ok`; `expected` says what that is ("seconds in (0, 3600]").
     `finite=False`: a float field that also takes infinities and NaN (an open limit, a time not yet known);
@@ -79,6 +80,12 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
         return schema(**values)
     except RobotctlError as exc:  # the schema's own check of its fields together (`__post_init__`)
         raise error(f"{source}: {_named(path)}{exc}") from None
+
+
+@typing.dataclass_transform(frozen_default=True, field_specifiers=(dataclasses.field, rule))
+def schema(cls: type[T]) -> type[T]:
+    """A frozen dataclass that `load` reads; declared so, type checkers know `rule` makes a field."""
+    return dataclasses.dataclass(frozen=True)(cls)
 
 
 @functools.cache

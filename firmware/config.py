@@ -20,24 +20,24 @@ from ..core.files import read_toml
 from ..core.modules import load_module_set
 from ..core.protocol import read_token
 from ..core.pulses import PulseMap, ServoCalibration, ServoMapping
-from ..core.schema import load, rule
+from ..core.schema import load, rule, schema
 from .realtime import RealtimeConfig
 from .servos import BackendConfig, parse_backend
 from .servos.base import ServoBank
 
 
-@dataclass(frozen=True)
+@schema
 class LinkConfig:
     """`[link]`: a serial line, a TCP port, or both."""
 
     serial: str | None = None
-    baud: int = rule("a baud rate > 0", lambda v: v > 0, 115200)
+    baud: int = rule("a baud rate > 0", lambda v: v > 0, default=115200)
     tcp_port: int | None = rule(
-        "a TCP port 0..65535 (0: a free one, told in the ready file)", lambda v: 0 <= v < 65536, None
+        "a TCP port 0..65535 (0: a free one, told in the ready file)", lambda v: 0 <= v < 65536, default=None
     )
     tcp_interface: str = "127.0.0.1"
     token_file: str | None = None
-    heartbeat_s: float = rule("seconds > 0", lambda v: v > 0, 1.0)
+    heartbeat_s: float = rule("seconds > 0", lambda v: v > 0, default=1.0)
 
 
 @dataclass(frozen=True)

@@ -32,9 +32,8 @@ import resource
 import sys
 import threading
 from collections.abc import Iterator
-from dataclasses import dataclass
 
-from ..core.schema import rule
+from ..core.schema import rule, schema
 
 log = logging.getLogger("robotd")
 
@@ -43,14 +42,16 @@ MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux (x86, ARM)
 CAP_IPC_LOCK = 14
 
 
-@dataclass(frozen=True)
+@schema
 class RealtimeConfig:
     """robotd.toml's `[realtime]` table."""
 
     priority: int = rule(
-        f"a SCHED_FIFO priority within 0 (off) .. {MAX_PRIORITY}", lambda v: 0 <= v <= MAX_PRIORITY, 50
+        f"a SCHED_FIFO priority within 0 (off) .. {MAX_PRIORITY}", lambda v: 0 <= v <= MAX_PRIORITY, default=50
     )  # the trial thread's
-    cpu: int | None = rule("a cpu number (0, 1, ...)", lambda v: v >= 0, None)  # the trial thread's cpu; None = any
+    cpu: int | None = rule(
+        "a cpu number (0, 1, ...)", lambda v: v >= 0, default=None
+    )  # the trial thread's cpu; None = any
     lock_memory: bool = True  # mlockall
     pause_gc: bool = True  # no garbage collection during a trial
 

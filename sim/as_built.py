@@ -20,7 +20,7 @@ import numpy as np
 from ..core.errors import FileFormatError, SettingsError
 from ..core.files import read_toml
 from ..core.pulses import ServoMapping
-from ..core.schema import load, rule
+from ..core.schema import load, rule, schema
 
 RESIDUAL_US = 7.0  # the servo wizard's offsets lay within -7.5..+7.0 us of the hidden errors (the lab, default gap)
 
@@ -29,25 +29,25 @@ _AT_LEAST_0 = "a finite number >= 0"
 _SHARE = "a number in [0, 1)"
 
 
-@dataclass(frozen=True)
+@schema
 class Gap:
     neutral_error_us: float = rule(
-        _AT_LEAST_0, lambda v: v >= 0, 40.0
+        _AT_LEAST_0, lambda v: v >= 0, default=40.0
     )  # each servo's neutral off by up to this, uniformly
     flipped_share: float = rule(
-        _SHARE, lambda v: 0 <= v < 1, 0.25
+        _SHARE, lambda v: 0 <= v < 1, default=0.25
     )  # this share of a robot's servos (at least one, when above 0) mounted the other way round
     torque_speed_line: bool = True  # the servo model's parts (SimConfig's), on every servo
-    deadband_us: float = rule(_AT_LEAST_0, lambda v: v >= 0, 4.0)  # a hobby servo's deadband: 3-8 us
-    backlash_deg: float = rule(_AT_LEAST_0, lambda v: v >= 0, 1.0)
+    deadband_us: float = rule(_AT_LEAST_0, lambda v: v >= 0, default=4.0)  # a hobby servo's deadband: 3-8 us
+    backlash_deg: float = rule(_AT_LEAST_0, lambda v: v >= 0, default=1.0)
     latency_s: float = rule(
-        _AT_LEAST_0, lambda v: v >= 0, 0.02
+        _AT_LEAST_0, lambda v: v >= 0, default=0.02
     )  # a PWM frame and the servo's own processing; whole physics steps
     friction_spread: float = rule(
-        _SHARE, lambda v: 0 <= v < 1, 0.2
+        _SHARE, lambda v: 0 <= v < 1, default=0.2
     )  # the robot's friction is the spec's times a uniform draw in 1 +- this
     mass_spread: float = rule(
-        _SHARE, lambda v: 0 <= v < 1, 0.05
+        _SHARE, lambda v: 0 <= v < 1, default=0.05
     )  # each link's mass and inertia, times a uniform draw in 1 +- this
 
     def servo_config(self, config, degrees_per_us: float):

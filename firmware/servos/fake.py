@@ -6,18 +6,16 @@ the servos were told."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-from ...core.schema import rule
+from ...core.schema import rule, schema
 from . import pca9685
 from .fake_pca9685 import FakeI2C, FakePCA9685
 
 
-@dataclass(frozen=True)
+@schema
 class Config(pca9685.Config):
     """The pca9685 backend's keys and `record`."""
 
-    record: str | None = rule("a file name (or leave the key out)", lambda v: v != "", None)
+    record: str | None = rule("a file name (or leave the key out)", lambda v: v != "", default=None)
 
     def open(self, i2c=None) -> FakeServos:
         bus = i2c if i2c is not None else FakeI2C(FakePCA9685(address=self.address))

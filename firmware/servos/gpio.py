@@ -3,28 +3,30 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import field
 from typing import Literal
 
 from gpiozero import Servo
 
 from ...core.body import Body
 from ...core.errors import ConfigError
-from ...core.schema import load, rule
+from ...core.schema import load, rule, schema
 from ..fields import check_outputs, opening_pins
 from .base import ServoBank
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the pulse map clamps tighter
 
 
-@dataclass(frozen=True)
+@schema
 class Config:
     """`[driver] type = "gpio"`: pins (one per hinge, hinge order, gpiozero pin names or numbers), frequency,
     pin_factory."""
 
     pins: tuple[int | str, ...]
     frequency: float = rule(
-        f"a frequency in Hz whose period holds a {MAX_US:g}-us pulse", lambda v: v > 0 and 1e6 / v > MAX_US, 50.0
+        f"a frequency in Hz whose period holds a {MAX_US:g}-us pulse",
+        lambda v: v > 0 and 1e6 / v > MAX_US,
+        default=50.0,
     )
     pin_factory: Literal["default", "mock"] = "default"  # gpiozero's pins: the Pi's own, or MockFactory's (a dry run)
     source: str = field(default="robotd.toml", init=False, compare=False)

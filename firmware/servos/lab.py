@@ -15,13 +15,13 @@ from __future__ import annotations
 import socket
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import field
 
 from ...core.body import Body
 from ...core.contract import Pulses, ServoHello, ServoRelax, servo_frame
 from ...core.errors import ConfigError
 from ...core.protocol import REPLY, REQUEST, Decoder, Frame, encode
-from ...core.schema import load, rule
+from ...core.schema import load, rule, schema
 from ..fields import check_outputs
 from .base import ServoBank
 
@@ -36,7 +36,7 @@ def _host_port(address: str) -> bool:
     return bool(host) and port.isdigit() and 0 < int(port) < 65536
 
 
-@dataclass(frozen=True)
+@schema
 class Config:
     """`[driver] type = "lab"`: channels (one per hinge, hinge order, checked as pca9685's so a robot's
     robotd.toml runs in the lab by changing the driver table alone; the pulses travel in hinge order), address

@@ -8,13 +8,13 @@ instead of one per channel. The bus is `/dev/i2c-<i2c_bus>` (Blinka's ExtendedI2
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import field
 
 from adafruit_pca9685 import PCA9685
 
 from ...core.body import Body
 from ...core.errors import ConfigError
-from ...core.schema import load, rule
+from ...core.schema import load, rule, schema
 from ..fields import check_outputs
 from .base import ServoBank
 
@@ -23,18 +23,18 @@ FULL_OFF = 0x1000
 MIN_HZ, MAX_HZ = 24.0, 1526.0  # the prescaler's range with the internal 25 MHz oscillator
 
 
-@dataclass(frozen=True)
+@schema
 class Config:
     """`[driver] type = "pca9685"`: channels (one per hinge, hinge order), address, frequency, i2c_bus."""
 
     channels: tuple[int, ...] = rule(
         "a PCA9685 channel 0..15 per hinge, in hinge order", lambda v: all(0 <= c < 16 for c in v)
     )
-    address: int = rule("a 7-bit I2C device address (0x03..0x77)", lambda v: 0x03 <= v <= 0x77, 0x40)
+    address: int = rule("a 7-bit I2C device address (0x03..0x77)", lambda v: 0x03 <= v <= 0x77, default=0x40)
     frequency: float = rule(
-        f"a frequency in the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz", lambda v: MIN_HZ <= v <= MAX_HZ, 50.0
+        f"a frequency in the PCA9685's {MIN_HZ:g}..{MAX_HZ:g} Hz", lambda v: MIN_HZ <= v <= MAX_HZ, default=50.0
     )
-    i2c_bus: int = rule("a bus number (/dev/i2c-N)", lambda v: v >= 0, 1)
+    i2c_bus: int = rule("a bus number (/dev/i2c-N)", lambda v: v >= 0, default=1)
     source: str = field(default="robotd.toml", init=False, compare=False)  # the file, for errors when the bank opens
 
     @classmethod

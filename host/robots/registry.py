@@ -17,7 +17,7 @@ import click
 from ...core.body import SUITE, Body, BodyError, load_body
 from ...core.errors import RegistryError
 from ...core.files import read_toml
-from ...core.schema import load, rule
+from ...core.schema import load, rule, schema
 
 FILENAME = "robots.toml"
 SOCKET_URL = re.compile(r"^socket://(?P<host>[^:/]+):(?P<port>\d+)$")
@@ -30,18 +30,20 @@ def _is_link(link: str) -> bool:
     return bool(link.strip()) and ("://" not in link or bool(match)) and (not match or 0 < int(match["port"]) < 65536)
 
 
-@dataclass(frozen=True)
+@schema
 class RobotTable:
     """A `[robots.NAME]` table as written."""
 
     body: str = rule(BODY_EXPECTED)
     link: str = rule(LINK_EXPECTED, _is_link)  # for pyserial's serial_for_url
-    baud: int = rule("a positive integer (bits per second)", lambda v: v >= 1, 115200)
+    baud: int = rule("a positive integer (bits per second)", lambda v: v >= 1, default=115200)
     token_file: str | None = rule("a path to the shared token (relative to the registry file)", default=None)
-    marker_id: int | None = rule("a non-negative integer (the ArUco id on the core's top)", lambda v: v >= 0, None)
+    marker_id: int | None = rule(
+        "a non-negative integer (the ArUco id on the core's top)", lambda v: v >= 0, default=None
+    )
 
 
-@dataclass(frozen=True)
+@schema
 class RegistryFile:
     robots: dict[str, dict[str, Any]] = rule("at least one [robots.NAME] table", bool)  # each checked when asked for
     default: str | None = None
