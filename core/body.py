@@ -100,8 +100,9 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
     if not isinstance(document, dict) or not isinstance(document.get("body"), dict):
         raise BodyError(f"{source}: field 'body': expected a module tree under a top-level 'body' key")
     refuse_unknown_keys(document, DOCUMENT_KEYS, f"{source}: top level", BodyError)
-    modules: list[Module] = []
-    _walk(document["body"], None, None, 0, (0, 0), source, modules, {}, {})
+    walked: list[Module | None] = []
+    _walk(document["body"], None, None, 0, (0, 0), source, walked, {}, {})
+    modules = [m for m in walked if m is not None]  # every placeholder was filled
     if modules[0].kind != CORE:
         raise BodyError(
             f"{source}: module {modules[0].id!r}: field 'type': the root must be a Core, not {modules[0].type_name!r}"
@@ -111,7 +112,17 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
     return Body(name=name, source=source, modules=tuple(modules))
 
 
-def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells) -> None:
+def _walk(
+    node: object,
+    parent: str | None,
+    slot: int | None,
+    direction: int,
+    cell: tuple[int, int],
+    source: str,
+    out: list[Module | None],
+    seen_ids: dict[str, str | None],
+    seen_cells: dict[tuple[int, int], str],
+) -> None:
     where = f"{source}: module under {parent!r} slot {slot}" if parent else f"{source}: root module"
     if not isinstance(node, dict):
         raise BodyError(f"{where}: expected a mapping with 'id' and 'type', got {node!r}")
@@ -146,7 +157,7 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
         raise BodyError(
             f"{where}: field 'children': expected a map from slot number to module, got {type(children).__name__}"
         )
-    slots = []
+    slots: list[tuple[int, object]] = []
     for key in children:
         child_slot = _slot_number(key)
         if child_slot not in CHILD_SLOTS[kind]:
@@ -170,7 +181,7 @@ def _walk(node, parent, slot, direction, cell, source, out, seen_ids, seen_cells
     out[index] = Module(module_id, kind, type_name, parent, slot, int(orientation), cell, direction, tuple(child_ids))
 
 
-def _slot_number(key) -> int | None:
+def _slot_number(key: object) -> int | None:
     if isinstance(key, bool):
         return None
     if isinstance(key, int):

@@ -25,14 +25,6 @@ BASE64 = re.compile(r"[A-Za-z0-9+/]*={0,2}")
 NAME = "1-64 letters, digits or _.+-"
 
 
-def _name(default: Any = ...) -> Any:
-    return (
-        rule(NAME, CONTROLLER_NAME.fullmatch)
-        if default is ...
-        else rule(NAME, CONTROLLER_NAME.fullmatch, default=default)
-    )
-
-
 class Request(Generic[R]):
     """A request; `command` is its name on the wire, `Reply` its reply's type, `retry` whether the host may send
     it again after a lost reply (not a start: a trial must not run twice)."""
@@ -155,7 +147,7 @@ class Upload(Request[Uploaded]):
         Uploaded,
         False,
     )  # a chunk sent again arrives out of order: the host sends the file again
-    name: str = _name()
+    name: str = rule(NAME, CONTROLLER_NAME.fullmatch)
     sha256: str = rule("64 lower-case hex digits (SHA-256 of the whole file)", HEX64.fullmatch)
     index: int = rule(f"a chunk index 0 .. {MAX_UPLOAD}", lambda v: 0 <= v <= MAX_UPLOAD)
     data: str = rule(
@@ -169,7 +161,7 @@ class Upload(Request[Uploaded]):
 @dataclass(frozen=True)
 class Delete(Request[Empty]):
     command, Reply = "delete", Empty
-    name: str = _name()
+    name: str = rule(NAME, CONTROLLER_NAME.fullmatch)
 
 
 @dataclass(frozen=True)
@@ -180,7 +172,7 @@ class ControllerText:
 @dataclass(frozen=True)
 class Get(Request[ControllerText]):
     command, Reply = "get", ControllerText
-    name: str = _name()
+    name: str = rule(NAME, CONTROLLER_NAME.fullmatch)
 
 
 # --- trials ------------------------------------------------------------------------------------------------
@@ -197,7 +189,7 @@ class Start(Request[Started]):
     """A trial of a stored controller, by name or by its direction (one of them)."""
 
     command, Reply, retry = "start", Started, False
-    name: str | None = _name(None)
+    name: str | None = rule(NAME, CONTROLLER_NAME.fullmatch, default=None)
     direction: float | None = rule("degrees in [-180, 180]", lambda v: -180 <= v <= 180, default=None)
     duration: float = rule("seconds in (0, 3600]", lambda v: 0 < v <= 3600, default=60.0)
     delay: float = rule("seconds in [0, 60]", lambda v: 0 <= v <= 60, default=0.0)
@@ -310,9 +302,9 @@ class Relax(Request[Empty]):
     command, Reply = "relax", Empty
 
 
-COMMANDS: dict[str, type[Request]] = {
+COMMANDS: dict[str, type[Request[Any]]] = {
     r.command: r
-    for r in (  # type: ignore[misc]
+    for r in (
         Challenge,
         Auth,
         Hello,
@@ -358,12 +350,12 @@ class ServoRelax:
 SERVO_MESSAGES: dict[str, type] = {"hello": ServoHello, "pulses": Pulses, "relax": ServoRelax}
 
 
-def servo_frame(message: ServoHello | Pulses | ServoRelax) -> dict:
+def servo_frame(message: ServoHello | Pulses | ServoRelax) -> dict[str, Any]:
     """A servo message as it travels: `{"cmd": NAME, fields}`."""
     return {"cmd": next(name for name, kind in SERVO_MESSAGES.items() if isinstance(message, kind)), **dump(message)}
 
 
-def servo_message(data: dict, source: str) -> ServoHello | Pulses | ServoRelax:
+def servo_message(data: dict[str, Any], source: str) -> ServoHello | Pulses | ServoRelax:
     """A servo message off the socket, checked (CommandError names what is wrong)."""
     kind = SERVO_MESSAGES.get(data.get("cmd"))  # type: ignore[arg-type]
     if kind is None:

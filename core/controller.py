@@ -37,7 +37,7 @@ class Controller:
     direction_deg: float
     amplitude_rad: float
     rate_hz: float = DEFAULT_RATE_HZ
-    provenance: dict = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
     source: InitVar[str] = "controller"  # named in validation errors
 
     def __post_init__(self, source: str) -> None:
@@ -72,7 +72,7 @@ class Controller:
                 f"({len(body_topology.oscillators)} oscillators, {len(body_topology.couplings)} couplings)"
             )
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {
             "schema": SCHEMA,
             "version": VERSION,
@@ -167,7 +167,7 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         )
     return Controller(
         topology,
-        list(file.weights),
+        np.asarray(file.weights, dtype=float),
         file.direction_deg,
         file.output.amplitude_rad,
         file.control_rate_hz,

@@ -23,7 +23,9 @@ INITIAL_X = -math.sqrt(2) / 2  # the paper's (x, y) = (-sqrt2/2, +sqrt2/2)
 INITIAL_Y = math.sqrt(2) / 2
 
 
-def cpg_matrix(n_oscillators: int, couplings: Sequence[tuple[int, int]], weights: Sequence[float]) -> np.ndarray:
+def cpg_matrix(
+    n_oscillators: int, couplings: Sequence[tuple[int, int]], weights: Sequence[float] | np.ndarray
+) -> np.ndarray:
     """The system matrix A for weights in the topology's layout (oscillator weights, then couplings)."""
     n = n_oscillators
     w = np.asarray(weights, dtype=float)
@@ -62,7 +64,9 @@ class Cpg:
         self.reset()
 
     @classmethod
-    def from_weights(cls, n_oscillators: int, couplings, weights, amplitude: float) -> Cpg:
+    def from_weights(
+        cls, n_oscillators: int, couplings: Sequence[tuple[int, int]], weights: np.ndarray, amplitude: float
+    ) -> Cpg:
         return cls(cpg_matrix(n_oscillators, couplings, weights), amplitude)
 
     @property

@@ -13,6 +13,7 @@ import tempfile
 import tomllib
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 from .errors import FileFormatError
 
@@ -53,7 +54,7 @@ def read_text(path: str | Path, error: type[FileFormatError], what: str) -> str:
         raise error(f"{path}: cannot read {what}: {exc.strerror}") from None
 
 
-def read_toml(path: str | Path, error: type[FileFormatError], what: str) -> dict:
+def read_toml(path: str | Path, error: type[FileFormatError], what: str) -> dict[str, Any]:
     """A TOML file's tables; an unreadable or malformed file raises `error` naming the file and the problem."""
     try:
         return tomllib.loads(read_text(path, error, what))
@@ -69,7 +70,7 @@ def suggestions(unknown: Iterable[str], known: Iterable[str]) -> str:
 
 
 def refuse_unknown_keys(
-    table: dict, known: Iterable[str], where: str, error: type[FileFormatError] = FileFormatError
+    table: dict[str, Any], known: Iterable[str], where: str, error: type[FileFormatError] = FileFormatError
 ) -> None:
     """Raise `error` for the first key of `table` that is not `known`: a misspelled key must not be dropped
     without a word. `where` names the file and the table ("arena.toml [robot_marker]")."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ class Score:
     direction_deg: float  # the target, relative to that heading
     samples: list[list[float]]  # [t, x, y] at every 10 % of the trial
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @property
@@ -59,7 +60,9 @@ def directed_fitness(
     return float(fitness), float(delta), float(distance), float(penalty), length
 
 
-def displacement_fitness(d, length, target_rad: float, omega: float = OMEGA) -> tuple[np.ndarray, ...]:
+def displacement_fitness(
+    d: np.ndarray, length: np.ndarray | float, target_rad: float, omega: float = OMEGA
+) -> tuple[np.ndarray, ...]:
     """Equations 5-9 from all they depend on: the displacement `d` (x, y on the last axis), the path length L
     and the target angle, in one frame. Arrays broadcast: a learner scores many predicted outcomes at once.
 

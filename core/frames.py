@@ -36,6 +36,7 @@ def module_rotations(body: Body) -> dict[str, np.ndarray]:
         if m.kind == CORE:
             rotations[m.id] = np.eye(3)
         else:
+            assert m.parent is not None and m.slot is not None  # every module but the core has both
             rotations[m.id] = rotations[m.parent] @ rot_z(SLOT_YAW_DEG[m.slot]) @ rot_y(m.orientation)
     return rotations
 

@@ -10,11 +10,13 @@ and the URDF export both build from these links.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .body import BRICK, CORE, HINGE, Body, BodyError
+from .body import BRICK, CORE, HINGE, Body
+from .errors import BodyError
 from .frames import SLOT_NORMAL, module_rotations
 from .modules import ModuleSet
 
@@ -49,7 +51,9 @@ class Link:
         return sum(b.mass for b in self.boxes)
 
     def com(self) -> np.ndarray:
-        return sum(b.mass * b.position for b in self.boxes) / self.mass
+        return np.asarray(
+            sum(b.mass * b.position for b in self.boxes) / self.mass, dtype=float
+        )  # summed in order, as ever
 
     def inertia(self) -> np.ndarray:
         """Inertia tensor about the link's centre of mass, in the link frame (solid boxes)."""
@@ -91,7 +95,7 @@ class Geometry:
 
     @property
     def lowest_point(self) -> float:
-        return min(b.aabb()[0][2] for b in self.boxes)
+        return float(min(b.aabb()[0][2] for b in self.boxes))
 
     def joint_kinds(self) -> dict[str, str]:
         return {j.hinge_id: j.kind for j in self.joints}
@@ -107,7 +111,14 @@ def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
     joints: list[Joint] = []
     world_boxes: list[Box] = []
 
-    def add_box(link: Link, module_id: str, size, rotation, position, mass) -> None:
+    def add_box(
+        link: Link,
+        module_id: str,
+        size: Sequence[float] | np.ndarray,
+        rotation: np.ndarray,
+        position: np.ndarray,
+        mass: float,
+    ) -> None:
         """Add a box given in the core frame to a link (stored in the link frame)."""
         size = np.asarray(size, dtype=float)
         world_boxes.append(Box(module_id, size, rotation, position, mass))
@@ -124,9 +135,10 @@ def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
             links[link.name] = link
             link_of[m.id] = link.name
         else:
+            assert m.parent is not None and m.slot is not None  # every module but the core has both
             p_rot, p_centre, distance = slots[m.parent]
             parent = body.module(m.parent)
-            origin = p_centre + p_rot @ (np.array(SLOT_NORMAL[m.slot], dtype=float) * distance)
+            origin = p_centre + p_rot @ (np.array(SLOT_NORMAL[m.slot], dtype=np.float64) * distance)
             link_of[m.id] = link_of[m.parent] if parent.kind != HINGE else _hinge_link_name(parent.id)
         if m.kind == CORE:
             slots[m.id] = (rotation, origin, spec.core.slot_distance)

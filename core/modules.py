@@ -10,6 +10,7 @@ import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
+from typing import Any
 
 from .errors import ModuleSpecError
 
@@ -57,11 +58,11 @@ class ModuleSet:
     hinge: HingeSpec
 
 
-def _block(table: dict) -> BlockSpec:
+def _block(table: dict[str, Any]) -> BlockSpec:
     return BlockSpec(tuple(table["size"]), float(table["mass"]), float(table["slot_distance"]))
 
 
-def _hinge(table: dict) -> HingeSpec:
+def _hinge(table: dict[str, Any]) -> HingeSpec:
     boxes = tuple(HingeBox(b["side"], tuple(b["size"]), float(b["center"]), float(b["mass"])) for b in table["boxes"])
     return HingeSpec(
         axis_offset=float(table["axis_offset"]),
@@ -73,7 +74,7 @@ def _hinge(table: dict) -> HingeSpec:
     )
 
 
-def _load_table() -> dict:
+def _load_table() -> dict[str, Any]:
     return tomllib.loads(resources.files(__package__).joinpath("data/modules.toml").read_text())
 
 

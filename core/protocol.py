@@ -23,6 +23,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .errors import FileFormatError
 
@@ -42,7 +43,7 @@ CONTROLLER_NAME = re.compile(r"^[A-Za-z0-9_.+-]{1,64}$")  # the name a controlle
 @dataclass(frozen=True)
 class Frame:
     kind: int
-    message: dict
+    message: dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,7 @@ class BadFrame:
     reason: str
 
 
-def encode(kind: int, message: dict) -> bytes:
+def encode(kind: int, message: dict[str, Any]) -> bytes:
     payload = json.dumps(message, separators=(",", ":")).encode()
     if len(payload) > MAX_PAYLOAD:
         raise ValueError(f"message of {len(payload)} bytes exceeds the {MAX_PAYLOAD}-byte frame limit")

@@ -111,12 +111,12 @@ class PulseMap:
     @property
     def us_per_rad(self) -> np.ndarray:
         """Each servo's pulse change per radian of joint angle: what a joint speed is in pulses."""
-        return np.abs(self._scale) * math.degrees(1.0)
+        return np.asarray(np.abs(self._scale) * math.degrees(1.0), dtype=float)
 
     @property
     def neutral(self) -> np.ndarray:
         """The calibrated neutral pulses (angle 0), clamped like any other."""
-        return np.clip(self._centre, self.low, self.high)
+        return np.asarray(np.clip(self._centre, self.low, self.high), dtype=float)
 
     def pulses(self, angles_rad: np.ndarray) -> np.ndarray:
         """Pulse widths for joint angles (a buffer reused by every call)."""

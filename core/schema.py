@@ -63,7 +63,7 @@ def load(schema: type[T], data: Any, source: str, error: type[Exception] = FileF
             f"{source}: unknown field {_join(path, str(unknown[0]))!r}: {_did_you_mean(unknown[0], known)}"
             f"the fields are {', '.join(known) or 'none'}"
         )
-    hints = _hints(schema)
+    hints = _hints(schema)  # type: ignore[arg-type]  # a class is hashable
     values = {}
     for name, f in known.items():
         key = _join(path, name)
@@ -105,9 +105,9 @@ def dump(instance: Any) -> Any:
     return str(instance) if isinstance(instance, Path) else instance
 
 
-def expected(f: dataclasses.Field, hint: Any) -> str:
+def expected(f: dataclasses.Field[Any], hint: Any) -> str:
     """What a field's value must be, as an error says it."""
-    return f.metadata.get("expected") or _expected_type(hint)
+    return str(f.metadata.get("expected") or _expected_type(hint))
 
 
 def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str, words: str | None = None) -> Any:
@@ -131,8 +131,8 @@ def _value(hint: Any, value: Any, source: str, error: type[Exception], key: str,
     if origin is dict:
         if not isinstance(value, dict):
             raise error(f"{source}: field {key!r}: {shown(value)} is not {_expected_type(hint)}")
-        names = typing.get_args(args[0]) if typing.get_origin(args[0]) is Literal else None
-        unknown = [k for k in value if names is not None and k not in names]
+        names: tuple[str, ...] = typing.get_args(args[0]) if typing.get_origin(args[0]) is Literal else ()
+        unknown = [k for k in value if names and k not in names]
         if unknown:  # keys that are names (a Literal): a misspelt one is refused like an unknown field
             raise error(
                 f"{source}: unknown field {_join(key, str(unknown[0]))!r}: {_did_you_mean(unknown[0], names)}"
@@ -188,7 +188,7 @@ def _expected_type(hint: Any) -> str:
         return "a table" if args[1] is Any else f"a table of {_plural(_expected_type(args[1]))}"
     if dataclasses.is_dataclass(hint):
         return f"a table of {', '.join(f.name for f in dataclasses.fields(hint))}"
-    words = {
+    names: dict[Any, str] = {
         bool: "true or false",
         int: "an integer",
         float: "a finite number",
@@ -197,7 +197,7 @@ def _expected_type(hint: Any) -> str:
         Path: "a path",
         Any: "a value",
     }
-    return words.get(hint, getattr(hint, "__name__", str(hint)))
+    return names.get(hint) or str(getattr(hint, "__name__", hint))
 
 
 def _plural(words: str) -> str:
