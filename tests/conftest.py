@@ -1,6 +1,7 @@
 """The real robotd process with the fake servo driver, for the firmware's process tests and the host tools'
 end-to-end tests: a localhost TCP port with a token, and a serial line over ptys. And the synthetic walk
-video (tests/scene.py) that several modules share, rendered once per test run.
+video (tests/scene.py) that several modules share, rendered once per test run. And `robot`, the robot's
+commands on the fake PCA9685 without a daemon. The plain helpers the test modules share are in tests/support.py.
 
 Tests marked `slow` (long end-to-end runs: kill -9 loops, real-time trials, process pools and clusters) are
 left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all."""
@@ -10,9 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 import select
-import socket
 import subprocess
 import sys
 import threading
@@ -22,65 +21,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
-TOKEN = "a-shared-secret-of-the-lab-1234"
-
-
-def request_fields(command: str) -> dict[str, tuple[str, object]]:
-    """Each field of a contract request (`core.contract`): its kind (number, string, flag or object) and its
-    default (`dataclasses.MISSING`: the field is required)."""
-    import dataclasses
-    import typing
-
-    from robotctl.core.contract import COMMANDS
-
-    schema = COMMANDS[command]
-    hints = typing.get_type_hints(schema)
-    out = {}
-    for f in dataclasses.fields(schema):
-        args = typing.get_args(hints[f.name]) or (hints[f.name],)
-        kind = ("object" if any(dataclasses.is_dataclass(a) for a in args) else "flag" if bool in args
-                else "number" if int in args or float in args else "string")
-        out[f.name] = (kind, f.default)
-    return out
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def robotd_config(state_dir: Path, tcp_port: int | None = None, serial: str | None = None, token: str | None = TOKEN,
-                  interface: str = "127.0.0.1") -> Path:
-    """robotd.toml from the example config: the fake driver (its pulses recorded to state_dir/pulses.json on
-    exit), state in state_dir, and only the links asked for."""
-    state_dir.mkdir(parents=True, exist_ok=True)
-    text = EXAMPLE.read_text().replace('type = "pca9685"', f'type = "fake"\nrecord = "{state_dir / "pulses.json"}"')
-    text = text.replace("[status]", '[status]\npin_factory = "mock"', 1)
-    text = text.replace('state_dir = "/var/lib/robotd"', f'state_dir = "{state_dir}"')
-    text = re.sub(r"\ntcp_port = .*", "" if tcp_port is None else f"\ntcp_port = {tcp_port}", text)
-    text = text.replace('tcp_interface = "0.0.0.0"', f'tcp_interface = "{interface}"')
-    text = re.sub(r"\nserial = .*", "" if serial is None else f'\nserial = "{serial}"', text)
-    token_line = ""
-    if token is not None:
-        (state_dir / "robotd.token").write_text(token)
-        token_line = f'\ntoken_file = "{state_dir / "robotd.token"}"'
-    text = re.sub(r"\ntoken_file = .*", token_line, text)
-    config = state_dir / "robotd.toml"
-    config.write_text(text)
-    return config
-
-
-def start_robotd(config: Path, log: Path) -> subprocess.Popen:
-    """The daemon process, once it says it is ready; its log (stderr) goes to `log`."""
-    with log.open("w") as stderr:
-        process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
-                                   stdout=subprocess.PIPE, stderr=stderr, text=True)
-    line = process.stdout.readline()
-    assert "robotd ready" in line, log.read_text()
-    return process
+from support import EXAMPLE, FakeClock, free_port, robotd_config, start_robotd
 
 
 class NullModem:
@@ -173,6 +114,31 @@ def robotd(tmp_path, quick_socket_close):
         handle.process.kill()          # checks the clean shutdown stops it itself, so no need to wait for one
         handle.process.wait(timeout=15)
     modem.close()
+
+
+@pytest.fixture
+def robot(tmp_path):
+    """The robot's command handler (firmware.robot.Robot) on the fake PCA9685 and mock pins, without a daemon;
+    its pose hold on a FakeClock a test advances (trials still run on the wall clock)."""
+    from gpiozero.pins.mock import MockFactory
+    from robotctl.firmware.config import load_config
+    from robotctl.firmware.robot import Robot
+    from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
+
+    text = EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    path = tmp_path / "robotd.toml"
+    path.write_text(text)
+    config = load_config(path)
+    chip = FakePCA9685()
+    pins = MockFactory()
+    clock = FakeClock()  # the pose hold's time: a test advances it (trials still run on the wall clock)
+    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=pins, clock=clock)
+    clock.notify(robot.pose_hold.poke)  # the watchdog looks at its deadline whenever the clock moves
+    robot.loop.ramp_speed = 6.0  # rad/s: the trials' ramps in and out take a tenth of the time (tests/test_firmware_loop.py checks the ramps)
+    robot.chip, robot.pins, robot.clock = chip, pins, clock
+    yield robot
+    robot.shutdown()
+    pins.close()
 
 
 @dataclass(frozen=True)

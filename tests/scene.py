@@ -1,10 +1,14 @@
 """A synthetic overhead scene shared by the tracker, scoring and trial tests: an arena file with floor
-markers, a tilted pinhole camera over it, and videos of a robot walking a known path.
+markers, a tilted pinhole camera over it, videos of a robot walking a known path, and a walk's fixes without a
+video (`walked`).
 
 Rendering is the slow part of these tests, so what several tests render is rendered once per test run:
 `renderer` and `floor_render` (pure functions of their arguments, cached here, their arrays read-only) and
 the `walk_video` session fixture (tests/conftest.py); `robot_frames` paints a robot over the cached floor,
-for short trials tracked without a video."""
+for short trials tracked without a video.
+
+The one shared test module besides tests/support.py: it imports OpenCV and the tracker, which the firmware and
+learning tests need not load, and conftest renders the walk video from it in a process of its own."""
 
 from __future__ import annotations
 
@@ -17,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 from robotctl.calibration.arena import Arena, load_arena
-from robotctl.calibration.camera import CameraPose, Intrinsics
+from robotctl.calibration.camera import CameraPose, CameraSolution, Intrinsics
 from robotctl.host.tracking import synthetic
 from robotctl.host.tracking.track import TrialTrack
+from robotctl.host.tracking.tracker import Fix, Tracker
 
 INTRINSICS = Intrinsics.guess(1280, 960, 1000.0)
 POSE = CameraPose.looking_at((0.4, -0.6, 2.4), (0.0, 0.0, 0.0))
@@ -179,6 +184,24 @@ def rewritten_video(source: Path, path: Path, edit=lambda index, frame: frame, s
         return synthetic.write_video(path, frames(), fps)
     finally:
         capture.release()
+
+
+# A trial's fixes without a video (test_trial_gaps, test_trial_faults): the robot walks this long.
+WALKED_S = 12.0  # sample points every 1.2 s
+
+
+def walked(scene, fps: float, t0: float, lost: range, jitter_s: float = 0.0) -> TrialTrack:
+    """A trial's fixes without frames: 1 s at rest, then 5 cm/s along +x for WALKED_S; frame i at
+    t0 + i / fps (+- up to `jitter_s`, as a live camera's stamps), the frames `lost` (numbered from the
+    start) missing."""
+    track = TrialTrack(scene)
+    track.tracker = Tracker(scene, CameraSolution(INTRINSICS, POSE, {}, False))  # the camera the summary reports
+    track.t0 = track.rest_until = t0
+    jitter = np.random.default_rng(1).uniform(-jitter_s, jitter_s, round((WALKED_S + 1) * fps) + 1)
+    for i in range(-round(fps), round(WALKED_S * fps) + 1):
+        t = t0 + i / fps + jitter[i + round(fps)]
+        track.fixes.append(Fix(t, "missing") if i in lost else Fix(t, "ok", 0.05 * max(i / fps, 0.0), 0.0, 0.0, 30.0))
+    return track
 
 
 def video_prefix(source: Path, path: Path, seconds: float) -> Path:

@@ -4,24 +4,16 @@ hinge order and names it goes by."""
 
 import json
 import math
-import re
 import signal
-import socket
-import sys
-import threading
 import time
 from dataclasses import replace
 
-import pexpect
 import pytest
 from click.testing import CliRunner
-from conftest import start_robotd
 from robotctl.calibration.hinges import hinge_places
 from robotctl.core.body import load_body
 from robotctl.core.contract import (
     Calibration,
-    CalibrationInForce,
-    GetCalibration,
     Neutral,
     SetCalibration,
 )
@@ -30,74 +22,7 @@ from robotctl.core.schema import dump
 from robotctl.host.cli import cli
 from robotctl.host.robots.link import connect
 from robotctl.host.robots.registry import load_registry
-
-HINGES = ["Leg00Joint", "Leg01Joint", "Leg10Joint", "Leg11Joint", "Leg20Joint", "Leg21Joint", "Leg30Joint", "Leg31Joint"]
-NEUTRAL = {h: 1510.0 if h == "Leg01Joint" else 1533.0 for h in HINGES}  # examples/robotd-spider9.toml
-RIGHT, LEFT, ENTER = "\x1b[C", "\x1b[D", "\r"
-STEP = {"+": 10, RIGHT: 10, "-": -10, LEFT: -10, "]": 1, "[": -1}
-CHIP_US = 5.0  # one count of the PCA9685's 12-bit pulse at 50 Hz is 4.9 us
-
-
-class Wizard:
-    """One `robotctl calibrate servos` process on a pty, and the keys of a session, each sent only once
-    the wizard shows it has taken the one before."""
-
-    def __init__(self, registry, *args) -> None:
-        self.child = pexpect.spawn(sys.executable, ["-m", "robotctl.host", "calibrate", "servos", "--registry", str(registry), *args],
-                                   cwd=str(registry.parent), encoding="utf-8", timeout=60)
-
-    def expect(self, text: str) -> None:
-        self.child.expect_exact(text)
-
-    def expect_row(self, *cells: str) -> None:
-        """A row of the summary table, whatever the column widths."""
-        self.child.expect(r"\s+".join(re.escape(cell) for cell in cells))
-
-    def hinge(self, number: int, hinge: str, nudges: str | list[str] = (), offset: float = 0.0, direction: str = "y",
-              limits: tuple[list[str], list[str]] | None = None, total: int = 8) -> None:
-        """Nudge hinge `number` from its current `offset` by `nudges`, answer the direction check, then set
-        the limits (keys from the neutral to each end) or keep them (Enter)."""
-        self.expect(f"[{number}/{total}] {hinge} - ")
-        self.expect(f"offset {offset:+g} us")
-        for key in nudges:
-            offset += STEP[key]
-            self.child.send(key)
-            self.expect(f"offset {offset:+g} us")
-        self.child.send(ENTER)
-        self.expect("Did it? [y/n]")
-        self.child.send(direction)
-        self.expect("set them? [y/N]")
-        if limits is None:
-            self.child.send(ENTER)
-            return
-        self.child.send("y")
-        for end, keys in zip(("min", "max"), limits):
-            self.expect(f"safe {end} pulse")
-            for key in keys:
-                self.child.send(key)
-                self.expect(f"safe {end} pulse")
-            self.child.send(ENTER)
-
-    def finish(self, answer: str = "y") -> int:
-        self.expect("Write this calibration to spider9-a? [y/n]")
-        self.child.send(answer)
-        return self.exit()
-
-    def exit(self) -> int:
-        self.child.expect(pexpect.EOF)
-        self.child.close()
-        return self.child.exitstatus
-
-    @property
-    def output(self) -> str:
-        return self.child.before
-
-
-def stored(robotd, tmp_path) -> CalibrationInForce:
-    """What robotd holds, asked over a fresh connection: get_calibration's reply."""
-    (directory := tmp_path / "check").mkdir(exist_ok=True)
-    with connect(load_registry(robotd.registry(directory)).robot(None)) as link:
-        return link.send(GetCalibration())
+from support import CHIP_US, HINGES, LEFT, NEUTRAL, RIGHT, Cable, Wizard, start_robotd, stored, width_at
 
 
 def set_calibration(robotd, tmp_path, offset: float = 7.0) -> bytes:
@@ -114,12 +39,6 @@ def recorded(robotd) -> list:
     robotd.process.send_signal(signal.SIGTERM)
     assert robotd.process.wait(timeout=15) == 0
     return json.loads(robotd.record.read_text())["0x40"]
-
-
-def width_at(history: list, channel: int, moment: float) -> float:
-    """The channel's pulse width at `moment` (time.monotonic, the clock the fake chip stamps with)."""
-    widths = [w for t, c, w in history if c == channel and t <= moment]
-    return widths[-1] if widths else 0.0
 
 
 def test_a_scripted_session_stores_the_calibration_and_drives_the_chip(robotd, tmp_path):
@@ -208,43 +127,6 @@ def test_no_at_the_summary_writes_nothing(robotd, tmp_path):
     assert wizard.finish("n") == 1
     assert "calibration quit at the summary; nothing was written" in wizard.output
     assert (robotd.state_dir / "calibration.json").read_bytes() == old
-
-
-class Cable:
-    """A TCP proxy in front of robotd that can be cut: the link is lost, robotd keeps running. Each chunk
-    robotd sends (a reply) is passed on `reply_delay_s` late, as over a slow link."""
-
-    def __init__(self, port: int, reply_delay_s: float = 0.0) -> None:
-        self.target, self.sockets, self.reply_delay_s = port, [], reply_delay_s
-        self.server = socket.create_server(("127.0.0.1", 0))
-        self.url = f"socket://127.0.0.1:{self.server.getsockname()[1]}"
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                host, _ = self.server.accept()
-            except OSError:
-                return
-            robot = socket.create_connection(("127.0.0.1", self.target))
-            self.sockets += [host, robot]
-            for a, b, delay in ((host, robot, 0.0), (robot, host, self.reply_delay_s)):
-                threading.Thread(target=self._pipe, args=(a, b, delay), daemon=True).start()
-
-    @staticmethod
-    def _pipe(source: socket.socket, sink: socket.socket, delay_s: float) -> None:
-        try:
-            while data := source.recv(65536):
-                time.sleep(delay_s)
-                sink.sendall(data)
-        except OSError:
-            pass
-
-    def cut(self) -> None:
-        self.server.close()
-        for s in self.sockets:
-            s.shutdown(socket.SHUT_RDWR)
-            s.close()
 
 
 def test_a_lost_link_leaves_the_old_calibration_and_robotd_relaxes_the_servos(robotd, tmp_path):

@@ -18,8 +18,6 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from conftest import TOKEN, free_port, robotd_config, start_robotd
-from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.contract import Auth, GetStatus, Hello, Log, Request, Start, Upload
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
@@ -29,10 +27,7 @@ from robotctl.firmware.robot import Robot
 from robotctl.firmware.server import tcp_server
 from robotctl.host.cli import cli
 from robotctl.host.robots.link import Link, RobotRefused
-
-
-def link(url: str) -> Link:
-    return Link(url, timeout=10, retries=0)
+from support import TOKEN, controller_bytes, free_port, link, random_controller, robotd_config, start_robotd
 
 
 def next_reply(host: Link) -> dict:
@@ -49,10 +44,6 @@ def refusal(host: Link, request: Request) -> str:
     with pytest.raises(RobotRefused) as refused:
         host.send(request)
     return refused.value.error
-
-
-def controller_bytes(direction=-20.0) -> bytes:
-    return random_controller(direction=direction).dumps().encode()
 
 
 def test_tcp_needs_the_token(robotd):

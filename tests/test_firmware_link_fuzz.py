@@ -10,10 +10,8 @@ import json
 import random
 import struct
 import threading
-import time
 import zlib
 
-from conftest import TOKEN, request_fields
 from robotctl.core.contract import (
     COMMANDS,
     Calibration,
@@ -35,9 +33,8 @@ from robotctl.core.protocol import (
     encode,
 )
 from robotctl.core.pulses import ServoCalibration
-from test_firmware_daemon import controller_bytes, link
+from support import HINGE, TOKEN, VALID, controller_bytes, link, request_fields, wait_until
 
-HINGE = "Leg00Joint"
 # Values each field kind refuses (as JSON text: NaN, Infinity and oversized numbers cannot be written by
 # json.dumps), so that a request with one of them is never carried out: the fuzz must not move a servo.
 BAD_NUMBERS = ["NaN", "Infinity", "-Infinity", "1e999", "-1e999", '"12"', "true", "null", "[1]", '{"a": 1}', "[" * 40 + "]" * 40,
@@ -50,16 +47,6 @@ BAD_OBJECTS = ["[]", '"x"', "NaN", "{}", '{"servos": []}', '{"servos": {"%s": {"
                '{"servos": {"%s": {"offsett_us": 1}}}' % HINGE, '{"servos": {"Nope": {}}}', '{"servoz": {}}']
 BAD_HMACS = ['"' + "\u00e9" * 64 + '"', '"' + "0" * 63 + '"', "64", "null", '"' + "G" * 64 + '"', '"\\ud800' + "0" * 63 + '"']
 BAD_IDS = ['"' + "i" * 100 + '"', "[1]", '{"a": 1}', "1e999", "true", str(2**60), "NaN"]
-VALID = {  # a request of each command with fields that pass (one field is then spoilt)
-    "auth": {"hmac": "0" * 64},
-    "upload": {"name": "fuzzed", "sha256": "0" * 64, "index": 0, "data": "", "last": True},
-    "delete": {"name": "no-such-controller"},
-    "get": {"name": "no-such-controller"},
-    "start": {"direction": 40, "duration": 1, "delay": 0, "heartbeat": True},
-    "log": {"offset": 0, "arrays": False},
-    "set_calibration": {"calibration": {"servos": {}}},
-    "set_pulse": {"hinge": HINGE, "pulse_us": 1500},
-}
 
 
 def bad_values(command: str, field: str) -> list[str]:
@@ -135,10 +122,7 @@ class Replies:
                         self.marks.add(item.message["id"])
 
     def wait_for(self, mark: str, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while mark not in self.marks and time.monotonic() < deadline:
-            time.sleep(0.05)
-        return mark in self.marks
+        return wait_until(lambda: mark in self.marks, timeout)
 
 
 def stored_files(state_dir) -> dict[str, bytes]:

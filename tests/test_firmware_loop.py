@@ -1,14 +1,13 @@
 """The control loop on the fake PCA9685: schedule, outputs, clamping, ramps and the safe stop.
 
 The tests of real scheduling (ticks on their deadlines, overruns of a slow bus) run on the wall clock; the
-others run on a simulated clock (tests/clocks.py), which the loop advances as it sleeps."""
+others run on a simulated clock (FakeClock, tests/support.py), which the loop advances as it sleeps."""
 
 import threading
 import time
 
 import numpy as np
 import pytest
-from clocks import FakeClock
 from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set
@@ -17,6 +16,7 @@ from robotctl.core.topology import topology
 from robotctl.firmware.loop import ControlLoop
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
+from support import FakeClock
 
 RANGE = load_module_set().hinge.range_rad  # the firmware's joint range comes from the module spec
 TOPO = topology(load_body("gecko7"))

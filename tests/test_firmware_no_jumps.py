@@ -9,12 +9,10 @@ import signal
 import time
 
 import pytest
-from conftest import TOKEN
 from robotctl.core.contract import SetPulse
 from robotctl.core.pulses import ServoCalibration
 from robotctl.firmware.config import load_config
-from test_firmware_daemon import link
-from test_firmware_robot import controller_bytes, robot, upload, wait_until  # noqa: F401 (robot: the fixture)
+from support import TOKEN, controller_bytes, link, upload, wait_until
 
 RAMP = 1.0  # rad/s: robotd's ramp speed
 SPIDER9_US_PER_RAD = 57.29578 / 0.096  # examples/robotd-spider9.toml's servos
@@ -36,11 +34,11 @@ def fastest(history: list, since: float = 0.0, window_s: float = 0.25) -> float:
     return worst
 
 
-def limit(robot) -> float:  # noqa: F811
+def limit(robot) -> float:
     return robot.loop.ramp_speed * SPIDER9_US_PER_RAD * 1.05
 
 
-def ends_limp_after_neutral(robot) -> None:  # noqa: F811
+def ends_limp_after_neutral(robot) -> None:
     """Every servo limp at the end, the last place it was sent (if it moved since the record began) neutral."""
     for channel in range(8):
         widths = [w for _, c, w in robot.chip.history if c == channel]
@@ -58,7 +56,7 @@ STOPS = {
 
 @pytest.mark.parametrize("how", STOPS)
 @pytest.mark.parametrize("when_s", [0.1, 1.0])  # ramping in (0.64 rad at 1 rad/s), mid-trial
-def test_a_stop_during_the_ramp_in_or_the_trial_ramps_out_from_where_the_servos_are(robot, how, when_s):  # noqa: F811
+def test_a_stop_during_the_ramp_in_or_the_trial_ramps_out_from_where_the_servos_are(robot, how, when_s):
     robot.loop.ramp_speed = RAMP
     upload(robot, "a", controller_bytes(direction=0.0))
     robot.chip.history.clear()
@@ -74,7 +72,7 @@ def test_a_stop_during_the_ramp_in_or_the_trial_ramps_out_from_where_the_servos_
 
 
 @pytest.mark.parametrize("how", [*STOPS, "lost host"])
-def test_a_held_pose_goes_to_neutral_at_the_ramp_speed_then_limp(robot, how):  # noqa: F811
+def test_a_held_pose_goes_to_neutral_at_the_ramp_speed_then_limp(robot, how):
     robot.loop.ramp_speed = RAMP
     robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 2100})  # the wizard, far off neutral
     robot.chip.history.clear()
@@ -90,7 +88,7 @@ def test_a_held_pose_goes_to_neutral_at_the_ramp_speed_then_limp(robot, how):  #
     assert time.monotonic() - started >= 0.9 * distance / (RAMP * SPIDER9_US_PER_RAD)  # not squeezed into a few writes
 
 
-def test_a_trial_started_from_a_held_pose_ramps_the_pose_to_neutral_first(robot):  # noqa: F811
+def test_a_trial_started_from_a_held_pose_ramps_the_pose_to_neutral_first(robot):
     robot.loop.ramp_speed = RAMP
     upload(robot, "a", controller_bytes(direction=0.0))
     robot.handle({"cmd": "set_pulse", "hinge": "Leg10Joint", "pulse_us": 2100})

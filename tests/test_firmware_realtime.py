@@ -13,12 +13,12 @@ import sys
 import threading
 
 import pytest
-from conftest import free_port, robotd_config, start_robotd
 from robotctl.core.contract import Hello
 from robotctl.firmware import daemon, realtime
 from robotctl.firmware.config import load_config
 from robotctl.firmware.realtime import RealtimeConfig
 from robotctl.host.robots.link import Link
+from support import free_port, robotd_config, start_robotd
 
 CPUS = sorted(os.sched_getaffinity(0))
 

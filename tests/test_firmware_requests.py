@@ -11,12 +11,10 @@ import socket
 import threading
 
 import pytest
-from conftest import request_fields
 from robotctl.core.contract import COMMANDS, List
 from robotctl.core.protocol import REQUEST, Decoder, Frame, encode
 from robotctl.firmware.server import Session, serve_stream
-from test_firmware_link_fuzz import VALID
-from test_firmware_robot import robot  # noqa: F401 (the fixture)
+from support import VALID, request_fields
 
 BAD = {  # per kind of field: values no field of that kind accepts
     "number": ["12", True, None, [1], {"a": 1}, math.nan, math.inf, -math.inf, 10**40, -(10**40), 1e6, "\u00e9"],
@@ -38,7 +36,7 @@ CASES = [(command, field) for command in COMMANDS if command not in ("challenge"
 
 
 @pytest.mark.parametrize("command, field", CASES)
-def test_every_bad_value_of_every_field_is_refused_naming_it(robot, command, field):  # noqa: F811
+def test_every_bad_value_of_every_field_is_refused_naming_it(robot, command, field):
     before = files(robot.config.state_dir)
     robot.chip.history.clear()
     for value in BAD[kind(command, field)]:
@@ -52,7 +50,7 @@ def test_every_bad_value_of_every_field_is_refused_naming_it(robot, command, fie
 
 
 @pytest.mark.parametrize("command", [c for c in COMMANDS if c not in ("challenge", "auth")])
-def test_an_unknown_field_is_refused_with_a_suggestion(robot, command):  # noqa: F811
+def test_an_unknown_field_is_refused_with_a_suggestion(robot, command):
     robot.chip.history.clear()
     reply = robot.handle({"cmd": command, **VALID.get(command, {}), "duraton": 5})
     assert reply["ok"] is False and reply["error"].startswith(f"{command}: unknown field 'duraton'")
@@ -63,7 +61,7 @@ def test_an_unknown_field_is_refused_with_a_suggestion(robot, command):  # noqa:
 
 @pytest.mark.parametrize("command, field", [(c, f) for c in COMMANDS for f, (_, default) in request_fields(c).items()
                                             if default is dataclasses.MISSING and c != "auth"])
-def test_a_missing_field_is_named(robot, command, field):  # noqa: F811
+def test_a_missing_field_is_named(robot, command, field):
     request = {"cmd": command, **VALID[command]}
     del request[field]
     reply = robot.handle(request)
@@ -81,7 +79,7 @@ def test_a_missing_field_is_named(robot, command, field):  # noqa: F811
     ({"Leg00Joint": [1]}, "[1] is not a table of offset_us, direction, safe_min_us, safe_max_us"),
     ({"Nope": {}}, "every hinge"),
 ])
-def test_a_calibration_is_checked_for_every_hinge_before_it_is_written(robot, servos, message):  # noqa: F811
+def test_a_calibration_is_checked_for_every_hinge_before_it_is_written(robot, servos, message):
     hinges = [o.hinge_id for o in robot.topology.oscillators]
     request = {h: {} for h in hinges}
     request.update(servos)
@@ -93,13 +91,13 @@ def test_a_calibration_is_checked_for_every_hinge_before_it_is_written(robot, se
     assert robot.handle({"cmd": "set_calibration", "calibration": {"servos": {h: {} for h in hinges}, "extra": 1}})["ok"] is False
 
 
-def test_a_bad_id_is_named_and_not_echoed(robot):  # noqa: F811
+def test_a_bad_id_is_named_and_not_echoed(robot):
     reply = robot.handle({"id": "i" * 100, "cmd": "status"})
     assert reply == {"id": None, "ok": False, "error": reply["error"]} and reply["error"].startswith("field 'id': ")
 
 
 @pytest.mark.parametrize("value", ["\u00e9" * 64, "0" * 63, 64, None, "G" * 64, ["0" * 64]])
-def test_auth_with_an_ill_typed_hmac_is_refused_before_authentication(robot, value):  # noqa: F811
+def test_auth_with_an_ill_typed_hmac_is_refused_before_authentication(robot, value):
     session = Session(b"a-shared-secret-of-the-lab-1234", "test")
     session.handle(robot, {"cmd": "challenge"})
     reply = session.handle(robot, {"id": 1, "cmd": "auth", "hmac": value})
@@ -107,7 +105,7 @@ def test_auth_with_an_ill_typed_hmac_is_refused_before_authentication(robot, val
     assert session.handle(robot, {"cmd": "start", "direction": 0})["error"].startswith("authentication required")
 
 
-def test_a_bug_in_a_command_is_an_error_reply_and_the_link_keeps_serving(robot, monkeypatch, caplog):  # noqa: F811
+def test_a_bug_in_a_command_is_an_error_reply_and_the_link_keeps_serving(robot, monkeypatch, caplog):
     monkeypatch.setitem(robot._handlers, List, lambda request: 1 / 0)
     host, robot_end = socket.socketpair()
     robot_end.settimeout(0.1)

@@ -1,58 +1,21 @@
 """The robot's commands on the fake PCA9685: uploads validated and atomic, trials, status, log, safety."""
 
 import base64
-import hashlib
 import json
 import math
 import os
 import time
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 import pytest
-from clocks import FakeClock
-from controllers import random_controller
 from gpiozero.pins.mock import MockFactory
 from robotctl.core.body import load_body
 from robotctl.core.topology import topology
 from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
-
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml"
-
-
-@pytest.fixture
-def robot(tmp_path):
-    text = EXAMPLE.read_text().replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
-    path = tmp_path / "robotd.toml"
-    path.write_text(text)
-    config = load_config(path)
-    chip = FakePCA9685()
-    pins = MockFactory()
-    clock = FakeClock()  # the pose hold's time: a test advances it (trials still run on the wall clock)
-    robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=pins, clock=clock)
-    clock.notify(robot.pose_hold.poke)  # the watchdog looks at its deadline whenever the clock moves
-    robot.loop.ramp_speed = 6.0  # rad/s: the trials' ramps in and out take a tenth of the time (tests/test_firmware_loop.py checks the ramps)
-    robot.chip, robot.pins, robot.clock = chip, pins, clock
-    yield robot
-    robot.shutdown()
-    pins.close()
-
-
-def controller_bytes(body="spider9", direction=-20.0, seed=1) -> bytes:
-    return random_controller(body, seed, direction, provenance={"sim_fitness": 0.5}).dumps().encode()
-
-
-def upload(robot, name, data, chunk=700, sha=None):
-    sha = sha or hashlib.sha256(data).hexdigest()
-    pieces = [data[i : i + chunk] for i in range(0, len(data), chunk)] or [b""]
-    reply = None
-    for index, piece in enumerate(pieces):
-        reply = robot.handle({"id": index, "cmd": "upload", "name": name, "sha256": sha, "index": index,
-                              "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1})
-    return reply
+from support import EXAMPLE, controller_bytes, random_controller, upload, wait_until
 
 
 def test_hello_names_the_robot_and_its_body(robot):
@@ -202,16 +165,6 @@ def test_set_pulse_moves_one_servo_within_its_limits(robot):
     assert robot.chip.pulse_width(2) == 0.0
 
 
-def wait_until(condition, timeout=10.0) -> bool:
-    """Polls `condition` until it holds or `timeout` (generous: these tests are not about timing) runs out."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 def test_a_held_pose_is_relaxed_when_the_host_goes_quiet(robot):
     """The pose-hold watchdog: a set_pulse with no set_pulse, neutral or heartbeat after it (a dead host, a
     lost link) ends with every servo relaxed."""
@@ -279,9 +232,7 @@ def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot
     led, button = robot.pins.pin(4), robot.pins.pin(17)
     assert led.state is False
     robot.handle({"cmd": "start", "name": "a", "duration": 30})
-    deadline = time.monotonic() + 5
-    while not led.state and time.monotonic() < deadline:
-        time.sleep(0.02)
+    wait_until(lambda: led.state, timeout=5)
     assert led.state is True  # lit while the trial runs
     button.drive_low()  # pressed (the button pulls up; pressing grounds it)
     button.drive_high()
@@ -289,10 +240,7 @@ def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot
     assert robot.handle({"cmd": "status"})["stopped_by"] == "stop" and led.state is False
     button.drive_low()  # pressed again: the same trial starts again
     button.drive_high()
-    deadline = time.monotonic() + 5
-    while not robot.running and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert robot.running
+    assert wait_until(lambda: robot.running, timeout=5)
 
 
 def robot_with_stored_calibration(tmp_path, text: str) -> Robot:

@@ -3,13 +3,13 @@ mistyped learner setting are refused before anything is written or run."""
 
 import pytest
 from click.testing import CliRunner
-from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.errors import GridError, SettingsError
 from robotctl.core.topology import topology
 from robotctl.host.cli import cli
 from robotctl.sim.learners import LEARNERS, make_learner, settings_of
 from robotctl.sim.learning.experiment import Grid
+from support import random_controller
 
 
 def run(*args):

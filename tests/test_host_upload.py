@@ -10,8 +10,6 @@ import tty
 import pytest
 import robotctl.host.robots.upload
 from click.testing import CliRunner
-from conftest import free_port
-from controllers import random_controller
 from robotctl.core.contract import (
     Delete,
     GetStatus,
@@ -27,6 +25,7 @@ from robotctl.host.cli import cli
 from robotctl.host.robots.link import Link, LinkError, NoReply, RobotRefused, connect
 from robotctl.host.robots.registry import RegistryError, load_registry
 from robotctl.host.robots.upload import direction_name, upload_controllers
+from support import free_port, random_controller
 
 
 def controller_file(path, direction=-20.0, seed=1, body="spider9", fitness=0.5):

@@ -23,8 +23,8 @@ from robotctl.core.errors import ConfigError
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.firmware.servos import parse_backend
 from robotctl.host.cli import cli
+from support import ROOT, alive, kill_lab, start_lab, wait_until
 
-ROOT = Path(__file__).resolve().parent.parent
 SPIDER9 = load_body("spider9")
 WHERE = "robotd.toml"
 
@@ -64,16 +64,6 @@ class FakeArena:
         self.listener.close()
 
 
-def wait_for(condition, timeout: float = 30.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
 # --- the lab servo backend -------------------------------------------------------------------------------
 
 
@@ -85,7 +75,7 @@ def test_the_lab_backend_sends_hello_pulses_and_relax_frames():
     bank.write(pulses)
     bank.relax()
     bank.close()  # relaxes once more
-    wait_for(lambda: len(arena.messages) == 4, what="4 frames")
+    wait_until(lambda: len(arena.messages) == 4, timeout=30, what="4 frames")
     count = 20000 / 4096
     assert arena.messages == [{"cmd": "hello", "robot": "spider9", "hinges": 8}, {"cmd": "pulses", "pulses": [round(p / count) * count for p in pulses]},
                               {"cmd": "relax"}, {"cmd": "relax"}]
@@ -110,7 +100,7 @@ def test_the_lab_backend_refuses_pulses_out_of_range_and_sends_nothing():
 def test_the_lab_backend_fails_as_an_os_error_once_the_arena_is_gone():
     arena = FakeArena()
     bank = parse_backend(lab_table(arena.port), SPIDER9, WHERE).open()
-    wait_for(lambda: arena.messages, what="hello")
+    wait_until(lambda: arena.messages, timeout=30, what="hello")
     arena.close()
     with pytest.raises(OSError, match="the lab arena at 127.0.0.1:.* is gone"):
         for _ in range(100):  # the first sends may still reach the closed socket's buffer
@@ -245,10 +235,10 @@ def test_the_arena_turns_pulses_into_the_angles_of_the_true_servos_and_relaxes_t
         def there():
             return np.max(np.abs(np.degrees(lab.hinge_angles("spider9")) - expected)) < 1.5
 
-        wait_for(there, timeout=30, what=f"hinges at {expected} deg, got {np.degrees(lab.hinge_angles('spider9'))}")
+        wait_until(there, timeout=30, what=f"hinges at {expected} deg, got {np.degrees(lab.hinge_angles('spider9'))}")
         assert not lab.relaxed("spider9") and lab.status()["robots"]["spider9"]["connected"]
         bank.relax()
-        wait_for(lambda: lab.robots["spider9"].command is None and lab.relaxed("spider9"), what="relaxed")
+        wait_until(lambda: lab.robots["spider9"].command is None and lab.relaxed("spider9"), timeout=30, what="relaxed")
         time.sleep(0.2)
         with lab._lock:
             torques = lab.robots["spider9"].world.joint_states()[2]
@@ -297,26 +287,6 @@ def pybullet_step(lab) -> None:
 # --- robotctl lab, end to end -----------------------------------------------------------------------------
 
 
-def _alive(pid: int) -> bool:
-    try:
-        status = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return status != "Z"
-
-
-def start_lab(folder: Path, gap: str = "none", *options: str) -> subprocess.Popen:
-    """`robotctl lab --gap GAP [OPTIONS]` in `folder` (camera on any free port), once it says it is ready."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", gap, "--camera-port", "0", *options],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    first = lab.stdout.readline()
-    while first and not first.startswith("lab ready"):
-        first = lab.stdout.readline()
-    assert first.startswith("lab ready"), f"the lab did not start: {lab.stdout.read()}"
-    return lab
-
-
 def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
     """arena.toml names camera.toml (the lens's true intrinsics) and the robot marker on the core's top;
     robots.toml gives the robot its marker id; the camera stream opens like a network camera."""
@@ -335,6 +305,7 @@ def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
 
 
 def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_path, monkeypatch):
+    from robotctl.host.lab.session import STATUS_S
     from robotctl.host.robots.link import connect
     from robotctl.host.robots.registry import load_registry
 
@@ -343,7 +314,7 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
     try:
         state = json.loads((folder / "lab.json").read_text())
         robotd = state["robots"]["spider9"]["robotd_pid"]
-        assert _alive(robotd)
+        assert alive(robotd)
         lab_files_are_what_a_trial_needs(folder, state["camera"])
         monkeypatch.chdir(folder)  # robots.toml, found in the working directory
         runner = CliRunner()
@@ -356,42 +327,37 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
             pose = json.loads((folder / "status.json").read_text())["robots"]["spider9"]["core"]
             return np.array([pose["x"], pose["y"]])
 
+        def relaxed_since(moment: float) -> bool:
+            """A status.json written after `moment` (the lab rewrites it every STATUS_S) with the servos relaxed."""
+            path = folder / "status.json"
+            return path.stat().st_mtime > moment and json.loads(path.read_text())["robots"]["spider9"]["relaxed"]
+
         start = core()
         link = connect(load_registry(folder / "robots.toml").robot("spider9"))
         link.send(Start(name="d0", duration=4))
-        wait_for(lambda: not link.send(GetStatus()).running, timeout=60, what="the trial's end")
+        wait_until(lambda: not link.send(GetStatus()).running, timeout=60, what="the trial's end")
         assert link.send(GetStatus()).stopped_by == "end"
         link.close()
-        time.sleep(2.5)  # status.json is written every second
+        ended = time.time()
+        wait_until(lambda: relaxed_since(ended), timeout=10 + 2 * STATUS_S, what="a status.json written after the trial")
         moved = float(np.linalg.norm(core() - start))
         assert moved > 0.05, f"the spider9 core moved {moved:.3f} m"
         assert json.loads((folder / "status.json").read_text())["robots"]["spider9"]["relaxed"]
         result = runner.invoke(cli, ["lab", "reset", "--dir", str(folder)])  # carried back to its start, for the next trial
         assert result.exit_code == 0 and "spider9 carried back to the start" in result.output, result.output
-        wait_for(lambda: np.linalg.norm(core() - start) < 0.01, timeout=10, what=f"spider9 back at {start}, it is at {core()}")
+        wait_until(lambda: np.linalg.norm(core() - start) < 0.01, timeout=10, what=f"spider9 back at {start}, it is at {core()}")
 
         result = runner.invoke(cli, ["lab", "stop", "--dir", str(folder)])
         assert result.exit_code == 0 and f"lab (pid {lab.pid}) stopped" in result.output, result.output
         assert lab.wait(timeout=60) == 0
         assert "lab stopped" in lab.stdout.read()
-        assert not _alive(robotd) and not (folder / "lab.json").exists()
+        assert not alive(robotd) and not (folder / "lab.json").exists()
         final = json.loads((folder / "status.json").read_text())["robots"]["spider9"]
         assert final["robotd"] == "stopped" and final["relaxed"]
         assert "stopping: servos to neutral, then relaxed" in (folder / "spider9" / "robotd.log").read_text()
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 1  # no lab runs there now
     finally:
-        _kill_lab(lab, folder)
-
-
-def _kill_lab(lab: subprocess.Popen, folder: Path) -> None:
-    """After a failed test: the lab and the robotd it left, killed."""
-    if lab.poll() is None:
-        lab.kill()
-        lab.wait()
-    if (folder / "lab.json").exists():
-        robotd = json.loads((folder / "lab.json").read_text())["robots"]["spider9"]["robotd_pid"]
-        if _alive(robotd):
-            os.kill(robotd, 9)
+        kill_lab(lab, folder)
 
 
 @pytest.mark.slow
@@ -405,14 +371,14 @@ def test_lab_json_appears_once_the_lab_is_ready_and_a_second_lab_from_inside_it_
     lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
-        state = json.loads(wait_for(lambda: (folder / "lab.json").exists() and (folder / "lab.json").read_text(), timeout=120,
+        state = json.loads(wait_until(lambda: (folder / "lab.json").exists() and (folder / "lab.json").read_text(), timeout=120,
                                     what="lab.json"))
         assert (folder / "robots.toml").exists()
         monkeypatch.chdir(folder)
         runner = CliRunner()
         result = runner.invoke(cli, ["status", "spider9"])
         assert result.exit_code == 0 and "body spider9" in result.output, result.output  # robotd is up
-        assert state["arena"]["pid"] not in (None, lab.pid) and _alive(state["arena"]["pid"])  # physics in its own process
+        assert state["arena"]["pid"] not in (None, lab.pid) and alive(state["arena"]["pid"])  # physics in its own process
 
         camera_port = state["ports"]["camera"]
         result = runner.invoke(cli, ["lab", "--dir", "lab", "--camera-port", str(camera_port)])
@@ -427,9 +393,9 @@ def test_lab_json_appears_once_the_lab_is_ready_and_a_second_lab_from_inside_it_
         result = runner.invoke(cli, ["lab", "stop"])
         assert result.exit_code == 0 and f"lab (pid {lab.pid}) stopped" in result.output, result.output
         assert lab.wait(timeout=60) == 0
-        assert not (folder / "lab.json").exists() and not _alive(state["arena"]["pid"])
+        assert not (folder / "lab.json").exists() and not alive(state["arena"]["pid"])
     finally:
-        _kill_lab(lab, folder)
+        kill_lab(lab, folder)
 
 
 def test_a_lab_that_cannot_start_leaves_its_folder_as_it_was(tmp_path):
@@ -507,11 +473,11 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
 
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 0
         assert lab.wait(timeout=60) == 0
-        assert not _alive(robotd) and not (folder / "lab.json").exists()
+        assert not alive(robotd) and not (folder / "lab.json").exists()
         with pytest.raises(OSError):  # the camera stream is closed with the lab
             socket.create_connection(("127.0.0.1", int(state["camera"].split(":")[2].split("/")[0])), timeout=2).close()
     finally:
-        _kill_lab(lab, folder)
+        kill_lab(lab, folder)
 
 
 # --- calibration in the lab --------------------------------------------------------------------------------
@@ -551,7 +517,7 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
         assert {h: stored[h]["direction"] for h in truth} == {h: truth[h]["direction"] for h in truth}
         assert any(t["direction"] == -1 for t in truth.values())  # a flip was there to be found
     finally:
-        _kill_lab(lab, folder)
+        kill_lab(lab, folder)
 
 
 @pytest.mark.slow  # the lab, and a person straightening 11 hinges of worse servos
@@ -588,7 +554,7 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
             lab.wait()
         if (folder / "lab.json").exists():
             for robot in json.loads((folder / "lab.json").read_text())["robots"].values():
-                if _alive(robot["robotd_pid"]):
+                if alive(robot["robotd_pid"]):
                     os.kill(robot["robotd_pid"], 9)
 
 
@@ -627,7 +593,7 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
         # 3.4 x 2.6 m arena: 2.5 mm and 1.2 mm); a focal length 0.2 % off moves a camera that far by centimetres.
         assert placed < 0.015 * true_pose.centre[2] and max(arena["residuals_mm"].values()) < 15.0
     finally:
-        _kill_lab(lab, folder)
+        kill_lab(lab, folder)
 
 
 @pytest.mark.parametrize("late, dropped, refused", [(0, 0.0, False), (40, 0.0, False), (41, 0.0, True), (0, 0.3, True)])

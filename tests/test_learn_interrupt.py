@@ -16,10 +16,10 @@ from multiprocessing import connection
 from pathlib import Path
 
 import pytest
-from interrupting import GivenPool, InterruptedStore, finished
 from robotctl.core.controller import load_controller
 from robotctl.sim.learning.executors import LocalPool
 from robotctl.sim.learning.run import RunSpec, learn
+from support import GivenPool, InterruptedStore, finished
 
 EVALUATIONS = 10
 LEARN = ["learn", "spider9", "--direction", "-20", "--learner", "bo", "--evaluations", str(EVALUATIONS), "--seed", "2",

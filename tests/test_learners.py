@@ -17,7 +17,6 @@ import threading
 
 import numpy as np
 import pytest
-from outcomes import told
 from robotctl.core.body import load_body
 from robotctl.core.topology import topology
 from robotctl.sim.learners import LEARNERS, make_learner
@@ -25,6 +24,7 @@ from robotctl.sim.learners.base import GlobalRandomState, ReplayMismatch
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import GaussianProcess, matern52
 from robotctl.sim.learners.hyperneat import HyperNeat
+from support import told
 
 TOPOLOGY = topology(load_body("spider9"))
 DIM = TOPOLOGY.n_weights

@@ -23,6 +23,7 @@ from robotctl.host.trials.refine import (
     to_point,
     weights_sha256,
 )
+from support import kill_lab, start_lab, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 GAIT = ROOT / "examples" / "spider9-forward.json"
@@ -112,7 +113,6 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
     from robotctl.core.contract import GetStatus, List
     from robotctl.host.robots.link import connect
     from robotctl.host.robots.registry import load_registry
-    from test_lab import _kill_lab, start_lab, wait_for
 
     folder = tmp_path / "lab"
     lab = start_lab(folder)
@@ -123,13 +123,13 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
         assert subprocess.run([sys.executable, "-m", "robotctl.host", "upload", "spider9", str(GAIT)], cwd=folder).returncode == 0
         first = subprocess.Popen(command, cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         records = lambda: list((folder / "trials").glob("refine_spider9_+0_*.jsonl"))  # noqa: E731
-        wait_for(lambda: records() and len(records()[0].read_text().splitlines()) == 2, timeout=120, what="the first trial recorded")
+        wait_until(lambda: records() and len(records()[0].read_text().splitlines()) == 2, timeout=120, what="the first trial recorded")
         time.sleep(4)  # into the second trial
         first.send_signal(signal.SIGKILL)
         first.wait()
         entry = load_registry(folder / "robots.toml").robot("spider9")
         with connect(entry) as link:  # robotd's watchdog stops a trial whose host died
-            wait_for(lambda: not link.send(GetStatus()).running, timeout=10, what="robotd stopping the orphaned trial")
+            wait_until(lambda: not link.send(GetStatus()).running, timeout=10, what="robotd stopping the orphaned trial")
 
         resumed = subprocess.run(command, cwd=folder, capture_output=True, text=True, env=env, timeout=300)
         assert resumed.returncode == 0, resumed.stderr
@@ -153,4 +153,4 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
         assert np.allclose(to_point(refined.weights), best["point"])
         assert refined.provenance["robot_fitness"] == best["fitness"]
     finally:
-        _kill_lab(lab, folder)
+        kill_lab(lab, folder)

@@ -6,7 +6,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set
@@ -15,6 +14,7 @@ from robotctl.core.runtime import ControllerRuntime
 from robotctl.firmware.loop import ControlLoop, ServoOutput
 from robotctl.firmware.servos.base import ServoBank
 from robotctl.sim.simulator import SimConfig, SimJoints, World, evaluate
+from support import random_controller
 
 RATE_HZ = 32.0  # 1/32 s is exact in binary: deadlines k/32 and their differences are exactly the simulator's dt
 SIM = SimConfig(physics_hz=256.0)

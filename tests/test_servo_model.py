@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.errors import SettingsError
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
 from robotctl.sim.simulator import SimConfig, World, evaluate, pybullet
+from support import random_controller
 
 BODY = load_body("spider9")
 GEOMETRY = build_geometry(BODY, load_module_set())

@@ -4,13 +4,13 @@ import math
 
 import numpy as np
 import pytest
-from controllers import random_controller
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, ControllerError
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 from robotctl.sim.simulator import SimConfig, SimulationError, World, evaluate, pybullet
+from support import random_controller
 
 
 @pytest.fixture(scope="module")

@@ -30,7 +30,7 @@ from robotctl.host.lab.camera import MjpegServer
 from robotctl.host.robots.link import Link
 from robotctl.host.trials.trials_db import TrialsDB
 from scene import write_arena
-from test_calibration_servos import NEUTRAL, Cable, width_at
+from support import NEUTRAL, Cable, width_at
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
 FAULT_AFTER_S = 1.5  # the fault comes this long after robotd reports the trial running
@@ -327,13 +327,12 @@ def test_a_stall_before_any_trial_names_the_camera_and_the_silence():
 
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory):
-    """A scored trial (test_trial_gaps' synthetic fixes, no video) to write."""
+    """A scored trial (tests/scene.py's synthetic fixes, no video) to write."""
     from robotctl.host.trials.trial_record import TrialResult
-    from scene import arena
-    from test_trial_gaps import DURATION_S, walked
+    from scene import WALKED_S, arena, walked
 
     track = walked(arena(tmp_path_factory.mktemp("faults")), 10.0, 0.0, range(0))
-    return TrialResult.from_track(track, 0.0, DURATION_S), track
+    return TrialResult.from_track(track, 0.0, WALKED_S), track
 
 
 def test_the_folder_and_its_row_are_written_both_or_neither(tmp_path, scored):

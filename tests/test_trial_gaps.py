@@ -10,34 +10,16 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from robotctl.calibration.camera import CameraSolution, project
+from robotctl.calibration.camera import project
 from robotctl.core.errors import TrackingError
 from robotctl.host.cli import cli
-from robotctl.host.tracking.track import TrialTrack
-from robotctl.host.tracking.tracker import Fix, Tracker
 from robotctl.host.trials.trial_record import TrialResult
-from scene import INTRINSICS, POSE, WALK_REST_S, arena, rewritten_video, write_arena
-
-DURATION_S = 12.0  # sample points every 1.2 s
+from scene import INTRINSICS, POSE, WALK_REST_S, WALKED_S, arena, rewritten_video, walked, write_arena
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     return arena(tmp_path_factory.mktemp("gaps"))
-
-
-def walked(scene, fps: float, t0: float, lost: range, jitter_s: float = 0.0) -> TrialTrack:
-    """A trial's fixes without frames: 1 s at rest, then 5 cm/s along +x for DURATION_S; frame i at
-    t0 + i / fps (+- up to `jitter_s`, as a live camera's stamps), the frames `lost` (numbered from the
-    start) missing."""
-    track = TrialTrack(scene)
-    track.tracker = Tracker(scene, CameraSolution(INTRINSICS, POSE, {}, False))  # the camera the summary reports
-    track.t0 = track.rest_until = t0
-    jitter = np.random.default_rng(1).uniform(-jitter_s, jitter_s, round((DURATION_S + 1) * fps) + 1)
-    for i in range(-round(fps), round(DURATION_S * fps) + 1):
-        t = t0 + i / fps + jitter[i + round(fps)]
-        track.fixes.append(Fix(t, "missing") if i in lost else Fix(t, "ok", 0.05 * max(i / fps, 0.0), 0.0, 0.0, 30.0))
-    return track
 
 
 def around(at_s: float, fps: float, frames: int) -> range:
@@ -52,7 +34,7 @@ def test_a_gap_of_exactly_two_seconds_is_bridged_and_a_frame_more_is_refused(sce
     """2 s in frames (20 at 10 fps) is bridged, one frame more is refused, on a video's exact clock and on a
     live camera's (wall-clock times, rounded to 1e-7 s, stamps jittering by a millisecond)."""
     limit = round(2.0 * fps)
-    result = TrialResult.from_track(walked(scene, fps, t0, around(6.0, fps, limit), jitter_s), 0.0, DURATION_S)
+    result = TrialResult.from_track(walked(scene, fps, t0, around(6.0, fps, limit), jitter_s), 0.0, WALKED_S)
     (bridged,) = [p for p in result.sample_points if p.bridged]
     assert bridged.t == pytest.approx(6.0, abs=0.01) and bridged.lost_s == pytest.approx(2.0, abs=0.003)
     assert bridged.fix_after_s - bridged.fix_before_s == pytest.approx(2.0 + 1 / fps, abs=0.003)
@@ -60,7 +42,7 @@ def test_a_gap_of_exactly_two_seconds_is_bridged_and_a_frame_more_is_refused(sce
     gap = around(6.0, fps, limit + 1)  # one frame more
     with pytest.raises(TrackingError, match=r"lost for more than 2 s around the sample point\(s\) 6\.00 s \(no fix from "
                                             r"(\d+\.\d\d) s to (\d+\.\d\d) s: (\d+\.\d\d) s lost\)$") as refused:
-        TrialResult.from_track(walked(scene, fps, t0, gap, jitter_s), 0.0, DURATION_S)
+        TrialResult.from_track(walked(scene, fps, t0, gap, jitter_s), 0.0, WALKED_S)
     named = [float(v) for v in re.search(r"from (\S+) s to (\S+) s: (\S+) s", str(refused.value)).groups()]
     assert named == pytest.approx([(gap.start - 1) / fps, gap.stop / fps, (limit + 1) / fps], abs=0.006)
 
@@ -68,7 +50,7 @@ def test_a_gap_of_exactly_two_seconds_is_bridged_and_a_frame_more_is_refused(sce
 def test_a_gap_between_sample_points_bridges_none(scene):
     """Lost from 6.1 to 7.1 s: the sample points at 6.0 and 7.2 s are at good fixes, nothing is bridged."""
     track = walked(scene, 10.0, 0.0, range(61, 72))
-    result = TrialResult.from_track(track, 0.0, DURATION_S)
+    result = TrialResult.from_track(track, 0.0, WALKED_S)
     assert not any(p.bridged for p in result.sample_points) and result.frames["missing"] == 11
     assert [p.to_dict() for p in result.sample_points][6] == {"t": pytest.approx(7.2), "bridged": False}
 

@@ -8,8 +8,6 @@ import sqlite3
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from interrupting import GivenPool, InterruptedStore, finished
-from outcomes import outcomes, told
 from robotctl.core.body import load_body
 from robotctl.core.errors import GridError, SettingsError
 from robotctl.core.fitness import displacement_fitness, score
@@ -23,6 +21,7 @@ from robotctl.sim.learning.executors import executor
 from robotctl.sim.learning.experiment import Grid, run_experiment
 from robotctl.sim.learning.run import RunSpec, learn_together
 from robotctl.sim.learning.store import Store
+from support import GivenPool, InterruptedStore, finished, outcomes, told
 
 
 def bowl(points: np.ndarray, centre: float = 0.3) -> np.ndarray:

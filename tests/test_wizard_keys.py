@@ -20,7 +20,7 @@ from robotctl.host.commands.terminal import (
     KeyReader,
     KeySplitter,
 )
-from test_calibration_servos import ENTER, HINGES, LEFT, RIGHT, Cable, Wizard, stored
+from support import ENTER, HINGES, LEFT, RIGHT, Cable, Wizard, stored
 
 # every key the wizard binds, each way a terminal sends it, and the escape sequences it must not read as keys
 STREAM = ("+-[]yYnNqQ\x03\x04" "\x1b[C\x1b[D\x1bOC\x1bOD" "\r\n\n\r" "\x1b[1;5C\x1b[A\x1b[3~\x1bOP" "\x1b+\x1b\x1b[D" "é"
