@@ -78,7 +78,13 @@ class Robotd:
     def registry(self, directory: Path, link: str | None = None, **fields) -> Path:
         """A robots.toml naming this robot (spider9-a, the default) on `link` (default: TCP), with its token
         file; `fields` override entry fields (None leaves one out)."""
-        entry = {"body": "spider9", "link": link or self.tcp_url, "token_file": str(self.token_file), "marker_id": 7, **fields}
+        entry = {
+            "body": "spider9",
+            "link": link or self.tcp_url,
+            "token_file": str(self.token_file),
+            "marker_id": 7,
+            **fields,
+        }
         lines = ['default = "spider9-a"', "[robots.spider9-a]"]
         lines += [f"{key} = {json.dumps(value)}" for key, value in entry.items() if value is not None]
         path = directory / "robots.toml"
@@ -108,10 +114,18 @@ def robotd(tmp_path, quick_socket_close):
     port, modem, state = free_port(), NullModem(), tmp_path / "robot"
     config = robotd_config(state, tcp_port=port, serial=modem.robot_end)
     process = start_robotd(config, state / "robotd.log")
-    handle = Robotd(f"socket://127.0.0.1:{port}", modem.host_end, state / "robotd.token", state, process, state / "pulses.json", state / "robotd.log")
+    handle = Robotd(
+        f"socket://127.0.0.1:{port}",
+        modem.host_end,
+        state / "robotd.token",
+        state,
+        process,
+        state / "pulses.json",
+        state / "robotd.log",
+    )
     yield handle
     if handle.process.poll() is None:  # still running (or the process a test started again): a test that
-        handle.process.kill()          # checks the clean shutdown stops it itself, so no need to wait for one
+        handle.process.kill()  # checks the clean shutdown stops it itself, so no need to wait for one
         handle.process.wait(timeout=15)
     modem.close()
 
@@ -121,6 +135,7 @@ def robot(tmp_path):
     """The robot's command handler (firmware.robot.Robot) on the fake PCA9685 and mock pins, without a daemon;
     its pose hold on a FakeClock a test advances (trials still run on the wall clock)."""
     from gpiozero.pins.mock import MockFactory
+
     from robotctl.firmware.config import load_config
     from robotctl.firmware.robot import Robot
     from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
@@ -170,8 +185,11 @@ def _walk_video_rendering(request, tmp_path_factory):
         return
     folder = tmp_path_factory.mktemp("walk")
     with (folder / "render.log").open("w") as log:
-        process = subprocess.Popen([sys.executable, "-c", _RENDER_WALK, str(Path(__file__).resolve().parent), str(folder)],
-                                   stdout=log, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(
+            [sys.executable, "-c", _RENDER_WALK, str(Path(__file__).resolve().parent), str(folder)],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
     yield folder, process
     if process.poll() is None:  # the run ended (or stopped) before a test needed the video
         process.kill()
@@ -183,8 +201,9 @@ def walk_video(_walk_video_rendering) -> Walk:
     """The overhead video of tests/scene.py's walk (scene.WALK_*), rendered once per test run for the
     tracker, scoring, trial and arena-calibration tests. Only read from it: a test that changes a scene's
     files makes its own (scene.write_arena into its tmp_path)."""
-    from robotctl.calibration.arena import load_arena
     from scene import WALK_DURATION_S, WALK_FPS, WALK_REST_S, truth_walk
+
+    from robotctl.calibration.arena import load_arena
 
     folder, process = _walk_video_rendering
     assert process.wait(timeout=600) == 0, f"rendering the walk video failed:\n{(folder / 'render.log').read_text()}"

@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+
 from robotctl.calibration.arena import Arena, load_arena
 from robotctl.calibration.camera import CameraPose, CameraSolution, Intrinsics
 from robotctl.host.tracking import synthetic
@@ -28,10 +29,20 @@ from robotctl.host.tracking.tracker import Fix, Tracker
 
 INTRINSICS = Intrinsics.guess(1280, 960, 1000.0)
 POSE = CameraPose.looking_at((0.4, -0.6, 2.4), (0.0, 0.0, 0.0))
-FLOOR = [(10, -1.1, -0.8), (11, -1.1, 0.8), (12, 0.0, -0.8), (13, 0.0, 0.8), (14, 1.1, -0.8), (15, 1.1, 0.8), (16, -0.55, 0.0)]
+FLOOR = [
+    (10, -1.1, -0.8),
+    (11, -1.1, 0.8),
+    (12, 0.0, -0.8),
+    (13, 0.0, 0.8),
+    (14, 1.1, -0.8),
+    (15, 1.1, 0.8),
+    (16, -0.55, 0.0),
+]
 
 
-def write_arena(folder: Path, floor=FLOOR, camera: Intrinsics | None = None, robot_id: int = 0, mounting: str | None = None) -> Path:
+def write_arena(
+    folder: Path, floor=FLOOR, camera: Intrinsics | None = None, robot_id: int = 0, mounting: str | None = None
+) -> Path:
     """arena.toml of the scene; `mounting` is the robot marker's mounting line's value, "{yaw_deg = 20.0}"."""
     text = 'dictionary = "DICT_APRILTAG_36h11"\nsize_m = [2.5, 2.0]\n'
     if camera is not None:
@@ -41,7 +52,9 @@ def write_arena(folder: Path, floor=FLOOR, camera: Intrinsics | None = None, rob
     if mounting is not None:
         text += f"mounting = {mounting}\n"
     for marker_id, x, y in floor:
-        text += f"[[floor_marker]]\nid = {marker_id}\nx = {x}\ny = {y}\nsize_m = 0.15\nyaw_deg = {15.0 * (marker_id % 3)}\n"
+        text += (
+            f"[[floor_marker]]\nid = {marker_id}\nx = {x}\ny = {y}\nsize_m = 0.15\nyaw_deg = {15.0 * (marker_id % 3)}\n"
+        )
     path = folder / "arena.toml"
     path.write_text(text)
     return path
@@ -62,7 +75,9 @@ def truth_walk(rest_s: float = 3.0, duration_s: float = 12.0, fps: float = 10.0)
     return synthetic.walk(rest_s, duration_s, fps, start=(-0.3, -0.2), heading0=0.3, speed_m_s=0.05)
 
 
-def write_video(path: Path, scene: Arena, truth: synthetic.GroundTruth, fps: float = 10.0, occluded=(), pose=POSE) -> Path:
+def write_video(
+    path: Path, scene: Arena, truth: synthetic.GroundTruth, fps: float = 10.0, occluded=(), pose=POSE
+) -> Path:
     synthetic.write_video(path, synthetic.overhead_frames(scene, INTRINSICS, pose, truth, occluded=occluded), fps)
     return path
 
@@ -72,7 +87,12 @@ def _key(value):
     if isinstance(value, CameraPose):
         return ("pose", np.asarray(value.rvec, float).tobytes(), np.asarray(value.tvec, float).tobytes())
     if isinstance(value, Intrinsics):
-        return ("intrinsics", np.asarray(value.matrix, float).tobytes(), np.asarray(value.distortion, float).tobytes(), tuple(value.image_size))
+        return (
+            "intrinsics",
+            np.asarray(value.matrix, float).tobytes(),
+            np.asarray(value.distortion, float).tobytes(),
+            tuple(value.image_size),
+        )
     if isinstance(value, (list, tuple)):
         return tuple(_key(v) for v in value)
     return value
@@ -114,7 +134,7 @@ class Renderer(synthetic.Renderer):
         for plane in planes[1:]:
             x0, y0, x1, y1 = self._footprint(plane, pose)
             if x1 > x0 and y1 > y0:  # the canvas's box is a view: painted in place
-                self._paint(canvas[y0 * s:y1 * s, x0 * s:x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
+                self._paint(canvas[y0 * s : y1 * s, x0 * s : x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
         return canvas
 
 
@@ -131,8 +151,12 @@ def _arena_of(floor: tuple) -> Arena:
 
 
 @once_per_run
-def floor_render(pose: CameraPose = POSE, intrinsics: Intrinsics = INTRINSICS, metres_per_px: float = 0.003,
-                 floor: tuple = tuple(FLOOR)) -> tuple[np.ndarray, np.ndarray]:
+def floor_render(
+    pose: CameraPose = POSE,
+    intrinsics: Intrinsics = INTRINSICS,
+    metres_per_px: float = 0.003,
+    floor: tuple = tuple(FLOOR),
+) -> tuple[np.ndarray, np.ndarray]:
     """The arena's floor (the markers of `floor`) over (-1.5, -1.2)-(1.5, 1.2) m on a 40-grey background, as
     `renderer(intrinsics).render` draws it: the grey image and its supersampled canvas (for `render_over`,
     which paints a robot on top as a full render of the floor and the robot would). Read-only."""
@@ -149,7 +173,9 @@ def robot_frames(scene: Arena, truth: synthetic.GroundTruth, seed: int = 0) -> I
     image, canvas = floor_render()
     rng = np.random.default_rng(seed)
     for x, y, heading in zip(truth.x, truth.y, truth.heading):
-        yield synthetic.recorded(renderer().render_over(image, canvas, synthetic.robot_planes(scene, x, y, heading), POSE), rng, 0.7, 3.0)
+        yield synthetic.recorded(
+            renderer().render_over(image, canvas, synthetic.robot_planes(scene, x, y, heading), POSE), rng, 0.7, 3.0
+        )
 
 
 def tracked(scene: Arena, truth: synthetic.GroundTruth, frames: list[np.ndarray] | None = None) -> TrialTrack:

@@ -31,6 +31,7 @@ from typing import TypeVar
 
 import numpy as np
 import pexpect
+
 from robotctl.core.body import load_body
 from robotctl.core.contract import CalibrationInForce, GetCalibration
 from robotctl.core.controller import Controller
@@ -80,8 +81,15 @@ def request_fields(command: str) -> dict[str, tuple[str, object]]:
     out = {}
     for f in dataclasses.fields(schema):
         args = typing.get_args(hints[f.name]) or (hints[f.name],)
-        kind = ("object" if any(dataclasses.is_dataclass(a) for a in args) else "flag" if bool in args
-                else "number" if int in args or float in args else "string")
+        kind = (
+            "object"
+            if any(dataclasses.is_dataclass(a) for a in args)
+            else "flag"
+            if bool in args
+            else "number"
+            if int in args or float in args
+            else "string"
+        )
         out[f.name] = (kind, f.default)
     return out
 
@@ -93,8 +101,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def robotd_config(state_dir: Path, tcp_port: int | None = None, serial: str | None = None, token: str | None = TOKEN,
-                  interface: str = "127.0.0.1") -> Path:
+def robotd_config(
+    state_dir: Path,
+    tcp_port: int | None = None,
+    serial: str | None = None,
+    token: str | None = TOKEN,
+    interface: str = "127.0.0.1",
+) -> Path:
     """robotd.toml from the example config: the fake driver (its pulses recorded to state_dir/pulses.json on
     exit), state in state_dir, and only the links asked for."""
     state_dir.mkdir(parents=True, exist_ok=True)
@@ -117,8 +130,12 @@ def robotd_config(state_dir: Path, tcp_port: int | None = None, serial: str | No
 def start_robotd(config: Path, log: Path) -> subprocess.Popen:
     """The daemon process, once it says it is ready; its log (stderr) goes to `log`."""
     with log.open("w") as stderr:
-        process = subprocess.Popen([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
-                                   stdout=subprocess.PIPE, stderr=stderr, text=True)
+        process = subprocess.Popen(
+            [sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
+        )
     line = process.stdout.readline()
     assert "robotd ready" in line, log.read_text()
     return process
@@ -127,8 +144,13 @@ def start_robotd(config: Path, log: Path) -> subprocess.Popen:
 # --- controllers and uploads ---------------------------------------------------------------------------------
 
 
-def random_controller(body: str = "spider9", seed: int = 1, direction: float = -20.0, modules: str | None = None,
-                      provenance: dict | None = None) -> Controller:
+def random_controller(
+    body: str = "spider9",
+    seed: int = 1,
+    direction: float = -20.0,
+    modules: str | None = None,
+    provenance: dict | None = None,
+) -> Controller:
     """A valid controller for tests that need one: uniform random weights in the learners' range, for a body."""
     topo = topology(load_body(body))
     weights = np.random.default_rng(seed).uniform(-1.5, 1.5, topo.n_weights)
@@ -146,8 +168,17 @@ def upload(robot, name: str, data: bytes, chunk: int = 700, sha: str | None = No
     pieces = [data[i : i + chunk] for i in range(0, len(data), chunk)] or [b""]
     reply = None
     for index, piece in enumerate(pieces):
-        reply = robot.handle({"id": index, "cmd": "upload", "name": name, "sha256": sha, "index": index,
-                              "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1})
+        reply = robot.handle(
+            {
+                "id": index,
+                "cmd": "upload",
+                "name": name,
+                "sha256": sha,
+                "index": index,
+                "data": base64.b64encode(piece).decode(),
+                "last": index == len(pieces) - 1,
+            }
+        )
     return reply
 
 
@@ -275,7 +306,16 @@ def told(learner, values) -> np.ndarray:
 # --- the servo wizard, a cable to robotd, the chip's pulses ------------------------------------------------
 
 
-HINGES = ["Leg00Joint", "Leg01Joint", "Leg10Joint", "Leg11Joint", "Leg20Joint", "Leg21Joint", "Leg30Joint", "Leg31Joint"]
+HINGES = [
+    "Leg00Joint",
+    "Leg01Joint",
+    "Leg10Joint",
+    "Leg11Joint",
+    "Leg20Joint",
+    "Leg21Joint",
+    "Leg30Joint",
+    "Leg31Joint",
+]
 NEUTRAL = {h: 1510.0 if h == "Leg01Joint" else 1533.0 for h in HINGES}  # examples/robotd-spider9.toml
 RIGHT, LEFT, ENTER = "\x1b[C", "\x1b[D", "\r"
 STEP = {"+": 10, RIGHT: 10, "-": -10, LEFT: -10, "]": 1, "[": -1}
@@ -287,8 +327,13 @@ class Wizard:
     the wizard shows it has taken the one before."""
 
     def __init__(self, registry, *args) -> None:
-        self.child = pexpect.spawn(sys.executable, ["-m", "robotctl.host", "calibrate", "servos", "--registry", str(registry), *args],
-                                   cwd=str(registry.parent), encoding="utf-8", timeout=60)
+        self.child = pexpect.spawn(
+            sys.executable,
+            ["-m", "robotctl.host", "calibrate", "servos", "--registry", str(registry), *args],
+            cwd=str(registry.parent),
+            encoding="utf-8",
+            timeout=60,
+        )
 
     def expect(self, text: str) -> None:
         self.child.expect_exact(text)
@@ -297,8 +342,16 @@ class Wizard:
         """A row of the summary table, whatever the column widths."""
         self.child.expect(r"\s+".join(re.escape(cell) for cell in cells))
 
-    def hinge(self, number: int, hinge: str, nudges: str | list[str] = (), offset: float = 0.0, direction: str = "y",
-              limits: tuple[list[str], list[str]] | None = None, total: int = 8) -> None:
+    def hinge(
+        self,
+        number: int,
+        hinge: str,
+        nudges: str | list[str] = (),
+        offset: float = 0.0,
+        direction: str = "y",
+        limits: tuple[list[str], list[str]] | None = None,
+        total: int = 8,
+    ) -> None:
         """Nudge hinge `number` from its current `offset` by `nudges`, answer the direction check, then set
         the limits (keys from the neutral to each end) or keep them (Enter)."""
         self.expect(f"[{number}/{total}] {hinge} - ")
@@ -402,8 +455,25 @@ def alive(pid: int) -> bool:
 def start_lab(folder: Path, gap: str = "none", *options: str) -> subprocess.Popen:
     """`robotctl lab --gap GAP [OPTIONS]` in `folder` (camera on any free port), once it says it is ready."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", gap, "--camera-port", "0", *options],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    lab = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "robotctl.host",
+            "lab",
+            "--dir",
+            str(folder),
+            "--gap",
+            gap,
+            "--camera-port",
+            "0",
+            *options,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     first = lab.stdout.readline()
     while first and not first.startswith("lab ready"):
         first = lab.stdout.readline()

@@ -4,6 +4,7 @@ evaluation can run instead of the nominal one, as the virtual lab runs its robot
 from pathlib import Path
 
 import pytest
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import load_controller
 from robotctl.core.geometry import build_geometry
@@ -31,7 +32,9 @@ def test_a_robot_as_built_is_the_same_robot_for_the_same_seed_and_another_for_an
 def test_after_the_servo_wizard_no_servo_is_flipped_and_each_neutral_is_off_by_a_few_microseconds():
     truth = AsBuilt.draw(8, LINKS, GAPS["default"].after_wizard(residual_us=7.0), 3).truth
     assert all(s.direction == 1 and abs(s.neutral_error_us) <= 7.0 for s in truth.servos)
-    assert any(s.direction == -1 for s in AsBuilt.draw(8, LINKS, GAPS["default"], 3).truth.servos)  # uncalibrated: flips
+    assert any(
+        s.direction == -1 for s in AsBuilt.draw(8, LINKS, GAPS["default"], 3).truth.servos
+    )  # uncalibrated: flips
 
 
 def test_the_robot_as_specified_walks_as_the_nominal_one():

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from robotctl.core.body import (
     BRICK,
     CORE,
@@ -227,14 +228,21 @@ def test_spider9_grid_cells_by_hand():
     assert cells["Leg30Joint"] == (0, -1)
     assert cells["Leg31Joint"] == (0, -3)
     assert [m.id for m in body.hinges] == [
-        "Leg00Joint", "Leg01Joint", "Leg10Joint", "Leg11Joint",
-        "Leg20Joint", "Leg21Joint", "Leg30Joint", "Leg31Joint",
+        "Leg00Joint",
+        "Leg01Joint",
+        "Leg10Joint",
+        "Leg11Joint",
+        "Leg20Joint",
+        "Leg21Joint",
+        "Leg30Joint",
+        "Leg31Joint",
     ]
 
 
 def test_turns_accumulate_along_a_chain():
     # Core -slot 1 (N)-> B1 -slot 2 (N+E = E)-> B2 -slot 2 (E+E = S)-> H ; orientation never enters.
-    body = parse_body(textwrap.dedent("""
+    body = parse_body(
+        textwrap.dedent("""
         body:
           id: Core
           type: Core
@@ -250,7 +258,8 @@ def test_turns_accumulate_along_a_chain():
                   orientation: -90
                   children:
                     2: {id: H, type: ActiveHinge, orientation: 180}
-        """))
+        """)
+    )
     cells = {m.id: (m.cell, m.direction) for m in body.modules}
     assert cells["B1"] == ((1, 0), 0)
     assert cells["B2"] == ((1, 1), 3)
@@ -261,14 +270,17 @@ def test_turns_accumulate_along_a_chain():
 
 
 def test_unknown_module_type(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             0: {id: H, type: ActiveHinge}
             1: {id: Mystery, type: Wheel}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'Mystery'" in message
     assert "field 'type'" in message
@@ -280,7 +292,9 @@ def test_unknown_module_type(tmp_path):
     [("FixedBrick", 0), ("FixedBrick", 4), ("ActiveHinge", 2), ("ActiveHinge", 0), ("FixedBrick", "x")],
 )
 def test_slot_the_parent_does_not_have(tmp_path, parent_type, slot):
-    message, path = load_error(tmp_path, f"""
+    message, path = load_error(
+        tmp_path,
+        f"""
         body:
           id: Core
           type: Core
@@ -290,7 +304,8 @@ def test_slot_the_parent_does_not_have(tmp_path, parent_type, slot):
               type: {parent_type}
               children:
                 {slot}: {{id: Child, type: ActiveHinge}}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'Parent'" in message
     assert "field 'children'" in message
@@ -298,25 +313,31 @@ def test_slot_the_parent_does_not_have(tmp_path, parent_type, slot):
 
 
 def test_core_slot_out_of_range(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             4: {id: H, type: ActiveHinge}
-        """)
+        """,
+    )
     assert str(path) in message and "'Core'" in message and "field 'children'" in message
 
 
 def test_duplicate_ids(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             0: {id: Twin, type: ActiveHinge}
             1: {id: Twin, type: ActiveHinge}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'Twin'" in message
     assert "field 'id'" in message
@@ -324,25 +345,31 @@ def test_duplicate_ids(tmp_path):
 
 
 def test_duplicate_of_the_core_id(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             0: {id: Core, type: ActiveHinge}
-        """)
+        """,
+    )
     assert str(path) in message and "'Core'" in message and "field 'id'" in message
 
 
 @pytest.mark.parametrize("orientation", [45, 30.5, "ninety"])
 def test_orientation_not_a_multiple_of_90(tmp_path, orientation):
-    message, path = load_error(tmp_path, f"""
+    message, path = load_error(
+        tmp_path,
+        f"""
         body:
           id: Core
           type: Core
           children:
             0: {{id: Bent, type: ActiveHinge, orientation: {orientation}}}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'Bent'" in message
     assert "field 'orientation'" in message
@@ -351,13 +378,17 @@ def test_orientation_not_a_multiple_of_90(tmp_path, orientation):
 
 @pytest.mark.parametrize("orientation", [0, 90, -90, 180, 270, 90.0])
 def test_right_angle_orientations_are_accepted(orientation):
-    body = parse_body(f"body: {{id: C, type: Core, children: {{0: {{id: H, type: ActiveHinge, orientation: {orientation}}}}}}}")
+    body = parse_body(
+        f"body: {{id: C, type: Core, children: {{0: {{id: H, type: ActiveHinge, orientation: {orientation}}}}}}}"
+    )
     assert body.module("H").orientation == int(orientation)
 
 
 def test_loop_of_bricks_around_the_core_collides_on_the_grid(tmp_path):
     # N -> E -> S -> W: the fourth brick of the loop comes back to the core's cell (0, 0).
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
@@ -376,7 +407,8 @@ def test_loop_of_bricks_around_the_core_collides_on_the_grid(tmp_path):
                       type: FixedBrick
                       children:
                         2: {id: B4, type: FixedBrick}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'B4'" in message
     assert "'Core'" in message
@@ -384,7 +416,9 @@ def test_loop_of_bricks_around_the_core_collides_on_the_grid(tmp_path):
 
 
 def test_two_chains_meeting_on_one_cell_names_both(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
@@ -399,20 +433,24 @@ def test_two_chains_meeting_on_one_cell_names_both(tmp_path):
               type: FixedBrick
               children:
                 3: {id: EastNorth, type: ActiveHinge}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'EastNorth'" in message and "'NorthEast'" in message
     assert "(1, 1)" in message
 
 
 def test_body_without_hinges(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             1: {id: B, type: FixedBrick}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "ActiveHinge" in message
 
@@ -449,13 +487,16 @@ def test_unknown_suite_name():
 
 
 def test_root_not_a_core(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Root
           type: FixedBrick
           children:
             1: {id: H, type: ActiveHinge}
-        """)
+        """,
+    )
     assert str(path) in message
     assert "'Root'" in message
     assert "field 'type'" in message
@@ -463,13 +504,16 @@ def test_root_not_a_core(tmp_path):
 
 
 def test_core_below_the_root(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             1: {id: Core2, type: CoreComponent}
-        """)
+        """,
+    )
     assert str(path) in message and "'Core2'" in message and "field 'type'" in message
 
 
@@ -481,13 +525,16 @@ def test_no_body_tree(text):
 
 
 def test_missing_id(tmp_path):
-    message, path = load_error(tmp_path, """
+    message, path = load_error(
+        tmp_path,
+        """
         body:
           id: Core
           type: Core
           children:
             2: {type: ActiveHinge}
-        """)
+        """,
+    )
     assert str(path) in message and "'Core'" in message and "field 'id'" in message
 
 

@@ -8,11 +8,6 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from robotctl.calibration.arena import load_arena, pose_path
-from robotctl.calibration.camera import CameraPose, Intrinsics
-from robotctl.core.errors import TrackingError
-from robotctl.host.cli import cli
-from robotctl.host.tracking.score_video import score_video
 from scene import (
     FLOOR,
     INTRINSICS,
@@ -24,6 +19,12 @@ from scene import (
     write_arena,
     write_video,
 )
+
+from robotctl.calibration.arena import load_arena, pose_path
+from robotctl.calibration.camera import CameraPose, Intrinsics
+from robotctl.core.errors import TrackingError
+from robotctl.host.cli import cli
+from robotctl.host.tracking.score_video import score_video
 
 DISTORTED = Intrinsics(INTRINSICS.matrix, np.array([-0.22, 0.06, 0.0008, -0.0005, 0.0]), INTRINSICS.image_size)
 
@@ -95,7 +96,9 @@ def test_the_tracker_uses_the_saved_pose_and_notices_a_moved_camera(tmp_path, wa
     moved = CameraPose.looking_at((0.45, -0.6, 2.4), (0.05, 0.0, 0.0))  # bumped 5 cm
     truth = truth_walk(1.0, 1.0)  # the check is on the first frames (the camera-solve window): 2 s are plenty
     bumped = write_video(tmp_path / "bumped.mp4", scene, truth, pose=moved)
-    with pytest.raises(TrackingError, match=r"the camera has moved since it was calibrated .*run `robotctl calibrate arena` again"):
+    with pytest.raises(
+        TrackingError, match=r"the camera has moved since it was calibrated .*run `robotctl calibrate arena` again"
+    ):
         score_video(bumped, 0.0, scene, start_s=1.0)
     (tmp_path / "other").mkdir()
     assert arena(tmp_path / "other").saved_camera is None  # no pose file beside it: solved per trial

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+
 from robotctl.calibration.camera import Intrinsics, load_intrinsics
 from robotctl.calibration.camera_views import views_from_camera
 from robotctl.calibration.charuco import (
@@ -18,10 +19,14 @@ from robotctl.calibration.charuco import (
     calibrate,
     load_board_spec,
 )
-from robotctl.host.tracking import synthetic
 from robotctl.host.cli import cli
+from robotctl.host.tracking import synthetic
 
-TRUE = Intrinsics(np.array([[1000.0, 0, 636.5], [0, 1000.0, 482.0], [0, 0, 1]]), np.array([-0.25, 0.08, 0.001, -0.0005, 0.0]), (1280, 960))
+TRUE = Intrinsics(
+    np.array([[1000.0, 0, 636.5], [0, 1000.0, 482.0], [0, 0, 1]]),
+    np.array([-0.25, 0.08, 0.001, -0.0005, 0.0]),
+    (1280, 960),
+)
 SPEC = BoardSpec()
 VIEWS = 14
 
@@ -94,7 +99,11 @@ def test_images_give_the_true_camera_and_camera_toml(tmp_path, spread):
     fields = tomllib.loads(out.read_text())
     assert fields["rms_px"] == pytest.approx(data["rms_px"], abs=1e-4)
     assert fields["views"] == VIEWS
-    assert fields["board_squares"] == [7, 5] and fields["board_square_m"] == 0.04 and fields["board_dictionary"] == "DICT_5X5_100"
+    assert (
+        fields["board_squares"] == [7, 5]
+        and fields["board_square_m"] == 0.04
+        and fields["board_dictionary"] == "DICT_5X5_100"
+    )
     assert fields["calibrated"][:2] == "20"
 
 
@@ -113,7 +122,9 @@ def test_a_video_is_sampled_without_its_near_duplicate_frames(tmp_path, spread):
 def test_a_video_as_the_live_camera_grabbed_by_interval(tmp_path, spread):
     video = write_held_video(tmp_path / "board.avi", spread[:10])
     out = tmp_path / "camera.toml"
-    result = run("--camera", video, "--interval", 0, "-o", out, "--json", stdin="")  # stdin closed: the interval goes on
+    result = run(
+        "--camera", video, "--interval", 0, "-o", out, "--json", stdin=""
+    )  # stdin closed: the interval goes on
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["views_used"] == 10
@@ -134,7 +145,9 @@ def test_live_views_are_grabbed_on_enter_until_q(spread):
         raise AssertionError("frames read after q")
 
     kept = []
-    views = views_from_camera(frames(), BoardDetector(SPEC), commands, progress=lambda view, outcome: kept.append(outcome))
+    views = views_from_camera(
+        frames(), BoardDetector(SPEC), commands, progress=lambda view, outcome: kept.append(outcome)
+    )
     assert kept == ["kept"] * 4
     assert [len(v.ids) for v in views.views] == [SPEC.corners] * 4
 
@@ -197,7 +210,10 @@ def test_a_view_with_too_few_corners_is_not_used_and_named():
     full = detector.detect(np.zeros((10, 10), np.uint8), "empty")
     assert len(full.ids) == 0
     views = [type(full)(f"v{i}", np.random.default_rng(i).uniform(0, 500, (4, 2)), np.arange(4)) for i in range(3)]
-    with pytest.raises(CalibrationError, match=r"only 0 usable view\(s\) among 4 views \(3 show the board; a usable view has at least 6"):
+    with pytest.raises(
+        CalibrationError,
+        match=r"only 0 usable view\(s\) among 4 views \(3 show the board; a usable view has at least 6",
+    ):
         calibrate([full, *views], (640, 480), SPEC)
 
 
@@ -209,14 +225,16 @@ def test_the_sources_must_be_one(tmp_path):
 
 def test_a_board_file_and_its_errors(tmp_path):
     good = tmp_path / "board.toml"
-    good.write_text('squares_x = 9\nsquares_y = 6\nsquare_m = 0.03\nmarker_m = 0.022\n')
+    good.write_text("squares_x = 9\nsquares_y = 6\nsquare_m = 0.03\nmarker_m = 0.022\n")
     assert load_board_spec(good) == BoardSpec(9, 6, 0.03, 0.022)
     bad = tmp_path / "bad.toml"
     bad.write_text("squares = [7, 5]\n")
     with pytest.raises(CalibrationError, match=r"bad.toml: unknown field 'squares'"):
         load_board_spec(bad)
     bad.write_text("square_m = 0.02\n")
-    with pytest.raises(CalibrationError, match=r"bad.toml: board marker_m: 0.03 must be smaller than square_m \(0.02\)"):
+    with pytest.raises(
+        CalibrationError, match=r"bad.toml: board marker_m: 0.03 must be smaller than square_m \(0.02\)"
+    ):
         load_board_spec(bad)
     with pytest.raises(CalibrationError, match="DICT_4X4_50 has 50"):
         BoardSpec(12, 10, dictionary="DICT_4X4_50")

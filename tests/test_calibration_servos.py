@@ -10,6 +10,8 @@ from dataclasses import replace
 
 import pytest
 from click.testing import CliRunner
+from support import CHIP_US, HINGES, LEFT, NEUTRAL, RIGHT, Cable, Wizard, start_robotd, stored, width_at
+
 from robotctl.calibration.hinges import hinge_places
 from robotctl.core.body import load_body
 from robotctl.core.contract import (
@@ -22,12 +24,13 @@ from robotctl.core.schema import dump
 from robotctl.host.cli import cli
 from robotctl.host.robots.link import connect
 from robotctl.host.robots.registry import load_registry
-from support import CHIP_US, HINGES, LEFT, NEUTRAL, RIGHT, Cable, Wizard, start_robotd, stored, width_at
 
 
 def set_calibration(robotd, tmp_path, offset: float = 7.0) -> bytes:
     """A previous calibration (every hinge `offset` us, limits 1000-2000 us); the robot's file's bytes."""
-    servos = {h: ServoCalibration(offset_us=offset, direction=1, safe_min_us=1000.0, safe_max_us=2000.0) for h in HINGES}
+    servos = {
+        h: ServoCalibration(offset_us=offset, direction=1, safe_min_us=1000.0, safe_max_us=2000.0) for h in HINGES
+    }
     (directory := tmp_path / "setup").mkdir(exist_ok=True)
     with connect(load_registry(robotd.registry(directory)).robot(None)) as link:
         link.send(SetCalibration(Calibration(servos=servos)))
@@ -59,7 +62,9 @@ def test_a_scripted_session_stores_the_calibration_and_drives_the_chip(robotd, t
 
     reply = stored(robotd, tmp_path)
     servos = reply.calibration.servos
-    assert servos["Leg00Joint"] == ServoCalibration(offset_us=32.0, direction=1, safe_min_us=-math.inf, safe_max_us=math.inf)
+    assert servos["Leg00Joint"] == ServoCalibration(
+        offset_us=32.0, direction=1, safe_min_us=-math.inf, safe_max_us=math.inf
+    )
     assert servos["Leg01Joint"].offset_us == -21.0 and servos["Leg01Joint"].direction == -1
     assert servos["Leg10Joint"] == ServoCalibration(offset_us=3.0, direction=1, safe_min_us=1506.0, safe_max_us=1557.0)
     assert all(servos[h].offset_us == 0.0 and servos[h].direction == 1 for h in HINGES[3:])
@@ -96,7 +101,9 @@ def test_hinge_redoes_one_and_keeps_the_others(robotd, tmp_path):
     assert wizard.finish() == 0, wizard.output
     after = stored(robotd, tmp_path).calibration.servos
     assert after["Leg10Joint"] == replace(before["Leg10Joint"], offset_us=27.0, direction=-1)  # limits kept
-    assert {h: c for h, c in after.items() if h != "Leg10Joint"} == {h: c for h, c in before.items() if h != "Leg10Joint"}
+    assert {h: c for h, c in after.items() if h != "Leg10Joint"} == {
+        h: c for h, c in before.items() if h != "Leg10Joint"
+    }
 
 
 @pytest.mark.parametrize("key", ["q", "\x03"], ids=["q", "ctrl-c"])
@@ -140,10 +147,16 @@ def test_a_lost_link_leaves_the_old_calibration_and_robotd_relaxes_the_servos(ro
     cable.cut()
     assert wizard.exit() == 1  # the heartbeat fails: the wizard stops waiting for a key by itself
     assert "calibration lost the link at Leg01Joint (hinge 2 of 8)" in wizard.output
-    assert "nothing was written: robot spider9-a keeps its previous calibration; robotd brings a held pose to neutral and relaxes it once 1 s pass" in wizard.output
+    assert (
+        "nothing was written: robot spider9-a keeps its previous calibration; robotd brings a held pose to neutral and relaxes it once 1 s pass"
+        in wizard.output
+    )
     assert (robotd.state_dir / "calibration.json").read_bytes() == old
     deadline = time.monotonic() + 30
-    while "pose hold: no set_pulse, neutral or heartbeat for 1 s: servos to neutral, then relaxed" not in robotd.log.read_text():
+    while (
+        "pose hold: no set_pulse, neutral or heartbeat for 1 s: servos to neutral, then relaxed"
+        not in robotd.log.read_text()
+    ):
         assert time.monotonic() < deadline, robotd.log.read_text()
         time.sleep(0.1)
     relaxed = time.monotonic()
@@ -162,7 +175,10 @@ def test_a_killed_robotd_leaves_the_old_calibration(robotd, tmp_path):
     robotd.process.kill()
     robotd.process.wait(timeout=15)
     assert wizard.exit() == 1
-    assert "calibration lost the link at Leg10Joint (hinge 3 of 8)" in wizard.output and "nothing was written" in wizard.output
+    assert (
+        "calibration lost the link at Leg10Joint (hinge 3 of 8)" in wizard.output
+        and "nothing was written" in wizard.output
+    )
     assert (robotd.state_dir / "calibration.json").read_bytes() == old
     robotd.process = start_robotd(robotd.state_dir / "robotd.toml", robotd.state_dir / "robotd-again.log")  # back up
     assert stored(robotd, tmp_path).calibration.servos["Leg01Joint"].offset_us == 7.0
@@ -172,7 +188,9 @@ def test_the_wizard_needs_a_terminal_and_a_hinge_of_the_body(tmp_path):
     registry = tmp_path / "robots.toml"
     registry.write_text('[robots.spider9-a]\nbody = "spider9"\nlink = "socket://127.0.0.1:9"\n')
     result = CliRunner().invoke(cli, ["calibrate", "servos", "--registry", str(registry), "--hinge", "Knee"])
-    assert result.exit_code == 2 and "'Knee' is not a hinge of this body (hinges: Leg00Joint, Leg01Joint" in result.output
+    assert (
+        result.exit_code == 2 and "'Knee' is not a hinge of this body (hinges: Leg00Joint, Leg01Joint" in result.output
+    )
     result = CliRunner().invoke(cli, ["calibrate", "servos", "--registry", str(registry)])
     assert result.exit_code == 1 and "is interactive: run it in a terminal" in result.output
 
@@ -184,14 +202,23 @@ def test_spider9_hinges_in_order_with_their_places():
     assert places[1].name == "Leg01Joint - pitch hinge (knee), 2nd on the limb at core slot 0 (back)"
     assert places[4].name == "Leg20Joint - yaw hinge (hip), 1st on the limb at core slot 2 (right)"
     assert places[6].name == "Leg30Joint - yaw hinge (hip), 1st on the limb at core slot 3 (left)"
-    assert places[0].positive == "swing the limb clockwise seen from above (toward the left)"  # axis down (orientation 90)
+    assert (
+        places[0].positive == "swing the limb clockwise seen from above (toward the left)"
+    )  # axis down (orientation 90)
     assert places[2].positive == "swing the limb clockwise seen from above (toward the right)"
     assert all(p.positive == "lift the limb" for p in places[1::2])
 
 
 def test_gecko7_hinges_in_order_with_their_places():
     places = hinge_places(load_body("gecko7"))
-    assert [p.id for p in places] == ["BodyJoint0", "BodyJoint1", "Leg10Joint", "Leg11Joint", "Leg00Joint", "Leg01Joint"]
+    assert [p.id for p in places] == [
+        "BodyJoint0",
+        "BodyJoint1",
+        "Leg10Joint",
+        "Leg11Joint",
+        "Leg00Joint",
+        "Leg01Joint",
+    ]
     assert [p.name for p in places] == [
         "BodyJoint0 - yaw hinge (spine), 1st on the spine at core slot 1 (front)",
         "BodyJoint1 - yaw hinge (spine), 2nd on the spine at core slot 1 (front)",

@@ -7,10 +7,21 @@ from xml.etree import ElementTree as ET
 import cv2
 import pytest
 from click.testing import CliRunner
+
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 
-TABLE_2 = {"spider9": 18, "spider13": 26, "spider17": 34, "gecko7": 13, "gecko12": 23, "gecko17": 33, "babyA": 16, "babyB": 22, "babyC": 32}
+TABLE_2 = {
+    "spider9": 18,
+    "spider13": 26,
+    "spider17": 34,
+    "gecko7": 13,
+    "gecko12": 23,
+    "gecko17": 33,
+    "babyA": 16,
+    "babyB": 22,
+    "babyC": 32,
+}
 
 
 def run(*args):
@@ -74,7 +85,12 @@ def test_controller_new_random_is_reproducible(tmp_path):
 def test_controller_new_with_weights_in_layout_order(tmp_path):
     out = tmp_path / "w.json"
     weights = ",".join(str(0.1 * k - 0.6) for k in range(13))
-    assert run("controller", "new", "gecko7", "--direction", 0, "--weights", weights, "--modules", "revolve2019", "-o", out).exit_code == 0
+    assert (
+        run(
+            "controller", "new", "gecko7", "--direction", 0, "--weights", weights, "--modules", "revolve2019", "-o", out
+        ).exit_code
+        == 0
+    )
     c = load_controller(out)
     assert c.weights[0] == pytest.approx(-0.6) and c.weights[12] == pytest.approx(0.6)
     assert c.amplitude_rad == pytest.approx(math.radians(45))
@@ -94,7 +110,11 @@ def test_controller_new_with_weights_in_layout_order(tmp_path):
 def test_controller_new_refuses_bad_input_and_writes_nothing(tmp_path, args, message):
     out = tmp_path / "c.json"
     result = CliRunner().invoke(cli, ["controller", "new", "spider9", "--direction", "0", *args, "-o", str(out)])
-    assert result.exit_code == 2 if "exactly one" in message or "seed" in message or "comma" in message else result.exit_code == 1
+    assert (
+        result.exit_code == 2
+        if "exactly one" in message or "seed" in message or "comma" in message
+        else result.exit_code == 1
+    )
     assert message in result.output
     assert not out.exists()
 
@@ -125,7 +145,9 @@ def test_sim_eval_json_and_video(tmp_path):
     controller = tmp_path / "c.json"
     run("controller", "new", "spider9", "--direction", 20, "--random", "--seed", 2, "-o", controller)
     video = tmp_path / "run.mp4"
-    result = CliRunner().invoke(cli, ["sim", "eval", "spider9", str(controller), "--duration", "2", "--json", "--video", str(video)])
+    result = CliRunner().invoke(
+        cli, ["sim", "eval", "spider9", str(controller), "--duration", "2", "--json", "--video", str(video)]
+    )
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert {"fitness", "speed_m_per_min", "deviation_deg", "trajectory"} <= set(data)

@@ -6,6 +6,7 @@ import errno
 import click
 import pytest
 from click.testing import CliRunner
+
 from robotctl.core.errors import RobotctlError, SimulationError
 from robotctl.host.cli import _Group, cli
 
@@ -22,12 +23,23 @@ def group_raising(exc: BaseException) -> click.Group:
     return top
 
 
-@pytest.mark.parametrize("exc, line", [
-    (SimulationError("part of the robot is 0.031 m below the floor at t = 12.340 s"),
-     "Error: part of the robot is 0.031 m below the floor at t = 12.340 s"),
-    (FileNotFoundError(errno.ENOENT, "No such file or directory", "/tmp/x/best.json"), "Error: /tmp/x/best.json: No such file or directory"),
-    (PermissionError(errno.EACCES, "Permission denied", "/etc/robots.toml"), "Error: /etc/robots.toml: Permission denied"),
-])
+@pytest.mark.parametrize(
+    "exc, line",
+    [
+        (
+            SimulationError("part of the robot is 0.031 m below the floor at t = 12.340 s"),
+            "Error: part of the robot is 0.031 m below the floor at t = 12.340 s",
+        ),
+        (
+            FileNotFoundError(errno.ENOENT, "No such file or directory", "/tmp/x/best.json"),
+            "Error: /tmp/x/best.json: No such file or directory",
+        ),
+        (
+            PermissionError(errno.EACCES, "Permission denied", "/etc/robots.toml"),
+            "Error: /etc/robots.toml: Permission denied",
+        ),
+    ],
+)
 def test_user_errors_are_one_line_and_exit_1(exc, line):
     result = CliRunner().invoke(group_raising(exc), ["go"])
     assert result.exit_code == 1

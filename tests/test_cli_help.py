@@ -3,6 +3,7 @@
 import click
 import pytest
 from click.testing import CliRunner
+
 from robotctl.host.cli import SECTIONS, cli
 
 
@@ -45,12 +46,15 @@ def test_the_robot_is_the_first_argument_of_every_command_on_a_robot(name):
     assert not any("--robot" in p.opts for p in command.params if isinstance(p, click.Option))
 
 
-@pytest.mark.parametrize("args", [
-    ["trial", "--direction", "0", "--duration", "0"],
-    ["score", "{video}", "--direction", "0", "--duration", "-1"],
-    ["sim", "eval", "spider9", "{controller}", "--duration", "0"],
-    ["learn", "spider9", "--direction", "0", "--learner", "bo", "--duration", "0"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["trial", "--direction", "0", "--duration", "0"],
+        ["score", "{video}", "--direction", "0", "--duration", "-1"],
+        ["sim", "eval", "spider9", "{controller}", "--duration", "0"],
+        ["learn", "spider9", "--direction", "0", "--learner", "bo", "--duration", "0"],
+    ],
+)
 def test_a_bad_duration_is_worded_the_same_by_every_command(tmp_path, args):
     video, controller = tmp_path / "v.mp4", tmp_path / "c.json"
     video.write_bytes(b"")

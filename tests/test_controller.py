@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import (
     Controller,
@@ -236,7 +237,11 @@ def test_coupling_index_out_of_range(good, pair):
 @pytest.mark.parametrize("pair", [[0], [0, 1, 2], [0, "1"], [0, 1.0], [True, 2], "0,1"])
 def test_coupling_not_a_pair_of_indices(good, pair):
     good["couplings"][0] = pair
-    refused(good, "'couplings[0]", "is not a list of 2 integers" if not isinstance(pair, list) or len(pair) != 2 else "is not an integer")
+    refused(
+        good,
+        "'couplings[0]",
+        "is not a list of 2 integers" if not isinstance(pair, list) or len(pair) != 2 else "is not an integer",
+    )
 
 
 def test_oscillator_output_out_of_order(good):
@@ -372,12 +377,15 @@ def test_dumps_does_not_share_state(controller):
     assert not math.isclose(controller.weights[0], 99.0)
 
 
-@pytest.mark.parametrize("where, key, field", [
-    (lambda d: d, "weigths", "'weigths'"),
-    (lambda d: d["body"], "fingerprnt", "'body.fingerprnt'"),
-    (lambda d: d["oscillators"][2], "axes", "'oscillators[2].axes'"),
-    (lambda d: d["output"], "amplitude", "'output.amplitude'"),
-])
+@pytest.mark.parametrize(
+    "where, key, field",
+    [
+        (lambda d: d, "weigths", "'weigths'"),
+        (lambda d: d["body"], "fingerprnt", "'body.fingerprnt'"),
+        (lambda d: d["oscillators"][2], "axes", "'oscillators[2].axes'"),
+        (lambda d: d["output"], "amplitude", "'output.amplitude'"),
+    ],
+)
 def test_an_unknown_key_is_refused_naming_where_it_is(good, where, key, field):
     where(good)[key] = 1
     message = refused(good, f"unknown field {field}")

@@ -7,6 +7,7 @@ from itertools import combinations
 
 import numpy as np
 import pytest
+
 from robotctl.core.cpg import INITIAL_X, INITIAL_Y, Cpg, cpg_matrix
 
 RATE_HZ = 50.0
@@ -25,7 +26,7 @@ def random_network(rng: np.random.Generator, n: int, p_couple: float = 0.5, max_
 
 def rk4_textbook(a: np.ndarray, s: np.ndarray, h: float) -> np.ndarray:
     """One classic RK4 step of s' = A s, written out stage by stage."""
-    f = lambda v: a @ v  # noqa: E731
+    f = lambda v: a @ v
     k1 = f(s)
     k2 = f(s + h / 2 * k1)
     k3 = f(s + h / 2 * k2)

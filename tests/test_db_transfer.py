@@ -8,6 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from click.testing import CliRunner
+
 from robotctl.core.errors import FileFormatError, StoreError
 from robotctl.host.cli import cli
 from robotctl.sim.learning.run import RunSpec, learn
@@ -48,10 +49,16 @@ def test_a_merged_run_resumes_on_the_fresh_database_to_the_result_of_one_never_m
     folder, full, _ = exported
     assert full["runs"] == 1 and full["evaluations"] == 4
     store = Store(tmp_path / "b.sqlite")
-    assert merge_runs(store, folder / "a.jsonl.gz") == {"runs_added": 1, "runs_present": 0, "evaluations_added": 4,
-                                                        "evaluations_present": 0}
+    assert merge_runs(store, folder / "a.jsonl.gz") == {
+        "runs_added": 1,
+        "runs_present": 0,
+        "evaluations_added": 4,
+        "evaluations_present": 0,
+    }
     store.close()
-    assert rows(tmp_path / "b.sqlite") == rows(folder / "a.sqlite") and rows(tmp_path / "b.sqlite", "runs") == rows(folder / "a.sqlite", "runs")
+    assert rows(tmp_path / "b.sqlite") == rows(folder / "a.sqlite") and rows(tmp_path / "b.sqlite", "runs") == rows(
+        folder / "a.sqlite", "runs"
+    )
     longer = RunSpec(**{**SPEC.__dict__, "evaluations": 8})
     resumed = run(tmp_path / "b.sqlite", longer)  # continues the moved run: 4 stored, 4 new
     never_moved = run(tmp_path / "c.sqlite", longer)
@@ -122,8 +129,10 @@ def test_a_conflicting_run_or_evaluation_is_refused_and_nothing_is_written(expor
 
     with gzip.open(folder / "a.jsonl.gz", "rt") as f:
         run_id = json.loads(f.readlines()[1])["run"]["id"]
-    for change, message in ((other_identity, f"run {run_id} is in {tmp_path / 'b.sqlite'} with another identity"),
-                            (other_fitness, f"evaluation 0 of run {run_id} differs from {tmp_path / 'b.sqlite'}'s in fitness")):
+    for change, message in (
+        (other_identity, f"run {run_id} is in {tmp_path / 'b.sqlite'} with another identity"),
+        (other_fitness, f"evaluation 0 of run {run_id} differs from {tmp_path / 'b.sqlite'}'s in fitness"),
+    ):
         _rewritten(folder / "a.jsonl.gz", tmp_path / "x.jsonl.gz", change)
         with pytest.raises(StoreError, match=message):
             merge_runs(store, tmp_path / "x.jsonl.gz")
@@ -152,17 +161,31 @@ def test_a_version_1_export_and_a_database_from_before_the_outcome_columns_gain_
     assert [r[:15] for r in rows(old)] == [r[:15] for r in rows(folder / "a.sqlite")]
     assert all(r[15:] == (None, None) for r in rows(old))
     _rewritten(folder / "a.jsonl.gz", tmp_path / "bad.jsonl.gz", lambda lines: lines[2]["evaluation"].pop("ahead"))
-    with pytest.raises(FileFormatError, match="line 3: an evaluation needs the columns .*; without ahead, with unknown -"):  # version 2 has them
+    with pytest.raises(
+        FileFormatError, match="line 3: an evaluation needs the columns .*; without ahead, with unknown -"
+    ):  # version 2 has them
         merge_runs(Store(tmp_path / "c.sqlite"), tmp_path / "bad.jsonl.gz")
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda path: path.write_bytes(b"not gzip"), "not a gzipped export of runs"),
-    (lambda path: _rewritten(path, path, lambda lines: lines[0].update(schema="other")), "line 1: expected a robotctl/runs header of version 1 to 2"),
-    (lambda path: _rewritten(path, path, lambda lines: lines[1]["run"].pop("identity")), "line 2: a run needs the columns"),
-    (lambda path: _rewritten(path, path, lambda lines: lines.insert(1, lines.pop(2))), "line 2: evaluation .* does not follow its run"),
-    (lambda path: _rewritten(path, path, lambda lines: lines.clear()), "empty"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda path: path.write_bytes(b"not gzip"), "not a gzipped export of runs"),
+        (
+            lambda path: _rewritten(path, path, lambda lines: lines[0].update(schema="other")),
+            "line 1: expected a robotctl/runs header of version 1 to 2",
+        ),
+        (
+            lambda path: _rewritten(path, path, lambda lines: lines[1]["run"].pop("identity")),
+            "line 2: a run needs the columns",
+        ),
+        (
+            lambda path: _rewritten(path, path, lambda lines: lines.insert(1, lines.pop(2))),
+            "line 2: evaluation .* does not follow its run",
+        ),
+        (lambda path: _rewritten(path, path, lambda lines: lines.clear()), "empty"),
+    ],
+)
 def test_a_broken_export_is_refused_naming_the_line(exported, tmp_path, damage, message):
     folder, _, _ = exported
     path = tmp_path / "x.jsonl.gz"
@@ -179,11 +202,15 @@ def test_the_commands_export_and_merge_and_name_a_missing_run(exported, tmp_path
     folder, _, _ = exported
     runner = CliRunner()
     out = tmp_path / "e.jsonl.gz"
-    result = runner.invoke(cli, ["db", "export", str(out), "--db", str(folder / "a.sqlite"), "--no-trajectories", "--json"])
+    result = runner.invoke(
+        cli, ["db", "export", str(out), "--db", str(folder / "a.sqlite"), "--no-trajectories", "--json"]
+    )
     assert result.exit_code == 0, result.output
     assert json.loads(result.output)["evaluations"] == 4
     result = runner.invoke(cli, ["db", "merge", str(out), "--db", str(tmp_path / "m.sqlite")])
-    assert result.exit_code == 0 and "1 runs added (0 already there), 4 evaluations added" in result.output, result.output
+    assert result.exit_code == 0 and "1 runs added (0 already there), 4 evaluations added" in result.output, (
+        result.output
+    )
     result = runner.invoke(cli, ["db", "export", str(out), "--db", str(folder / "a.sqlite"), "--run", "nosuchrun"])
     assert result.exit_code == 1 and "no run nosuchrun" in result.output and "Traceback" not in result.output
 

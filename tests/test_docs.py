@@ -77,7 +77,13 @@ def test_cli_reference_covers_every_command_in_a_stable_order():
     text = generator().render()
     headings = [line[3:] for line in text.splitlines() if line.startswith("## robotctl")]
     assert headings[0] == "robotctl"
-    for path in ("robotctl learn", "robotctl calibrate servos", "robotctl calibrate camera", "robotctl report trials", "robotctl sim eval"):
+    for path in (
+        "robotctl learn",
+        "robotctl calibrate servos",
+        "robotctl calibrate camera",
+        "robotctl report trials",
+        "robotctl sim eval",
+    ):
         assert path in headings
     assert len(headings) == len(set(headings))
     assert text == generator().render()  # deterministic
@@ -114,7 +120,9 @@ def test_the_generator_loads_neither_pybullet_nor_opencv():
 
 def test_readme_is_short():
     lines = README.read_text().splitlines()
-    assert len(lines) <= MAX_README_LINES, f"README.md has {len(lines)} lines; at most {MAX_README_LINES} (move reference material to docs/)"
+    assert len(lines) <= MAX_README_LINES, (
+        f"README.md has {len(lines)} lines; at most {MAX_README_LINES} (move reference material to docs/)"
+    )
 
 
 def test_readme_starts_with_the_two_commands():
@@ -139,7 +147,9 @@ def test_relative_links_lead_to_files_that_exist(path):
         file_part, _, anchor = target.partition("#")
         destination = (path.parent / file_part).resolve() if file_part else path
         if not destination.exists():
-            broken.append(f"{target} (no file {destination.relative_to(ROOT) if destination.is_relative_to(ROOT) else destination})")
+            broken.append(
+                f"{target} (no file {destination.relative_to(ROOT) if destination.is_relative_to(ROOT) else destination})"
+            )
         elif anchor and destination.suffix == ".md" and anchor not in anchors(destination):
             broken.append(f"{target} (no heading #{anchor} in {destination.relative_to(ROOT)})")
     assert not broken, f"{path.relative_to(ROOT)}: broken links: " + "; ".join(broken)
@@ -147,7 +157,17 @@ def test_relative_links_lead_to_files_that_exist(path):
 
 def test_the_docs_the_readme_promises_exist():
     text = README.read_text()
-    for name in ("conventions", "simulator", "learning", "learning-table", "robot", "protocol", "calibration", "trials",
-                 "file-formats", "cli"):
+    for name in (
+        "conventions",
+        "simulator",
+        "learning",
+        "learning-table",
+        "robot",
+        "protocol",
+        "calibration",
+        "trials",
+        "file-formats",
+        "cli",
+    ):
         assert (DOCS / f"{name}.md").is_file()
         assert f"(docs/{name}.md)" in text

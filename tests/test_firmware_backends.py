@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from gpiozero.pins.mock import MockPWMPin
+
 from robotctl.core.errors import ConfigError
 from robotctl.firmware.config import load_config
 from robotctl.firmware.servos import BACKENDS
@@ -33,28 +34,51 @@ def test_a_backend_name_nobody_knows_lists_the_ones_there_are(tmp_path):
     assert all(repr(name) in message for name in BACKENDS)
 
 
-@pytest.mark.parametrize("driver, fragment", [
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nadress = 0x41', "unknown field 'driver.adress': did you mean 'address'"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\npins = [1]', "unknown field 'driver.pins'"),
-    ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\nchannels = [0]', "unknown field 'driver.channels'"),
-    ('type = "fake"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nrecrod = "x.json"', "did you mean 'record'"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 16]', "[0, 1, 2, 3, 4, 5, 6, 16] is not a PCA9685 channel 0..15 per hinge"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 6]', "names an output twice"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nfrequency = 2000', "field 'driver.frequency': 2000 is not a frequency in the PCA9685's 24..1526 Hz"),
-    ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\ni2c_bus = "one"', "field 'driver.i2c_bus': 'one' is not a bus number"),
-    ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\npin_factory = "lgpio"', "field 'driver.pin_factory': 'lgpio' is not one of 'default', 'mock'"),
-])
+@pytest.mark.parametrize(
+    "driver, fragment",
+    [
+        (
+            'type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nadress = 0x41',
+            "unknown field 'driver.adress': did you mean 'address'",
+        ),
+        ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\npins = [1]', "unknown field 'driver.pins'"),
+        ('type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\nchannels = [0]', "unknown field 'driver.channels'"),
+        ('type = "fake"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nrecrod = "x.json"', "did you mean 'record'"),
+        (
+            'type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 16]',
+            "[0, 1, 2, 3, 4, 5, 6, 16] is not a PCA9685 channel 0..15 per hinge",
+        ),
+        ('type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 6]', "names an output twice"),
+        (
+            'type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\nfrequency = 2000',
+            "field 'driver.frequency': 2000 is not a frequency in the PCA9685's 24..1526 Hz",
+        ),
+        (
+            'type = "pca9685"\nchannels = [0, 1, 2, 3, 4, 5, 6, 7]\ni2c_bus = "one"',
+            "field 'driver.i2c_bus': 'one' is not a bus number",
+        ),
+        (
+            'type = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\npin_factory = "lgpio"',
+            "field 'driver.pin_factory': 'lgpio' is not one of 'default', 'mock'",
+        ),
+    ],
+)
 def test_each_backend_refuses_what_its_table_does_not_have(tmp_path, driver, fragment):
     with pytest.raises(ConfigError) as info:
         config_with(tmp_path, "[driver]\n" + driver)
-    assert "robotd.toml: " in str(info.value) and "driver" in str(info.value) and fragment in str(info.value), str(info.value)
+    assert "robotd.toml: " in str(info.value) and "driver" in str(info.value) and fragment in str(info.value), str(
+        info.value
+    )
 
 
 def test_servo_mappings_must_lie_within_what_the_backend_produces(tmp_path):
     path = tmp_path / "robotd.toml"
     gpio = '[driver]\ntype = "gpio"\npins = [1, 2, 3, 4, 5, 6, 7, 8]\n'
     path.write_text(EXAMPLE.replace(DRIVER, gpio).replace("min_us = 900.0", "min_us = 400.0"))
-    with pytest.raises(ConfigError, match=r"field 'servo': min_us 400 .. max_us 2160 is not within what the servo backend produces \(500 .. 2500 us\)"):
+    with pytest.raises(
+        ConfigError,
+        match=r"field 'servo': min_us 400 .. max_us 2160 is not within what the servo backend produces \(500 .. 2500 us\)",
+    ):
         load_config(path)
 
 
@@ -88,7 +112,9 @@ def test_the_fake_records_its_pulses_when_closed(tmp_path):
 
 
 def test_the_gpio_backend_on_mock_pins_from_the_config(tmp_path):
-    config = config_with(tmp_path, '[driver]\ntype = "gpio"\npins = [5, 6, 12, 13, 16, 19, 20, 21]\npin_factory = "mock"')
+    config = config_with(
+        tmp_path, '[driver]\ntype = "gpio"\npins = [5, 6, 12, 13, 16, 19, 20, 21]\npin_factory = "mock"'
+    )
     bank = config.servo_bank()
     try:
         assert isinstance(bank, GpioServos) and isinstance(bank.servos[0].pwm_device.pin, MockPWMPin)
@@ -101,7 +127,9 @@ def test_the_gpio_backend_on_mock_pins_from_the_config(tmp_path):
 
 def test_backends_refuse_a_pulse_they_cannot_produce_instead_of_clamping_it():
     servos = Pca9685Servos(FakeI2C(FakePCA9685()), channels=[0, 1])
-    with pytest.raises(ValueError, match=r"pulse 25000.0 us is outside what the PCA9685 produces at 50.0288 Hz \(0 to 19988 us\)"):
+    with pytest.raises(
+        ValueError, match=r"pulse 25000.0 us is outside what the PCA9685 produces at 50.0288 Hz \(0 to 19988 us\)"
+    ):
         servos.write([1500.0, 25000.0])
     from gpiozero.pins.mock import MockFactory
 

@@ -4,6 +4,7 @@ with the field named."""
 from pathlib import Path
 
 import pytest
+
 from robotctl.firmware.config import ConfigError, load_config
 from robotctl.firmware.realtime import RealtimeConfig
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
@@ -40,17 +41,20 @@ def write(tmp_path, text: str) -> Path:
 GOOD = EXAMPLE.read_text()
 
 
-@pytest.mark.parametrize("change, message", [
-    (('body = "spider9"', 'body = "spider99"'), "body"),
-    (('type = "pca9685"', 'type = "servoblaster"'), "driver.type"),
-    (("channels = [0, 1, 2, 3, 4, 5, 6, 7]", "channels = [0, 1, 2]"), "3 given, but body spider9 has 8 hinges"),
-    (("[servo.Leg01Joint]", "[servo.Leg99Joint]"), "no hinge named Leg99Joint"),
-    (("neutral_us = 1510.0", "neutral_us = 3000.0"), "servo.Leg01Joint"),
-    (("degrees_per_us = 0.096", 'degrees_per_us = "fast"'), "servo.degrees_per_us"),
-    (('name = "spider9-a"', ""), "field 'name' is missing"),
-    (('modules = "v1"', 'modules = "v9"'), "modules"),
-    (("baud = 115200", "baud = 115200\nstray = 1\n[bad"), "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (('body = "spider9"', 'body = "spider99"'), "body"),
+        (('type = "pca9685"', 'type = "servoblaster"'), "driver.type"),
+        (("channels = [0, 1, 2, 3, 4, 5, 6, 7]", "channels = [0, 1, 2]"), "3 given, but body spider9 has 8 hinges"),
+        (("[servo.Leg01Joint]", "[servo.Leg99Joint]"), "no hinge named Leg99Joint"),
+        (("neutral_us = 1510.0", "neutral_us = 3000.0"), "servo.Leg01Joint"),
+        (("degrees_per_us = 0.096", 'degrees_per_us = "fast"'), "servo.degrees_per_us"),
+        (('name = "spider9-a"', ""), "field 'name' is missing"),
+        (('modules = "v1"', 'modules = "v9"'), "modules"),
+        (("baud = 115200", "baud = 115200\nstray = 1\n[bad"), "not valid TOML"),
+    ],
+)
 def test_bad_configurations_name_the_field(tmp_path, change, message):
     text = GOOD.replace(*change)
     assert text != GOOD
@@ -75,11 +79,15 @@ def test_the_fake_driver_needs_no_hardware(tmp_path):
 
 def test_a_missing_or_short_token_file_is_an_error_naming_its_key(tmp_path):
     text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "missing.token"}"')
-    with pytest.raises(ConfigError, match=r"robotd\.toml: field 'link\.token_file': .*missing\.token: No such file or directory"):
+    with pytest.raises(
+        ConfigError, match=r"robotd\.toml: field 'link\.token_file': .*missing\.token: No such file or directory"
+    ):
         load_config(write(tmp_path, text)).link_token()
     (tmp_path / "short.token").write_text("too short")
     text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "short.token"}"')
-    with pytest.raises(ConfigError, match=r"field 'link\.token_file': .*short\.token: the token must be at least 16 bytes"):
+    with pytest.raises(
+        ConfigError, match=r"field 'link\.token_file': .*short\.token: the token must be at least 16 bytes"
+    ):
         load_config(write(tmp_path, text)).link_token()
     (tmp_path / "good.token").write_text("a-shared-secret-of-the-lab-1234\n")
     text = GOOD.replace('token_file = "/etc/robotd.token"', f'token_file = "{tmp_path / "good.token"}"')
@@ -97,22 +105,42 @@ def test_the_realtime_table_defaults_and_values(tmp_path):
     assert load_config(EXAMPLE).realtime == RealtimeConfig(priority=50, cpu=None, lock_memory=True, pause_gc=True)
     without = GOOD[: GOOD.index("[realtime]")]
     assert load_config(write(tmp_path, without)).realtime == RealtimeConfig()
-    with pytest.raises(ConfigError, match=r"robotd\.toml: field 'realtime': 1 is not a table of priority, cpu, lock_memory, pause_gc"):
-        load_config(write(tmp_path, 'realtime = 1\n' + without))
-    text = GOOD.replace("priority = 50", "priority = 0").replace("# cpu = 3", "cpu = 3").replace("pause_gc = true", "pause_gc = false")
-    assert load_config(write(tmp_path, text)).realtime == RealtimeConfig(priority=0, cpu=3, lock_memory=True, pause_gc=False)
+    with pytest.raises(
+        ConfigError, match=r"robotd\.toml: field 'realtime': 1 is not a table of priority, cpu, lock_memory, pause_gc"
+    ):
+        load_config(write(tmp_path, "realtime = 1\n" + without))
+    text = (
+        GOOD.replace("priority = 50", "priority = 0")
+        .replace("# cpu = 3", "cpu = 3")
+        .replace("pause_gc = true", "pause_gc = false")
+    )
+    assert load_config(write(tmp_path, text)).realtime == RealtimeConfig(
+        priority=0, cpu=3, lock_memory=True, pause_gc=False
+    )
 
 
-@pytest.mark.parametrize("change, message", [
-    (("priority = 50", "priorty = 50"), r"robotd\.toml: unknown field 'realtime\.priorty': did you mean 'priority'"),
-    (("priority = 50", 'priority = "high"'), r"robotd\.toml: field 'realtime\.priority': 'high' is not a SCHED_FIFO priority within 0 \(off\) \.\. 99"),
-    (("priority = 50", "priority = 100"), r"field 'realtime\.priority': 100 is not a SCHED_FIFO priority within 0 \(off\) \.\. 99"),
-    (("priority = 50", "priority = true"), r"field 'realtime\.priority': True is not a SCHED_FIFO priority"),
-    (("# cpu = 3", "cpu = -1"), r"field 'realtime\.cpu': -1 is not a cpu number"),
-    (("# cpu = 3", "cpu = 1.5"), r"field 'realtime\.cpu': 1\.5 is not a cpu number"),
-    (("lock_memory = true", "lock_memory = 1"), r"field 'realtime\.lock_memory': 1 is not true or false"),
-    (("pause_gc = true", 'pause_gc = "yes"'), r"field 'realtime\.pause_gc': 'yes' is not true or false"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            ("priority = 50", "priorty = 50"),
+            r"robotd\.toml: unknown field 'realtime\.priorty': did you mean 'priority'",
+        ),
+        (
+            ("priority = 50", 'priority = "high"'),
+            r"robotd\.toml: field 'realtime\.priority': 'high' is not a SCHED_FIFO priority within 0 \(off\) \.\. 99",
+        ),
+        (
+            ("priority = 50", "priority = 100"),
+            r"field 'realtime\.priority': 100 is not a SCHED_FIFO priority within 0 \(off\) \.\. 99",
+        ),
+        (("priority = 50", "priority = true"), r"field 'realtime\.priority': True is not a SCHED_FIFO priority"),
+        (("# cpu = 3", "cpu = -1"), r"field 'realtime\.cpu': -1 is not a cpu number"),
+        (("# cpu = 3", "cpu = 1.5"), r"field 'realtime\.cpu': 1\.5 is not a cpu number"),
+        (("lock_memory = true", "lock_memory = 1"), r"field 'realtime\.lock_memory': 1 is not true or false"),
+        (("pause_gc = true", 'pause_gc = "yes"'), r"field 'realtime\.pause_gc': 'yes' is not true or false"),
+    ],
+)
 def test_a_bad_realtime_table_names_the_field(tmp_path, change, message):
     text = GOOD.replace(*change)
     assert text != GOOD

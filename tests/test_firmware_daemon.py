@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from support import TOKEN, controller_bytes, free_port, link, random_controller, robotd_config, start_robotd
+
 from robotctl.core.body import load_body
 from robotctl.core.contract import Auth, GetStatus, Hello, Log, Request, Start, Upload
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
@@ -27,7 +29,6 @@ from robotctl.firmware.robot import Robot
 from robotctl.firmware.server import tcp_server
 from robotctl.host.cli import cli
 from robotctl.host.robots.link import Link, RobotRefused
-from support import TOKEN, controller_bytes, free_port, link, random_controller, robotd_config, start_robotd
 
 
 def next_reply(host: Link) -> dict:
@@ -71,8 +72,15 @@ def test_a_full_cycle_over_tcp_and_a_clean_sigterm(robotd):
     data = controller_bytes()
     for index in range(0, 3):
         piece = data[index * len(data) // 3 : (index + 1) * len(data) // 3]
-        reply = host.send(Upload(name="m20", sha256=hashlib.sha256(data).hexdigest(), index=index,
-                                 data=base64.b64encode(piece).decode(), last=index == 2))
+        reply = host.send(
+            Upload(
+                name="m20",
+                sha256=hashlib.sha256(data).hexdigest(),
+                index=index,
+                data=base64.b64encode(piece).decode(),
+                last=index == 2,
+            )
+        )
     assert reply.stored == "m20"
     started = host.send(Start(direction=-20, duration=1.0))
     assert host.send(GetStatus()).running is True
@@ -119,13 +127,23 @@ def test_the_serial_link_over_a_pty(robotd):
 
 def test_a_serial_device_that_cannot_be_opened_is_a_clear_error(tmp_path):
     config = robotd_config(tmp_path, serial="/dev/ttyNOPE9", token=None)
-    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2 and "/dev/ttyNOPE9" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_an_open_tcp_interface_needs_a_token_file(tmp_path):
     config = robotd_config(tmp_path, tcp_port=free_port(), token=None, interface="0.0.0.0")
-    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2 and "not loopback" in result.stderr and "token_file" in result.stderr
 
 
@@ -149,8 +167,16 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path, qu
         with link(f"socket://127.0.0.1:{port}") as host:
             host.authenticate(TOKEN.encode())
             pieces = [data[i : i + 64] for i in range(0, len(data), 64)]
-            requests = [{"name": "c", "sha256": hashlib.sha256(data).hexdigest(), "index": index,
-                         "data": base64.b64encode(piece).decode(), "last": index == len(pieces) - 1} for index, piece in enumerate(pieces)]
+            requests = [
+                {
+                    "name": "c",
+                    "sha256": hashlib.sha256(data).hexdigest(),
+                    "index": index,
+                    "data": base64.b64encode(piece).decode(),
+                    "last": index == len(pieces) - 1,
+                }
+                for index, piece in enumerate(pieces)
+            ]
             if attempt == 0:  # the first version must be stored whole: every reply is awaited
                 replies = [host.send(Upload(**request)) for request in requests]
                 assert replies[-1].stored == "c"
@@ -159,19 +185,26 @@ def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path, qu
                 for request in requests[:kill_after]:
                     host.line.write(encode(REQUEST, {"id": request["index"], "cmd": "upload", **request}))
                 if kill_after > len(pieces):
-                    time.sleep(rng.uniform(0.0, 0.05))  # the last chunk is in: validation and the atomic write are under way
+                    time.sleep(
+                        rng.uniform(0.0, 0.05)
+                    )  # the last chunk is in: validation and the atomic write are under way
             process.kill()
             process.wait()
         content = stored.read_bytes()
         parse_controller(content.decode(), str(stored))  # whole and valid
         assert content in versions.values()
-        assert [p.name for p in stored.parent.iterdir() if p.name.startswith(".")] in ([], [p.name for p in stored.parent.glob(".*.tmp")])
+        assert [p.name for p in stored.parent.iterdir() if p.name.startswith(".")] in (
+            [],
+            [p.name for p in stored.parent.glob(".*.tmp")],
+        )
 
 
 def daemon_config(tmp_path, **replace) -> Path:
     """The example robotd.toml on the fake chip, state in tmp_path, loopback TCP without a token."""
     text = (Path(__file__).resolve().parent.parent / "examples" / "robotd-spider9.toml").read_text()
-    text = text.replace('type = "pca9685"', 'type = "fake"').replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"')
+    text = text.replace('type = "pca9685"', 'type = "fake"').replace(
+        'state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"'
+    )
     text = text.replace("[status]", '[status]\npin_factory = "mock"', 1).replace('"0.0.0.0"', '"127.0.0.1"')
     text = text.replace('token_file = "/etc/robotd.token"\n', "")
     for old, new in replace.items():
@@ -181,37 +214,68 @@ def daemon_config(tmp_path, **replace) -> Path:
     return path
 
 
-@pytest.mark.parametrize("replace, line", [
-    ({'serial = "/dev/ttyGS0"': 'serial = "/dev/no-such-tty"'}, r"robotd\.toml: field 'link\.serial': cannot open /dev/no-such-tty: "),
-    ({"tcp_port = 7531": "tcp_port = PORT"}, r"robotd\.toml: field 'link\.tcp_port': cannot open 127\.0\.0\.1:\d+: Address already in use"),
-    ({'tcp_interface = "127.0.0.1"': 'tcp_interface = "127.0.0.1"\ntoken_file = "/no/such.token"'},
-     r"robotd\.toml: field 'link\.token_file': /no/such\.token: No such file or directory"),
-])
+@pytest.mark.parametrize(
+    "replace, line",
+    [
+        (
+            {'serial = "/dev/ttyGS0"': 'serial = "/dev/no-such-tty"'},
+            r"robotd\.toml: field 'link\.serial': cannot open /dev/no-such-tty: ",
+        ),
+        (
+            {"tcp_port = 7531": "tcp_port = PORT"},
+            r"robotd\.toml: field 'link\.tcp_port': cannot open 127\.0\.0\.1:\d+: Address already in use",
+        ),
+        (
+            {'tcp_interface = "127.0.0.1"': 'tcp_interface = "127.0.0.1"\ntoken_file = "/no/such.token"'},
+            r"robotd\.toml: field 'link\.token_file': /no/such\.token: No such file or directory",
+        ),
+    ],
+)
 def test_a_link_that_cannot_be_opened_is_one_line_naming_its_key(tmp_path, replace, line):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         replace = {k: v.replace("PORT", str(taken.getsockname()[1])) for k, v in replace.items()}
         config = daemon_config(tmp_path, **replace)
-        result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
-                                capture_output=True, text=True, timeout=60)
+        result = subprocess.run(
+            [sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr, result.stderr
     assert re.match(r"robotd: " + str(tmp_path) + "/" + line, result.stderr), result.stderr
 
 
-@pytest.mark.parametrize("replace, key", [
-    ({'type = "fake"': 'type = "gpio"', "i2c_bus = 1 ": "# i2c_bus = 1 ", "address = 0x40\n": "",
-      "channels = [0, 1, 2, 3, 4, 5, 6, 7]": "pins = [5, 6, 12, 13, 16, 19, 20, 21]", '[status]\npin_factory = "mock"': "[status]"}, "driver"),
-    ({'[status]\npin_factory = "mock"': "[status]"}, "status"),  # the example's led_pin and button_pin
-])
+@pytest.mark.parametrize(
+    "replace, key",
+    [
+        (
+            {
+                'type = "fake"': 'type = "gpio"',
+                "i2c_bus = 1 ": "# i2c_bus = 1 ",
+                "address = 0x40\n": "",
+                "channels = [0, 1, 2, 3, 4, 5, 6, 7]": "pins = [5, 6, 12, 13, 16, 19, 20, 21]",
+                '[status]\npin_factory = "mock"': "[status]",
+            },
+            "driver",
+        ),
+        ({'[status]\npin_factory = "mock"': "[status]"}, "status"),  # the example's led_pin and button_pin
+    ],
+)
 def test_gpio_on_a_machine_without_gpio_is_one_line_naming_the_fix(tmp_path, replace, key):
     """This machine has no GPIO, like a lab machine: gpiozero finds no pin factory. robotd says so in one line
     (no traceback, none of gpiozero's fallback warnings) and names the fix."""
     config = daemon_config(tmp_path, **replace)
     env = {k: v for k, v in os.environ.items() if k != "GPIOZERO_PIN_FACTORY"}
-    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
-                            capture_output=True, text=True, timeout=60, env=env)
+    result = subprocess.run(
+        [sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr, result.stderr
     assert result.stderr.startswith(f"robotd: {config}: field '{key}': this machine has no GPIO"), result.stderr
@@ -219,8 +283,12 @@ def test_gpio_on_a_machine_without_gpio_is_one_line_naming_the_fix(tmp_path, rep
 
 
 def test_a_missing_configuration_names_the_option_that_gives_it(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(tmp_path / "robotd.toml")],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "robotctl.firmware.daemon", "--config", str(tmp_path / "robotd.toml")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
     assert f"{tmp_path}/robotd.toml: no such file" in result.stderr and "--config FILE" in result.stderr
 
@@ -254,13 +322,20 @@ def test_robotd_starts_with_a_broken_calibration_and_status_says_how_to_fix_it(t
     port, state = free_port(), tmp_path / "robot"
     config = robotd_config(state, tcp_port=port, token=None)
     hinges = [h.id for h in load_body("spider9").hinges]
-    (state / "calibration.json").write_text(json.dumps({"servos": {h: {"offset_us": "12", "direction": 1} for h in hinges}}))
+    (state / "calibration.json").write_text(
+        json.dumps({"servos": {h: {"offset_us": "12", "direction": 1} for h in hinges}})
+    )
     process = start_robotd(config, state / "robotd.log")  # asserts the ready line
     try:
-        (tmp_path / "robots.toml").write_text(f'[robots.spider9-a]\nbody = "spider9"\nlink = "socket://127.0.0.1:{port}"\n')
+        (tmp_path / "robots.toml").write_text(
+            f'[robots.spider9-a]\nbody = "spider9"\nlink = "socket://127.0.0.1:{port}"\n'
+        )
         result = CliRunner().invoke(cli, ["status", "--registry", str(tmp_path / "robots.toml")])
         assert result.exit_code == 0, result.output
-        assert "calibration BROKEN, trials refused" in result.output and "offset_us': '12' is not a finite number" in result.output
+        assert (
+            "calibration BROKEN, trials refused" in result.output
+            and "offset_us': '12' is not a finite number" in result.output
+        )
         assert "robotctl calibrate servos spider9-a" in result.output
         assert process.poll() is None
     finally:

@@ -12,6 +12,8 @@ import struct
 import threading
 import zlib
 
+from support import HINGE, TOKEN, VALID, controller_bytes, link, request_fields, wait_until
+
 from robotctl.core.contract import (
     COMMANDS,
     Calibration,
@@ -33,19 +35,63 @@ from robotctl.core.protocol import (
     encode,
 )
 from robotctl.core.pulses import ServoCalibration
-from support import HINGE, TOKEN, VALID, controller_bytes, link, request_fields, wait_until
 
 # Values each field kind refuses (as JSON text: NaN, Infinity and oversized numbers cannot be written by
 # json.dumps), so that a request with one of them is never carried out: the fuzz must not move a servo.
-BAD_NUMBERS = ["NaN", "Infinity", "-Infinity", "1e999", "-1e999", '"12"', "true", "null", "[1]", '{"a": 1}', "[" * 40 + "]" * 40,
-               "1" + "0" * 40, "7" * 5000, "1e6", "-181", '"\\u00e9"']
-BAD_STRINGS = ["3", '""', '"\\u00e9\\u4e2d"', '"\\ud800"', '"../etc/passwd"', '"' + "a" * 65 + '"', "[]", "true", "1e999",
-               '{"servos": 1}', '"' + "x" * 300 + '"', "[" * 2000 + "]" * 2000]
+BAD_NUMBERS = [
+    "NaN",
+    "Infinity",
+    "-Infinity",
+    "1e999",
+    "-1e999",
+    '"12"',
+    "true",
+    "null",
+    "[1]",
+    '{"a": 1}',
+    "[" * 40 + "]" * 40,
+    "1" + "0" * 40,
+    "7" * 5000,
+    "1e6",
+    "-181",
+    '"\\u00e9"',
+]
+BAD_STRINGS = [
+    "3",
+    '""',
+    '"\\u00e9\\u4e2d"',
+    '"\\ud800"',
+    '"../etc/passwd"',
+    '"' + "a" * 65 + '"',
+    "[]",
+    "true",
+    "1e999",
+    '{"servos": 1}',
+    '"' + "x" * 300 + '"',
+    "[" * 2000 + "]" * 2000,
+]
 BAD_FLAGS = ["1", '"true"', "[]", "NaN", "0", '"\\u00e9"']
-BAD_OBJECTS = ["[]", '"x"', "NaN", "{}", '{"servos": []}', '{"servos": {"%s": {"offset_us": "abc"}}}' % HINGE,
-               '{"servos": {"%s": {"offset_us": NaN}}}' % HINGE, '{"servos": {"%s": {"offset_us": 1e999}}}' % HINGE,
-               '{"servos": {"%s": {"offsett_us": 1}}}' % HINGE, '{"servos": {"Nope": {}}}', '{"servoz": {}}']
-BAD_HMACS = ['"' + "\u00e9" * 64 + '"', '"' + "0" * 63 + '"', "64", "null", '"' + "G" * 64 + '"', '"\\ud800' + "0" * 63 + '"']
+BAD_OBJECTS = [
+    "[]",
+    '"x"',
+    "NaN",
+    "{}",
+    '{"servos": []}',
+    '{"servos": {"%s": {"offset_us": "abc"}}}' % HINGE,
+    '{"servos": {"%s": {"offset_us": NaN}}}' % HINGE,
+    '{"servos": {"%s": {"offset_us": 1e999}}}' % HINGE,
+    '{"servos": {"%s": {"offsett_us": 1}}}' % HINGE,
+    '{"servos": {"Nope": {}}}',
+    '{"servoz": {}}',
+]
+BAD_HMACS = [
+    '"' + "\u00e9" * 64 + '"',
+    '"' + "0" * 63 + '"',
+    "64",
+    "null",
+    '"' + "G" * 64 + '"',
+    '"\\ud800' + "0" * 63 + '"',
+]
 BAD_IDS = ['"' + "i" * 100 + '"', "[1]", '{"a": 1}', "1e999", "true", str(2**60), "NaN"]
 
 
@@ -89,7 +135,9 @@ def fuzz(rng: random.Random, serial: bool) -> bytes:
         return ill_typed(rng, serial)
     if choice < 0.65:
         return bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 64)))
-    good = bytearray(encode(REQUEST, {"id": rng.randrange(100), "cmd": rng.choice(["status", "hello", "list", "get_calibration"])}))
+    good = bytearray(
+        encode(REQUEST, {"id": rng.randrange(100), "cmd": rng.choice(["status", "hello", "list", "get_calibration"])})
+    )
     if choice < 0.8:
         for _ in range(rng.randint(1, 4)):
             good[rng.randrange(len(good))] = rng.getrandbits(8)
@@ -126,31 +174,45 @@ class Replies:
 
 
 def stored_files(state_dir) -> dict[str, bytes]:
-    return {str(p.relative_to(state_dir)): p.read_bytes() for p in sorted(state_dir.rglob("*"))
-            if p.is_file() and p.name not in ("robotd.log", "pulses.json")}
+    return {
+        str(p.relative_to(state_dir)): p.read_bytes()
+        for p in sorted(state_dir.rglob("*"))
+        if p.is_file() and p.name not in ("robotd.log", "pulses.json")
+    }
 
 
 def test_more_than_ten_thousand_fuzzed_frames_over_both_links(robotd):
     with link(robotd.tcp_url) as host:
         host.authenticate(TOKEN.encode())
         data = controller_bytes(direction=40.0)  # a stored controller the fuzz must leave alone (and must not start)
-        host.send(Upload(name="plus40", sha256=hashlib.sha256(data).hexdigest(), index=0, data=base64.b64encode(data).decode(),
-                         last=True))
+        host.send(
+            Upload(
+                name="plus40",
+                sha256=hashlib.sha256(data).hexdigest(),
+                index=0,
+                data=base64.b64encode(data).decode(),
+                last=True,
+            )
+        )
         servos = {h: ServoCalibration(offset_us=4.0) for h in host.send(GetCalibration()).mappings}
         host.send(SetCalibration(Calibration(servos=servos)))
     before = stored_files(robotd.state_dir)
     rng = random.Random(12)
     sent = 0
-    for name, url, count, authenticate in [("tcp, not authenticated", robotd.tcp_url, 3000, False),
-                                           ("tcp, authenticated", robotd.tcp_url, 4000, True),
-                                           ("serial", robotd.serial_url, 4000, False)]:
+    for name, url, count, authenticate in [
+        ("tcp, not authenticated", robotd.tcp_url, 3000, False),
+        ("tcp, authenticated", robotd.tcp_url, 4000, True),
+        ("serial", robotd.serial_url, 4000, False),
+    ]:
         with link(url) as host:
             if authenticate:
                 host.authenticate(TOKEN.encode())
             replies = Replies(host.line)
             for k in range(count):
                 host.line.write(fuzz(rng, serial=url == robotd.serial_url))
-                if k % 500 == 499:  # answered, at the latest once the line is idle and a partial frame before it is given up
+                if (
+                    k % 500 == 499
+                ):  # answered, at the latest once the line is idle and a partial frame before it is given up
                     host.line.write(encode(REQUEST, {"id": f"mark{k}", "cmd": "status"}))
                     assert replies.wait_for(f"mark{k}"), f"{name}: no answer after {k + 1} fuzz frames"
             sent += count

@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 import pytest
+from support import FakeClock
+
 from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set
@@ -16,7 +18,6 @@ from robotctl.core.topology import topology
 from robotctl.firmware.loop import ControlLoop
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
-from support import FakeClock
 
 RANGE = load_module_set().hinge.range_rad  # the firmware's joint range comes from the module spec
 TOPO = topology(load_body("gecko7"))
@@ -70,7 +71,9 @@ def test_the_ramp_in_ends_in_a_rest_at_the_first_targets_before_tick_0():
     during = [(t, c, w) for t, c, w in chip.history if rest_end - REST_S + 0.01 < t < rest_end - 0.01]
     assert during == []  # nothing moved during the rest
     before = {c: w for t, c, w in chip.history if t < rest_end - REST_S}
-    assert np.allclose([before[c] for c in range(6)], log.pulses[0], atol=1e6 / chip.frequency / 4096)  # held at tick 0's
+    assert np.allclose(
+        [before[c] for c in range(6)], log.pulses[0], atol=1e6 / chip.frequency / 4096
+    )  # held at tick 0's
 
 
 def test_a_stop_during_the_rest_ends_the_run_before_tick_0():

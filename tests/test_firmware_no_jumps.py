@@ -9,10 +9,11 @@ import signal
 import time
 
 import pytest
+from support import TOKEN, controller_bytes, link, upload, wait_until
+
 from robotctl.core.contract import SetPulse
 from robotctl.core.pulses import ServoCalibration
 from robotctl.firmware.config import load_config
-from support import TOKEN, controller_bytes, link, upload, wait_until
 
 RAMP = 1.0  # rad/s: robotd's ramp speed
 SPIDER9_US_PER_RAD = 57.29578 / 0.096  # examples/robotd-spider9.toml's servos
@@ -26,7 +27,7 @@ def fastest(history: list, since: float = 0.0, window_s: float = 0.25) -> float:
     for channel in {c for _, c, _ in history}:
         writes = [(t, w) for t, c, w in history if c == channel and t >= since]
         for i, (t0, w0) in enumerate(writes):
-            for t1, w1 in writes[i + 1:]:
+            for t1, w1 in writes[i + 1 :]:
                 if t1 - t0 > window_s:
                     break
                 if w0 and w1:

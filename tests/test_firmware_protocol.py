@@ -5,6 +5,7 @@ import struct
 import zlib
 
 import pytest
+
 from robotctl.core.protocol import (
     MAGIC,
     MAX_PAYLOAD,
@@ -85,14 +86,17 @@ def test_truncated_frame_waits_for_the_rest():
     assert list(decoder.feed(data[50:])) == [Frame(REQUEST, {"id": 4, "pad": "y" * 100})]
 
 
-@pytest.mark.parametrize("version, kind, payload, reason", [
-    (2, REQUEST, b"{}", "version 2"),
-    (1, 9, b"{}", "kind 9"),
-    (1, REQUEST, b"[1, 2]", "not a JSON object"),
-    (1, REQUEST, b"\xff\xfe", "not UTF-8"),
-    (1, REQUEST, b"[" * 100_000, "nests too deeply"),
-    (1, REQUEST, b'{"id": ' + b"7" * 5000 + b"}", "5000 digits"),
-])
+@pytest.mark.parametrize(
+    "version, kind, payload, reason",
+    [
+        (2, REQUEST, b"{}", "version 2"),
+        (1, 9, b"{}", "kind 9"),
+        (1, REQUEST, b"[1, 2]", "not a JSON object"),
+        (1, REQUEST, b"\xff\xfe", "not UTF-8"),
+        (1, REQUEST, b"[" * 100_000, "nests too deeply"),
+        (1, REQUEST, b'{"id": ' + b"7" * 5000 + b"}", "5000 digits"),
+    ],
+)
 def test_well_framed_but_unusable_payloads(version, kind, payload, reason):
     body = struct.pack("<BBI", version, kind, len(payload)) + payload
     data = MAGIC + body + struct.pack("<I", zlib.crc32(body))

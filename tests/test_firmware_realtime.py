@@ -13,12 +13,13 @@ import sys
 import threading
 
 import pytest
+from support import free_port, robotd_config, start_robotd
+
 from robotctl.core.contract import Hello
 from robotctl.firmware import daemon, realtime
 from robotctl.firmware.config import load_config
 from robotctl.firmware.realtime import RealtimeConfig
 from robotctl.host.robots.link import Link
-from support import free_port, robotd_config, start_robotd
 
 CPUS = sorted(os.sched_getaffinity(0))
 
@@ -26,13 +27,17 @@ CPUS = sorted(os.sched_getaffinity(0))
 class FakeLinux:
     """os.sched_setscheduler, os.sched_setaffinity and mlockall replaced: what was asked, by which thread."""
 
-    def __init__(self, monkeypatch, fifo_error: OSError | None = None, lock_refused: str | None = None, lock_errno: int = 0):
+    def __init__(
+        self, monkeypatch, fifo_error: OSError | None = None, lock_refused: str | None = None, lock_errno: int = 0
+    ):
         self.scheduled, self.pinned, self.locks = [], [], 0
         self.fifo_error, self.lock_errno = fifo_error, lock_errno
         monkeypatch.setattr(realtime, "_applied", None)
         monkeypatch.setattr(realtime, "_process_cpus", None)
         monkeypatch.setattr(os, "sched_setscheduler", self.setscheduler)
-        monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: self.pinned.append((threading.get_ident(), set(cpus))))
+        monkeypatch.setattr(
+            os, "sched_setaffinity", lambda pid, cpus: self.pinned.append((threading.get_ident(), set(cpus)))
+        )
         monkeypatch.setattr(realtime, "_may_lock_memory", lambda: lock_refused)
         monkeypatch.setattr(realtime, "_mlockall", self.mlockall)
 
@@ -75,8 +80,14 @@ def test_permitted_sched_fifo_affinity_and_mlockall_are_reported(monkeypatch):
     linux = FakeLinux(monkeypatch)
     caller = threading.get_ident()
     report = realtime.apply(RealtimeConfig(priority=70, cpu=CPUS[-1]))
-    assert report == {"sched_fifo": 70, "affinity": [CPUS[-1]], "other_threads": CPUS[:-1] or None, "mlockall": True,
-                      "gc": "frozen", "fallbacks": []}
+    assert report == {
+        "sched_fifo": 70,
+        "affinity": [CPUS[-1]],
+        "other_threads": CPUS[:-1] or None,
+        "mlockall": True,
+        "gc": "frozen",
+        "fallbacks": [],
+    }
     [(thread, pid, policy, priority)] = linux.scheduled
     assert thread != caller and pid == 0 and policy == os.SCHED_FIFO and priority == 70  # on the probe thread only
     assert linux.pinned[0] == (thread, {CPUS[-1]})
@@ -86,8 +97,11 @@ def test_permitted_sched_fifo_affinity_and_mlockall_are_reported(monkeypatch):
 
 
 def test_not_permitted_is_a_fallback_and_one_info_line_each(monkeypatch, caplog):
-    FakeLinux(monkeypatch, fifo_error=PermissionError(errno.EPERM, "Operation not permitted"),
-              lock_refused="not permitted: RLIMIT_MEMLOCK is 8192 KiB and no CAP_IPC_LOCK")
+    FakeLinux(
+        monkeypatch,
+        fifo_error=PermissionError(errno.EPERM, "Operation not permitted"),
+        lock_refused="not permitted: RLIMIT_MEMLOCK is 8192 KiB and no CAP_IPC_LOCK",
+    )
     with caplog.at_level(logging.INFO, logger="robotd"):
         report = realtime.apply(RealtimeConfig(priority=50, cpu=4096))
     assert report["sched_fifo"] is False and report["affinity"] is None and report["mlockall"] is False
@@ -109,13 +123,24 @@ def test_a_failing_mlockall_is_named_with_its_errno(monkeypatch):
 def test_what_is_turned_off_is_neither_tried_nor_a_fallback(monkeypatch):
     linux = FakeLinux(monkeypatch, fifo_error=PermissionError(errno.EPERM, "no"))
     report = realtime.apply(RealtimeConfig(priority=0, cpu=None, lock_memory=False, pause_gc=False), log_now=False)
-    assert report == {"sched_fifo": False, "affinity": None, "other_threads": None, "mlockall": False, "gc": "normal", "fallbacks": []}
+    assert report == {
+        "sched_fifo": False,
+        "affinity": None,
+        "other_threads": None,
+        "mlockall": False,
+        "gc": "normal",
+        "fallbacks": [],
+    }
     assert linux.scheduled == [] and linux.pinned == [] and linux.locks == 0
 
 
 def test_the_trial_thread_gets_what_apply_was_given(monkeypatch):
     linux = FakeLinux(monkeypatch)
-    assert realtime.apply_to_current_thread() == {"sched_fifo": False, "affinity": None, "fallbacks": []}  # before apply()
+    assert realtime.apply_to_current_thread() == {
+        "sched_fifo": False,
+        "affinity": None,
+        "fallbacks": [],
+    }  # before apply()
     assert linux.scheduled == [] and linux.pinned == []
     realtime.apply(RealtimeConfig(priority=60, cpu=CPUS[0]), log_now=False)
     linux.scheduled.clear()
@@ -165,11 +190,17 @@ def test_trial_gc_follows_the_applied_pause_gc(monkeypatch):
 
 def test_the_daemon_hands_the_report_to_the_robot(tmp_path, monkeypatch):
     linux = FakeLinux(monkeypatch, fifo_error=PermissionError(errno.EPERM, "no"))
-    text = robotd_config(tmp_path, tcp_port=free_port(), token=None).read_text().replace("# cpu = 3", f"cpu = {CPUS[0]}")
+    text = (
+        robotd_config(tmp_path, tcp_port=free_port(), token=None).read_text().replace("# cpu = 3", f"cpu = {CPUS[0]}")
+    )
     (tmp_path / "robotd.toml").write_text(text)
     robot = daemon.make_robot(load_config(tmp_path / "robotd.toml"))
     try:
-        assert robot.realtime["sched_fifo"] is False and robot.realtime["affinity"] == [CPUS[0]] and robot.realtime["mlockall"] is True
+        assert (
+            robot.realtime["sched_fifo"] is False
+            and robot.realtime["affinity"] == [CPUS[0]]
+            and robot.realtime["mlockall"] is True
+        )
         assert robot.realtime["fallbacks"][0].startswith("sched_fifo: not permitted (EPERM)")
         assert realtime._applied == load_config(tmp_path / "robotd.toml").realtime and linux.locks == 1
     finally:

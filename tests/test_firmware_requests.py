@@ -11,10 +11,11 @@ import socket
 import threading
 
 import pytest
+from support import VALID, request_fields
+
 from robotctl.core.contract import COMMANDS, List
 from robotctl.core.protocol import REQUEST, Decoder, Frame, encode
 from robotctl.firmware.server import Session, serve_stream
-from support import VALID, request_fields
 
 BAD = {  # per kind of field: values no field of that kind accepts
     "number": ["12", True, None, [1], {"a": 1}, math.nan, math.inf, -math.inf, 10**40, -(10**40), 1e6, "\u00e9"],
@@ -32,7 +33,12 @@ def files(directory) -> dict:
     return {str(p): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()}
 
 
-CASES = [(command, field) for command in COMMANDS if command not in ("challenge", "auth") for field in request_fields(command)]
+CASES = [
+    (command, field)
+    for command in COMMANDS
+    if command not in ("challenge", "auth")
+    for field in request_fields(command)
+]
 
 
 @pytest.mark.parametrize("command, field", CASES)
@@ -59,8 +65,15 @@ def test_an_unknown_field_is_refused_with_a_suggestion(robot, command):
     assert robot.chip.history == [] and not robot.running
 
 
-@pytest.mark.parametrize("command, field", [(c, f) for c in COMMANDS for f, (_, default) in request_fields(c).items()
-                                            if default is dataclasses.MISSING and c != "auth"])
+@pytest.mark.parametrize(
+    "command, field",
+    [
+        (c, f)
+        for c in COMMANDS
+        for f, (_, default) in request_fields(c).items()
+        if default is dataclasses.MISSING and c != "auth"
+    ],
+)
 def test_a_missing_field_is_named(robot, command, field):
     request = {"cmd": command, **VALID[command]}
     del request[field]
@@ -68,17 +81,26 @@ def test_a_missing_field_is_named(robot, command, field):
     assert reply["ok"] is False and reply["error"].startswith(f"{command}: field {field!r} is missing")
 
 
-@pytest.mark.parametrize("servos, message", [
-    ({"Leg00Joint": {"offset_us": "abc"}}, "field 'calibration.servos.Leg00Joint.offset_us': 'abc' is not a finite number"),
-    ({"Leg00Joint": {"offset_us": math.nan}}, "offset_us': nan is not a finite number"),
-    ({"Leg00Joint": {"offset_us": math.inf}}, "not a finite number"),
-    ({"Leg00Joint": {"offset_us": 900.0}}, "outside"),
-    ({"Leg00Joint": {"safe_min_us": 100.0}}, "outside the servo's"),
-    ({"Leg00Joint": {"direction": True}}, "True is not +1 or -1"),
-    ({"Leg00Joint": {"offsett_us": 1.0}}, "unknown field 'calibration.servos.Leg00Joint.offsett_us': did you mean 'offset_us'"),
-    ({"Leg00Joint": [1]}, "[1] is not a table of offset_us, direction, safe_min_us, safe_max_us"),
-    ({"Nope": {}}, "every hinge"),
-])
+@pytest.mark.parametrize(
+    "servos, message",
+    [
+        (
+            {"Leg00Joint": {"offset_us": "abc"}},
+            "field 'calibration.servos.Leg00Joint.offset_us': 'abc' is not a finite number",
+        ),
+        ({"Leg00Joint": {"offset_us": math.nan}}, "offset_us': nan is not a finite number"),
+        ({"Leg00Joint": {"offset_us": math.inf}}, "not a finite number"),
+        ({"Leg00Joint": {"offset_us": 900.0}}, "outside"),
+        ({"Leg00Joint": {"safe_min_us": 100.0}}, "outside the servo's"),
+        ({"Leg00Joint": {"direction": True}}, "True is not +1 or -1"),
+        (
+            {"Leg00Joint": {"offsett_us": 1.0}},
+            "unknown field 'calibration.servos.Leg00Joint.offsett_us': did you mean 'offset_us'",
+        ),
+        ({"Leg00Joint": [1]}, "[1] is not a table of offset_us, direction, safe_min_us, safe_max_us"),
+        ({"Nope": {}}, "every hinge"),
+    ],
+)
 def test_a_calibration_is_checked_for_every_hinge_before_it_is_written(robot, servos, message):
     hinges = [o.hinge_id for o in robot.topology.oscillators]
     request = {h: {} for h in hinges}
@@ -88,7 +110,10 @@ def test_a_calibration_is_checked_for_every_hinge_before_it_is_written(robot, se
     reply = robot.handle({"cmd": "set_calibration", "calibration": {"servos": request}})
     assert reply["ok"] is False and message in reply["error"], reply["error"]
     assert not robot.config.calibration_file.exists()
-    assert robot.handle({"cmd": "set_calibration", "calibration": {"servos": {h: {} for h in hinges}, "extra": 1}})["ok"] is False
+    assert (
+        robot.handle({"cmd": "set_calibration", "calibration": {"servos": {h: {} for h in hinges}, "extra": 1}})["ok"]
+        is False
+    )
 
 
 def test_a_bad_id_is_named_and_not_echoed(robot):

@@ -10,12 +10,13 @@ from datetime import UTC, datetime
 import numpy as np
 import pytest
 from gpiozero.pins.mock import MockFactory
+from support import EXAMPLE, controller_bytes, random_controller, upload, wait_until
+
 from robotctl.core.body import load_body
 from robotctl.core.topology import topology
 from robotctl.firmware.config import load_config
 from robotctl.firmware.robot import Robot
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
-from support import EXAMPLE, controller_bytes, random_controller, upload, wait_until
 
 
 def test_hello_names_the_robot_and_its_body(robot):
@@ -45,12 +46,15 @@ def test_get_gives_back_the_stored_file_and_list_the_duration_it_was_simulated_f
     assert not refused["ok"] and "no controller named 'nope'" in refused["error"]
 
 
-@pytest.mark.parametrize("data, sha, message", [
-    (controller_bytes("gecko7"), None, "gecko7"),  # made for another body
-    (controller_bytes().replace(b'"version": 2', b'"version": 7'), None, "version"),
-    (controller_bytes(), "0" * 64, "SHA-256 mismatch"),
-    (b"\x00\xff not json", None, "not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "data, sha, message",
+    [
+        (controller_bytes("gecko7"), None, "gecko7"),  # made for another body
+        (controller_bytes().replace(b'"version": 2', b'"version": 7'), None, "version"),
+        (controller_bytes(), "0" * 64, "SHA-256 mismatch"),
+        (b"\x00\xff not json", None, "not valid JSON"),
+    ],
+)
 def test_a_bad_upload_is_refused_and_the_previous_controller_stays(robot, data, sha, message):
     good = controller_bytes(seed=2)
     upload(robot, "minus20", good)
@@ -61,7 +65,16 @@ def test_a_bad_upload_is_refused_and_the_previous_controller_stays(robot, data, 
 
 def test_chunks_out_of_order_are_refused(robot):
     data = controller_bytes()
-    robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
+    robot.handle(
+        {
+            "cmd": "upload",
+            "name": "x",
+            "sha256": "0" * 64,
+            "index": 0,
+            "data": base64.b64encode(data[:10]).decode(),
+            "last": False,
+        }
+    )
     reply = robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 2, "data": "", "last": True})
     assert not reply["ok"] and "out of order" in reply["error"]
     assert not (robot.controllers.folder / "x.json").exists()
@@ -71,8 +84,26 @@ def test_chunk_0_starts_the_upload_afresh(robot):
     """A host that lost a reply mid-upload sends the whole file again from chunk 0; the half-sent first
     attempt is discarded, not prepended."""
     data = controller_bytes()
-    robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 0, "data": base64.b64encode(data[:10]).decode(), "last": False})
-    robot.handle({"cmd": "upload", "name": "x", "sha256": "0" * 64, "index": 1, "data": base64.b64encode(data[10:20]).decode(), "last": False})
+    robot.handle(
+        {
+            "cmd": "upload",
+            "name": "x",
+            "sha256": "0" * 64,
+            "index": 0,
+            "data": base64.b64encode(data[:10]).decode(),
+            "last": False,
+        }
+    )
+    robot.handle(
+        {
+            "cmd": "upload",
+            "name": "x",
+            "sha256": "0" * 64,
+            "index": 1,
+            "data": base64.b64encode(data[10:20]).decode(),
+            "last": False,
+        }
+    )
     reply = upload(robot, "x", data)
     assert reply["ok"] and reply["stored"] == "x"
     assert (robot.controllers.folder / "x.json").read_bytes() == data
@@ -85,15 +116,18 @@ def test_hello_and_status_carry_the_robots_clock(robot, command):
     assert before <= reply["time"] <= time.time()
 
 
-@pytest.mark.parametrize("request_, message", [
-    ({"cmd": "fly"}, "unknown command"),
-    ({"cmd": 3}, "unknown command"),
-    ({"cmd": "start", "direction": 40}, "no stored controller for direction 40"),
-    ({"cmd": "start"}, "give a controller 'name'"),
-    ({"cmd": "delete", "name": "../etc/passwd"}, "is not 1-64 letters"),
-    ({"cmd": "set_pulse", "hinge": "Nope", "pulse_us": 1500}, "'Nope' is not a hinge of body spider9"),
-    ({"cmd": "log"}, "no trial has run yet"),
-])
+@pytest.mark.parametrize(
+    "request_, message",
+    [
+        ({"cmd": "fly"}, "unknown command"),
+        ({"cmd": 3}, "unknown command"),
+        ({"cmd": "start", "direction": 40}, "no stored controller for direction 40"),
+        ({"cmd": "start"}, "give a controller 'name'"),
+        ({"cmd": "delete", "name": "../etc/passwd"}, "is not 1-64 letters"),
+        ({"cmd": "set_pulse", "hinge": "Nope", "pulse_us": 1500}, "'Nope' is not a hinge of body spider9"),
+        ({"cmd": "log"}, "no trial has run yet"),
+    ],
+)
 def test_bad_requests_get_an_error_reply_and_move_nothing(robot, request_, message):
     robot.chip.history.clear()
     reply = robot.handle(request_)
@@ -206,7 +240,12 @@ def test_a_trial_cancels_the_held_pose(robot):
 def test_calibration_reports_when_it_was_written_and_the_servo_mappings(robot):
     reply = robot.handle({"cmd": "get_calibration"})
     assert reply["calibrated"] is False and reply["calibrated_at"] is None
-    assert reply["mappings"]["Leg01Joint"] == {"neutral_us": 1510.0, "min_us": 900.0, "max_us": 2160.0, "degrees_per_us": 0.096}
+    assert reply["mappings"]["Leg01Joint"] == {
+        "neutral_us": 1510.0,
+        "min_us": 900.0,
+        "max_us": 2160.0,
+        "degrees_per_us": 0.096,
+    }
     assert reply["mappings"]["Leg00Joint"]["neutral_us"] == 1533.0
     servos = {h: {**c, "offset_us": 5.0} for h, c in reply["calibration"]["servos"].items()}
     before = time.time()
@@ -226,6 +265,7 @@ def test_calibration_reports_when_it_was_written_and_the_servo_mappings(robot):
     again = Robot(robot.config, robot.servos, pin_factory=MockFactory())
     again.pose_hold.close()
     assert again.calibration.written_at == "2023-11-14T22:13:20Z"
+
 
 def test_the_status_led_shows_a_trial_and_the_button_stops_and_restarts_it(robot):
     upload(robot, "a", controller_bytes(direction=0.0))
@@ -255,15 +295,21 @@ def robot_with_stored_calibration(tmp_path, text: str) -> Robot:
 GOOD_SERVO = {"offset_us": 10.0, "direction": 1, "safe_min_us": 1000.0, "safe_max_us": 2000.0}
 
 
-@pytest.mark.parametrize("stored, reason", [
-    ('{"servos": {"SomeOtherJoint": {}}}', "must give every hinge"),  # a calibration for another body
-    ("{not json", "Expecting property name"),
-    ('{"servos": {"Leg00Joint": {"offset_us": "10"}}}', "field 'servos.Leg00Joint.offset_us': '10' is not a finite number"),
-    ('{"servos": {"Leg00Joint": {"offset_us": 10}}}', "must give every hinge"),
-    ("ALL:" + json.dumps({"offset_us": "abc", "direction": 1}), "offset_us': 'abc' is not a finite number"),
-    ("ALL:" + json.dumps({"offset_us": float("nan"), "direction": 1}), "offset_us': nan is not a finite number"),
-    ("ALL:" + json.dumps({"offset_us": 900.0, "direction": 1}), "calibrated neutral 2433 us"),
-])
+@pytest.mark.parametrize(
+    "stored, reason",
+    [
+        ('{"servos": {"SomeOtherJoint": {}}}', "must give every hinge"),  # a calibration for another body
+        ("{not json", "Expecting property name"),
+        (
+            '{"servos": {"Leg00Joint": {"offset_us": "10"}}}',
+            "field 'servos.Leg00Joint.offset_us': '10' is not a finite number",
+        ),
+        ('{"servos": {"Leg00Joint": {"offset_us": 10}}}', "must give every hinge"),
+        ("ALL:" + json.dumps({"offset_us": "abc", "direction": 1}), "offset_us': 'abc' is not a finite number"),
+        ("ALL:" + json.dumps({"offset_us": float("nan"), "direction": 1}), "offset_us': nan is not a finite number"),
+        ("ALL:" + json.dumps({"offset_us": 900.0, "direction": 1}), "calibrated neutral 2433 us"),
+    ],
+)
 def test_a_broken_stored_calibration_never_stops_robotd(tmp_path, stored, reason):
     """Issue 12: robotd starts, says which file is broken, why and how to fix it, and refuses only trials;
     the wizard's commands still work and a good calibration heals it."""
@@ -288,19 +334,22 @@ def test_a_broken_stored_calibration_never_stops_robotd(tmp_path, stored, reason
         robot.shutdown()
 
 
-@pytest.mark.parametrize("change, reason", [
-    ({"offset_us": "12"}, "offset_us': '12' is not a finite number"),
-    ({"offset_us": float("nan")}, "offset_us': nan is not a finite number"),
-    ({"offset_us": float("inf")}, "offset_us': inf is not a finite number"),
-    ({"direction": True}, "direction': True is not +1 or -1"),
-    ({"direction": 2}, "direction': 2 is not +1 or -1"),
-    ({"safe_min_us": None}, "safe_min_us': None is not a pulse width in us, or -Infinity"),
-    ({"safe_min_us": 1700.0, "safe_max_us": 1600.0}, "needs safe_min_us < safe_max_us"),
-    ({"offset_us": 700.0}, "calibrated neutral 2233 us"),
-    ({"safe_min_us": 1600.0, "safe_max_us": 1700.0}, "is outside 1600 .. 1700 us"),
-    ({"safe_max_us": 2500.0}, "safe_max_us 2500 us is outside the servo's 900 .. 2160 us"),
-    ({"speed": 3}, ".speed': the fields are offset_us, direction, safe_min_us, safe_max_us"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"offset_us": "12"}, "offset_us': '12' is not a finite number"),
+        ({"offset_us": float("nan")}, "offset_us': nan is not a finite number"),
+        ({"offset_us": float("inf")}, "offset_us': inf is not a finite number"),
+        ({"direction": True}, "direction': True is not +1 or -1"),
+        ({"direction": 2}, "direction': 2 is not +1 or -1"),
+        ({"safe_min_us": None}, "safe_min_us': None is not a pulse width in us, or -Infinity"),
+        ({"safe_min_us": 1700.0, "safe_max_us": 1600.0}, "needs safe_min_us < safe_max_us"),
+        ({"offset_us": 700.0}, "calibrated neutral 2233 us"),
+        ({"safe_min_us": 1600.0, "safe_max_us": 1700.0}, "is outside 1600 .. 1700 us"),
+        ({"safe_max_us": 2500.0}, "safe_max_us 2500 us is outside the servo's 900 .. 2160 us"),
+        ({"speed": 3}, ".speed': the fields are offset_us, direction, safe_min_us, safe_max_us"),
+    ],
+)
 def test_a_bad_calibration_is_refused_before_it_is_written(robot, change, reason):
     hinges = [o.hinge_id for o in robot.topology.oscillators]
     servos = {h: dict(GOOD_SERVO) for h in hinges}
@@ -319,11 +368,25 @@ def test_a_minute_long_log_comes_in_pages_that_fit_a_frame(robot):
 
     ticks = 3001  # 60 s at 50 Hz
     rng = np.random.default_rng(0)
-    robot.trials.last_log = TrialLog(50.0, start_wall=1.5e9, ticks=ticks, stopped_by="end", times=np.arange(ticks) / 50.0,
-                              steps=np.full(ticks, 0.02), outputs=rng.uniform(-1, 1, (ticks, 8)), pulses=rng.uniform(900, 2100, (ticks, 8)))
+    robot.trials.last_log = TrialLog(
+        50.0,
+        start_wall=1.5e9,
+        ticks=ticks,
+        stopped_by="end",
+        times=np.arange(ticks) / 50.0,
+        steps=np.full(ticks, 0.02),
+        outputs=rng.uniform(-1, 1, (ticks, 8)),
+        pulses=rng.uniform(900, 2100, (ticks, 8)),
+    )
     header = robot.handle({"cmd": "log", "arrays": False})["log"]
-    assert {k: v for k, v in header.items() if v != []} == {"rate_hz": 50.0, "rest_wall": math.nan, "start_wall": 1.5e9, "ticks": ticks,
-                                                           "overruns": 0, "stopped_by": "end"}
+    assert {k: v for k, v in header.items() if v != []} == {
+        "rate_hz": 50.0,
+        "rest_wall": math.nan,
+        "start_wall": 1.5e9,
+        "ticks": ticks,
+        "overruns": 0,
+        "stopped_by": "end",
+    }
     offset, pulses, pages = 0, [], 0
     while offset is not None:
         reply = robot.handle({"cmd": "log", "offset": offset})

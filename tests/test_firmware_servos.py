@@ -4,6 +4,7 @@ chip, and gpiozero servos on its MockFactory."""
 import pytest
 from adafruit_pca9685 import PCA9685
 from gpiozero.pins.mock import MockFactory, MockPWMPin
+
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.gpio import GpioServos
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
@@ -48,7 +49,9 @@ def test_an_absent_chip_is_an_error():
         PCA9685(FakeI2C(FakePCA9685(address=0x40)), address=0x41)
 
 
-@pytest.mark.parametrize("pulse_us, off_count", [(1500.0, 307), (1000.0, 205), (2000.0, 410), (500.0, 102), (2500.0, 512)])
+@pytest.mark.parametrize(
+    "pulse_us, off_count", [(1500.0, 307), (1000.0, 205), (2000.0, 410), (500.0, 102), (2500.0, 512)]
+)
 def test_pulse_widths_become_the_expected_led_registers(chip, pulse_us, off_count):
     servos = Pca9685Servos(FakeI2C(chip), channels=[0, 1, 2])
     servos.write([pulse_us, 1500.0, 1500.0])

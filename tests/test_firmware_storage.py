@@ -10,6 +10,7 @@ import sys
 import time
 
 import pytest
+
 from robotctl.core.files import remove_stale_temporaries, write_atomic
 
 WRITER = """

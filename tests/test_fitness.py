@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+
 from robotctl.core.fitness import EPSILON, OMEGA, directed_fitness, score
 from robotctl.core.trajectory import (
     Trajectory,
@@ -281,7 +282,9 @@ def test_standstill_fitness_is_positive_zero(direction):
     assert positive_zero(f)
 
 
-@pytest.mark.parametrize("end,direction", [((1, 0), 90.0), ((1, 0), -90.0), ((0, 1), 0.0), ((0, 1), 180.0), ((0, -1), 0.0)])
+@pytest.mark.parametrize(
+    "end,direction", [((1, 0), 90.0), ((1, 0), -90.0), ((0, 1), 0.0), ((0, 1), 180.0), ((0, -1), 0.0)]
+)
 def test_exactly_perpendicular_fitness_is_not_negative_zero(end, direction):
     # delta = 90 deg: D = copysign(|along|, -1) with along 0 or ~1e-16, P = 0.01 -> F = |D| * (D/(delta+1) - P),
     # which is -0.0 (or -1e-18) before equation 9's "+ 0.0"; a zero must come out as +0.0
@@ -327,7 +330,9 @@ def test_metrics_and_to_dict():
 
 
 def test_csv_round_trip_with_yaw():
-    traj = Trajectory([0.0, 0.5, 1.25, 60.0], [0.0, 0.123456, -1.5, 2.0], [0.0, 1e-6, 3.25, -0.75], yaw=[0.1, 0.2, -3.0, 3.1])
+    traj = Trajectory(
+        [0.0, 0.5, 1.25, 60.0], [0.0, 0.123456, -1.5, 2.0], [0.0, 1e-6, 3.25, -0.75], yaw=[0.1, 0.2, -3.0, 3.1]
+    )
     text = traj.to_csv()
     assert text.splitlines()[0] == "t,x,y,yaw"
     back = parse_trajectory_csv(text)

@@ -14,6 +14,7 @@ import textwrap
 
 import numpy as np
 import pytest
+
 from robotctl.core.body import parse_body
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set

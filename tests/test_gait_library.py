@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 import pytest
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import load_controller
 from robotctl.core.topology import topology

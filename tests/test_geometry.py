@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 import textwrap
-from functools import lru_cache
+from functools import cache
 from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
 from robotctl.core.body import (
     BRICK,
     CORE,
@@ -27,12 +29,11 @@ from robotctl.core.geometry import (
 )
 from robotctl.core.modules import load_module_set, module_set_names
 from robotctl.sim.urdf import to_urdf
-from scipy.spatial.transform import Rotation
 
 SETS = ("v1", "revolve2019")
 
 
-@lru_cache(maxsize=None)
+@cache
 def geometry(name: str, module_set: str) -> Geometry:
     return build_geometry(load_body(name), load_module_set(module_set))
 
@@ -259,7 +260,9 @@ def test_built_hinges_touch_parent_and_child(name, module_set):
     for hinge in body.hinges:
         frame, *_, last = boxes[hinge.id]
         parent = body.module(hinge.parent)
-        assert gap(boxes[parent.id][-1], frame) == pytest.approx(-reach[parent.kind], abs=1e-12), hinge.id  # a hinge: its plate
+        assert gap(boxes[parent.id][-1], frame) == pytest.approx(-reach[parent.kind], abs=1e-12), (
+            hinge.id
+        )  # a hinge: its plate
         for child in (m for m in body.modules if m.parent == hinge.id):
             assert gap(last, boxes[child.id][0]) == pytest.approx(-reach[child.kind], abs=1e-12), child.id
 
@@ -281,7 +284,9 @@ def test_spider9_base_inertia_from_the_boxes_by_hand():
     assert base.com() == pytest.approx(np.zeros(3), abs=1e-15)
     assert np.diag(base.inertia()) == pytest.approx(expected, rel=1e-12)
     assert base.inertia() - np.diag(np.diag(base.inertia())) == pytest.approx(np.zeros((3, 3)), abs=1e-15)
-    assert expected * 1e6 == pytest.approx([315.14, 315.14, 458.18], abs=0.01)  # was 351/351/530 with the frame at 22.6 mm
+    assert expected * 1e6 == pytest.approx(
+        [315.14, 315.14, 458.18], abs=0.01
+    )  # was 351/351/530 with the frame at 22.6 mm
 
 
 # --- overlaps ------------------------------------------------------------------------------------------
@@ -516,7 +521,14 @@ def test_urdf_inertia_matches_the_links():
     for element, link in zip(robot.findall("link"), geo.links):
         inertia = element.find("inertial/inertia")
         tensor = link.inertia()
-        for key, (r, c) in {"ixx": (0, 0), "iyy": (1, 1), "izz": (2, 2), "ixy": (0, 1), "ixz": (0, 2), "iyz": (1, 2)}.items():
+        for key, (r, c) in {
+            "ixx": (0, 0),
+            "iyy": (1, 1),
+            "izz": (2, 2),
+            "ixy": (0, 1),
+            "ixz": (0, 2),
+            "iyz": (1, 2),
+        }.items():
             assert float(inertia.get(key)) == pytest.approx(tensor[r, c], rel=1e-6, abs=1e-15)
         com = [float(v) for v in element.find("inertial/origin").get("xyz").split()]
         assert com == pytest.approx(link.com(), abs=1e-9)

@@ -3,13 +3,14 @@ mistyped learner setting are refused before anything is written or run."""
 
 import pytest
 from click.testing import CliRunner
+from support import random_controller
+
 from robotctl.core.body import load_body
 from robotctl.core.errors import GridError, SettingsError
 from robotctl.core.topology import topology
 from robotctl.host.cli import cli
 from robotctl.sim.learners import LEARNERS, make_learner, settings_of
 from robotctl.sim.learning.experiment import Grid
-from support import random_controller
 
 
 def run(*args):
@@ -25,16 +26,21 @@ def files(tmp_path):
     return {"controller": controller, "trajectory": trajectory}
 
 
-@pytest.mark.parametrize("command", [
-    ["learn", "spider9", "--learner", "random", "--evaluations", "1"],
-    ["sim", "eval", "spider9", "{controller}", "--duration", "1"],
-    ["controller", "new", "spider9", "--random", "--seed", "1", "-o", "{out}"],
-    ["fitness", "{trajectory}"],
-    ["trial", "--video", "{trajectory}"],
-    ["score", "{trajectory}"],
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["learn", "spider9", "--learner", "random", "--evaluations", "1"],
+        ["sim", "eval", "spider9", "{controller}", "--duration", "1"],
+        ["controller", "new", "spider9", "--random", "--seed", "1", "-o", "{out}"],
+        ["fitness", "{trajectory}"],
+        ["trial", "--video", "{trajectory}"],
+        ["score", "{trajectory}"],
+    ],
+)
 @pytest.mark.parametrize("direction", ["400", "-180.5", "nan"])
-def test_a_direction_outside_the_circle_is_a_usage_error_before_anything_is_written(tmp_path, monkeypatch, files, command, direction):
+def test_a_direction_outside_the_circle_is_a_usage_error_before_anything_is_written(
+    tmp_path, monkeypatch, files, command, direction
+):
     monkeypatch.chdir(tmp_path)  # where the commands' default outputs (results.sqlite, best.json, trials/) would go
     args = [a.format(out=tmp_path / "new.json", **files) for a in command]
     result = CliRunner().invoke(cli, [*args, "--direction", direction], catch_exceptions=False)
@@ -45,22 +51,41 @@ def test_a_direction_outside_the_circle_is_a_usage_error_before_anything_is_writ
 
 def test_an_unknown_learner_setting_names_the_closest_and_lists_them_all(tmp_path):
     db = tmp_path / "results.sqlite"
-    result = run("learn", "spider9", "--direction", 0, "--learner", "bo", "--evaluations", 2, "--set", "alpa=3", "--db", db,
-                 "-o", tmp_path / "best.json")
+    result = run(
+        "learn",
+        "spider9",
+        "--direction",
+        0,
+        "--learner",
+        "bo",
+        "--evaluations",
+        2,
+        "--set",
+        "alpa=3",
+        "--db",
+        db,
+        "-o",
+        tmp_path / "best.json",
+    )
     assert result.exit_code == 2, result.output
     assert "no setting 'alpa'" in result.output and "did you mean 'alpha'" in result.output
     assert all(name in result.output for name in settings_of("bo"))
     assert not db.exists() and not (tmp_path / "best.json").exists()
 
 
-@pytest.mark.parametrize("learner, setting, expected", [
-    ("bo", "alpha=abc", "alpha='abc' is not float"),
-    ("bo", "initial_samples=2.5", "initial_samples=2.5 is not int"),
-    ("cmaes", "popsize=true", "popsize=True is not int or None"),
-])
+@pytest.mark.parametrize(
+    "learner, setting, expected",
+    [
+        ("bo", "alpha=abc", "alpha='abc' is not float"),
+        ("bo", "initial_samples=2.5", "initial_samples=2.5 is not int"),
+        ("cmaes", "popsize=true", "popsize=True is not int or None"),
+    ],
+)
 def test_a_setting_of_the_wrong_type_is_refused_before_the_run(tmp_path, learner, setting, expected):
     db = tmp_path / "results.sqlite"
-    result = run("learn", "spider9", "--direction", 0, "--learner", learner, "--evaluations", 2, "--set", setting, "--db", db)
+    result = run(
+        "learn", "spider9", "--direction", 0, "--learner", learner, "--evaluations", 2, "--set", setting, "--db", db
+    )
     assert result.exit_code == 2 and expected in result.output, result.output
     assert not db.exists()
 
@@ -86,8 +111,23 @@ def test_a_grid_checks_its_settings_and_directions():
 
 
 def learn(tmp_path, *extra):
-    return run("learn", "spider9", "--direction", 0, "--learner", "random", "--evaluations", 1, "--duration", 1, "--workers", 1,
-               "--db", tmp_path / "results.sqlite", *extra)
+    return run(
+        "learn",
+        "spider9",
+        "--direction",
+        0,
+        "--learner",
+        "random",
+        "--evaluations",
+        1,
+        "--duration",
+        1,
+        "--workers",
+        1,
+        "--db",
+        tmp_path / "results.sqlite",
+        *extra,
+    )
 
 
 def test_an_output_that_cannot_be_written_is_refused_before_the_run(tmp_path):

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import pytest
+
 from robotctl.host.robots.registry import RegistryError, load_registry, registry_path
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "robots.toml"
@@ -18,7 +19,13 @@ def write(tmp_path, text: str) -> Path:
 def test_the_shipped_example_parses():
     registry = load_registry(EXAMPLE)
     entry = registry.robot(None)
-    assert (entry.name, entry.body.name, entry.link, entry.marker_id, entry.baud) == ("spider9-a", "spider9", "socket://spider9-a.local:7531", 7, 115200)
+    assert (entry.name, entry.body.name, entry.link, entry.marker_id, entry.baud) == (
+        "spider9-a",
+        "spider9",
+        "socket://spider9-a.local:7531",
+        7,
+        115200,
+    )
     assert entry.token_file == EXAMPLE.parent / "spider9-a.token" and entry.source == str(EXAMPLE)
     usb = registry.robot("gecko7-usb")
     assert (usb.body.name, usb.link, usb.token_file, usb.marker_id) == ("gecko7", "/dev/ttyACM0", None, 8)
@@ -27,8 +34,13 @@ def test_the_shipped_example_parses():
 
 def test_paths_are_relative_to_the_registry_file(tmp_path):
     (tmp_path / "bodies").mkdir()
-    (tmp_path / "bodies" / "tiny.yaml").write_text("body:\n  id: C\n  type: Core\n  children:\n    1:\n      id: H\n      type: ActiveHinge\n")
-    path = write(tmp_path, '[robots.t]\nbody = "bodies/tiny.yaml"\nlink = "/dev/ttyUSB0"\ntoken_file = "keys/t.token"\nbaud = 57600\n')
+    (tmp_path / "bodies" / "tiny.yaml").write_text(
+        "body:\n  id: C\n  type: Core\n  children:\n    1:\n      id: H\n      type: ActiveHinge\n"
+    )
+    path = write(
+        tmp_path,
+        '[robots.t]\nbody = "bodies/tiny.yaml"\nlink = "/dev/ttyUSB0"\ntoken_file = "keys/t.token"\nbaud = 57600\n',
+    )
     entry = load_registry(path).robot(None)  # the only robot is the default
     assert entry.body.name == "tiny" and [h.id for h in entry.body.hinges] == ["H"]
     assert entry.token_file == tmp_path / "keys" / "t.token" and entry.baud == 57600 and entry.marker_id is None
@@ -51,7 +63,9 @@ def test_one_bad_entry_does_not_block_the_others(tmp_path):
     with pytest.raises(RegistryError) as bad:
         registry.robot("b")
     message = str(bad.value)
-    assert message.startswith(f"{tmp_path / 'robots.toml'}: field 'robots.b.body': 'spider99' is not a suite robot (spider9, spider13")
+    assert message.startswith(
+        f"{tmp_path / 'robots.toml'}: field 'robots.b.body': 'spider99' is not a suite robot (spider9, spider13"
+    )
 
 
 def test_unknown_robots_and_no_default(tmp_path):
@@ -62,14 +76,17 @@ def test_unknown_robots_and_no_default(tmp_path):
         registry.robot(None)
 
 
-@pytest.mark.parametrize("text, field, expected", [
-    ('[robots.a]\nbody = spider9\n', "not valid TOML", "at line 2"),
-    ('robot = {}\n' + GOOD, "unknown field 'robot'", "did you mean 'robots'"),
-    ('default = "a"\n', "field 'robots' is missing", "at least one [robots.NAME] table"),
-    ('[robots]\n', "field 'robots': {}", "is not at least one [robots.NAME] table"),
-    ('[robots]\na = 3\n', "field 'robots.a'", "3 is not a table"),
-    ('default = "z"\n' + GOOD, "field 'default': 'z'", "expected one of: a"),
-])
+@pytest.mark.parametrize(
+    "text, field, expected",
+    [
+        ("[robots.a]\nbody = spider9\n", "not valid TOML", "at line 2"),
+        ("robot = {}\n" + GOOD, "unknown field 'robot'", "did you mean 'robots'"),
+        ('default = "a"\n', "field 'robots' is missing", "at least one [robots.NAME] table"),
+        ("[robots]\n", "field 'robots': {}", "is not at least one [robots.NAME] table"),
+        ("[robots]\na = 3\n", "field 'robots.a'", "3 is not a table"),
+        ('default = "z"\n' + GOOD, "field 'default': 'z'", "expected one of: a"),
+    ],
+)
 def test_a_bad_registry_file_is_refused_naming_the_field(tmp_path, text, field, expected):
     with pytest.raises(RegistryError) as refused:
         load_registry(write(tmp_path, text))
@@ -77,25 +94,70 @@ def test_a_bad_registry_file_is_refused_naming_the_field(tmp_path, text, field, 
     assert message.startswith(str(tmp_path / "robots.toml")) and field in message and expected in message
 
 
-@pytest.mark.parametrize("entry, field, expected", [
-    ('body = "spider9"\n', "robots.a.link' is missing", "a serial device path (e.g. /dev/ttyACM0) or socket://HOST:PORT"),
-    ('link = "/dev/ttyACM0"\n', "robots.a.body' is missing", "a suite robot (spider9, spider13"),
-    ('body = 9\nlink = "/dev/ttyACM0"\n', "robots.a.body': 9", "is not a suite robot"),
-    ('body = "nope.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'nope.yaml' is not a suite robot (spider9, spider13", "there is no file"),
-    ('body = "bad.yaml"\nlink = "/dev/ttyACM0"\n', "robots.a.body': 'bad.yaml'", "field 'type': unknown module type 'Wheel'"),
-    ('body = "spider9"\nlink = "http://robot:80"\n', "robots.a.link': 'http://robot:80'", "is not a serial device path"),
-    ('body = "spider9"\nlink = "socket://robot:99999"\n', "robots.a.link': 'socket://robot:99999'", "socket://HOST:PORT"),
-    ('body = "spider9"\nlink = "socket://robot"\n', "robots.a.link': 'socket://robot'", "socket://HOST:PORT"),
-    ('body = "spider9"\nlink = ""\n', "robots.a.link': ''", "socket://HOST:PORT"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\nbaud = 0\n', "robots.a.baud': 0", "a positive integer"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = -1\n', "robots.a.marker_id': -1", "a non-negative integer"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = "7"\n', "robots.a.marker_id': '7'", "a non-negative integer"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = true\n', "robots.a.marker_id': True", "a non-negative integer"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\ntoken_file = 5\n', "robots.a.token_file': 5", "a path to the shared token"),
-    ('body = "spider9"\nlink = "/dev/ttyACM0"\nmarker = 7\n', "unknown field 'robots.a.marker'", "did you mean 'marker_id'"),
-])
+@pytest.mark.parametrize(
+    "entry, field, expected",
+    [
+        (
+            'body = "spider9"\n',
+            "robots.a.link' is missing",
+            "a serial device path (e.g. /dev/ttyACM0) or socket://HOST:PORT",
+        ),
+        ('link = "/dev/ttyACM0"\n', "robots.a.body' is missing", "a suite robot (spider9, spider13"),
+        ('body = 9\nlink = "/dev/ttyACM0"\n', "robots.a.body': 9", "is not a suite robot"),
+        (
+            'body = "nope.yaml"\nlink = "/dev/ttyACM0"\n',
+            "robots.a.body': 'nope.yaml' is not a suite robot (spider9, spider13",
+            "there is no file",
+        ),
+        (
+            'body = "bad.yaml"\nlink = "/dev/ttyACM0"\n',
+            "robots.a.body': 'bad.yaml'",
+            "field 'type': unknown module type 'Wheel'",
+        ),
+        (
+            'body = "spider9"\nlink = "http://robot:80"\n',
+            "robots.a.link': 'http://robot:80'",
+            "is not a serial device path",
+        ),
+        (
+            'body = "spider9"\nlink = "socket://robot:99999"\n',
+            "robots.a.link': 'socket://robot:99999'",
+            "socket://HOST:PORT",
+        ),
+        ('body = "spider9"\nlink = "socket://robot"\n', "robots.a.link': 'socket://robot'", "socket://HOST:PORT"),
+        ('body = "spider9"\nlink = ""\n', "robots.a.link': ''", "socket://HOST:PORT"),
+        ('body = "spider9"\nlink = "/dev/ttyACM0"\nbaud = 0\n', "robots.a.baud': 0", "a positive integer"),
+        (
+            'body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = -1\n',
+            "robots.a.marker_id': -1",
+            "a non-negative integer",
+        ),
+        (
+            'body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = "7"\n',
+            "robots.a.marker_id': '7'",
+            "a non-negative integer",
+        ),
+        (
+            'body = "spider9"\nlink = "/dev/ttyACM0"\nmarker_id = true\n',
+            "robots.a.marker_id': True",
+            "a non-negative integer",
+        ),
+        (
+            'body = "spider9"\nlink = "/dev/ttyACM0"\ntoken_file = 5\n',
+            "robots.a.token_file': 5",
+            "a path to the shared token",
+        ),
+        (
+            'body = "spider9"\nlink = "/dev/ttyACM0"\nmarker = 7\n',
+            "unknown field 'robots.a.marker'",
+            "did you mean 'marker_id'",
+        ),
+    ],
+)
 def test_a_bad_entry_is_refused_naming_file_field_value_and_expectation(tmp_path, entry, field, expected):
-    (tmp_path / "bad.yaml").write_text("body:\n  id: C\n  type: Core\n  children:\n    1:\n      id: H\n      type: Wheel\n")
+    (tmp_path / "bad.yaml").write_text(
+        "body:\n  id: C\n  type: Core\n  children:\n    1:\n      id: H\n      type: Wheel\n"
+    )
     registry = load_registry(write(tmp_path, "[robots.a]\n" + entry))
     with pytest.raises(RegistryError) as refused:
         registry.robot("a")

@@ -5,6 +5,23 @@ import math
 
 import numpy as np
 import pytest
+from scene import (
+    INTRINSICS,
+    POSE,
+    WALK_DURATION_S,
+    WALK_FPS,
+    WALK_OCCLUDED,
+    WALK_REST_S,
+    arena,
+    floor_render,
+    heading_error_deg,
+    median,
+    renderer,
+    robot_frames,
+    tracked,
+    write_arena,
+)
+
 from robotctl.calibration.arena import ArenaError, Mounting, load_arena
 from robotctl.calibration.camera import (
     CameraError,
@@ -22,22 +39,6 @@ from robotctl.host.tracking import synthetic
 from robotctl.host.tracking.score_video import score_video
 from robotctl.host.tracking.tracker import Fix, Tracker
 from robotctl.host.trials.trial_record import TrialResult
-from scene import (
-    INTRINSICS,
-    POSE,
-    WALK_DURATION_S,
-    WALK_FPS,
-    WALK_OCCLUDED,
-    WALK_REST_S,
-    arena,
-    floor_render,
-    heading_error_deg,
-    median,
-    renderer,
-    robot_frames,
-    tracked,
-    write_arena,
-)
 
 OCCLUDED = WALK_OCCLUDED
 REST_S, DURATION_S, FPS = WALK_REST_S, WALK_DURATION_S, WALK_FPS
@@ -202,19 +203,40 @@ def test_a_video_that_ends_before_the_trial_is_refused(recorded):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda t: t.replace('dictionary = "DICT_APRILTAG_36h11"', 'dictionary = "DICT_NOPE"'), r"field 'dictionary': 'DICT_NOPE' is not an OpenCV ArUco"),
-        (lambda t: t.replace("[robot_marker]\nid = 0\nsize_m = 0.08\nheight_m = 0.062\n", ""), r"field 'robot_marker' is missing"),
-        (lambda t: t.replace("size_m = 0.08", "size_m = -1"), r"field 'robot_marker\.size_m': -1 is not a side in metres, > 0"),
+        (
+            lambda t: t.replace('dictionary = "DICT_APRILTAG_36h11"', 'dictionary = "DICT_NOPE"'),
+            r"field 'dictionary': 'DICT_NOPE' is not an OpenCV ArUco",
+        ),
+        (
+            lambda t: t.replace("[robot_marker]\nid = 0\nsize_m = 0.08\nheight_m = 0.062\n", ""),
+            r"field 'robot_marker' is missing",
+        ),
+        (
+            lambda t: t.replace("size_m = 0.08", "size_m = -1"),
+            r"field 'robot_marker\.size_m': -1 is not a side in metres, > 0",
+        ),
         (lambda t: t.replace("id = 11\n", "id = 10\n"), r"field 'floor_marker': id\(s\) 10 used more than once"),
         (lambda t: t.replace("id = 11\n", "id = 0\n"), r"field 'robot_marker\.id': 0 is also a floor marker"),
-        (lambda t: t.replace("x = 0.0\n", 'x = "middle"\n', 1), r"field 'floor_marker\[2\]\.x': 'middle' is not the square's centre"),
-        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw = 5.0}\n"),
-         r"unknown field 'robot_marker\.mounting\.yaw': did you mean 'yaw_deg'"),
-        (lambda t: t.replace("height_m = 0.062\n", 'height_m = 0.062\nmounting = {x_m = "left"}\n'),
-         r"field 'robot_marker\.mounting\.x_m': 'left' is not a finite number"),
-        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw_deg = nan}\n"),
-         r"field 'robot_marker\.mounting\.yaw_deg': nan is not a finite number"),
-        (lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = 5\n"), r"field 'robot_marker\.mounting': 5 is not a table of yaw_deg, x_m, y_m"),
+        (
+            lambda t: t.replace("x = 0.0\n", 'x = "middle"\n', 1),
+            r"field 'floor_marker\[2\]\.x': 'middle' is not the square's centre",
+        ),
+        (
+            lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw = 5.0}\n"),
+            r"unknown field 'robot_marker\.mounting\.yaw': did you mean 'yaw_deg'",
+        ),
+        (
+            lambda t: t.replace("height_m = 0.062\n", 'height_m = 0.062\nmounting = {x_m = "left"}\n'),
+            r"field 'robot_marker\.mounting\.x_m': 'left' is not a finite number",
+        ),
+        (
+            lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = {yaw_deg = nan}\n"),
+            r"field 'robot_marker\.mounting\.yaw_deg': nan is not a finite number",
+        ),
+        (
+            lambda t: t.replace("height_m = 0.062\n", "height_m = 0.062\nmounting = 5\n"),
+            r"field 'robot_marker\.mounting': 5 is not a table of yaw_deg, x_m, y_m",
+        ),
     ],
 )
 def test_bad_arena_files_name_the_field(tmp_path, edit, message):
@@ -269,7 +291,12 @@ def test_the_example_arena_loads():
     from pathlib import Path
 
     example = load_arena(Path(__file__).resolve().parent.parent / "examples" / "arena.toml")
-    assert len(example.floor) == 8 and example.robot.id == 0 and example.size_m == (4.0, 3.0) and example.saved_camera is None
+    assert (
+        len(example.floor) == 8
+        and example.robot.id == 0
+        and example.size_m == (4.0, 3.0)
+        and example.saved_camera is None
+    )
 
 
 def test_a_marker_that_rises_with_the_gait_is_placed_by_its_size_not_on_the_fixed_plane(tmp_path):
@@ -285,12 +312,18 @@ def test_a_marker_that_rises_with_the_gait_is_placed_by_its_size_not_on_the_fixe
     tracker = Tracker(scene, camera)
     half = robot.size_m / 2
 
-    def corners(x: float, y: float, z: float) -> np.ndarray:  # ArUco order: top-left, top-right, bottom-right, bottom-left
-        square = np.array([[x + half, y + half, z], [x + half, y - half, z], [x - half, y - half, z], [x - half, y + half, z]])
+    def corners(
+        x: float, y: float, z: float
+    ) -> np.ndarray:  # ArUco order: top-left, top-right, bottom-right, bottom-left
+        square = np.array(
+            [[x + half, y + half, z], [x + half, y - half, z], [x - half, y - half, z], [x - half, y + half, z]]
+        )
         return project(square, INTRINSICS, POSE)
 
     placed = corners(0.3, 0.2, robot.height_m)
-    assert marker_height(rays_to_plane(INTRINSICS.normalized(placed), POSE, robot.height_m), POSE, robot) == pytest.approx(robot.height_m, abs=1e-6)
+    assert marker_height(
+        rays_to_plane(INTRINSICS.normalized(placed), POSE, robot.height_m), POSE, robot
+    ) == pytest.approx(robot.height_m, abs=1e-6)
     raised = corners(0.6, 0.4, robot.height_m + 0.06)
     fixed = tracker.pose_of(0.0, raised)
     assert math.hypot(fixed.x - 0.6, fixed.y - 0.4) > 0.01  # the fixed plane: centimetres off

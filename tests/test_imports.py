@@ -109,7 +109,9 @@ def test_robotd_runs_without_the_lab_packages(tmp_path):
     """robotd, its servo backends and the controller check import and answer `hello` in a fresh interpreter
     where pybullet, scipy, OpenCV, click and matplotlib cannot be imported, as on the robot's Pi."""
     config = (ROOT / "examples" / "robotd-spider9.toml").read_text().replace('type = "pca9685"', 'type = "fake"')
-    config = config.replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"').replace("[status]", '[status]\npin_factory = "mock"', 1)
+    config = config.replace('state_dir = "/var/lib/robotd"', f'state_dir = "{tmp_path}"').replace(
+        "[status]", '[status]\npin_factory = "mock"', 1
+    )
     (tmp_path / "robotd.toml").write_text(config)
     code = (
         f"import sys\nfor name in {BLOCKED!r}:\n    sys.modules[name] = None\n"
@@ -117,7 +119,9 @@ def test_robotd_runs_without_the_lab_packages(tmp_path):
         "from robotctl.firmware.config import load_config\nfrom robotctl.firmware.robot import Robot\n"
         f"robot = Robot(load_config({str(tmp_path / 'robotd.toml')!r}))\n"
         "reply = robot.handle({'id': 1, 'cmd': 'hello'})\nrobot.shutdown()\n"
-        "print(reply['ok'], reply['body'], sorted(m for m in " + repr(BLOCKED) + " if sys.modules.get(m) is not None))\n"
+        "print(reply['ok'], reply['body'], sorted(m for m in "
+        + repr(BLOCKED)
+        + " if sys.modules.get(m) is not None))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
@@ -125,6 +129,14 @@ def test_robotd_runs_without_the_lab_packages(tmp_path):
 
 
 def test_the_blocking_means_something():
-    result = subprocess.run([sys.executable, "-c", f"import sys\nfor name in {BLOCKED!r}:\n    sys.modules[name] = None\nimport robotctl.sim.simulator\n"],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            f"import sys\nfor name in {BLOCKED!r}:\n    sys.modules[name] = None\nimport robotctl.sim.simulator\n",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode != 0 and "ModuleNotFoundError" in result.stderr

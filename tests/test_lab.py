@@ -17,13 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support import ROOT, alive, kill_lab, start_lab, wait_until
+
 from robotctl.core.body import load_body
 from robotctl.core.contract import GetStatus, Start, TrialLog
 from robotctl.core.errors import ConfigError
 from robotctl.core.protocol import REPLY, REQUEST, Decoder, Frame, encode
 from robotctl.firmware.servos import parse_backend
 from robotctl.host.cli import cli
-from support import ROOT, alive, kill_lab, start_lab, wait_until
 
 SPIDER9 = load_body("spider9")
 WHERE = "robotd.toml"
@@ -77,8 +78,12 @@ def test_the_lab_backend_sends_hello_pulses_and_relax_frames():
     bank.close()  # relaxes once more
     wait_until(lambda: len(arena.messages) == 4, timeout=30, what="4 frames")
     count = 20000 / 4096
-    assert arena.messages == [{"cmd": "hello", "robot": "spider9", "hinges": 8}, {"cmd": "pulses", "pulses": [round(p / count) * count for p in pulses]},
-                              {"cmd": "relax"}, {"cmd": "relax"}]
+    assert arena.messages == [
+        {"cmd": "hello", "robot": "spider9", "hinges": 8},
+        {"cmd": "pulses", "pulses": [round(p / count) * count for p in pulses]},
+        {"cmd": "relax"},
+        {"cmd": "relax"},
+    ]
     assert arena.messages[1]["pulses"][:2] == [307 * count, 309 * count]  # 1499.02 and 1508.79 us
     arena.close()
 
@@ -109,14 +114,23 @@ def test_the_lab_backend_fails_as_an_os_error_once_the_arena_is_gone():
     bank.close()  # nothing left to relax: no error
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"frequency": 50.0}, r"robotd\.toml: unknown field 'driver\.frequency'"),
-    ({"address": "127.0.0.1"}, r"robotd\.toml: field 'driver\.address': '127\.0\.0\.1' is not HOST:PORT"),
-    ({"address": "127.0.0.1:70000"}, r"robotd\.toml: field 'driver\.address': '127\.0\.0\.1:70000' is not HOST:PORT"),
-    ({"robot": " "}, r"robotd\.toml: field 'driver\.robot': ' ' is not the robot's name in the lab arena"),
-    ({"channels": [0, 1, 2]}, r"robotd\.toml: field 'driver\.channels': 3 given, but body spider9 has 8 hinges"),
-    ({"channels": [0, 1, 2, 3, 4, 5, 6, 16]}, r"robotd\.toml: field 'driver\.channels': .* is not a servo board channel 0\.\.15"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"frequency": 50.0}, r"robotd\.toml: unknown field 'driver\.frequency'"),
+        ({"address": "127.0.0.1"}, r"robotd\.toml: field 'driver\.address': '127\.0\.0\.1' is not HOST:PORT"),
+        (
+            {"address": "127.0.0.1:70000"},
+            r"robotd\.toml: field 'driver\.address': '127\.0\.0\.1:70000' is not HOST:PORT",
+        ),
+        ({"robot": " "}, r"robotd\.toml: field 'driver\.robot': ' ' is not the robot's name in the lab arena"),
+        ({"channels": [0, 1, 2]}, r"robotd\.toml: field 'driver\.channels': 3 given, but body spider9 has 8 hinges"),
+        (
+            {"channels": [0, 1, 2, 3, 4, 5, 6, 16]},
+            r"robotd\.toml: field 'driver\.channels': .* is not a servo board channel 0\.\.15",
+        ),
+    ],
+)
 def test_the_lab_backend_checks_its_keys(change, message):
     with pytest.raises(ConfigError, match=message):
         parse_backend({**lab_table(1234), **change}, SPIDER9, WHERE)
@@ -129,7 +143,9 @@ def test_the_lab_backend_names_the_key_when_the_arena_is_missing_or_refuses():
     with pytest.raises(ConfigError, match=r"field 'driver\.address': cannot reach the lab arena at 127\.0\.0\.1:\d+"):
         parse_backend(lab_table(port), SPIDER9, WHERE).open()
     arena = FakeArena(refuse="this socket is robot 'gecko7''s")
-    with pytest.raises(ConfigError, match=r"field 'driver\.robot': the lab arena .* refused robot 'spider9': this socket is robot"):
+    with pytest.raises(
+        ConfigError, match=r"field 'driver\.robot': the lab arena .* refused robot 'spider9': this socket is robot"
+    ):
         parse_backend(lab_table(arena.port), SPIDER9, WHERE).open()
     arena.close()
 
@@ -142,20 +158,33 @@ def test_the_hidden_truth_is_seeded_and_none_without_a_gap():
 
     assert hidden_truth(8, 9, NONE, np.random.default_rng(1)) == RobotTruth((ServoTruth(),) * 8)
     truth = hidden_truth(8, 9, GAPS["default"], np.random.default_rng(1))
-    assert truth == hidden_truth(8, 9, GAPS["default"], np.random.default_rng(1)) != hidden_truth(8, 9, GAPS["default"], np.random.default_rng(2))
-    assert all(abs(t.neutral_error_us) <= 40 for t in truth.servos) and len({t.neutral_error_us for t in truth.servos}) == 8
+    assert (
+        truth
+        == hidden_truth(8, 9, GAPS["default"], np.random.default_rng(1))
+        != hidden_truth(8, 9, GAPS["default"], np.random.default_rng(2))
+    )
+    assert (
+        all(abs(t.neutral_error_us) <= 40 for t in truth.servos)
+        and len({t.neutral_error_us for t in truth.servos}) == 8
+    )
     assert [t.direction for t in truth.servos].count(-1) == 2
     assert 0.8 <= truth.friction_scale <= 1.2 and truth.friction_scale != 1.0
     assert len(truth.mass_scales) == 9 and all(0.95 <= m <= 1.05 for m in truth.mass_scales)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("deadband = 3\nbaklash_deg = 1\n", "unknown field 'baklash_deg': did you mean 'backlash_deg'? the fields are neutral_error_us, flipped_share, "
-                                             "torque_speed_line, deadband_us, backlash_deg, latency_s, friction_spread, mass_spread"),
-    ("latency_s = -0.02\n", "field 'latency_s': -0.02 is not a finite number >= 0"),
-    ("torque_speed_line = 1\n", "field 'torque_speed_line': 1 is not true or false"),
-    ("mass_spread = 1.5\n", "field 'mass_spread': 1.5 is not a number in [0, 1)"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (
+            "deadband = 3\nbaklash_deg = 1\n",
+            "unknown field 'baklash_deg': did you mean 'backlash_deg'? the fields are neutral_error_us, flipped_share, "
+            "torque_speed_line, deadband_us, backlash_deg, latency_s, friction_spread, mass_spread",
+        ),
+        ("latency_s = -0.02\n", "field 'latency_s': -0.02 is not a finite number >= 0"),
+        ("torque_speed_line = 1\n", "field 'torque_speed_line': 1 is not true or false"),
+        ("mass_spread = 1.5\n", "field 'mass_spread': 1.5 is not a number in [0, 1)"),
+    ],
+)
 def test_a_gap_file_is_checked_key_by_key(tmp_path, text, message):
     from robotctl.core.errors import FileFormatError
     from robotctl.sim.as_built import load_gap
@@ -174,7 +203,9 @@ def test_a_gap_file_overrides_the_defaults_and_an_unknown_name_is_refused(tmp_pa
     path = tmp_path / "gap.toml"
     path.write_text("neutral_error_us = 10\ntorque_speed_line = false\n")
     gap = load_gap(str(path))
-    assert gap.neutral_error_us == 10.0 and not gap.torque_speed_line and gap.backlash_deg == GAPS["default"].backlash_deg
+    assert (
+        gap.neutral_error_us == 10.0 and not gap.torque_speed_line and gap.backlash_deg == GAPS["default"].backlash_deg
+    )
     with pytest.raises(SettingsError, match="gap 'defualt': expected default, none or a TOML file"):
         load_gap("defualt")
 
@@ -258,7 +289,13 @@ def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_t
     from robotctl.host.lab.world import LabWorld, RobotSpec
     from robotctl.sim.as_built import RobotTruth, ServoTruth
 
-    lab = LabWorld([RobotSpec("spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, RobotTruth((ServoTruth(),) * 8))])
+    lab = LabWorld(
+        [
+            RobotSpec(
+                "spider9", SPIDER9, (ServoMapping(1500.0, 800.0, 2200.0, 0.096),) * 8, RobotTruth((ServoTruth(),) * 8)
+            )
+        ]
+    )
     try:
         for _ in range(200):  # 1 s of physics: the body settles on the floor
             pybullet_step(lab)
@@ -339,13 +376,21 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
         assert link.send(GetStatus()).stopped_by == "end"
         link.close()
         ended = time.time()
-        wait_until(lambda: relaxed_since(ended), timeout=10 + 2 * STATUS_S, what="a status.json written after the trial")
+        wait_until(
+            lambda: relaxed_since(ended), timeout=10 + 2 * STATUS_S, what="a status.json written after the trial"
+        )
         moved = float(np.linalg.norm(core() - start))
         assert moved > 0.05, f"the spider9 core moved {moved:.3f} m"
         assert json.loads((folder / "status.json").read_text())["robots"]["spider9"]["relaxed"]
-        result = runner.invoke(cli, ["lab", "reset", "--dir", str(folder)])  # carried back to its start, for the next trial
+        result = runner.invoke(
+            cli, ["lab", "reset", "--dir", str(folder)]
+        )  # carried back to its start, for the next trial
         assert result.exit_code == 0 and "spider9 carried back to the start" in result.output, result.output
-        wait_until(lambda: np.linalg.norm(core() - start) < 0.01, timeout=10, what=f"spider9 back at {start}, it is at {core()}")
+        wait_until(
+            lambda: np.linalg.norm(core() - start) < 0.01,
+            timeout=10,
+            what=f"spider9 back at {start}, it is at {core()}",
+        )
 
         result = runner.invoke(cli, ["lab", "stop", "--dir", str(folder)])
         assert result.exit_code == 0 and f"lab (pid {lab.pid}) stopped" in result.output, result.output
@@ -361,24 +406,38 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
 
 
 @pytest.mark.slow
-def test_lab_json_appears_once_the_lab_is_ready_and_a_second_lab_from_inside_it_names_it_and_leaves_nothing(tmp_path, monkeypatch):
+def test_lab_json_appears_once_the_lab_is_ready_and_a_second_lab_from_inside_it_names_it_and_leaves_nothing(
+    tmp_path, monkeypatch
+):
     """A script that waits for lab.json finds the registry written and robotd answering; `robotctl lab --dir lab`
     from inside the lab's folder (a second lab in lab/lab, on the camera port the first holds) fails naming the
     first lab and leaves no lab/lab; from inside, `lab reset` and `lab stop` without --dir act on the lab there,
     and `--dir lab` names the lab that does run."""
     folder = tmp_path / "lab"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    lab = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    lab = subprocess.Popen(
+        [sys.executable, "-m", "robotctl.host", "lab", "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     try:
-        state = json.loads(wait_until(lambda: (folder / "lab.json").exists() and (folder / "lab.json").read_text(), timeout=120,
-                                    what="lab.json"))
+        state = json.loads(
+            wait_until(
+                lambda: (folder / "lab.json").exists() and (folder / "lab.json").read_text(),
+                timeout=120,
+                what="lab.json",
+            )
+        )
         assert (folder / "robots.toml").exists()
         monkeypatch.chdir(folder)
         runner = CliRunner()
         result = runner.invoke(cli, ["status", "spider9"])
         assert result.exit_code == 0 and "body spider9" in result.output, result.output  # robotd is up
-        assert state["arena"]["pid"] not in (None, lab.pid) and alive(state["arena"]["pid"])  # physics in its own process
+        assert state["arena"]["pid"] not in (None, lab.pid) and alive(
+            state["arena"]["pid"]
+        )  # physics in its own process
 
         camera_port = state["ports"]["camera"]
         result = runner.invoke(cli, ["lab", "--dir", "lab", "--camera-port", str(camera_port)])
@@ -440,36 +499,46 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         controller = ROOT / "examples" / "spider9-forward.json"
         assert runner.invoke(cli, ["upload", "spider9", str(controller)]).exit_code == 0
         started = time.monotonic()
-        result = runner.invoke(cli, ["trial", "spider9", "--direction", "0", "--duration", str(TRIAL_S), "--rest", "1",
-                                     "--json"])  # the lab's camera: the default in its folder
+        result = runner.invoke(
+            cli, ["trial", "spider9", "--direction", "0", "--duration", str(TRIAL_S), "--rest", "1", "--json"]
+        )  # the lab's camera: the default in its folder
         took = time.monotonic() - started
         assert result.exit_code == 0, result.output
         (trial,) = json.loads(result.stdout)
         summary = json.loads((Path(trial["folder"]) / "summary.json").read_text())
         camera = json.loads((folder / "status.json").read_text())["camera"]
         frames = summary["frames"]
-        rate = (frames["ok"] + frames["missing"] + frames["rejected"]) / (took - 2.0)  # less the link's and the stream's opening
+        rate = (frames["ok"] + frames["missing"] + frames["rejected"]) / (
+            took - 2.0
+        )  # less the link's and the stream's opening
 
         sim = evaluate(SPIDER9, load_controller(controller), duration=TRIAL_S)
         simulated = sim.score
-        sideways = score(read_trajectory_csv(Path(trial["folder"]) / "trajectory.csv"), -40.0).fitness, score(sim.trajectory, -40.0).fitness
+        sideways = (
+            score(read_trajectory_csv(Path(trial["folder"]) / "trajectory.csv"), -40.0).fitness,
+            score(sim.trajectory, -40.0).fitness,
+        )
         tracked_at, simulated_at = np.array(summary["score"]["samples"])[:, 1:], np.array(simulated.samples)[:, 1:]
         apart = np.linalg.norm((tracked_at - tracked_at[0]) - (simulated_at - simulated_at[0]), axis=1)
         heading_apart = summary["start_pose"]["heading_deg"] - simulated.heading_deg
         with capsys.disabled():
-            print(f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, {simulated.fitness:.4f} simulated "
-                  f"(toward -40 deg: {sideways[0]:.4f} tracked, {sideways[1]:.4f} simulated); "
-                  f"start heading {heading_apart:+.2f} deg apart; displacement "
-                  f"{summary['score']['displacement_m']:.3f} m tracked, {simulated.displacement_m:.3f} m simulated; sample points "
-                  f"{100 * apart.min():.1f}-{100 * apart.max():.1f} cm apart; camera {camera['fps']} fps served, about "
-                  f"{rate:.0f} fps tracked; frames {frames}; trial command {took:.1f} s")
+            print(
+                f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, {simulated.fitness:.4f} simulated "
+                f"(toward -40 deg: {sideways[0]:.4f} tracked, {sideways[1]:.4f} simulated); "
+                f"start heading {heading_apart:+.2f} deg apart; displacement "
+                f"{summary['score']['displacement_m']:.3f} m tracked, {simulated.displacement_m:.3f} m simulated; sample points "
+                f"{100 * apart.min():.1f}-{100 * apart.max():.1f} cm apart; camera {camera['fps']} fps served, about "
+                f"{rate:.0f} fps tracked; frames {frames}; trial command {took:.1f} s"
+            )
         assert summary["score"]["displacement_m"] > 0.05
         assert frames["missing"] + frames["rejected"] <= 0.05 * frames["ok"]
         assert apart.max() < 0.08
         assert abs(heading_apart) < 1.0
         assert summary["score"]["displacement_m"] == pytest.approx(simulated.displacement_m, rel=0.10)
         assert abs(summary["fitness"] - simulated.fitness) < 0.01
-        assert sideways[0] == pytest.approx(sideways[1], rel=0.15)  # measured +4 to +10 % before the marker height was measured, +2 % after (docs/lab.md)
+        assert sideways[0] == pytest.approx(
+            sideways[1], rel=0.15
+        )  # measured +4 to +10 % before the marker height was measured, +2 % after (docs/lab.md)
 
         assert runner.invoke(cli, ["lab", "stop", "--dir", str(folder)]).exit_code == 0
         assert lab.wait(timeout=60) == 0
@@ -496,8 +565,10 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
     from robotctl.host.robots.registry import load_registry
 
     gap = tmp_path / "gap.toml"
-    gap.write_text("torque_speed_line = false\ndeadband_us = 0\nbacklash_deg = 0\nlatency_s = 0\n"
-                   "friction_spread = 0\nmass_spread = 0\n")
+    gap.write_text(
+        "torque_speed_line = false\ndeadband_us = 0\nbacklash_deg = 0\nlatency_s = 0\n"
+        "friction_spread = 0\nmass_spread = 0\n"
+    )
     folder = tmp_path / "lab"
     lab = start_lab(folder, str(gap), "--stand")  # no limb bears weight: straight is where the servo puts it
     try:
@@ -511,8 +582,10 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
         stored = document["servos"]
         errors = {h: stored[h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth}
         with capsys.disabled():
-            print(f"\nservo wizard in the lab ({took:.0f} s): recovered - true neutral error, us: "
-                  + ", ".join(f"{h} {e:+.1f}" for h, e in errors.items()))
+            print(
+                f"\nservo wizard in the lab ({took:.0f} s): recovered - true neutral error, us: "
+                + ", ".join(f"{h} {e:+.1f}" for h, e in errors.items())
+            )
         assert all(abs(e) <= 20000 / 4096 for e in errors.values()), errors
         assert {h: stored[h]["direction"] for h in truth} == {h: truth[h]["direction"] for h in truth}
         assert any(t["direction"] == -1 for t in truth.values())  # a flip was there to be found
@@ -538,16 +611,26 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
     try:
         entry = load_registry(folder / "robots.toml").robot("gecko12")
         with connect(entry) as link:
-            document = ServoWizard(link, "gecko12", entry.body, LabPerson(folder, "gecko12", MAPPING.degrees_per_us),
-                                   tmp_path / "calibration.json").run()
+            document = ServoWizard(
+                link,
+                "gecko12",
+                entry.body,
+                LabPerson(folder, "gecko12", MAPPING.degrees_per_us),
+                tmp_path / "calibration.json",
+            ).run()
         truth = json.loads((folder / ".truth.json").read_text())["robots"]["gecko12"]["servos"]
         stored = document["servos"]
         errors = {h: stored[h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth}
         with capsys.disabled():
-            print("\nworse servos, gecko12: recovered - true neutral error, us: " + ", ".join(f"{h} {e:+.1f}" for h, e in errors.items()))
+            print(
+                "\nworse servos, gecko12: recovered - true neutral error, us: "
+                + ", ".join(f"{h} {e:+.1f}" for h, e in errors.items())
+            )
         assert {h: stored[h]["direction"] for h in truth} == {h: truth[h]["direction"] for h in truth}
         assert any(t["direction"] == -1 for t in truth.values())
-        assert all(abs(e) <= 20.0 for e in errors.values()), errors  # 2 deg: the eye's 0.5 deg, the deadband and the play
+        assert all(abs(e) <= 20.0 for e in errors.values()), (
+            errors
+        )  # 2 deg: the eye's 0.5 deg, the deadband and the play
     finally:
         if lab.poll() is None:
             lab.kill()
@@ -565,7 +648,7 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
     camera's true place (within 1.5 % of its height) with every floor marker's residual within 15 mm."""
     from robotctl.calibration.arena import load_arena
     from robotctl.host.lab.camera import overhead_pose
-    from robotctl.host.lab.session import FLOOR_MARKER_M, LENS
+    from robotctl.host.lab.session import LENS
 
     folder = tmp_path / "lab"
     lab = start_lab(folder)
@@ -573,21 +656,49 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
         state = json.loads((folder / "lab.json").read_text())
 
         def robotctl(*args: str) -> dict:
-            done = subprocess.run([sys.executable, "-m", "robotctl.host", *args, "--json"], cwd=folder, capture_output=True,
-                                  text=True, stdin=subprocess.DEVNULL, timeout=120)
+            done = subprocess.run(
+                [sys.executable, "-m", "robotctl.host", *args, "--json"],
+                cwd=folder,
+                capture_output=True,
+                text=True,
+                stdin=subprocess.DEVNULL,
+                timeout=120,
+            )
             assert done.returncode == 0, done.stderr
             return json.loads(done.stdout)
 
-        camera = robotctl("calibrate", "camera", "--camera", state["board"], "--interval", "1", "--max-views", "15", "-o", "camera.toml")
+        camera = robotctl(
+            "calibrate",
+            "camera",
+            "--camera",
+            state["board"],
+            "--interval",
+            "1",
+            "--max-views",
+            "15",
+            "-o",
+            "camera.toml",
+        )
         matrix, k1 = np.array(camera["matrix"]), camera["distortion"][0]
         arena = robotctl("calibrate", "arena", "--camera", state["camera"])
-        true_pose = overhead_pose(np.array([[m.x + dx, m.y + dy, 0.0] for m in load_arena(folder / "arena.toml").floor
-                                            for dx in (-0.1, 0.1) for dy in (-0.1, 0.1)]), LENS)
+        true_pose = overhead_pose(
+            np.array(
+                [
+                    [m.x + dx, m.y + dy, 0.0]
+                    for m in load_arena(folder / "arena.toml").floor
+                    for dx in (-0.1, 0.1)
+                    for dy in (-0.1, 0.1)
+                ]
+            ),
+            LENS,
+        )
         placed = np.linalg.norm(np.array(arena["camera_centre_m"]) - true_pose.centre)
         with capsys.disabled():
-            print(f"\nlab calibration: focal {matrix[0, 0]:.1f} px (true {LENS.matrix[0, 0]:.1f}), k1 {k1:+.4f} (true {LENS.distortion[0]:+.4f}), "
-                  f"RMS {camera['rms_px']:.3f} px over {camera['views_used']} views; camera placed {1000 * placed:.1f} mm from its "
-                  f"true place, worst floor residual {max(arena['residuals_mm'].values()):.2f} mm")
+            print(
+                f"\nlab calibration: focal {matrix[0, 0]:.1f} px (true {LENS.matrix[0, 0]:.1f}), k1 {k1:+.4f} (true {LENS.distortion[0]:+.4f}), "
+                f"RMS {camera['rms_px']:.3f} px over {camera['views_used']} views; camera placed {1000 * placed:.1f} mm from its "
+                f"true place, worst floor residual {max(arena['residuals_mm'].values()):.2f} mm"
+            )
         assert matrix[0, 0] == pytest.approx(LENS.matrix[0, 0], rel=0.01) and abs(k1 - LENS.distortion[0]) < 0.01
         # The camera sees an 8 x 8 m arena from 10.4 m up: 107 mm and 11 mm measured (at 3.2 m over the earlier
         # 3.4 x 2.6 m arena: 2.5 mm and 1.2 mm); a focal length 0.2 % off moves a camera that far by centimetres.
@@ -604,14 +715,19 @@ def test_a_trial_during_which_the_lab_s_physics_or_robotd_fell_behind_is_refused
     from robotctl.host.lab.fidelity import LabTiming
 
     def physics(steps, late_steps, dropped_s):
-        (tmp_path / "status.json").write_text(json.dumps({"physics": {"steps": steps, "late_steps": late_steps, "dropped_s": dropped_s}}))
+        (tmp_path / "status.json").write_text(
+            json.dumps({"physics": {"steps": steps, "late_steps": late_steps, "dropped_s": dropped_s}})
+        )
 
     physics(1000, 5, 0.5)
     watch = LabTiming({"folder": str(tmp_path)})
     physics(5000, 5 + late, 0.5 + dropped)
     if refused:
-        with pytest.raises(TrialError, match=rf"physics did not keep the wall clock during it \({late} of 4000 steps .* "
-                                             rf"{dropped:.2f} s given up\)"):
+        with pytest.raises(
+            TrialError,
+            match=rf"physics did not keep the wall clock during it \({late} of 4000 steps .* "
+            rf"{dropped:.2f} s given up\)",
+        ):
             watch.check(TrialLog(rate_hz=50.0, ticks=1000, overruns=0))
     else:
         watch.check(TrialLog(rate_hz=50.0, ticks=1000, overruns=10))

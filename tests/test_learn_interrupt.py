@@ -16,14 +16,29 @@ from multiprocessing import connection
 from pathlib import Path
 
 import pytest
+from support import GivenPool, InterruptedStore, finished
+
 from robotctl.core.controller import load_controller
 from robotctl.sim.learning.executors import LocalPool
 from robotctl.sim.learning.run import RunSpec, learn
-from support import GivenPool, InterruptedStore, finished
 
 EVALUATIONS = 10
-LEARN = ["learn", "spider9", "--direction", "-20", "--learner", "bo", "--evaluations", str(EVALUATIONS), "--seed", "2",
-         "--set", "initial_samples=4", "--duration", "4"]  # a 4-s trial: about 0.2 s of work
+LEARN = [
+    "learn",
+    "spider9",
+    "--direction",
+    "-20",
+    "--learner",
+    "bo",
+    "--evaluations",
+    str(EVALUATIONS),
+    "--seed",
+    "2",
+    "--set",
+    "initial_samples=4",
+    "--duration",
+    "4",
+]  # a 4-s trial: about 0.2 s of work
 INTERRUPTED = re.compile(r"interrupted: (\d+) of (\d+) evaluations stored in (\S+) \((.+?)\); resume with: (.+)")
 
 
@@ -35,8 +50,10 @@ def rows(db: Path) -> list[tuple]:
     """Every evaluation, read-only (the database may be in use)."""
     try:
         with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as con:
-            return con.execute("SELECT run_id, idx, params, weights, fitness, error, trajectory, wall_s, worker"
-                               " FROM evaluations ORDER BY run_id, idx").fetchall()
+            return con.execute(
+                "SELECT run_id, idx, params, weights, fitness, error, trajectory, wall_s, worker"
+                " FROM evaluations ORDER BY run_id, idx"
+            ).fetchall()
     except sqlite3.OperationalError:  # not created yet
         return []
 
@@ -58,7 +75,9 @@ def interrupt(command: list[str], db: Path, at_least: int = 2) -> tuple[subproce
     """Run `command` in a session of its own; once `db` holds `at_least` evaluations, Ctrl-C it as a terminal
     does (SIGINT to the whole process group). Its result and the seconds it took to end after the signal
     (its output closed: workers that kept it open count)."""
-    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        command, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 120
     while len(rows(db)) < at_least and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -74,7 +93,9 @@ def interrupt(command: list[str], db: Path, at_least: int = 2) -> tuple[subproce
     return subprocess.CompletedProcess(command, process.returncode, out, err), took
 
 
-def check_interrupted(result: subprocess.CompletedProcess, took: float, db: Path, total: int) -> tuple[int, str, list[str]]:
+def check_interrupted(
+    result: subprocess.CompletedProcess, took: float, db: Path, total: int
+) -> tuple[int, str, list[str]]:
     """What every interrupted command must do; returns the stored count, the run(s) named and the resume command."""
     output = result.stdout + result.stderr
     assert took < 2.0, f"took {took:.2f} s to stop after Ctrl-C"
@@ -101,14 +122,19 @@ def uninterrupted(tmp_path_factory) -> tuple[list[tuple], list[float]]:
     """The same run, never interrupted: its evaluations and its best controller's weights."""
     folder = tmp_path_factory.mktemp("uninterrupted")
     db, out = folder / "r.sqlite", folder / "best.json"
-    done = subprocess.run(robotctl(*LEARN, "--workers", "2", "--db", str(db), "-o", str(out)), capture_output=True, text=True)
+    done = subprocess.run(
+        robotctl(*LEARN, "--workers", "2", "--db", str(db), "-o", str(out)), capture_output=True, text=True
+    )
     assert done.returncode == 0, done.stderr
     return [r[:3] + r[4:6] for r in rows(db)], load_controller(out).weights.tolist()
 
 
 @pytest.mark.slow  # two learn processes a case (and an uninterrupted one), one Ctrl-C'd mid-run
-@pytest.mark.parametrize("where", [["--workers", "1"], ["--workers", "2"], ["--workers", "2", "--cluster", "local"]],
-                         ids=["one-worker", "two-workers", "dask-local-cluster"])
+@pytest.mark.parametrize(
+    "where",
+    [["--workers", "1"], ["--workers", "2"], ["--workers", "2", "--cluster", "local"]],
+    ids=["one-worker", "two-workers", "dask-local-cluster"],
+)
 def test_ctrl_c_stops_at_once_and_the_printed_command_resumes(tmp_path, where, uninterrupted):
     db, out = tmp_path / "r.sqlite", tmp_path / "best.json"
     given = [*LEARN, "--db", str(db), *where]
@@ -122,7 +148,9 @@ def test_ctrl_c_stops_at_once_and_the_printed_command_resumes(tmp_path, where, u
     resumed = subprocess.run(resume, capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert f"resuming run {run_id}: {stored} of {EVALUATIONS} evaluations are stored" in resumed.stderr
-    assert f"{EVALUATIONS}/{EVALUATIONS} evaluations ({EVALUATIONS - stored} new)" in resumed.stderr  # the rate counts new ones
+    assert (
+        f"{EVALUATIONS}/{EVALUATIONS} evaluations ({EVALUATIONS - stored} new)" in resumed.stderr
+    )  # the rate counts new ones
     evaluations, weights = uninterrupted
     assert [r[:3] + r[4:6] for r in rows(db)] == evaluations  # nothing lost, nothing repeated, same values
     assert load_controller(out).weights.tolist() == weights
@@ -131,8 +159,10 @@ def test_ctrl_c_stops_at_once_and_the_printed_command_resumes(tmp_path, where, u
 @pytest.mark.slow  # three experiment processes, one Ctrl-C'd mid-run
 def test_ctrl_c_in_an_experiment_stops_every_run_and_the_printed_command_resumes(tmp_path):
     grid = tmp_path / "grid.toml"
-    grid.write_text('bodies = ["spider9"]\ndirections = [0.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 24\n'
-                    '\n[settings.random]\nbatch = 4\n')  # enough that a fast machine cannot finish before the signal
+    grid.write_text(
+        'bodies = ["spider9"]\ndirections = [0.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 24\n'
+        "\n[settings.random]\nbatch = 4\n"
+    )  # enough that a fast machine cannot finish before the signal
     db, clean = tmp_path / "e.sqlite", tmp_path / "clean.sqlite"
     given = ["experiment", "--config", str(grid), "--duration", "4", "--workers", "2", "--db"]
     result, took = interrupt(robotctl(*given, str(db)), db)
@@ -148,7 +178,10 @@ def test_an_evaluation_that_finished_is_stored_even_when_ctrl_c_lands_while_it_i
     """Ctrl-C can land between a result and its row (the row's transaction is then rolled back): on the way out,
     every evaluation that finished is stored; one still running is not."""
     spec = RunSpec("spider9", 0.0, "random", evaluations=3, settings={"batch": 3}, duration=1.0)
-    results = [finished({"weights": [0.0], "fitness": float(k), "trajectory": [], "wall_s": 0.1, "worker": "w"}) for k in range(2)]
+    results = [
+        finished({"weights": [0.0], "fitness": float(k), "trajectory": [], "wall_s": 0.1, "worker": "w"})
+        for k in range(2)
+    ]
     store = InterruptedStore(tmp_path / "r.sqlite")
     with pytest.raises(KeyboardInterrupt):
         learn(spec, store, GivenPool([*results, Future()]))  # the third still running
@@ -190,6 +223,8 @@ if __name__ == "__main__":
     print([f.result() for f in futures])
     pool.shutdown()
 """
-    result = subprocess.run([sys.executable, "-c", script], start_new_session=True, capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-c", script], start_new_session=True, capture_output=True, text=True, timeout=60
+    )
     assert (result.returncode, result.stdout.strip()) == (0, "[None, None, None, None]"), result.stderr
     assert "Traceback" not in result.stderr

@@ -17,6 +17,8 @@ import threading
 
 import numpy as np
 import pytest
+from support import told
+
 from robotctl.core.body import load_body
 from robotctl.core.topology import topology
 from robotctl.sim.learners import LEARNERS, make_learner
@@ -24,7 +26,6 @@ from robotctl.sim.learners.base import GlobalRandomState, ReplayMismatch
 from robotctl.sim.learners.bayesian import BayesianOptimisation
 from robotctl.sim.learners.gp import GaussianProcess, matern52
 from robotctl.sim.learners.hyperneat import HyperNeat
-from support import told
 
 TOPOLOGY = topology(load_body("spider9"))
 DIM = TOPOLOGY.n_weights
@@ -90,7 +91,9 @@ def test_cmaes_beats_random_search_and_gets_close_to_the_optimum(seed):
     rs = best_after(make_learner("random", TOPOLOGY, seed), 1000)
     assert cma > rs
     assert cma > -0.01  # measured -0.0042 (seed 0) .. -0.00006; random search -0.65 .. -0.74
-    assert best_after(make_learner("cmaes", TOPOLOGY, seed), 300) > best_after(make_learner("random", TOPOLOGY, seed), 300)
+    assert best_after(make_learner("cmaes", TOPOLOGY, seed), 300) > best_after(
+        make_learner("random", TOPOLOGY, seed), 300
+    )
 
 
 def test_hyperneat_beats_random_search_on_the_same_budget_and_seeds():
@@ -179,8 +182,9 @@ def run_threads(*targets, timeout: float = 120) -> None:
         def run():
             try:
                 target()
-            except BaseException as exc:  # noqa: BLE001 - reported by the main thread
+            except BaseException as exc:
                 errors.append(exc)
+
         return run
 
     threads = [threading.Thread(target=guarded(t)) for t in targets]
@@ -243,7 +247,10 @@ def test_a_learner_is_undisturbed_by_learners_created_in_another_thread(name, cr
     touch the state of a running learner. A race: each trial may or may not hit it."""
     rounds = {"hyperneat": 40, "cmaes": 120}[name]  # about 0.3 s a trial each
     reference = trace(make_learner(name, TOPOLOGY, 7), rounds)
-    create_one = {"make_learner": lambda seed: make_learner(name, TOPOLOGY, seed), "GlobalRandomState": GlobalRandomState}[creator]
+    create_one = {
+        "make_learner": lambda seed: make_learner(name, TOPOLOGY, seed),
+        "GlobalRandomState": GlobalRandomState,
+    }[creator]
     for trial in range(3):
         learner = make_learner(name, TOPOLOGY, 7)
         done = threading.Event()
@@ -263,7 +270,9 @@ def test_a_learner_is_undisturbed_by_learners_created_in_another_thread(name, cr
 
         run_threads(run, create)
         for a, b in zip(reference, results, strict=True):
-            assert np.array_equal(a, b), f"trial {trial}: a {creator} created in another thread changed a running learner's proposals"
+            assert np.array_equal(a, b), (
+                f"trial {trial}: a {creator} created in another thread changed a running learner's proposals"
+            )
 
 
 # --- batches -----------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 from robotctl.sim.learning.executors import LocalPool, executor
@@ -41,10 +42,30 @@ def run_learn(spec: RunSpec, db: Path, workers: int = 1, cluster: str | None = N
 
 def test_learn_command_writes_the_best_controller_and_every_evaluation(tmp_path):
     db, out = tmp_path / "r.sqlite", tmp_path / "best.json"
-    result = CliRunner().invoke(cli, [
-        "learn", "spider9", "--direction", "-20", "--learner", "random", "--evaluations", "12", "--seed", "3",
-        "--duration", "2", "--workers", "2", "--db", str(db), "-o", str(out), "--json",
-    ])
+    result = CliRunner().invoke(
+        cli,
+        [
+            "learn",
+            "spider9",
+            "--direction",
+            "-20",
+            "--learner",
+            "random",
+            "--evaluations",
+            "12",
+            "--seed",
+            "3",
+            "--duration",
+            "2",
+            "--workers",
+            "2",
+            "--db",
+            str(db),
+            "-o",
+            str(out),
+            "--json",
+        ],
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     rows = stored(db)
@@ -103,8 +124,26 @@ LEARN = {  # a learner of one direction, and one learning two directions togethe
 
 
 def _learn_command(db: Path, out: Path, evaluations: int, learner: str = "bo") -> list[str]:
-    return [sys.executable, "-m", "robotctl.host", "learn", "spider9", *LEARN[learner][0], "--evaluations", str(evaluations),
-            "--seed", "4", "--duration", "3", "--workers", "2", "--db", str(db), "-o", str(out)]
+    return [
+        sys.executable,
+        "-m",
+        "robotctl.host",
+        "learn",
+        "spider9",
+        *LEARN[learner][0],
+        "--evaluations",
+        str(evaluations),
+        "--seed",
+        "4",
+        "--duration",
+        "3",
+        "--workers",
+        "2",
+        "--db",
+        str(db),
+        "-o",
+        str(out),
+    ]
 
 
 def _count(db: Path) -> int:
@@ -137,7 +176,9 @@ def test_kill_9_then_the_same_command_resumes_without_losing_or_repeating(tmp_pa
     assert sorted(r[0] for r in resumed) == sorted(list(range(evaluations)) * per)  # nothing lost, nothing repeated
     assert set(survived) <= set(resumed)  # finished evaluations kept as they were
     clean_db = tmp_path / "clean.sqlite"
-    clean = subprocess.run(_learn_command(clean_db, tmp_path / "clean.json", evaluations, learner), capture_output=True, text=True)
+    clean = subprocess.run(
+        _learn_command(clean_db, tmp_path / "clean.json", evaluations, learner), capture_output=True, text=True
+    )
     assert clean.returncode == 0, clean.stderr
     assert resumed == stored(clean_db)  # the same result as an uninterrupted run
     written = sorted(p.name for p in tmp_path.glob("best*.json"))
@@ -180,8 +221,15 @@ def test_a_dead_worker_costs_only_its_unfinished_evaluations(tmp_path):
 
 @pytest.mark.slow  # a Dask LocalCluster and a grid of learning runs
 def test_a_small_grid_on_a_dask_local_cluster(tmp_path):
-    grid = Grid(bodies=["spider9", "gecko7"], directions=[0.0, -20.0], learners=["random"], repetitions=1, evaluations=4,
-                duration=2.0, settings={"random": {"batch": 2}})
+    grid = Grid(
+        bodies=["spider9", "gecko7"],
+        directions=[0.0, -20.0],
+        learners=["random"],
+        repetitions=1,
+        evaluations=4,
+        duration=2.0,
+        settings={"random": {"batch": 2}},
+    )
     db = tmp_path / "grid.sqlite"
     with executor(2, "local") as pool:
         best = run_experiment(grid, Store(db), pool, workers=2)  # runs share the two workers fairly
@@ -198,9 +246,25 @@ def test_a_small_grid_on_a_dask_local_cluster(tmp_path):
 
 def test_experiment_command_from_a_toml_grid(tmp_path):
     config = tmp_path / "grid.toml"
-    config.write_text('bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n[settings.random]\nbatch = 3\n')
-    result = CliRunner().invoke(cli, ["experiment", "--config", str(config), "--duration", "2", "--workers", "2",
-                                      "--db", str(tmp_path / "e.sqlite"), "--output", str(tmp_path / "best")])
+    config.write_text(
+        'bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n[settings.random]\nbatch = 3\n'
+    )
+    result = CliRunner().invoke(
+        cli,
+        [
+            "experiment",
+            "--config",
+            str(config),
+            "--duration",
+            "2",
+            "--workers",
+            "2",
+            "--db",
+            str(tmp_path / "e.sqlite"),
+            "--output",
+            str(tmp_path / "best"),
+        ],
+    )
     assert result.exit_code == 0, result.output
     files = sorted(p.name for p in (tmp_path / "best").iterdir())
     assert files == ["gecko7_+40_random_s0.json", "gecko7_+40_random_s1.json"]
@@ -208,7 +272,9 @@ def test_experiment_command_from_a_toml_grid(tmp_path):
     assert seeds == {0, 1}
     assert np.array_equal(sorted(r[0] for r in stored(tmp_path / "e.sqlite")), [0, 0, 1, 1, 2, 2])
     assert "6/6 evaluations (6 new)" in result.stderr
-    again = CliRunner().invoke(cli, ["experiment", "--config", str(config), "--duration", "2", "--db", str(tmp_path / "e.sqlite")])
+    again = CliRunner().invoke(
+        cli, ["experiment", "--config", str(config), "--duration", "2", "--db", str(tmp_path / "e.sqlite")]
+    )
     assert again.exit_code == 0, again.output
     assert "6/6 evaluations (0 new)" in again.stderr  # replayed from the database, not evaluated again
 
@@ -238,8 +304,10 @@ def test_fair_share_keeps_at_most_one_task_per_slot_in_flight():
 
 def test_an_experiment_grid_files_duration_holds_unless_duration_is_given(tmp_path):
     config = tmp_path / "grid.toml"
-    config.write_text('bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 1\nevaluations = 1\n'
-                      'duration = 1.5\n\n[settings.random]\nbatch = 1\n')
+    config.write_text(
+        'bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 1\nevaluations = 1\n'
+        "duration = 1.5\n\n[settings.random]\nbatch = 1\n"
+    )
     for args, expected in [([], 1.5), (["--duration", "1"], 1.0)]:
         db = tmp_path / f"e{expected}.sqlite"
         result = CliRunner().invoke(cli, ["experiment", "--config", str(config), "--db", str(db), *args])

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.transfer import merge_runs
 
@@ -19,13 +20,38 @@ def table():
     return module
 
 
-def add_run(store: Store, name: str, body: str, direction: float, learner: str, seed: int, fitness, together=None) -> None:
-    config = {"body": body, "fingerprint": "f", "direction": direction, "learner": learner, "seed": seed, "duration": 60.0}
+def add_run(
+    store: Store, name: str, body: str, direction: float, learner: str, seed: int, fitness, together=None
+) -> None:
+    config = {
+        "body": body,
+        "fingerprint": "f",
+        "direction": direction,
+        "learner": learner,
+        "seed": seed,
+        "duration": 60.0,
+    }
     if together:
         config["together"] = together
     store.ensure_run(name, config, len(fitness))
-    store.add_evaluations([(name, i, [0.5], {"weights": [0.0], "fitness": f, "speed": 2.0 * f, "deviation": 5.0 / (1 + f),
-                                             "wall_s": 1.0, "worker": "w"}) for i, f in enumerate(fitness)])
+    store.add_evaluations(
+        [
+            (
+                name,
+                i,
+                [0.5],
+                {
+                    "weights": [0.0],
+                    "fitness": f,
+                    "speed": 2.0 * f,
+                    "deviation": 5.0 / (1 + f),
+                    "wall_s": 1.0,
+                    "worker": "w",
+                },
+            )
+            for i, f in enumerate(fitness)
+        ]
+    )
 
 
 def ramp(top: float, n: int) -> list[float]:
@@ -39,7 +65,16 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
         add_run(store, f"hn{direction}", "spider9", direction, "hyperneat", 0, ramp(2.0, 300))
         for seed, top in ((0, 3.3), (1, 3.5)):
             add_run(store, f"tu{direction}{seed}", "spider9", direction, "turbo", seed, ramp(top, 300))
-        add_run(store, f"x5{direction}", "spider9", direction, "turbo", 0, ramp(3.6, 600), together=[40.0, 20.0, 0.0, -20.0, -40.0])
+        add_run(
+            store,
+            f"x5{direction}",
+            "spider9",
+            direction,
+            "turbo",
+            0,
+            ramp(3.6, 600),
+            together=[40.0, 20.0, 0.0, -20.0, -40.0],
+        )
     add_run(store, "half", "gecko7", 0.0, "bo", 0, ramp(1.0, 120))  # a case under way
     add_run(store, "cm", "spider9", 0.0, "cmaes", 0, ramp(2.4, 300))
     store.close()
@@ -48,17 +83,32 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     table.write(tmp_path / "t.sqlite", out)
     text = out.read_text()
     # bo climbs linearly to 3.0 at 300: 0.50 at 50, 1.00 at 100; turbo's seeds' mean (3.4 at 300)
-    assert "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 | 6.80, 1.1 |" in text
+    assert (
+        "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 | 6.80, 1.1 |"
+        in text
+    )
     assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - |" in text
     assert "on the mean over the 2 complete cases of 45" in text
-    assert "- turbo at 100 evaluations against the paper's BO at 300: 1.133 against 3.000, missed (ahead in 0 of 2 cases)" in text
+    assert (
+        "- turbo at 100 evaluations against the paper's BO at 300: 1.133 against 3.000, missed (ahead in 0 of 2 cases)"
+        in text
+    )
     # two cases are too few for a signed-rank test: ahead on the mean, not shown to be significant
-    assert "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly (ahead in 2 of 2 cases)" in text
-    assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.600 against 3.000, met on the mean" in text
+    assert (
+        "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly (ahead in 2 of 2 cases)"
+        in text
+    )
+    assert (
+        "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.600 against 3.000, met on the mean"
+        in text
+    )
     assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, each seed's): met" in text
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
     assert "| spider9 | +0 | 0.40 / 0.80 / 2.40 | 0.57 / 1.13 / 3.40 (2) | 0.50 / 1.00 / 3.00 |" in text
-    assert "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; bo 0.50 / 1.00 / 3.00." in text
+    assert (
+        "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; bo 0.50 / 1.00 / 3.00."
+        in text
+    )
     assert (out.parent / "learning-table" / "spider9.png").stat().st_size > 10_000
     assert "![gecko7](learning-table/gecko7.png)" in text
 
@@ -67,16 +117,25 @@ def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(ta
     def runs(top: float, n: int = 300) -> list[dict]:
         return [{"fitness": np.asarray(ramp(top, n)), "speed": np.full(n, 2.0), "deviation": np.full(n, 5.0)}]
 
-    ahead = [("spider9", d, {"bo": runs(3.0), "hyperneat": runs(3.0), "turbo": runs(3.0 + d / 100), "turbo x5": []})
-             for d in range(1, 7)]
+    ahead = [
+        ("spider9", d, {"bo": runs(3.0), "hyperneat": runs(3.0), "turbo": runs(3.0 + d / 100), "turbo x5": []})
+        for d in range(1, 7)
+    ]
     lines = table._goals(ahead, 45)
-    assert "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon p = 0.031)" in lines
+    assert (
+        "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon p = 0.031)"
+        in lines
+    )
     level = [(b, d, {**row, "turbo": runs(3.0)}) for b, d, row in ahead]
-    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in table._goals(level, 45)
+    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in table._goals(
+        level, 45
+    )
     crooked = {"fitness": np.asarray(ramp(3.0, 300)), "speed": np.full(300, 2.5), "deviation": np.full(300, 12.0)}
     one_seed_off = [("spider9", 0.0, {**ahead[0][2], "turbo": [*runs(3.0), crooked]})]  # the mean, 8.5 deg, would pass
-    assert table._goals(one_seed_off, 45)[-1] == ("- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, "
-                                                  "each seed's): missed in 1: spider9 +0 (2.00 m/min 5.0 deg, 2.50 m/min 12.0 deg)")
+    assert table._goals(one_seed_off, 45)[-1] == (
+        "- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, "
+        "each seed's): missed in 1: spider9 +0 (2.00 m/min 5.0 deg, 2.50 m/min 12.0 deg)"
+    )
 
 
 def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp_path):
@@ -85,13 +144,24 @@ def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp
     add_run(store, "hn", "spider9", 0.0, "hyperneat", 0, ramp(2.0, 120))
     add_run(store, "tu", "spider9", 40.0, "turbo", 1, ramp(3.0, 50))
     for direction in (40.0, 20.0):  # a together run: its evaluations stored once per direction, counted once
-        add_run(store, f"x5{direction}", "spider9", direction, "turbo", 0, ramp(3.6, 80), together=[40.0, 20.0, 0.0, -20.0, -40.0])
+        add_run(
+            store,
+            f"x5{direction}",
+            "spider9",
+            direction,
+            "turbo",
+            0,
+            ramp(3.6, 80),
+            together=[40.0, 20.0, 0.0, -20.0, -40.0],
+        )
     store.close()
     lines = table.status(tmp_path / "t.sqlite")
     spider9 = next(line for line in lines if line.startswith("spider9"))
     assert "baselines  420/3000  cmaes    0/1500  turbo   50/3000  together   80/600  1.00 s per evaluation" in spider9
     # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges; cmaes on gecko7 too
-    assert "spider17  baselines    0/3000  turbo    0/3000  together    0/600  2.00 s per evaluation (estimated)" in lines
+    assert (
+        "spider17  baselines    0/3000  turbo    0/3000  together    0/600  2.00 s per evaluation (estimated)" in lines
+    )
     left = 9 * 6600 + 2 * 1500 - 420 - 50 - 80
     hours = (8100 - 550) + 8100 * 6 / 8 + sum(6600 * hinges / 8 for hinges in (8, 10, 11, 12, 16, 16, 16))
     assert lines[-1] == f"left: {left} evaluations, about {hours / 3600:.1f} core-hours"
@@ -128,8 +198,12 @@ def test_run_all_takes_every_piece_smallest_body_first_and_cmaes_on_the_two_smal
     commands = []
     monkeypatch.setattr(table.subprocess, "run", lambda command, **kwargs: commands.append(command))
     table.run("all", tmp_path / "t.sqlite", 1)
-    pieces = [(c[c.index("--learners") + 1], c[c.index("--bodies") + 1], c[c.index("--directions") + 1]) for c in commands]
-    assert pieces[:6] == [("bo,hyperneat", "gecko7", d) for d in ("40", "20", "0", "-20", "-40")] + [("cmaes", "gecko7", "40")]
+    pieces = [
+        (c[c.index("--learners") + 1], c[c.index("--bodies") + 1], c[c.index("--directions") + 1]) for c in commands
+    ]
+    assert pieces[:6] == [("bo,hyperneat", "gecko7", d) for d in ("40", "20", "0", "-20", "-40")] + [
+        ("cmaes", "gecko7", "40")
+    ]
     assert pieces[14] == ("turbo", "gecko7", "-40") and pieces[15] == ("turbo", "gecko7", "40,20,0,-20,-40")
     assert "--together" in commands[15] and "--together" not in commands[14]
     assert len(pieces) == 9 * (5 + 5 + 1) + 2 * 5

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from PIL import Image
+from scene import write_arena
+
 from robotctl.calibration.charuco import BoardDetector, BoardSpec
 from robotctl.calibration.sheets import INCH_M, MarkerError, marker_sheet
 from robotctl.host.cli import cli
-from scene import write_arena
 
 POINTS_PER_M = 72 / INCH_M
 A4 = (0.210, 0.297)
@@ -25,16 +26,20 @@ def run(*args):
 def pdf_pages(path):
     """(MediaBox width, height) per page and the drawn (width, height) of each image, in metres."""
     data = path.read_bytes()
-    boxes = [(float(w) / POINTS_PER_M, float(h) / POINTS_PER_M)
-             for w, h in re.findall(rb"/MediaBox \[ 0 0 ([\d.]+) ([\d.]+) \]", data)]
+    boxes = [
+        (float(w) / POINTS_PER_M, float(h) / POINTS_PER_M)
+        for w, h in re.findall(rb"/MediaBox \[ 0 0 ([\d.]+) ([\d.]+) \]", data)
+    ]
     images = []
     for stream in re.findall(rb"stream\r?\n(.*?)\r?\nendstream", data, re.DOTALL):
         try:
             content = zlib.decompress(stream)
         except zlib.error:
             continue
-        images += [(float(w) / POINTS_PER_M, float(h) / POINTS_PER_M)
-                   for w, h in re.findall(rb"([\d.]+) 0 0\s+-([\d.]+) 0 [\d.]+ cm /I\d+ Do", content)]
+        images += [
+            (float(w) / POINTS_PER_M, float(h) / POINTS_PER_M)
+            for w, h in re.findall(rb"([\d.]+) 0 0\s+-([\d.]+) 0 [\d.]+ cm /I\d+ Do", content)
+        ]
     return boxes, images
 
 
@@ -52,7 +57,9 @@ def test_the_pdf_has_a_page_per_sheet_at_true_scale(tmp_path):
     result = run("--arena", arena, "--robot-marker", 3, "-o", tmp_path / "print")
     assert result.exit_code == 0, result.output
     pdf = tmp_path / "print" / "markers.pdf"
-    assert str(pdf) in result.stdout and "page 1: ChArUco calibration board, 280 x 200 mm on A3 landscape" in result.stdout
+    assert (
+        str(pdf) in result.stdout and "page 1: ChArUco calibration board, 280 x 200 mm on A3 landscape" in result.stdout
+    )
     boxes, images = pdf_pages(pdf)
     # the board (280 x 200 mm) needs A3; seven 150-mm floor markers and two 80-mm robot markers fit A4
     assert len(boxes) == 1 + 7 + 2
@@ -80,7 +87,9 @@ def test_a_png_marker_measures_its_size_at_the_files_dpi_and_reads_back(tmp_path
 
 def test_the_board_png_is_detected_with_every_corner_at_its_square_size(tmp_path):
     spec = BoardSpec(6, 4, 0.03, 0.022)
-    result = run("--squares", "6x4", "--square-m", 0.03, "--marker-m", 0.022, "--format", "png", "--dpi", 150, "-o", tmp_path)
+    result = run(
+        "--squares", "6x4", "--square-m", 0.03, "--marker-m", 0.022, "--format", "png", "--dpi", 150, "-o", tmp_path
+    )
     assert result.exit_code == 0, result.output
     assert "only the ChArUco board" in result.stderr
     image = cv2.imread(str(tmp_path / "charuco-board.png"), cv2.IMREAD_GRAYSCALE)

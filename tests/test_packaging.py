@@ -41,9 +41,15 @@ def test_cli_help_does_not_load_the_simulator_or_opencv():
 def test_everything_lives_under_one_namespace(tmp_path):
     """No generic top-level module (sim, host, ...) is installed: only robotctl.*."""
     result = subprocess.run(
-        [sys.executable, "-c", "import importlib.util, robotctl.sim, robotctl.host.cli\n"
-         "print([n for n in ('sim', 'host', 'firmware', 'calibration') if importlib.util.find_spec(n)])"],
-        capture_output=True, text=True, cwd=tmp_path,
+        [
+            sys.executable,
+            "-c",
+            "import importlib.util, robotctl.sim, robotctl.host.cli\n"
+            "print([n for n in ('sim', 'host', 'firmware', 'calibration') if importlib.util.find_spec(n)])",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support import kill_lab, start_lab, wait_until
+
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
 from robotctl.host.trials.refine import (
@@ -23,7 +25,6 @@ from robotctl.host.trials.refine import (
     to_point,
     weights_sha256,
 )
-from support import kill_lab, start_lab, wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 GAIT = ROOT / "examples" / "spider9-forward.json"
@@ -54,7 +55,7 @@ def test_the_strategy_tries_the_start_first_then_seeded_steps_from_the_best_scre
     one.tell(step, 2.0)  # better: the best moves there and the step grows
     assert np.array_equal(one.best, step) and one.best_fitness == 2.0 and one.sigma == pytest.approx(sigma * 1.5)
     one.tell(start, 0.5)  # worse: the step shrinks, a fourth as much
-    assert np.array_equal(one.best, step) and one.sigma == pytest.approx(sigma * 1.5 * 1.5 ** -0.25)
+    assert np.array_equal(one.best, step) and one.sigma == pytest.approx(sigma * 1.5 * 1.5**-0.25)
 
 
 def test_a_refinement_record_is_appended_and_another_refinement_s_record_is_refused(tmp_path):
@@ -69,7 +70,9 @@ def test_a_refinement_record_is_appended_and_another_refinement_s_record_is_refu
     assert record_path(tmp_path, other) != path
     with pytest.raises(Exception, match="records another refinement"):
         Record(path, other)
-    assert json.loads(path.read_text().splitlines()[0])["refine"]["start_weights_sha256"] == weights_sha256(controller.weights)
+    assert json.loads(path.read_text().splitlines()[0])["refine"]["start_weights_sha256"] == weights_sha256(
+        controller.weights
+    )
     assert 0 < SCREEN < 1
 
 
@@ -79,15 +82,20 @@ def _registry(tmp_path: Path) -> Path:
     return registry
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--direction", "20", "--from", str(GAIT)], "is not the direction refined (20): give --direction 0"),
-    (["--direction", "0", "--from", str(GAIT), "--trials", "0"], "0 is not in the range x>=1"),
-    (["--direction", "0"], "Missing option '--from'"),
-    (["--direction", "0", "--from", str(ROOT / "examples" / "gecko7-forward.json")], "was made for body"),
-    (["--direction", "0", "--from", str(GAIT), "--duration", "-1"], "-1 is not a positive number of seconds"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--direction", "20", "--from", str(GAIT)], "is not the direction refined (20): give --direction 0"),
+        (["--direction", "0", "--from", str(GAIT), "--trials", "0"], "0 is not in the range x>=1"),
+        (["--direction", "0"], "Missing option '--from'"),
+        (["--direction", "0", "--from", str(ROOT / "examples" / "gecko7-forward.json")], "was made for body"),
+        (["--direction", "0", "--from", str(GAIT), "--duration", "-1"], "-1 is not a positive number of seconds"),
+    ],
+)
 def test_a_bad_refine_option_is_refused_before_the_robot_is_touched(tmp_path, args, message):
-    result = CliRunner().invoke(cli, ["refine", "spider9", *args, "--camera", "0", "--registry", str(_registry(tmp_path))])
+    result = CliRunner().invoke(
+        cli, ["refine", "spider9", *args, "--camera", "0", "--registry", str(_registry(tmp_path))]
+    )
     assert result.exit_code in (1, 2) and message in result.output, result.output
 
 
@@ -97,8 +105,27 @@ def test_refine_starts_from_the_best_run_of_a_results_database_for_the_body_and_
 
     db = tmp_path / "r.sqlite"
     for direction in ("20", "-20"):
-        result = CliRunner().invoke(cli, ["learn", "spider9", "--direction", direction, "--learner", "random", "--evaluations", "3",
-                                          "--duration", "2", "--workers", "1", "--db", str(db), "-o", str(tmp_path / f"{direction}.json")])
+        result = CliRunner().invoke(
+            cli,
+            [
+                "learn",
+                "spider9",
+                "--direction",
+                direction,
+                "--learner",
+                "random",
+                "--evaluations",
+                "3",
+                "--duration",
+                "2",
+                "--workers",
+                "1",
+                "--db",
+                str(db),
+                "-o",
+                str(tmp_path / f"{direction}.json"),
+            ],
+        )
         assert result.exit_code == 0, result.output
     controller, named = start_controller(db, load_body("spider9"), 20.0)
     learned = load_controller(tmp_path / "20.json")
@@ -117,19 +144,48 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
     folder = tmp_path / "lab"
     lab = start_lab(folder)
     try:
-        command = [sys.executable, "-m", "robotctl.host", "refine", "spider9", "--direction", "0", "--from", str(GAIT), "--trials", "3",
-                   "--duration", "10", "--rest", "1", "--json"]
+        command = [
+            sys.executable,
+            "-m",
+            "robotctl.host",
+            "refine",
+            "spider9",
+            "--direction",
+            "0",
+            "--from",
+            str(GAIT),
+            "--trials",
+            "3",
+            "--duration",
+            "10",
+            "--rest",
+            "1",
+            "--json",
+        ]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        assert subprocess.run([sys.executable, "-m", "robotctl.host", "upload", "spider9", str(GAIT)], cwd=folder).returncode == 0
-        first = subprocess.Popen(command, cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        records = lambda: list((folder / "trials").glob("refine_spider9_+0_*.jsonl"))  # noqa: E731
-        wait_until(lambda: records() and len(records()[0].read_text().splitlines()) == 2, timeout=120, what="the first trial recorded")
+        assert (
+            subprocess.run(
+                [sys.executable, "-m", "robotctl.host", "upload", "spider9", str(GAIT)], cwd=folder
+            ).returncode
+            == 0
+        )
+        first = subprocess.Popen(
+            command, cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        )
+        records = lambda: list((folder / "trials").glob("refine_spider9_+0_*.jsonl"))
+        wait_until(
+            lambda: records() and len(records()[0].read_text().splitlines()) == 2,
+            timeout=120,
+            what="the first trial recorded",
+        )
         time.sleep(4)  # into the second trial
         first.send_signal(signal.SIGKILL)
         first.wait()
         entry = load_registry(folder / "robots.toml").robot("spider9")
         with connect(entry) as link:  # robotd's watchdog stops a trial whose host died
-            wait_until(lambda: not link.send(GetStatus()).running, timeout=10, what="robotd stopping the orphaned trial")
+            wait_until(
+                lambda: not link.send(GetStatus()).running, timeout=10, what="robotd stopping the orphaned trial"
+            )
 
         resumed = subprocess.run(command, cwd=folder, capture_output=True, text=True, env=env, timeout=300)
         assert resumed.returncode == 0, resumed.stderr
@@ -141,10 +197,22 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
         assert summary["before"]["robot_fitness"] == summary["trials"][0]["fitness"]
         best = max(summary["trials"], key=lambda t: t["fitness"])
         assert summary["after"]["robot_fitness"] == best["fitness"] and summary["uploaded_as"] == "d0"
-        rows = json.loads(subprocess.run([sys.executable, "-c", "import json,sqlite3,sys; print(json.dumps(sqlite3.connect(sys.argv[1])"
-                                          ".execute('SELECT fitness FROM trials').fetchall()))", str(folder / "trials" / "trials.sqlite")],
-                                         capture_output=True, text=True).stdout)
-        assert sorted(r[0] for r in rows) == sorted(t["fitness"] for t in summary["trials"])  # the killed trial wrote nothing
+        rows = json.loads(
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-c",
+                    "import json,sqlite3,sys; print(json.dumps(sqlite3.connect(sys.argv[1])"
+                    ".execute('SELECT fitness FROM trials').fetchall()))",
+                    str(folder / "trials" / "trials.sqlite"),
+                ],
+                capture_output=True,
+                text=True,
+            ).stdout
+        )
+        assert sorted(r[0] for r in rows) == sorted(
+            t["fitness"] for t in summary["trials"]
+        )  # the killed trial wrote nothing
         with connect(entry) as link:
             held = link.send(List()).controllers
         assert set(held) == {"d0"}  # the candidate is gone; the best holds the direction

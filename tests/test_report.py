@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from PIL import Image
+
 from robotctl.core.fitness import score
 from robotctl.core.trajectory import Trajectory
 from robotctl.host.cli import cli
@@ -65,7 +66,10 @@ def trajectory_rows(group, seed, idx):
     _, direction, _ = group
     angle = HEADING + math.radians(direction + 2.0 * (idx - 4) + seed)  # the best ones within 3 deg of it
     speed = 0.002 * (1 + idx + seed)
-    return [[0.5 * i, 1.0 + speed * 0.5 * i * math.cos(angle), -2.0 + speed * 0.5 * i * math.sin(angle), HEADING] for i in range(121)]
+    return [
+        [0.5 * i, 1.0 + speed * 0.5 * i * math.cos(angle), -2.0 + speed * 0.5 * i * math.sin(angle), HEADING]
+        for i in range(121)
+    ]
 
 
 def make_database(path):
@@ -85,9 +89,15 @@ def make_database(path):
                 if fitness is None:
                     result["error"] = "simulation exploded"
                 else:
-                    result.update(fitness=fitness, speed=speed_of(group, seed, idx), deviation=deviation_of(group, seed, idx),
-                                  distance=0.1, path_length=0.12, heading=math.degrees(HEADING),
-                                  trajectory=trajectory_rows(group, seed, idx))
+                    result.update(
+                        fitness=fitness,
+                        speed=speed_of(group, seed, idx),
+                        deviation=deviation_of(group, seed, idx),
+                        distance=0.1,
+                        path_length=0.12,
+                        heading=math.degrees(HEADING),
+                        trajectory=trajectory_rows(group, seed, idx),
+                    )
                 store.add_evaluations([(spec.run_id, idx, params, result)])
     return store, ids
 
@@ -108,7 +118,16 @@ def read_csv(path):
 # --- the files ---------------------------------------------------------------------------------------
 
 
-EXPECTED_FILES = ["fitness.png", "speed.png", "deviation.png", "trajectories.png", "directions.csv", "directions.md", "summary.csv", "summary.md"]
+EXPECTED_FILES = [
+    "fitness.png",
+    "speed.png",
+    "deviation.png",
+    "trajectories.png",
+    "directions.csv",
+    "directions.md",
+    "summary.csv",
+    "summary.md",
+]
 
 
 def test_all_files_are_written_and_the_images_are_valid(report):
@@ -174,12 +193,23 @@ def test_summary_values_by_hand(report):
 
 
 def test_best_so_far_skips_failed_evaluations_and_keeps_the_earliest_best():
-    series = [(0, None, None, None), (1, 0.2, 1.0, 3.0), (2, None, None, None), (3, 0.1, 2.0, 4.0), (4, 0.5, 3.0, 5.0), (5, 0.5, 9.0, 9.0)]
+    series = [
+        (0, None, None, None),
+        (1, 0.2, 1.0, 3.0),
+        (2, None, None, None),
+        (3, 0.1, 2.0, 4.0),
+        (4, 0.5, 3.0, 5.0),
+        (5, 0.5, 9.0, 9.0),
+    ]
     best = best_so_far(series)
     assert best["fitness"].tolist() == [-math.inf, 0.2, 0.2, 0.2, 0.5, 0.5]
     assert np.isnan(best["speed"][0]) and best["speed"][1:].tolist() == [1.0, 1.0, 1.0, 3.0, 3.0]
     assert np.isnan(best["deviation"][0]) and best["deviation"][1:].tolist() == [3.0, 3.0, 3.0, 5.0, 5.0]
-    assert best_so_far([(0, -0.3, 1.0, 170.0), (1, -0.4, 2.0, 160.0), (2, -0.1, 3.0, 120.0)])["fitness"].tolist() == [-0.3, -0.3, -0.1]
+    assert best_so_far([(0, -0.3, 1.0, 170.0), (1, -0.4, 2.0, 160.0), (2, -0.1, 3.0, 120.0)])["fitness"].tolist() == [
+        -0.3,
+        -0.3,
+        -0.1,
+    ]
 
 
 def test_evaluations_to_fraction():
@@ -203,7 +233,11 @@ def test_directions_score_the_best_trajectory_against_every_direction(report):
     by_group = {(r["body"], float(r["learned_for_deg"]), r["learner"]): r for r in rows}
     # the best of gecko7 +20 bo is seed 0's evaluation 4 (fitness 0.5 k > 0.42 k); of the negative group,
     # seed 1's evaluation 5 (-0.05)
-    for group, seed, idx in [(("gecko7", 20.0, "bo"), 0, 4), (NEGATIVE_GROUP, 1, 5), (("spider9", 0.0, "random"), 0, 4)]:
+    for group, seed, idx in [
+        (("gecko7", 20.0, "bo"), 0, 4),
+        (NEGATIVE_GROUP, 1, 5),
+        (("spider9", 0.0, "random"), 0, 4),
+    ]:
         data = np.array(trajectory_rows(group, seed, idx))
         trajectory = Trajectory(data[:, 0], data[:, 1], data[:, 2], data[:, 3])
         for direction in (20.0, 0.0):
@@ -238,11 +272,34 @@ def test_a_group_whose_evaluations_all_failed_does_not_break_the_report(tmp_path
         store.ensure_run(spec.run_id, spec.config(), 6)
     group = ("spider9", 0.0, "bo")
     for idx in range(3):
-        store.add_evaluations([(good.run_id, idx, np.full(18, 0.5), {
-            "weights": [0.0] * 18, "fitness": 0.1 * idx, "speed": 1.0, "deviation": 2.0, "wall_s": 0.1, "worker": "test:0",
-            "trajectory": trajectory_rows(group, 0, idx)})])
-        store.add_evaluations([(bad.run_id, idx, np.full(18, 0.5), {"weights": [0.0] * 18, "error": "simulation exploded", "wall_s": 0.1,
-                                                                   "worker": "test:0"})])
+        store.add_evaluations(
+            [
+                (
+                    good.run_id,
+                    idx,
+                    np.full(18, 0.5),
+                    {
+                        "weights": [0.0] * 18,
+                        "fitness": 0.1 * idx,
+                        "speed": 1.0,
+                        "deviation": 2.0,
+                        "wall_s": 0.1,
+                        "worker": "test:0",
+                        "trajectory": trajectory_rows(group, 0, idx),
+                    },
+                )
+            ]
+        )
+        store.add_evaluations(
+            [
+                (
+                    bad.run_id,
+                    idx,
+                    np.full(18, 0.5),
+                    {"weights": [0.0] * 18, "error": "simulation exploded", "wall_s": 0.1, "worker": "test:0"},
+                )
+            ]
+        )
     written = write_report(store, tmp_path / "out")
     assert sorted(p.name for p in written) == sorted(EXPECTED_FILES)
     rows = read_csv(tmp_path / "out" / "summary.csv")
@@ -283,6 +340,7 @@ def no_simulation(monkeypatch):
         def refuse(*args, **kwargs):
             reached.append(name)
             raise RuntimeError(f"test guard: {name} reached")
+
         return refuse
 
     monkeypatch.setattr(executors, "executor", guard("executor"))
@@ -305,20 +363,142 @@ def grid_file(tmp_path, extra=""):
 @pytest.mark.parametrize(
     "args, code, message",
     [
-        (["learn", "spider9", "--direction", "0", "--learner", "nope"], 2, "'nope' is not one of 'bo', 'turbo', 'hyperneat', 'cmaes', 'random'"),
-        (["learn", "nobody", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}/db.sqlite"], 1, "nobody: no such body file"),
-        (["learn", "spider9", "--direction", "north", "--learner", "bo", "--db", "{tmp}/db.sqlite"], 2, "'north' is not a valid float"),
-        (["learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "0", "--db", "{tmp}/db.sqlite"], 2, "0 is not a positive number of evaluations"),
-        (["learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}/missing/db.sqlite"], 1, "cannot open the results database"),
-        (["learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}"], 2, "is a directory"),
-        (["learn", "spider9", "--direction", "0", "--learner", "bo", "--set", "alpha", "--db", "{tmp}/db.sqlite"], 2, "'alpha' is not name=value"),
+        (
+            ["learn", "spider9", "--direction", "0", "--learner", "nope"],
+            2,
+            "'nope' is not one of 'bo', 'turbo', 'hyperneat', 'cmaes', 'random'",
+        ),
+        (
+            ["learn", "nobody", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}/db.sqlite"],
+            1,
+            "nobody: no such body file",
+        ),
+        (
+            ["learn", "spider9", "--direction", "north", "--learner", "bo", "--db", "{tmp}/db.sqlite"],
+            2,
+            "'north' is not a valid float",
+        ),
+        (
+            [
+                "learn",
+                "spider9",
+                "--direction",
+                "0",
+                "--learner",
+                "bo",
+                "--evaluations",
+                "0",
+                "--db",
+                "{tmp}/db.sqlite",
+            ],
+            2,
+            "0 is not a positive number of evaluations",
+        ),
+        (
+            [
+                "learn",
+                "spider9",
+                "--direction",
+                "0",
+                "--learner",
+                "bo",
+                "--evaluations",
+                "1",
+                "--db",
+                "{tmp}/missing/db.sqlite",
+            ],
+            1,
+            "cannot open the results database",
+        ),
+        (
+            ["learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}"],
+            2,
+            "is a directory",
+        ),
+        (
+            ["learn", "spider9", "--direction", "0", "--learner", "bo", "--set", "alpha", "--db", "{tmp}/db.sqlite"],
+            2,
+            "'alpha' is not name=value",
+        ),
         (["experiment", "--directions", "0", "--learners", "bo", "--db", "{tmp}/db.sqlite"], 2, "give --bodies"),
         (["experiment", "--bodies", "spider9", "--db", "{tmp}/db.sqlite"], 2, "give --directions, --learners"),
-        (["experiment", "--bodies", "spider9", "--directions", "0", "--learners", "bo,nope", "--db", "{tmp}/db.sqlite"], 1, "unknown learner 'nope'"),
-        (["experiment", "--bodies", "spider9,nobody", "--directions", "0", "--learners", "bo", "--db", "{tmp}/db.sqlite"], 1, "nobody: no such body file"),
-        (["experiment", "--bodies", "spider9", "--directions", "0,left", "--learners", "bo", "--db", "{tmp}/db.sqlite"], 2, "'0,left' is not a comma-separated list of floats"),
-        (["experiment", "--bodies", "spider9", "--directions", "0", "--learners", "bo", "--evaluations", "0", "--db", "{tmp}/db.sqlite"], 1, "must be at least 1"),
-        (["experiment", "--bodies", "spider9", "--directions", "0", "--learners", "bo", "--db", "{tmp}/missing/db.sqlite"], 1, "cannot open the results database"),
+        (
+            [
+                "experiment",
+                "--bodies",
+                "spider9",
+                "--directions",
+                "0",
+                "--learners",
+                "bo,nope",
+                "--db",
+                "{tmp}/db.sqlite",
+            ],
+            1,
+            "unknown learner 'nope'",
+        ),
+        (
+            [
+                "experiment",
+                "--bodies",
+                "spider9,nobody",
+                "--directions",
+                "0",
+                "--learners",
+                "bo",
+                "--db",
+                "{tmp}/db.sqlite",
+            ],
+            1,
+            "nobody: no such body file",
+        ),
+        (
+            [
+                "experiment",
+                "--bodies",
+                "spider9",
+                "--directions",
+                "0,left",
+                "--learners",
+                "bo",
+                "--db",
+                "{tmp}/db.sqlite",
+            ],
+            2,
+            "'0,left' is not a comma-separated list of floats",
+        ),
+        (
+            [
+                "experiment",
+                "--bodies",
+                "spider9",
+                "--directions",
+                "0",
+                "--learners",
+                "bo",
+                "--evaluations",
+                "0",
+                "--db",
+                "{tmp}/db.sqlite",
+            ],
+            1,
+            "must be at least 1",
+        ),
+        (
+            [
+                "experiment",
+                "--bodies",
+                "spider9",
+                "--directions",
+                "0",
+                "--learners",
+                "bo",
+                "--db",
+                "{tmp}/missing/db.sqlite",
+            ],
+            1,
+            "cannot open the results database",
+        ),
         (["experiment", "--config", "{grid}", "--db", "{tmp}/db.sqlite"], 1, "unknown field 'colour'"),
         (["experiment", "--config", "{tmp}/absent.toml", "--db", "{tmp}/db.sqlite"], 2, "does not exist"),
     ],
@@ -342,7 +522,9 @@ def test_the_guard_would_notice_a_valid_command(tmp_path, monkeypatch):
         raise RuntimeError("test guard: executor reached")
 
     monkeypatch.setattr(executors, "executor", refuse)
-    result = invoke("learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", tmp_path / "db.sqlite")
+    result = invoke(
+        "learn", "spider9", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", tmp_path / "db.sqlite"
+    )
     assert reached and result.exit_code != 0
     result = invoke("experiment", "--config", grid_file(tmp_path), "--db", tmp_path / "db.sqlite")
     assert len(reached) == 2 and result.exit_code != 0

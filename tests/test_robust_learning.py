@@ -7,6 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 from click.testing import CliRunner
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller
 from robotctl.core.errors import GridError, SettingsError
@@ -37,7 +38,9 @@ def test_a_robust_evaluation_is_deterministic_for_a_seed_and_differs_from_the_no
     robots = robust.draw(GECKO7, None, seed=0)
     assert len(robots) == 2 and robots[0] != robots[1] and robots == robust.draw(GECKO7, None, seed=0)
     assert robots != robust.draw(GECKO7, None, seed=1)
-    assert all(s.direction == 1 and abs(s.neutral_error_us) <= 7.0 for r in robots for s in r.truth.servos)  # after the wizard
+    assert all(
+        s.direction == 1 and abs(s.neutral_error_us) <= 7.0 for r in robots for s in r.truth.servos
+    )  # after the wizard
     one, again, nominal = run_task(task(robots)), run_task(task(robots)), run_task(task())
     assert one["fitness"] == again["fitness"] and one["trajectory"] == again["trajectory"]
     assert one["fitness"] != nominal["fitness"]
@@ -54,7 +57,8 @@ def test_the_robots_scores_make_one_by_their_mean_or_their_worst_and_turbo_is_to
     assert mean["scores"][0]["fitness"] == mean["fitness"] and mean["scores"][1]["ahead"] == mean["ahead"]
     worst = run_task(task(robots, aggregate="min"))
     assert worst["fitness"] == min(s.fitness for s in alone) and worst["speed"] == pytest.approx(
-        min(alone, key=lambda s: s.fitness).speed_m_per_min)
+        min(alone, key=lambda s: s.fitness).speed_m_per_min
+    )
     rows = [{"fitness": 1.0, "heading": 10.0, "ahead": 2.0}, {"fitness": 3.0, "heading": -170.0, "ahead": 4.0}]
     assert combine(rows, "mean") == {"fitness": 2.0, "heading": 10.0, "ahead": 3.0}
     assert combine(rows, "min") is rows[0]
@@ -67,51 +71,90 @@ def _controller() -> Controller:
 def test_a_nominal_run_keeps_its_id_and_a_robust_run_is_another_by_its_robots_gap_and_aggregate():
     nominal = RunSpec("gecko7", 0.0, "bo")
     assert "robust" not in nominal.config() and nominal.run_id == RunSpec("gecko7", 0.0, "bo", robust=None).run_id
-    ids = {RunSpec("gecko7", 0.0, "bo", robust=r).run_id for r in (
-        None, Robust(), Robust(robots=3), Robust(aggregate="min"), Robust(gap=GAPS["none"].after_wizard()))}
+    ids = {
+        RunSpec("gecko7", 0.0, "bo", robust=r).run_id
+        for r in (None, Robust(), Robust(robots=3), Robust(aggregate="min"), Robust(gap=GAPS["none"].after_wizard()))
+    }
     assert len(ids) == 5
     assert RunSpec("gecko7", 0.0, "bo", robust=Robust()).config()["robust"]["gap"]["neutral_error_us"] == 7.0
 
 
 def test_robust_learning_on_the_command_line_is_deterministic_and_resumes(tmp_path):
     def learn(db, evaluations):
-        result = CliRunner().invoke(cli, ["learn", "gecko7", "--direction", "20", "--learner", "random", "--evaluations",
-                                          str(evaluations), "--duration", "3", "--workers", "1", "--db", str(db), "-o",
-                                          str(tmp_path / f"{db.stem}.json"), "--force", "--robust", "--json"])
+        result = CliRunner().invoke(
+            cli,
+            [
+                "learn",
+                "gecko7",
+                "--direction",
+                "20",
+                "--learner",
+                "random",
+                "--evaluations",
+                str(evaluations),
+                "--duration",
+                "3",
+                "--workers",
+                "1",
+                "--db",
+                str(db),
+                "-o",
+                str(tmp_path / f"{db.stem}.json"),
+                "--force",
+                "--robust",
+                "--json",
+            ],
+        )
         assert result.exit_code == 0, result.output
         return json.loads(result.stdout)
 
     first = learn(tmp_path / "a.sqlite", 3)
     resumed = learn(tmp_path / "a.sqlite", 4)  # the first three replayed, one more evaluated
     whole = learn(tmp_path / "b.sqlite", 4)
-    assert resumed == {**whole, "db": resumed["db"], "controller": resumed["controller"]} and first["run_id"] == whole["run_id"]
+    assert (
+        resumed == {**whole, "db": resumed["db"], "controller": resumed["controller"]}
+        and first["run_id"] == whole["run_id"]
+    )
     with sqlite3.connect(tmp_path / "a.sqlite") as con, sqlite3.connect(tmp_path / "b.sqlite") as other:
         query = "SELECT idx, fitness, ahead FROM evaluations ORDER BY idx"
         assert con.execute(query).fetchall() == other.execute(query).fetchall()
         config = json.loads(con.execute("SELECT config FROM runs").fetchone()[0])
-    assert config["robust"] == {"robots": 2, "gap": json.loads(json.dumps(config["robust"]["gap"])), "aggregate": "mean"}
+    assert config["robust"] == {
+        "robots": 2,
+        "gap": json.loads(json.dumps(config["robust"]["gap"])),
+        "aggregate": "mean",
+    }
     controller = json.loads((tmp_path / "a.json").read_text())
     assert controller["provenance"]["robust"]["robots"] == 2
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--robots", "3"], "--robots: only for robust learning"),
-    (["--gap", "default", "--aggregate", "min"], "--gap and --aggregate: only for robust learning"),
-    (["--robust", "--gap", "missing.toml"], "gap 'missing.toml': expected default, none or a TOML file"),
-    (["--robust", "--robots", "0"], "0 is not in the range x>=1"),
-    (["--robust", "--aggregate", "worst"], "'worst' is not one of 'mean', 'min'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--robots", "3"], "--robots: only for robust learning"),
+        (["--gap", "default", "--aggregate", "min"], "--gap and --aggregate: only for robust learning"),
+        (["--robust", "--gap", "missing.toml"], "gap 'missing.toml': expected default, none or a TOML file"),
+        (["--robust", "--robots", "0"], "0 is not in the range x>=1"),
+        (["--robust", "--aggregate", "worst"], "'worst' is not one of 'mean', 'min'"),
+    ],
+)
 def test_a_bad_robust_option_is_refused_naming_it(args, message):
-    result = CliRunner().invoke(cli, ["learn", "gecko7", "--direction", "0", "--learner", "random", "--evaluations", "2", *args])
+    result = CliRunner().invoke(
+        cli, ["learn", "gecko7", "--direction", "0", "--learner", "random", "--evaluations", "2", *args]
+    )
     assert result.exit_code == 2 and message in result.output, result.output
 
 
 def test_a_gap_file_with_a_bad_value_and_the_worst_robot_for_turbo_are_refused(tmp_path):
     bad = tmp_path / "gap.toml"
     bad.write_text("backlash_deg = -1\n")
-    result = CliRunner().invoke(cli, ["learn", "gecko7", "--direction", "0", "--learner", "random", "--robust", "--gap", str(bad)])
+    result = CliRunner().invoke(
+        cli, ["learn", "gecko7", "--direction", "0", "--learner", "random", "--robust", "--gap", str(bad)]
+    )
     assert result.exit_code == 2 and f"{bad}: field 'backlash_deg': -1 is not a finite number >= 0" in result.output
-    result = CliRunner().invoke(cli, ["learn", "gecko7", "--directions", "0,20", "--learner", "turbo", "--robust", "--aggregate", "min"])
+    result = CliRunner().invoke(
+        cli, ["learn", "gecko7", "--directions", "0,20", "--learner", "turbo", "--robust", "--aggregate", "min"]
+    )
     assert result.exit_code == 1 and "turbo is told outcomes" in result.output and "--aggregate mean" in result.output
     with pytest.raises(SettingsError, match="robots = 'two'"):
         Robust(robots="two")
@@ -128,4 +171,9 @@ def test_a_grid_names_its_robust_table_and_refuses_an_unknown_key_in_it(tmp_path
 
 def test_the_robots_friction_is_stratified_over_the_gaps_range():
     assert [round(r.truth.friction_scale, 9) for r in Robust().draw(GECKO7, None, seed=5)] == [0.9, 1.1]
-    assert [round(r.truth.friction_scale, 9) for r in Robust(robots=4).draw(GECKO7, None, seed=5)] == [0.85, 0.95, 1.05, 1.15]
+    assert [round(r.truth.friction_scale, 9) for r in Robust(robots=4).draw(GECKO7, None, seed=5)] == [
+        0.85,
+        0.95,
+        1.05,
+        1.15,
+    ]

@@ -10,8 +10,9 @@ from importlib.metadata import version
 from pathlib import Path
 
 import pytest
-import robotctl.sim.simulator as simulator
 from click.testing import CliRunner
+
+import robotctl.sim.simulator as simulator
 from robotctl.core.body import load_body
 from robotctl.core.errors import RunChanged
 from robotctl.host.cli import cli
@@ -23,8 +24,22 @@ from robotctl.sim.learning.run import RunSpec, learn
 from robotctl.sim.learning.store import Store
 
 SPEC = RunSpec("spider9", 0.0, "bo", seed=1, evaluations=3, duration=1.0, settings={"initial_samples": 2})
-LEARN = ["learn", "spider9", "--direction", "0", "--learner", "bo", "--seed", "1", "--set", "initial_samples=2",
-         "--duration", "1", "--workers", "1"]  # SPEC on the command line
+LEARN = [
+    "learn",
+    "spider9",
+    "--direction",
+    "0",
+    "--learner",
+    "bo",
+    "--seed",
+    "1",
+    "--set",
+    "initial_samples=2",
+    "--duration",
+    "1",
+    "--workers",
+    "1",
+]  # SPEC on the command line
 PYBULLET, SCIPY = version("pybullet"), version("scipy")
 
 
@@ -44,8 +59,10 @@ def run(spec: RunSpec, db: Path):
 def contents(db: Path) -> tuple[list, list]:
     """Every run (budget, identity, finished) and every evaluation."""
     with sqlite3.connect(db) as con:
-        return (con.execute("SELECT id, budget, identity, finished FROM runs ORDER BY id").fetchall(),
-                con.execute("SELECT * FROM evaluations ORDER BY run_id, idx").fetchall())
+        return (
+            con.execute("SELECT id, budget, identity, finished FROM runs ORDER BY id").fetchall(),
+            con.execute("SELECT * FROM evaluations ORDER BY run_id, idx").fetchall(),
+        )
 
 
 @pytest.fixture(scope="module")
@@ -76,14 +93,23 @@ def _a_setting_added(monkeypatch):
 
 
 def _a_setting_changed(monkeypatch):
-    monkeypatch.setattr(simulator, "SimConfig", dataclasses.make_dataclass(
-        "Changed", [("physics_hz", float, dataclasses.field(default=240.0))], bases=(simulator.SimConfig,), frozen=True))
+    monkeypatch.setattr(
+        simulator,
+        "SimConfig",
+        dataclasses.make_dataclass(
+            "Changed",
+            [("physics_hz", float, dataclasses.field(default=240.0))],
+            bases=(simulator.SimConfig,),
+            frozen=True,
+        ),
+    )
 
 
 def _edited(name: str):
     def patch(monkeypatch):
         real = identity._source_digest
         monkeypatch.setattr(identity, "_source_digest", lambda path: "edited" if path.name == name else real(path))
+
     return patch
 
 
@@ -91,6 +117,7 @@ def _other_version(library: str):
     def patch(monkeypatch):
         real = identity._version
         monkeypatch.setattr(identity, "_version", lambda dist: "0.0" if dist == library else real(dist))
+
     return patch
 
 
@@ -103,8 +130,10 @@ CHANGES = {  # a change -> what the refusal says changed
     "learner-code": (_edited("bayesian.py"), "the learner's code (sim/learners/bayesian.py) changed"),
     "driver-code": (_edited("run.py"), "the learner's code (sim/learning/run.py) changed"),
     "pybullet": (_other_version("pybullet"), f"the simulator's libraries (pybullet {PYBULLET} -> 0.0) changed"),
-    "scipy": (_other_version("scipy"), f"the simulator's libraries (scipy {SCIPY} -> 0.0) and the learner's libraries "
-                                       f"(scipy {SCIPY} -> 0.0) changed"),
+    "scipy": (
+        _other_version("scipy"),
+        f"the simulator's libraries (scipy {SCIPY} -> 0.0) and the learner's libraries (scipy {SCIPY} -> 0.0) changed",
+    ),
 }
 
 
@@ -116,7 +145,9 @@ def test_a_resume_after_a_change_is_refused_naming_it_and_writes_nothing(db, mon
     with pytest.raises(RunChanged) as refused:
         learn(dataclasses.replace(SPEC, evaluations=5), Store(db), NoPool())  # a larger budget: not raised either
     message = str(refused.value)
-    assert message.startswith(f"run {SPEC.run_id} ({SPEC.label()}): {said} since the run began; its 3 stored evaluations")
+    assert message.startswith(
+        f"run {SPEC.run_id} ({SPEC.label()}): {said} since the run began; its 3 stored evaluations"
+    )
     assert "--db other.sqlite" in message and "\n" not in message
     assert contents(db) == before
 
@@ -143,8 +174,9 @@ def test_a_run_stored_before_identities_were_recorded_is_refused(db):
     before = contents(db)
     with pytest.raises(RunChanged) as refused:
         learn(SPEC, store, NoPool())
-    assert str(refused.value).startswith(f"run {SPEC.run_id} ({SPEC.label()}): its 3 stored evaluations predate the record "
-                                         "of what made them")
+    assert str(refused.value).startswith(
+        f"run {SPEC.run_id} ({SPEC.label()}): its 3 stored evaluations predate the record of what made them"
+    )
     assert "--db other.sqlite" in str(refused.value)
     assert contents(db) == before and before[0][0][2] is None
 
@@ -158,8 +190,15 @@ def test_with_nothing_stored_there_is_nothing_to_refuse():
 
 
 def test_an_experiments_resume_is_refused_the_same_way_before_any_run_starts(tmp_path, monkeypatch):
-    grid = Grid(bodies=["spider9"], directions=[0.0], learners=["random"], repetitions=2, evaluations=2, duration=1.0,
-                settings={"random": {"batch": 2}})
+    grid = Grid(
+        bodies=["spider9"],
+        directions=[0.0],
+        learners=["random"],
+        repetitions=2,
+        evaluations=2,
+        duration=1.0,
+        settings={"random": {"batch": 2}},
+    )
     db = tmp_path / "e.sqlite"
     with executor(1, None) as pool:
         run_experiment(grid, Store(db), pool)
@@ -169,8 +208,10 @@ def test_an_experiments_resume_is_refused_the_same_way_before_any_run_starts(tmp
     with pytest.raises(RunChanged) as refused:
         run_experiment(bigger, Store(db), NoPool())
     first = bigger.runs()[0]
-    assert str(refused.value).startswith(f"run {first.run_id} ({first.label()}): the simulator's libraries "
-                                         f"(pybullet {PYBULLET} -> 0.0) changed since the run began; its 2 stored evaluations")
+    assert str(refused.value).startswith(
+        f"run {first.run_id} ({first.label()}): the simulator's libraries "
+        f"(pybullet {PYBULLET} -> 0.0) changed since the run began; its 2 stored evaluations"
+    )
     assert str(refused.value).endswith("(and 1 more of this experiment's runs likewise)")
     assert contents(db) == before
 
@@ -196,6 +237,8 @@ def test_a_worker_that_evaluates_differently_contributes_nothing(tmp_path, monke
     with pytest.raises(RunChanged) as refused, executor(1, None) as pool:
         learn(spec, store, pool)
     assert str(refused.value).startswith("worker ")
-    assert (f"does not evaluate as run {spec.run_id} does: the simulator's libraries (pybullet 0.0 -> {PYBULLET}) differ "
-            "(the run's -> this worker's); it contributes nothing") in str(refused.value)
+    assert (
+        f"does not evaluate as run {spec.run_id} does: the simulator's libraries (pybullet 0.0 -> {PYBULLET}) differ "
+        "(the run's -> this worker's); it contributes nothing"
+    ) in str(refused.value)
     assert store.evaluations(spec.run_id) == {}

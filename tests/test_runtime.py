@@ -6,6 +6,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from support import random_controller
+
 from robotctl.core.body import load_body
 from robotctl.core.cpg import Cpg
 from robotctl.core.modules import load_module_set
@@ -14,7 +16,6 @@ from robotctl.core.runtime import ControllerRuntime
 from robotctl.firmware.loop import ControlLoop, ServoOutput
 from robotctl.firmware.servos.base import ServoBank
 from robotctl.sim.simulator import SimConfig, SimJoints, World, evaluate
-from support import random_controller
 
 RATE_HZ = 32.0  # 1/32 s is exact in binary: deadlines k/32 and their differences are exactly the simulator's dt
 SIM = SimConfig(physics_hz=256.0)
@@ -66,7 +67,9 @@ def robot_and_sim(controller, body, pulse_map, duration, monkeypatch):
     robot, sim = [], []
     spy(monkeypatch, ServoOutput, robot, "pulses")
     spy(monkeypatch, SimJoints, sim, "targets")
-    loop = ControlLoop(pulse_map, RecordingServos(len(body.hinges)), ramp_speed_rad_s=SIM.ramp_speed_rad_s, clock=SteppedClock())
+    loop = ControlLoop(
+        pulse_map, RecordingServos(len(body.hinges)), ramp_speed_rad_s=SIM.ramp_speed_rad_s, clock=SteppedClock()
+    )
     log = loop.run(controller.cpg(), controller.rate_hz, duration, threading.Event())
     assert log.stopped_by == "end" and log.overruns == 0 and np.all(log.steps[1:] == 1 / RATE_HZ)
     evaluate(body, controller, duration=duration, config=SIM, pulse_map=pulse_map)
@@ -102,7 +105,9 @@ def test_the_simulator_applies_the_robots_calibration_and_clamps(monkeypatch):
     body = load_body("spider9")
     controller = replace(random_controller("spider9", 3, 0.0), rate_hz=RATE_HZ)
     mappings = [ServoMapping()] * 8
-    calibrations = [ServoCalibration(offset_us=35.0, direction=-1, safe_min_us=1400.0, safe_max_us=1600.0)] + [ServoCalibration()] * 7
+    calibrations = [ServoCalibration(offset_us=35.0, direction=-1, safe_min_us=1400.0, safe_max_us=1600.0)] + [
+        ServoCalibration()
+    ] * 7
     robot, sim = robot_and_sim(controller, body, PulseMap(mappings, calibrations, JOINT_RANGE), 2.0, monkeypatch)
     assert_identical(robot, sim, mappings, calibrations)
     commanded = np.array([angles[0] for angles, _ in sim])
@@ -121,7 +126,9 @@ def test_simulated_target_noise_is_clipped_to_the_joint_range(monkeypatch):
     controller = random_controller("spider9", 3, 0.0)
     told = []
     set_targets = World.set_targets
-    monkeypatch.setattr(World, "set_targets", lambda world, targets: (told.append(np.array(targets)), set_targets(world, targets)))
+    monkeypatch.setattr(
+        World, "set_targets", lambda world, targets: (told.append(np.array(targets)), set_targets(world, targets))
+    )
     evaluate(body, controller, duration=1.0, config=SimConfig(target_noise_rad=2.0))
     assert np.abs(np.array(told)).max() == JOINT_RANGE  # noise of 2 rad would leave +-60 deg often
 
@@ -164,13 +171,26 @@ def test_told_angles_are_the_inverse_of_the_clamped_pulses():
     """`PulseMap.told` (the simulator's) equals the pulses the robot would write, turned back into angles by
     servos that match the calibration, for random calibrations and commands inside and beyond every clamp."""
     rng = np.random.default_rng(7)
-    mappings = [ServoMapping(neutral_us=float(rng.uniform(1400, 1600)), min_us=900.0, max_us=2100.0,
-                             degrees_per_us=float(rng.uniform(0.08, 0.12))) for _ in range(6)]
+    mappings = [
+        ServoMapping(
+            neutral_us=float(rng.uniform(1400, 1600)),
+            min_us=900.0,
+            max_us=2100.0,
+            degrees_per_us=float(rng.uniform(0.08, 0.12)),
+        )
+        for _ in range(6)
+    ]
     calibrations = []
     for _ in range(6):
         low = float(rng.uniform(1000, 1450))
-        calibrations.append(ServoCalibration(offset_us=float(rng.uniform(-40, 40)), direction=int(rng.choice([-1, 1])),
-                                             safe_min_us=low, safe_max_us=low + float(rng.uniform(100, 900))))
+        calibrations.append(
+            ServoCalibration(
+                offset_us=float(rng.uniform(-40, 40)),
+                direction=int(rng.choice([-1, 1])),
+                safe_min_us=low,
+                safe_max_us=low + float(rng.uniform(100, 900)),
+            )
+        )
     pulse_map = PulseMap(mappings, calibrations, JOINT_RANGE)
     centre = np.array([m.neutral_us + c.offset_us for m, c in zip(mappings, calibrations)])
     us_per_degree = np.array([c.direction / m.degrees_per_us for m, c in zip(mappings, calibrations)])

@@ -12,12 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import random_controller
+
 from robotctl.core.body import load_body
 from robotctl.core.errors import SettingsError
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
 from robotctl.sim.simulator import SimConfig, World, evaluate, pybullet
-from support import random_controller
 
 BODY = load_body("spider9")
 GEOMETRY = build_geometry(BODY, load_module_set())
@@ -26,7 +27,9 @@ HIP = next(i for i, j in enumerate(GEOMETRY.joints) if KINDS[j.hinge_id] == "yaw
 KNEE = next(i for i, j in enumerate(GEOMETRY.joints) if KINDS[j.hinge_id] == "pitch")  # lifts the foot against gravity
 STEP = 1.0 / SimConfig().physics_hz
 HINGE = load_module_set().hinge
-ALL_ON = SimConfig(torque_speed_line=True, deadband_rad=math.radians(0.5), backlash_rad=math.radians(1.0), latency_s=0.02)
+ALL_ON = SimConfig(
+    torque_speed_line=True, deadband_rad=math.radians(0.5), backlash_rad=math.radians(1.0), latency_s=0.02
+)
 
 
 def hung(config: SimConfig) -> World:
@@ -54,7 +57,12 @@ def drive(world: World, joint: int, target: float, steps: int) -> list[tuple[flo
 
 def test_the_servo_model_is_off_by_default():
     config = SimConfig()
-    assert (config.torque_speed_line, config.deadband_rad, config.backlash_rad, config.latency_s) == (False, 0.0, 0.0, 0.0)
+    assert (config.torque_speed_line, config.deadband_rad, config.backlash_rad, config.latency_s) == (
+        False,
+        0.0,
+        0.0,
+        0.0,
+    )
     world = World(GEOMETRY, config, 0.02)
     try:
         assert world.servos is None  # the ideal motor: targets straight to PyBullet, nothing per physics step
@@ -169,6 +177,7 @@ def test_bad_servo_settings_are_refused(config, message):
 
 def test_sim_eval_takes_the_servo_model_options_and_checks_them():
     from click.testing import CliRunner
+
     from robotctl.host.cli import cli
 
     example = str(Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json")

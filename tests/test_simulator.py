@@ -4,13 +4,14 @@ import math
 
 import numpy as np
 import pytest
+from support import random_controller
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, ControllerError
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 from robotctl.sim.simulator import SimConfig, SimulationError, World, evaluate, pybullet
-from support import random_controller
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +94,13 @@ def test_servo_torque_and_speed_limits_hold(spider9, modules):
         peak["speed"] = max(peak["speed"], float(np.max(np.abs(velocity))))
         peak["torque"] = max(peak["torque"], float(np.max(np.abs(torque))))
 
-    evaluate(spider9, random_controller("spider9", 3, 0.0, modules), duration=5.0, config=SimConfig(modules=modules), observer=watch)
+    evaluate(
+        spider9,
+        random_controller("spider9", 3, 0.0, modules),
+        duration=5.0,
+        config=SimConfig(modules=modules),
+        observer=watch,
+    )
     assert peak["torque"] <= spec.torque * (1 + 1e-6)
     assert peak["speed"] <= spec.speed * 1.05
     assert peak["speed"] > 0.1  # the joints did move
@@ -109,7 +116,9 @@ def test_yaw_hinges_swing_and_pitch_hinges_lift(spider9):
     world = World(geometry, SimConfig(), 0.02)
     try:
         c = world.client
-        c.createConstraint(world.robot, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3])  # hang the core
+        c.createConstraint(
+            world.robot, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], [0, 0, 0.3]
+        )  # hang the core
         kinds = geometry.joint_kinds()
         hip = next(i for i, j in enumerate(geometry.joints) if kinds[j.hinge_id] == "yaw")
         knee = next(i for i, j in enumerate(geometry.joints) if kinds[j.hinge_id] == "pitch")

@@ -7,6 +7,7 @@ import textwrap
 
 import pytest
 import yaml
+
 from robotctl.core.body import SUITE, load_body, parse_body, suite_path
 from robotctl.core.topology import topology
 
@@ -88,7 +89,8 @@ def test_couplings_are_sorted_pairs(name):
 
 
 def test_straight_and_diagonal_neighbours_couple_but_adjacent_and_far_do_not():
-    body = parse_body(textwrap.dedent("""
+    body = parse_body(
+        textwrap.dedent("""
         body:
           id: Core
           type: Core
@@ -107,7 +109,8 @@ def test_straight_and_diagonal_neighbours_couple_but_adjacent_and_far_do_not():
                       children:
                         1: {id: C, type: ActiveHinge}
             2: {id: D, type: ActiveHinge}
-        """))
+        """)
+    )
     top = topology(body)
     cells = {o.hinge_id: o.cell for o in top.oscillators}
     assert cells == {"A": (1, 0), "B": (2, 0), "C": (4, 0), "D": (0, 1)}
@@ -126,7 +129,7 @@ def test_weight_names(name):
     assert names == topology(load_body(name)).weight_names()  # deterministic
     ids = [o.hinge_id for o in top.oscillators]
     assert names[: len(ids)] == [f"osc:{i}" for i in ids]
-    assert names[len(ids):] == [f"coupling:{ids[i]}->{ids[j]}" for i, j in top.couplings]
+    assert names[len(ids) :] == [f"coupling:{ids[i]}->{ids[j]}" for i, j in top.couplings]
 
 
 def test_spider9_weight_names_literal():
@@ -189,15 +192,18 @@ def test_fingerprint_changes_with_a_hinge_id():
 
 
 def test_fingerprint_changes_with_the_couplings():
-    near = parse_body(textwrap.dedent("""
+    near = parse_body(
+        textwrap.dedent("""
         body:
           id: Core
           type: Core
           children:
             0: {id: HA, type: ActiveHinge}
             1: {id: HB, type: ActiveHinge}
-        """))
-    far = parse_body(textwrap.dedent("""
+        """)
+    )
+    far = parse_body(
+        textwrap.dedent("""
         body:
           id: Core
           type: Core
@@ -208,7 +214,8 @@ def test_fingerprint_changes_with_the_couplings():
               type: FixedBrick
               children:
                 1: {id: HB, type: ActiveHinge}
-        """))
+        """)
+    )
     t_near, t_far = topology(near), topology(far)
     assert [o.hinge_id for o in t_near.oscillators] == [o.hinge_id for o in t_far.oscillators]
     assert t_near.couplings == ((0, 1),) and t_far.couplings == ()
@@ -217,8 +224,12 @@ def test_fingerprint_changes_with_the_couplings():
 
 def test_fingerprint_changes_with_the_hinge_order():
     # Same hinges, same couplings pattern, but swapped between slots: the output order changes.
-    a = parse_body("body: {id: C, type: Core, children: {0: {id: X, type: ActiveHinge}, 1: {id: Y, type: ActiveHinge}}}")
-    b = parse_body("body: {id: C, type: Core, children: {0: {id: Y, type: ActiveHinge}, 1: {id: X, type: ActiveHinge}}}")
+    a = parse_body(
+        "body: {id: C, type: Core, children: {0: {id: X, type: ActiveHinge}, 1: {id: Y, type: ActiveHinge}}}"
+    )
+    b = parse_body(
+        "body: {id: C, type: Core, children: {0: {id: Y, type: ActiveHinge}, 1: {id: X, type: ActiveHinge}}}"
+    )
     assert topology(a).fingerprint != topology(b).fingerprint
 
 

@@ -23,14 +23,15 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from scene import write_arena
+from support import NEUTRAL, Cable, width_at
+
 from robotctl.calibration.capture import STALL_S, open_source
 from robotctl.core.contract import GetStatus, Heartbeat, Status
 from robotctl.host.cli import cli
 from robotctl.host.lab.camera import MjpegServer
 from robotctl.host.robots.link import Link
 from robotctl.host.trials.trials_db import TrialsDB
-from scene import write_arena
-from support import NEUTRAL, Cable, width_at
 
 GAIT = Path(__file__).resolve().parent.parent / "examples" / "spider9-forward.json"
 FAULT_AFTER_S = 1.5  # the fault comes this long after robotd reports the trial running
@@ -109,8 +110,23 @@ def run(*args):
 
 def trial(registry: Path, camera_url: str, out: Path, tmp_path: Path):
     """A 20-s trial (never reached: the fault comes first), 1 s of rest."""
-    return run("trial", "--direction", 0, "--duration", 20, "--rest", 1, "--camera", camera_url, "--arena", write_arena(tmp_path),
-               "--output", out, "--registry", registry)
+    return run(
+        "trial",
+        "--direction",
+        0,
+        "--duration",
+        20,
+        "--rest",
+        1,
+        "--camera",
+        camera_url,
+        "--arena",
+        write_arena(tmp_path),
+        "--output",
+        out,
+        "--registry",
+        registry,
+    )
 
 
 def uploaded(robotd, tmp_path: Path) -> Path:
@@ -160,8 +176,11 @@ def test_a_stalled_camera_refuses_the_trial_and_the_robot_is_stopped(robotd, tmp
     code, text, took = trial(registry, camera.url, out, tmp_path)
     fault.join()
     assert code != 0
-    assert re.search(rf"trial refused: camera {re.escape(camera.url)}: no frame for \d+\.\d s \(the camera stream stalled; "
-                     rf"limit {STALL_S:g} s\)", text), text
+    assert re.search(
+        rf"trial refused: camera {re.escape(camera.url)}: no frame for \d+\.\d s \(the camera stream stalled; "
+        rf"limit {STALL_S:g} s\)",
+        text,
+    ), text
     assert "robot spider9-a was stopped: its servos ramp to neutral and relax" in text
     assert "no trial folder or database row was written" in text
     assert took < 60
@@ -189,8 +208,10 @@ def test_ctrl_c_mid_trial_stops_the_robot_and_says_so_and_what_was_kept(robotd, 
     code, text, _ = trial(registry, camera.url, out, tmp_path)
     fault.join()
     assert code == 130
-    assert text.strip().endswith("trial interrupted; robot spider9-a was stopped: its servos ramp to neutral and relax; "
-                                 "no trial folder or database row was written"), text
+    assert text.strip().endswith(
+        "trial interrupted; robot spider9-a was stopped: its servos ramp to neutral and relax; "
+        "no trial folder or database row was written"
+    ), text
     assert "Aborted!" not in text
     assert robot_status(robotd).stopped_by == "stop"
     nothing_written(out)
@@ -205,8 +226,13 @@ def test_a_cut_link_refuses_the_trial_and_robotd_relaxes_by_its_watchdog(robotd,
     code, text, took = trial(registry, camera.url, out, tmp_path)
     fault.join()
     assert code != 0
-    assert "trial refused: robot spider9-a lost the link mid-trial (robot spider9-a: lost the link socket://" in text, text
-    assert "it stops the trial by its heartbeat watchdog" in text and "if robotd was killed, its servos are limp already" in text
+    assert "trial refused: robot spider9-a lost the link mid-trial (robot spider9-a: lost the link socket://" in text, (
+        text
+    )
+    assert (
+        "it stops the trial by its heartbeat watchdog" in text
+        and "if robotd was killed, its servos are limp already" in text
+    )
     assert "no trial folder or database row was written" in text
     assert took < 60
     status = robot_status(robotd)
@@ -249,8 +275,24 @@ def test_a_frame_loop_that_blocks_mid_trial_does_not_starve_the_heartbeats(robot
 
     monkeypatch.setattr(TrialTrack, "add", slow_once)
     fault = MidTrial(robotd, busy.set)
-    code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
-                        "--arena", write_arena(tmp_path), "--output", out, "--registry", registry, "--json")
+    code, text, _ = run(
+        "trial",
+        "--direction",
+        0,
+        "--duration",
+        5,
+        "--rest",
+        1,
+        "--camera",
+        camera.url,
+        "--arena",
+        write_arena(tmp_path),
+        "--output",
+        out,
+        "--registry",
+        registry,
+        "--json",
+    )
     fault.join()
     assert code == 0, text
     (summary,) = json.loads(text)
@@ -274,17 +316,37 @@ def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_pa
 
     monkeypatch.setattr(Link, "send", held_up_once)
     fault = MidTrial(robotd, busy.set)
-    code, text, _ = run("trial", "--direction", 0, "--duration", 5, "--rest", 1, "--camera", camera.url,
-                        "--arena", write_arena(tmp_path), "--output", out, "--registry", registry)
+    code, text, _ = run(
+        "trial",
+        "--direction",
+        0,
+        "--duration",
+        5,
+        "--rest",
+        1,
+        "--camera",
+        camera.url,
+        "--arena",
+        write_arena(tmp_path),
+        "--output",
+        out,
+        "--registry",
+        registry,
+    )
     fault.join()
     assert code != 0
-    gap = re.search(r"robot spider9-a stopped the trial early \(stopped by: heartbeat\); its watchdog heard no heartbeat for "
-                    r"link\.heartbeat_s \(robotd\.toml; 1 s by default\), and this host's were at most (\d+\.\d\d) s apart "
-                    r"\(one is sent every 0\.25 s\): longer than the window, this host was too busy to send them", text)
+    gap = re.search(
+        r"robot spider9-a stopped the trial early \(stopped by: heartbeat\); its watchdog heard no heartbeat for "
+        r"link\.heartbeat_s \(robotd\.toml; 1 s by default\), and this host's were at most (\d+\.\d\d) s apart "
+        r"\(one is sent every 0\.25 s\): longer than the window, this host was too busy to send them",
+        text,
+    )
     assert gap, text
     assert BUSY_S <= float(gap[1]) < BUSY_S + 1.0
-    last = re.search(r"trial stopped: no heartbeat for link\.heartbeat_s \(1 s\); the last came (\d+\.\d\d) s after the start command",
-                     robotd.log.read_text())
+    last = re.search(
+        r"trial stopped: no heartbeat for link\.heartbeat_s \(1 s\); the last came (\d+\.\d\d) s after the start command",
+        robotd.log.read_text(),
+    )
     assert last and 0.5 < float(last[1]) < 5, robotd.log.read_text()  # mid-trial: about when the fault came
     assert robot_status(robotd).stopped_by == "heartbeat"
     nothing_written(out)
@@ -316,7 +378,9 @@ def test_a_stall_before_any_trial_names_the_camera_and_the_silence():
                 next(frames)
             stalled.set()
             began = time.monotonic()
-            with pytest.raises(Exception, match=rf"camera {server.url}: no frame for \d\.\d s \(the camera stream stalled"):
+            with pytest.raises(
+                Exception, match=rf"camera {server.url}: no frame for \d\.\d s \(the camera stream stalled"
+            ):
                 for _ in range(100):
                     next(frames)
             assert STALL_S <= time.monotonic() - began < STALL_S + 5
@@ -328,8 +392,9 @@ def test_a_stall_before_any_trial_names_the_camera_and_the_silence():
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory):
     """A scored trial (tests/scene.py's synthetic fixes, no video) to write."""
-    from robotctl.host.trials.trial_record import TrialResult
     from scene import WALKED_S, arena, walked
+
+    from robotctl.host.trials.trial_record import TrialResult
 
     track = walked(arena(tmp_path_factory.mktemp("faults")), 10.0, 0.0, range(0))
     return TrialResult.from_track(track, 0.0, WALKED_S), track
@@ -352,7 +417,9 @@ def test_the_folder_and_its_row_are_written_both_or_neither(tmp_path, scored):
 
     with pytest.raises(OSError, match="disk full at the commit"):
         write_trial(tmp_path / "a", result, track, db=CommitFails())
-    assert [p.name for p in tmp_path.iterdir()] == ["trials.sqlite"] and db.trials() == []  # folder taken back, row rolled back
+    assert [p.name for p in tmp_path.iterdir()] == [
+        "trials.sqlite"
+    ] and db.trials() == []  # folder taken back, row rolled back
     closed = TrialsDB(tmp_path / "closed.sqlite")
     closed.close()
     with pytest.raises(Exception, match="closed database"):
@@ -361,7 +428,12 @@ def test_the_folder_and_its_row_are_written_both_or_neither(tmp_path, scored):
     summary = write_trial(tmp_path / "c", result, track, db=db)
     (row,) = db.trials()
     assert row["folder"] == str(tmp_path / "c") and row["fitness"] == summary["fitness"]
-    assert {p.name for p in (tmp_path / "c").iterdir()} == {"frames.csv", "summary.json", "trajectory.csv", "trajectory.png"}
+    assert {p.name for p in (tmp_path / "c").iterdir()} == {
+        "frames.csv",
+        "summary.json",
+        "trajectory.csv",
+        "trajectory.png",
+    }
 
 
 def test_a_trial_on_a_live_mjpeg_camera_writes_its_video_at_the_measured_rate(robotd, tmp_path, camera):
@@ -369,8 +441,24 @@ def test_a_trial_on_a_live_mjpeg_camera_writes_its_video_at_the_measured_rate(ro
     says 25) and video.mp4 is written at it."""
     registry = uploaded(robotd, tmp_path)
     out = tmp_path / "trials"
-    code, text, _ = run("trial", "--direction", 0, "--duration", 2, "--rest", 1, "--camera", camera.url, "--arena",
-                        write_arena(tmp_path), "--output", out, "--registry", registry, "--json")
+    code, text, _ = run(
+        "trial",
+        "--direction",
+        0,
+        "--duration",
+        2,
+        "--rest",
+        1,
+        "--camera",
+        camera.url,
+        "--arena",
+        write_arena(tmp_path),
+        "--output",
+        out,
+        "--registry",
+        registry,
+        "--json",
+    )
     assert code == 0, text
     (summary,) = json.loads(text)
     assert summary["camera_fps"] == pytest.approx(10.0, abs=0.7)
@@ -386,8 +474,10 @@ def test_a_camera_that_cannot_be_opened_is_robotctl_s_one_line_not_ffmpeg_s_log(
     with socket.socket() as closed:
         closed.bind(("127.0.0.1", 0))
         port = closed.getsockname()[1]  # nothing listens on it once the socket is closed
-    code = ("from robotctl.calibration.capture import open_source\n"
-            f"open_source(camera='http://127.0.0.1:{port}/stream.mjpg')\n")
+    code = (
+        "from robotctl.calibration.capture import open_source\n"
+        f"open_source(camera='http://127.0.0.1:{port}/stream.mjpg')\n"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("OPENCV_FFMPEG_LOGLEVEL", "OPENCV_LOG_LEVEL")}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env)
     assert result.returncode == 1

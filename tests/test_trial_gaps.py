@@ -10,11 +10,12 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from scene import INTRINSICS, POSE, WALK_REST_S, WALKED_S, arena, rewritten_video, walked, write_arena
+
 from robotctl.calibration.camera import project
 from robotctl.core.errors import TrackingError
 from robotctl.host.cli import cli
 from robotctl.host.trials.trial_record import TrialResult
-from scene import INTRINSICS, POSE, WALK_REST_S, WALKED_S, arena, rewritten_video, walked, write_arena
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +30,9 @@ def around(at_s: float, fps: float, frames: int) -> range:
 
 
 @pytest.mark.parametrize("fps", [10.0, 25.0, 30.0])
-@pytest.mark.parametrize("t0, jitter_s", [(0.0, 0.0), (1_712_345_678.9, 0.001)], ids=["video clock", "live camera clock"])
+@pytest.mark.parametrize(
+    "t0, jitter_s", [(0.0, 0.0), (1_712_345_678.9, 0.001)], ids=["video clock", "live camera clock"]
+)
 def test_a_gap_of_exactly_two_seconds_is_bridged_and_a_frame_more_is_refused(scene, fps, t0, jitter_s):
     """2 s in frames (20 at 10 fps) is bridged, one frame more is refused, on a video's exact clock and on a
     live camera's (wall-clock times, rounded to 1e-7 s, stamps jittering by a millisecond)."""
@@ -40,8 +43,11 @@ def test_a_gap_of_exactly_two_seconds_is_bridged_and_a_frame_more_is_refused(sce
     assert bridged.fix_after_s - bridged.fix_before_s == pytest.approx(2.0 + 1 / fps, abs=0.003)
     assert result.score.samples[5][1] == pytest.approx(0.30, abs=0.001)  # interpolated on the straight path
     gap = around(6.0, fps, limit + 1)  # one frame more
-    with pytest.raises(TrackingError, match=r"lost for more than 2 s around the sample point\(s\) 6\.00 s \(no fix from "
-                                            r"(\d+\.\d\d) s to (\d+\.\d\d) s: (\d+\.\d\d) s lost\)$") as refused:
+    with pytest.raises(
+        TrackingError,
+        match=r"lost for more than 2 s around the sample point\(s\) 6\.00 s \(no fix from "
+        r"(\d+\.\d\d) s to (\d+\.\d\d) s: (\d+\.\d\d) s lost\)$",
+    ) as refused:
         TrialResult.from_track(walked(scene, fps, t0, gap, jitter_s), 0.0, WALKED_S)
     named = [float(v) for v in re.search(r"from (\S+) s to (\S+) s: (\S+) s", str(refused.value)).groups()]
     assert named == pytest.approx([(gap.start - 1) / fps, gap.stop / fps, (limit + 1) / fps], abs=0.006)
@@ -77,8 +83,23 @@ def frame_of(walk, t: float) -> int:
 
 
 def score(video: Path, folder: Path):
-    result = CliRunner().invoke(cli, ["score", str(video), "--direction", "-20", "--arena", str(write_arena(folder)), "--start",
-                                      str(WALK_REST_S), "--output", str(folder / "out"), "--json"], catch_exceptions=False)
+    result = CliRunner().invoke(
+        cli,
+        [
+            "score",
+            str(video),
+            "--direction",
+            "-20",
+            "--arena",
+            str(write_arena(folder)),
+            "--start",
+            str(WALK_REST_S),
+            "--output",
+            str(folder / "out"),
+            "--json",
+        ],
+        catch_exceptions=False,
+    )
     return result.exit_code, result.stdout if result.exit_code == 0 else result.output
 
 
@@ -91,8 +112,12 @@ def test_a_hand_over_the_marker_for_1_1_and_1_9_s_is_bridged_and_flagged(walk_vi
     summary = json.loads((Path(json.loads(text)["folder"]) / "summary.json").read_text())
     points = summary["sample_points"]
     assert [p["bridged"] for p in points] == [k in (2, 6) for k in range(11)]
-    assert points[2] == pytest.approx({"t": 2.4, "bridged": True, "lost_s": 1.1, "fix_before_s": 1.8, "fix_after_s": 3.0}, abs=1e-6)
-    assert points[6] == pytest.approx({"t": 7.2, "bridged": True, "lost_s": 1.9, "fix_before_s": 6.2, "fix_after_s": 8.2}, abs=1e-6)
+    assert points[2] == pytest.approx(
+        {"t": 2.4, "bridged": True, "lost_s": 1.1, "fix_before_s": 1.8, "fix_after_s": 3.0}, abs=1e-6
+    )
+    assert points[6] == pytest.approx(
+        {"t": 7.2, "bridged": True, "lost_s": 1.9, "fix_before_s": 6.2, "fix_after_s": 8.2}, abs=1e-6
+    )
     truth = walk_video.truth
     for k in (2, 6):  # the interpolated position, against the truth (holding the last fix would be 5 cm off)
         t, x, y = summary["score"]["samples"][k]
@@ -105,8 +130,10 @@ def test_a_hand_over_the_marker_for_2_5_s_refuses_the_trial_naming_the_times(wal
     assert len(lost) == 25
     code, text = score(hand_over_marker(walk_video, tmp_path / "hand.mp4", lost), tmp_path)
     assert code != 0
-    assert ("the marker was lost for more than 2 s around the sample point(s) 4.80 s (no fix from 4.50 s to 7.10 s: 2.50 s lost), "
-            "6.00 s (no fix from 4.50 s to 7.10 s: 2.50 s lost)") in text
+    assert (
+        "the marker was lost for more than 2 s around the sample point(s) 4.80 s (no fix from 4.50 s to 7.10 s: 2.50 s lost), "
+        "6.00 s (no fix from 4.50 s to 7.10 s: 2.50 s lost)"
+    ) in text
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["trials.sqlite"]
 
 
@@ -117,7 +144,9 @@ def track_of(stamps, statuses):
     from robotctl.host.tracking.tracker import Fix
 
     track = TrialTrack(load_arena(Path(__file__).resolve().parent.parent / "examples" / "arena.toml"))
-    track.fixes = [Fix(t, status, t, 0.0, 0.0) if status == "ok" else Fix(t, status) for t, status in zip(stamps, statuses)]
+    track.fixes = [
+        Fix(t, status, t, 0.0, 0.0) if status == "ok" else Fix(t, status) for t, status in zip(stamps, statuses)
+    ]
     return track
 
 
@@ -133,9 +162,11 @@ def test_a_live_camera_s_jittery_stamps_bridge_nothing_while_lost_frames_do():
     times = np.linspace(0.3, stamps[-1] - 0.3, 10)
     assert not any(p.bridged for p in track.sample_points(good, times))
 
-    lost = (np.abs(stamps - times[4]) < 0.3)  # the marker lost for about 0.6 s around the fifth sample point
+    lost = np.abs(stamps - times[4]) < 0.3  # the marker lost for about 0.6 s around the fifth sample point
     track = track_of(stamps, ["missing" if gone else "ok" for gone in lost])
     kept = ~lost
-    points = track.sample_points(Trajectory(stamps[kept], stamps[kept], np.zeros(kept.sum()), np.zeros(kept.sum())), times)
+    points = track.sample_points(
+        Trajectory(stamps[kept], stamps[kept], np.zeros(kept.sum()), np.zeros(kept.sum())), times
+    )
     assert [p.bridged for p in points] == [i == 4 for i in range(10)]
     assert 0.4 < points[4].lost_s < 0.8

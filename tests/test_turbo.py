@@ -8,6 +8,8 @@ import sqlite3
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support import GivenPool, InterruptedStore, finished, outcomes, told
+
 from robotctl.core.body import load_body
 from robotctl.core.errors import GridError, SettingsError
 from robotctl.core.fitness import displacement_fitness, score
@@ -21,7 +23,6 @@ from robotctl.sim.learning.executors import executor
 from robotctl.sim.learning.experiment import Grid, run_experiment
 from robotctl.sim.learning.run import RunSpec, learn_together
 from robotctl.sim.learning.store import Store
-from support import GivenPool, InterruptedStore, finished, outcomes, told
 
 
 def bowl(points: np.ndarray, centre: float = 0.3) -> np.ndarray:
@@ -47,7 +48,9 @@ def test_turbo_finds_a_bowls_bottom_far_sooner_than_random_search():
 
 
 def test_the_trust_region_grows_on_successes_shrinks_on_failures_and_restarts_with_a_new_design():
-    learner = TrustRegionBO(4, seed=1, regions=1, initial_samples=4, success_tolerance=2, failure_tolerance=2, length_min=0.3)
+    learner = TrustRegionBO(
+        4, seed=1, regions=1, initial_samples=4, success_tolerance=2, failure_tolerance=2, length_min=0.3
+    )
     design = learner.ask()
     learner.tell(design, outcomes(np.zeros(4)))
     region = learner.regions[0]
@@ -71,7 +74,9 @@ def test_the_trust_region_grows_on_successes_shrinks_on_failures_and_restarts_wi
 
 def test_a_replay_of_the_told_values_alone_proposes_what_the_uninterrupted_learner_proposes():
     """Through the design, a trust region that shrank to a restart, and the refits of the hyperparameters."""
-    settings = dict(initial_samples=5, failure_tolerance=2, length_min=0.3, refit_every=2, directions=(0.0, 90.0), regions=3)
+    settings = dict(
+        initial_samples=5, failure_tolerance=2, length_min=0.3, refit_every=2, directions=(0.0, 90.0), regions=3
+    )
 
     def objective(points):  # ahead and to the left in coarse steps: improvements are rare, so the regions shrink
         ahead, left = np.round(1.0 + bowl(points), 0), np.round(1.0 + bowl(points, 0.7), 0)
@@ -84,7 +89,9 @@ def test_a_replay_of_the_told_values_alone_proposes_what_the_uninterrupted_learn
         values = objective(points)
         original.tell(points, values)
         history.append((points, values))
-    assert any(region.starts for region in original.regions), "the run should pass a restart for this test to mean anything"
+    assert any(region.starts for region in original.regions), (
+        "the run should pass a restart for this test to mean anything"
+    )
     replayed = TrustRegionBO(6, seed=4, **settings)
     for points, values in history:
         replayed.replay(points, values)
@@ -138,7 +145,9 @@ def test_only_turbo_learns_several_directions_at_once():
     assert make_learner("turbo", topo, 0, (40.0, 20.0, 0.0, -20.0, -40.0)).tasks == 5
     with pytest.raises(SettingsError, match="bo learns one direction at a time"):
         make_learner("bo", topo, 0, (0.0, 20.0))
-    result = CliRunner().invoke(cli, ["learn", "spider9", "--directions", "0,20", "--learner", "bo", "--evaluations", "2"])
+    result = CliRunner().invoke(
+        cli, ["learn", "spider9", "--directions", "0,20", "--learner", "bo", "--evaluations", "2"]
+    )
     assert result.exit_code == 2 and "bo learns one direction at a time" in result.output
     result = CliRunner().invoke(cli, ["learn", "spider9", "--directions", "0,0", "--learner", "turbo"])
     assert result.exit_code == 2 and "two or more distinct directions" in result.output
@@ -154,13 +163,24 @@ def test_only_turbo_learns_several_directions_at_once():
 
 def _rows(db, run_id):
     with sqlite3.connect(db) as con:
-        return con.execute("SELECT idx, params, fitness, deviation, trajectory, heading, ahead, left, path_length FROM evaluations"
-                           " WHERE run_id = ? ORDER BY idx", (run_id,)).fetchall()
+        return con.execute(
+            "SELECT idx, params, fitness, deviation, trajectory, heading, ahead, left, path_length FROM evaluations"
+            " WHERE run_id = ? ORDER BY idx",
+            (run_id,),
+        ).fetchall()
 
 
 def test_learning_directions_together_stores_every_evaluation_for_each_scored_from_its_one_trajectory(tmp_path):
-    spec = RunSpec("spider9", 40.0, "turbo", seed=2, evaluations=8, duration=5.0, settings={"initial_samples": 4},
-                   together=(40.0, 0.0, -40.0))  # 5 s: the 10 % samples of the fitness fall on the stored 2-Hz trajectory
+    spec = RunSpec(
+        "spider9",
+        40.0,
+        "turbo",
+        seed=2,
+        evaluations=8,
+        duration=5.0,
+        settings={"initial_samples": 4},
+        together=(40.0, 0.0, -40.0),
+    )  # 5 s: the 10 % samples of the fitness fall on the stored 2-Hz trajectory
     db = tmp_path / "r.sqlite"
     with executor(2, None) as pool:
         best = learn_together(spec, Store(db), pool)
@@ -178,7 +198,9 @@ def test_learning_directions_together_stores_every_evaluation_for_each_scored_fr
             assert row[2] == pytest.approx(score(t, view.direction).fitness, abs=1e-4)
             # and from the outcome the learner was told, the same for every direction
             assert row[6:] == rows[0][i][6:]
-            assert row[2] == pytest.approx(displacement_fitness(row[6:8], row[8], math.radians(view.direction))[0], abs=1e-9)
+            assert row[2] == pytest.approx(
+                displacement_fitness(row[6:8], row[8], math.radians(view.direction))[0], abs=1e-9
+            )
     for view in views:
         controller = best[view.run_id]
         assert controller.direction_deg == view.direction
@@ -189,8 +211,16 @@ def test_learning_directions_together_stores_every_evaluation_for_each_scored_fr
 def test_a_run_of_directions_together_resumes_to_the_same_result(tmp_path):
     """Interrupted with some evaluations stored for every direction: the rerun replays them (the learner
     told every direction's value) and ends as the uninterrupted run."""
-    spec = RunSpec("gecko7", 20.0, "turbo", seed=0, evaluations=7, duration=2.0, settings={"initial_samples": 3},
-                   together=(20.0, -20.0))
+    spec = RunSpec(
+        "gecko7",
+        20.0,
+        "turbo",
+        seed=0,
+        evaluations=7,
+        duration=2.0,
+        settings={"initial_samples": 3},
+        together=(20.0, -20.0),
+    )
     clean, cut = tmp_path / "clean.sqlite", tmp_path / "cut.sqlite"
     with executor(1, None) as pool:
         learn_together(spec, Store(clean), pool)
@@ -204,17 +234,48 @@ def test_a_run_of_directions_together_resumes_to_the_same_result(tmp_path):
 
 def test_learn_directions_writes_one_best_controller_per_direction_and_an_experiment_runs_them_together(tmp_path):
     db = tmp_path / "r.sqlite"
-    result = CliRunner().invoke(cli, [
-        "learn", "babyA", "--directions", "20,-20", "--learner", "turbo", "--set", "initial_samples=3", "--evaluations", "4",
-        "--duration", "2", "--workers", "1", "--db", str(db), "-o", str(tmp_path / "best.json"), "--json"])
+    result = CliRunner().invoke(
+        cli,
+        [
+            "learn",
+            "babyA",
+            "--directions",
+            "20,-20",
+            "--learner",
+            "turbo",
+            "--set",
+            "initial_samples=3",
+            "--evaluations",
+            "4",
+            "--duration",
+            "2",
+            "--workers",
+            "1",
+            "--db",
+            str(db),
+            "-o",
+            str(tmp_path / "best.json"),
+            "--json",
+        ],
+    )
     assert result.exit_code == 0, result.output
     summaries = json.loads(result.stdout)
     assert [s["direction_deg"] for s in summaries] == [20.0, -20.0]
     for s in summaries:
         assert s["controller"].endswith(f"best_{s['direction_deg']:+g}.json")
-        assert json.loads((tmp_path / f"best_{s['direction_deg']:+g}.json").read_text())["direction_deg"] == s["direction_deg"]
-    grid = Grid(["babyA"], [20.0, -20.0], ["turbo"], evaluations=4, duration=2.0, settings={"turbo": {"initial_samples": 3}},
-                together=True)
+        assert (
+            json.loads((tmp_path / f"best_{s['direction_deg']:+g}.json").read_text())["direction_deg"]
+            == s["direction_deg"]
+        )
+    grid = Grid(
+        ["babyA"],
+        [20.0, -20.0],
+        ["turbo"],
+        evaluations=4,
+        duration=2.0,
+        settings={"turbo": {"initial_samples": 3}},
+        together=True,
+    )
     assert len(grid.runs()) == 1
     with executor(1, None) as pool:
         best = run_experiment(grid, Store(db), pool)
@@ -224,9 +285,25 @@ def test_learn_directions_writes_one_best_controller_per_direction_and_an_experi
 def test_an_evaluation_stored_on_the_way_out_of_a_ctrl_c_keeps_each_directions_score(tmp_path):
     """Ctrl-C lands while the first result's rows are written (rolled back): stored again on the way out, each
     direction's row still has that direction's score, not the first direction's."""
-    spec = RunSpec("spider9", 20.0, "turbo", evaluations=2, settings={"initial_samples": 2}, duration=1.0, together=(20.0, -20.0))
-    results = [finished({"weights": [0.0], "fitness": 1.0 + k, "trajectory": [], "wall_s": 0.1, "worker": "w", "ahead": 1.0,
-                         "left": 0.0, "path_length": 1.0, "scores": [{"fitness": 1.0 + k}, {"fitness": -1.0 - k}]}) for k in range(2)]
+    spec = RunSpec(
+        "spider9", 20.0, "turbo", evaluations=2, settings={"initial_samples": 2}, duration=1.0, together=(20.0, -20.0)
+    )
+    results = [
+        finished(
+            {
+                "weights": [0.0],
+                "fitness": 1.0 + k,
+                "trajectory": [],
+                "wall_s": 0.1,
+                "worker": "w",
+                "ahead": 1.0,
+                "left": 0.0,
+                "path_length": 1.0,
+                "scores": [{"fitness": 1.0 + k}, {"fitness": -1.0 - k}],
+            }
+        )
+        for k in range(2)
+    ]
     store = InterruptedStore(tmp_path / "r.sqlite")
     with pytest.raises(KeyboardInterrupt):
         learn_together(spec, store, GivenPool(results))

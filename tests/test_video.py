@@ -14,6 +14,7 @@ import pybullet_data
 import pytest
 from click.testing import CliRunner
 from pybullet_utils.bullet_client import BulletClient
+
 from robotctl.core.body import load_body
 from robotctl.core.controller import load_controller
 from robotctl.host.cli import cli
@@ -46,7 +47,9 @@ def chase(tmp_path_factory):
         frames = recorder.frames
         recorder(world, t)
         if recorder.frames > frames:
-            shots.append(SimpleNamespace(view=recorder.view, projection=recorder.projection, core=np.array(world.core_pose())))
+            shots.append(
+                SimpleNamespace(view=recorder.view, projection=recorder.projection, core=np.array(world.core_pose()))
+            )
 
     evaluate(load_body("spider9"), load_controller(FORWARD), 0.0, SECONDS, observer=observer)
     recorder.close()
@@ -82,9 +85,11 @@ def test_the_target_line_is_on_the_floor_where_the_projection_puts_it_and_under_
     x0, y0, _, heading = start.core  # target 0 degrees: along the start heading
     frame = chase.frames[-1].astype(int)
     for s in (1.0, 1.5):  # beyond the robot
-        x, y = np.round(pixel(recorder, last, [x0 + s * math.cos(heading), y0 + s * math.sin(heading), 0.0])).astype(int)
+        x, y = np.round(pixel(recorder, last, [x0 + s * math.cos(heading), y0 + s * math.sin(heading), 0.0])).astype(
+            int
+        )
         assert 0 <= x < 640 and 0 <= y < 480
-        patch = frame[y - 2:y + 3, x - 2:x + 3]
+        patch = frame[y - 2 : y + 3, x - 2 : x + 3]
         assert (patch[:, :, 0] - patch[:, :, 1:].max(axis=2)).max() > 100, f"no red target line at {x}, {y}"
     x, y = np.round(pixel(recorder, last, [*last.core[:2], 0.0])).astype(int)  # the path's end, under the core
     r, g, b = frame[y, x]
@@ -106,17 +111,22 @@ def test_the_camera_follows_the_core_and_turns_slowly(chase):
 
 def test_the_top_view_on_request(tmp_path):
     video = tmp_path / "top.mp4"
-    result = CliRunner().invoke(cli, ["sim", "eval", "spider9", str(FORWARD), "--duration", "1", "--video", str(video), "--view", "top"])
+    result = CliRunner().invoke(
+        cli, ["sim", "eval", "spider9", str(FORWARD), "--duration", "1", "--video", str(video), "--view", "top"]
+    )
     assert result.exit_code == 0, result.output
     frames = read_frames(video)
     assert len(frames) == 13 and frames[0].shape == (320, 320, 3)  # 1 s at 12.5 frames per second
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--video", "{folder}/run.mp4", "--view", "side"], "'side' is not one of 'chase', 'top'"),
-    (["--view", "top"], "--view: needs --video"),
-    (["--video", "{folder}/run.avi"], "must end in .mp4 or .gif"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--video", "{folder}/run.mp4", "--view", "side"], "'side' is not one of 'chase', 'top'"),
+        (["--view", "top"], "--view: needs --video"),
+        (["--video", "{folder}/run.avi"], "must end in .mp4 or .gif"),
+    ],
+)
 def test_the_video_options_are_checked(tmp_path, args, message):
     args = [a.format(folder=tmp_path) for a in args]
     result = CliRunner().invoke(cli, ["sim", "eval", "spider9", str(FORWARD), "--duration", "1", *args])

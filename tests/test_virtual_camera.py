@@ -9,6 +9,8 @@ import time
 import cv2
 import numpy as np
 import pytest
+from scene import FLOOR, POSE, arena, heading_error_deg
+
 from robotctl.calibration.camera import Intrinsics
 from robotctl.calibration.capture import open_source
 from robotctl.calibration.charuco import BoardDetector, BoardSpec, calibrate
@@ -22,9 +24,12 @@ from robotctl.host.lab.camera import (
     spider_boxes,
 )
 from robotctl.host.tracking.tracker import Tracker
-from scene import FLOOR, POSE, arena, heading_error_deg
 
-LENS = Intrinsics(np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]), np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]), (1280, 960))
+LENS = Intrinsics(
+    np.array([[1000.0, 0, 639.5], [0, 1000.0, 479.5], [0, 0, 1]]),
+    np.array([-0.2, 0.06, 0.0005, -0.0005, 0.0]),
+    (1280, 960),
+)
 HEIGHT = 0.062  # the marker's face above the floor, as the scene's arena file says
 
 

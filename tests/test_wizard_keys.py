@@ -13,6 +13,8 @@ from types import SimpleNamespace
 
 import pexpect
 import pytest
+from support import ENTER, HINGES, LEFT, RIGHT, Cable, Wizard, stored
+
 from robotctl.core.schema import dump
 from robotctl.host.commands.terminal import (
     ESCAPE_WAIT_S,
@@ -20,13 +22,32 @@ from robotctl.host.commands.terminal import (
     KeyReader,
     KeySplitter,
 )
-from support import ENTER, HINGES, LEFT, RIGHT, Cable, Wizard, stored
 
 # every key the wizard binds, each way a terminal sends it, and the escape sequences it must not read as keys
-STREAM = ("+-[]yYnNqQ\x03\x04" "\x1b[C\x1b[D\x1bOC\x1bOD" "\r\n\n\r" "\x1b[1;5C\x1b[A\x1b[3~\x1bOP" "\x1b+\x1b\x1b[D" "é"
-          "\x1b[1\r").encode()
-KEYS = [*"+-[]yYnNqQ\x03\x04", "right", "left", "right", "left", "enter", "enter", "enter", "other", "other", "other", "other",
-        "escape", "+", "escape", "left", "é", "other", "enter"]
+STREAM = (
+    "+-[]yYnNqQ\x03\x04\x1b[C\x1b[D\x1bOC\x1bOD\r\n\n\r\x1b[1;5C\x1b[A\x1b[3~\x1bOP\x1b+\x1b\x1b[Dé\x1b[1\r"
+).encode()
+KEYS = [
+    *"+-[]yYnNqQ\x03\x04",
+    "right",
+    "left",
+    "right",
+    "left",
+    "enter",
+    "enter",
+    "enter",
+    "other",
+    "other",
+    "other",
+    "other",
+    "escape",
+    "+",
+    "escape",
+    "left",
+    "é",
+    "other",
+    "enter",
+]
 
 
 def split(data: bytes, cuts: tuple[int, ...]) -> list[bytes]:
@@ -171,9 +192,18 @@ def test_keys_pasted_and_typed_ahead_over_a_slow_link_are_stored_exactly(robotd,
     mode = termios.tcgetattr(wizard.child.child_fd)[3]  # the master shows the wizard's pty's mode
     assert not mode & (termios.ICANON | termios.ECHO)
     bursts = [  # each one write, sent while the wizard still waits for robotd's replies to the ones before
-        "++", "+++", RIGHT * 11, "]]", "-" + ENTER,  # +20 +30 +110 +2 -10, then Enter: +152 us
+        "++",
+        "+++",
+        RIGHT * 11,
+        "]]",
+        "-" + ENTER,  # +20 +30 +110 +2 -10, then Enter: +152 us
         "y" + ENTER,  # direction kept, no limits
-        "\x1b[1;5C\x1b[A\x1b-" + LEFT + "[" + ENTER + "n" + ENTER,  # ctrl-right, up, Escape: none moves it; -21 us, flipped
+        "\x1b[1;5C\x1b[A\x1b-"
+        + LEFT
+        + "["
+        + ENTER
+        + "n"
+        + ENTER,  # ctrl-right, up, Escape: none moves it; -21 us, flipped
         "]]]" + ENTER + "yy" + LEFT * 3 + ENTER + RIGHT * 2 + "]" + ENTER,  # +3 us, limits 30 us below and 21 above
         (ENTER + "y" + ENTER) * 5,  # the other hinges as they are
         "y",  # write it
