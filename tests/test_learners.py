@@ -239,6 +239,27 @@ def test_concurrent_learners_with_one_seed_match_an_undisturbed_one(name, freque
             assert np.array_equal(a, b)
 
 
+def _traced_while_creating(learner, rounds: int, create_one) -> list[np.ndarray]:
+    """The learner's proposals over `rounds`, while another thread keeps creating learners (`create_one(seed)`)."""
+    done = threading.Event()
+    results: list[np.ndarray] = []
+
+    def run() -> None:
+        try:
+            results.extend(trace(learner, rounds))
+        finally:
+            done.set()
+
+    def create() -> None:
+        seed = 100
+        while not done.is_set():
+            create_one(seed)
+            seed += 1
+
+    run_threads(run, create)
+    return results
+
+
 @pytest.mark.parametrize("creator", ["make_learner", "GlobalRandomState"])
 @pytest.mark.parametrize("name", ["hyperneat", "cmaes"])
 def test_a_learner_is_undisturbed_by_learners_created_in_another_thread(name, creator, frequent_thread_switches):
@@ -252,23 +273,7 @@ def test_a_learner_is_undisturbed_by_learners_created_in_another_thread(name, cr
         "GlobalRandomState": GlobalRandomState,
     }[creator]
     for trial in range(3):
-        learner = make_learner(name, TOPOLOGY, 7)
-        done = threading.Event()
-        results: list[np.ndarray] = []
-
-        def run() -> None:
-            try:
-                results.extend(trace(learner, rounds))
-            finally:
-                done.set()
-
-        def create() -> None:
-            seed = 100
-            while not done.is_set():
-                create_one(seed)
-                seed += 1
-
-        run_threads(run, create)
+        results = _traced_while_creating(make_learner(name, TOPOLOGY, 7), rounds, create_one)
         for a, b in zip(reference, results, strict=True):
             assert np.array_equal(a, b), (
                 f"trial {trial}: a {creator} created in another thread changed a running learner's proposals"
