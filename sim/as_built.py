@@ -5,7 +5,7 @@ hidden truth), and so can the robots a learner judges its candidates on (`simula
 A `Gap` holds the settings (`--gap default`, `--gap none`, or a TOML file of them); `hidden_truth` draws from
 it, for one robot, what a hand-assembled robot has: per servo, a neutral error and whether it was mounted the
 other way round; for the body, its friction and each link's mass off the spec's. The servo model's parts
-(`simulator._Servos`) apply to every servo of every robot alike. `Gap.after_wizard` is what is left once the
+(`servo_model.ServoModel`) apply to every servo of every robot alike. `Gap.after_wizard` is what is left once the
 servo wizard has calibrated such a robot: residual neutral errors of a few microseconds, no flips.
 """
 
