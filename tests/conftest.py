@@ -149,7 +149,8 @@ def robot(tmp_path):
     clock = FakeClock()  # the pose hold's time: a test advances it (trials still run on the wall clock)
     robot = Robot(config, config.servo_bank(i2c=FakeI2C(chip)), pin_factory=pins, clock=clock)
     clock.notify(robot.pose_hold.poke)  # the watchdog looks at its deadline whenever the clock moves
-    robot.loop.ramp_speed = 6.0  # rad/s: the trials' ramps in and out take a tenth of the time (tests/test_firmware_loop.py checks the ramps)
+    # rad/s: the trials' ramps in and out take a tenth of the time (tests/test_firmware_loop.py checks the ramps)
+    robot.loop.ramp_speed = 6.0
     robot.chip, robot.pins, robot.clock = chip, pins, clock
     yield robot
     robot.shutdown()
@@ -172,7 +173,8 @@ sys.path.insert(0, sys.argv[1])
 from scene import WALK_DURATION_S, WALK_FPS, WALK_OCCLUDED, WALK_REST_S, arena, truth_walk, write_video
 
 folder = Path(sys.argv[2])
-write_video(folder / "walk.mp4", arena(folder), truth_walk(WALK_REST_S, WALK_DURATION_S, WALK_FPS), WALK_FPS, WALK_OCCLUDED)
+walk = truth_walk(WALK_REST_S, WALK_DURATION_S, WALK_FPS)
+write_video(folder / "walk.mp4", arena(folder), walk, WALK_FPS, WALK_OCCLUDED)
 """
 
 

@@ -148,8 +148,8 @@ def test_a_lost_link_leaves_the_old_calibration_and_robotd_relaxes_the_servos(ro
     assert wizard.exit() == 1  # the heartbeat fails: the wizard stops waiting for a key by itself
     assert "calibration lost the link at Leg01Joint (hinge 2 of 8)" in wizard.output
     assert (
-        "nothing was written: robot spider9-a keeps its previous calibration; robotd brings a held pose to neutral and relaxes it once 1 s pass"
-        in wizard.output
+        "nothing was written: robot spider9-a keeps its previous calibration; robotd brings a held pose to neutral and "
+        "relaxes it once 1 s pass" in wizard.output
     )
     assert (robotd.state_dir / "calibration.json").read_bytes() == old
     deadline = time.monotonic() + 30

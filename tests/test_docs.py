@@ -148,7 +148,8 @@ def test_relative_links_lead_to_files_that_exist(path):
         destination = (path.parent / file_part).resolve() if file_part else path
         if not destination.exists():
             broken.append(
-                f"{target} (no file {destination.relative_to(ROOT) if destination.is_relative_to(ROOT) else destination})"
+                f"{target} (no file "
+                f"{destination.relative_to(ROOT) if destination.is_relative_to(ROOT) else destination})"
             )
         elif anchor and destination.suffix == ".md" and anchor not in anchors(destination):
             broken.append(f"{target} (no heading #{anchor} in {destination.relative_to(ROOT)})")

@@ -40,7 +40,10 @@ INTRINSICS = Intrinsics(
     (1280, 960),
 )
 BOARD = 'squares_x = 9\nsquares_y = 6\nsquare_m = 0.03\nmarker_m = 0.022\ndictionary = "DICT_5X5_100"\n'
-GRID = 'bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n[settings.random]\nbatch = 3\n'
+GRID = (
+    'bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n'
+    "[settings.random]\nbatch = 3\n"
+)
 
 
 def camera_toml() -> str:

@@ -77,7 +77,8 @@ def test_servo_mappings_must_lie_within_what_the_backend_produces(tmp_path):
     path.write_text(EXAMPLE.replace(DRIVER, gpio).replace("min_us = 900.0", "min_us = 400.0"))
     with pytest.raises(
         ConfigError,
-        match=r"field 'servo': min_us 400 .. max_us 2160 is not within what the servo backend produces \(500 .. 2500 us\)",
+        match=r"field 'servo': min_us 400 .. max_us 2160 is not within what the servo backend produces "
+        r"\(500 .. 2500 us\)",
     ):
         load_config(path)
 

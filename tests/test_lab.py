@@ -480,9 +480,9 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
     and its rest). Compared: each of the 11 sample points relative to the start, the start heading, the
     displacement and the fitness: toward 0 deg, as the trial scored it (the gait's first 8 s go mostly toward
     -40 deg, so this fitness is near 0: within 0.01), and the tracked trajectory toward -40 deg (within 15 %).
-    Tolerances: 8 cm per sample point, 10 % of the displacement, 1 deg of start heading (the physics steps land on the wall clock and the pulses on PCA9685
-    counts, so the lurching gait - the core at up to 0.4 m/s over 0.1 s - drifts a few cm from the
-    simulator's; the trial's t = 0 is known to a frame period).
+    Tolerances: 8 cm per sample point, 10 % of the displacement, 1 deg of start heading (the physics steps land on
+    the wall clock and the pulses on PCA9685 counts, so the lurching gait - the core at up to 0.4 m/s over 0.1 s -
+    drifts a few cm from the simulator's; the trial's t = 0 is known to a frame period).
     """
     from robotctl.core.controller import load_controller
     from robotctl.core.fitness import score
@@ -523,10 +523,12 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
         heading_apart = summary["start_pose"]["heading_deg"] - simulated.heading_deg
         with capsys.disabled():
             print(
-                f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, {simulated.fitness:.4f} simulated "
+                f"\nvirtual trial of {TRIAL_S:g} s: fitness {summary['fitness']:.4f} tracked, "
+                f"{simulated.fitness:.4f} simulated "
                 f"(toward -40 deg: {sideways[0]:.4f} tracked, {sideways[1]:.4f} simulated); "
                 f"start heading {heading_apart:+.2f} deg apart; displacement "
-                f"{summary['score']['displacement_m']:.3f} m tracked, {simulated.displacement_m:.3f} m simulated; sample points "
+                f"{summary['score']['displacement_m']:.3f} m tracked, {simulated.displacement_m:.3f} m simulated; "
+                "sample points "
                 f"{100 * apart.min():.1f}-{100 * apart.max():.1f} cm apart; camera {camera['fps']} fps served, about "
                 f"{rate:.0f} fps tracked; frames {frames}; trial command {took:.1f} s"
             )
@@ -695,8 +697,9 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
         placed = np.linalg.norm(np.array(arena["camera_centre_m"]) - true_pose.centre)
         with capsys.disabled():
             print(
-                f"\nlab calibration: focal {matrix[0, 0]:.1f} px (true {LENS.matrix[0, 0]:.1f}), k1 {k1:+.4f} (true {LENS.distortion[0]:+.4f}), "
-                f"RMS {camera['rms_px']:.3f} px over {camera['views_used']} views; camera placed {1000 * placed:.1f} mm from its "
+                f"\nlab calibration: focal {matrix[0, 0]:.1f} px (true {LENS.matrix[0, 0]:.1f}), k1 {k1:+.4f} "
+                f"(true {LENS.distortion[0]:+.4f}), RMS {camera['rms_px']:.3f} px over {camera['views_used']} views; "
+                f"camera placed {1000 * placed:.1f} mm from its "
                 f"true place, worst floor residual {max(arena['residuals_mm'].values()):.2f} mm"
             )
         assert matrix[0, 0] == pytest.approx(LENS.matrix[0, 0], rel=0.01) and abs(k1 - LENS.distortion[0]) < 0.01

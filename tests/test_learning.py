@@ -247,7 +247,8 @@ def test_a_small_grid_on_a_dask_local_cluster(tmp_path):
 def test_experiment_command_from_a_toml_grid(tmp_path):
     config = tmp_path / "grid.toml"
     config.write_text(
-        'bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n[settings.random]\nbatch = 3\n'
+        'bodies = ["gecko7"]\ndirections = [40.0]\nlearners = ["random"]\nrepetitions = 2\nevaluations = 3\n\n'
+        "[settings.random]\nbatch = 3\n"
     )
     result = CliRunner().invoke(
         cli,

@@ -84,8 +84,8 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     text = out.read_text()
     # bo climbs linearly to 3.0 at 300: 0.50 at 50, 1.00 at 100; turbo's seeds' mean (3.4 at 300)
     assert (
-        "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 | 6.80, 1.1 |"
-        in text
+        "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 "
+        "| 6.80, 1.1 |" in text
     )
     assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - |" in text
     assert "on the mean over the 2 complete cases of 45" in text
@@ -95,8 +95,8 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     )
     # two cases are too few for a signed-rank test: ahead on the mean, not shown to be significant
     assert (
-        "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly (ahead in 2 of 2 cases)"
-        in text
+        "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly "
+        "(ahead in 2 of 2 cases)" in text
     )
     assert (
         "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.600 against 3.000, met on the mean"
@@ -106,8 +106,8 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
     assert "| spider9 | +0 | 0.40 / 0.80 / 2.40 | 0.57 / 1.13 / 3.40 (2) | 0.50 / 1.00 / 3.00 |" in text
     assert (
-        "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; bo 0.50 / 1.00 / 3.00."
-        in text
+        "Mean over the 1 complete cases at 50 / 100 / 300: cmaes 0.40 / 0.80 / 2.40; turbo 0.57 / 1.13 / 3.40; "
+        "bo 0.50 / 1.00 / 3.00." in text
     )
     assert (out.parent / "learning-table" / "spider9.png").stat().st_size > 10_000
     assert "![gecko7](learning-table/gecko7.png)" in text
@@ -158,7 +158,8 @@ def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp
     lines = table.status(tmp_path / "t.sqlite")
     spider9 = next(line for line in lines if line.startswith("spider9"))
     assert "baselines  420/3000  cmaes    0/1500  turbo   50/3000  together   80/600  1.00 s per evaluation" in spider9
-    # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges; cmaes on gecko7 too
+    # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges;
+    # cmaes on gecko7 too
     assert (
         "spider17  baselines    0/3000  turbo    0/3000  together    0/600  2.00 s per evaluation (estimated)" in lines
     )

@@ -3,7 +3,10 @@
 import subprocess
 import sys
 
-BLOCK_LAB_PACKAGES = "import sys\nfor name in ('pybullet', 'scipy', 'click', 'cv2', 'matplotlib', 'PIL'):\n    sys.modules[name] = None\n"
+BLOCK_LAB_PACKAGES = (
+    "import sys\nfor name in ('pybullet', 'scipy', 'click', 'cv2', 'matplotlib', 'PIL'):\n"
+    "    sys.modules[name] = None\n"
+)
 
 
 def run_python(code: str) -> subprocess.CompletedProcess:
@@ -15,7 +18,8 @@ def test_the_robot_side_needs_no_lab_packages():
     simulator's and the CLI's dependencies absent (as on the Pi)."""
     result = run_python(
         BLOCK_LAB_PACKAGES
-        + "import robotctl.core.cpg, robotctl.core.controller, robotctl.core.body, robotctl.core.topology, robotctl.core.modules\n"
+        + "import robotctl.core.cpg, robotctl.core.controller, robotctl.core.body, robotctl.core.topology\n"
+        + "import robotctl.core.modules\n"
         + "from robotctl.core.body import load_body\nfrom robotctl.core.topology import topology\n"
         + "print(topology(load_body('spider9')).n_weights)\n"
     )

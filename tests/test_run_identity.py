@@ -222,7 +222,8 @@ def test_learn_command_says_why_in_one_line(db, tmp_path, monkeypatch):
     result = CliRunner().invoke(cli, [*LEARN, "--evaluations", "4", "--db", str(db), "-o", str(tmp_path / "best.json")])
     assert result.exit_code == 1
     assert result.output.splitlines() == [
-        f"Error: run {SPEC.run_id} ({SPEC.label()}): the simulator's code (sim/simulator.py) changed since the run began; "
+        f"Error: run {SPEC.run_id} ({SPEC.label()}): the simulator's code (sim/simulator.py) changed since the "
+        "run began; "
         "its 3 stored evaluations were made before and are not mixed with new ones: start the run afresh in another "
         "database (--db other.sqlite), or resume it with the code, settings and libraries it began with"
     ]

@@ -152,7 +152,8 @@ def robot_status(robotd, until_stopped_s: float = 30.0) -> Status:
 
 
 def pulses(robotd) -> list:
-    """Every pulse robotd's fake chip wrote: [monotonic time, channel, us]; robotd is stopped (SIGTERM) to write them."""
+    """Every pulse robotd's fake chip wrote: [monotonic time, channel, us]; robotd is stopped (SIGTERM) to write
+    them."""
     robotd.process.send_signal(signal.SIGTERM)
     assert robotd.process.wait(timeout=30) == 0
     return json.loads(robotd.record.read_text())["0x40"]
@@ -344,7 +345,8 @@ def test_a_host_too_busy_to_send_heartbeats_is_named_as_the_cause(robotd, tmp_pa
     assert gap, text
     assert BUSY_S <= float(gap[1]) < BUSY_S + 1.0
     last = re.search(
-        r"trial stopped: no heartbeat for link\.heartbeat_s \(1 s\); the last came (\d+\.\d\d) s after the start command",
+        r"trial stopped: no heartbeat for link\.heartbeat_s \(1 s\); "
+        r"the last came (\d+\.\d\d) s after the start command",
         robotd.log.read_text(),
     )
     assert last and 0.5 < float(last[1]) < 5, robotd.log.read_text()  # mid-trial: about when the fault came

@@ -131,7 +131,8 @@ def test_a_hand_over_the_marker_for_2_5_s_refuses_the_trial_naming_the_times(wal
     code, text = score(hand_over_marker(walk_video, tmp_path / "hand.mp4", lost), tmp_path)
     assert code != 0
     assert (
-        "the marker was lost for more than 2 s around the sample point(s) 4.80 s (no fix from 4.50 s to 7.10 s: 2.50 s lost), "
+        "the marker was lost for more than 2 s around the sample point(s) 4.80 s "
+        "(no fix from 4.50 s to 7.10 s: 2.50 s lost), "
         "6.00 s (no fix from 4.50 s to 7.10 s: 2.50 s lost)"
     ) in text
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["trials.sqlite"]
@@ -151,8 +152,9 @@ def track_of(stamps, statuses):
 
 
 def test_a_live_camera_s_jittery_stamps_bridge_nothing_while_lost_frames_do():
-    """Frames stamped on arrival come unevenly (up to nearly two periods apart, then less than half a period): with every frame
-    tracked no sample point is bridged; frames without a fix around one are, with the time they were lost."""
+    """Frames stamped on arrival come unevenly (up to nearly two periods apart, then less than half a period): with
+    every frame tracked no sample point is bridged; frames without a fix around one are, with the time they were
+    lost."""
     from robotctl.core.trajectory import Trajectory
 
     rng = np.random.default_rng(0)
