@@ -1,4 +1,4 @@
-"""What the configuration and the servo backends check beyond their schemas: one output per hinge, and
+"""What the servo backends share beyond their schemas: their table loaded with one output per hinge, and
 gpiozero's pins opened with errors that name the table and the fix."""
 
 from __future__ import annotations
@@ -6,12 +6,25 @@ from __future__ import annotations
 import contextlib
 import warnings
 from collections.abc import Iterator
+from typing import Any, TypeVar
 
 from ..core.body import Body
 from ..core.errors import ConfigError
+from ..core.schema import load
+
+T = TypeVar("T")
 
 
-def check_outputs(values: tuple, body: Body, source: str, key: str) -> None:
+def driver_config(schema: type[T], table: dict[str, Any], body: Body, source: str, outputs: str) -> T:
+    """A `[driver]` table as its backend's schema: one output per hinge (the field `outputs`), and the file kept
+    (`source`) for the errors of opening the bank."""
+    config = load(schema, table, source, ConfigError, "driver")
+    check_outputs(getattr(config, outputs), body, source, f"driver.{outputs}")
+    object.__setattr__(config, "source", source)
+    return config
+
+
+def check_outputs(values: tuple[Any, ...], body: Body, source: str, key: str) -> None:
     """One output (a channel or a pin) per hinge, in hinge order, none twice."""
     hinges = [h.id for h in body.hinges]
     if len(values) != len(hinges):

@@ -9,9 +9,8 @@ from typing import Literal
 from gpiozero import Servo
 
 from ...core.body import Body
-from ...core.errors import ConfigError
-from ...core.schema import load, rule, schema
-from ..fields import check_outputs, opening_pins
+from ...core.schema import rule, schema
+from ..fields import driver_config, opening_pins
 from .base import ServoBank
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take; the pulse map clamps tighter
@@ -33,10 +32,7 @@ class Config:
 
     @classmethod
     def parse(cls, table: dict, body: Body, source: str) -> Config:
-        config = load(cls, table, source, ConfigError, "driver")
-        check_outputs(config.pins, body, source, "driver.pins")
-        object.__setattr__(config, "source", source)
-        return config
+        return driver_config(cls, table, body, source, "pins")
 
     @property
     def pulse_range_us(self) -> tuple[float, float]:

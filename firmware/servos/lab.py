@@ -21,8 +21,8 @@ from ...core.body import Body
 from ...core.contract import Pulses, ServoHello, ServoRelax, servo_frame
 from ...core.errors import ConfigError
 from ...core.protocol import REPLY, REQUEST, Decoder, Frame, encode
-from ...core.schema import load, rule, schema
-from ..fields import check_outputs
+from ...core.schema import rule, schema
+from ..fields import driver_config
 from .base import ServoBank
 
 MIN_US, MAX_US = 500.0, 2500.0  # the widest range hobby servos take, as the gpio backend; the pulse map clamps tighter
@@ -51,10 +51,7 @@ class Config:
 
     @classmethod
     def parse(cls, table: dict, body: Body, source: str) -> Config:
-        config = load(cls, table, source, ConfigError, "driver")
-        check_outputs(config.channels, body, source, "driver.channels")
-        object.__setattr__(config, "source", source)
-        return config
+        return driver_config(cls, table, body, source, "channels")
 
     @property
     def host(self) -> str:

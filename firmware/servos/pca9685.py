@@ -14,8 +14,8 @@ from adafruit_pca9685 import PCA9685
 
 from ...core.body import Body
 from ...core.errors import ConfigError
-from ...core.schema import load, rule, schema
-from ..fields import check_outputs
+from ...core.schema import rule, schema
+from ..fields import driver_config
 from .base import ServoBank
 
 LED0_ON_L = 0x06
@@ -39,10 +39,7 @@ class Config:
 
     @classmethod
     def parse(cls, table: dict, body: Body, source: str) -> Config:
-        config = load(cls, table, source, ConfigError, "driver")
-        check_outputs(config.channels, body, source, "driver.channels")
-        object.__setattr__(config, "source", source)
-        return config
+        return driver_config(cls, table, body, source, "channels")
 
     @property
     def pulse_range_us(self) -> tuple[float, float]:
