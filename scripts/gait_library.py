@@ -213,7 +213,8 @@ def chosen() -> dict[tuple[str, float], dict]:
     """Each case's gait, for the two goals a shipped gait must meet: among the candidates whose nominal fitness is
     at least BAR of the paper's BO at 300 evaluations (the best of the case's `bo` rows) and whose every validation
     robot keeps KEPT of it, the one whose worst of nominal and robots is highest; failing that, of those above the
-    bar, the one whose worst robot keeps the most (the best BO is always above the bar)."""
+    bar, the one whose worst robot walks best (the best BO is always above the bar). A slower gait that keeps a
+    larger share of its nominal fitness but walks worse on every robot would serve the ratio, not the lab."""
     rows = selection()
     best: dict[tuple[str, float], dict] = {}
     for key in sorted({(r["body"], r["direction"]) for r in rows.values()}):
@@ -223,8 +224,8 @@ def chosen() -> dict[tuple[str, float], dict]:
         above = [r for r in mine if r["nominal"] >= BAR * bo_best(rows, *key) and r["nominal"] > 0]
         if good := [r for r in above if kept(r)]:
             best[key] = max(good, key=lambda r: min(r["nominal"], *robots(r)))
-        elif above:
-            best[key] = max(above, key=lambda r: min(robots(r)) / r["nominal"])
+        elif above:  # no candidate meets both goals: the one that walks best on its worst robot
+            best[key] = max(above, key=lambda r: min(robots(r)))
     return best
 
 
@@ -237,7 +238,7 @@ def write(db: Path) -> list[str]:
         if body not in complete:
             continue
         rule = (f"kept {KEPT} of its nominal fitness on every validation robot" if kept(row) else
-                f"no candidate kept {KEPT} on every validation robot: the one whose worst robot kept the most")
+                f"no candidate kept {KEPT} on every validation robot: the one whose worst robot walked best")
         provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
                       "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
                       "validation_fitness": {gap: row[gap] for gap in VALIDATION}, "bo300_fitness": bo_best(rows, body, direction),
