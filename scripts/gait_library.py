@@ -50,6 +50,7 @@ from pathlib import Path
 from learning_table import ORDER, claimed, export
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
+from robotctl.core.errors import SimulationError
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 from robotctl.sim.as_built import load_gap
@@ -171,7 +172,10 @@ def _judge(job: tuple[str, float, list[float], str | None, int]) -> float:
     body = load_body(name)
     controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
     robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
-    return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
+    try:
+        return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
+    except SimulationError:  # the gait breaks the physics on this robot (as a learning run scores it: it did not move)
+        return 0.0
 
 
 BAR, KEPT = 0.85, 0.85  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
