@@ -146,10 +146,10 @@ def select(db: Path, body: str) -> None:
                 jobs = [(body, direction, row["weights"], gap, k) for gap, robust in VALIDATION.items() if gap not in row
                         for k in range(robust.robots)]
                 fitness = list(pool.map(_judge, jobs))
-                found = {gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row}
-                _append({key: row[key] for key in ("body", "direction", "source", "idx")} | found)
+                measured = {gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row}
+                _append({key: row[key] for key in ("body", "direction", "source", "idx")} | measured)
                 print(f"select {body} {direction:+g} {row['source']} #{row['idx']}: nominal {row['nominal']:.2f}, "
-                      + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in found.items()), flush=True)
+                      + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in measured.items()), flush=True)
 
 
 def _append(row: dict) -> None:
