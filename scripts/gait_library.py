@@ -171,11 +171,16 @@ def _judge(job: tuple[str, float, list[float], str | None, int]) -> float:
     name, direction, weights, gap, k = job
     body = load_body(name)
     controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
-    robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
+    robot = _validation_robot(body, gap, k)
     try:
         return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
     except SimulationError:  # the gait breaks the physics on this robot (as a learning run scores it: it did not move)
         return 0.0
+
+
+def _validation_robot(body, gap: str | None, k: int):
+    """Robot k of a gap's validation robots (None: the nominal robot)."""
+    return VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
 
 
 BAR, KEPT = 0.85, 0.85  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
@@ -320,7 +325,7 @@ def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float
     path, gap, k = job
     body = load_body(path.parent.name)
     controller = load_controller(path)
-    robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
+    robot = _validation_robot(body, gap, k)
     trajectory = evaluate(body, controller, duration=60.0, as_built=robot).trajectory
     return float(min(trajectory.x)), float(max(trajectory.x)), float(min(trajectory.y)), float(max(trajectory.y))
 
