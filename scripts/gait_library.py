@@ -201,40 +201,45 @@ def kept(row: dict) -> bool:
     return min(robots(row)) >= KEPT * row["nominal"]
 
 
+def worst(row: dict) -> float:
+    """A judged candidate's worst fitness, of the nominal robot and every validation robot: what a lab can count on."""
+    return min(row["nominal"], *robots(row))
+
+
 def pending(rows: dict, body: str, direction: float) -> dict | None:
-    """The case's next candidate to judge on the validation robots: of those above the bar, the highest nominal
-    not yet judged, unless one judged already keeps KEPT on every robot with a worst (of nominal and robots) no
-    lower than that nominal; None when the case's choice is decided."""
-    mine = [r for r in rows.values() if (r["body"], r["direction"]) == (body, direction)]
+    """The case's next candidate to judge on the validation robots, None when the case's choice is decided: from the
+    highest nominal down, first among those above the bar until one keeps KEPT on every robot and none left can beat
+    its worst; if none does, among all, until none left can beat the best worst (a worst is at most the nominal)."""
+    ranked = sorted((r for r in rows.values() if (r["body"], r["direction"]) == (body, direction) and r["nominal"] > 0),
+                    key=lambda r: -r["nominal"])
     bar = BAR * bo_best(rows, body, direction)
-    best = -math.inf
-    for row in sorted((r for r in mine if r["nominal"] >= bar and r["nominal"] > 0), key=lambda r: -r["nominal"]):
-        if row["nominal"] <= best:
+    for stage in ([r for r in ranked if r["nominal"] >= bar], ranked):
+        best = -math.inf
+        for row in stage:
+            if row["nominal"] <= best:
+                break
+            if robots(row) is None:
+                return row
+            if stage is ranked or kept(row):
+                best = max(best, worst(row))
+        if best > -math.inf:
             return None
-        if (judged := robots(row)) is None:
-            return row
-        if kept(row):
-            best = max(best, min(row["nominal"], *judged))
     return None
 
 
 def chosen() -> dict[tuple[str, float], dict]:
     """Each case's gait, for the two goals a shipped gait must meet: among the candidates whose nominal fitness is
     at least BAR of the paper's BO at 300 evaluations (the best of the case's `bo` rows) and whose every validation
-    robot keeps KEPT of it, the one whose worst of nominal and robots is highest; failing that, of those above the
-    bar, the one whose worst robot walks best (the best BO is always above the bar). A slower gait that keeps a
-    larger share of its nominal fitness but walks worse on every robot would serve the ratio, not the lab."""
+    robot keeps KEPT of it, the one with the highest worst; failing that, of all, the one with the highest worst.
+    A gait above the bar that falls apart on a robot (spider13 -40's BO best keeps -0.01) would serve the bar, not the
+    lab; a slower gait that keeps a larger share but walks worse everywhere would serve the ratio, not the lab."""
     rows = selection()
     best: dict[tuple[str, float], dict] = {}
     for key in sorted({(r["body"], r["direction"]) for r in rows.values()}):
-        mine = [r for r in rows.values() if (r["body"], r["direction"]) == key and robots(r) is not None]
-        if not mine:
-            continue
-        above = [r for r in mine if r["nominal"] >= BAR * bo_best(rows, *key) and r["nominal"] > 0]
-        if good := [r for r in above if kept(r)]:
-            best[key] = max(good, key=lambda r: min(r["nominal"], *robots(r)))
-        elif above:  # no candidate meets both goals: the one that walks best on its worst robot
-            best[key] = max(above, key=lambda r: min(robots(r)))
+        judged = [r for r in rows.values() if (r["body"], r["direction"]) == key and r["nominal"] > 0 and robots(r) is not None]
+        good = [r for r in judged if r["nominal"] >= BAR * bo_best(rows, *key) and kept(r)]
+        if good or judged:
+            best[key] = max(good or judged, key=worst)
     return best
 
 
@@ -246,13 +251,13 @@ def write(db: Path) -> list[str]:
     for (body, direction), row in sorted(chosen().items()):
         if body not in complete:
             continue
-        rule = (f"kept {KEPT} of its nominal fitness on every validation robot" if kept(row) else
-                f"no candidate kept {KEPT} on every validation robot: the one whose worst robot walked best")
+        rule = (f"nominal >= {BAR} of bo300_fitness, kept {KEPT} of it on every validation robot" if row["nominal"] >= BAR * bo_best(rows, body, direction) and kept(row)
+                else f"no candidate above {BAR} of bo300_fitness kept {KEPT} on every validation robot: the one whose worst walked best")
         provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
                       "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
                       "validation_fitness": {gap: row[gap] for gap in VALIDATION}, "bo300_fitness": bo_best(rows, body, direction),
                       "modules": load_module_set(None).name,
-                      "chosen_by": f"scripts/gait_library.py: nominal >= {BAR} of bo300_fitness, {rule}",
+                      "chosen_by": f"scripts/gait_library.py: {rule}",
                       "tool": f"robotctl {version('robotctl')}"}
         path = GAITS / body / f"{direction:+g}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
