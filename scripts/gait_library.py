@@ -52,6 +52,7 @@ from learning_table import ORDER, claimed, export
 
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
+from robotctl.core.errors import SimulationError
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 from robotctl.sim.as_built import load_gap
@@ -208,13 +209,13 @@ def select(db: Path, body: str) -> None:
                     for k in range(robust.robots)
                 ]
                 fitness = list(pool.map(_judge, jobs))
-                found = {
+                measured = {
                     gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row
                 }
-                _append({key: row[key] for key in ("body", "direction", "source", "idx")} | found)
+                _append({key: row[key] for key in ("body", "direction", "source", "idx")} | measured)
                 print(
                     f"select {body} {direction:+g} {row['source']} #{row['idx']}: nominal {row['nominal']:.2f}, "
-                    + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in found.items()),
+                    + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in measured.items()),
                     flush=True,
                 )
 
@@ -238,8 +239,16 @@ def _judge(job: tuple[str, float, list[float], str | None, int]) -> float:
     name, direction, weights, gap, k = job
     body = load_body(name)
     controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
-    robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
-    return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
+    robot = _validation_robot(body, gap, k)
+    try:
+        return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
+    except SimulationError:  # the gait breaks the physics on this robot (as a learning run scores it: it did not move)
+        return 0.0
+
+
+def _validation_robot(body, gap: str | None, k: int):
+    """Robot k of a gap's validation robots (None: the nominal robot)."""
+    return VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
 
 
 BAR, KEPT = (
@@ -266,39 +275,51 @@ def kept(row: dict) -> bool:
     return min(robots(row)) >= KEPT * row["nominal"]
 
 
+def worst(row: dict) -> float:
+    """A judged candidate's worst fitness, of the nominal robot and every validation robot: what a lab can count on."""
+    return min(row["nominal"], *robots(row))
+
+
 def pending(rows: dict, body: str, direction: float) -> dict | None:
-    """The case's next candidate to judge on the validation robots: of those above the bar, the highest nominal
-    not yet judged, unless one judged already keeps KEPT on every robot with a worst (of nominal and robots) no
-    lower than that nominal; None when the case's choice is decided."""
-    mine = [r for r in rows.values() if (r["body"], r["direction"]) == (body, direction)]
+    """The case's next candidate to judge on the validation robots, None when the case's choice is decided: from the
+    highest nominal down, first among those above the bar until one keeps KEPT on every robot and none left can beat
+    its worst; if none does, among all, until none left can beat the best worst (a worst is at most the nominal)."""
+    ranked = sorted(
+        (r for r in rows.values() if (r["body"], r["direction"]) == (body, direction) and r["nominal"] > 0),
+        key=lambda r: -r["nominal"],
+    )
     bar = BAR * bo_best(rows, body, direction)
-    best = -math.inf
-    for row in sorted((r for r in mine if r["nominal"] >= bar and r["nominal"] > 0), key=lambda r: -r["nominal"]):
-        if row["nominal"] <= best:
+    for stage in ([r for r in ranked if r["nominal"] >= bar], ranked):
+        best = -math.inf
+        for row in stage:
+            if row["nominal"] <= best:
+                break
+            if robots(row) is None:
+                return row
+            if stage is ranked or kept(row):
+                best = max(best, worst(row))
+        if best > -math.inf:
             return None
-        if (judged := robots(row)) is None:
-            return row
-        if kept(row):
-            best = max(best, min(row["nominal"], *judged))
     return None
 
 
 def chosen() -> dict[tuple[str, float], dict]:
     """Each case's gait, for the two goals a shipped gait must meet: among the candidates whose nominal fitness is
     at least BAR of the paper's BO at 300 evaluations (the best of the case's `bo` rows) and whose every validation
-    robot keeps KEPT of it, the one whose worst of nominal and robots is highest; failing that, of those above the
-    bar, the one whose worst robot keeps the most (the best BO is always above the bar)."""
+    robot keeps KEPT of it, the one with the highest worst; failing that, of all, the one with the highest worst.
+    A gait above the bar that falls apart on a robot (spider13 -40's BO best keeps -0.01) would serve the bar, not the
+    lab; a slower gait that keeps a larger share but walks worse everywhere would serve the ratio, not the lab."""
     rows = selection()
     best: dict[tuple[str, float], dict] = {}
     for key in sorted({(r["body"], r["direction"]) for r in rows.values()}):
-        mine = [r for r in rows.values() if (r["body"], r["direction"]) == key and robots(r) is not None]
-        if not mine:
-            continue
-        above = [r for r in mine if r["nominal"] >= BAR * bo_best(rows, *key) and r["nominal"] > 0]
-        if good := [r for r in above if kept(r)]:
-            best[key] = max(good, key=lambda r: min(r["nominal"], *robots(r)))
-        elif above:
-            best[key] = max(above, key=lambda r: min(robots(r)) / r["nominal"])
+        judged = [
+            r
+            for r in rows.values()
+            if (r["body"], r["direction"]) == key and r["nominal"] > 0 and robots(r) is not None
+        ]
+        good = [r for r in judged if r["nominal"] >= BAR * bo_best(rows, *key) and kept(r)]
+        if good or judged:
+            best[key] = max(good or judged, key=worst)
     return best
 
 
@@ -316,9 +337,10 @@ def write(db: Path) -> list[str]:
         if body not in complete:
             continue
         rule = (
-            f"kept {KEPT} of its nominal fitness on every validation robot"
-            if kept(row)
-            else f"no candidate kept {KEPT} on every validation robot: the one whose worst robot kept the most"
+            f"nominal >= {BAR} of bo300_fitness, kept {KEPT} of it on every validation robot"
+            if row["nominal"] >= BAR * bo_best(rows, body, direction) and kept(row)
+            else f"no candidate above {BAR} of bo300_fitness kept {KEPT} on every validation robot: "
+            "the one whose worst walked best"
         )
         provenance = {
             "learner": "turbo" if row["source"] != "bo" else "bo",
@@ -331,7 +353,7 @@ def write(db: Path) -> list[str]:
             "validation_fitness": {gap: row[gap] for gap in VALIDATION},
             "bo300_fitness": bo_best(rows, body, direction),
             "modules": load_module_set(None).name,
-            "chosen_by": f"scripts/gait_library.py: nominal >= {BAR} of bo300_fitness, {rule}",
+            "chosen_by": f"scripts/gait_library.py: {rule}",
             "tool": f"robotctl {version('robotctl')}",
         }
         path = GAITS / body / f"{direction:+g}.json"
@@ -429,7 +451,7 @@ def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float
     path, gap, k = job
     body = load_body(path.parent.name)
     controller = load_controller(path)
-    robot = VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
+    robot = _validation_robot(body, gap, k)
     trajectory = evaluate(body, controller, duration=60.0, as_built=robot).trajectory
     return float(min(trajectory.x)), float(max(trajectory.x)), float(min(trajectory.y)), float(max(trajectory.y))
 
