@@ -3,8 +3,9 @@ end-to-end tests: a localhost TCP port with a token, and a serial line over ptys
 video (tests/scene.py) that several modules share, rendered once per test run. And `robot`, the robot's
 commands on the fake PCA9685 without a daemon. The plain helpers the test modules share are in tests/support.py.
 
-Tests marked `slow` (long end-to-end runs: kill -9 loops, real-time trials, process pools and clusters) are
-left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all."""
+The slow tier is measured, not hand-applied: every test that took more than SLOW_S on this machine, idle, as
+tests/durations.json records (`pytest --store-durations` rewrites the entries of the tests it ran), is marked
+`slow` and left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all."""
 
 from __future__ import annotations
 
@@ -22,6 +23,39 @@ from types import SimpleNamespace
 
 import pytest
 from support import EXAMPLE, FakeClock, free_port, robotd_config, start_robotd
+
+DURATIONS = Path(__file__).with_name("durations.json")
+SLOW_S = 5.0
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--store-durations",
+        action="store_true",
+        help=f"record each test's seconds (setup, call, teardown) in {DURATIONS.name}, which marks the slow tier",
+    )
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m` deselects by marker
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    measured = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
+    for item in items:
+        if measured.get(item.nodeid, 0.0) > SLOW_S:
+            item.add_marker(pytest.mark.slow)
+
+
+_SECONDS: dict[str, float] = {}  # this run's tests, setup + call + teardown
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    _SECONDS[report.nodeid] = _SECONDS.get(report.nodeid, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    if session.config.getoption("store_durations") and _SECONDS:
+        measured = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
+        measured |= {nodeid: round(seconds, 2) for nodeid, seconds in _SECONDS.items()}
+        DURATIONS.write_text(json.dumps(dict(sorted(measured.items())), indent=0) + "\n")
 
 
 class NullModem:
