@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from ...calibration.arena import Arena
 from ...calibration.capture import FrameSource
@@ -144,6 +145,78 @@ def simulated(link: Link, name: str, held: StoredController, body: Body, plan: T
     }
 
 
+class Lifecycle:
+    """The trial on the robot: the controller it runs (`name`), its phase, and when each phase began on the
+    host's clock. The frames move it on (`step`); a fault reads `phase` to tell what became of the robot."""
+
+    def __init__(self, link: Link, plan: TrialPlan, name: str, controller: StoredController) -> None:
+        self.link, self.plan, self.name, self.controller = link, plan, name, controller
+        self.heartbeat = Heartbeat(link)
+        self.phase = Phase.REST
+        self.first: float | None = None  # the first frame's stamp: the rest is timed from it
+        self.started_at = 0.0  # host time of the start command
+        self.polled_at = 0.0  # of the last look at whether the robot still runs
+        self.ended_at: float | None = None  # stamp of the frame on which the robot was seen to have ended
+
+    def step(self, stamp: float, now: float) -> float:
+        """The phase after the frame stamped `stamp` (host time `now`): the rest over, the robot is started;
+        the duration over, it is asked, once a heartbeat period, whether it still runs. The host time after."""
+        if self.first is None:
+            self.first = stamp
+        if self.phase is Phase.REST and stamp - self.first >= self.plan.rest_s:
+            return self._start()
+        if self.phase.moving and now - self.started_at >= self.plan.duration_s:
+            self.phase = Phase.ENDING
+            if now - self.polled_at >= HEARTBEAT_S:
+                self.polled_at = now
+                if not self.link.send(GetStatus()).running:
+                    self.phase, self.ended_at = Phase.ENDED, stamp
+        return now
+
+    def _start(self) -> float:
+        self.phase = Phase.TRIAL  # before the command: the robot may run even if its reply is lost
+        self.link.send(Start(name=self.name, duration=self.plan.duration_s, heartbeat=True))
+        self.heartbeat.start()  # the start command was the first
+        self.started_at = time.time()
+        return self.started_at
+
+    def seconds(self, stamp: float, now: float) -> float:
+        """For the progress: seconds into the rest, into the trial (up to its duration), or since it ended."""
+        if self.phase is Phase.REST:
+            assert self.first is not None  # `step` has seen a frame
+            return stamp - self.first
+        if self.phase is Phase.TRIAL:
+            return min(now - self.started_at, self.plan.duration_s)
+        return now - self.started_at - self.plan.duration_s
+
+    def tail_captured(self, stamp: float) -> bool:
+        return self.ended_at is not None and stamp - self.ended_at >= self.plan.tail_s
+
+
+class _Video:
+    """The trial's video, recorded to a hidden temporary file: `write_trial` moves it into the trial's folder,
+    and a refused trial's is removed (`discard`)."""
+
+    def __init__(self, path: Path, source: FrameSource) -> None:
+        self.path, self.source = path, source
+        self.writer: cv2.VideoWriter | None = None
+
+    def write(self, frame: np.ndarray) -> None:
+        if self.writer is None:  # a live camera's fps is measured on its first frames before the first is yielded
+            size = (frame.shape[1], frame.shape[0])
+            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.source.fps, size)
+        self.writer.write(frame)
+
+    def release(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+
+    def discard(self) -> None:
+        self.release()
+        self.path.unlink(missing_ok=True)
+
+
 def run_trial(
     link: Link,
     entry: RobotEntry,
@@ -159,108 +232,113 @@ def run_trial(
     the rest, into the trial (up to its duration), or since its duration ended. `check(log)`, if given, runs once the
     robot has ended its trial, with its log, before anything is written: it raises TrialError for a trial that cannot
     be trusted."""
-    name, controller = held_controller(link, plan.direction_deg, plan.controller)
-    offset, offset_uncertainty = clock_offset(link)
+    trial = Lifecycle(link, plan, *held_controller(link, plan.direction_deg, plan.controller))
+    clock = clock_offset(link)
     track = TrialTrack(arena.with_robot_id(entry.marker_id))
     folder.parent.mkdir(parents=True, exist_ok=True)
-    video_path = folder.parent / f".{folder.name}.video.mp4"
-    writer = None
-    heartbeat = Heartbeat(link)
-    phase = Phase.REST
-    started_at = polled_at = 0.0  # host time of the start command, of the last look at whether the robot still runs
-
+    video = _Video(folder.parent / f".{folder.name}.video.mp4", source)
     try:
-        first = ended_at = None
-        for stamp, frame in source.frames():
-            heartbeat.check()
-            if writer is None:  # a live camera's fps is measured on its first frames before the first is yielded
-                writer = cv2.VideoWriter(
-                    str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), source.fps, (frame.shape[1], frame.shape[0])
-                )
-                first = stamp
-            writer.write(frame)
-            fix = track.add(stamp, frame)
-            now = time.time()
-            if phase is Phase.REST and stamp - first >= plan.rest_s:
-                phase = Phase.TRIAL
-                link.send(Start(name=name, duration=plan.duration_s, heartbeat=True))
-                heartbeat.start()  # the start command was the first
-                started_at = now = time.time()
-            elif phase.moving and now - started_at >= plan.duration_s:
-                phase = Phase.ENDING
-                if now - polled_at >= HEARTBEAT_S:
-                    polled_at = now
-                    if not link.send(GetStatus()).running:
-                        phase, ended_at = Phase.ENDED, stamp
-            if progress:
-                if phase is Phase.REST:
-                    seconds = stamp - first
-                elif phase is Phase.TRIAL:
-                    seconds = min(now - started_at, plan.duration_s)
-                else:
-                    seconds = now - started_at - plan.duration_s
-                progress(phase.value, seconds, fix)
-            if ended_at is not None and stamp - ended_at >= plan.tail_s:
-                break
-        else:
-            raise TrialError(f"{source.name}: the frames ended before the trial did")
-        heartbeat.stop()
-        writer.release()
-        writer = None
-        log = link.send(Log(arrays=False)).log
-        if log.stopped_by != "end":
-            why = f"; {_no_heartbeat(heartbeat.longest_gap)}" if log.stopped_by == "heartbeat" else ""
-            raise TrialError(
-                f"{link.name} stopped the trial early (stopped by: {log.stopped_by}){why}; it is not scored"
-            )
+        _capture(source, trial, track, video, progress)
+        trial.heartbeat.stop()
+        video.release()
+        log = _ended_log(link, trial.heartbeat.longest_gap)
         if check is not None:
             check(log)
-        track.finish()
-        track.t0 = track.rest_until = log.start_wall - offset
-        # the end of robotd's rest after its ramp in: the start pose
-        track.rest_from = max(log.rest_wall - offset, track.t0 - START_POSE_S)
-        info = {
-            "robot": entry.name,
-            "body": entry.body.name,
-            "repetition": db.next_repetition(entry.name, controller.weights_sha256, plan.direction_deg),
-            "controller": {"name": name, **dump(controller), **simulated(link, name, controller, entry.body, plan)},
-            "started_at": track.t0,
-            "stopped_by": log.stopped_by,
-            "overruns": log.overruns,
-            "clock": {"offset_s": offset, "uncertainty_s": offset_uncertainty},
-            "camera_source": source.name,
-            "camera_fps": source.fps,
-            "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(heartbeat.longest_gap, 4)},
-        }
-        try:
-            result = TrialResult.from_track(track, plan.direction_deg, plan.duration_s, info)
-        except TrackingError as exc:
-            raise TrialError(f"the trial cannot be scored: {exc}") from None
-        write_trial(folder, result, track, video_path, db)  # the folder and its row, both or neither
+        _align(track, log, clock[0])
+        result = _scored(track, plan, _info(trial, entry, db, track, log, clock, source))
+        write_trial(folder, result, track, video.path, db)  # the folder and its row, both or neither
         return result
     except LinkError as exc:  # the link dropped or robotd died: nothing can be sent; robotd looks after itself
-        raise TrialError(f"trial refused: {_link_lost(entry.name, phase, exc)}") from None
+        raise TrialError(f"trial refused: {_link_lost(entry.name, trial.phase, exc)}") from None
     except CaptureError as exc:
-        stopped = _stop_quietly(link) if phase.moving else ""
+        stopped = _stop_quietly(link) if trial.phase.moving else ""
         raise TrialError(f"trial refused: {exc}{stopped}; {NOTHING_WRITTEN}") from None
     except KeyboardInterrupt:
-        heartbeat.stop()
-        stopped = {Phase.REST: "; the robot had not been started", Phase.ENDED: "; the robot had ended its trial"}
-        raise TrialInterrupted(
-            f"trial interrupted{stopped.get(phase) or _stop_quietly(link)}; {NOTHING_WRITTEN}"
-        ) from None
+        trial.heartbeat.stop()
+        stopped = NOT_MOVING.get(trial.phase) or _stop_quietly(link)
+        raise TrialInterrupted(f"trial interrupted{stopped}; {NOTHING_WRITTEN}") from None
     except BaseException:
-        if phase.moving:
+        if trial.phase.moving:
             _stop_quietly(link)
         raise
     finally:
-        heartbeat.stop()
-        if writer is not None:
-            writer.release()
-        video_path.unlink(missing_ok=True)
+        trial.heartbeat.stop()
+        video.discard()
+
+
+def _capture(
+    source: FrameSource,
+    trial: Lifecycle,
+    track: TrialTrack,
+    video: _Video,
+    progress: Callable[[str, float, Fix | None], None] | None,
+) -> None:
+    """Every frame into the video and the track, each moving the trial on, until the tail after its end is
+    captured."""
+    for stamp, frame in source.frames():
+        trial.heartbeat.check()
+        video.write(frame)
+        fix = track.add(stamp, frame)
+        now = trial.step(stamp, time.time())
+        if progress:
+            progress(trial.phase.value, trial.seconds(stamp, now), fix)
+        if trial.tail_captured(stamp):
+            return
+    raise TrialError(f"{source.name}: the frames ended before the trial did")
+
+
+def _ended_log(link: Link, longest_gap: float) -> TrialLog:
+    """The robot's log of the trial, which it must have ended itself: one stopped early is not scored."""
+    log = link.send(Log(arrays=False)).log
+    if log.stopped_by != "end":
+        why = f"; {_no_heartbeat(longest_gap)}" if log.stopped_by == "heartbeat" else ""
+        raise TrialError(f"{link.name} stopped the trial early (stopped by: {log.stopped_by}){why}; it is not scored")
+    return log
+
+
+def _align(track: TrialTrack, log: TrialLog, offset: float) -> None:
+    """The track's start (tick 0) and start pose taken from the robot's log, on the host's clock."""
+    track.finish()
+    track.t0 = track.rest_until = log.start_wall - offset
+    # the end of robotd's rest after its ramp in: the start pose
+    track.rest_from = max(log.rest_wall - offset, track.t0 - START_POSE_S)
+
+
+def _info(
+    trial: Lifecycle,
+    entry: RobotEntry,
+    db: TrialsDB,
+    track: TrialTrack,
+    log: TrialLog,
+    clock: tuple[float, float],
+    source: FrameSource,
+) -> dict:
+    """What the trial record says of how the trial was run, beside its scores."""
+    name, controller, plan = trial.name, trial.controller, trial.plan
+    return {
+        "robot": entry.name,
+        "body": entry.body.name,
+        "repetition": db.next_repetition(entry.name, controller.weights_sha256, plan.direction_deg),
+        "controller": {"name": name, **dump(controller), **simulated(trial.link, name, controller, entry.body, plan)},
+        "started_at": track.t0,
+        "stopped_by": log.stopped_by,
+        "overruns": log.overruns,
+        "clock": {"offset_s": clock[0], "uncertainty_s": clock[1]},
+        "camera_source": source.name,
+        "camera_fps": source.fps,
+        "heartbeat": {"period_s": HEARTBEAT_S, "longest_gap_s": round(trial.heartbeat.longest_gap, 4)},
+    }
+
+
+def _scored(track: TrialTrack, plan: TrialPlan, info: dict) -> TrialResult:
+    try:
+        return TrialResult.from_track(track, plan.direction_deg, plan.duration_s, info)
+    except TrackingError as exc:
+        raise TrialError(f"the trial cannot be scored: {exc}") from None
 
 
 NOTHING_WRITTEN = "no trial folder or database row was written"
+NOT_MOVING = {Phase.REST: "; the robot had not been started", Phase.ENDED: "; the robot had ended its trial"}
 WATCHDOG = "link.heartbeat_s (robotd.toml; 1 s by default)"  # robotd's window without a heartbeat
 
 
