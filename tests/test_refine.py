@@ -101,7 +101,7 @@ def test_a_bad_refine_option_is_refused_before_the_robot_is_touched(tmp_path, ar
 
 def test_refine_starts_from_the_best_run_of_a_results_database_for_the_body_and_direction(tmp_path):
     from robotctl.core.body import load_body
-    from robotctl.host.commands.refine import start_controller
+    from robotctl.host.trials.refine import start_controller
 
     db = tmp_path / "r.sqlite"
     for direction in ("20", "-20"):

@@ -27,10 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ...core.body import Body
 from ...core.contract import Delete, List
-from ...core.controller import MAX_WEIGHT, Controller
-from ...core.errors import LinkError, RobotRefused, SettingsError, TrialError
+from ...core.controller import MAX_WEIGHT, Controller, load_controller
+from ...core.errors import ControllerError, LinkError, RobotRefused, SettingsError, TrialError
+from ...core.modules import load_module_set
+from ...core.topology import topology
 from ...sim.learners.base import to_weights
+from ...sim.learning.store import Store
 from ..robots.link import Link
 from ..robots.registry import RobotEntry
 from .trial_record import TrialResult
@@ -40,6 +44,7 @@ GROW, SHRINK = 1.5, 1.5**-0.25  # the 1/5 success rule: one success in five keep
 SCREEN = 0.8  # a step the simulator scores below this share of the start's is not tried on the robot
 DRAWS = 8  # steps drawn for a trial until one passes the screen (else the one the simulator scores best)
 CANDIDATE = "refine"  # the name a trial's candidate is stored under on the robot
+SQLITE = b"SQLite format 3\x00"  # the first bytes of every SQLite database
 
 
 def to_point(weights: np.ndarray) -> np.ndarray:
@@ -151,6 +156,51 @@ def record_path(out: Path, plan: Plan) -> Path:
     return out / f"refine_{plan.robot}_{plan.direction_deg:+g}_{key}.jsonl"
 
 
+def start_controller(path: Path, body: Body, direction: float) -> tuple[Controller, str]:
+    """What the simulator learned, as the refinement's start and how it names it: a controller file, or in a
+    results database the best of the runs for this body and direction."""
+    with path.open("rb") as f:
+        is_database = f.read(len(SQLITE)) == SQLITE
+    if not is_database:
+        controller = load_controller(path)
+        controller.check_body(topology(body), str(path))
+        if abs(controller.direction_deg - direction) > 1e-9:
+            raise ControllerError(
+                f"{path}: field 'direction_deg': {controller.direction_deg:g} is not the direction refined "
+                f"({direction:g}): give --direction {controller.direction_deg:g}, or that direction's controller"
+            )
+        return controller, str(path)
+    store = Store(path)
+    runs = [
+        r for r in store.runs() if r["config"]["body"] == body.name and abs(r["config"]["direction"] - direction) < 1e-9
+    ]
+    best = [(store.best(r["id"]), r) for r in runs]
+    best = [(b[0], r) for b, r in best if b]
+    if not best:
+        raise ControllerError(
+            f"{path}: no run of body {body.name} toward {direction:g} deg with a successful evaluation "
+            f"({len(store.runs())} runs there; robotctl report lists them)"
+        )
+    evaluation, run = max(best, key=lambda pair: pair[0]["fitness"])
+    config = run["config"]
+    provenance = {
+        "learner": config["learner"],
+        "seed": config["seed"],
+        "run_id": run["id"],
+        "evaluation": evaluation["idx"],
+        "modules": load_module_set(config.get("modules")).name,
+        "duration_s": config["duration"],
+    }
+    controller = Controller(
+        topology(body),
+        evaluation["weights"],
+        direction,
+        load_module_set(config.get("modules")).hinge.range_rad,
+        provenance=provenance,
+    )
+    return controller, f"{path} run {run['id']} evaluation {evaluation['idx']}"
+
+
 @dataclass
 class Robot:
     """What a refinement drives: the link and registry entry, and how each trial is run (the command's camera,
@@ -163,6 +213,18 @@ class Robot:
     back_to_start: Callable[[int, int], None]
 
 
+def simulated(body: Body, plan: Plan) -> Callable[[Controller], float]:
+    """The simulator's fitness of a candidate for the plan's direction and duration, on the start's module set
+    unless the candidate names its own."""
+    from ...sim.simulator import SimConfig, evaluate
+
+    def fitness(candidate: Controller) -> float:
+        config = SimConfig(modules=candidate.provenance.get("modules") or plan.start.provenance.get("modules"))
+        return evaluate(body, candidate, plan.direction_deg, plan.duration_s, config=config).score.fitness
+
+    return fitness
+
+
 RETRIES = 1  # a refused trial (marker lost, a late lab) is run again once before the refinement stops
 
 
@@ -171,49 +233,27 @@ def refine(
     plan: Plan,
     trials: int,
     out: Path,
-    simulate: Callable[[Controller], float],
     said: Callable[[str], None] = print,
 ) -> dict:
     """Run (or resume) the refinement to `trials` trials, upload the best trial's controller for the direction,
     and return the summary: every trial's scores, and the simulator's and the robot's fitness before and after."""
-    from ..robots.upload import direction_name, send_controller, upload_controllers
+    from ..robots.upload import send_controller
 
     if trials < 1:
         raise SettingsError(f"--trials must be at least 1, got {trials}")
+    simulate = simulated(robot.entry.body, plan)
     record = Record(record_path(out, plan), plan)
     strategy = Strategy(to_point(plan.start.weights), plan.seed)
     for trial in record.trials:
         strategy.tell(np.array(trial["point"]), trial["fitness"])
     if record.trials:
         said(f"resuming the refinement in {record.path}: {len(record.trials)} of {trials} trials are recorded")
-
-    def simulated(point: np.ndarray) -> float:
-        return simulate(plan.controller(point, {}))
-
     try:
         for k in range(len(record.trials), trials):
-            bar = SCREEN * record.trials[0]["sim_fitness"] if record.trials else -math.inf  # the start's
-            point, sim = strategy.propose(simulated, bar)
-            candidate = plan.controller(
-                point,
-                {
-                    "refine": f"trial {k + 1} of {record.path.name}",
-                    "sim_fitness": sim,
-                    "sim_duration_s": plan.duration_s,
-                },
-            )
+            point, sim, candidate = _candidate(plan, strategy, record, k, simulate)
             send_controller(robot.link, robot.entry, candidate, CANDIDATE)
-            for attempt in range(RETRIES + 1):
-                robot.back_to_start(k + 1, trials)
-                folder = out / f"{plan.robot}_{plan.direction_deg:+g}_refine-{record.path.stem[-8:]}_{k + 1:02d}"
-                try:
-                    result = robot.trial(CANDIDATE, folder)
-                    break
-                except TrialError as exc:
-                    if attempt == RETRIES:
-                        raise
-                    said(f"trial {k + 1} of {trials} refused ({exc}); running it again")
-            summary = result.summary()
+            folder = out / f"{plan.robot}_{plan.direction_deg:+g}_refine-{record.path.stem[-8:]}_{k + 1:02d}"
+            summary = _trial(robot, k, trials, folder, said).summary()
             record.add(
                 {
                     "trial": k + 1,
@@ -232,6 +272,40 @@ def refine(
             )
     finally:
         _delete_candidate(robot.link)
+    return _upload_best(robot, plan, record, out)
+
+
+def _candidate(
+    plan: Plan, strategy: Strategy, record: Record, k: int, simulate: Callable[[Controller], float]
+) -> tuple[np.ndarray, float, Controller]:
+    """Trial k's point, its simulated fitness and its controller: screened against the start's simulated
+    fitness (trial 1's)."""
+    bar = SCREEN * record.trials[0]["sim_fitness"] if record.trials else -math.inf
+    point, sim = strategy.propose(lambda p: simulate(plan.controller(p, {})), bar)
+    provenance = {
+        "refine": f"trial {k + 1} of {record.path.name}",
+        "sim_fitness": sim,
+        "sim_duration_s": plan.duration_s,
+    }
+    return point, sim, plan.controller(point, provenance)
+
+
+def _trial(robot: Robot, k: int, trials: int, folder: Path, said: Callable[[str], None]) -> TrialResult:
+    """Trial k of the candidate, from the start; a refused one is run again, up to RETRIES times."""
+    for _ in range(RETRIES):
+        robot.back_to_start(k + 1, trials)
+        try:
+            return robot.trial(CANDIDATE, folder)
+        except TrialError as exc:
+            said(f"trial {k + 1} of {trials} refused ({exc}); running it again")
+    robot.back_to_start(k + 1, trials)
+    return robot.trial(CANDIDATE, folder)  # refused again: the refinement stops
+
+
+def _upload_best(robot: Robot, plan: Plan, record: Record, out: Path) -> dict:
+    """The best trial's controller, saved beside the record and uploaded for the direction; the summary."""
+    from ..robots.upload import direction_name, upload_controllers
+
     first, best = record.trials[0], record.best()
     refined = plan.controller(
         np.array(best["point"]),
