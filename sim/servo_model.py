@@ -11,7 +11,8 @@ import numpy as np
 from ..core.errors import SettingsError
 
 if TYPE_CHECKING:
-    from .simulator import SimConfig, World
+    from .simulator import SimConfig
+    from .world import World
 
 NO_TORQUE = 1e-12  # N m: "no torque" to PyBullet, which skips a motor given 0 and goes on reporting its last torque
 
@@ -31,7 +32,7 @@ class ServoModel:
     """
 
     def __init__(self, world: World) -> None:
-        from .simulator import pybullet  # as the simulator imported it, quietly (it imports this module)
+        from .world import pybullet  # as the world imported it, quietly (it imports this module)
 
         self._joint_states = pybullet.getJointStates
         config, n = world.config, len(world.joints)

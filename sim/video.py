@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import OutputError, SettingsError
-from .simulator import World, pybullet
+from .world import World, pybullet
 
 TARGET_RGB = (220, 40, 40)
 PATH_RGB = (30, 160, 30)

@@ -18,7 +18,8 @@ import pytest
 from robotctl.core.body import parse_body
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
-from robotctl.sim.simulator import SimConfig, World
+from robotctl.sim.simulator import SimConfig
+from robotctl.sim.world import World
 
 # Wide and flat (0.215 m across, 0.060 m tall), so it slides rather than tips even at mu = 1.5.
 BLOCK = """

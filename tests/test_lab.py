@@ -315,10 +315,8 @@ def test_the_arena_gives_the_camera_each_module_box_and_the_marker_on_the_core_t
 
 
 def pybullet_step(lab) -> None:
-    from robotctl.sim.simulator import pybullet
-
     with lab._lock:
-        pybullet.stepSimulation(physicsClientId=lab.cid)
+        lab.arena.step()
 
 
 # --- robotctl lab, end to end -----------------------------------------------------------------------------

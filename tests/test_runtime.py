@@ -15,7 +15,8 @@ from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
 from robotctl.core.runtime import ControllerRuntime
 from robotctl.firmware.loop import ControlLoop, ServoOutput
 from robotctl.firmware.servos.base import ServoBank
-from robotctl.sim.simulator import SimConfig, SimJoints, World, evaluate
+from robotctl.sim.simulator import SimConfig, SimJoints, evaluate
+from robotctl.sim.world import World
 
 RATE_HZ = 32.0  # 1/32 s is exact in binary: deadlines k/32 and their differences are exactly the simulator's dt
 SIM = SimConfig(physics_hz=256.0)

@@ -18,7 +18,8 @@ from robotctl.core.body import load_body
 from robotctl.core.errors import SettingsError
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
-from robotctl.sim.simulator import SimConfig, World, evaluate, pybullet
+from robotctl.sim.simulator import SimConfig, evaluate
+from robotctl.sim.world import World, pybullet
 
 BODY = load_body("spider9")
 GEOMETRY = build_geometry(BODY, load_module_set())

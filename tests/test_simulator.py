@@ -8,10 +8,12 @@ from support import random_controller
 
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, ControllerError
+from robotctl.core.errors import SimulationError
 from robotctl.core.geometry import build_geometry
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
-from robotctl.sim.simulator import SimConfig, SimulationError, World, evaluate, pybullet
+from robotctl.sim.simulator import SimConfig, evaluate
+from robotctl.sim.world import World, pybullet
 
 
 @pytest.fixture(scope="module")

@@ -39,12 +39,8 @@ from ...core.modules import load_module_set
 from ...core.protocol import REPLY, Decoder, Frame, TcpServer, encode
 from ...core.pulses import ServoMapping
 from ...sim.as_built import NONE, Gap, RobotTruth, TrueServos, vary
-from ...sim.simulator import (  # pybullet as the simulator imported it: quietly
-    SimConfig,
-    World,
-    open_arena,
-    pybullet,
-)
+from ...sim.simulator import SimConfig
+from ...sim.world import Arena, World
 from .camera import Box, RobotMarker
 
 log = logging.getLogger("robotctl.lab")
@@ -102,9 +98,9 @@ class LabWorld:
             raise ValueError(f"lab robot names must differ: {names}")
         modules = load_module_set(config.modules)
         self.config, self.dt, self.stand = config, 1.0 / config.physics_hz, stand
-        self.cid = open_arena(config, modules.friction)
+        self.arena = Arena(config, modules.friction)
         if stand:
-            pybullet.setGravity(0, 0, 0, physicsClientId=self.cid)
+            self.arena.weightless()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -123,13 +119,13 @@ class LabWorld:
                 build_geometry(spec.body, modules),
                 servo_config,
                 1.0 / control_hz,
-                cid=self.cid,
+                arena=self.arena,
                 origin=(i * SPACING_M, 0.0),
             )
             vary(world, spec.truth)
             world.relax()  # unpowered until its robotd sends pulses
             if stand:
-                _on_stand(world)
+                world.on_stand(STAND_M)
             self.robots[spec.name] = _Robot(spec, world, TrueServos(spec.truth, spec.mappings, modules.hinge.range_rad))
 
     # --- running ----------------------------------------------------------------------------------------
@@ -163,7 +159,7 @@ class LabWorld:
         if self._thread is not None:
             self._thread.join()
         with self._lock:
-            pybullet.disconnect(physicsClientId=self.cid)
+            self.arena.close()
 
     def _run(self) -> None:
         """Physics steps due at t0 + k dt on the monotonic clock; a step found late runs at once, and a lag
@@ -186,7 +182,7 @@ class LabWorld:
                 for robot in self.robots.values():
                     self._apply(robot)
                     robot.world.before_step()
-                pybullet.stepSimulation(physicsClientId=self.cid)
+                self.arena.step()
             self.steps += 1
             k += 1
 
@@ -287,25 +283,6 @@ class LabWorld:
                 "pulses": robot.pulses,
             }
         return {"time": time.time(), "physics": self.timing(), "robots": robots}
-
-
-def _on_stand(world: World) -> None:
-    """The core fixed STAND_M above where it was placed (a stiff constraint: the stand)."""
-    c = world.client
-    position, orientation = c.getBasePositionAndOrientation(world.robot)
-    stand = c.createConstraint(
-        world.robot,
-        -1,
-        -1,
-        -1,
-        pybullet.JOINT_FIXED,
-        [0, 0, 0],
-        [0, 0, 0],
-        [position[0], position[1], position[2] + STAND_M],
-        childFrameOrientation=orientation,
-    )
-    c.changeConstraint(stand, maxForce=1000.0)
-    c.resetBasePositionAndOrientation(world.robot, [position[0], position[1], position[2] + STAND_M], orientation)
 
 
 def _servo_server(lab: LabWorld, robot: _Robot) -> socketserver.ThreadingTCPServer:

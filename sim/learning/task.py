@@ -44,8 +44,9 @@ def sim_config(modules: str | None):
 def run_task(task: EvaluationTask) -> dict:
     """Evaluate one point (on each of its robots as built, scores combined); a broken simulation is reported,
     never scored."""
+    from ...core.errors import SimulationError
     from ...core.fitness import score
-    from ..simulator import SimulationError, evaluate
+    from ..simulator import evaluate
 
     started = time.perf_counter()
     weights = to_weights(np.array(task.point))
