@@ -12,6 +12,7 @@ from .commands import (
     calibrate_camera,
     controller,
     db,
+    experiment,
     fitness,
     lab,
     learning,
@@ -71,7 +72,7 @@ cli.add_command(controller.controller)
 cli.add_command(fitness.fitness)
 cli.add_command(sim.sim)
 cli.add_command(learning.learn)
-cli.add_command(learning.experiment)
+cli.add_command(experiment.experiment)
 cli.add_command(learning.report)
 cli.add_command(db.db)
 cli.add_command(robot.status)

@@ -37,7 +37,7 @@ EXPECTED_BATCH = {"hyperneat": 20, "cmaes": 4 + int(3 * math.log(DIM)), "random"
 def single_threaded_blas():
     """BO's many small linear-algebra calls run several times slower with OpenBLAS's worker threads on a
     busy machine; one thread for this module, as `robotctl learn` does for its driver."""
-    from robotctl.host.commands.learning import one_blas_thread
+    from robotctl.sim.learning.executors import one_blas_thread
 
     with one_blas_thread():
         yield

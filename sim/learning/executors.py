@@ -221,3 +221,11 @@ def executor(workers: int, cluster: str | None) -> AbstractContextManager[Execut
     if workers < 1:
         raise SettingsError(f"--workers must be at least 1, got {workers}")
     return dask_cluster(cluster, workers) if cluster else _stopped_on_exception(LocalPool(workers))
+
+
+def one_blas_thread() -> AbstractContextManager[object]:
+    """The driver's BLAS on one thread: the cores belong to the workers (a threaded BLAS beside them made
+    BO's proposals several times slower)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
