@@ -15,9 +15,10 @@ parent in direction (parent direction + slot turn) mod 4, with turns N=0, W=1, S
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -100,9 +101,9 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
     if not isinstance(document, dict) or not isinstance(document.get("body"), dict):
         raise BodyError(f"{source}: field 'body': expected a module tree under a top-level 'body' key")
     refuse_unknown_keys(document, DOCUMENT_KEYS, f"{source}: top level", BodyError)
-    walked: list[Module | None] = []
-    _walk(document["body"], None, None, 0, (0, 0), source, walked, {}, {})
-    modules = [m for m in walked if m is not None]  # every placeholder was filled
+    walk = _Walk(source)
+    _walk(document["body"], None, None, 0, (0, 0), walk)
+    modules = [m for m in walk.modules if m is not None]  # every placeholder was filled
     if modules[0].kind != CORE:
         raise BodyError(
             f"{source}: module {modules[0].id!r}: field 'type': the root must be a Core, not {modules[0].type_name!r}"
@@ -112,29 +113,61 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
     return Body(name=name, source=source, modules=tuple(modules))
 
 
+@dataclass
+class _Walk:
+    """What walking a body's tree gathers: its modules in pre-order (a placeholder, None, while a module's children
+    are walked), and the ids and grid cells taken so far, by whom."""
+
+    source: str
+    modules: list[Module | None] = field(default_factory=list)
+    ids: dict[str, str | None] = field(default_factory=dict)  # module id -> its parent's
+    cells: dict[tuple[int, int], str] = field(default_factory=dict)  # grid cell -> module id
+
+
 def _walk(
-    node: object,
-    parent: str | None,
-    slot: int | None,
-    direction: int,
-    cell: tuple[int, int],
-    source: str,
-    out: list[Module | None],
-    seen_ids: dict[str, str | None],
-    seen_cells: dict[tuple[int, int], str],
+    node: object, parent: str | None, slot: int | None, direction: int, cell: tuple[int, int], walk: _Walk
 ) -> None:
-    where = f"{source}: module under {parent!r} slot {slot}" if parent else f"{source}: root module"
+    """The module `node` and, by ascending slot, its children, each checked before its children are walked."""
+    where = f"{walk.source}: module under {parent!r} slot {slot}" if parent else f"{walk.source}: root module"
     if not isinstance(node, dict):
         raise BodyError(f"{where}: expected a mapping with 'id' and 'type', got {node!r}")
     module_id = node.get("id")
     if not isinstance(module_id, (str, int)) or module_id == "":
         raise BodyError(f"{where}: field 'id': missing or empty")
     module_id = str(module_id)
-    where = f"{source}: module {module_id!r}"
+    where = f"{walk.source}: module {module_id!r}"
     refuse_unknown_keys(node, MODULE_KEYS, where, BodyError)
-    if module_id in seen_ids:
-        raise BodyError(f"{where}: field 'id': duplicate id (also used under {seen_ids[module_id]!r})")
-    seen_ids[module_id] = parent
+    if module_id in walk.ids:
+        raise BodyError(f"{where}: field 'id': duplicate id (also used under {walk.ids[module_id]!r})")
+    walk.ids[module_id] = parent
+    type_name, kind = _module_type(node, parent, where)
+    orientation = node.get("orientation", 0)
+    if isinstance(orientation, bool) or not isinstance(orientation, (int, float)) or orientation % 90 != 0:
+        raise BodyError(f"{where}: field 'orientation': {orientation!r} is not a multiple of 90 degrees")
+    if cell in walk.cells:
+        raise BodyError(
+            f"{where}: field 'children' of {parent!r}, slot {slot}: grid cell {cell} is already taken by module "
+            f"{walk.cells[cell]!r}"
+        )
+    walk.cells[cell] = module_id
+    children = node.get("children") or {}
+    slots = _child_slots(children, kind, type_name, where)
+    index = len(walk.modules)
+    walk.modules.append(None)  # placeholder keeps pre-order while children are walked
+    child_ids = []
+    for child_slot, key in slots:
+        child_dir = (direction + SLOT_TURN[child_slot]) % 4
+        step = STEP[child_dir]
+        child_cell = (cell[0] + step[0], cell[1] + step[1])
+        _walk(children[key], module_id, child_slot, child_dir, child_cell, walk)
+        child_ids.append((child_slot, str(children[key]["id"])))
+    walk.modules[index] = Module(
+        module_id, kind, type_name, parent, slot, int(orientation), cell, direction, tuple(child_ids)
+    )
+
+
+def _module_type(node: dict[Any, Any], parent: str | None, where: str) -> tuple[str, str]:
+    """The module's type as written and its kind: a known type, and a core only at the root."""
     type_name = node.get("type")
     if type_name not in MODULE_TYPES:
         raise BodyError(
@@ -143,16 +176,11 @@ def _walk(
     kind = MODULE_TYPES[type_name]
     if parent is not None and kind == CORE:
         raise BodyError(f"{where}: field 'type': a {type_name} can only be the root")
-    orientation = node.get("orientation", 0)
-    if isinstance(orientation, bool) or not isinstance(orientation, (int, float)) or orientation % 90 != 0:
-        raise BodyError(f"{where}: field 'orientation': {orientation!r} is not a multiple of 90 degrees")
-    if cell in seen_cells:
-        raise BodyError(
-            f"{where}: field 'children' of {parent!r}, slot {slot}: grid cell {cell} is already taken by module "
-            f"{seen_cells[cell]!r}"
-        )
-    seen_cells[cell] = module_id
-    children = node.get("children") or {}
+    return type_name, kind
+
+
+def _child_slots(children: object, kind: str, type_name: str, where: str) -> list[tuple[int, object]]:
+    """The children's slots, each with its key in the file, in ascending order: slots the module has, none twice."""
     if not isinstance(children, dict):
         raise BodyError(
             f"{where}: field 'children': expected a map from slot number to module, got {type(children).__name__}"
@@ -169,16 +197,7 @@ def _walk(
             raise BodyError(f"{where}: field 'children': slot {child_slot} is given twice")
         slots.append((child_slot, key))
     slots.sort(key=lambda pair: pair[0])
-    index = len(out)
-    out.append(None)  # placeholder keeps pre-order while children are walked
-    child_ids = []
-    for child_slot, key in slots:
-        child_dir = (direction + SLOT_TURN[child_slot]) % 4
-        step = STEP[child_dir]
-        child_cell = (cell[0] + step[0], cell[1] + step[1])
-        _walk(children[key], module_id, child_slot, child_dir, child_cell, source, out, seen_ids, seen_cells)
-        child_ids.append((child_slot, str(children[key]["id"])))
-    out[index] = Module(module_id, kind, type_name, parent, slot, int(orientation), cell, direction, tuple(child_ids))
+    return slots
 
 
 def _slot_number(key: object) -> int | None:

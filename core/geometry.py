@@ -103,15 +103,88 @@ class Geometry:
 
 def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
     """Place every module, group them into links and check that no two modules' boxes overlap."""
-    spec = modules
-    # Per module: its rotation, the point its child slots are measured from and their distance from it.
-    slots: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
-    link_of: dict[str, str] = {}  # module id -> name of the link that carries it (hinge: its frame side)
-    links: dict[str, Link] = {}
-    joints: list[Joint] = []
-    world_boxes: list[Box] = []
+    placed = _Placement(modules)
+    rotations = module_rotations(body)
+    for m in body.modules:
+        rotation = rotations[m.id]
+        if m.kind == CORE:
+            placed.core(m.id, rotation)
+            continue
+        assert m.parent is not None and m.slot is not None  # every module but the core has both
+        p_rot, p_centre, distance = placed.slots[m.parent]
+        parent = body.module(m.parent)
+        origin = p_centre + p_rot @ (np.array(SLOT_NORMAL[m.slot], dtype=np.float64) * distance)
+        placed.link_of[m.id] = placed.link_of[m.parent] if parent.kind != HINGE else _hinge_link_name(parent.id)
+        if m.kind == BRICK:
+            placed.brick(m.id, rotation, origin)
+        else:
+            placed.hinge(m.id, rotation, origin)
+    geometry = Geometry(body, modules, list(placed.links.values()), placed.joints, placed.boxes)
+    _check_overlaps(geometry)
+    return geometry
+
+
+@dataclass
+class _Placement:
+    """The modules placed so far, in pre-order: each module's rotation, the point its child slots are measured
+    from and their distance from it (`slots`), the link that carries it (`link_of`; a hinge: its frame side),
+    the links, the joints and every box in the core frame."""
+
+    spec: ModuleSet
+    slots: dict[str, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
+    link_of: dict[str, str] = field(default_factory=dict)
+    links: dict[str, Link] = field(default_factory=dict)
+    joints: list[Joint] = field(default_factory=list)
+    boxes: list[Box] = field(default_factory=list)
+
+    def core(self, module_id: str, rotation: np.ndarray) -> None:
+        """The core, at the origin: the base link's frame."""
+        origin = np.zeros(3)
+        link = Link(module_id, None, rotation, origin)
+        self.links[link.name] = link
+        self.link_of[module_id] = link.name
+        self.slots[module_id] = (rotation, origin, self.spec.core.slot_distance)
+        self.add_box(link, module_id, self.spec.core.size, rotation, origin, self.spec.core.mass)
+
+    def brick(self, module_id: str, rotation: np.ndarray, origin: np.ndarray) -> None:
+        """A brick, on its parent's link: its child slots are measured from its centre."""
+        brick = self.spec.brick
+        centre = origin + rotation @ np.array([0.0, brick.slot_distance, 0.0])
+        self.slots[module_id] = (rotation, centre, brick.slot_distance)
+        self.add_box(self.links[self.link_of[module_id]], module_id, brick.size, rotation, centre, brick.mass)
+
+    def hinge(self, module_id: str, rotation: np.ndarray, origin: np.ndarray) -> None:
+        """A hinge: its frame side's boxes on its parent's link, its servo side's on a new link, joined by a joint
+        about its axis."""
+        hinge = self.spec.hinge
+        self.slots[module_id] = (rotation, origin, hinge.child_offset)
+        axis_point = origin + rotation @ np.array([0.0, hinge.axis_offset, 0.0])
+        child_link = Link(_hinge_link_name(module_id), module_id, rotation, axis_point)
+        self.links[child_link.name] = child_link
+        parent_link = self.links[self.link_of[module_id]]
+        for hb in hinge.boxes:
+            length, width, height = hb.size
+            centre = origin + rotation @ np.array([0.0, hb.center, 0.0])
+            target = parent_link if hb.side == "frame" else child_link
+            self.add_box(target, module_id, (width, length, height), rotation, centre, hb.mass)
+        axis = rotation @ np.array([1.0, 0.0, 0.0])
+        self.joints.append(
+            Joint(
+                hinge_id=module_id,
+                parent=parent_link.name,
+                child=child_link.name,
+                rotation=parent_link.rotation.T @ rotation,
+                position=parent_link.rotation.T @ (axis_point - parent_link.position),
+                kind="yaw" if abs(axis[2]) > 0.5 else "pitch",
+                lower=-hinge.range_rad,
+                upper=hinge.range_rad,
+                torque=hinge.torque,
+                speed=hinge.speed,
+            )
+        )
 
     def add_box(
+        self,
         link: Link,
         module_id: str,
         size: Sequence[float] | np.ndarray,
@@ -121,61 +194,10 @@ def build_geometry(body: Body, modules: ModuleSet) -> Geometry:
     ) -> None:
         """Add a box given in the core frame to a link (stored in the link frame)."""
         size = np.asarray(size, dtype=float)
-        world_boxes.append(Box(module_id, size, rotation, position, mass))
+        self.boxes.append(Box(module_id, size, rotation, position, mass))
         local_r = link.rotation.T @ rotation
         local_p = link.rotation.T @ (position - link.position)
         link.boxes.append(Box(module_id, size, local_r, local_p, mass))
-
-    rotations = module_rotations(body)
-    for m in body.modules:
-        rotation = rotations[m.id]
-        if m.kind == CORE:
-            origin = np.zeros(3)
-            link = Link(m.id, None, rotation, origin)
-            links[link.name] = link
-            link_of[m.id] = link.name
-        else:
-            assert m.parent is not None and m.slot is not None  # every module but the core has both
-            p_rot, p_centre, distance = slots[m.parent]
-            parent = body.module(m.parent)
-            origin = p_centre + p_rot @ (np.array(SLOT_NORMAL[m.slot], dtype=np.float64) * distance)
-            link_of[m.id] = link_of[m.parent] if parent.kind != HINGE else _hinge_link_name(parent.id)
-        if m.kind == CORE:
-            slots[m.id] = (rotation, origin, spec.core.slot_distance)
-            add_box(links[m.id], m.id, spec.core.size, rotation, origin, spec.core.mass)
-        elif m.kind == BRICK:
-            centre = origin + rotation @ np.array([0.0, spec.brick.slot_distance, 0.0])
-            slots[m.id] = (rotation, centre, spec.brick.slot_distance)
-            add_box(links[link_of[m.id]], m.id, spec.brick.size, rotation, centre, spec.brick.mass)
-        else:
-            slots[m.id] = (rotation, origin, spec.hinge.child_offset)
-            axis_point = origin + rotation @ np.array([0.0, spec.hinge.axis_offset, 0.0])
-            child_link = Link(_hinge_link_name(m.id), m.id, rotation, axis_point)
-            links[child_link.name] = child_link
-            for hb in spec.hinge.boxes:
-                length, width, height = hb.size
-                centre = origin + rotation @ np.array([0.0, hb.center, 0.0])
-                target = links[link_of[m.id]] if hb.side == "frame" else child_link
-                add_box(target, m.id, (width, length, height), rotation, centre, hb.mass)
-            parent_link = links[link_of[m.id]]
-            axis = rotation @ np.array([1.0, 0.0, 0.0])
-            joints.append(
-                Joint(
-                    hinge_id=m.id,
-                    parent=parent_link.name,
-                    child=child_link.name,
-                    rotation=parent_link.rotation.T @ rotation,
-                    position=parent_link.rotation.T @ (axis_point - parent_link.position),
-                    kind="yaw" if abs(axis[2]) > 0.5 else "pitch",
-                    lower=-spec.hinge.range_rad,
-                    upper=spec.hinge.range_rad,
-                    torque=spec.hinge.torque,
-                    speed=spec.hinge.speed,
-                )
-            )
-    geometry = Geometry(body, modules, list(links.values()), joints, world_boxes)
-    _check_overlaps(geometry)
-    return geometry
 
 
 def _hinge_link_name(hinge_id: str) -> str:
