@@ -24,7 +24,8 @@ import numpy as np
 from robotctl.calibration.arena import load_arena
 from robotctl.calibration.camera import CameraPose, Intrinsics
 from robotctl.calibration.pose import detect, detector, grey, solve_camera
-from robotctl.host.lab.camera import MjpegServer, VirtualCamera, jpeg, spider_boxes
+from robotctl.host.lab.camera import VirtualCamera, spider_boxes
+from robotctl.host.lab.stream import MjpegServer, jpeg
 from robotctl.host.tracking.tracker import Tracker
 
 ARENA = Path(__file__).resolve().parent.parent / "examples" / "arena.toml"

@@ -122,26 +122,11 @@ def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
     return arrays
 
 
-class Renderer(synthetic.Renderer):
-    """synthetic.Renderer, painting each plane after the first only inside the box it projects into (as
-    `render_over` paints a robot) rather than over the whole image: 6-8 times quicker for a floor with its
-    markers. The same image as the full render, but for a faint rim of a few grey levels around a marker
-    seen from so close that its texels are larger than the box's margin."""
-
-    def supersampled(self, planes, pose, background=0.0):
-        canvas = super().supersampled(planes[:1], pose, background)
-        s = self.ss
-        for plane in planes[1:]:
-            x0, y0, x1, y1 = self._footprint(plane, pose)
-            if x1 > x0 and y1 > y0:  # the canvas's box is a view: painted in place
-                self._paint(canvas[y0 * s : y1 * s, x0 * s : x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
-        return canvas
-
-
 @once_per_run
-def renderer(intrinsics: Intrinsics = INTRINSICS) -> Renderer:
-    """The supersample-2 renderer of the tests (its sub-pixel rays take a while to compute)."""
-    return Renderer(intrinsics, 2)
+def renderer(intrinsics: Intrinsics = INTRINSICS) -> synthetic.Renderer:
+    """The supersample-2 renderer of the tests (its sub-pixel rays take a while to compute), painting each plane
+    after the first only inside the box it projects into (`footprints`: quicker for a floor with its markers)."""
+    return synthetic.Renderer(intrinsics, 2, footprints=True)
 
 
 @once_per_run

@@ -29,7 +29,7 @@ from support import NEUTRAL, Cable, width_at
 from robotctl.calibration.capture import STALL_S, open_source
 from robotctl.core.contract import GetStatus, Heartbeat, Status
 from robotctl.host.cli import cli
-from robotctl.host.lab.camera import MjpegServer
+from robotctl.host.lab.stream import MjpegServer
 from robotctl.host.robots.link import Link
 from robotctl.host.trials.trials_db import TrialsDB
 

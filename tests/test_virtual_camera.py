@@ -15,14 +15,8 @@ from robotctl.calibration.camera import Intrinsics
 from robotctl.calibration.capture import open_source
 from robotctl.calibration.charuco import BoardDetector, BoardSpec, calibrate
 from robotctl.calibration.pose import detect, detector, grey, solve_camera
-from robotctl.host.lab.camera import (
-    Box,
-    CharucoFrames,
-    MjpegServer,
-    VirtualCamera,
-    jpeg,
-    spider_boxes,
-)
+from robotctl.host.lab.camera import Box, CharucoFrames, VirtualCamera, spider_boxes
+from robotctl.host.lab.stream import MjpegServer, jpeg
 from robotctl.host.tracking.tracker import Tracker
 
 LENS = Intrinsics(

@@ -1,6 +1,6 @@
 """The virtual lab's overhead camera: the arena seen from a tilted camera with lens distortion, blur and
-noise, served as an MJPEG stream over HTTP that `--camera URL` opens like a network camera; and the
-ChArUco board held at a sequence of poses, for `robotctl calibrate camera --camera URL`.
+noise, served as an MJPEG stream (`stream.MjpegServer`) that `--camera URL` opens like a network camera; and
+the ChArUco board held at a sequence of poses, for `robotctl calibrate camera --camera URL`.
 
 The floor and its markers do not move, so they are rendered once with `synthetic`'s exact renderer (every
 sub-pixel's ray through the distortion, supersampled); a frame redraws only the box the moving things
@@ -13,18 +13,16 @@ floor marker it hides line up exactly as a real lens would show them.
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from ...calibration.arena import Arena
-from ...calibration.camera import CameraPose, Intrinsics, project
+from ...calibration.camera import CameraPose, Intrinsics
 from ..tracking.synthetic import (
     Renderer,
     TexturedPlane,
@@ -43,7 +41,6 @@ BACKGROUND = 40.0  # grey level beyond the floor
 PLATE_METRES_PER_PX = 0.001  # the marker plate's texture, as synthetic.robot_planes draws it
 LIGHT = np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0])  # toward the lamp, arena frame
 AMBIENT = 0.35  # of a face's grey level lit by the ambient light alone
-JPEG_QUALITY = 90
 
 
 @dataclass(frozen=True)
@@ -90,24 +87,13 @@ class VirtualCamera:
         self.arena, self.intrinsics, self.pose = arena, intrinsics, pose
         self.blur_px, self.noise = blur_px, noise
         self._rng = np.random.default_rng(seed)
-        self._renderer = Renderer(intrinsics, SUPERSAMPLE)
+        self._renderer = Renderer(intrinsics, SUPERSAMPLE, footprints=True)  # each floor marker over its own box
         xs, ys = [m.x for m in arena.floor], [m.y for m in arena.floor]
         extent = (min(xs) - FLOOR_PAD_M, min(ys) - FLOOR_PAD_M, max(xs) + FLOOR_PAD_M, max(ys) + FLOOR_PAD_M)
-        self._floor_ss = self._floor(floor_planes(arena, extent, FLOOR_METRES_PER_PX, seed), pose)
-        self._floor = self._renderer.downsample(self._floor_ss)
+        planes = floor_planes(arena, extent, FLOOR_METRES_PER_PX, seed)
+        self._floor_ss = self._renderer.supersampled(planes, pose, BACKGROUND)  # the floor, supersampled
+        self._floor_image = self._renderer.downsample(self._floor_ss)
         self._plates: dict[int, np.ndarray] = {}
-
-    def _floor(self, planes: list[TexturedPlane], pose: CameraPose) -> np.ndarray:
-        """The supersampled floor: `synthetic`'s render, each floor marker painted over its own footprint only
-        (the same pixels as painting it over the whole image, in a fraction of the time)."""
-        renderer, s = self._renderer, SUPERSAMPLE
-        floor, *markers = planes
-        canvas = renderer.supersampled([floor], pose, BACKGROUND)
-        for plane in markers:
-            x0, y0, x1, y1 = renderer._footprint(plane, pose)
-            if x1 > x0 and y1 > y0:
-                renderer._paint(canvas[y0 * s : y1 * s, x0 * s : x1 * s], plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
-        return canvas
 
     def render(self, boxes: Sequence[Box], robot_markers: Iterable[RobotMarker | tuple]) -> np.ndarray:
         """The floor with the boxes and marker plates on it, recorded with blur and noise."""
@@ -116,10 +102,11 @@ class VirtualCamera:
 
     def render_clean(self, boxes: Sequence[Box], robot_markers: Iterable[RobotMarker | tuple]) -> np.ndarray:
         """The grey image before blur and noise: only the union of the moving things' boxes is redrawn."""
+        renderer, pose = self._renderer, self.pose
         plates = [self._plate(RobotMarker(*m)) for m in robot_markers]
-        areas = [self._area(box.corners()) for box in boxes] + [self._renderer._footprint(p, self.pose) for p in plates]
+        areas = [renderer.area(box.corners(), pose) for box in boxes] + [renderer.footprint(p, pose) for p in plates]
         seen = [a for a in areas if a[2] > a[0] and a[3] > a[1]]
-        image = self._floor.copy()
+        image = self._floor_image.copy()
         if not seen:
             return image
         x0, y0 = min(a[0] for a in seen), min(a[1] for a in seen)
@@ -128,11 +115,8 @@ class VirtualCamera:
         region = self._floor_ss[y0 * s : y1 * s, x0 * s : x1 * s].copy()
         self._draw_boxes(region, (x0 * s, y0 * s), boxes, areas[: len(boxes)])
         for plate in plates:  # the highest thing on a robot: painted over its modules
-            px0, py0, px1, py1 = self._renderer._footprint(plate, self.pose)
-            if px1 > px0 and py1 > py0:
-                view = region[(py0 - y0) * s : (py1 - y0) * s, (px0 - x0) * s : (px1 - x0) * s]  # painted in place
-                self._renderer._paint(view, plate, self.pose, (px0 * s, py0 * s, px1 * s, py1 * s))
-        image[y0:y1, x0:x1] = self._renderer.downsample(region)
+            renderer.paint_footprint(region, plate, pose, (x0, y0))
+        image[y0:y1, x0:x1] = renderer.downsample(region)
         return image
 
     def _plate(self, marker: RobotMarker) -> TexturedPlane:
@@ -144,15 +128,6 @@ class VirtualCamera:
             )
         mx, my, heading = self.arena.mounting.marker_pose(marker.x, marker.y, marker.heading)
         return horizontal_plane(self._plates[marker.marker_id], (mx, my), heading, PLATE_METRES_PER_PX, marker.height)
-
-    def _area(self, points: np.ndarray) -> tuple[int, int, int, int]:
-        """The image box (x0, y0, x1, y1, output pixels) that points project into, padded for the lens's
-        bending of the edges between them, clipped to the image."""
-        px = project(points, self.intrinsics, self.pose)
-        width, height = self.intrinsics.image_size
-        x0, y0 = np.floor(px.min(axis=0)).astype(int) - 3
-        x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 3
-        return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
 
     def _draw_boxes(
         self,
@@ -170,7 +145,7 @@ class VirtualCamera:
             if x1 <= x0 or y1 <= y0:
                 continue
             sx0, sy0, sx1, sy1 = x0 * s, y0 * s, x1 * s, y1 * s
-            rays = self._renderer._rays[sy0:sy1, sx0:sx1]
+            rays = self._renderer.rays((sx0, sy0, sx1, sy1))
             axes = np.asarray(box.rotation, float)
             to_box = rotation @ axes  # a ray (x, y, 1) in the camera frame -> in the box's frame (rows)
             origin = (centre - np.asarray(box.centre, float)) @ axes
@@ -200,137 +175,10 @@ class VirtualCamera:
             region[window][hit], depth[window][hit] = shade, entry[hit]  # through the views, in place
 
 
-def jpeg(frame: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
-    """A frame as the stream sends it."""
-    ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise ValueError("OpenCV could not encode the frame as JPEG")
-    return data.tobytes()
-
-
-class MjpegServer:
-    """Frames served as `multipart/x-mixed-replace` JPEGs at `url` (/stream.mjpg), as network cameras do;
-    OpenCV's FFmpeg backend opens the URL like a camera. While a client watches, one thread calls `frames`
-    once per frame period and encodes the frame (with none, nothing is rendered: the lab's cpus go to its
-    physics); every client is sent the newest one, so a slow client skips frames rather than falling behind,
-    and rendering does not multiply with the clients."""
-
-    PATH = "/stream.mjpg"
-    BOUNDARY = "frame"
-
-    def __init__(
-        self,
-        frames: Callable[[], np.ndarray],
-        host: str = "127.0.0.1",
-        port: int = 0,
-        fps: float = 15.0,
-        quality: int = JPEG_QUALITY,
-    ) -> None:
-        self._frames, self.period, self.quality = frames, 1.0 / fps, quality
-        self._latest: bytes | None = None
-        self.count = 0  # frames produced
-        self._clients = 0
-        self._changed = threading.Condition()
-        self._closed = threading.Event()
-        self._http = ThreadingHTTPServer((host, port), self._handler())
-        self._http.daemon_threads = True
-        self.port = self._http.server_address[1]
-        self.url = f"http://{host}:{self.port}{self.PATH}"
-        self._threads = [
-            threading.Thread(target=self._produce, name="mjpeg-frames", daemon=True),
-            threading.Thread(target=self._http.serve_forever, name="mjpeg-http", daemon=True),
-        ]
-        for thread in self._threads:
-            thread.start()
-
-    def _produce(self) -> None:
-        """A frame every period on the monotonic clock; a late frame is not made up for with a burst. A
-        failing `frames` ends every stream (the camera stalls) and its error is printed by the thread."""
-        due = time.monotonic()
-        try:
-            while not self._closed.is_set():
-                with self._changed:
-                    if not self._clients:
-                        self._changed.wait_for(lambda: self._clients > 0 or self._closed.is_set())
-                        due = time.monotonic()
-                if self._closed.is_set():
-                    break
-                data = jpeg(self._frames(), self.quality)
-                with self._changed:
-                    self._latest, self.count = data, self.count + 1
-                    self._changed.notify_all()
-                due = max(due + self.period, time.monotonic())
-                self._closed.wait(due - time.monotonic())
-        finally:
-            self._closed.set()
-            with self._changed:
-                self._changed.notify_all()
-
-    def _watch(self, change: int) -> int:
-        """A client came (+1) or went (-1); the frames produced so far (a new client waits for the next)."""
-        with self._changed:
-            self._clients += change
-            self._changed.notify_all()
-            return self.count
-
-    def _next(self, seen: int) -> tuple[int, bytes] | None:
-        """The newest frame after frame `seen`, waiting for it; None once the server is closed."""
-        with self._changed:
-            self._changed.wait_for(lambda: self.count > seen or self._closed.is_set())
-            return None if self._closed.is_set() else (self.count, self._latest)
-
-    def _handler(self) -> type[BaseHTTPRequestHandler]:
-        server = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_GET(self) -> None:
-                if self.path != server.PATH:
-                    self.send_error(404, f"the stream is at {server.PATH}")
-                    return
-                self.send_response(200)
-                self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={server.BOUNDARY}")
-                self.send_header("Cache-Control", "no-cache")
-                self.send_header("Connection", "close")
-                self.end_headers()
-                seen = server._watch(+1)
-                try:
-                    while (frame := server._next(seen)) is not None:
-                        seen, data = frame
-                        self.wfile.write(
-                            f"--{server.BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: "
-                            f"{len(data)}\r\n\r\n".encode()
-                        )
-                        self.wfile.write(data + b"\r\n")
-                except (BrokenPipeError, ConnectionResetError):
-                    pass  # the client went away
-                finally:
-                    server._watch(-1)
-
-            def log_message(self, *args) -> None:
-                pass  # a camera does not log its clients
-
-        return Handler
-
-    def close(self) -> None:
-        self._closed.set()
-        with self._changed:
-            self._changed.notify_all()
-        self._http.shutdown()
-        self._http.server_close()
-        for thread in self._threads:
-            thread.join(timeout=5)
-
-    def __enter__(self) -> MjpegServer:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
 class CharucoFrames:
     """The calibration board held in front of the camera at `count` poses (`synthetic.board_poses`: four in
     the image's corners, the rest spread over it, tilted up to 40 degrees), each for `hold_s` seconds of the
-    wall clock, round and round; a callable frame source for `MjpegServer`. `board` is the printed one
+    wall clock, round and round; a callable frame source for `stream.MjpegServer`. `board` is the printed one
     (`BoardSpec().board()`: what `robotctl calibrate camera` looks for by default). The views are rendered
     once, blurred; each served frame gets fresh sensor noise, as a held board does."""
 

@@ -41,8 +41,9 @@ from ...sim.as_built import Gap, hidden_truth, truth_document
 from ...sim.simulator import SimConfig
 from ..robots.registry import FILENAME
 from .arena_process import ArenaProcess, raise_priority
-from .camera import CharucoFrames, MjpegServer, VirtualCamera, overhead_pose
+from .camera import CharucoFrames, VirtualCamera, overhead_pose
 from .running import STATE, STOP_S, LabError, announce, holder, running_lab, withdraw
+from .stream import MjpegServer
 from .world import SPACING_M, RobotSpec
 
 STATUS, TRUTH = "status.json", ".truth.json"

@@ -62,10 +62,15 @@ def marker_texture(arena: Arena, marker_id: int, size_m: float, margin_m: float,
 
 
 class Renderer:
-    """Renders planes for one camera; the sub-pixel rays depend on the intrinsics only and are cached."""
+    """Renders planes for one camera; the sub-pixel rays depend on the intrinsics only and are cached.
 
-    def __init__(self, intrinsics: Intrinsics, supersample: int = 3) -> None:
-        self.intrinsics, self.ss = intrinsics, supersample
+    `footprints`: each plane after the first is painted only inside the box it projects into (`footprint`), as
+    `render_over` paints one, rather than over the whole image: 6-8 times quicker for a floor with its markers.
+    The same image, but for a faint rim of a few grey levels around a marker seen from so close that its texels
+    are larger than the box's margin."""
+
+    def __init__(self, intrinsics: Intrinsics, supersample: int = 3, footprints: bool = False) -> None:
+        self.intrinsics, self.ss, self.footprints = intrinsics, supersample, footprints
         w, h = intrinsics.image_size
         offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
         xs = (np.arange(w)[:, None] + offsets).ravel()
@@ -80,8 +85,11 @@ class Renderer:
     def supersampled(self, planes: list[TexturedPlane], pose: CameraPose, background: float = 0.0) -> np.ndarray:
         w, h = self.intrinsics.image_size
         canvas = np.full((h * self.ss, w * self.ss), background, np.float32)
-        for plane in planes:
-            self._paint(canvas, plane, pose, (0, 0, canvas.shape[1], canvas.shape[0]))
+        for i, plane in enumerate(planes):
+            if i and self.footprints:
+                self.paint_footprint(canvas, plane, pose)
+            else:
+                self._paint(canvas, plane, pose, (0, 0, canvas.shape[1], canvas.shape[0]))
         return canvas
 
     def render_over(
@@ -89,7 +97,7 @@ class Renderer:
     ) -> np.ndarray:
         """`base` (= downsample(base_ss), an earlier render) with planes painted on top, redrawing only the
         box they project into."""
-        boxes = np.array([self._footprint(plane, pose) for plane in planes])
+        boxes = np.array([self.footprint(plane, pose) for plane in planes])
         x0, y0 = boxes[:, :2].min(axis=0)
         x1, y1 = boxes[:, 2:].max(axis=0)
         out = base.copy()
@@ -102,22 +110,46 @@ class Renderer:
         out[y0:y1, x0:x1] = self.downsample(region)
         return out
 
-    def _footprint(self, plane: TexturedPlane, pose: CameraPose) -> tuple[int, int, int, int]:
+    def footprint(self, plane: TexturedPlane, pose: CameraPose) -> tuple[int, int, int, int]:
+        """The image box the plane projects into (`area` of its corners): all that painting it can change."""
         h, w = plane.texture.shape
         corners = np.array(
             [plane.origin + plane.axis_u * u + plane.axis_v * v for u, v in ((0, 0), (w, 0), (w, h), (0, h))]
         )
-        px = project(corners, self.intrinsics, pose)
+        return self.area(corners, pose)
+
+    def area(self, points: np.ndarray, pose: CameraPose) -> tuple[int, int, int, int]:
+        """The image box (x0, y0, x1, y1, output pixels) that points (arena frame, rows) project into, padded for
+        the lens's bending of the edges between them, clipped to the image."""
+        px = project(points, self.intrinsics, pose)
         width, height = self.intrinsics.image_size
         x0, y0 = np.floor(px.min(axis=0)).astype(int) - 3
         x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 3
         return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
 
+    def paint_footprint(
+        self, canvas: np.ndarray, plane: TexturedPlane, pose: CameraPose, offset: tuple[int, int] = (0, 0)
+    ) -> None:
+        """The plane painted over its `footprint` only, in place: `canvas` holds the supersampled image's
+        sub-pixels from output pixel `offset` (x, y) on, that footprint included."""
+        x0, y0, x1, y1 = self.footprint(plane, pose)
+        if x1 > x0 and y1 > y0:
+            s, (ox, oy) = self.ss, offset
+            view = canvas[(y0 - oy) * s : (y1 - oy) * s, (x0 - ox) * s : (x1 - ox) * s]  # painted in place
+            self._paint(view, plane, pose, (x0 * s, y0 * s, x1 * s, y1 * s))
+
+    def rays(self, box: tuple[int, int, int, int]) -> np.ndarray:
+        """The viewing rays of the sub-pixels in `box` (x0, y0, x1, y1 of the supersampled image): x, y in the
+        camera frame at z = 1, float32; for what is drawn by casting them (the virtual lab's robot boxes)."""
+        x0, y0, x1, y1 = box
+        return self._rays[y0:y1, x0:x1]
+
     def _paint(
         self, canvas: np.ndarray, plane: TexturedPlane, pose: CameraPose, box: tuple[int, int, int, int]
     ) -> None:
+        """The plane over all of `canvas`: the supersampled image's sub-pixels `box`."""
         x0, y0, x1, y1 = box
-        rays = self._rays[y0:y1, x0:x1].reshape(-1, 2)
+        rays = self.rays(box).reshape(-1, 2)
         centre = pose.centre
         directions = np.column_stack([rays, np.ones(len(rays), np.float32)]) @ pose.rotation  # arena-frame rays
         normal = np.cross(plane.axis_u, plane.axis_v)
