@@ -419,7 +419,7 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
 def reach() -> list[str]:
     """Whether the lab's arena fits 60 s of every shipped gait (the issue's item 6): each one's path nominally and
     on its fastest validation robot, from the start at the origin, against the floor markers' outline around it."""
-    from robotctl.host.lab.session import AHEAD_M, BEHIND_M, LEFT_M, RIGHT_M
+    from robotctl.host.lab.files import AHEAD_M, BEHIND_M, LEFT_M, RIGHT_M
 
     jobs = []
     for path in sorted(GAITS.glob("*/*.json")):

@@ -51,8 +51,8 @@ from robotctl.calibration.servo_wizard import ServoWizard
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
 from robotctl.core.errors import WizardAborted
+from robotctl.host.lab.files import MAPPING
 from robotctl.host.lab.person import LabPerson
-from robotctl.host.lab.session import MAPPING
 from robotctl.host.robots.link import connect
 from robotctl.host.robots.registry import load_registry
 from robotctl.host.trials.trial_report import write_trial_report

@@ -141,7 +141,7 @@ class TrueServos:
 
 
 def vary(world, truth: RobotTruth) -> None:
-    """The truth's friction and link masses (inertia scaled with the mass) on a `simulator.World`'s robot."""
+    """The truth's friction and link masses (inertia scaled with the mass) on a `world.World`'s robot."""
     c, robot, spec = world.client, world.robot, world.geometry.modules.friction
     for k, link in enumerate(range(-1, c.getNumJoints(robot))):
         c.changeDynamics(robot, link, lateralFriction=math.sqrt(spec) * truth.friction_scale)

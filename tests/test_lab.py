@@ -340,7 +340,7 @@ def lab_files_are_what_a_trial_needs(folder: Path, url: str) -> None:
 
 
 def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_path, monkeypatch):
-    from robotctl.host.lab.session import STATUS_S
+    from robotctl.host.lab.status import STATUS_S
     from robotctl.host.robots.link import connect
     from robotctl.host.robots.registry import load_registry
 
@@ -559,8 +559,8 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
     directions the true ones. The gap has the servos' neutral errors and flips but no servo model: a
     deadband or backlash would hide a straight limb's last microseconds from anyone (docs/lab.md)."""
     from robotctl.calibration.servo_wizard import ServoWizard
+    from robotctl.host.lab.files import MAPPING
     from robotctl.host.lab.person import LabPerson
-    from robotctl.host.lab.session import MAPPING
     from robotctl.host.robots.link import connect
     from robotctl.host.robots.registry import load_registry
 
@@ -601,8 +601,8 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
     bears weight (its spine hinges could not hold the rest out straight). Every hinge is calibrated, every flip
     found, each offset within what a deadband and play leave to an eye (docs/lab.md)."""
     from robotctl.calibration.servo_wizard import ServoWizard
+    from robotctl.host.lab.files import MAPPING
     from robotctl.host.lab.person import LabPerson
-    from robotctl.host.lab.session import MAPPING
     from robotctl.host.robots.link import connect
     from robotctl.host.robots.registry import load_registry
 

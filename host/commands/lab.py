@@ -90,8 +90,8 @@ def start(bodies: tuple[str, ...], folder: Path, gap: str, seed: int, camera_por
         click.echo(f"lab ready in {session.folder} (gap {gap}, seed {seed}{', robots on stands' if stand else ''}):")
         for name in session.names:
             click.echo(
-                f"  {name:<12} robotd pid {session.processes[name].pid}, link "
-                f"socket://127.0.0.1:{session.ports[name]}, servo socket 127.0.0.1:{session.servo_ports[name]}, "
+                f"  {name:<12} robotd pid {session.robotd.processes[name].pid}, link "
+                f"socket://127.0.0.1:{session.robotd.ports[name]}, servo socket 127.0.0.1:{session.servo_ports[name]}, "
                 f"config {session.folder / name / 'robotd.toml'}"
             )
         click.echo(

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ...core.contract import TrialLog
 from ...core.errors import TrialError
-from .session import STATUS
+from .status import STATUS
 from .world import LATE_S
 
 LATE_FRACTION = (
@@ -24,7 +24,7 @@ LATE_FRACTION = (
 
 
 class LabTiming:
-    """The lab's physics counters (its status.json, written every `session.STATUS_S`) when made, at the trial's
+    """The lab's physics counters (its status.json, written every `status.STATUS_S`) when made, at the trial's
     start, and again at `check()`, at its end."""
 
     def __init__(self, lab: dict) -> None:

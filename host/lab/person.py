@@ -20,7 +20,7 @@ import time
 from collections import deque
 from pathlib import Path
 
-from .session import STATUS, STATUS_S
+from .status import STATUS, STATUS_S
 
 FINE_US, COARSE_US = 1.0, 10.0
 SETTLE_S = 0.3  # after the last key, for the servo to get there

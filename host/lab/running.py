@@ -42,11 +42,17 @@ def alive(pid: int, needle: str | None = None) -> bool:
     return status != "Z" and (needle is None or needle in cmdline)
 
 
+def write_json(path: Path, data: dict) -> None:
+    """A lab's JSON file (its entry in the list, lab.json, status.json, .truth.json): indented, written atomically,
+    so that a reader never sees half of one."""
+    write_atomic(path, (json.dumps(data, indent=2) + "\n").encode())
+
+
 def announce(state: dict) -> None:
     """Put (or update) this lab in the machine's list: `state` has its pid, folder, ports and robotd pids."""
     folder = labs_dir()
     folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-    write_atomic(folder / f"{state['pid']}.json", (json.dumps(state, indent=2) + "\n").encode())
+    write_json(folder / f"{state['pid']}.json", state)
 
 
 def withdraw(pid: int) -> None:
