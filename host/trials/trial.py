@@ -160,7 +160,7 @@ class Lifecycle:
 
     def step(self, stamp: float, now: float) -> float:
         """The phase after the frame stamped `stamp` (host time `now`): the rest over, the robot is started;
-        the duration over, it is asked, once a heartbeat period, whether it still runs. The host time after."""
+        the duration over, it is asked, at most once a heartbeat period, whether it still runs. The host time after."""
         if self.first is None:
             self.first = stamp
         if self.phase is Phase.REST and stamp - self.first >= self.plan.rest_s:
@@ -181,7 +181,7 @@ class Lifecycle:
         return self.started_at
 
     def seconds(self, stamp: float, now: float) -> float:
-        """For the progress: seconds into the rest, into the trial (up to its duration), or since it ended."""
+        """For the progress: seconds into the rest, into the trial (up to its duration), or since its duration ended."""
         if self.phase is Phase.REST:
             assert self.first is not None  # `step` has seen a frame
             return stamp - self.first
