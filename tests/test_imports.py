@@ -94,12 +94,15 @@ def test_the_checker_catches_what_the_rule_forbids(tmp_path):
     ]
 
 
-def test_the_checker_sees_relative_and_late_imports():
-    path = ROOT / "firmware" / "servos" / "gpio.py"
-    found = dict(imports(path))
-    assert "robotctl.firmware.servos.base" in found and "robotctl.core.errors" in found
-    late = [target for target, _ in imports(ROOT / "host" / "commands" / "sim.py")]
-    assert "robotctl.sim.simulator" in late  # imported inside the command function
+def test_the_checker_sees_relative_and_late_imports(tmp_path):
+    (tmp_path / "firmware" / "servos").mkdir(parents=True)
+    path = tmp_path / "firmware" / "servos" / "gpio.py"
+    path.write_text(
+        "from .base import ServoBank\nfrom ...core import errors\n\n\ndef f():\n    import robotctl.sim.simulator\n"
+    )
+    found = [target for target, _ in imports(path, tmp_path)]
+    assert {"robotctl.firmware.servos.base", "robotctl.core.errors", "robotctl.sim.simulator"} <= set(found)
+    assert violations("firmware", tmp_path) == ["firmware/servos/gpio.py:6 imports robotctl.sim.simulator"]
 
 
 BLOCKED = ("pybullet", "scipy", "cv2", "click", "matplotlib", "PIL")
