@@ -5,7 +5,9 @@ commands on the fake PCA9685 without a daemon. The plain helpers the test module
 
 The slow tier is measured, not hand-applied: every test that took more than SLOW_S on this machine, idle, as
 tests/durations.json records (`pytest --store-durations` rewrites the entries of the tests it ran), is marked
-`slow` and left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all."""
+`slow` and left out of the fast tier, `pytest -m "not slow"`; plain `pytest` runs them all. SLOW_S is 1 s, not 5:
+the 1211 tests under 5 s took 310 s together, the 1108 under 1 s 90 s; with collection and the walk video's
+rendering beside them the fast tier then took 2:16 (its bound is 3; under 1.5 s it took 3:06)."""
 
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import pytest
 from support import EXAMPLE, FakeClock, free_port, robotd_config, start_robotd
 
 DURATIONS = Path(__file__).with_name("durations.json")
-SLOW_S = 5.0
+SLOW_S = 1.0
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

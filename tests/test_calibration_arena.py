@@ -85,7 +85,6 @@ def test_an_unreadable_image_is_refused(tmp_path):
     assert code != 0 and "not.png: not an image OpenCV can read" in out
 
 
-@pytest.mark.slow  # renders a second walk video, from a moved camera, and tracks both
 def test_the_tracker_uses_the_saved_pose_and_notices_a_moved_camera(tmp_path, walk_video):
     arena_file = write_arena(tmp_path)
     assert calibrate("--arena", arena_file, "--image", floor_image(tmp_path / "arena.png"))[0] == 0

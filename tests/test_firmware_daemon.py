@@ -63,7 +63,6 @@ def test_tcp_needs_the_token(robotd):
     assert "authentication refused" in robotd.log.read_text()
 
 
-@pytest.mark.slow  # a real-time trial through the daemon, then another stopped by SIGTERM
 def test_a_full_cycle_over_tcp_and_a_clean_sigterm(robotd):
     host = link(robotd.tcp_url)
     host.authenticate(TOKEN.encode())
@@ -147,7 +146,6 @@ def test_an_open_tcp_interface_needs_a_token_file(tmp_path):
     assert result.returncode == 2 and "not loopback" in result.stderr and "token_file" in result.stderr
 
 
-@pytest.mark.slow  # 51 robotd processes started and killed (~30 s)
 def test_kill_9_during_uploads_leaves_the_old_or_the_new_controller(tmp_path, quick_socket_close):
     """50 times: start robotd, upload a new version in small chunks, kill -9 it at a random moment. The
     stored controller is always a whole, valid file: the previous version or the new one."""

@@ -9,8 +9,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from robotctl.core.files import remove_stale_temporaries, write_atomic
 
 WRITER = """
@@ -58,7 +56,6 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypat
     assert [p.name for p in tmp_path.iterdir()] == ["calibration.json"]
 
 
-@pytest.mark.slow  # 50 writer processes started and killed
 def test_kill_9_at_random_moments_never_leaves_a_broken_file(tmp_path):
     path = tmp_path / "controller.json"
     write_atomic(path, json.dumps({"version": 0, "body": "", "sha256": hashlib.sha256(b"").hexdigest()}).encode())

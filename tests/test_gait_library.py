@@ -34,7 +34,6 @@ def test_a_shipped_gait_is_for_its_body_and_direction(path: Path):
     assert set(provenance["validation_fitness"]) == {"default", "worse-servos", "worse-floor"}
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("path", GAITS, ids=lambda p: f"{p.parent.name}{p.stem}")
 def test_a_shipped_gait_walks_as_recorded(path: Path):
     """60 s nominally: the fitness the library chose it by (the simulator deterministic, its settings unchanged)."""

@@ -50,7 +50,6 @@ def leftovers(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) if folder.exists() else []
 
 
-@pytest.mark.slow  # a real-time trial against robotd, the video played as a live camera
 def test_trial_end_to_end(robotd, tmp_path, camera_video):
     video, truth = camera_video
     registry = uploaded(robotd, tmp_path)
@@ -154,7 +153,6 @@ def test_a_direction_without_a_controller_is_refused_before_anything_runs(robotd
     assert not out.exists() or [p.name for p in out.iterdir()] == ["trials.sqlite"]
 
 
-@pytest.mark.slow  # a real-time trial against robotd, the video played as a live camera
 def test_a_camera_that_stops_mid_trial_stops_the_robot_and_leaves_no_trial(robotd, tmp_path, camera_video):
     short = video_prefix(camera_video[0], tmp_path / "short.mp4", 4.0)  # 4 s of the scene, for a 20-s trial
     registry = uploaded(robotd, tmp_path)
@@ -246,7 +244,6 @@ def test_repetitions_count_per_robot_controller_and_direction(tmp_path):
     assert db.next_repetition("a", "abc", 20.0) == 1 and db.next_repetition("b", "abc", 0.0) == 1
 
 
-@pytest.mark.slow  # two real-time trials against robotd
 def test_repeated_trials_count_their_repetitions(robotd, tmp_path, camera_video):
     video, _ = camera_video
     registry = uploaded(robotd, tmp_path)

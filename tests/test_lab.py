@@ -403,7 +403,6 @@ def test_robotctl_lab_runs_a_real_robotd_that_walks_the_simulated_spider9(tmp_pa
         kill_lab(lab, folder)
 
 
-@pytest.mark.slow
 def test_lab_json_appears_once_the_lab_is_ready_and_a_second_lab_from_inside_it_names_it_and_leaves_nothing(
     tmp_path, monkeypatch
 ):
@@ -471,7 +470,6 @@ def test_a_lab_that_cannot_start_leaves_its_folder_as_it_was(tmp_path):
 TRIAL_S = 8.0
 
 
-@pytest.mark.slow
 def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_path, monkeypatch, capsys):
     """Upload, `robotctl trial` through the lab's camera, score: the whole real pipeline on a simulated spider9,
     against the simulator's own evaluation of the same controller (both take the start pose after the ramp in
@@ -552,7 +550,6 @@ def test_a_virtual_trial_is_tracked_and_scored_as_the_simulator_scores_it(tmp_pa
 # --- calibration in the lab --------------------------------------------------------------------------------
 
 
-@pytest.mark.slow  # the lab, and a person straightening 8 hinges one look at a time
 def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path, capsys):
     """The wizard, against hinges that move, played by a person who looks at the lab's hinge angles: the
     stored offsets are the hidden neutral errors within one PCA9685 count (20000 / 4096 us at 50 Hz) and the
@@ -593,7 +590,6 @@ def test_the_servo_wizard_recovers_the_hidden_neutral_errors_and_flips(tmp_path,
         kill_lab(lab, folder)
 
 
-@pytest.mark.slow  # the lab, and a person straightening 11 hinges of worse servos
 def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsys):
     """gecko12 on the worse-servos gap (examples/gaps/worse-servos.toml: 6-us deadband, 1.6 deg of backlash,
     60-us neutral errors): the person's first nudges can be taken up by the play, so they nudge on until the
@@ -641,7 +637,6 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
                     os.kill(robot["robotd_pid"], 9)
 
 
-@pytest.mark.slow  # the lab, and 15 s of the board held before the camera
 def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, capsys):
     """`robotctl calibrate camera` on the board's stream recovers the virtual lens (focal length within 1 %,
     k1 within 0.01), and `robotctl calibrate arena` on the camera's stream, with that calibration, the

@@ -129,7 +129,6 @@ def uninterrupted(tmp_path_factory) -> tuple[list[tuple], list[float]]:
     return [r[:3] + r[4:6] for r in rows(db)], load_controller(out).weights.tolist()
 
 
-@pytest.mark.slow  # two learn processes a case (and an uninterrupted one), one Ctrl-C'd mid-run
 @pytest.mark.parametrize(
     "where",
     [["--workers", "1"], ["--workers", "2"], ["--workers", "2", "--cluster", "local"]],
@@ -156,7 +155,6 @@ def test_ctrl_c_stops_at_once_and_the_printed_command_resumes(tmp_path, where, u
     assert load_controller(out).weights.tolist() == weights
 
 
-@pytest.mark.slow  # three experiment processes, one Ctrl-C'd mid-run
 def test_ctrl_c_in_an_experiment_stops_every_run_and_the_printed_command_resumes(tmp_path):
     grid = tmp_path / "grid.toml"
     grid.write_text(

@@ -83,7 +83,6 @@ def test_learn_command_writes_the_best_controller_and_every_evaluation(tmp_path)
     assert wall > 0 and json.loads(config)["learner"] == "random"
 
 
-@pytest.mark.slow  # the same run on one worker, two processes and a Dask LocalCluster
 def test_the_result_does_not_depend_on_workers_or_cluster(tmp_path):
     spec = RunSpec("gecko7", 20.0, "bo", seed=5, evaluations=7, settings=BO_SMALL, **SHORT)
     one = run_learn(spec, tmp_path / "one.sqlite", workers=1)
@@ -107,7 +106,6 @@ def test_rerunning_a_finished_run_evaluates_nothing(tmp_path):
     assert stored(db) == before and list(again.weights) == list(first.weights)
 
 
-@pytest.mark.slow  # three learning runs to their end
 def test_a_larger_budget_extends_the_same_run(tmp_path):
     db = tmp_path / "r.sqlite"
     run_learn(RunSpec("spider9", 0.0, "random", seed=2, evaluations=10, settings={"batch": 5}, **SHORT), db)
@@ -154,7 +152,6 @@ def _count(db: Path) -> int:
         return 0
 
 
-@pytest.mark.slow  # three learn processes with worker pools, one killed mid-run
 @pytest.mark.parametrize("learner", LEARN)
 def test_kill_9_then_the_same_command_resumes_without_losing_or_repeating(tmp_path, learner):
     evaluations, per = 14, LEARN[learner][1]
@@ -188,7 +185,6 @@ def test_kill_9_then_the_same_command_resumes_without_losing_or_repeating(tmp_pa
     assert len(written) == per
 
 
-@pytest.mark.slow  # two process-pool runs, a worker killed in one
 def test_a_dead_worker_costs_only_its_unfinished_evaluations(tmp_path):
     spec = RunSpec("spider9", 0.0, "random", seed=7, evaluations=16, settings={"batch": 8}, duration=4.0)
     db = tmp_path / "r.sqlite"
@@ -219,7 +215,6 @@ def test_a_dead_worker_costs_only_its_unfinished_evaluations(tmp_path):
     assert stored(db) == stored(clean)
 
 
-@pytest.mark.slow  # a Dask LocalCluster and a grid of learning runs
 def test_a_small_grid_on_a_dask_local_cluster(tmp_path):
     grid = Grid(
         bodies=["spider9", "gecko7"],

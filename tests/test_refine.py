@@ -135,7 +135,6 @@ def test_refine_starts_from_the_best_run_of_a_results_database_for_the_body_and_
         start_controller(db, load_body("spider9"), 40.0)
 
 
-@pytest.mark.slow  # the virtual lab, and three 10-s trials (and one killed)
 def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_best(tmp_path):
     from robotctl.core.contract import GetStatus, List
     from robotctl.host.robots.link import connect
