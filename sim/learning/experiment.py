@@ -74,24 +74,7 @@ class Grid:
 
     def runs(self) -> list[RunSpec]:
         """The runs to drive; with `together` each stores one run per direction (`RunSpec.views`)."""
-        if self.together:
-            return [
-                RunSpec(
-                    body,
-                    float(self.directions[0]),
-                    learner,
-                    self.first_seed + r,
-                    self.evaluations,
-                    self.duration,
-                    self.modules,
-                    self.settings.get(learner, {}),
-                    tuple(float(d) for d in self.directions),
-                    self.robust,
-                )
-                for body in self.bodies
-                for learner in self.learners
-                for r in range(self.repetitions)
-            ]
+        together = tuple(float(d) for d in self.directions) if self.together else ()
         return [
             RunSpec(
                 body,
@@ -102,10 +85,11 @@ class Grid:
                 self.duration,
                 self.modules,
                 self.settings.get(learner, {}),
-                robust=self.robust,
+                together,
+                self.robust,
             )
             for body in self.bodies
-            for direction in self.directions
+            for direction in (self.directions[:1] if self.together else self.directions)
             for learner in self.learners
             for r in range(self.repetitions)
         ]
