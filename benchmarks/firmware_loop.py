@@ -33,7 +33,7 @@ from robotctl.core.modules import load_module_set
 from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
 from robotctl.core.topology import topology
 from robotctl.firmware import realtime
-from robotctl.firmware.loop import ControlLoop, WallClock
+from robotctl.firmware.loop import ControlLoop, TrialLog, WallClock
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
 
@@ -96,6 +96,8 @@ def lateness(
 
 
 def one_trial(duration: float, use_realtime: bool, settings: realtime.RealtimeConfig) -> dict:
+    """One trial of `duration` s on 16 hinges, timed tick by tick: its figures (ms), the loop's overruns and the
+    trial thread's real time."""
     topo = topology(load_body("spider17"))  # 16 hinges
     n = len(topo.oscillators)
     chip = FakePCA9685()
@@ -111,7 +113,31 @@ def one_trial(duration: float, use_realtime: bool, settings: realtime.RealtimeCo
     cpg = Cpg.from_weights(
         n, topo.couplings, np.random.default_rng(1).uniform(-1.5, 1.5, topo.n_weights), spec.hinge.range_rad
     )
-    # when each tick's work began, and its CPU time: from the CPG step (after the wait) to the end of the I2C write
+    work, cpu, sent = timed(cpg, servos, chip)
+    log, thread = on_trial_thread(loop, cpg, duration, use_realtime, settings)
+    late, overrun_ticks = lateness(log.times[: log.ticks], np.array(work), clock.waits, int(round(duration * RATE_HZ)))
+    late_ms, cpu_ms = late * 1000.0, np.array(cpu) * 1000.0
+    return {
+        "hinges": n,
+        "ticks": log.ticks,
+        "overruns": log.overruns,
+        "overrun_ticks": overrun_ticks,
+        "late_ms_p50": float(np.percentile(late_ms, 50)),
+        "late_ms_p99": float(np.percentile(late_ms, 99)),
+        "late_ms_max": float(late_ms.max()),
+        "worst_tick": int(np.argmax(late_ms)) + 1,
+        "late_ms_over_2": int((late_ms > 2.0).sum()),
+        "cpu_ms_median": float(np.median(cpu_ms)),
+        "cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
+        "i2c_bytes_per_tick": float(np.median(sent)),
+        "trial_thread": thread,
+    }
+
+
+def timed(cpg: Cpg, servos: Pca9685Servos, chip: FakePCA9685) -> tuple[list[float], list[float], list[int]]:
+    """Wraps `cpg.step` and `servos.write` to record each tick's work as it runs: when it began
+    (time.monotonic()), its CPU time from the CPG step (after the wait) to the end of the I2C write, and the
+    bytes the write sent. The three lists, filled as the loop runs."""
     work, cpu, started, sent = [], [], [0.0], []
     original_step, original_write = cpg.step, servos.write
 
@@ -129,9 +155,17 @@ def one_trial(duration: float, use_realtime: bool, settings: realtime.RealtimeCo
             started[0] = 0.0
 
     cpg.step, servos.write = timed_step, timed_write
+    return work, cpu, sent
+
+
+def on_trial_thread(
+    loop: ControlLoop, cpg: Cpg, duration: float, use_realtime: bool, settings: realtime.RealtimeConfig
+) -> tuple[TrialLog, dict | None]:
+    """`loop` run on a thread of its own, as robotd's trial thread does (with real time: applied to that thread
+    and no gc during the trial); its log, and what real time the thread got (None without it)."""
     result: dict = {}
 
-    def trial() -> None:  # as robotd's trial thread does
+    def trial() -> None:
         if use_realtime:
             result["thread"] = realtime.apply_to_current_thread(settings)
             with realtime.trial_gc(settings.pause_gc):
@@ -142,24 +176,7 @@ def one_trial(duration: float, use_realtime: bool, settings: realtime.RealtimeCo
     thread = threading.Thread(target=trial, name="trial")
     thread.start()
     thread.join()
-    log = result["log"]
-    late, overrun_ticks = lateness(log.times[: log.ticks], np.array(work), clock.waits, int(round(duration * RATE_HZ)))
-    late_ms, cpu_ms = late * 1000.0, np.array(cpu) * 1000.0
-    return {
-        "hinges": n,
-        "ticks": log.ticks,
-        "overruns": log.overruns,
-        "overrun_ticks": overrun_ticks,
-        "late_ms_p50": float(np.percentile(late_ms, 50)),
-        "late_ms_p99": float(np.percentile(late_ms, 99)),
-        "late_ms_max": float(late_ms.max()),
-        "worst_tick": int(np.argmax(late_ms)) + 1,
-        "late_ms_over_2": int((late_ms > 2.0).sum()),
-        "cpu_ms_median": float(np.median(cpu_ms)),
-        "cpu_ms_p99": float(np.percentile(cpu_ms, 99)),
-        "i2c_bytes_per_tick": float(np.median(sent)),
-        "trial_thread": result.get("thread"),
-    }
+    return result["log"], result.get("thread")
 
 
 def loaded(cpus: list[int | None], run):
@@ -183,33 +200,28 @@ def loaded(cpus: list[int | None], run):
             process.join()
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=60.0, help="seconds per trial")
-    parser.add_argument(
-        "--repeat", type=int, default=1, help="times each condition runs (alternating); figures are medians"
-    )
-    parser.add_argument("--realtime", choices=("on", "off", "both"), default="on")
-    parser.add_argument("--cpu", type=int, default=None, help="the loop's cpu (default: the last of this process's)")
-    parser.add_argument("--priority", type=int, default=50)
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args()
-    cpus = sorted(os.sched_getaffinity(0))
-    loop_cpu = cpus[-1] if args.cpu is None else args.cpu
-    others = [c for c in cpus if c != loop_cpu]
-    load_cpus: list[int | None] = others or [None]  # one busy loop on each other core (one anywhere on a single core)
-    settings = realtime.RealtimeConfig(priority=args.priority, cpu=loop_cpu)
-    modes = {"on": [True], "off": [False], "both": [False, True]}[args.realtime]
+def trials(
+    modes: list[bool], repeat: int, duration: float, settings: realtime.RealtimeConfig, load_cpus: list[int | None]
+) -> tuple[dict[str, list[dict]], dict | None]:
+    """Each condition's trials, without and with load alternating `repeat` times, every plain mode before real
+    time (it is applied to the whole process, and mlockall cannot be undone for the rest); each condition's
+    results, and what real time was permitted (None without it)."""
     runs: dict[str, list[dict]] = {}
     report = None
-    for use_realtime in modes:  # without real time first: mlockall cannot be undone for the rest
+    for use_realtime in modes:
         if use_realtime:
             report = realtime.apply(settings, log_now=False)
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             for load in (False, True):
                 name = f"{'realtime' if use_realtime else 'plain'}, {'load' if load else 'no load'}"
-                run = functools.partial(one_trial, args.duration, use_realtime, settings)
+                run = functools.partial(one_trial, duration, use_realtime, settings)
                 runs.setdefault(name, []).append(loaded(load_cpus, run) if load else run())
+    return runs, report
+
+
+def conditions(runs: dict[str, list[dict]], modes: list[bool]) -> dict[str, dict]:
+    """Each condition's figures, the median over its repeats (with its tick count and the last trial thread's
+    real time), then each mode's load / no load ratio of each figure (None where no load gave 0)."""
     summary = {}
     for name, results in runs.items():
         summary[name] = {figure: float(np.median([r[figure] for r in results])) for figure in FIGURES}
@@ -219,23 +231,25 @@ def main() -> None:
         prefix = "realtime" if use_realtime else "plain"
         quiet, busy_ = summary[f"{prefix}, no load"], summary[f"{prefix}, load"]
         summary[f"{prefix}, ratio"] = {f: busy_[f] / quiet[f] if quiet[f] else None for f in FIGURES}
-    first = next(iter(runs.values()))[0]
-    print(
-        f"{first['hinges']} hinges at {RATE_HZ:g} Hz, {args.duration:g} s per trial, {args.repeat} repeat(s); the "
-        f"loop on cpu {loop_cpu}, load: {len(load_cpus)} busy loop(s) on cpu(s) "
-        f"{', '.join('any' if c is None else str(c) for c in load_cpus)}; I2C {first['i2c_bytes_per_tick']:.1f} "
-        "bytes per tick"
-    )
-    if report is not None:
-        permitted = [
-            f"SCHED_FIFO {report['sched_fifo']}" if report["sched_fifo"] else "",
-            f"affinity {report['affinity']}" if report["affinity"] else "",
-            "mlockall" if report["mlockall"] else "",
-            "gc frozen",
-        ]
-        print(f"real time permitted: {', '.join(p for p in permitted if p)}")
-        for fallback in report["fallbacks"]:
-            print(f"  fallback: {fallback}")
+    return summary
+
+
+def print_realtime(report: dict) -> None:
+    """What real time this machine permitted, and each fallback where it did not."""
+    permitted = [
+        f"SCHED_FIFO {report['sched_fifo']}" if report["sched_fifo"] else "",
+        f"affinity {report['affinity']}" if report["affinity"] else "",
+        "mlockall" if report["mlockall"] else "",
+        "gc frozen",
+    ]
+    print(f"real time permitted: {', '.join(p for p in permitted if p)}")
+    for fallback in report["fallbacks"]:
+        print(f"  fallback: {fallback}")
+
+
+def print_table(summary: dict[str, dict]) -> None:
+    """A line per condition: lateness (ms), ticks over 2 ms, CPU time per tick (ms) and overruns; a ratio's line
+    gives each figure's load / no load."""
     print(
         f"{'':22} {'late p50':>9} {'p99':>8} {'max':>8} {'> 2 ms':>7}  {'cpu med':>8} {'p99':>7}  {'overruns':>8} "
         "(ticks)"
@@ -253,6 +267,37 @@ def main() -> None:
                 f"ms {row['late_ms_over_2']:>7g}  {row['cpu_ms_median']:>5.3f} ms {row['cpu_ms_p99']:>7.3f}  "
                 f"{row['overruns']:>8g} ({row['overrun_ticks']:g})"
             )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds per trial")
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="times each condition runs (alternating); figures are medians"
+    )
+    parser.add_argument("--realtime", choices=("on", "off", "both"), default="on")
+    parser.add_argument("--cpu", type=int, default=None, help="the loop's cpu (default: the last of this process's)")
+    parser.add_argument("--priority", type=int, default=50)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu = cpus[-1] if args.cpu is None else args.cpu
+    others = [c for c in cpus if c != loop_cpu]
+    load_cpus: list[int | None] = others or [None]  # one busy loop on each other core (one anywhere on a single core)
+    settings = realtime.RealtimeConfig(priority=args.priority, cpu=loop_cpu)
+    modes = {"on": [True], "off": [False], "both": [False, True]}[args.realtime]
+    runs, report = trials(modes, args.repeat, args.duration, settings, load_cpus)
+    summary = conditions(runs, modes)
+    first = next(iter(runs.values()))[0]
+    print(
+        f"{first['hinges']} hinges at {RATE_HZ:g} Hz, {args.duration:g} s per trial, {args.repeat} repeat(s); the "
+        f"loop on cpu {loop_cpu}, load: {len(load_cpus)} busy loop(s) on cpu(s) "
+        f"{', '.join('any' if c is None else str(c) for c in load_cpus)}; I2C {first['i2c_bytes_per_tick']:.1f} "
+        "bytes per tick"
+    )
+    if report is not None:
+        print_realtime(report)
+    print_table(summary)
     if args.json:
         print(
             json.dumps(

@@ -29,10 +29,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ROOT / "docs" / "data" / "reality-gap-controllers"
 NOISE_SEEDS = 8
+ROBOTCTL = [sys.executable, "-m", "robotctl.host"]  # robotctl on this interpreter: the code the benchmark runs
+MEDIANS = ("ratio", "ratio_to_noisy_median", "heartbeat_gap_s", "late_steps", "dropped_s", "robotd_overruns")
 
 
 def robotctl(folder: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-    result = subprocess.run([sys.executable, "-m", "robotctl.host", *args], cwd=folder, capture_output=True, text=True)
+    result = subprocess.run([*ROBOTCTL, *args], cwd=folder, capture_output=True, text=True)
     if check and result.returncode != 0:
         raise SystemExit(f"robotctl {' '.join(args)} failed: {result.stderr or result.stdout}")
     return result
@@ -90,9 +92,7 @@ def load(folder: Path, workers: int) -> subprocess.Popen:
     """Learning on every core (and more): a run of simulated evaluations that outlasts the trials."""
     return subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "robotctl.host",
+            *ROBOTCTL,
             "learn",
             "spider9",
             "--direction",
@@ -134,6 +134,109 @@ def median(rows: list[dict], key: str) -> float | None:
     return round(statistics.median(values), 4) if values else None
 
 
+def start_lab(folder: Path, body: str) -> subprocess.Popen:
+    """`robotctl lab BODY` in `folder` with no gap (the lab against the simulator alone) and its camera on any free
+    port (not one a running lab holds), its output kept to say why if it does not start."""
+    return subprocess.Popen(
+        [*ROBOTCTL, "lab", body, "--dir", str(folder), "--gap", "none", "--camera-port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def loaded_trial(tmp: Path, workers: int, folder: Path, body: str, direction: float, duration: float) -> dict:
+    """`one_trial` beside the load, started 10 s before so that its workers are up and busy and stopped after
+    whatever happens; the row has the load average the trial ran at."""
+    burner = load(tmp, workers)
+    try:
+        time.sleep(10.0)  # the workers are up and busy
+        row = one_trial(folder, body, direction, duration)
+        row["load_1min"] = round(os.getloadavg()[0], 1)
+    finally:
+        burner.terminate()
+        burner.wait()
+    return row
+
+
+def lab_trials(
+    body: str, controller: Path, direction: float, trials: int, duration: float, workers: int
+) -> tuple[dict, dict[str, list[dict]]]:
+    """A lab in a folder of its own with `controller` uploaded, `trials` trials of each condition alternating,
+    each row reported on stderr as it comes; the lab is stopped whatever happens, so that none outlives the
+    benchmark. The arena's priority, and each condition's rows."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "lab"
+        lab = start_lab(folder, body)
+        try:
+            wait_for(folder / "lab.json", lab)
+            priority = json.loads((folder / "lab.json").read_text())["arena"]["priority"]
+            robotctl(folder, "upload", body, str(controller))
+            rows: dict[str, list[dict]] = {"quiet": [], "loaded": []}
+            for k in range(trials):
+                for condition in ("quiet", "loaded"):
+                    if condition == "loaded":
+                        row = loaded_trial(Path(tmp), workers, folder, body, direction, duration)
+                    else:
+                        row = one_trial(folder, body, direction, duration)
+                    rows[condition].append(row)
+                    print(f"{condition} trial {k + 1}: {row}", file=sys.stderr, flush=True)
+        finally:
+            robotctl(folder, "lab", "stop", check=False)
+            lab.wait(timeout=120)
+    return priority, rows
+
+
+def summary(
+    body: str,
+    controller: Path,
+    duration: float,
+    priority: dict,
+    workers: int,
+    rows: dict[str, list[dict]],
+    spread: list[float],
+) -> dict:
+    """The report: the run's settings, the simulator's spread, every trial (each lab/sim ratio also over the noisy
+    simulations' median, which a gait this sensitive is compared with), and each condition's medians and
+    refusals."""
+    noisy = statistics.median(spread)
+    for condition_rows in rows.values():
+        for row in condition_rows:
+            if "ratio" in row:
+                row["ratio_to_noisy_median"] = row["ratio"] / noisy
+    return {
+        "body": body,
+        "controller": str(controller),
+        "duration_s": duration,
+        "arena_priority": priority,
+        "simulator_spread": {"min": round(min(spread), 4), "median": round(noisy, 4), "max": round(max(spread), 4)},
+        "load_workers": workers,
+        "trials": rows,
+        "median": {c: {k: median(r, k) for k in MEDIANS} for c, r in rows.items()},
+        "refused": {c: sum("refused" in r for r in rows[c]) for c in rows},
+    }
+
+
+def print_summary(report: dict) -> None:
+    """The report in a few lines: the run, the simulator's spread and each condition's medians."""
+    s, priority = report["simulator_spread"], report["arena_priority"]
+    print(
+        f"{report['body']}, {report['duration_s']:g}-s trials, --gap none; arena priority {priority}; load: learning "
+        f"with {report['load_workers']} workers"
+    )
+    print(
+        f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free "
+        f"fitness, median {s['median']}"
+    )
+    for condition, m in report["median"].items():
+        print(
+            f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), "
+            f"heartbeat gap {m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped "
+            f"{m['dropped_s']} s, robotd overruns {m['robotd_overruns']} (medians); refused "
+            f"{report['refused'][condition]} of {len(report['trials'][condition])}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--body", default="gecko7")
@@ -147,98 +250,13 @@ def main() -> None:
     controller = args.controller or CONTROLLERS / f"{args.body}_+0_bo_s0.json"
     direction = json.loads(controller.read_text())["direction_deg"]
     workers = 2 * (os.cpu_count() or 1)
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp) / "lab"
-        lab = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "robotctl.host",
-                "lab",
-                args.body,
-                "--dir",
-                str(folder),
-                "--gap",
-                "none",
-                "--camera-port",
-                "0",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        try:
-            wait_for(folder / "lab.json", lab)
-            priority = json.loads((folder / "lab.json").read_text())["arena"]["priority"]
-            robotctl(folder, "upload", args.body, str(controller))
-            rows: dict[str, list[dict]] = {"quiet": [], "loaded": []}
-            for k in range(args.trials):
-                for condition in ("quiet", "loaded"):
-                    burner = load(Path(tmp), workers) if condition == "loaded" else None
-                    try:
-                        if burner is not None:
-                            time.sleep(10.0)  # the workers are up and busy
-                        row = one_trial(folder, args.body, direction, args.duration)
-                        if burner is not None:
-                            row["load_1min"] = round(os.getloadavg()[0], 1)
-                    finally:
-                        if burner is not None:
-                            burner.terminate()
-                            burner.wait()
-                    rows[condition].append(row)
-                    print(f"{condition} trial {k + 1}: {row}", file=sys.stderr, flush=True)
-        finally:
-            robotctl(folder, "lab", "stop", check=False)
-            lab.wait(timeout=120)
-    spread = simulator_spread(args.body, controller, args.duration)
-    noisy = statistics.median(spread)
-    for condition_rows in rows.values():
-        for row in condition_rows:
-            if "ratio" in row:
-                row["ratio_to_noisy_median"] = row["ratio"] / noisy
-    report = {
-        "body": args.body,
-        "controller": str(controller),
-        "duration_s": args.duration,
-        "arena_priority": priority,
-        "simulator_spread": {"min": round(min(spread), 4), "median": round(noisy, 4), "max": round(max(spread), 4)},
-        "load_workers": workers,
-        "trials": rows,
-        "median": {
-            c: {
-                k: median(r, k)
-                for k in (
-                    "ratio",
-                    "ratio_to_noisy_median",
-                    "heartbeat_gap_s",
-                    "late_steps",
-                    "dropped_s",
-                    "robotd_overruns",
-                )
-            }
-            for c, r in rows.items()
-        },
-        "refused": {c: sum("refused" in r for r in rows[c]) for c in rows},
-    }
+    priority, rows = lab_trials(args.body, controller, direction, args.trials, args.duration, workers)
+    spread = simulator_spread(args.body, controller, args.duration)  # after the lab, so as not to load it
+    report = summary(args.body, controller, args.duration, priority, workers, rows, spread)
     if args.json:
         print(json.dumps(report, indent=2))
-        return
-    s = report["simulator_spread"]
-    print(
-        f"{args.body}, {args.duration:g}-s trials, --gap none; arena priority {priority}; load: learning with "
-        f"{workers} workers"
-    )
-    print(
-        f"  simulator, 0.1 deg of target noise, {NOISE_SEEDS} seeds: {s['min']}-{s['max']} of the noise-free "
-        f"fitness, median {s['median']}"
-    )
-    for condition, m in report["median"].items():
-        print(
-            f"  {condition:6s}: lab/sim fitness {m['ratio']} ({m['ratio_to_noisy_median']} of the noisy median), "
-            f"heartbeat gap {m['heartbeat_gap_s']} s, physics late steps {m['late_steps']}, dropped "
-            f"{m['dropped_s']} s, robotd overruns {m['robotd_overruns']} (medians); refused "
-            f"{report['refused'][condition]} of {len(rows[condition])}"
-        )
+    else:
+        print_summary(report)
 
 
 if __name__ == "__main__":

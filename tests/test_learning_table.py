@@ -9,15 +9,27 @@ import pytest
 from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.transfer import merge_runs
 
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "learning_table.py"
+SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
+
+
+def load(name: str):
+    """scripts/NAME.py as it runs: its folder first on the path, where it finds the module beside it."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.syspath_prepend(str(SCRIPTS))
+        spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(scope="module")
 def table():
-    spec = importlib.util.spec_from_file_location("learning_table", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load("learning_table")
+
+
+@pytest.fixture(scope="module")
+def rendering():
+    return load("learning_table_rendering")
 
 
 def add_run(
@@ -113,7 +125,7 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "![gecko7](learning-table/gecko7.png)" in text
 
 
-def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(table):
+def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(rendering):
     def runs(top: float, n: int = 300) -> list[dict]:
         return [{"fitness": np.asarray(ramp(top, n)), "speed": np.full(n, 2.0), "deviation": np.full(n, 5.0)}]
 
@@ -121,18 +133,18 @@ def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(ta
         ("spider9", d, {"bo": runs(3.0), "hyperneat": runs(3.0), "turbo": runs(3.0 + d / 100), "turbo x5": []})
         for d in range(1, 7)
     ]
-    lines = table._goals(ahead, 45)
+    lines = rendering._goals(ahead, 45)
     assert (
         "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon p = 0.031)"
         in lines
     )
     level = [(b, d, {**row, "turbo": runs(3.0)}) for b, d, row in ahead]
-    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in table._goals(
+    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in rendering._goals(
         level, 45
     )
     crooked = {"fitness": np.asarray(ramp(3.0, 300)), "speed": np.full(300, 2.5), "deviation": np.full(300, 12.0)}
     one_seed_off = [("spider9", 0.0, {**ahead[0][2], "turbo": [*runs(3.0), crooked]})]  # the mean, 8.5 deg, would pass
-    assert table._goals(one_seed_off, 45)[-1] == (
+    assert rendering._goals(one_seed_off, 45)[-1] == (
         "- every case deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, "
         "each seed's): missed in 1: spider9 +0 (2.00 m/min 5.0 deg, 2.50 m/min 12.0 deg)"
     )
