@@ -132,7 +132,7 @@ def _row(body: str, direction: float, row: dict[str, list[dict[str, np.ndarray]]
 
 def _how_to_continue() -> list[str]:
     """How to extend the table, here or on a fresh machine, with the export's size (what a fresh machine
-    fetches); none when nothing is exported yet."""
+    fetches; none when nothing is exported yet), and from which commit (a run resumes only under its own code)."""
     exported = sum(path.stat().st_size for path in EXPORTS.glob("*.jsonl.gz"))
     size = f" (the export: {exported / 1e6:.2f} MB, no trajectories)" if exported else ""
     return [
@@ -143,6 +143,10 @@ def _how_to_continue() -> list[str]:
         "or a together run - that no other holds, and resumes it where it stopped; or one part: `baselines:BODY`,",
         "`turbo:BODY`, `together:BODY`), then `python scripts/learning_table.py export` and `write`; `status` says "
         "what is left.",
+        "The table's runs were made by the simulator's code of commit 6fc8c37, before `sim/as_built.py` and the "
+        "explicit",
+        "link damping; the trajectories are the same to the bit since, but a run records the code that made it and",
+        "refuses to resume under other code, so extend the table from a checkout of 6fc8c37.",
         "",
     ]
 
