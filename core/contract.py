@@ -66,7 +66,7 @@ class Auth(Request[Empty]):
 
 @dataclass(frozen=True)
 class Heartbeat(Request[Empty]):
-    command, Reply = "heartbeat", Empty
+    command, Reply = "heartbeat", Empty  # a trial started with heartbeat=true stops when these stop
 
 
 # --- what the robot is and holds ---------------------------------------------------------------------------
@@ -75,9 +75,9 @@ class Heartbeat(Request[Empty]):
 @dataclass(frozen=True)
 class StoredController:
     direction_deg: float
-    weights_sha256: str
-    sim_fitness: float | None = None
-    sim_duration_s: float | None = None
+    weights_sha256: str  # what a trial's log names: which weights walked
+    sim_fitness: float | None = None  # the file's provenance: what the simulator promised
+    sim_duration_s: float | None = None  # over a trial this long
 
 
 @dataclass(frozen=True)
@@ -112,10 +112,10 @@ class List(Request[Controllers]):
 
 @dataclass(frozen=True)
 class Status:
-    running: bool
-    elapsed_s: float
-    overruns: int
-    stopped_by: str
+    running: bool  # a trial is under way
+    elapsed_s: float  # since its tick 0
+    overruns: int  # ticks that missed their deadline
+    stopped_by: str  # why the last trial ended ("stop", "heartbeat", "error", ...; "" while one runs)
     last_error: str
     calibrated: bool
     calibrated_at: str | None
@@ -171,7 +171,7 @@ class ControllerText:
 
 @dataclass(frozen=True)
 class Get(Request[ControllerText]):
-    command, Reply = "get", ControllerText
+    command, Reply = "get", ControllerText  # refused for a file over MAX_PAYLOAD / 2 bytes: the reply must hold it
     name: str = rule(NAME, CONTROLLER_NAME.fullmatch)
 
 

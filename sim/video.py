@@ -198,52 +198,30 @@ class Recorder:
 
 
 class ChaseRecorder(Recorder):
-    """Behind the robot along its smoothed heading, `elevation_deg` above the floor, at a distance that
+    """Behind the robot along its smoothed heading, ELEVATION_DEG above the floor, at a distance that
     frames the robot's reach: a perspective in which a lifted foot shows (and its shadow)."""
 
-    def __init__(
-        self,
-        path: str | Path,
-        direction_deg: float,
-        fps: float = 12.5,
-        size: tuple[int, int] | None = None,
-        follow_s: float = 0.3,
-        turn_s: float = 2.0,
-        elevation_deg: float = 30.0,
-        fov_deg: float = 45.0,
-    ) -> None:
-        super().__init__(path, direction_deg, fps, size, follow_s, turn_s)
-        self.elevation, self.fov = math.radians(elevation_deg), fov_deg
+    ELEVATION_DEG, FOV_DEG = 30.0, 45.0
 
     def _camera(self, world: World, x: float, y: float, z: float, heading: float) -> tuple[list, list, list, float]:
         reach = max(float(np.linalg.norm(box.position[:2])) + max(box.size) / 2 for box in world.geometry.boxes)
         distance = max(0.6, 3.0 * reach)
-        back = distance * math.cos(self.elevation)
-        eye = [x - back * math.cos(heading), y - back * math.sin(heading), z + distance * math.sin(self.elevation)]
-        return eye, [x, y, z], [0.0, 0.0, 1.0], self.fov
+        elevation = math.radians(self.ELEVATION_DEG)
+        back = distance * math.cos(elevation)
+        eye = [x - back * math.cos(heading), y - back * math.sin(heading), z + distance * math.sin(elevation)]
+        return eye, [x, y, z], [0.0, 0.0, 1.0], self.FOV_DEG
 
 
 class TopDownRecorder(Recorder):
-    """Straight down on the core from 2 m, `view_m` of floor across, north (+y) up: the path's shape."""
+    """Straight down on the core from 2 m, VIEW_M of floor across, north (+y) up: the path's shape."""
 
     SIZE = (320, 320)
     SHADOW = False  # from straight above a shadow shows nothing, and the tiny renderer's shadow map smears
-
-    def __init__(
-        self,
-        path: str | Path,
-        direction_deg: float,
-        fps: float = 12.5,
-        size: tuple[int, int] | None = None,
-        follow_s: float = 0.3,
-        view_m: float = 1.2,
-    ) -> None:
-        super().__init__(path, direction_deg, fps, size, follow_s)
-        self.view_m = view_m
+    VIEW_M = 1.2  # a few strides of the largest body around the core
 
     def _camera(self, world: World, x: float, y: float, z: float, heading: float) -> tuple[list, list, list, float]:
         eye_height = 2.0
-        fov = math.degrees(2 * math.atan(self.view_m / 2 / eye_height))
+        fov = math.degrees(2 * math.atan(self.VIEW_M / 2 / eye_height))
         return [x, y, eye_height], [x, y, 0.0], [0.0, 1.0, 0.0], fov
 
 

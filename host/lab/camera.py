@@ -80,9 +80,9 @@ class VirtualCamera:
         arena: Arena,
         intrinsics: Intrinsics,
         pose: CameraPose,
-        blur_px: float = 0.7,
-        noise: float = 3.0,
-        seed: int = 0,
+        blur_px: float = 0.7,  # defocus: a Gaussian's sigma
+        noise: float = 3.0,  # sensor noise: a Gaussian's sigma in grey levels
+        seed: int = 0,  # the noise's
     ) -> None:
         self.arena, self.intrinsics, self.pose = arena, intrinsics, pose
         self.blur_px, self.noise = blur_px, noise

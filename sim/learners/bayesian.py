@@ -33,18 +33,18 @@ class BayesianOptimisation(Learner):
         self,
         dim: int,
         seed: int,
-        initial_samples: int = 50,
-        variance: float = 1.0,
-        length_scale: float = 0.2,
-        noise: float = 0.001,
-        alpha: float = 3.0,
-        optimizer: str = "batched",
-        candidates: int = 192,
-        rounds: int = 2,
-        local_starts: int = 3,
-        local_iterations: int = 15,
-        local_size: int = 300,
-        direct_maxfun: int = 2000,
+        initial_samples: int = 50,  # Latin-hypercube points before the first proposal (Table 3)
+        variance: float = 1.0,  # the Matern kernel's signal variance
+        length_scale: float = 0.2,  # its length scale in [0, 1]^D (Table 3)
+        noise: float = 0.001,  # the observations' noise variance
+        alpha: float = 3.0,  # UCB's weight of sigma (Table 3)
+        optimizer: str = "batched",  # or "direct", the original's DIRECT-L (above)
+        candidates: int = 192,  # batched: points per round, half uniform, half steps
+        rounds: int = 2,  # batched: rounds of steps, their radii shrinking
+        local_starts: int = 3,  # batched: the best points refined by L-BFGS-B
+        local_iterations: int = 15,  # L-BFGS-B's iterations per start
+        local_size: int = 300,  # L-BFGS-B's GP: at most this many nearest observations
+        direct_maxfun: int = 2000,  # direct: acquisition evaluations per proposal
     ) -> None:
         super().__init__(dim, seed)
         if optimizer not in ("batched", "direct"):

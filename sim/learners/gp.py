@@ -45,10 +45,18 @@ class GaussianProcess:
 
     @property
     def x(self) -> np.ndarray:
+        """The observed points, (n, dim): a view of the filled part of the grown array."""
         return self._x[: self.n]
 
     @property
+    def prior_mean(self) -> float:
+        if self.fixed_prior_mean is not None:
+            return self.fixed_prior_mean
+        return float(self.y.mean()) if self.n else 0.0
+
+    @property
     def y(self) -> np.ndarray:
+        """The observed values, (n,)."""
         return self._y[: self.n]
 
     def _grow(self) -> None:
@@ -56,12 +64,6 @@ class GaussianProcess:
         x, y, chol = np.empty((capacity, self.dim)), np.empty(capacity), np.zeros((capacity, capacity))
         x[: self.n], y[: self.n], chol[: self.n, : self.n] = self.x, self.y, self._chol[: self.n, : self.n]
         self._x, self._y, self._chol = x, y, chol
-
-    @property
-    def prior_mean(self) -> float:
-        if self.fixed_prior_mean is not None:
-            return self.fixed_prior_mean
-        return float(self.y.mean()) if self.n else 0.0
 
     def subset(self, point: np.ndarray, size: int) -> GaussianProcess:
         """The same GP conditioned only on the `size` observations nearest `point`, with this GP's prior

@@ -52,11 +52,11 @@ class HyperNeat(Learner):
         self,
         dim: int,
         seed: int,
-        coordinates: list[tuple[float, ...]],
-        population: int = 20,
-        tournament_size: int = 4,
-        mutation_probability: float = 0.8,
-        elitism: int = 1,
+        coordinates: list[tuple[float, ...]],  # each weight's substrate coordinates
+        population: int = 20,  # genomes per generation (Table 3)
+        tournament_size: int = 4,  # parents chosen by tournaments of this many
+        mutation_probability: float = 0.8,  # a child: a mutated copy of one winner, else a crossover of two
+        elitism: int = 1,  # the best genomes kept unchanged
     ) -> None:
         super().__init__(dim, seed)
         if len(coordinates) != dim:

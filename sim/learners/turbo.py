@@ -62,19 +62,19 @@ class TrustRegionBO(Learner):
         self,
         dim: int,
         seed: int,
-        directions: tuple[float, ...] = (0.0,),
-        regions: int = 5,
-        initial_samples: int = 10,
-        length: float = 0.8,
-        length_min: float = 0.5**7,
-        length_max: float = 1.6,
-        success_tolerance: int = 3,
-        failure_tolerance: int = 0,
-        candidates: int = 1024,
-        samples: int = 128,
-        local_size: int = 120,
-        fit_iterations: int = 40,
-        refit_every: int = 10,
+        directions: tuple[float, ...] = (0.0,),  # degrees: the targets learned together
+        regions: int = 5,  # trust regions: the directions, and companions up to this many
+        initial_samples: int = 10,  # the shared Latin-hypercube design
+        length: float = 0.8,  # a region's mean side, at its start
+        length_min: float = 0.5**7,  # below it the region restarts
+        length_max: float = 1.6,  # it grows to at most this
+        success_tolerance: int = 3,  # improvements in a row that double a region
+        failure_tolerance: int = 0,  # proposals without one that halve it (0: max(4, dim))
+        candidates: int = 1024,  # points of the box scored per proposal
+        samples: int = 128,  # GP draws of the expected improvement
+        local_size: int = 120,  # the GP's observations: those nearest the centre
+        fit_iterations: int = 40,  # marginal-likelihood optimiser iterations
+        refit_every: int = 10,  # new observations before the hyperparameters are fitted again
     ) -> None:
         super().__init__(dim, seed)
         if (
