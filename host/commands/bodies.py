@@ -8,12 +8,12 @@ import click
 
 from ...core.body import SUITE, load_body
 from ...sim.describe import body_summary, inspect_body
-from .common import echo_json, modules_option
+from .common import echo_json, json_option, modules_option, path_option
 
 
 @click.command()
 @modules_option
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON list instead of a table.")
+@json_option("Print a JSON list instead of a table.")
 def robots(modules: str | None, as_json: bool) -> None:
     """List the built-in test-suite robots."""
     rows = [body_summary(load_body(name), modules) for name in SUITE]
@@ -30,10 +30,8 @@ def robots(modules: str | None, as_json: bool) -> None:
 @click.command()
 @click.argument("body")
 @modules_option
-@click.option("--json", "as_json", is_flag=True, help="Print the documented JSON object (README, 'robotctl inspect').")
-@click.option(
-    "--urdf", "urdf_path", type=click.Path(dir_okay=False, path_type=Path), help="Also export the body as URDF."
-)
+@json_option("Print the documented JSON object (README, 'robotctl inspect').")
+@path_option("--urdf", "urdf_path", help="Also export the body as URDF.")
 def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | None) -> None:
     """Show a body (suite name or YAML path): modules, hinges, couplings, weights, mass."""
     loaded = load_body(body)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json
+from .common import count_option, echo_json, json_option, path_option
 
 
 def _frames(camera: str | None, images: tuple[Path, ...], video: Path | None, count: int) -> list:
@@ -30,40 +30,15 @@ def _frames(camera: str | None, images: tuple[Path, ...], video: Path | None, co
 
 
 @click.command()
-@click.option(
-    "--arena",
-    "arena_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("arena.toml"),
-    show_default=True,
-    help="The arena file: its floor markers locate the camera.",
+@path_option(
+    "--arena", "arena_path", default=Path("arena.toml"), help="The arena file: its floor markers locate the camera."
 )
 @click.option("--camera", help="Camera index or URL.")
-@click.option(
-    "--image",
-    "images",
-    multiple=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="An image of the arena (repeatable).",
-)
-@click.option(
-    "--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the arena (its first frames are used)."
-)
-@click.option(
-    "--frames",
-    "count",
-    type=click.IntRange(min=1),
-    default=10,
-    show_default=True,
-    help="Frames to average from a camera or video.",
-)
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Where to save the pose (default: ARENA.pose.toml beside the arena file).",
-)
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@path_option("--image", "images", multiple=True, help="An image of the arena (repeatable).")
+@path_option("--video", help="A video of the arena (its first frames are used).")
+@count_option("--frames", "count", default=10, help="Frames to average from a camera or video.")
+@path_option("-o", "--output", help="Where to save the pose (default: ARENA.pose.toml beside the arena file).")
+@json_option("Print the result as JSON.")
 def arena(arena_path, camera, images, video, count, output, as_json) -> None:
     """Solve the camera's pose from every floor marker, report each one's residual (mm), save it for the tracker."""
     from dataclasses import replace

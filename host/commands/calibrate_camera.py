@@ -13,16 +13,15 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json
+from .common import FOLDER, count_option, echo_json, json_option, path_option
 
 
 def board_options(f):
     """The ChArUco board: a board TOML and/or its fields (the defaults are BoardSpec's)."""
     options = (
-        click.option(
+        path_option(
             "--board",
             "board_file",
-            type=click.Path(dir_okay=False, path_type=Path),
             help="Board TOML (squares_x, squares_y, square_m, marker_m, dictionary); the options below override it.",
         ),
         click.option("--squares", help="Board squares across x down, e.g. 7x5 (default 7x5)."),
@@ -106,21 +105,10 @@ def _print_result(result, output: Path, limit: float) -> None:
 
 @click.command("camera")
 @click.option("--camera", "camera_source", help="Live camera index or URL: Enter grabs a view, q and Enter finishes.")
-@click.option(
-    "--video", type=click.Path(dir_okay=False, path_type=Path), help="A video of the board moved around the view."
-)
-@click.option(
-    "--images",
-    type=click.Path(file_okay=False, path_type=Path),
-    help="A folder of images of the board (png, jpg, bmp, tif).",
-)
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("camera.toml"),
-    show_default=True,
-    help="The intrinsics file to write (arena.toml's `camera` names it).",
+@path_option("--video", help="A video of the board moved around the view.")
+@path_option("--images", kind=FOLDER, help="A folder of images of the board (png, jpg, bmp, tif).")
+@path_option(
+    "-o", "--output", default=Path("camera.toml"), help="The intrinsics file to write (arena.toml's `camera` names it)."
 )
 @board_options
 @click.option(
@@ -130,19 +118,13 @@ def _print_result(result, output: Path, limit: float) -> None:
     show_default=True,
     help="Refuse a calibration whose RMS reprojection error (pixels) is larger.",
 )
-@click.option(
-    "--max-views",
-    type=click.IntRange(min=1),
-    default=40,
-    show_default=True,
-    help="Video and live camera: at most this many views.",
-)
+@count_option("--max-views", default=40, help="Video and live camera: at most this many views.")
 @click.option(
     "--interval",
     type=click.FloatRange(min=0),
     help="Live camera: grab a view every this many seconds instead of on Enter.",
 )
-@click.option("--json", "as_json", is_flag=True, help="Print the calibration as JSON.")
+@json_option("Print the calibration as JSON.")
 def camera(
     camera_source,
     video,
@@ -205,12 +187,7 @@ def camera(
 
 
 @click.command("markers")
-@click.option(
-    "--arena",
-    "arena_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="An arena file: its floor markers and robot marker get a sheet each.",
-)
+@path_option("--arena", "arena_path", help="An arena file: its floor markers and robot marker get a sheet each.")
 @click.option(
     "--robot-marker",
     "robot_ids",
@@ -235,14 +212,7 @@ def camera(
     show_default=True,
     help="PNG resolution, stored in the files.",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("markers"),
-    show_default=True,
-    help="Folder for the sheets.",
-)
+@path_option("-o", "--output", kind=FOLDER, default=Path("markers"), help="Folder for the sheets.")
 def markers(
     arena_path, robot_ids, no_board, board_file, squares, square_m, marker_m, board_dictionary, fmt, dpi, output
 ) -> None:

@@ -54,6 +54,35 @@ ROBOT = click.argument(
 )  # a registry robot; none: its default, or its only one
 
 
+# The path types, spelled one way: a file, one that must exist already, a folder.
+FILE = click.Path(dir_okay=False, path_type=Path)
+EXISTING_FILE = click.Path(exists=True, dir_okay=False, path_type=Path)
+FOLDER = click.Path(file_okay=False, path_type=Path)
+
+
+def path_option(*names: str, kind: click.Path = FILE, default: Path | None = None, help: str, **kwargs):
+    """An option naming a file or folder (`kind`); the default, when it has one, is shown in --help. Without one
+    none is given to click at all: to click an explicit None is a default, which a required option then takes."""
+    if default is not None:
+        kwargs.update(default=default, show_default=True)
+    return click.option(*names, type=kind, help=help, **kwargs)
+
+
+def count_option(*names: str, default: int, help: str):
+    """How many of something (trials, views, frames): one or more, the default shown in --help."""
+    return click.option(*names, type=click.IntRange(min=1), default=default, show_default=True, help=help)
+
+
+def seed_option(help: str):
+    """--seed of a run that draws at random: 0 or more, 0 by default; the same seed, the same run."""
+    return click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help=help)
+
+
+def json_option(help: str):
+    """--json (`as_json`), one flag on every command with a result to print; `help` says what it prints."""
+    return click.option("--json", "as_json", is_flag=True, help=help)
+
+
 def echo_json(data) -> None:
     """With --json, stdout carries only this document."""
     click.echo(json.dumps(data, indent=2))
@@ -68,13 +97,9 @@ def modules_option(f):
     )(f)
 
 
-def registry_option(f):
-    return click.option(
-        "--registry",
-        type=click.Path(dir_okay=False, path_type=Path),
-        default=None,
-        help="Robot registry (default: ./robots.toml, else robots.toml in the user's config directory).",
-    )(f)
+registry_option = path_option(
+    "--registry", help="Robot registry (default: ./robots.toml, else robots.toml in the user's config directory)."
+)
 
 
 class LiveLine:

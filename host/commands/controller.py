@@ -13,7 +13,7 @@ from ...core.body import load_body
 from ...core.controller import MAX_WEIGHT, Controller
 from ...core.modules import load_module_set
 from ...core.topology import topology
-from .common import DIRECTION, modules_option
+from .common import DIRECTION, modules_option, path_option
 
 
 @click.group()
@@ -31,13 +31,7 @@ def controller() -> None:
 @click.option("--weights", help="Comma-separated weights in the layout order of 'robotctl inspect BODY'.")
 @click.option("--rate", type=float, default=50.0, show_default=True, help="Control rate in Hz.")
 @modules_option
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
-    required=True,
-    help="The controller file to write.",
-)
+@path_option("-o", "--output", required=True, help="The controller file to write.")
 def new(
     body: str,
     direction: float,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json
+from .common import EXISTING_FILE, FILE, echo_json, json_option, path_option
 
 
 @click.group()
@@ -17,20 +17,15 @@ def db() -> None:
 
 
 @db.command("export")
-@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--db",
-    "db_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=Path("results.sqlite"),
-    show_default=True,
-    help="Results database to export from.",
+@click.argument("out", type=FILE)
+@path_option(
+    "--db", "db_path", kind=EXISTING_FILE, default=Path("results.sqlite"), help="Results database to export from."
 )
 @click.option("--run", "run_ids", multiple=True, help="A run id to export (repeatable; default: every run).")
 @click.option(
     "--no-trajectories", is_flag=True, help="Leave out the evaluations' trajectories (a fraction of the size)."
 )
-@click.option("--json", "as_json", is_flag=True, help="Print what was written as JSON.")
+@json_option("Print what was written as JSON.")
 def export(out: Path, db_path: Path, run_ids: tuple[str, ...], no_trajectories: bool, as_json: bool) -> None:
     """Write runs and their evaluations to OUT (gzipped JSON lines, e.g. runs.jsonl.gz)."""
     from ...sim.learning.store import Store
@@ -51,16 +46,11 @@ def export(out: Path, db_path: Path, run_ids: tuple[str, ...], no_trajectories: 
 
 
 @db.command()
-@click.argument("exports", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--db",
-    "db_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("results.sqlite"),
-    show_default=True,
-    help="Results database to merge into (made if missing).",
+@click.argument("exports", nargs=-1, required=True, type=FILE)
+@path_option(
+    "--db", "db_path", default=Path("results.sqlite"), help="Results database to merge into (made if missing)."
 )
-@click.option("--json", "as_json", is_flag=True, help="Print what was merged as JSON.")
+@json_option("Print what was merged as JSON.")
 def merge(exports: tuple[Path, ...], db_path: Path, as_json: bool) -> None:
     """Add the runs of EXPORTS (from `robotctl db export`) to --db: each file whole or, on a conflict, not at all."""
     from ...sim.learning.store import Store

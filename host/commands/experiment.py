@@ -13,6 +13,7 @@ import click
 from click.core import ParameterSource
 
 from ...sim.learners import LEARNERS
+from .common import EXISTING_FILE, FOLDER, path_option
 from .learning_options import common_options, robust_from_options, robust_options
 from .learning_progress import Bar, interrupted
 
@@ -30,12 +31,7 @@ def _csv(kind):
 
 
 @click.command()
-@click.option(
-    "--config",
-    "config_file",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="Grid as TOML (flags override it).",
-)
+@path_option("--config", "config_file", kind=EXISTING_FILE, help="Grid as TOML (flags override it).")
 @click.option("--bodies", callback=_csv(str), help="Comma-separated bodies, or 'suite'.")
 @click.option("--directions", callback=_csv(float), help="Comma-separated directions in degrees.")
 @click.option("--learners", callback=_csv(str), help=f"Comma-separated learners ({', '.join(LEARNERS)}).")
@@ -54,13 +50,7 @@ def _csv(kind):
     help="One run per body, learner and seed learning every direction from the same evaluations (turbo).",
 )
 @robust_options
-@click.option(
-    "-o",
-    "--output",
-    "out",
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Write each run's best controller to this folder.",
-)
+@path_option("-o", "--output", "out", kind=FOLDER, help="Write each run's best controller to this folder.")
 def experiment(
     config_file,
     bodies,

@@ -9,7 +9,7 @@ import click
 
 from ...core.fitness import Score, score
 from ...core.trajectory import read_trajectory_csv
-from .common import DIRECTION, echo_json
+from .common import DIRECTION, FILE, echo_json, json_option
 
 
 def print_score(s: Score) -> None:
@@ -23,12 +23,12 @@ def print_score(s: Score) -> None:
 
 
 @click.command()
-@click.argument("trajectory", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("trajectory", type=FILE)
 @click.option(
     "--direction", type=DIRECTION, required=True, help="Target direction in degrees relative to the start heading."
 )
 @click.option("--heading", type=float, help="Start heading in degrees (default: the first row's yaw, else 0 = +x).")
-@click.option("--json", "as_json", is_flag=True, help="Print the score as JSON.")
+@json_option("Print the score as JSON.")
 def fitness(trajectory: Path, direction: float, heading: float | None, as_json: bool) -> None:
     """Score TRAJECTORY.csv (columns t,x,y[,yaw]) with the directed-locomotion fitness."""
     result = score(read_trajectory_csv(trajectory), direction, None if heading is None else math.radians(heading))

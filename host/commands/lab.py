@@ -9,12 +9,12 @@ from pathlib import Path
 import click
 
 from ...core.body import SUITE, load_body
+from .common import FOLDER, path_option
 
-DIR_OPTION = click.option(
+DIR_OPTION = path_option(
     "--dir",
     "folder",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
+    kind=FOLDER,
     help="The lab folder: robots.toml, tokens, each robot's robotd.toml, state and log (default: the "
     "current folder if a lab runs there, else ./lab).",
 )

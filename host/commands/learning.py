@@ -12,8 +12,8 @@ import click
 from ...core.controller import load_controller
 from ...core.errors import ControllerError, SettingsError
 from ...sim.learners import LEARNERS, MULTI_DIRECTION, check_settings
-from .common import DIRECTION, EVALUATIONS, echo_json
-from .learning_options import common_options, robust_from_options, robust_options
+from .common import DIRECTION, EVALUATIONS, FOLDER, echo_json, json_option, path_option, seed_option
+from .learning_options import common_options, results_db_option, robust_from_options, robust_options
 from .learning_progress import Bar, interrupted
 
 
@@ -82,13 +82,7 @@ def _check_output(output: Path, run_id: str, force: bool) -> None:
     show_default=True,
     help="Simulated trials of the run (with --directions: in total, shared by the directions).",
 )
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    help="The run's seed: the same seed, the same run.",
-)
+@seed_option("The run's seed: the same seed, the same run.")
 @click.option(
     "--set",
     "settings",
@@ -97,17 +91,15 @@ def _check_output(output: Path, run_id: str, force: bool) -> None:
     help="Override a learner setting (repeatable), e.g. alpha=2.",
 )
 @common_options
-@click.option(
+@path_option(
     "-o",
     "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
     default=Path("best.json"),
-    show_default=True,
     help="Best controller file (with --directions: one per direction, best_+40.json, ...).",
 )
 @click.option("--force", is_flag=True, help="Overwrite an output file that holds the best of another run.")
 @robust_options
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@json_option("Print the result as JSON.")
 def learn(
     body,
     direction,
@@ -227,21 +219,8 @@ def _directions(value, param, ctx) -> list[float] | None:
 
 
 @click.group(invoke_without_command=True)
-@click.option(
-    "--db",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("results.sqlite"),
-    show_default=True,
-    help="Results database (SQLite).",
-)
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("report"),
-    show_default=True,
-    help="Folder for the figures and tables.",
-)
+@results_db_option
+@path_option("-o", "--output", kind=FOLDER, default=Path("report"), help="Folder for the figures and tables.")
 @click.pass_context
 def report(ctx, db, output) -> None:
     """Draw the paper's figures and tables from the stored runs (`report trials`: from the real trials)."""

@@ -8,7 +8,10 @@ from pathlib import Path
 import click
 
 from ...core.errors import FileFormatError, SettingsError
-from .common import SECONDS, modules_option
+from .common import SECONDS, modules_option, path_option
+
+# --db of `learn`, `experiment` and `report`: where the runs are stored
+results_db_option = path_option("--db", default=Path("results.sqlite"), help="Results database (SQLite).")
 
 
 def common_options(f):
@@ -16,13 +19,7 @@ def common_options(f):
         "--cluster", help="Dask scheduler address, or 'local' for a LocalCluster (default: local processes)."
     )(f)
     f = click.option("--workers", type=int, default=os.cpu_count() or 1, show_default=True, help="Worker processes.")(f)
-    f = click.option(
-        "--db",
-        type=click.Path(dir_okay=False, path_type=Path),
-        default=Path("results.sqlite"),
-        show_default=True,
-        help="Results database (SQLite).",
-    )(f)
+    f = results_db_option(f)
     f = click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds per evaluation.")(f)
     return modules_option(f)
 

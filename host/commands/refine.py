@@ -10,8 +10,28 @@ from pathlib import Path
 
 import click
 
-from .common import DIRECTION, ROBOT, SECONDS, echo_json, registry_option
-from .trial import OUTPUT, arena_option, camera_file_option, lab_camera, one_trial
+from .common import (
+    DIRECTION,
+    EXISTING_FILE,
+    ROBOT,
+    SECONDS,
+    count_option,
+    echo_json,
+    json_option,
+    path_option,
+    registry_option,
+    seed_option,
+)
+from .trial import (
+    OUTPUT,
+    arena_option,
+    camera_file_option,
+    lab_camera,
+    lab_camera_option,
+    one_trial,
+    rest_option,
+    trials_db_option,
+)
 
 SETTLE_S = 1.5  # after the lab carries a robot back: it drops onto the floor and comes to rest
 
@@ -19,36 +39,28 @@ SETTLE_S = 1.5  # after the lab carries a robot back: it drops onto the floor an
 @click.command()
 @ROBOT
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
-@click.option(
+@path_option(
     "--from",
     "start",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    kind=EXISTING_FILE,
     required=True,
     help="What the simulator learned: a controller file, or a results database (the best of its runs for the "
     "robot's body and this direction).",
 )
-@click.option(
+@count_option(
     "--trials",
-    type=click.IntRange(min=1),
     default=10,
-    show_default=True,
     help="Trials in all, the first of the start itself (a resumed refinement may be given more).",
 )
 @click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds per trial.")
-@click.option(
-    "--seed", type=click.IntRange(min=0), default=0, show_default=True, help="The refinement's seed: its steps."
-)
-@click.option(
-    "--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help="Seconds in view before each start."
-)
-@click.option("--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera).")
+@seed_option("The refinement's seed: its steps.")
+@rest_option("Seconds in view before each start.")
+@lab_camera_option
 @arena_option
 @camera_file_option
 @OUTPUT
-@click.option(
-    "--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite)."
-)
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@trials_db_option
+@json_option("Print the summary as JSON.")
 @registry_option
 def refine(
     robot, direction, start, trials, duration, seed, rest, camera, arena_path, intrinsics, out, db, as_json, registry

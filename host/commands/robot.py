@@ -11,7 +11,7 @@ from ...core.schema import dump
 from ..robots.link import Link, connect
 from ..robots.registry import RobotEntry, load_registry, registry_path
 from ..robots.upload import delete_controllers, upload_controllers
-from .common import echo_json, registry_option
+from .common import FILE, echo_json, json_option, registry_option
 
 
 def _connect(robot: str | None, registry: Path | None) -> tuple[RobotEntry, Link]:
@@ -32,7 +32,7 @@ def _print_controllers(controllers: dict[str, StoredController]) -> None:
 @click.command()
 @click.argument("robot", required=False)
 @registry_option
-@click.option("--json", "as_json", is_flag=True, help="Print the robot's state as JSON.")
+@json_option("Print the robot's state as JSON.")
 def status(robot: str | None, registry: Path | None, as_json: bool) -> None:
     """Show ROBOT (default: the registry's default robot): body, firmware, calibration, controllers, trial."""
     entry, link = _connect(robot, registry)
@@ -88,11 +88,11 @@ def stop(robot: str | None, registry: Path | None) -> None:
 
 @click.command()
 @click.argument("robot")
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("files", nargs=-1, required=True, type=FILE)
 @click.option("--name", "names", multiple=True, help="Store under this name instead of d<direction> (once per FILE).")
 @click.option("--replace", is_flag=True, help="Delete a controller of another name held for a FILE's direction.")
 @registry_option
-@click.option("--json", "as_json", is_flag=True, help="Print what the robot holds as JSON.")
+@json_option("Print what the robot holds as JSON.")
 def upload(
     robot: str, files: tuple[Path, ...], names: tuple[str, ...], replace: bool, registry: Path | None, as_json: bool
 ) -> None:
@@ -111,7 +111,7 @@ def upload(
 @click.argument("robot")
 @click.argument("names", nargs=-1, required=True)
 @registry_option
-@click.option("--json", "as_json", is_flag=True, help="Print what the robot holds as JSON.")
+@json_option("Print what the robot holds as JSON.")
 def delete(robot: str, names: tuple[str, ...], registry: Path | None, as_json: bool) -> None:
     """Delete the controllers NAMES from ROBOT (`robotctl status` lists them) and show what it holds."""
     entry, link = _connect(robot, registry)

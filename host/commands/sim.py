@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
 import click
 
 from ...core.body import load_body
 from ...core.controller import load_controller
-from .common import DIRECTION, SECONDS, LiveLine, echo_json, modules_option
+from .common import DIRECTION, FILE, SECONDS, LiveLine, echo_json, json_option, modules_option, path_option
 from .fitness import print_score
 
 
@@ -21,7 +20,7 @@ def sim() -> None:
 
 @sim.command("eval")
 @click.argument("body")
-@click.argument("controller_file", metavar="CONTROLLER.json", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("controller_file", metavar="CONTROLLER.json", type=FILE)
 @click.option("--direction", type=DIRECTION, help="Target direction in degrees (default: the controller's).")
 @click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Trial length in seconds.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed for simulated noise (if any).")
@@ -45,16 +44,14 @@ def sim() -> None:
     default=0.0,
     help="Servo model: command latency in seconds (whole physics steps).",
 )
-@click.option(
-    "--video", type=click.Path(dir_okay=False, path_type=Path), help="Write a movie of the run (.mp4 or .gif)."
-)
+@path_option("--video", help="Write a movie of the run (.mp4 or .gif).")
 @click.option(
     "--view",
     type=click.Choice(["chase", "top"]),
     help="The movie's camera: chase (640x480, behind the robot, 30 deg up; the default) or top (320x320, from above).",
 )
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
-@click.option("--json", "as_json", is_flag=True, help="Print the documented JSON result, with the sampled trajectory.")
+@json_option("Print the documented JSON result, with the sampled trajectory.")
 def evaluate_command(
     body,
     controller_file,

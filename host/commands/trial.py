@@ -11,7 +11,19 @@ from pathlib import Path
 
 import click
 
-from .common import DIRECTION, ROBOT, SECONDS, LiveLine, echo_json, registry_option
+from .common import (
+    DIRECTION,
+    EXISTING_FILE,
+    FOLDER,
+    ROBOT,
+    SECONDS,
+    LiveLine,
+    count_option,
+    echo_json,
+    json_option,
+    path_option,
+    registry_option,
+)
 
 
 class _Status:
@@ -105,30 +117,27 @@ def _fresh(folder: Path) -> Path:
     return candidate
 
 
-arena_option = click.option(
-    "--arena",
-    "arena_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("arena.toml"),
-    show_default=True,
-    help="The arena file: floor markers and the robot marker.",
+# The options of the commands that run or score trials (`trial`, `score`, `refine`).
+arena_option = path_option(
+    "--arena", "arena_path", default=Path("arena.toml"), help="The arena file: floor markers and the robot marker."
 )
-camera_file_option = click.option(
-    "--intrinsics",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Camera intrinsics (from `robotctl calibrate camera`), if the arena file names none.",
+camera_file_option = path_option(
+    "--intrinsics", help="Camera intrinsics (from `robotctl calibrate camera`), if the arena file names none."
 )
-
-
-OUTPUT = click.option(
+OUTPUT = path_option(
     "-o",
     "--output",
     "out",
-    type=click.Path(file_okay=False, path_type=Path),
+    kind=FOLDER,
     default=Path("trials"),
-    show_default=True,
     help="Folder for the trial folders and the trials database.",
 )
+trials_db_option = path_option("--db", help="Trials database (default: OUTPUT/trials.sqlite).")
+
+
+def rest_option(help: str):
+    """--rest: the seconds a trial's robot is held in view before its start (TrialPlan's rest)."""
+    return click.option("--rest", type=click.FloatRange(min=0.5), default=3.0, show_default=True, help=help)
 
 
 def one_trial(link, entry, source: tuple[str | None, Path | None], arena, plan, folder: Path, trials, lab: dict | None):
@@ -166,6 +175,12 @@ def lab_camera(camera: str | None, video: Path | None = None, video_option: bool
     return camera
 
 
+# --camera of `trial` and `refine`, whose default `lab_camera` settles
+lab_camera_option = click.option(
+    "--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera)."
+)
+
+
 @click.command()
 @ROBOT
 @click.option(
@@ -175,33 +190,19 @@ def lab_camera(camera: str | None, video: Path | None = None, video_option: bool
     help="Target direction in degrees; the robot must hold a controller for it.",
 )
 @click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Seconds.")
-@click.option(
-    "--repeat",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Trials in a row (you reposition the robot between them).",
+@count_option("--repeat", default=1, help="Trials in a row (you reposition the robot between them).")
+@rest_option(
+    "Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest after "
+    "its ramp in)."
 )
-@click.option(
-    "--rest",
-    type=click.FloatRange(min=0.5),
-    default=3.0,
-    show_default=True,
-    help=(
-        "Seconds in view before the start command (the camera's solve; the start pose is taken in robotd's rest "
-        "after its ramp in)."
-    ),
-)
-@click.option("--camera", help="Camera index or URL (default in a virtual lab's folder: the lab's camera).")
-@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="A video file played as the camera.")
+@lab_camera_option
+@path_option("--video", help="A video file played as the camera.")
 @arena_option
 @camera_file_option
 @OUTPUT
-@click.option(
-    "--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite)."
-)
+@trials_db_option
 @click.option("--yes", is_flag=True, help="Do not wait for Enter between repetitions.")
-@click.option("--json", "as_json", is_flag=True, help="Print the summaries as JSON.")
+@json_option("Print the summaries as JSON.")
 @registry_option
 def trial(
     robot, direction, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry
@@ -248,7 +249,7 @@ def trial(
 
 
 @click.command()
-@click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("video", type=EXISTING_FILE)
 @click.option("--direction", type=DIRECTION, required=True, help="Target direction in degrees.")
 @arena_option
 @camera_file_option
@@ -263,10 +264,8 @@ def trial(
 @click.option("--duration", type=SECONDS, help="Seconds (default: to the video's end).")
 @click.option("--robot-marker", type=int, help="The robot's marker id, if not the arena file's.")
 @OUTPUT
-@click.option(
-    "--db", type=click.Path(dir_okay=False, path_type=Path), help="Trials database (default: OUTPUT/trials.sqlite)."
-)
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@trials_db_option
+@json_option("Print the summary as JSON.")
 def score(video, direction, arena_path, intrinsics, start_s, duration, robot_marker, out, db, as_json) -> None:
     """Score a recorded overhead VIDEO offline, with the same outputs as a live trial."""
     from ..tracking.score_video import score_video
@@ -288,21 +287,8 @@ def score(video, direction, arena_path, intrinsics, start_s, duration, robot_mar
 
 
 @click.command("trials")
-@click.option(
-    "--db",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=Path("trials/trials.sqlite"),
-    show_default=True,
-    help="The trials database.",
-)
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("report"),
-    show_default=True,
-    help="Folder for the figures and the table.",
-)
+@path_option("--db", kind=EXISTING_FILE, default=Path("trials/trials.sqlite"), help="The trials database.")
+@path_option("-o", "--output", kind=FOLDER, default=Path("report"), help="Folder for the figures and the table.")
 def report_trials(db, output) -> None:
     """Real trials: simulated vs real fitness (Fig 13), mean trajectories (Fig 14) and Table 5."""
     from ..trials.trial_report import write_trial_report
