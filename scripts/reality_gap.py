@@ -31,6 +31,7 @@ from the noise-free simulation without anything being wrong.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import statistics
@@ -143,11 +144,15 @@ def ready(folder: Path, body: str, phase: str, seed: int, results: Path) -> bool
 
 
 def measure(controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None) -> None:
-    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" not in r}
+    done: dict[tuple, set] = {}  # each case measured: the weights it was measured with (None: a row from before they were kept)
+    for r in trials_of(results):
+        if "refine" not in r:
+            done.setdefault((r["phase"], r.get("seed", 0), r["body"], r["direction"]), set()).add(r.get("weights_sha256"))
     files = [(p, c) for p, c in controllers_of(controllers) if cases is None or (c.body_name, c.direction_deg) in cases]
     for phase in phases:
         for body in sorted({c.body_name for _, c in files}):
-            todo = [(p, c) for p, c in files if c.body_name == body and (phase, seed, body, c.direction_deg) not in done]
+            todo = [(p, c) for p, c in files if c.body_name == body
+                    and not done.get((phase, seed, body, c.direction_deg), set()) & {None, weights_sha256(c)}]
             folder = folder_of(work, phase, seed, body)
             if not todo or not ready(folder, body, phase, seed, results):
                 continue
@@ -158,6 +163,7 @@ def measure(controllers: Path, results: Path, work: Path, duration: float, phase
                     time.sleep(1.5)  # at rest on the floor again
                     row = {"phase": phase, "seed": seed, "gap": PHASES[phase][0], "body": body, "direction": controller.direction_deg,
                            "duration_s": duration, "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
+                           "weights_sha256": weights_sha256(controller),
                            **simulated(controller, duration)}
                     try:
                         trial = json.loads(robotctl(folder, "trial", body, "--direction", f"{controller.direction_deg:g}", "--duration",
@@ -191,6 +197,12 @@ def refine(controllers: Path, results: Path, work: Path, duration: float, phase:
         append(results, row)
         print(f"refined {phase} s{seed} {body} {direction:+g} deg: " + ", ".join(f"{f:.3f}" for f in row["trials"])
               + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)", flush=True)
+
+
+def weights_sha256(controller: Controller) -> str:
+    """The controller's weights as robotd's `list` names them: a case measured with other weights (a gait the
+    library chose anew) is measured again, not taken as done."""
+    return hashlib.sha256(json.dumps(controller.weights.tolist()).encode()).hexdigest()[:16]
 
 
 def append(results: Path, row: dict) -> None:
