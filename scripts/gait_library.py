@@ -10,7 +10,8 @@ each is simulated nominally and, from the highest nominal down, on the VALIDATIO
 learned on (4 of the default gap, 2 of each of the gap files the gaits are claimed for, after the wizard), and the
 gait shipped meets the issue's two goals where a candidate does (`chosen`: nominally at least 0.85 of the BO's,
 each validation robot keeping 0.85 of that), the highest worst of its nine among them; the candidates that could
-not beat it are not judged on robots (`pending`). docs/data/gait-library-selection.jsonl holds every figure.
+not beat it are not judged on robots (`pending`; the rule is scripts/gait_selection.py). docs/data/gait-library-selection.jsonl
+holds every figure.
 The best of 2 robots alone was measured to pick gaits that are fragile (gecko7 -40 deg: 0.27 nominal, 0.69-5.13
 on held-out robots). On gecko7 the same run with 1 robot (`robust1`) measures what the second robot
 buys. Measured in parts, each committed as an export, so that it continues on a fresh machine:
@@ -35,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import statistics
 import subprocess
@@ -47,13 +47,12 @@ from dataclasses import replace
 from importlib.metadata import version
 from pathlib import Path
 
+from gait_selection import BAR, CANDIDATES, KEPT, VALIDATION, bo_best, chosen, judge, kept, pending, record, selection, validation_robot
 from learning_table import ORDER, claimed, export
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
-from robotctl.core.errors import SimulationError
 from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
-from robotctl.sim.as_built import load_gap
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
 from robotctl.sim.learning.robust import Robust
 from robotctl.sim.learning.run import RunSpec, best_controller
@@ -65,13 +64,6 @@ ROOT = Path(__file__).resolve().parent.parent
 EXPORTS, GAITS = ROOT / "docs" / "data" / "gait-library", ROOT / "examples" / "gaits"
 EVALUATIONS = 600
 HOLDOUT_ROBOTS, HOLDOUT_SEED = 8, 1000  # robots no run learns on (runs learn on seed 0's)
-VALIDATION_SEED = 2000  # the selection's robots: neither the runs' nor the holdout's
-WORSE_RESIDUAL_US = 15.0  # the wizard's offsets on worse servos lay within -13.4..+14.5 us of the truth (shipped-gaits.jsonl)
-VALIDATION = {"default": Robust(robots=4),  # the robots of each gap a gait is claimed for, after the wizard
-              "worse-servos": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-servos.toml")).after_wizard(WORSE_RESIDUAL_US)),
-              "worse-floor": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-floor.toml")).after_wizard())}
-CANDIDATES = {"robust2": 24, "nominal": 8, "bo": 4}  # per case, each source's best (robust2 keeps 0.85 on the stiffest floors 11 times in 24, nominal once in 51)
-SELECTION = ROOT / "docs" / "data" / "gait-library-selection.jsonl"
 HOLDOUT = ROOT / "docs" / "data" / "gait-library-holdout.jsonl"
 PIECES = [("robust2", body) for body in ORDER] + [("robust1", "gecko7")]
 
@@ -137,110 +129,19 @@ def select(db: Path, body: str) -> None:
         judged = selection()
         todo = [(source, view, e) for source, view, e in found if "nominal" not in judged.get((body, view.direction, source, e["idx"]), {})]
         jobs = [(body, view.direction, e["weights"], None, 0) for _, view, e in todo]
-        for (source, view, e), fitness in zip(todo, pool.map(_judge, jobs)):
-            _append({"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
+        for (source, view, e), fitness in zip(todo, pool.map(judge, jobs)):
+            record({"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
                      "trained": e["fitness"], "nominal": fitness, "weights": e["weights"]})
             print(f"select {body} {view.direction:+g} {source} #{e['idx']}: nominal {fitness:.2f}", flush=True)
         for direction in PAPER_DIRECTIONS:
             while (row := pending(selection(), body, direction)) is not None:
                 jobs = [(body, direction, row["weights"], gap, k) for gap, robust in VALIDATION.items() if gap not in row
                         for k in range(robust.robots)]
-                fitness = list(pool.map(_judge, jobs))
+                fitness = list(pool.map(judge, jobs))
                 measured = {gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row}
-                _append({key: row[key] for key in ("body", "direction", "source", "idx")} | measured)
+                record({key: row[key] for key in ("body", "direction", "source", "idx")} | measured)
                 print(f"select {body} {direction:+g} {row['source']} #{row['idx']}: nominal {row['nominal']:.2f}, "
                       + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in measured.items()), flush=True)
-
-
-def _append(row: dict) -> None:
-    with SELECTION.open("a") as f:
-        f.write(json.dumps(row) + "\n")
-
-
-def selection() -> dict[tuple[str, float, str, int], dict]:
-    """SELECTION's candidates by (body, direction, source, idx), each row's fields merged into the earlier ones'."""
-    merged: dict[tuple[str, float, str, int], dict] = {}
-    for line in SELECTION.read_text().splitlines() if SELECTION.exists() else []:
-        row = json.loads(line)
-        merged.setdefault((row["body"], row["direction"], row["source"], row["idx"]), {}).update(row)
-    return merged
-
-
-def _judge(job: tuple[str, float, list[float], str | None, int]) -> float:
-    """A candidate's 60-s fitness nominally (gap None) or on robot k of a gap's validation robots."""
-    name, direction, weights, gap, k = job
-    body = load_body(name)
-    controller = Controller(topology(body), weights, direction, load_module_set(None).hinge.range_rad)
-    robot = _validation_robot(body, gap, k)
-    try:
-        return evaluate(body, controller, duration=60.0, as_built=robot).score.fitness
-    except SimulationError:  # the gait breaks the physics on this robot (as a learning run scores it: it did not move)
-        return 0.0
-
-
-def _validation_robot(body, gap: str | None, k: int):
-    """Robot k of a gap's validation robots (None: the nominal robot)."""
-    return VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
-
-
-BAR, KEPT = 0.85, 0.85  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
-
-
-def robots(row: dict) -> list[float] | None:
-    """A candidate's fitness on every validation robot, None until all are judged."""
-    return [f for gap in VALIDATION for f in row[gap]] if all(gap in row for gap in VALIDATION) else None
-
-
-def bo_best(rows: dict, body: str, direction: float) -> float:
-    """The best nominal fitness of the case's BO candidates: the paper's BO at 300 evaluations, the bar's base."""
-    return max((r["nominal"] for r in rows.values() if (r["body"], r["direction"], r["source"]) == (body, direction, "bo")), default=0.0)
-
-
-def kept(row: dict) -> bool:
-    """Whether every validation robot keeps KEPT of the candidate's nominal fitness."""
-    return min(robots(row)) >= KEPT * row["nominal"]
-
-
-def worst(row: dict) -> float:
-    """A judged candidate's worst fitness, of the nominal robot and every validation robot: what a lab can count on."""
-    return min(row["nominal"], *robots(row))
-
-
-def pending(rows: dict, body: str, direction: float) -> dict | None:
-    """The case's next candidate to judge on the validation robots, None when the case's choice is decided: from the
-    highest nominal down, first among those above the bar until one keeps KEPT on every robot and none left can beat
-    its worst; if none does, among all, until none left can beat the best worst (a worst is at most the nominal)."""
-    ranked = sorted((r for r in rows.values() if (r["body"], r["direction"]) == (body, direction) and r["nominal"] > 0),
-                    key=lambda r: -r["nominal"])
-    bar = BAR * bo_best(rows, body, direction)
-    for stage in ([r for r in ranked if r["nominal"] >= bar], ranked):
-        best = -math.inf
-        for row in stage:
-            if row["nominal"] <= best:
-                break
-            if robots(row) is None:
-                return row
-            if stage is ranked or kept(row):
-                best = max(best, worst(row))
-        if best > -math.inf:
-            return None
-    return None
-
-
-def chosen() -> dict[tuple[str, float], dict]:
-    """Each case's gait, for the two goals a shipped gait must meet: among the candidates whose nominal fitness is
-    at least BAR of the paper's BO at 300 evaluations (the best of the case's `bo` rows) and whose every validation
-    robot keeps KEPT of it, the one with the highest worst; failing that, of all, the one with the highest worst.
-    A gait above the bar that falls apart on a robot (spider13 -40's BO best keeps -0.01) would serve the bar, not the
-    lab; a slower gait that keeps a larger share but walks worse everywhere would serve the ratio, not the lab."""
-    rows = selection()
-    best: dict[tuple[str, float], dict] = {}
-    for key in sorted({(r["body"], r["direction"]) for r in rows.values()}):
-        judged = [r for r in rows.values() if (r["body"], r["direction"]) == key and r["nominal"] > 0 and robots(r) is not None]
-        good = [r for r in judged if r["nominal"] >= BAR * bo_best(rows, *key) and kept(r)]
-        if good or judged:
-            best[key] = max(good or judged, key=worst)
-    return best
 
 
 def write(db: Path) -> list[str]:
@@ -330,7 +231,7 @@ def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float
     path, gap, k = job
     body = load_body(path.parent.name)
     controller = load_controller(path)
-    robot = _validation_robot(body, gap, k)
+    robot = validation_robot(body, gap, k)
     trajectory = evaluate(body, controller, duration=60.0, as_built=robot).trajectory
     return float(min(trajectory.x)), float(max(trajectory.x)), float(min(trajectory.y)), float(max(trajectory.y))
 
