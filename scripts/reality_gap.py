@@ -34,38 +34,26 @@ import argparse
 import hashlib
 import json
 import os
-import statistics
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import replace
 from pathlib import Path
 
+from reality_gap_results import PHASES, append, controllers_of, figures, spreads, table, trials_of
 from robotctl.core.body import load_body
-from robotctl.core.controller import Controller, load_controller
+from robotctl.core.controller import Controller
 from robotctl.core.errors import WizardAborted
 from robotctl.host.calibration.servo_wizard import ServoWizard
 from robotctl.host.lab.person import LabPerson
 from robotctl.host.lab.session import MAPPING
 from robotctl.host.link import connect
 from robotctl.host.registry import load_registry
-from robotctl.host.trial_report import write_trial_report
-from robotctl.host.trials_db import TrialsDB
-from robotctl.sim.simulator import SimConfig, evaluate
+from robotctl.sim.simulator import evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
-PHASES = {  # name: (gap, calibrated by the wizard first)
-    "none": ("none", False),
-    "default": ("default", False),
-    "wizard": ("default", True),
-    "servos": (str(ROOT / "examples" / "gaps" / "worse-servos.toml"), True),
-    "floor": (str(ROOT / "examples" / "gaps" / "worse-floor.toml"), True),
-}
-DIRECTIONS = (40.0, 20.0, 0.0, -20.0, -40.0)
-SPREAD_SEEDS, SPREAD_NOISE_RAD = 5, 0.002
 REFINE_TRIALS = 10
 
 
@@ -105,10 +93,6 @@ def calibrate(folder: Path, body: str, phase: str, seed: int) -> dict:
         entry = load_registry(folder / "robots.toml").robot(body)
         with connect(entry) as link:
             return ServoWizard(link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json").run()
-
-
-def controllers_of(folder: Path) -> list[tuple[Path, Controller]]:
-    return [(path, load_controller(path)) for path in sorted(folder.resolve().rglob("*.json"))]
 
 
 def simulated(controller: Controller, duration: float) -> dict:
@@ -159,24 +143,27 @@ def measure(controllers: Path, results: Path, work: Path, duration: float, phase
             with lab(folder, body, phase, seed) as state:
                 robotctl(folder, "upload", body, *(str(p) for p, _ in todo), "--replace")
                 for path, controller in todo:
-                    robotctl(folder, "lab", "reset")
-                    time.sleep(1.5)  # at rest on the floor again
                     row = {"phase": phase, "seed": seed, "gap": PHASES[phase][0], "body": body, "direction": controller.direction_deg,
                            "duration_s": duration, "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
                            "weights_sha256": weights_sha256(controller),
-                           **simulated(controller, duration)}
-                    try:
-                        trial = json.loads(robotctl(folder, "trial", body, "--direction", f"{controller.direction_deg:g}", "--duration",
-                                                    f"{duration:g}", "--rest", "1", "--camera", state["camera"], "--yes", "--json"))[0]
-                        row.update(lab_fitness=trial["fitness"], lab_displacement_m=trial["score"]["displacement_m"],
-                                   lab_deviation_deg=trial["score"]["deviation_deg"],
-                                   trial=str((folder / trial["folder"]).relative_to(work.resolve())))
-                    except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
-                        row["refused"] = str(exc)[-400:]
+                           **simulated(controller, duration), **trial(folder, state["camera"], controller, duration, work)}
                     append(results, row)
                     lab_result = f"lab {row['lab_fitness']:.3f}" if "lab_fitness" in row else f"refused ({row['refused'][-120:]})"
                     print(f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}",
                           flush=True)
+
+
+def trial(folder: Path, camera: str, controller: Controller, duration: float, work: Path) -> dict:
+    """One trial in the lab, the robot carried back to its start first: its figures, or why it was refused."""
+    robotctl(folder, "lab", "reset")
+    time.sleep(1.5)  # at rest on the floor again
+    try:
+        done = json.loads(robotctl(folder, "trial", controller.body_name, "--direction", f"{controller.direction_deg:g}", "--duration",
+                                   f"{duration:g}", "--rest", "1", "--camera", camera, "--yes", "--json"))[0]
+    except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
+        return {"refused": str(exc)[-400:]}
+    return {"lab_fitness": done["fitness"], "lab_displacement_m": done["score"]["displacement_m"],
+            "lab_deviation_deg": done["score"]["deviation_deg"], "trial": str((folder / done["folder"]).relative_to(work.resolve()))}
 
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
@@ -203,87 +190,6 @@ def weights_sha256(controller: Controller) -> str:
     """The controller's weights as robotd's `list` names them: a case measured with other weights (a gait the
     library chose anew) is measured again, not taken as done."""
     return hashlib.sha256(json.dumps(controller.weights.tolist()).encode()).hexdigest()[:16]
-
-
-def append(results: Path, row: dict) -> None:
-    results.parent.mkdir(parents=True, exist_ok=True)
-    with results.open("a") as f:
-        f.write(json.dumps(row) + "\n")
-
-
-def read(results: Path) -> list[dict]:
-    return [json.loads(line) for line in results.read_text().splitlines() if line.strip()] if results.exists() else []
-
-
-def trials_of(results: Path) -> list[dict]:
-    """The rows of trials and refinements (not the wizard's)."""
-    return [r for r in read(results) if "wizard" not in r]
-
-
-def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list[float]]:
-    """(body, direction) -> the simulator's fitness over SPREAD_SEEDS noisy runs (cached beside the results)."""
-    cache = results.with_name(results.stem + "-spread.json")
-    known = json.loads(cache.read_text()) if cache.exists() else {}
-    for _, controller in controllers_of(controllers):
-        key = f"{controller.body_name} {controller.direction_deg:+g}"
-        if key not in known:
-            config = replace(SimConfig(), target_noise_rad=SPREAD_NOISE_RAD)
-            known[key] = [evaluate(load_body(controller.body_name), controller, duration=duration, seed=seed, config=config).score.fitness
-                          for seed in range(SPREAD_SEEDS)]
-            cache.write_text(json.dumps(known, indent=1) + "\n")
-    return known
-
-
-def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
-    for row in (r for r in read(results) if "wizard" in r):
-        w = row["wizard"]
-        what = f"gave up: {w['aborted']}" if "aborted" in w else (
-            f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, "
-            f"flips {'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} physics steps late)")
-        print(f"wizard, {row['phase']} seed {row['seed']}, {row['body']}: {what}")
-    rows = trials_of(results)
-    print("| phase | body | " + " | ".join(f"{d:+g} deg" for d in DIRECTIONS) + " | lab / sim (median, lowest) |")
-    print("| --- | --- |" + " --- |" * 6)
-    if spread:
-        print("| sim, noisy | (min-max of " + f"{SPREAD_SEEDS} runs) |" + " |" * 6)
-        for body in sorted({r["body"] for r in rows}):
-            cells = [f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-" for d in DIRECTIONS]
-            print(f"| sim, noisy | {body} | " + " | ".join(cells) + " | |")
-    for phase, seed in sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])):
-        label = phase if seed == 0 else f"{phase}, seed {seed}"
-        for body in sorted({r["body"] for r in rows}):
-            mine = {r["direction"]: r for r in rows if (r["phase"], r.get("seed", 0), r["body"]) == (phase, seed, body)}
-            if not mine:
-                continue
-            cells = [_cell(mine[d]) if d in mine else "-" for d in DIRECTIONS]
-            ratios = [_ratio(r) for r in mine.values() if _ratio(r) is not None]
-            ratio = f"{statistics.median(ratios):.2f}, {min(ratios):.2f}" if ratios else "-"
-            print(f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | " + " | ".join(cells) + f" | {ratio} |")
-
-
-def _lab(row: dict) -> float | None:
-    return row["refine"]["after"]["robot_fitness"] if "refine" in row else row.get("lab_fitness")
-
-
-def _cell(row: dict) -> str:
-    return "refused" if _lab(row) is None else f"{_lab(row):.2f} / {row['sim_fitness']:.2f}"
-
-
-def _ratio(row: dict) -> float | None:
-    return _lab(row) / row["sim_fitness"] if _lab(row) is not None and row["sim_fitness"] > 0 else None
-
-
-def figures(work: Path, out: Path) -> None:
-    """Per phase, the trials of every body's lab in one `robotctl report trials` (a panel per robot)."""
-    for phase in sorted(p.name for p in work.iterdir() if p.is_dir()):
-        trials = []
-        for db in sorted((work / phase).glob("*/trials/trials.sqlite")):
-            store = TrialsDB(db)
-            trials += store.trials()
-            store.close()
-        if trials:
-            for path in write_trial_report(trials, out / phase):
-                print(path)
 
 
 def _cases(text: str | None) -> set | None:
