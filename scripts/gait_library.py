@@ -10,8 +10,8 @@ each is simulated nominally and, from the highest nominal down, on the VALIDATIO
 learned on (4 of the default gap, 2 of each of the gap files the gaits are claimed for, after the wizard), and the
 gait shipped meets the issue's two goals where a candidate does (`chosen`: nominally at least 0.85 of the BO's,
 each validation robot keeping 0.85 of that), the highest worst of its nine among them; the candidates that could
-not beat it are not judged on robots (`pending`; the rule is scripts/gait_selection.py). docs/data/gait-library-selection.jsonl
-holds every figure.
+not beat it are not judged on robots (`pending`; the rule is scripts/gait_selection.py).
+docs/data/gait-library-selection.jsonl holds every figure.
 The best of 2 robots alone was measured to pick gaits that are fragile (gecko7 -40 deg: 0.27 nominal, 0.69-5.13
 on held-out robots). On gecko7 the same run with 1 robot (`robust1`) measures what the second robot
 buys. Measured in parts, each committed as an export, so that it continues on a fresh machine:
@@ -25,8 +25,9 @@ buys. Measured in parts, each committed as an export, so that it continues on a 
     python scripts/gait_library.py reach     # whether the lab's arena fits 60 s of every written gait
 
 `holdout` judges each direction's best controller of the nominal turbo x5 run (the learning table's, from its
-export), the robust1 run and the robust2 run, and the shipped gait, on HOLDOUT_ROBOTS robots as built that no run learned on (the same
-gap after the wizard, another seed), and nominally; rows in docs/data/gait-library-holdout.jsonl (resumable).
+export), the robust1 run and the robust2 run, and the shipped gait, on HOLDOUT_ROBOTS robots as built that no run
+learned on (the same gap after the wizard, another seed), and nominally; rows in
+docs/data/gait-library-holdout.jsonl (resumable).
 
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt, `robotctl db merge
 docs/data/gait-library/*.jsonl.gz --db DB`, then `run` continues each piece where it stopped.
@@ -47,7 +48,20 @@ from dataclasses import replace
 from importlib.metadata import version
 from pathlib import Path
 
-from gait_selection import BAR, CANDIDATES, KEPT, VALIDATION, bo_best, chosen, judge, kept, pending, record, selection, validation_robot
+from gait_selection import (
+    BAR,
+    CANDIDATES,
+    KEPT,
+    VALIDATION,
+    bo_best,
+    chosen,
+    judge,
+    kept,
+    pending,
+    record,
+    selection,
+    validation_robot,
+)
 from learning_table import ORDER, claimed, export
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller, load_controller
@@ -70,7 +84,9 @@ PIECES = [("robust2", body) for body in ORDER] + [("robust1", "gecko7")]
 
 def spec(piece: str, body: str, evaluations: int = EVALUATIONS) -> RunSpec:
     robots = int(piece.removeprefix("robust"))
-    return RunSpec(body, PAPER_DIRECTIONS[0], "turbo", 0, evaluations, together=PAPER_DIRECTIONS, robust=Robust(robots=robots))
+    return RunSpec(
+        body, PAPER_DIRECTIONS[0], "turbo", 0, evaluations, together=PAPER_DIRECTIONS, robust=Robust(robots=robots)
+    )
 
 
 def done(store: Store, piece: str, body: str) -> int:
@@ -87,9 +103,33 @@ def run(db: Path) -> None:
                 if mine and done(Store(db), piece, body) < EVALUATIONS:
                     robots, out = piece.removeprefix("robust"), db.parent / piece / body
                     out.mkdir(parents=True, exist_ok=True)
-                    subprocess.run([sys.executable, "-m", "robotctl.host", "learn", body, "--directions", "40,20,0,-20,-40", "--learner",
-                                    "turbo", "--evaluations", str(EVALUATIONS), "--robust", "--robots", robots, "--workers", "1",
-                                    "--db", str(db), "-o", str(out / "best.json"), "--force"], check=True, close_fds=False)
+                    subprocess.run(
+                        [
+                            sys.executable,
+                            "-m",
+                            "robotctl.host",
+                            "learn",
+                            body,
+                            "--directions",
+                            "40,20,0,-20,-40",
+                            "--learner",
+                            "turbo",
+                            "--evaluations",
+                            str(EVALUATIONS),
+                            "--robust",
+                            "--robots",
+                            robots,
+                            "--workers",
+                            "1",
+                            "--db",
+                            str(db),
+                            "-o",
+                            str(out / "best.json"),
+                            "--force",
+                        ],
+                        check=True,
+                        close_fds=False,
+                    )
             if piece == "robust2" and done(Store(db), piece, body) >= EVALUATIONS:
                 with claimed(db, f"select-{body}") as mine:
                     if mine:
@@ -111,10 +151,17 @@ def status(db: Path) -> list[str]:
 
 def candidates(db: Path, body: str, nominal: Store) -> list[tuple[str, RunSpec, dict]]:
     """(source, run, evaluation) of each case's candidates: each source's CANDIDATES best."""
-    runs = {"robust2": (Store(db), spec("robust2", body).views()), "nominal": (nominal, replace(spec("robust2", body), robust=None).views()),
-            "bo": (nominal, [RunSpec(body, d, "bo", 0, 300) for d in PAPER_DIRECTIONS])}
-    return [(source, view, evaluation) for source, (store, views) in runs.items() for view in views
-            for evaluation in store.best(view.run_id, CANDIDATES[source])]
+    runs = {
+        "robust2": (Store(db), spec("robust2", body).views()),
+        "nominal": (nominal, replace(spec("robust2", body), robust=None).views()),
+        "bo": (nominal, [RunSpec(body, d, "bo", 0, 300) for d in PAPER_DIRECTIONS]),
+    }
+    return [
+        (source, view, evaluation)
+        for source, (store, views) in runs.items()
+        for view in views
+        for evaluation in store.best(view.run_id, CANDIDATES[source])
+    ]
 
 
 def select(db: Path, body: str) -> None:
@@ -127,42 +174,88 @@ def select(db: Path, body: str) -> None:
         found = candidates(db, body, nominal)
     with ProcessPoolExecutor(os.cpu_count()) as pool:
         judged = selection()
-        todo = [(source, view, e) for source, view, e in found if "nominal" not in judged.get((body, view.direction, source, e["idx"]), {})]
+        todo = [
+            (source, view, e)
+            for source, view, e in found
+            if "nominal" not in judged.get((body, view.direction, source, e["idx"]), {})
+        ]
         jobs = [(body, view.direction, e["weights"], None, 0) for _, view, e in todo]
         for (source, view, e), fitness in zip(todo, pool.map(judge, jobs)):
-            record({"body": body, "direction": view.direction, "source": source, "run_id": view.run_id, "idx": e["idx"],
-                     "trained": e["fitness"], "nominal": fitness, "weights": e["weights"]})
+            record(
+                {
+                    "body": body,
+                    "direction": view.direction,
+                    "source": source,
+                    "run_id": view.run_id,
+                    "idx": e["idx"],
+                    "trained": e["fitness"],
+                    "nominal": fitness,
+                    "weights": e["weights"],
+                }
+            )
             print(f"select {body} {view.direction:+g} {source} #{e['idx']}: nominal {fitness:.2f}", flush=True)
         for direction in PAPER_DIRECTIONS:
             while (row := pending(selection(), body, direction)) is not None:
-                jobs = [(body, direction, row["weights"], gap, k) for gap, robust in VALIDATION.items() if gap not in row
-                        for k in range(robust.robots)]
+                jobs = [
+                    (body, direction, row["weights"], gap, k)
+                    for gap, robust in VALIDATION.items()
+                    if gap not in row
+                    for k in range(robust.robots)
+                ]
                 fitness = list(pool.map(judge, jobs))
-                measured = {gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row}
+                measured = {
+                    gap: [f for job, f in zip(jobs, fitness) if job[3] == gap] for gap in VALIDATION if gap not in row
+                }
                 record({key: row[key] for key in ("body", "direction", "source", "idx")} | measured)
-                print(f"select {body} {direction:+g} {row['source']} #{row['idx']}: nominal {row['nominal']:.2f}, "
-                      + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in measured.items()), flush=True)
+                print(
+                    f"select {body} {direction:+g} {row['source']} #{row['idx']}: nominal {row['nominal']:.2f}, "
+                    + ", ".join(f"{gap} {min(f):.2f}-{max(f):.2f}" for gap, f in measured.items()),
+                    flush=True,
+                )
 
 
 def write(db: Path) -> list[str]:
-    """Each case chosen once its body's selection is complete (every candidate judged), as examples/gaits/BODY/+40.json, ..."""
+    """Each case chosen once its body's selection is complete (every candidate judged), as
+    examples/gaits/BODY/+40.json, ..."""
     written, rows = [], selection()
-    complete = {body for body in ORDER if sum(r["body"] == body for r in rows.values()) >= len(PAPER_DIRECTIONS) * sum(CANDIDATES.values())
-                and all(pending(rows, body, direction) is None for direction in PAPER_DIRECTIONS)}
+    complete = {
+        body
+        for body in ORDER
+        if sum(r["body"] == body for r in rows.values()) >= len(PAPER_DIRECTIONS) * sum(CANDIDATES.values())
+        and all(pending(rows, body, direction) is None for direction in PAPER_DIRECTIONS)
+    }
     for (body, direction), row in sorted(chosen().items()):
         if body not in complete:
             continue
-        rule = (f"nominal >= {BAR} of bo300_fitness, kept {KEPT} of it on every validation robot" if row["nominal"] >= BAR * bo_best(rows, body, direction) and kept(row)
-                else f"no candidate above {BAR} of bo300_fitness kept {KEPT} on every validation robot: the one whose worst walked best")
-        provenance = {"learner": "turbo" if row["source"] != "bo" else "bo", "source": row["source"], "run_id": row["run_id"],
-                      "evaluation": row["idx"], "sim_fitness": row["nominal"], "sim_duration_s": 60.0, "duration_s": 60.0,
-                      "validation_fitness": {gap: row[gap] for gap in VALIDATION}, "bo300_fitness": bo_best(rows, body, direction),
-                      "modules": load_module_set(None).name,
-                      "chosen_by": f"scripts/gait_library.py: {rule}",
-                      "tool": f"robotctl {version('robotctl')}"}
+        rule = (
+            f"nominal >= {BAR} of bo300_fitness, kept {KEPT} of it on every validation robot"
+            if row["nominal"] >= BAR * bo_best(rows, body, direction) and kept(row)
+            else f"no candidate above {BAR} of bo300_fitness kept {KEPT} on every validation robot: "
+            "the one whose worst walked best"
+        )
+        provenance = {
+            "learner": "turbo" if row["source"] != "bo" else "bo",
+            "source": row["source"],
+            "run_id": row["run_id"],
+            "evaluation": row["idx"],
+            "sim_fitness": row["nominal"],
+            "sim_duration_s": 60.0,
+            "duration_s": 60.0,
+            "validation_fitness": {gap: row[gap] for gap in VALIDATION},
+            "bo300_fitness": bo_best(rows, body, direction),
+            "modules": load_module_set(None).name,
+            "chosen_by": f"scripts/gait_library.py: {rule}",
+            "tool": f"robotctl {version('robotctl')}",
+        }
         path = GAITS / body / f"{direction:+g}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
-        Controller(topology(load_body(body)), row["weights"], direction, load_module_set(None).hinge.range_rad, provenance=provenance).save(path)
+        Controller(
+            topology(load_body(body)),
+            row["weights"],
+            direction,
+            load_module_set(None).hinge.range_rad,
+            provenance=provenance,
+        ).save(path)
         written.append(str(path.relative_to(ROOT)))
     return written
 
@@ -182,23 +275,35 @@ def holdout(db: Path, bodies: list[str]) -> list[str]:
             for variant, direction, controller in _variants(body, nominal, store):
                 if (body, variant, direction) in done:
                     continue
-                row = {"body": body, "variant": variant, "direction": direction,
-                       "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
-                       "heldout": [evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness for r in robots]}
+                row = {
+                    "body": body,
+                    "variant": variant,
+                    "direction": direction,
+                    "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
+                    "heldout": [
+                        evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness for r in robots
+                    ],
+                }
                 with HOLDOUT.open("a") as f:
                     f.write(json.dumps(row) + "\n")
                 rows.append(row)
-                print(f"{body} {variant} {direction:+g}: nominal {row['nominal']:.2f}, held-out "
-                      f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})", flush=True)
+                print(
+                    f"{body} {variant} {direction:+g}: nominal {row['nominal']:.2f}, held-out "
+                    f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})",
+                    flush=True,
+                )
     lines = []
     for variant in ("nominal", "robust1", "robust2", "shipped"):
         mine = [r for r in rows if r["variant"] == variant and r["body"] in bodies]
         if mine:
             kept = [statistics.fmean(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
             worst = [min(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
-            lines.append(f"{variant}: {len(mine)} cases, held-out mean / nominal: median {statistics.median(kept):.2f}; worst robot / "
-                         f"nominal: lowest case {min(worst):.2f}; held-out mean fitness {statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f}, "
-                         f"nominal {statistics.fmean(r['nominal'] for r in mine):.2f}")
+            lines.append(
+                f"{variant}: {len(mine)} cases, held-out mean / nominal: median {statistics.median(kept):.2f}; "
+                f"worst robot / nominal: lowest case {min(worst):.2f}; held-out mean fitness "
+                f"{statistics.fmean(statistics.fmean(r['heldout']) for r in mine):.2f}, "
+                f"nominal {statistics.fmean(r['nominal'] for r in mine):.2f}"
+            )
     return lines
 
 
@@ -210,19 +315,25 @@ def reach() -> list[str]:
     jobs = []
     for path in sorted(GAITS.glob("*/*.json")):
         row = json.loads(path.read_text())["provenance"]
-        fastest = max(((gap, k) for gap in VALIDATION for k in range(VALIDATION[gap].robots)),
-                      key=lambda gk: row["validation_fitness"][gk[0]][gk[1]])
+        fastest = max(
+            ((gap, k) for gap in VALIDATION for k in range(VALIDATION[gap].robots)),
+            key=lambda gk: row["validation_fitness"][gk[0]][gk[1]],
+        )
         jobs += [(path, None, 0), (path, *fastest)]
     with ProcessPoolExecutor(os.cpu_count()) as pool:
         paths = list(pool.map(_path, jobs))
     lines, worst = [], [0.0, 0.0, 0.0, 0.0]
     for (path, gap, k), (x0, x1, y0, y1) in zip(jobs, paths):
         worst = [min(worst[0], x0), max(worst[1], x1), min(worst[2], y0), max(worst[3], y1)]
-        lines.append(f"{path.parent.name} {path.stem} {gap or 'nominal'}{'' if gap is None else f' #{k}'}: "
-                     f"x {x0:+.2f}..{x1:+.2f} m, y {y0:+.2f}..{y1:+.2f} m")
+        lines.append(
+            f"{path.parent.name} {path.stem} {gap or 'nominal'}{'' if gap is None else f' #{k}'}: "
+            f"x {x0:+.2f}..{x1:+.2f} m, y {y0:+.2f}..{y1:+.2f} m"
+        )
     fits = worst[0] > -BEHIND_M and worst[1] < AHEAD_M and worst[2] > -RIGHT_M and worst[3] < LEFT_M
-    lines.append(f"all: x {worst[0]:+.2f}..{worst[1]:+.2f} m, y {worst[2]:+.2f}..{worst[3]:+.2f} m; the arena: x "
-                 f"{-BEHIND_M:+.1f}..{AHEAD_M:+.1f}, y {-RIGHT_M:+.1f}..{LEFT_M:+.1f}: {'fits' if fits else 'DOES NOT FIT'}")
+    lines.append(
+        f"all: x {worst[0]:+.2f}..{worst[1]:+.2f} m, y {worst[2]:+.2f}..{worst[3]:+.2f} m; the arena: x "
+        f"{-BEHIND_M:+.1f}..{AHEAD_M:+.1f}, y {-RIGHT_M:+.1f}..{LEFT_M:+.1f}: {'fits' if fits else 'DOES NOT FIT'}"
+    )
     return lines
 
 
@@ -238,8 +349,11 @@ def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float
 
 def _variants(body: str, nominal: Store, store: Store) -> Iterator[tuple[str, float, Controller]]:
     """(variant, direction, controller): each complete run's best per direction, then the shipped gaits."""
-    for variant, source, run in (("nominal", nominal, replace(spec("robust2", body), robust=None)),
-                                 ("robust1", store, spec("robust1", body)), ("robust2", store, spec("robust2", body))):
+    for variant, source, run in (
+        ("nominal", nominal, replace(spec("robust2", body), robust=None)),
+        ("robust1", store, spec("robust1", body)),
+        ("robust2", store, spec("robust2", body)),
+    ):
         if len(source.evaluations(run.run_id)) >= EVALUATIONS:
             for view in run.views():
                 yield variant, view.direction, best_controller(view, source)

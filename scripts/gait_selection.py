@@ -19,11 +19,21 @@ from robotctl.sim.simulator import evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
 VALIDATION_SEED = 2000  # the selection's robots: neither the runs' nor the holdout's
-WORSE_RESIDUAL_US = 15.0  # the wizard's offsets on worse servos lay within -13.4..+14.5 us of the truth (shipped-gaits.jsonl)
-VALIDATION = {"default": Robust(robots=4),  # the robots of each gap a gait is claimed for, after the wizard
-              "worse-servos": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-servos.toml")).after_wizard(WORSE_RESIDUAL_US)),
-              "worse-floor": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-floor.toml")).after_wizard())}
-CANDIDATES = {"robust2": 24, "nominal": 8, "bo": 4}  # per case, each source's best (robust2 keeps 0.85 on the stiffest floors 11 times in 24, nominal once in 51)
+WORSE_RESIDUAL_US = (
+    15.0  # the wizard's offsets on worse servos lay within -13.4..+14.5 us of the truth (shipped-gaits.jsonl)
+)
+VALIDATION = {
+    "default": Robust(robots=4),  # the robots of each gap a gait is claimed for, after the wizard
+    "worse-servos": Robust(
+        robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-servos.toml")).after_wizard(WORSE_RESIDUAL_US)
+    ),
+    "worse-floor": Robust(robots=2, gap=load_gap(str(ROOT / "examples" / "gaps" / "worse-floor.toml")).after_wizard()),
+}
+CANDIDATES = {
+    "robust2": 24,
+    "nominal": 8,
+    "bo": 4,
+}  # per case, each source's best (robust2 keeps 0.85 on the stiffest floors 11 times in 24, nominal once in 51)
 SELECTION = ROOT / "docs" / "data" / "gait-library-selection.jsonl"
 
 
@@ -58,7 +68,10 @@ def validation_robot(body, gap: str | None, k: int):
     return VALIDATION[gap].draw(body, None, VALIDATION_SEED)[k] if gap else None
 
 
-BAR, KEPT = 0.85, 0.85  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
+BAR, KEPT = (
+    0.85,
+    0.85,
+)  # the issue's: a shipped gait's nominal fitness >= BAR x the paper's BO at 300; kept on robots (margin over 0.8)
 
 
 def robots(row: dict) -> list[float] | None:
@@ -68,7 +81,10 @@ def robots(row: dict) -> list[float] | None:
 
 def bo_best(rows: dict, body: str, direction: float) -> float:
     """The best nominal fitness of the case's BO candidates: the paper's BO at 300 evaluations, the bar's base."""
-    return max((r["nominal"] for r in rows.values() if (r["body"], r["direction"], r["source"]) == (body, direction, "bo")), default=0.0)
+    return max(
+        (r["nominal"] for r in rows.values() if (r["body"], r["direction"], r["source"]) == (body, direction, "bo")),
+        default=0.0,
+    )
 
 
 def kept(row: dict) -> bool:
@@ -85,8 +101,10 @@ def pending(rows: dict, body: str, direction: float) -> dict | None:
     """The case's next candidate to judge on the validation robots, None when the case's choice is decided: from the
     highest nominal down, first among those above the bar until one keeps KEPT on every robot and none left can beat
     its worst; if none does, among all, until none left can beat the best worst (a worst is at most the nominal)."""
-    ranked = sorted((r for r in rows.values() if (r["body"], r["direction"]) == (body, direction) and r["nominal"] > 0),
-                    key=lambda r: -r["nominal"])
+    ranked = sorted(
+        (r for r in rows.values() if (r["body"], r["direction"]) == (body, direction) and r["nominal"] > 0),
+        key=lambda r: -r["nominal"],
+    )
     bar = BAR * bo_best(rows, body, direction)
     for stage in ([r for r in ranked if r["nominal"] >= bar], ranked):
         best = -math.inf
@@ -111,7 +129,11 @@ def chosen() -> dict[tuple[str, float], dict]:
     rows = selection()
     best: dict[tuple[str, float], dict] = {}
     for key in sorted({(r["body"], r["direction"]) for r in rows.values()}):
-        judged = [r for r in rows.values() if (r["body"], r["direction"]) == key and r["nominal"] > 0 and robots(r) is not None]
+        judged = [
+            r
+            for r in rows.values()
+            if (r["body"], r["direction"]) == key and r["nominal"] > 0 and robots(r) is not None
+        ]
         good = [r for r in judged if r["nominal"] >= BAR * bo_best(rows, *key) and kept(r)]
         if good or judged:
             best[key] = max(good or judged, key=worst)

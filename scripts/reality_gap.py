@@ -3,7 +3,8 @@ CONTROLLERS (a folder of controller files, searched to any depth), the simulator
 virtual-lab trial's of the same duration, in phases. A phase is a gap, and whether the servo wizard
 calibrated the robot first:
 
-    none            `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera, the tracker)
+    none            `--gap none`: the pipeline alone (robotd's real-time loop, pulses in PCA9685 counts, the camera,
+                    the tracker)
     default         the default gap, the robot uncalibrated
     wizard          the default gap, after the servo wizard (`LabPerson` at the wizard, the robot on a stand)
     servos, floor   after the wizard, on examples/gaps/worse-servos.toml and examples/gaps/worse-floor.toml
@@ -16,11 +17,13 @@ there is not run again. `--refine CASES` runs `robotctl refine` (10 trials of 60
 one phase and seed, from their controller under CONTROLLERS, and appends each refinement's trials.
 
     python scripts/reality_gap.py docs/data/reality-gap-controllers [--phases none,default,wizard]   # the 2026 study
-    python scripts/reality_gap.py examples/gaits --phases wizard,servos,floor --results docs/data/shipped-gaits.jsonl --work shipped-gaits
+    python scripts/reality_gap.py examples/gaits --phases wizard,servos,floor --results docs/data/shipped-gaits.jsonl \
+        --work shipped-gaits
     python scripts/reality_gap.py examples/gaits --phases wizard --seed 1 --cases gecko7:+40,babyA:-20 --results ...
-    python scripts/reality_gap.py examples/gaits --phases wizard --refine babyA:+40,... --results docs/data/shipped-refined.jsonl ...
+    python scripts/reality_gap.py examples/gaits --phases wizard --refine babyA:+40,... \
+        --results docs/data/shipped-refined.jsonl ...
     python scripts/reality_gap.py --table [--results ...] [--spread CONTROLLERS]
-    python scripts/reality_gap.py --figures OUT [--work reality-gap]    # Fig. 13 and 14 per phase, by `robotctl report trials`
+    python scripts/reality_gap.py --figures OUT [--work reality-gap]  # Fig. 13, 14 per phase (`robotctl report trials`)
 
 With `--spread CONTROLLERS` the table also gives the simulator's own spread for each controller: its fitness
 over SPREAD_SEEDS runs with SPREAD_NOISE_RAD of noise on the joint targets (a tenth of a degree, less than
@@ -58,8 +61,14 @@ REFINE_TRIALS = 10
 
 
 def robotctl(folder: Path, *args: str) -> str:
-    done = subprocess.run([sys.executable, "-m", "robotctl.host", *args], cwd=folder, capture_output=True, text=True, check=False,
-                          stdin=subprocess.DEVNULL)
+    done = subprocess.run(
+        [sys.executable, "-m", "robotctl.host", *args],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
     if done.returncode != 0:
         raise RuntimeError(f"robotctl {' '.join(args)} failed: {done.stderr.strip()}")
     return done.stdout
@@ -69,16 +78,37 @@ def robotctl(folder: Path, *args: str) -> str:
 def lab(folder: Path, body: str, phase: str, seed: int, stand: bool = False) -> Iterator[dict]:
     """`robotctl lab BODY` for the phase's gap and seed in `folder`, until the block ends: its lab.json."""
     folder.mkdir(parents=True, exist_ok=True)
-    process = subprocess.Popen([sys.executable, "-m", "robotctl.host", "lab", body, "--dir", str(folder), "--gap", PHASES[phase][0],
-                                "--seed", str(seed), "--camera-port", "0", *(["--stand"] if stand else [])],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "robotctl.host",
+            "lab",
+            body,
+            "--dir",
+            str(folder),
+            "--gap",
+            PHASES[phase][0],
+            "--seed",
+            str(seed),
+            "--camera-port",
+            "0",
+            *(["--stand"] if stand else []),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         for line in process.stdout:
             if line.startswith("lab ready"):
                 break
         else:
             raise RuntimeError(f"the lab in {folder} did not start (exit {process.wait()})")
-        threading.Thread(target=process.stdout.read, daemon=True).start()  # the rest of its output, so that it never blocks
+        threading.Thread(
+            target=process.stdout.read, daemon=True
+        ).start()  # the rest of its output, so that it never blocks
         yield json.loads((folder / "lab.json").read_text())
     finally:
         if process.poll() is None:
@@ -92,12 +122,18 @@ def calibrate(folder: Path, body: str, phase: str, seed: int) -> dict:
     with lab(folder, body, phase, seed, stand=True):
         entry = load_registry(folder / "robots.toml").robot(body)
         with connect(entry) as link:
-            return ServoWizard(link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json").run()
+            return ServoWizard(
+                link, body, entry.body, LabPerson(folder, body, MAPPING.degrees_per_us), folder / "calibration.json"
+            ).run()
 
 
 def simulated(controller: Controller, duration: float) -> dict:
     sim = evaluate(load_body(controller.body_name), controller, duration=duration).score
-    return {"sim_fitness": sim.fitness, "sim_displacement_m": sim.displacement_m, "sim_deviation_deg": sim.deviation_deg}
+    return {
+        "sim_fitness": sim.fitness,
+        "sim_displacement_m": sim.displacement_m,
+        "sim_deviation_deg": sim.deviation_deg,
+    }
 
 
 def folder_of(work: Path, phase: str, seed: int, body: str) -> Path:
@@ -120,37 +156,76 @@ def ready(folder: Path, body: str, phase: str, seed: int, results: Path) -> bool
     truth = json.loads((folder / ".truth.json").read_text())["robots"][body]["servos"]
     errors = [document["servos"][h]["offset_us"] - truth[h]["neutral_error_us"] for h in truth]
     physics = json.loads((folder / "status.json").read_text())["physics"]
-    append(results, {**row, "wizard": {"seconds": round(time.monotonic() - started), "offset_error_us": [min(errors), max(errors)],
-                                       "flips_found": all(document["servos"][h]["direction"] == truth[h]["direction"] for h in truth),
-                                       "late_steps": physics["late_steps"], "steps": physics["steps"]}})
-    print(f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us from the truth", flush=True)
+    append(
+        results,
+        {
+            **row,
+            "wizard": {
+                "seconds": round(time.monotonic() - started),
+                "offset_error_us": [min(errors), max(errors)],
+                "flips_found": all(document["servos"][h]["direction"] == truth[h]["direction"] for h in truth),
+                "late_steps": physics["late_steps"],
+                "steps": physics["steps"],
+            },
+        },
+    )
+    print(
+        f"{phase} seed {seed} {body}: calibrated by the wizard, offsets {min(errors):+.1f}..{max(errors):+.1f} us "
+        "from the truth",
+        flush=True,
+    )
     return True
 
 
-def measure(controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None) -> None:
-    done: dict[tuple, set] = {}  # each case measured: the weights it was measured with (None: a row from before they were kept)
+def measure(
+    controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None
+) -> None:
+    done: dict[
+        tuple, set
+    ] = {}  # each case measured: the weights it was measured with (None: a row from before they were kept)
     for r in trials_of(results):
         if "refine" not in r:
-            done.setdefault((r["phase"], r.get("seed", 0), r["body"], r["direction"]), set()).add(r.get("weights_sha256"))
+            done.setdefault((r["phase"], r.get("seed", 0), r["body"], r["direction"]), set()).add(
+                r.get("weights_sha256")
+            )
     files = [(p, c) for p, c in controllers_of(controllers) if cases is None or (c.body_name, c.direction_deg) in cases]
     for phase in phases:
         for body in sorted({c.body_name for _, c in files}):
-            todo = [(p, c) for p, c in files if c.body_name == body
-                    and not done.get((phase, seed, body, c.direction_deg), set()) & {None, weights_sha256(c)}]
+            todo = [
+                (p, c)
+                for p, c in files
+                if c.body_name == body
+                and not done.get((phase, seed, body, c.direction_deg), set()) & {None, weights_sha256(c)}
+            ]
             folder = folder_of(work, phase, seed, body)
             if not todo or not ready(folder, body, phase, seed, results):
                 continue
             with lab(folder, body, phase, seed) as state:
                 robotctl(folder, "upload", body, *(str(p) for p, _ in todo), "--replace")
                 for path, controller in todo:
-                    row = {"phase": phase, "seed": seed, "gap": PHASES[phase][0], "body": body, "direction": controller.direction_deg,
-                           "duration_s": duration, "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
-                           "weights_sha256": weights_sha256(controller),
-                           **simulated(controller, duration), **trial(folder, state["camera"], controller, duration, work)}
+                    row = {
+                        "phase": phase,
+                        "seed": seed,
+                        "gap": PHASES[phase][0],
+                        "body": body,
+                        "direction": controller.direction_deg,
+                        "duration_s": duration,
+                        "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
+                        "weights_sha256": weights_sha256(controller),
+                        **simulated(controller, duration),
+                        **trial(folder, state["camera"], controller, duration, work),
+                    }
                     append(results, row)
-                    lab_result = f"lab {row['lab_fitness']:.3f}" if "lab_fitness" in row else f"refused ({row['refused'][-120:]})"
-                    print(f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, sim {row['sim_fitness']:.3f}",
-                          flush=True)
+                    lab_result = (
+                        f"lab {row['lab_fitness']:.3f}"
+                        if "lab_fitness" in row
+                        else f"refused ({row['refused'][-120:]})"
+                    )
+                    print(
+                        f"{phase:>8} s{seed} {body:>8} {controller.direction_deg:+4g} deg: {lab_result}, "
+                        f"sim {row['sim_fitness']:.3f}",
+                        flush=True,
+                    )
 
 
 def trial(folder: Path, camera: str, controller: Controller, duration: float, work: Path) -> dict:
@@ -158,32 +233,87 @@ def trial(folder: Path, camera: str, controller: Controller, duration: float, wo
     robotctl(folder, "lab", "reset")
     time.sleep(1.5)  # at rest on the floor again
     try:
-        done = json.loads(robotctl(folder, "trial", controller.body_name, "--direction", f"{controller.direction_deg:g}", "--duration",
-                                   f"{duration:g}", "--rest", "1", "--camera", camera, "--yes", "--json"))[0]
+        done = json.loads(
+            robotctl(
+                folder,
+                "trial",
+                controller.body_name,
+                "--direction",
+                f"{controller.direction_deg:g}",
+                "--duration",
+                f"{duration:g}",
+                "--rest",
+                "1",
+                "--camera",
+                camera,
+                "--yes",
+                "--json",
+            )
+        )[0]
     except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
         return {"refused": str(exc)[-400:]}
-    return {"lab_fitness": done["fitness"], "lab_displacement_m": done["score"]["displacement_m"],
-            "lab_deviation_deg": done["score"]["deviation_deg"], "trial": str((folder / done["folder"]).relative_to(work.resolve()))}
+    return {
+        "lab_fitness": done["fitness"],
+        "lab_displacement_m": done["score"]["displacement_m"],
+        "lab_deviation_deg": done["score"]["deviation_deg"],
+        "trial": str((folder / done["folder"]).relative_to(work.resolve())),
+    }
 
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
-    """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its controller."""
+    """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its
+    controller."""
     done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" in r}
     for path, controller in controllers_of(controllers):
         body, direction = controller.body_name, controller.direction_deg
         folder = folder_of(work, phase, seed, body)
-        if (body, direction) not in cases or (phase, seed, body, direction) in done or not ready(folder, body, phase, seed, results):
+        if (
+            (body, direction) not in cases
+            or (phase, seed, body, direction) in done
+            or not ready(folder, body, phase, seed, results)
+        ):
             continue
         with lab(folder, body, phase, seed) as state:
-            summary = json.loads(robotctl(folder, "refine", body, "--direction", f"{direction:g}", "--from", str(path), "--trials",
-                                          str(REFINE_TRIALS), "--duration", f"{duration:g}", "--rest", "1", "--camera", state["camera"],
-                                          "-o", "refine", "--json"))
+            summary = json.loads(
+                robotctl(
+                    folder,
+                    "refine",
+                    body,
+                    "--direction",
+                    f"{direction:g}",
+                    "--from",
+                    str(path),
+                    "--trials",
+                    str(REFINE_TRIALS),
+                    "--duration",
+                    f"{duration:g}",
+                    "--rest",
+                    "1",
+                    "--camera",
+                    state["camera"],
+                    "-o",
+                    "refine",
+                    "--json",
+                )
+            )
         nominal = simulated(controller, duration)["sim_fitness"]
-        row = {"phase": phase, "seed": seed, "body": body, "direction": direction, "duration_s": duration, "refine": summary,
-               "sim_fitness": nominal, "trials": [t["fitness"] for t in summary["trials"]]}
+        row = {
+            "phase": phase,
+            "seed": seed,
+            "body": body,
+            "direction": direction,
+            "duration_s": duration,
+            "refine": summary,
+            "sim_fitness": nominal,
+            "trials": [t["fitness"] for t in summary["trials"]],
+        }
         append(results, row)
-        print(f"refined {phase} s{seed} {body} {direction:+g} deg: " + ", ".join(f"{f:.3f}" for f in row["trials"])
-              + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)", flush=True)
+        print(
+            f"refined {phase} s{seed} {body} {direction:+g} deg: "
+            + ", ".join(f"{f:.3f}" for f in row["trials"])
+            + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)",
+            flush=True,
+        )
 
 
 def weights_sha256(controller: Controller) -> str:
@@ -193,7 +323,11 @@ def weights_sha256(controller: Controller) -> str:
 
 
 def _cases(text: str | None) -> set | None:
-    return None if text is None else {(body, float(direction)) for body, _, direction in (c.partition(":") for c in text.split(","))}
+    return (
+        None
+        if text is None
+        else {(body, float(direction)) for body, _, direction in (c.partition(":") for c in text.split(","))}
+    )
 
 
 def main() -> None:
@@ -205,10 +339,16 @@ def main() -> None:
     parser.add_argument("--phases", default="none,default,wizard", help=f"comma-separated, of {', '.join(PHASES)}")
     parser.add_argument("--seed", type=int, default=0, help="the labs' seed (their robots' hidden truth)")
     parser.add_argument("--cases", help="only these, comma-separated BODY:DIRECTION (e.g. babyA:+40)")
-    parser.add_argument("--refine", metavar="CASES", help="refine these cases (BODY:DIRECTION,...) in the one phase given")
+    parser.add_argument(
+        "--refine", metavar="CASES", help="refine these cases (BODY:DIRECTION,...) in the one phase given"
+    )
     parser.add_argument("--table", action="store_true", help="Print the table of the results so far.")
-    parser.add_argument("--figures", type=Path, metavar="OUT", help="Fig. 13 and 14 of each phase's trials, into OUT/PHASE.")
-    parser.add_argument("--spread", type=Path, metavar="CONTROLLERS", help="With --table: the simulator's own spread too.")
+    parser.add_argument(
+        "--figures", type=Path, metavar="OUT", help="Fig. 13 and 14 of each phase's trials, into OUT/PHASE."
+    )
+    parser.add_argument(
+        "--spread", type=Path, metavar="CONTROLLERS", help="With --table: the simulator's own spread too."
+    )
     args = parser.parse_args()
     phases = args.phases.split(",")
     if unknown := [p for p in phases if p not in PHASES]:

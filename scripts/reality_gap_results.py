@@ -53,8 +53,12 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
         key = f"{controller.body_name} {controller.direction_deg:+g}"
         if key not in known:
             config = replace(SimConfig(), target_noise_rad=SPREAD_NOISE_RAD)
-            known[key] = [evaluate(load_body(controller.body_name), controller, duration=duration, seed=seed, config=config).score.fitness
-                          for seed in range(SPREAD_SEEDS)]
+            known[key] = [
+                evaluate(
+                    load_body(controller.body_name), controller, duration=duration, seed=seed, config=config
+                ).score.fitness
+                for seed in range(SPREAD_SEEDS)
+            ]
             cache.write_text(json.dumps(known, indent=1) + "\n")
     return known
 
@@ -62,9 +66,16 @@ def spreads(controllers: Path, results: Path, duration: float) -> dict[str, list
 def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
     for row in (r for r in read(results) if "wizard" in r):
         w = row["wizard"]
-        what = f"gave up: {w['aborted']}" if "aborted" in w else (
-            f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}..{w['offset_error_us'][1]:+.1f} us from the truth, "
-            f"flips {'all found' if w['flips_found'] else 'NOT all found'} ({w['late_steps']} of {w['steps']} physics steps late)")
+        what = (
+            f"gave up: {w['aborted']}"
+            if "aborted" in w
+            else (
+                f"calibrated in {w['seconds']} s, offsets {w['offset_error_us'][0]:+.1f}.."
+                f"{w['offset_error_us'][1]:+.1f} us from the truth, "
+                f"flips {'all found' if w['flips_found'] else 'NOT all found'} "
+                f"({w['late_steps']} of {w['steps']} physics steps late)"
+            )
+        )
         print(f"wizard, {row['phase']} seed {row['seed']}, {row['body']}: {what}")
     rows = trials_of(results)
     print("| phase | body | " + " | ".join(f"{d:+g} deg" for d in DIRECTIONS) + " | lab / sim (median, lowest) |")
@@ -72,9 +83,14 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
     if spread:
         print("| sim, noisy | (min-max of " + f"{SPREAD_SEEDS} runs) |" + " |" * 6)
         for body in sorted({r["body"] for r in rows}):
-            cells = [f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-" for d in DIRECTIONS]
+            cells = [
+                f"{min(spread[key]):.2f}-{max(spread[key]):.2f}" if (key := f"{body} {d:+g}") in spread else "-"
+                for d in DIRECTIONS
+            ]
             print(f"| sim, noisy | {body} | " + " | ".join(cells) + " | |")
-    for phase, seed in sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])):
+    for phase, seed in sorted(
+        {(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])
+    ):
         label = phase if seed == 0 else f"{phase}, seed {seed}"
         for body in sorted({r["body"] for r in rows}):
             mine = {r["direction"]: r for r in rows if (r["phase"], r.get("seed", 0), r["body"]) == (phase, seed, body)}
@@ -83,7 +99,11 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
             cells = [_cell(mine[d]) if d in mine else "-" for d in DIRECTIONS]
             ratios = [_ratio(r) for r in mine.values() if _ratio(r) is not None]
             ratio = f"{statistics.median(ratios):.2f}, {min(ratios):.2f}" if ratios else "-"
-            print(f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | " + " | ".join(cells) + f" | {ratio} |")
+            print(
+                f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | "
+                + " | ".join(cells)
+                + f" | {ratio} |"
+            )
 
 
 def _lab(row: dict) -> float | None:
