@@ -262,40 +262,45 @@ def write(db: Path) -> list[str]:
 
 
 def holdout(db: Path, bodies: list[str]) -> list[str]:
-    """Each variant's best controllers on the held-out robots and nominally, appended to HOLDOUT as measured;
-    then the summary per variant: the median over the cases of the held-out mean over the nominal fitness,
-    the lowest case's worst robot over its nominal, and the mean held-out fitness."""
+    """Each variant's best controllers on the held-out robots and nominally, appended to HOLDOUT as measured (a
+    shipped gait by its weights: one the library chose anew is judged again); then the summary per variant: the
+    median over the cases of the held-out mean over the nominal fitness, the lowest case's worst robot over its
+    nominal, and the mean held-out fitness."""
     rows = [json.loads(line) for line in HOLDOUT.read_text().splitlines()] if HOLDOUT.exists() else []
-    done = {(r["body"], r["variant"], r["direction"]) for r in rows}
-    store = Store(db)
+    measured = {(r["body"], r["variant"], r["direction"], r.get("weights_sha256")): r for r in rows}
+    store, current = Store(db), []
     with tempfile.TemporaryDirectory() as tmp:
         nominal = Store(Path(tmp) / "nominal.sqlite")
         for body in bodies:
             merge_runs(nominal, ROOT / "docs" / "data" / "learning-table" / f"{body}.jsonl.gz")
             robots = Robust(robots=HOLDOUT_ROBOTS).draw(load_body(body), None, HOLDOUT_SEED)
             for variant, direction, controller in _variants(body, nominal, store):
-                if (body, variant, direction) in done:
-                    continue
-                row = {
-                    "body": body,
-                    "variant": variant,
-                    "direction": direction,
-                    "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
-                    "heldout": [
-                        evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness for r in robots
-                    ],
-                }
-                with HOLDOUT.open("a") as f:
-                    f.write(json.dumps(row) + "\n")
-                rows.append(row)
-                print(
-                    f"{body} {variant} {direction:+g}: nominal {row['nominal']:.2f}, held-out "
-                    f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})",
-                    flush=True,
-                )
+                row = measured.get((body, variant, direction, controller.weights_sha256))
+                if row is None and variant != "shipped":  # a run's best is fixed: a row from before weights were kept
+                    row = measured.get((body, variant, direction, None))
+                if row is None:
+                    row = {
+                        "body": body,
+                        "variant": variant,
+                        "direction": direction,
+                        "weights_sha256": controller.weights_sha256,
+                        "nominal": evaluate(load_body(body), controller, duration=60.0).score.fitness,
+                        "heldout": [
+                            evaluate(load_body(body), controller, duration=60.0, as_built=r).score.fitness
+                            for r in robots
+                        ],
+                    }
+                    with HOLDOUT.open("a") as f:
+                        f.write(json.dumps(row) + "\n")
+                    print(
+                        f"{body} {variant} {direction:+g}: nominal {row['nominal']:.2f}, held-out "
+                        f"{statistics.fmean(row['heldout']):.2f} ({min(row['heldout']):.2f}-{max(row['heldout']):.2f})",
+                        flush=True,
+                    )
+                current.append(row)
     lines = []
     for variant in ("nominal", "robust1", "robust2", "shipped"):
-        mine = [r for r in rows if r["variant"] == variant and r["body"] in bodies]
+        mine = [r for r in current if r["variant"] == variant]
         if mine:
             kept = [statistics.fmean(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]
             worst = [min(r["heldout"]) / r["nominal"] for r in mine if r["nominal"] > 0]

@@ -34,7 +34,6 @@ from the noise-free simulation without anything being wrong.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import subprocess
@@ -196,7 +195,7 @@ def measure(
                 (p, c)
                 for p, c in files
                 if c.body_name == body
-                and not done.get((phase, seed, body, c.direction_deg), set()) & {None, weights_sha256(c)}
+                and not done.get((phase, seed, body, c.direction_deg), set()) & {None, c.weights_sha256}
             ]
             folder = folder_of(work, phase, seed, body)
             if not todo or not ready(folder, body, phase, seed, results):
@@ -212,7 +211,7 @@ def measure(
                         "direction": controller.direction_deg,
                         "duration_s": duration,
                         "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
-                        "weights_sha256": weights_sha256(controller),
+                        "weights_sha256": controller.weights_sha256,
                         **simulated(controller, duration),
                         **trial(folder, state["camera"], controller, duration, work),
                     }
@@ -315,12 +314,6 @@ def refine(controllers: Path, results: Path, work: Path, duration: float, phase:
             + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)",
             flush=True,
         )
-
-
-def weights_sha256(controller: Controller) -> str:
-    """The controller's weights as robotd's `list` names them: a case measured with other weights (a gait the
-    library chose anew) is measured again, not taken as done."""
-    return hashlib.sha256(json.dumps(controller.weights.tolist()).encode()).hexdigest()[:16]
 
 
 def _cases(text: str | None) -> set | None:

@@ -23,7 +23,6 @@ from robotctl.host.trials.refine import (
     Strategy,
     record_path,
     to_point,
-    weights_sha256,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -70,9 +69,7 @@ def test_a_refinement_record_is_appended_and_another_refinement_s_record_is_refu
     assert record_path(tmp_path, other) != path
     with pytest.raises(Exception, match="records another refinement"):
         Record(path, other)
-    assert json.loads(path.read_text().splitlines()[0])["refine"]["start_weights_sha256"] == weights_sha256(
-        controller.weights
-    )
+    assert json.loads(path.read_text().splitlines()[0])["refine"]["start_weights_sha256"] == controller.weights_sha256
     assert 0 < SCREEN < 1
 
 
@@ -216,7 +213,7 @@ def test_refine_in_the_lab_runs_its_trials_resumes_after_a_kill_and_uploads_the_
             held = link.send(List()).controllers
         assert set(held) == {"d0"}  # the candidate is gone; the best holds the direction
         refined = load_controller(folder / summary["controller"])  # as given: relative to where the command ran
-        assert held["d0"].weights_sha256 == weights_sha256(refined.weights)
+        assert held["d0"].weights_sha256 == refined.weights_sha256
         assert np.allclose(to_point(refined.weights), best["point"])
         assert refined.provenance["robot_fitness"] == best["fitness"]
     finally:

@@ -52,11 +52,6 @@ def to_point(weights: np.ndarray) -> np.ndarray:
     return (np.asarray(weights, dtype=float) / MAX_WEIGHT + 1.0) / 2.0
 
 
-def weights_sha256(weights: np.ndarray) -> str:
-    """As robotd lists a stored controller's weights (`weights_sha256`)."""
-    return hashlib.sha256(json.dumps([float(w) for w in weights]).encode()).hexdigest()[:16]
-
-
 @dataclass
 class Strategy:
     """The (1+1)-ES: told each trial's point and fitness in order, it proposes the next point."""
@@ -112,7 +107,7 @@ class Plan:
             "direction_deg": self.direction_deg,
             "duration_s": self.duration_s,
             "seed": self.seed,
-            "start_weights_sha256": weights_sha256(self.start.weights),
+            "start_weights_sha256": self.start.weights_sha256,
             "start": self.start_source,
         }
 
