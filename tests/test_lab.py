@@ -640,9 +640,10 @@ def test_the_servo_wizard_calibrates_a_long_body_of_worse_servos(tmp_path, capsy
 def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, capsys):
     """`robotctl calibrate camera` on the board's stream recovers the virtual lens (focal length within 1 %,
     k1 within 0.01), and `robotctl calibrate arena` on the camera's stream, with that calibration, the
-    camera's true place (within 1.5 % of its height) with every floor marker's residual within 15 mm."""
+    camera's true place (within 0.5 % of its height) with every floor marker's residual within 15 mm."""
     from robotctl.calibration.arena import load_arena
     from robotctl.host.lab.camera import overhead_pose
+    from robotctl.host.lab.files import FLOOR_MARKER_M
     from robotctl.host.lab.session import LENS
 
     folder = tmp_path / "lab"
@@ -676,13 +677,14 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
         )
         matrix, k1 = np.array(camera["matrix"]), camera["distortion"][0]
         arena = robotctl("calibrate", "arena", "--camera", state["camera"])
+        half = FLOOR_MARKER_M / 2  # the lab places its camera to see every floor marker's corners
         true_pose = overhead_pose(
             np.array(
                 [
                     [m.x + dx, m.y + dy, 0.0]
                     for m in load_arena(folder / "arena.toml").floor
-                    for dx in (-0.1, 0.1)
-                    for dy in (-0.1, 0.1)
+                    for dx in (-half, half)
+                    for dy in (-half, half)
                 ]
             ),
             LENS,
@@ -696,9 +698,9 @@ def test_the_camera_and_the_arena_are_calibrated_from_the_lab_streams(tmp_path, 
                 f"true place, worst floor residual {max(arena['residuals_mm'].values()):.2f} mm"
             )
         assert matrix[0, 0] == pytest.approx(LENS.matrix[0, 0], rel=0.01) and abs(k1 - LENS.distortion[0]) < 0.01
-        # The camera sees an 8 x 8 m arena from 10.4 m up: 107 mm and 11 mm measured (at 3.2 m over the earlier
+        # The camera sees an 8 x 9 m arena from 11.3 m up: 12 mm and 12.5 mm measured (at 3.2 m over the earlier
         # 3.4 x 2.6 m arena: 2.5 mm and 1.2 mm); a focal length 0.2 % off moves a camera that far by centimetres.
-        assert placed < 0.015 * true_pose.centre[2] and max(arena["residuals_mm"].values()) < 15.0
+        assert placed < 0.005 * true_pose.centre[2] and max(arena["residuals_mm"].values()) < 15.0
     finally:
         kill_lab(lab, folder)
 

@@ -33,17 +33,18 @@ TRUTH, ARENA, CAMERA = ".truth.json", "arena.toml", "camera.toml"
 MAPPING = ServoMapping(
     neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096
 )  # every lab servo's [servo]
-# The robot marker's black square, a card on the core's top (robot i has ArUco id i), and the floor markers: 30 cm,
-# so that from the camera that sees the whole arena (10.4 m up, 10.6-12.4 m from the robot) they span 24+ px, as
-# the tracker needs (benchmarks/tracker.py: 59 of 60 frames found at 20 px, 4 of 60 at 11 px).
+# The robot marker's black square, a card on the core's top (robot i has ArUco id i), 30 cm, and the floor markers,
+# 36 cm, so that from the camera that sees the whole arena (11.3 m up) the robot's spans 19.7+ px anywhere in the
+# box the shipped gaits' paths span, the floor markers' 22.8+ px, as the tracker needs (benchmarks/tracker.py: 59
+# of 60 frames found at 20 px, 4 of 60 at 11 px).
 ROBOT_MARKER_M = 0.30
-FLOOR_MARKER_M = 0.30
+FLOOR_MARKER_M = 0.36
 FLOOR_ID0 = 10  # the floor markers' first id (after the robots' ids)
 # The floor markers' outline around the robots' start places (x = i * SPACING_M, y = 0): room for 60 s of every
-# shipped gait (examples/gaits) toward its direction, with 15 % to spare: their simulated paths reach x -1.0
-# to 6.0 m and y -5.6 to 1.3 m (babyB the furthest, at 6 m/min; a body's forward, the start heading, is a few
-# degrees to 25 degrees right of +x, so the paths lean to -y).
-BEHIND_M, AHEAD_M, LEFT_M, RIGHT_M = 1.2, 7.0, 2.0, 6.4
+# shipped gait (examples/gaits) toward its direction, with 15 % to spare: their 60-s paths, nominally and on each
+# one's fastest validation robot, reach x -0.3 to 5.7 m and y -5.1 to 2.7 m (`scripts/gait_library.py reach`; a
+# body's forward, the start heading, is a few degrees to 25 degrees right of +x, so the paths lean to -y).
+BEHIND_M, AHEAD_M, LEFT_M, RIGHT_M = 1.2, 7.0, 3.2, 5.9
 FLOOR_STEP_M = 1.7  # at most this between floor markers along the long edges
 
 
