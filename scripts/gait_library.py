@@ -48,6 +48,7 @@ from dataclasses import replace
 from importlib.metadata import version
 from pathlib import Path
 
+import numpy as np
 from gait_selection import (
     BAR,
     CANDIDATES,
@@ -340,7 +341,31 @@ def reach() -> list[str]:
         f"all: x {worst[0]:+.2f}..{worst[1]:+.2f} m, y {worst[2]:+.2f}..{worst[3]:+.2f} m; the arena: x "
         f"{-BEHIND_M:+.1f}..{AHEAD_M:+.1f}, y {-RIGHT_M:+.1f}..{LEFT_M:+.1f}: {'fits' if fits else 'DOES NOT FIT'}"
     )
-    return lines
+    return lines + _marker_sizes(worst)
+
+
+def _marker_sizes(box: list[float]) -> list[str]:
+    """How large the one-robot lab's camera sees the markers: the robot's (on the floor, a lower bound: it rides
+    on the core's top) at the corners of `box` (x0, x1, y0, y1) and each floor marker, as their squares'
+    shortest projected side; the tracker needs about 20 px (benchmarks/tracker.py)."""
+    from robotctl.calibration.camera import project
+    from robotctl.host.lab.camera import overhead_pose
+    from robotctl.host.lab.files import FLOOR_MARKER_M, ROBOT_MARKER_M, floor_markers, outline
+    from robotctl.host.lab.session import LENS
+
+    floor = floor_markers(1)
+    pose = overhead_pose(outline(floor), LENS)
+
+    def shortest_side(corners: np.ndarray) -> float:
+        square = project(corners, LENS, pose)[[0, 1, 3, 2]]  # outline's corner order, around the square
+        return float(min(np.linalg.norm(square - np.roll(square, 1, axis=0), axis=1)))
+
+    robot = [(0, x, y) for x in box[:2] for y in box[2:]]
+    return [
+        f"camera {pose.centre[2]:.1f} m up: robot marker ({ROBOT_MARKER_M:g} m) at the box's corners >= "
+        f"{min(shortest_side(outline([m], ROBOT_MARKER_M)) for m in robot):.1f} px, floor markers "
+        f"({FLOOR_MARKER_M:g} m) >= {min(shortest_side(outline([m])) for m in floor):.1f} px"
+    ]
 
 
 def _path(job: tuple[Path, str | None, int]) -> tuple[float, float, float, float]:

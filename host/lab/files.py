@@ -34,7 +34,7 @@ MAPPING = ServoMapping(
     neutral_us=1500.0, min_us=800.0, max_us=2200.0, degrees_per_us=0.096
 )  # every lab servo's [servo]
 # The robot marker's black square, a card on the core's top (robot i has ArUco id i), 30 cm, and the floor markers,
-# 36 cm, so that from the camera that sees the whole arena (11.3 m up) the robot's spans 19.7+ px anywhere in the
+# 36 cm, so that from the camera that sees the whole arena (11.3 m up) the robot's spans 19.6+ px anywhere in the
 # box the shipped gaits' paths span, the floor markers' 22.8+ px, as the tracker needs (benchmarks/tracker.py: 59
 # of 60 frames found at 20 px, 4 of 60 at 11 px).
 ROBOT_MARKER_M = 0.30
@@ -93,20 +93,7 @@ class LabFiles:
 
     def outline(self) -> np.ndarray:
         """The floor markers' corners (arena x, y, z = 0): what the camera must see."""
-        half = FLOOR_MARKER_M / 2
-        return np.array(
-            [[x + dx, y + dy, 0.0] for _, x, y in self._floor() for dx in (-half, half) for dy in (-half, half)]
-        )
-
-    def _floor(self) -> list[tuple[int, float, float]]:
-        """The floor markers (id, x, y): around the rectangle from BEHIND_M behind the first robot to AHEAD_M
-        ahead of the last, LEFT_M to its left (+y) and RIGHT_M to its right, at most FLOOR_STEP_M apart."""
-        x0, x1 = -BEHIND_M, (len(self.names) - 1) * SPACING_M + AHEAD_M
-        xs = np.linspace(x0, x1, int(np.ceil((x1 - x0) / FLOOR_STEP_M)) + 1)
-        ys = np.linspace(-RIGHT_M, LEFT_M, int(np.ceil((LEFT_M + RIGHT_M) / FLOOR_STEP_M)) + 1)[1:-1]
-        places = [(x, y) for x in xs for y in (-RIGHT_M, LEFT_M)] + [(x, float(y)) for x in (x0, x1) for y in ys]
-        first = max(FLOOR_ID0, len(self.names))
-        return [(first + i, round(float(x), 3), round(float(y), 3)) for i, (x, y) in enumerate(places)]
+        return outline(floor_markers(len(self.names)))
 
     def _arena_toml(self) -> str:
         body = self.robots[self.names[0]].body
@@ -121,7 +108,9 @@ class LabFiles:
                 "size_m": ROBOT_MARKER_M,
                 "height_m": round(top, 4),
             },  # on the core's top, top edge forward
-            "floor_marker": [{"id": i, "x": x, "y": y, "size_m": FLOOR_MARKER_M} for i, x, y in self._floor()],
+            "floor_marker": [
+                {"id": i, "x": x, "y": y, "size_m": FLOOR_MARKER_M} for i, x, y in floor_markers(len(self.names))
+            ],
         }
         return (
             "# The virtual lab's arena, written by `robotctl lab`: the floor markers the virtual camera sees and "
@@ -199,3 +188,21 @@ class LabFiles:
         write_atomic(
             self.folder / FILENAME, (text + tomli_w.dumps({"default": self.names[0], "robots": robots})).encode()
         )
+
+
+def floor_markers(robots: int) -> list[tuple[int, float, float]]:
+    """The floor markers (id, x, y) of a lab of `robots`: around the rectangle from BEHIND_M behind the first
+    robot's start to AHEAD_M ahead of the last's, LEFT_M to its left (+y) and RIGHT_M to its right, at most
+    FLOOR_STEP_M apart."""
+    x0, x1 = -BEHIND_M, (robots - 1) * SPACING_M + AHEAD_M
+    xs = np.linspace(x0, x1, int(np.ceil((x1 - x0) / FLOOR_STEP_M)) + 1)
+    ys = np.linspace(-RIGHT_M, LEFT_M, int(np.ceil((LEFT_M + RIGHT_M) / FLOOR_STEP_M)) + 1)[1:-1]
+    places = [(x, y) for x in xs for y in (-RIGHT_M, LEFT_M)] + [(x, float(y)) for x in (x0, x1) for y in ys]
+    first = max(FLOOR_ID0, robots)
+    return [(first + i, round(float(x), 3), round(float(y), 3)) for i, (x, y) in enumerate(places)]
+
+
+def outline(markers: list[tuple[int, float, float]], size_m: float = FLOOR_MARKER_M) -> np.ndarray:
+    """The corners (arena x, y, z = 0) of square markers of `size_m` centred at `markers`' (id, x, y)."""
+    half = size_m / 2
+    return np.array([[x + dx, y + dy, 0.0] for _, x, y in markers for dx in (-half, half) for dy in (-half, half)])
