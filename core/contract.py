@@ -197,6 +197,24 @@ class Start(Request[Started]):
 
 
 @dataclass(frozen=True)
+class Steered:
+    elapsed_s: float  # when robotd took the signal, as `status` counts the trial's time
+
+
+@schema
+class Steer(Request[Steered]):
+    """The running trial's turn signal (`core.steering`: +1 turns left, 0 is the open-loop gait), at up to
+    `STEER_HZ`; when the signals stop coming for `STEER_TIMEOUT_S` the trial falls back to its open-loop gait."""
+
+    command, Reply, retry = "steer", Steered, False  # a late copy would undo a newer signal
+    signal: float = rule("a number in [-1, 1] (+1: turn left, -1: right)", lambda v: -1 <= v <= 1)
+
+
+STEER_HZ = 20.0  # the host's closed loop sends at most this often; robotd refuses more than 1.5x it
+STEER_TIMEOUT_S = 0.5  # no signal for this long: back to the open-loop gait (signal 0, slewed)
+
+
+@dataclass(frozen=True)
 class Stopped:
     stopped_by: str
 
@@ -222,6 +240,7 @@ class TrialLog:
     steps: list[float] = field(default_factory=list)  # integrated dt of each tick
     outputs: list[list[float]] = field(default_factory=list)  # joint targets (rad)
     pulses: list[list[float]] = field(default_factory=list)  # written pulse widths (us)
+    steering: list[float] = field(default_factory=list)  # the turn signal applied at each tick (steerable gaits)
 
 
 @dataclass(frozen=True)
@@ -319,6 +338,7 @@ COMMANDS: dict[str, type[Request[Any]]] = {
         Delete,
         Get,
         Start,
+        Steer,
         Log,
         SetCalibration,
         SetPulse,

@@ -1,7 +1,8 @@
 """The controller file: what learning writes, the simulator runs and the robot's daemon executes.
 
-JSON, schema "robotctl/controller" version 2 (docs/file-formats.md); version 2 added each oscillator's joint
-axis to the file and its fingerprint. Loading validates every field and
+JSON, schema "robotctl/controller" version 3 (docs/file-formats.md); version 2 added each oscillator's joint
+axis to the file and its fingerprint, version 3 the steering gains (`core.steering`): a file without them is
+written as version 2, which every robotd that reads version 2 still takes. Loading validates every field and
 names the one at fault; a file always carries its CPG topology and a fingerprint of it, so it can be
 checked against a body without trusting its name.
 """
@@ -20,11 +21,13 @@ import numpy as np
 from .cpg import Cpg
 from .errors import ControllerError
 from .files import read_text
-from .schema import load, rule, schema
+from .schema import dump, load, rule, schema
+from .steering import Steering
 from .topology import Oscillator, Topology
 
 SCHEMA = "robotctl/controller"
-VERSION = 2
+VERSION = 3
+READ_VERSIONS = (2, 3)
 MAX_WEIGHT = 1.5  # learners map the unit cube to [-1.5, 1.5], as in the paper's robot files
 DEFAULT_RATE_HZ = 50.0
 MAX_AMPLITUDE_RAD = math.pi / 2
@@ -38,6 +41,7 @@ class Controller:
     amplitude_rad: float
     rate_hz: float = DEFAULT_RATE_HZ
     provenance: dict[str, Any] = field(default_factory=dict)
+    steering: Steering | None = None  # the gains that let a closed loop steer this gait
     source: InitVar[str] = "controller"  # named in validation errors
 
     def __post_init__(self, source: str) -> None:
@@ -75,7 +79,7 @@ class Controller:
     def to_dict(self) -> dict[str, Any]:
         return {
             "schema": SCHEMA,
-            "version": VERSION,
+            "version": 2 if self.steering is None else VERSION,
             "body": {"name": self.body_name, "fingerprint": self.fingerprint},
             "oscillators": [
                 {"hinge": o.hinge_id, "cell": list(o.cell), "axis": list(o.axis), "output": o.output}
@@ -87,6 +91,7 @@ class Controller:
             "output": {"function": "tanh", "amplitude_rad": self.amplitude_rad},
             "direction_deg": self.direction_deg,
             "provenance": self.provenance,
+            **({} if self.steering is None else {"steering": dump(self.steering)}),
         }
 
     def dumps(self) -> str:
@@ -125,7 +130,7 @@ class ControllerFile:
     """The file as written (its values' ranges are `Controller`'s, checked once it is built)."""
 
     schema: Literal["robotctl/controller"]
-    version: int = rule(f"version {VERSION}, the one this toolkit reads", lambda v: v == VERSION)
+    version: int = rule(f"version {' or '.join(map(str, READ_VERSIONS))}", lambda v: v in READ_VERSIONS)
     body: _BodyRef
     oscillators: tuple[_OscillatorEntry, ...]
     couplings: tuple[tuple[int, int], ...]
@@ -134,6 +139,7 @@ class ControllerFile:
     output: _Output
     direction_deg: float
     provenance: dict[str, Any] = field(default_factory=dict)  # free-form: who made the file, and how
+    steering: Steering | None = None  # version 3
 
 
 def parse_controller(text: str, source: str = "<string>") -> Controller:
@@ -144,9 +150,11 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
     if isinstance(data, dict) and data.get("version") == 1:
         raise ControllerError(
             f"{source}: field 'version': a version 1 file, whose fingerprint does not cover the joint axes; this "
-            f"toolkit reads version {VERSION}: learn the controller again, or rebuild it with `robotctl controller`"
+            f"toolkit reads versions 2 and 3: learn the controller again, or rebuild it with `robotctl controller`"
         )
     file = load(ControllerFile, data, source, ControllerError)
+    if file.version == 2 and file.steering is not None:
+        raise ControllerError(f"{source}: field 'steering': version 2 files have none; make the file version 3")
     for i, entry in enumerate(file.oscillators):
         if entry.output != i:
             raise ControllerError(
@@ -172,6 +180,7 @@ def parse_controller(text: str, source: str = "<string>") -> Controller:
         file.output.amplitude_rad,
         file.control_rate_hz,
         file.provenance,
+        file.steering,
         source,
     )
 
@@ -200,3 +209,8 @@ def _validate(c: Controller, source: str) -> None:
         )
     if not (math.isfinite(c.rate_hz) and 1.0 <= c.rate_hz <= 1000.0):
         raise ControllerError(f"{source}: field 'control_rate_hz': {c.rate_hz} is not in [1, 1000] Hz")
+    if c.steering is not None and len(c.steering.gains) != len(c.topology.oscillators):
+        raise ControllerError(
+            f"{source}: field 'steering.gains': expected {len(c.topology.oscillators)} gains (one per oscillator), "
+            f"got {len(c.steering.gains)}"
+        )

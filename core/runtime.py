@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from .cpg import Cpg
+from .steering import Steer, Steering
 
 RAMP_SPEED_RAD_S = 1.0  # joint speed of the ramps, on the robot and in the simulator alike
 REST_S = 0.5  # the rest at the CPG's first targets between the ramp in and t = 0, on the robot and in the simulator
@@ -36,10 +37,21 @@ class JointOutput(Protocol):
 
 
 class ControllerRuntime:
-    def __init__(self, cpg: Cpg, output: JointOutput, ramp_speed_rad_s: float = RAMP_SPEED_RAD_S) -> None:
+    """`steering` (the controller file's) lets `steer` bend the gait from tick to tick (`core.steering`)."""
+
+    def __init__(
+        self,
+        cpg: Cpg,
+        output: JointOutput,
+        ramp_speed_rad_s: float = RAMP_SPEED_RAD_S,
+        steering: Steering | None = None,
+    ) -> None:
         if cpg.n != output.count:
             raise ValueError(f"the CPG has {cpg.n} oscillators but the output drives {output.count} joints")
+        if steering is not None and len(steering.gains) != cpg.n:
+            raise ValueError(f"{len(steering.gains)} steering gains for {cpg.n} oscillators")
         self.cpg, self.output, self.ramp_speed = cpg, output, float(ramp_speed_rad_s)
+        self.steering = None if steering is None else Steer(steering)
         self.angles = np.zeros(output.count)  # last commanded; the joints start at neutral
 
     def reset(self) -> None:
@@ -58,9 +70,19 @@ class ControllerRuntime:
         """Tick 0: command the CPG's current outputs (a buffer the next tick overwrites)."""
         return self._command(self.cpg.outputs())
 
+    def steer(self, u: float) -> None:
+        """Ask for turn signal u in [-1, 1] from the next tick on (`core.steering`); 0 is the open-loop gait."""
+        if self.steering is None:
+            raise ValueError("this controller has no steering gains (its file has no `steering` section)")
+        self.steering.request(u)
+
     def tick(self, dt: float) -> np.ndarray:
-        """Integrate the CPG over dt seconds and command its outputs (a buffer the next tick overwrites)."""
-        return self._command(self.cpg.step(dt))
+        """Integrate the CPG over dt seconds and command its outputs, steered (a buffer the next tick overwrites)."""
+        outputs = self.cpg.step(dt)
+        if self.steering is not None:
+            self.steering.advance(dt)
+            self.steering.apply(outputs)
+        return self._command(outputs)
 
     def _command(self, targets: np.ndarray) -> np.ndarray:
         self.output.command(targets)

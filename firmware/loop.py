@@ -4,7 +4,8 @@ Tick k is due at t0 + k / rate (no drift). Each tick integrates the CPG over the
 previous tick (never zero or negative); the runtime's outputs become calibrated, clamped pulses
 (`ServoOutput`) written to every channel. A tick that starts after the next deadline has passed is an
 overrun: the missed deadlines are counted and skipped, and the late tick integrates the whole elapsed time.
-Too many overruns in a row stop the trial.
+Too many overruns in a row stop the trial. A steerable gait (its controller's steering gains) takes the
+steering stream's signal before each tick (`firmware.steering`), slewed by the runtime (`core.steering`).
 
 Before t0 the runtime ramps the joints from neutral to the CPG's first targets, one ramp step per period
 (a pose held before the trial is first ramped to neutral), and holds them for the rest (`REST_S`, as the
@@ -28,7 +29,9 @@ import numpy as np
 from ..core.cpg import Cpg
 from ..core.pulses import PulseMap
 from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
+from ..core.steering import Steering
 from .servos.base import ServoBank
+from .steering import SteeringInput
 
 
 @dataclass
@@ -43,6 +46,7 @@ class TrialLog:
     steps: np.ndarray = field(default_factory=lambda: np.empty(0))  # integrated dt of each tick
     outputs: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # joint targets (rad)
     pulses: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # written pulse widths (us)
+    steering: np.ndarray = field(default_factory=lambda: np.empty(0))  # the applied turn signal (steerable gaits)
 
     def to_dict(self, start: int = 0, end: int | None = None) -> dict:
         """The header and the arrays of ticks [start, end) (all of them by default)."""
@@ -58,6 +62,7 @@ class TrialLog:
             "steps": self.steps[start:end].tolist(),
             "outputs": self.outputs[start:end].tolist(),
             "pulses": self.pulses[start:end].tolist(),
+            "steering": self.steering[start : min(end, self.steering.size)].tolist(),
         }
 
 
@@ -168,9 +173,12 @@ class ControlLoop:
         duration_s: float,
         stop: threading.Event,
         alive: Callable[[], bool] | None = None,
+        steering: Steering | None = None,
+        steer: SteeringInput | None = None,
     ) -> TrialLog:
         """One trial; always ends with the servos at neutral and relaxed. `alive()` is checked every tick
-        (a heartbeat from the host); when it returns False the trial stops."""
+        (a heartbeat from the host); when it returns False the trial stops. With `steering` (the controller's
+        gains), `steer`'s signal bends the gait from tick to tick."""
         ticks = int(round(duration_s * rate_hz))
         n = self.servos.count
         log = TrialLog(
@@ -179,8 +187,9 @@ class ControlLoop:
             steps=np.empty(ticks + 1),
             outputs=np.empty((ticks + 1, n)),
             pulses=np.empty((ticks + 1, n)),
+            steering=np.empty(ticks + 1 if steering is not None else 0),
         )
-        runtime = ControllerRuntime(cpg, self.output, self.ramp_speed)
+        runtime = ControllerRuntime(cpg, self.output, self.ramp_speed, steering)
         runtime.reset()
         try:
             self.settle(rate_hz, relax=False)  # a held pose to neutral, where the ramp in starts
@@ -191,7 +200,7 @@ class ControlLoop:
             elif alive is not None and not alive():
                 log.stopped_by = "heartbeat"
             else:
-                log.stopped_by = self._trial(runtime, rate_hz, ticks, stop, alive, log)
+                log.stopped_by = self._trial(runtime, rate_hz, ticks, stop, alive, log, steer or SteeringInput())
         except BaseException:
             log.stopped_by = "error"
             raise
@@ -211,7 +220,7 @@ class ControlLoop:
         while self.clock.now() < end and not stop.is_set() and (alive is None or alive()):
             self.clock.sleep_until(min(end, self.clock.now() + 0.05), stop)
 
-    def _trial(self, runtime, rate_hz, ticks, stop, alive, log) -> str:
+    def _trial(self, runtime, rate_hz, ticks, stop, alive, log, steer: SteeringInput) -> str:
         period = 1.0 / rate_hz
         t0 = last = self.clock.now()
         log.start_wall = time.time()
@@ -221,6 +230,8 @@ class ControlLoop:
         while True:
             i = log.ticks
             log.times[i], log.outputs[i], log.pulses[i] = last - t0, outputs, self.output.pulses
+            if runtime.steering is not None:
+                log.steering[i] = runtime.steering.applied
             log.ticks += 1
             if k >= ticks:
                 return "end"
@@ -243,5 +254,7 @@ class ControlLoop:
             while now <= last:  # a step is never zero or negative, even on a coarse clock
                 now = self.clock.now()
             log.steps[log.ticks] = now - last
+            if runtime.steering is not None:
+                runtime.steer(steer.signal(now))
             outputs = runtime.tick(now - last)
             last = now

@@ -67,6 +67,7 @@ class Robot:
             c.Delete: self.delete,
             c.Get: self.get,
             c.Start: self.start,
+            c.Steer: self.steer,
             c.Stop: self.stop,
             c.Log: self.log,
             c.GetCalibration: self.get_calibration,
@@ -193,6 +194,9 @@ class Robot:
         self._last_start = request
         return c.Started(self.trials.started_at, controller.direction_deg)
 
+    def steer(self, request: c.Steer) -> c.Steered:
+        return c.Steered(self.trials.steer(request.signal))
+
     def stop(self, request: c.Stop) -> c.Stopped:
         """Stop a trial (its ramp out) or a held pose (`settle`): from where the servos are to neutral at the ramp
         speed, then limp."""
@@ -207,7 +211,7 @@ class Robot:
             raise CommandError("no trial has run yet")
         if not request.arrays:
             return c.LogPage(c.TrialLog(**log.to_dict(0, 0)))
-        page = max(1, MAX_PAYLOAD // 2 // ((2 + 2 * self.servos.count) * 24))  # 24 characters per number, at most
+        page = max(1, MAX_PAYLOAD // 2 // ((3 + 2 * self.servos.count) * 24))  # 24 characters per number, at most
         end = min(request.offset + page, log.ticks)
         return c.LogPage(
             c.TrialLog(**log.to_dict(request.offset, end)), request.offset, end if end < log.ticks else None

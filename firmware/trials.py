@@ -13,6 +13,7 @@ from ..core.cpg import Cpg
 from ..core.errors import CommandError
 from . import realtime
 from .loop import ControlLoop, TrialLog
+from .steering import SteeringInput
 
 log = logging.getLogger("robotd")
 
@@ -27,6 +28,7 @@ class TrialRunner:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._steer: SteeringInput | None = None  # the running trial's steering stream, if its gait steers
 
     @property
     def running(self) -> bool:
@@ -47,12 +49,23 @@ class TrialRunner:
             self._stop.clear()
             self.heartbeat_at = time.monotonic()
             self.started_at = time.time() + delay
-            args = (controller.cpg(), controller.rate_hz, duration, delay, heartbeat, self.heartbeat_at)
+            self._steer = None if controller.steering is None else SteeringInput()
+            args = (controller.cpg(), controller, duration, delay, heartbeat, self.heartbeat_at, self._steer)
             self._thread = threading.Thread(target=self._run, args=args, name="trial", daemon=True)
             launch(self._thread.start)
 
     def beat(self) -> None:
         self.heartbeat_at = time.monotonic()
+
+    def steer(self, signal: float) -> float:
+        """Take the running trial's turn signal; the trial's elapsed time (as `status` gives it) when it did."""
+        steer = self._steer
+        if not self.running or steer is None:
+            raise CommandError(
+                "steer: no trial is running" if not self.running else "steer: the running gait has no steering gains"
+            )
+        steer.take(signal, self.loop.clock.now())
+        return max(0.0, time.time() - self.started_at)
 
     def stop(self) -> None:
         """Stop a running trial (its ramp out to neutral) and wait for it."""
@@ -64,7 +77,16 @@ class TrialRunner:
         if self._thread is not None:
             self._thread.join(timeout)
 
-    def _run(self, cpg: Cpg, rate_hz: float, duration: float, delay: float, heartbeat: bool, started: float) -> None:
+    def _run(
+        self,
+        cpg: Cpg,
+        controller: Controller,
+        duration: float,
+        delay: float,
+        heartbeat: bool,
+        started: float,
+        steer: SteeringInput | None,
+    ) -> None:
         realtime.apply_to_current_thread()  # SCHED_FIFO and the trial's cpu, where permitted
         if self._stop.wait(delay):
             return
@@ -72,7 +94,9 @@ class TrialRunner:
         self.show(True)
         try:
             with realtime.trial_gc():
-                self.last_log = self.loop.run(cpg, rate_hz, duration, self._stop, alive)
+                self.last_log = self.loop.run(
+                    cpg, controller.rate_hz, duration, self._stop, alive, controller.steering, steer
+                )
             self.last_error = ""
             if self.last_log.stopped_by == "heartbeat":
                 log.warning(

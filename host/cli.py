@@ -19,12 +19,13 @@ from .commands import (
     refine,
     robot,
     sim,
+    steering,
     trial,
 )
 
 SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in the order of a lab's work
     "Bodies and controllers": ("robots", "inspect", "controller", "fitness"),
-    "Simulation and learning": ("sim", "learn", "experiment", "report", "db"),
+    "Simulation and learning": ("sim", "learn", "steering", "experiment", "report", "db"),
     "Robots": ("status", "stop", "upload", "delete"),
     "Calibration": ("calibrate", "markers"),
     "Trials": ("trial", "score", "refine"),
@@ -72,6 +73,7 @@ cli.add_command(controller.controller)
 cli.add_command(fitness.fitness)
 cli.add_command(sim.sim)
 cli.add_command(learning.learn)
+cli.add_command(steering.steering)
 cli.add_command(experiment.experiment)
 cli.add_command(learning.report)
 cli.add_command(db.db)

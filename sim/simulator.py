@@ -34,6 +34,7 @@ from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from ..core.topology import topology
 from ..core.trajectory import Trajectory
 from .as_built import AsBuilt, TrueServos, vary
+from .closed_loop import ClosedLoop, LoopRun
 from .world import World
 
 
@@ -65,6 +66,7 @@ class Evaluation:
     trajectory: Trajectory  # the core at every control tick, from t = 0 to the end
     score: Score
     config: SimConfig
+    steering: np.ndarray | None = None  # with a closed loop: the signal applied at every control tick
 
     def to_dict(self) -> dict:
         data = self.score.to_dict()
@@ -112,6 +114,7 @@ def evaluate(
     observer: Observer | None = None,
     pulse_map: PulseMap | None = None,
     as_built: AsBuilt | None = None,
+    loop: ClosedLoop | None = None,
 ) -> Evaluation:
     """Run `controller` on `body` for `duration` seconds and score it for `direction` (degrees; default:
     the controller's own). Deterministic: the same inputs and seed give the same trajectory.
@@ -119,9 +122,15 @@ def evaluate(
     `observer(world, t)` is called at every control tick (for video or inspection). `pulse_map` is the
     robot's (its robotd.toml mappings and calibration); by default, uncalibrated servos of `as_built`'s
     mappings, or default ones. `as_built`: a robot as built (`sim.as_built`) instead of the nominal one: its
-    gap's servo model, its servos' true neutrals and directions, its friction and link masses.
+    gap's servo model, its servos' true neutrals and directions, its friction and link masses. `loop`: steer
+    toward `direction` from the start pose with the controller's steering gains (`closed_loop`).
     """
     controller.check_body(topology(body))
+    if loop is not None and controller.steering is None:
+        raise ControllerError(
+            f"{controller.body_name} controller: a closed loop needs steering gains and its file has none; learn "
+            "them with `robotctl steering learn`"
+        )
     geometry = build_geometry(body, load_module_set(config.modules))
     limit = geometry.joints[0].upper
     if controller.amplitude_rad > limit + 1e-9:
@@ -143,20 +152,34 @@ def evaluate(
         if as_built is not None:
             vary(world, as_built.truth)
         output = SimJoints(world, pulse_map or PulseMap.uncalibrated(len(world.joints), limit), rng, servos)
-        runtime = ControllerRuntime(controller.cpg(), output, config.ramp_speed_rad_s)
+        runtime = ControllerRuntime(controller.cpg(), output, config.ramp_speed_rad_s, controller.steering)
         runtime.reset()
         _settle(world, runtime, dt)
         output.noise_rad = config.target_noise_rad
-        core = world.core_poses(_trial(world, runtime, ticks, dt, observer))
+        steering = None if loop is None else np.zeros(ticks + 1)
+        run = None
+        if loop is not None:
+            x, y, _, heading = world.core_pose()
+            run = LoopRun(loop, (x, y), heading + math.radians(direction), seed)
+        core = world.core_poses(_trial(world, runtime, ticks, dt, observer, run, steering))
     finally:
         world.close()
     trajectory = Trajectory(np.arange(ticks + 1) * dt, core[:, 0], core[:, 1], np.unwrap(core[:, 3]))
-    return Evaluation(trajectory, score(trajectory, direction), config)
+    return Evaluation(trajectory, score(trajectory, direction), config, steering)
 
 
-def _trial(world: World, runtime: ControllerRuntime, ticks: int, dt: float, observer: Observer | None) -> np.ndarray:
+def _trial(
+    world: World,
+    runtime: ControllerRuntime,
+    ticks: int,
+    dt: float,
+    observer: Observer | None,
+    loop: LoopRun | None = None,
+    steering: np.ndarray | None = None,
+) -> np.ndarray:
     """The trial from t = 0 (the start pose) to `ticks` control periods: the base pose at every tick (rows:
-    position xyz, quaternion xyzw), the safety checks every tenth tick and at the end, the observer at each."""
+    position xyz, quaternion xyzw), the safety checks every tenth tick and at the end, the observer at each;
+    with a loop, the signal it asks for before each tick, and the one applied (`steering`) at each."""
     poses = np.empty((ticks + 1, 7))
     for k in range(ticks + 1):
         t = k * dt
@@ -166,6 +189,10 @@ def _trial(world: World, runtime: ControllerRuntime, ticks: int, dt: float, obse
             world.check(t)
         if observer is not None:
             observer(world, t)
+        if loop is not None and steering is not None and runtime.steering is not None:
+            x, y, _, _ = world.core_pose()
+            runtime.steer(loop.update(t, x, y))
+            steering[k] = runtime.steering.applied
         if k == ticks:
             break
         if k == 0:

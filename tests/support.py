@@ -194,6 +194,7 @@ VALID = {  # a request of each command with fields that pass (one field is then 
     "delete": {"name": "no-such-controller"},
     "get": {"name": "no-such-controller"},
     "start": {"direction": 40, "duration": 1, "delay": 0, "heartbeat": True},
+    "steer": {"signal": 0.5},
     "log": {"offset": 0, "arrays": False},
     "set_calibration": {"calibration": {"servos": {}}},
     "set_pulse": {"hinge": HINGE, "pulse_us": 1500},

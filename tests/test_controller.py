@@ -155,8 +155,8 @@ def test_weights_not_a_list(good):
 
 
 def test_unknown_schema_version(good):
-    good["version"] = 3
-    refused(good, "'version'", "3 is not version 2, the one this toolkit reads")
+    good["version"] = 4
+    refused(good, "'version'", "4 is not version 2 or 3")
 
 
 def test_a_version_1_file_is_refused_with_what_to_do(good):

@@ -51,6 +51,11 @@ def sim() -> None:
     help="The movie's camera: chase (640x480, behind the robot, 30 deg up; the default) or top (320x320, from above).",
 )
 @click.option("--gui", is_flag=True, help="Show PyBullet's window.")
+@click.option(
+    "--closed-loop",
+    is_flag=True,
+    help="Steer toward the direction from the start pose, seen by the camera's sensor model (needs steering gains).",
+)
 @json_option("Print the documented JSON result, with the sampled trajectory.")
 def evaluate_command(
     body,
@@ -67,10 +72,12 @@ def evaluate_command(
     video,
     view,
     gui,
+    closed_loop,
     as_json,
 ) -> None:
     """Run CONTROLLER.json on BODY (suite name or YAML path) and score it; the servo is ideal unless a servo-model
     option is given (docs/simulator.md)."""
+    from ...sim.closed_loop import ClosedLoop
     from ...sim.simulator import SimConfig, evaluate
 
     if view is not None and video is None:
@@ -101,7 +108,16 @@ def evaluate_command(
         )
 
     try:
-        result = evaluate(load_body(body), loaded, direction, duration, seed, config, observer=observe)
+        result = evaluate(
+            load_body(body),
+            loaded,
+            direction,
+            duration,
+            seed,
+            config,
+            observer=observe,
+            loop=ClosedLoop() if closed_loop else None,
+        )
     finally:  # a run that fails still leaves a playable video of what happened up to the failure
         line.done()
         if recorder is not None:

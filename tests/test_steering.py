@@ -1,0 +1,249 @@
+"""Steering: the runtime's turn signal (core), the controller file's gains, the guidance law, robotd's steering
+stream on a simulated clock, and the simulator's closed loop."""
+
+import json
+import math
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from support import FakeClock, controller_bytes, random_controller, upload, wait_until
+
+from robotctl.core.body import load_body
+from robotctl.core.contract import STEER_TIMEOUT_S
+from robotctl.core.controller import parse_controller
+from robotctl.core.errors import ControllerError
+from robotctl.core.guidance import Guidance, Line, LineFollower
+from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
+from robotctl.core.runtime import ControllerRuntime
+from robotctl.core.steering import MAX_GAIN, SLEW_PER_S, Steering
+from robotctl.firmware.loop import ControlLoop
+from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
+from robotctl.firmware.servos.pca9685 import Pca9685Servos
+from robotctl.firmware.steering import MIN_INTERVAL_S, SteeringInput
+
+GAINS = (0.2, -0.2, 0.1, -0.1, 0.3, -0.3)  # gecko7's six oscillators
+
+
+def steerable(seed: int = 1):
+    return replace(random_controller("gecko7", seed, 0.0), steering=Steering(GAINS))
+
+
+class Record:
+    count = 6
+
+    def __init__(self) -> None:
+        self.sent: list[np.ndarray] = []
+
+    def command(self, angles: np.ndarray) -> None:
+        self.sent.append(angles.copy())
+
+
+# --- the runtime ---------------------------------------------------------------------------------------------
+
+
+def test_the_signal_scales_each_output_by_its_gain_and_is_slewed():
+    controller = steerable()
+    plain, steered = Record(), Record()
+    a = ControllerRuntime(controller.cpg(), plain)
+    b = ControllerRuntime(controller.cpg(), steered, steering=controller.steering)
+    for runtime in (a, b):
+        runtime.reset()
+        runtime.start()
+    b.steer(1.0)
+    for _ in range(150):  # 3 s at 50 Hz
+        a.tick(0.02)
+        b.tick(0.02)
+    applied = [min(1.0, SLEW_PER_S * 0.02 * (k + 1)) for k in range(150)]
+    for k in (0, 10, 49, 149):
+        assert np.allclose(steered.sent[k + 1], plain.sent[k + 1] * (1 + applied[k] * np.array(GAINS)), atol=1e-15)
+    assert b.steering is not None and b.steering.applied == 1.0
+    b.steer(0.0)
+    b.tick(0.02)
+    assert b.steering.applied == pytest.approx(1.0 - SLEW_PER_S * 0.02)  # back to the open-loop gait, slewed too
+
+
+@pytest.mark.parametrize("signal", [1.5, -1.01, math.nan, math.inf, True, "0.5"])
+def test_a_bad_signal_is_refused_not_clamped(signal):
+    controller = steerable()
+    runtime = ControllerRuntime(controller.cpg(), Record(), steering=controller.steering)
+    runtime.steer(0.5)
+    with pytest.raises(ValueError, match="steering signal"):
+        runtime.steer(signal)
+    assert runtime.steering is not None and runtime.steering.requested == 0.5
+
+
+def test_a_gait_without_gains_cannot_be_steered():
+    runtime = ControllerRuntime(random_controller("gecko7").cpg(), Record())
+    with pytest.raises(ValueError, match="no steering gains"):
+        runtime.steer(0.1)
+
+
+# --- the controller file ---------------------------------------------------------------------------------------
+
+
+def test_gains_make_a_version_3_file_and_without_them_it_stays_version_2():
+    steered, plain = steerable(), random_controller("gecko7")
+    assert json.loads(plain.dumps())["version"] == 2 and "steering" not in json.loads(plain.dumps())
+    data = json.loads(steered.dumps())
+    assert data["version"] == 3 and data["steering"]["gains"] == list(GAINS)
+    again = parse_controller(steered.dumps())
+    assert again.steering == steered.steering and again.weights_sha256 == steered.weights_sha256
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.update(version=2), "field 'steering': version 2 files have none"),
+        (lambda d: d["steering"].update(gains=[0.1] * 5), "expected 6 gains (one per oscillator), got 5"),
+        (lambda d: d["steering"]["gains"].__setitem__(0, MAX_GAIN + 0.1), "field 'steering.gains'"),
+        (lambda d: d["steering"].update(gain=[0.1] * 6), "unknown field 'steering.gain'"),
+        (lambda d: d.update(version=4), "field 'version': 4 is not version 2 or 3"),
+    ],
+)
+def test_a_bad_steering_section_is_refused_naming_its_field(change, message):
+    data = json.loads(steerable().dumps())
+    change(data)
+    with pytest.raises(ControllerError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        parse_controller(json.dumps(data), "gait.json")
+
+
+# --- the guidance law ------------------------------------------------------------------------------------------
+
+
+def follow(line: Line, path, settings: Guidance | None = None) -> float:
+    follower = LineFollower(line, settings)
+    for t, x, y in path:
+        follower.update(t, x, y)
+    return follower.signal
+
+
+def test_on_the_line_and_along_it_the_signal_is_zero():
+    assert follow(Line(0, 0, 0.0), [(t, 0.05 * t, 0.0) for t in np.arange(0, 5, 0.1)]) == 0.0
+
+
+def test_drifting_left_it_turns_right_and_right_it_turns_left():
+    drift = math.radians(10)  # walking straight, 10 deg left of the line's bearing
+    left = [(t, 0.05 * t * math.cos(drift), 0.05 * t * math.sin(drift)) for t in np.arange(0, 5, 0.1)]
+    right = [(t, x, -y) for t, x, y in left]
+    assert follow(Line(0, 0, 0.0), left) < -0.5 and follow(Line(0, 0, 0.0), right) > 0.5
+
+
+def test_parallel_but_off_the_line_it_steers_back_toward_it():
+    beside = [(t, 0.05 * t, 0.3) for t in np.arange(0, 5, 0.1)]  # 30 cm left, walking parallel
+    wanted = -math.atan2(0.3, 0.5)
+    assert follow(Line(0, 0, 0.0), beside) == pytest.approx(max(-1.0, wanted / math.radians(20)))
+
+
+def test_no_signal_before_a_window_of_travel_is_seen():
+    assert follow(Line(0, 0, 0.0), [(t, 0.05 * t, 0.1 * t) for t in np.arange(0, 2.9, 0.1)]) == 0.0
+
+
+# --- robotd's steering stream (the real loop, on a simulated clock) ----------------------------------------
+
+
+def steered_trial(signals: dict[float, float], duration: float = 3.0):
+    """A trial of `steerable()` on the fake PCA9685, the clock simulated; `signals` {seconds after tick 0: signal}
+    taken by the stream as the link's thread would take them."""
+    clock = FakeClock()
+    servos = Pca9685Servos(FakeI2C(FakePCA9685()), channels=list(range(6)))
+    loop = ControlLoop(PulseMap([ServoMapping()] * 6, [ServoCalibration()] * 6, 1.0), servos, 6.0, clock=clock)
+    stream, controller, trial = SteeringInput(), steerable(), loop._trial
+
+    def ticks_begin(*args):  # tick 0 comes after the ramp in and the rest: the signals are timed from it
+        for when, signal in signals.items():
+            clock.at(clock.now() + when, lambda s=signal: stream.take(s, clock.now()))
+        return trial(*args)
+
+    loop._trial = ticks_begin
+    log = loop.run(controller.cpg(), 50.0, duration, threading.Event(), None, controller.steering, stream)
+    return controller, log
+
+
+def stream_at(signals: dict[float, float], t: float) -> float:
+    """What the stream gives at t seconds after tick 0: the latest signal, unless it is older than the timeout."""
+    taken = [when for when in signals if when <= t]
+    return signals[max(taken)] if taken and t - max(taken) <= STEER_TIMEOUT_S else 0.0
+
+
+def test_the_loop_applies_the_stream_and_falls_back_to_the_open_loop_gait_when_it_stops():
+    controller, log = steered_trial({0.11: 1.0, 0.51: 1.0, 0.91: 0.6})  # then nothing: the stream stops
+    steering, times = log.steering[: log.ticks], log.times[: log.ticks]
+    assert steering[times < 0.11].max() == 0.0
+    held = steering[(times > 1.15) & (times < 1.4)]  # 0.8 at 0.91 s, down to 0.6 at the slew's speed, then held
+    assert held.min() == pytest.approx(0.6) and held.max() == pytest.approx(0.6)
+    late = times > 0.91 + STEER_TIMEOUT_S + 0.6 / SLEW_PER_S + 0.05  # timed out, then slewed back to 0
+    assert late.any() and np.all(steering[late] == 0.0)
+    assert np.all(np.abs(np.diff(steering)) <= SLEW_PER_S / 50 + 1e-12)  # never a jump
+
+
+def test_sim_and_robot_give_bit_identical_outputs_for_the_same_steering():
+    signals = {0.11: 1.0, 0.61: -0.4, 0.97: -0.4, 1.51: 0.2}
+    controller, log = steered_trial(signals)
+    record = Record()
+    runtime = ControllerRuntime(controller.cpg(), record, steering=controller.steering)
+    runtime.reset()
+    runtime.start()
+    for k in range(1, log.ticks):  # the runtime as the simulator drives it: the robot's steps and signals
+        runtime.steer(stream_at(signals, log.times[k]))
+        runtime.tick(log.steps[k])
+    assert np.array_equal(np.array(record.sent[1:]), log.outputs[1 : log.ticks])
+    assert np.array_equal(runtime.steering.applied, log.steering[log.ticks - 1])
+
+
+def test_the_stream_refuses_a_flood():
+    stream = SteeringInput()
+    stream.take(0.3, 10.0)
+    with pytest.raises(Exception, match="robotd takes at most 30 a second"):
+        stream.take(0.4, 10.0 + MIN_INTERVAL_S / 2)
+    assert stream.signal(10.1) == 0.3
+
+
+def test_robotd_refuses_steering_without_a_steerable_trial(robot):
+    assert "no trial is running" in robot.handle({"cmd": "steer", "signal": 0.2})["error"]
+    upload(robot, "plain", controller_bytes(direction=0.0))
+    robot.handle({"cmd": "start", "name": "plain", "duration": 5})
+    assert "has no steering gains" in robot.handle({"cmd": "steer", "signal": 0.2})["error"]
+    robot.handle({"cmd": "stop"})
+    reply = robot.handle({"cmd": "steer", "signal": 2})
+    assert not reply["ok"] and "field 'signal': 2 is not a number in [-1, 1]" in reply["error"]
+
+
+def test_robotd_takes_steering_and_logs_it(robot):
+    gains = Steering(tuple(0.1 * (-1) ** i for i in range(8)))  # spider9's eight oscillators
+    data = replace(random_controller("spider9", 1, 0.0), steering=gains).dumps().encode()
+    upload(robot, "steered", data)
+    robot.handle({"cmd": "start", "name": "steered", "duration": 3.0})
+    wait_until(lambda: robot.handle({"cmd": "status"})["elapsed_s"] > 1.0, what="the trial's ticks (after the rest)")
+    for _ in range(3):  # a stream: one signal alone times out before the slew reaches it
+        reply = robot.handle({"cmd": "steer", "signal": -0.5})
+        assert reply["ok"] and 1.0 < reply["elapsed_s"] < 4.0
+        time.sleep(0.3)
+    robot.trials.join(timeout=20)
+    log = robot.handle({"cmd": "log"})["log"]
+    assert len(log["steering"]) == len(log["times"]) and min(log["steering"]) == pytest.approx(-0.5)
+
+
+# --- the simulator's closed loop -------------------------------------------------------------------------------
+
+
+def test_the_closed_loop_is_deterministic_and_holds_spider9_on_its_line():
+    from robotctl.sim.closed_loop import ClosedLoop
+    from robotctl.sim.simulator import evaluate
+
+    body = load_body("spider9")
+    controller = replace(
+        random_controller("spider9"), direction_deg=0.0
+    )  # a random gait: it wanders; the loop's gains from spider9's sides
+    side = [0.15 * float(np.sign(o.cell[1])) for o in controller.topology.oscillators]
+    controller = replace(controller, steering=Steering(tuple(side)))
+    one = evaluate(body, controller, duration=20.0, loop=ClosedLoop())
+    two = evaluate(body, controller, duration=20.0, loop=ClosedLoop())
+    assert np.array_equal(one.trajectory.x, two.trajectory.x) and np.array_equal(one.steering, two.steering)
+    assert one.steering is not None and np.abs(one.steering).max() > 0.1  # it did steer
+    open_loop = evaluate(body, controller, duration=20.0)
+    assert not np.array_equal(open_loop.trajectory.x, one.trajectory.x)
+    with pytest.raises(ControllerError, match="a closed loop needs steering gains"):
+        evaluate(body, random_controller("spider9"), duration=1.0, loop=ClosedLoop())
