@@ -19,7 +19,9 @@ import numpy as np
 
 from ..core.body import Body
 from ..core.controller import Controller
+from ..core.errors import SimulationError
 from ..core.steering import MAX_GAIN, Steering
+from .as_built import AsBuilt
 from .closed_loop import ClosedLoop
 from .learning.robust import Robust
 from .simulator import evaluate
@@ -48,10 +50,7 @@ def learn_steering(
     def judge(gains: np.ndarray) -> float:
         nonlocal best, count
         steered = replace(controller, steering=Steering(tuple(float(g) for g in gains)))
-        value = statistics.fmean(
-            evaluate(body, steered, duration=duration, seed=seed, as_built=robot, loop=loop).score.fitness
-            for robot in robots
-        )
+        value = statistics.fmean(closed_loop_fitness(body, steered, robot, duration, seed, loop) for robot in robots)
         count += 1
         if value > best[0]:
             best = (value, gains.copy())
@@ -80,3 +79,13 @@ def learn_steering(
             "closed_loop_fitness": round(value, 4),
         },
     )
+
+
+def closed_loop_fitness(
+    body: Body, controller: Controller, robot: AsBuilt | None, duration: float, seed: int, loop: ClosedLoop
+) -> float:
+    """The closed loop's fitness on `robot`; 0 for gains that break the physics (as a learning run scores it)."""
+    try:
+        return evaluate(body, controller, duration=duration, seed=seed, as_built=robot, loop=loop).score.fitness
+    except SimulationError:
+        return 0.0
