@@ -247,3 +247,54 @@ def test_the_closed_loop_is_deterministic_and_holds_spider9_on_its_line():
     assert not np.array_equal(open_loop.trajectory.x, one.trajectory.x)
     with pytest.raises(ControllerError, match="a closed loop needs steering gains"):
         evaluate(body, random_controller("spider9"), duration=1.0, loop=ClosedLoop())
+
+
+# --- the command -----------------------------------------------------------------------------------------------
+
+
+def run(*args):
+    from click.testing import CliRunner
+
+    from robotctl.host.cli import cli
+
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_steering_learn_writes_the_gains_beside_the_same_weights_and_is_deterministic(tmp_path):
+    gait = tmp_path / "gait.json"
+    random_controller("gecko7", 1, 0.0).save(gait)
+    outputs = []
+    for name in ("a.json", "b.json"):
+        result = run(
+            "steering", "learn", "gecko7", gait, "-o", tmp_path / name, "--evaluations", 3, "--robots", 1,
+            "--duration", 4, "--json",
+        )  # fmt: skip
+        assert result.exit_code == 0, result.output
+        outputs.append(parse_controller((tmp_path / name).read_text()))
+    learned = json.loads(result.stdout)["steering"]
+    assert outputs[0].steering == outputs[1].steering and list(outputs[0].steering.gains) == learned["gains"]
+    assert learned["provenance"]["evaluations"] == 3 and len(learned["gains"]) == 6
+    assert outputs[0].weights_sha256 == random_controller("gecko7", 1, 0.0).weights_sha256
+
+
+@pytest.mark.parametrize(
+    "option, value, message",
+    [
+        ("--evaluations", 0, "0 is not a positive number of evaluations"),
+        ("--robots", 0, "0 is not in the range x>=1"),
+        ("--duration", -1, "-1 is not a positive number of seconds"),
+    ],
+)
+def test_steering_learn_refuses_a_bad_option(tmp_path, option, value, message):
+    gait = tmp_path / "gait.json"
+    random_controller("gecko7").save(gait)
+    result = run("steering", "learn", "gecko7", gait, "-o", tmp_path / "out.json", option, value)
+    assert result.exit_code == 2 and message in result.output and not (tmp_path / "out.json").exists()
+
+
+def test_steering_learn_refuses_another_bodys_gait(tmp_path):
+    gait = tmp_path / "gait.json"
+    random_controller("spider9").save(gait)
+    result = run("steering", "learn", "gecko7", gait, "-o", tmp_path / "out.json", "--evaluations", 2)
+    assert result.exit_code == 1 and "was made for body 'spider9'" in result.output
+    assert not (tmp_path / "out.json").exists()

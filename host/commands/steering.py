@@ -8,7 +8,17 @@ import click
 
 from ...core.body import load_body
 from ...core.controller import load_controller
-from .common import EVALUATIONS, EXISTING_FILE, FILE, LiveLine, count_option, echo_json, json_option, seed_option
+from .common import (
+    EVALUATIONS,
+    EXISTING_FILE,
+    FILE,
+    SECONDS,
+    LiveLine,
+    count_option,
+    echo_json,
+    json_option,
+    seed_option,
+)
 
 
 @click.group()
@@ -22,9 +32,10 @@ def steering() -> None:
 @click.option("--output", "-o", type=FILE, required=True, help="The controller file with its steering gains.")
 @click.option("--evaluations", type=EVALUATIONS, default=40, show_default=True, help="Candidates judged.")
 @count_option("--robots", default=2, help="Robots as built (after the servo wizard) each candidate is judged on.")
+@click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Each closed-loop evaluation's length.")
 @seed_option("The robots' draw and the search's.")
 @json_option("Print the learned steering section as JSON.")
-def learn_command(body, controller_file, output, evaluations, robots, seed, as_json) -> None:
+def learn_command(body, controller_file, output, evaluations, robots, duration, seed, as_json) -> None:
     """Learn CONTROLLER.json's steering gains on BODY and write the controller with them to --output; its
     weights are unchanged, so robots and results that know the gait by its weights still do."""
     from ...sim.learning.robust import Robust
@@ -38,7 +49,7 @@ def learn_command(body, controller_file, output, evaluations, robots, seed, as_j
 
     try:
         learned = learn_steering(
-            load_body(body), controller, evaluations, Robust(robots=robots), seed, progress=progress
+            load_body(body), controller, evaluations, Robust(robots=robots), seed, duration, progress=progress
         )
     finally:
         line.done()
