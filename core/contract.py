@@ -198,7 +198,7 @@ class Start(Request[Started]):
 
 @dataclass(frozen=True)
 class Steered:
-    elapsed_s: float  # when robotd took the signal, as `status` counts the trial's time
+    trial_s: float | None  # seconds since the trial's tick 0 when robotd took the signal; None before tick 0
 
 
 @schema

@@ -127,6 +127,7 @@ class ControlLoop:
     ) -> None:
         self.output, self.servos, self.clock = ServoOutput(pulse_map, servos), servos, clock
         self.ramp_speed, self.max_consecutive_overruns, self.rest_s = ramp_speed_rad_s, max_consecutive_overruns, rest_s
+        self.tick0: float | None = None  # the running trial's tick 0 on the loop's clock; None before it
 
     @property
     def pulse_map(self) -> PulseMap:
@@ -191,6 +192,7 @@ class ControlLoop:
         )
         runtime = ControllerRuntime(cpg, self.output, self.ramp_speed, steering)
         runtime.reset()
+        self.tick0 = None
         try:
             self.settle(rate_hz, relax=False)  # a held pose to neutral, where the ramp in starts
             self._ramp(runtime.ramp_in, rate_hz, stop, alive)
@@ -223,6 +225,7 @@ class ControlLoop:
     def _trial(self, runtime, rate_hz, ticks, stop, alive, log, steer: SteeringInput) -> str:
         period = 1.0 / rate_hz
         t0 = last = self.clock.now()
+        self.tick0 = t0
         log.start_wall = time.time()
         log.steps[0] = 0.0
         outputs = runtime.start()

@@ -57,15 +57,18 @@ class TrialRunner:
     def beat(self) -> None:
         self.heartbeat_at = time.monotonic()
 
-    def steer(self, signal: float) -> float:
-        """Take the running trial's turn signal; the trial's elapsed time (as `status` gives it) when it did."""
+    def steer(self, signal: float) -> float | None:
+        """Take the running trial's turn signal; the seconds since its tick 0 when it did (None before tick 0:
+        during the ramp in and the rest, a signal waits for the ticks)."""
         steer = self._steer
         if not self.running or steer is None:
             raise CommandError(
                 "steer: no trial is running" if not self.running else "steer: the running gait has no steering gains"
             )
-        steer.take(signal, self.loop.clock.now())
-        return max(0.0, time.time() - self.started_at)
+        now = self.loop.clock.now()
+        steer.take(signal, now)
+        tick0 = self.loop.tick0
+        return None if tick0 is None else now - tick0
 
     def stop(self) -> None:
         """Stop a running trial (its ramp out to neutral) and wait for it."""

@@ -216,10 +216,12 @@ def test_robotd_takes_steering_and_logs_it(robot):
     data = replace(random_controller("spider9", 1, 0.0), steering=gains).dumps().encode()
     upload(robot, "steered", data)
     robot.handle({"cmd": "start", "name": "steered", "duration": 3.0})
+    early = robot.handle({"cmd": "steer", "signal": 0.0})  # the ramp in and the rest come first
+    assert early["ok"] and early["trial_s"] is None
     wait_until(lambda: robot.handle({"cmd": "status"})["elapsed_s"] > 1.0, what="the trial's ticks (after the rest)")
     for _ in range(3):  # a stream: one signal alone times out before the slew reaches it
         reply = robot.handle({"cmd": "steer", "signal": -0.5})
-        assert reply["ok"] and 1.0 < reply["elapsed_s"] < 4.0
+        assert reply["ok"] and 0.0 < reply["trial_s"] < 3.0
         time.sleep(0.3)
     robot.trials.join(timeout=20)
     log = robot.handle({"cmd": "log"})["log"]
