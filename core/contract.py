@@ -78,6 +78,7 @@ class StoredController:
     weights_sha256: str  # what a trial's log names: which weights walked
     sim_fitness: float | None = None  # the file's provenance: what the simulator promised
     sim_duration_s: float | None = None  # over a trial this long
+    steerable: bool = False  # the file has steering gains: a closed loop can steer it
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,7 @@ class ControllerStore:
                 controller.weights_sha256,
                 controller.provenance.get("sim_fitness"),
                 controller.provenance.get("duration_s"),
+                controller.steering is not None,
             )
         return out
 

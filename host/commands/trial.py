@@ -202,10 +202,29 @@ lab_camera_option = click.option(
 @OUTPUT
 @trials_db_option
 @click.option("--yes", is_flag=True, help="Do not wait for Enter between repetitions.")
+@click.option(
+    "--closed-loop",
+    is_flag=True,
+    help="Steer the robot toward DIRECTION from its start pose with the camera (its controller needs steering gains).",
+)
 @json_option("Print the summaries as JSON.")
 @registry_option
 def trial(
-    robot, direction, duration, repeat, rest, camera, video, arena_path, intrinsics, out, db, yes, as_json, registry
+    robot,
+    direction,
+    duration,
+    repeat,
+    rest,
+    camera,
+    video,
+    arena_path,
+    intrinsics,
+    out,
+    db,
+    yes,
+    closed_loop,
+    as_json,
+    registry,
 ) -> None:
     """Run ROBOT (default: the registry's default robot) toward DIRECTION, track it with the overhead camera,
     score it; writes a trial folder."""
@@ -214,6 +233,8 @@ def trial(
     from ..robots.registry import load_registry, registry_path
     from ..trials.trial import TrialInterrupted, TrialPlan, held_controller
 
+    if closed_loop and video is not None:
+        raise click.BadParameter("a recorded video cannot steer a robot: use a live camera", param_hint="--closed-loop")
     camera = lab_camera(camera, video)
     entry = load_registry(registry_path(registry)).robot(robot)
     arena = trial_arena(arena_path, intrinsics)
@@ -232,7 +253,14 @@ def trial(
                     )
                 folder = _fresh(out / f"{entry.name}_{direction:+g}_{time.strftime('%Y%m%d-%H%M%S')}")
                 result = one_trial(
-                    link, entry, (camera, video), arena, TrialPlan(direction, duration, rest), folder, trials, lab
+                    link,
+                    entry,
+                    (camera, video),
+                    arena,
+                    TrialPlan(direction, duration, rest, closed_loop=closed_loop),
+                    folder,
+                    trials,
+                    lab,
                 )
                 summary = result.summary()
                 summaries.append({"folder": str(folder), **summary})

@@ -47,6 +47,7 @@ from ..robots.registry import RobotEntry
 from ..robots.upload import for_direction
 from ..tracking.track import TrialTrack
 from ..tracking.tracker import Fix
+from .camera_loop import CameraLoop
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
 
@@ -80,6 +81,7 @@ class TrialPlan:
     rest_s: float = 3.0  # in view, limp, before the start command: the camera's solve (the start pose is robotd's rest)
     tail_s: float = 1.0  # captured after the trial's end
     controller: str | None = None  # the stored controller to run, by name; None: the one held for the direction
+    closed_loop: bool = False  # steer toward the direction from the start pose (`camera_loop`)
 
 
 def held_controller(link: Link, direction_deg: float, name: str | None = None) -> tuple[str, StoredController]:
@@ -233,20 +235,29 @@ def run_trial(
     robot has ended its trial, with its log, before anything is written: it raises TrialError for a trial that cannot
     be trusted."""
     trial = Lifecycle(link, plan, *held_controller(link, plan.direction_deg, plan.controller))
+    if plan.closed_loop and not trial.controller.steerable:
+        raise TrialError(
+            f"{link.name}: controller {trial.name!r} has no steering gains, so a closed loop cannot steer it: learn "
+            "them with `robotctl steering learn` and upload the file it writes"
+        )
+    loop = CameraLoop(link, plan.direction_deg) if plan.closed_loop else None
     clock = clock_offset(link)
     track = TrialTrack(arena.with_robot_id(entry.marker_id))
     folder.parent.mkdir(parents=True, exist_ok=True)
     video = _Video(folder.parent / f".{folder.name}.video.mp4", source)
     try:
-        _capture(source, trial, track, video, progress)
+        _capture(source, trial, track, video, progress, loop)
         trial.heartbeat.stop()
         video.release()
         log = _ended_log(link, trial.heartbeat.longest_gap)
         if check is not None:
             check(log)
         _align(track, log, clock[0])
-        result = _scored(track, plan, _info(trial, entry, db, track, log, clock, source))
-        write_trial(folder, result, track, video.path, db)  # the folder and its row, both or neither
+        info = _info(trial, entry, db, track, log, clock, source)
+        if loop is not None:
+            info["closed_loop"] = loop.summary()
+        result = _scored(track, plan, info)
+        write_trial(folder, result, track, video.path, db, loop.sent if loop else None)  # both or neither
         return result
     except LinkError as exc:  # the link dropped or robotd died: nothing can be sent; robotd looks after itself
         raise TrialError(f"trial refused: {_link_lost(entry.name, trial.phase, exc)}") from None
@@ -272,14 +283,17 @@ def _capture(
     track: TrialTrack,
     video: _Video,
     progress: Callable[[str, float, Fix | None], None] | None,
+    loop: CameraLoop | None = None,
 ) -> None:
-    """Every frame into the video and the track, each moving the trial on, until the tail after its end is
-    captured."""
+    """Every frame into the video and the track, each moving the trial on (and, closed loop, steering the robot),
+    until the tail after its end is captured."""
     for stamp, frame in source.frames():
         trial.heartbeat.check()
         video.write(frame)
         fix = track.add(stamp, frame)
         now = trial.step(stamp, time.time())
+        if loop is not None and trial.phase is Phase.TRIAL:
+            loop.frame(fix, now)
         if progress:
             progress(trial.phase.value, trial.seconds(stamp, now), fix)
         if trial.tail_captured(stamp):

@@ -16,12 +16,14 @@ import json
 import math
 import os
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ...core.fitness import Score, score
 from ...core.trajectory import Trajectory
 from ..tracking.track import SamplePoint, StartPose, TrialTrack
+from .camera_loop import Sent
 from .trials_db import TrialsDB
 
 SCHEMA = "robotctl/trial"
@@ -131,7 +133,12 @@ def plot_trajectory(result: TrialResult, path: Path) -> None:
 
 
 def write_trial(
-    folder: Path, result: TrialResult, track: TrialTrack, video: Path | None = None, db: TrialsDB | None = None
+    folder: Path,
+    result: TrialResult,
+    track: TrialTrack,
+    video: Path | None = None,
+    db: TrialsDB | None = None,
+    steering: Sequence[Sent] | None = None,
 ) -> dict:
     """Write the trial folder atomically (a temporary sibling renamed into place); `video`, if given, is
     moved into it as video.mp4 (and named in the result). With `db`, its row is added in one transaction
@@ -149,6 +156,8 @@ def write_trial(
     try:
         result.trajectory.save_csv(temporary / "trajectory.csv")
         (temporary / "frames.csv").write_text(track.frames_csv())
+        if steering is not None:  # a closed loop's signals beside the track
+            (temporary / "steering.csv").write_text(steering_csv(steering))
         if video is not None:
             result.info["video"] = f"video{video.suffix}"
             shutil.move(str(video), temporary / result.info["video"])
@@ -165,3 +174,12 @@ def write_trial(
         shutil.rmtree(temporary, ignore_errors=True)
         raise
     return summary
+
+
+def steering_csv(sent: Sequence[Sent]) -> str:
+    """A closed-loop trial's signals: the fix's frame stamp, when each went, the signal, robotd's trial time."""
+    lines = ["frame_t,sent_t,signal,trial_s"]
+    lines += [
+        f"{s.frame_t:.4f},{s.sent_t:.4f},{s.signal:.4f},{'' if s.trial_s is None else f'{s.trial_s:.4f}'}" for s in sent
+    ]
+    return "\n".join(lines) + "\n"

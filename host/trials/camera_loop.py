@@ -1,0 +1,93 @@
+"""The camera in the loop (`robotctl trial --closed-loop`): each fix of the robot's marker moves the guidance law
+(`core.guidance`) on, and its signal goes to robotd's steering stream (`steer`), at most STEER_HZ times a second.
+
+Tick 0: robotd's reply to `steer` says how long ago its ticks began (null before them), so the host sends the
+open-loop signal (0) from the start command on until a reply places tick 0 on its own clock (to half the round
+trip). The line is then the start pose (the mean of the fixes over the last START_POSE_S before tick 0, as the
+trial's score takes it) at the target direction. A marker lost for more than LOST_S stops the trial: a robot that
+cannot be seen cannot be steered. Every signal sent is recorded (`Sent`: the frame's stamp, when it went, what
+robotd said), for the trial's folder and the latency's figures.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ...core.contract import STEER_HZ, Steer
+from ...core.errors import TrialError
+from ...core.guidance import Guidance, Line, LineFollower
+from ..robots.link import Link
+from ..tracking.track import start_pose
+from ..tracking.tracker import Fix
+
+LOST_S = 1.0  # no fix of the marker for this long, mid-trial: the trial is stopped
+START_POSE_S = 0.25  # as the trial's score takes the start pose (trial.START_POSE_S)
+
+
+@dataclass(frozen=True)
+class Sent:
+    frame_t: float  # the stamp of the frame whose fix made the signal (host clock)
+    sent_t: float  # when it went (host clock)
+    signal: float
+    trial_s: float | None  # robotd's seconds since tick 0 when it took it
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class CameraLoop:
+    def __init__(self, link: Link, direction_deg: float, guidance: Guidance | None = None) -> None:
+        self.link, self.direction, self.guidance = link, math.radians(direction_deg), guidance or Guidance()
+        self.tick0: float | None = None  # host time of robotd's tick 0, once a reply has placed it
+        self.follower: LineFollower | None = None
+        self.fixes: list[Fix] = []
+        self.sent: list[Sent] = []
+        self._last_seen: float | None = None
+
+    def frame(self, fix: Fix | None, now: float) -> None:
+        """After each frame of the trial (the robot started): steer from its fix, or stop a lost robot."""
+        if fix is not None and fix.status == "ok":
+            self.fixes.append(fix)
+            self._last_seen = fix.t
+        elif self._last_seen is not None and now - self._last_seen > LOST_S:
+            raise TrialError(f"closed loop: the robot marker was lost for more than {LOST_S:g} s; the trial is stopped")
+        if self.sent and now - self.sent[-1].sent_t < 1.0 / STEER_HZ:
+            return
+        if self.follower is None:
+            self._place_tick0()
+            if self.follower is None:
+                self._send(0.0, fix.t if fix is not None else now)
+            return
+        if fix is not None and fix.status == "ok":
+            self._send(self.follower.update(fix.t, fix.x, fix.y), fix.t)
+
+    def _place_tick0(self) -> None:
+        """The line, once tick 0 is known and a fix after it has come (the start pose's frames are all in)."""
+        if self.tick0 is None or not self.fixes or self.fixes[-1].t < self.tick0:
+            return
+        rest = [f for f in self.fixes if self.tick0 - START_POSE_S <= f.t <= self.tick0]
+        pose = start_pose(rest or [self.fixes[-1]])
+        self.follower = LineFollower(Line(pose.x, pose.y, pose.heading + self.direction), self.guidance)
+
+    def _send(self, signal: float, frame_t: float) -> None:
+        sent = time.time()
+        reply = self.link.send(Steer(signal))
+        received = time.time()
+        if reply.trial_s is not None and self.tick0 is None:
+            self.tick0 = (sent + received) / 2 - reply.trial_s
+        self.sent.append(Sent(frame_t, sent, signal, reply.trial_s))
+
+    def summary(self) -> dict:
+        """What the trial record says of the loop: its settings, how many signals went, and how late: from the
+        frame's stamp to the signal's sending (the host's share of the camera-to-robot delay)."""
+        delays = [1000 * (s.sent_t - s.frame_t) for s in self.sent if s.trial_s is not None]
+        p50, p99 = np.percentile(delays, [50, 99]).tolist() if delays else (None, None)
+        return {
+            "guidance": asdict(self.guidance),
+            "signals": len(self.sent),
+            "frame_to_signal_ms": {"p50": p50, "p99": p99},
+        }
