@@ -80,14 +80,26 @@ class TrialResult:
         }
 
 
-def plot_trajectory(result: TrialResult, path: Path) -> None:
+def plot_trajectory(result: TrialResult, path: Path, steering: Sequence[Sent] | None = None) -> None:
+    """The tracked path against the target line; a closed loop's signals beside it, over the trial's time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = result.trajectory
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    if steering:
+        fig, (ax, signal_ax) = plt.subplots(1, 2, figsize=(10, 4.5), gridspec_kw={"width_ratios": [1.1, 1]})
+        ticks = [s for s in steering if s.trial_s is not None]
+        signal_ax.step([s.trial_s for s in ticks], [s.signal for s in ticks], where="post", color="tab:green")
+        signal_ax.axhline(0.0, color="k", lw=0.6)
+        signal_ax.set_ylim(-1.05, 1.05)
+        signal_ax.set_xlabel("time since tick 0 (s)")
+        signal_ax.set_ylabel("steering signal (+1: turn left)")
+        signal_ax.set_title(f"closed loop: {len(ticks)} signals")
+        signal_ax.grid(alpha=0.3)
+    else:
+        fig, ax = plt.subplots(figsize=(5.5, 5))
     ax.plot(t.x, t.y, color="tab:blue", lw=1.2, label="tracked path")
     samples = result.score.samples
     ax.plot([p[1] for p in samples], [p[2] for p in samples], "o", color="tab:blue", ms=3, label="10 % samples")
@@ -163,7 +175,7 @@ def write_trial(
             shutil.move(str(video), temporary / result.info["video"])
         summary = result.summary()
         (temporary / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        plot_trajectory(result, temporary / "trajectory.png")
+        plot_trajectory(result, temporary / "trajectory.png", steering)
         with db.adding(folder, summary, result.trajectory) if db is not None else contextlib.nullcontext():
             os.replace(temporary, folder)
             renamed = True
