@@ -1,18 +1,20 @@
-"""The camera in the loop (`robotctl trial --closed-loop`): each fix of the robot's marker moves the guidance law
-(`core.guidance`) on, and its signal goes to robotd's steering stream (`steer`), at most STEER_HZ times a second.
+"""The camera in the loop (`robotctl trial --closed-loop`, `robotctl walk`): each fix of the robot's marker moves
+the guidance law (`core.guidance`) on, and its signal goes to robotd's steering stream (`steer`), at most STEER_HZ
+times a second.
 
 Tick 0: robotd's reply to `steer` says how long ago its ticks began (null before them), so the host sends the
 open-loop signal (0) from the start command on until a reply places tick 0 on its own clock (to half the round
-trip). The line is then the start pose (the mean of the fixes over the last START_POSE_S before tick 0, as the
-trial's score takes it) at the target direction. A marker lost for more than LOST_S stops the trial: a robot that
-cannot be seen cannot be steered. Every signal sent is recorded (`Sent`: the frame's stamp, when it went, what
-robotd said), for the trial's folder and the latency's figures.
+trip). The line is then made from the start pose (the mean of the fixes over the last START_POSE_S before tick 0,
+as the trial's score takes it): the target direction from it (`toward`), or the way to a point (`to_point`). A
+marker lost for more than LOST_S stops the trial: a robot that cannot be seen cannot be steered. Every signal sent
+is recorded (`Sent`: the frame's stamp, when it went, what robotd said), for the trial's folder and the latency.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -21,7 +23,7 @@ from ...core.contract import STEER_HZ, Steer
 from ...core.errors import TrialError
 from ...core.guidance import Guidance, Line, LineFollower
 from ..robots.link import Link
-from ..tracking.track import start_pose
+from ..tracking.track import StartPose, start_pose
 from ..tracking.tracker import Fix
 
 LOST_S = 1.0  # no fix of the marker for this long, mid-trial: the trial is stopped
@@ -39,9 +41,22 @@ class Sent:
         return asdict(self)
 
 
+LineMaker = Callable[[StartPose], Line]
+
+
+def toward(direction_deg: float) -> LineMaker:
+    """The target line of a directed trial: from the start pose, at the direction relative to its heading."""
+    return lambda pose: Line(pose.x, pose.y, pose.heading + math.radians(direction_deg))
+
+
+def to_point(x: float, y: float) -> LineMaker:
+    """The straight way from the start pose's position to the arena point (x, y)."""
+    return lambda pose: Line.through((pose.x, pose.y), (x, y))
+
+
 class CameraLoop:
-    def __init__(self, link: Link, direction_deg: float, guidance: Guidance | None = None) -> None:
-        self.link, self.direction, self.guidance = link, math.radians(direction_deg), guidance or Guidance()
+    def __init__(self, link: Link, line: LineMaker, guidance: Guidance | None = None) -> None:
+        self.link, self.make_line, self.guidance = link, line, guidance or Guidance()
         self.tick0: float | None = None  # host time of robotd's tick 0, once a reply has placed it
         self.follower: LineFollower | None = None
         self.fixes: list[Fix] = []
@@ -70,8 +85,7 @@ class CameraLoop:
         if self.tick0 is None or not self.fixes or self.fixes[-1].t < self.tick0:
             return
         rest = [f for f in self.fixes if self.tick0 - START_POSE_S <= f.t <= self.tick0]
-        pose = start_pose(rest or [self.fixes[-1]])
-        self.follower = LineFollower(Line(pose.x, pose.y, pose.heading + self.direction), self.guidance)
+        self.follower = LineFollower(self.make_line(start_pose(rest or [self.fixes[-1]])), self.guidance)
 
     def _send(self, signal: float, frame_t: float) -> None:
         sent = time.time()

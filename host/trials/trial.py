@@ -47,7 +47,7 @@ from ..robots.registry import RobotEntry
 from ..robots.upload import for_direction
 from ..tracking.track import TrialTrack
 from ..tracking.tracker import Fix
-from .camera_loop import CameraLoop
+from .camera_loop import CameraLoop, toward
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
 
@@ -240,7 +240,7 @@ def run_trial(
             f"{link.name}: controller {trial.name!r} has no steering gains, so a closed loop cannot steer it: learn "
             "them with `robotctl steering learn` and upload the file it writes"
         )
-    loop = CameraLoop(link, plan.direction_deg) if plan.closed_loop else None
+    loop = CameraLoop(link, toward(plan.direction_deg)) if plan.closed_loop else None
     clock = clock_offset(link)
     track = TrialTrack(arena.with_robot_id(entry.marker_id))
     folder.parent.mkdir(parents=True, exist_ok=True)
