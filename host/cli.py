@@ -21,6 +21,7 @@ from .commands import (
     sim,
     steering,
     trial,
+    walk,
 )
 
 SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in the order of a lab's work
@@ -28,7 +29,7 @@ SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in 
     "Simulation and learning": ("sim", "learn", "steering", "experiment", "report", "db"),
     "Robots": ("status", "stop", "upload", "delete"),
     "Calibration": ("calibrate", "markers"),
-    "Trials": ("trial", "score", "refine"),
+    "Trials": ("trial", "score", "refine", "walk"),
     "Without a robot": ("lab",),
 }
 
@@ -84,6 +85,7 @@ cli.add_command(robot.delete)
 cli.add_command(trial.trial)
 cli.add_command(trial.score)
 cli.add_command(refine.refine)
+cli.add_command(walk.walk)
 cli.add_command(calibrate.calibrate)
 cli.add_command(calibrate_camera.markers)
 calibrate.calibrate.add_command(calibrate_camera.camera)
