@@ -15,6 +15,9 @@ from ..core.guidance import Guidance, Line, LineFollower
 from ..core.schema import rule, schema
 
 
+SENSOR_STREAM = 7  # the sensor noise's random stream, apart from the joint-target noise's (the same seed)
+
+
 @schema
 class PoseSensor:
     rate_hz: float = rule("frames per second in (0, 1000]", lambda v: 0 < v <= 1000, default=15.0)
@@ -34,7 +37,7 @@ class LoopRun:
     """One evaluation's loop: fed the true core position at every control tick, it returns the signal to ask for."""
 
     def __init__(self, loop: ClosedLoop, start: tuple[float, float], bearing: float, seed: int) -> None:
-        self.loop, self.rng = loop, np.random.default_rng(seed)
+        self.loop, self.rng = loop, np.random.default_rng([seed, SENSOR_STREAM])
         self.follower = LineFollower(Line(*start, bearing), loop.guidance)
         self.next_frame = 0.0
         self._in_flight: deque[tuple[float, float, float, float]] = deque()  # (arrives, seen at, x, y)
