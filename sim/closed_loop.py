@@ -14,7 +14,6 @@ import numpy as np
 from ..core.guidance import Guidance, Line, LineFollower
 from ..core.schema import rule, schema
 
-
 SENSOR_STREAM = 7  # the sensor noise's random stream, apart from the joint-target noise's (the same seed)
 
 
