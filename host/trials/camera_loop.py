@@ -37,9 +37,6 @@ class Sent:
     signal: float
     trial_s: float | None  # robotd's seconds since tick 0 when it took it
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
 
 LineMaker = Callable[[StartPose], Line]
 
@@ -64,21 +61,23 @@ class CameraLoop:
         self._last_seen: float | None = None
 
     def frame(self, fix: Fix | None, now: float) -> None:
-        """After each frame of the trial (the robot started): steer from its fix, or stop a lost robot."""
-        if fix is not None and fix.status == "ok":
+        """After each frame of the trial (the robot started): steer from its fix, or stop a lost robot. Every fix
+        moves the law on; a signal goes at most STEER_HZ times a second."""
+        seen = fix is not None and fix.status == "ok"
+        if seen:
             self.fixes.append(fix)
             self._last_seen = fix.t
         elif self._last_seen is not None and now - self._last_seen > LOST_S:
             raise TrialError(f"closed loop: the robot marker was lost for more than {LOST_S:g} s; the trial is stopped")
-        if self.sent and now - self.sent[-1].sent_t < 1.0 / STEER_HZ:
-            return
         if self.follower is None:
             self._place_tick0()
-            if self.follower is None:
-                self._send(0.0, fix.t if fix is not None else now)
+        signal = self.follower.update(fix.t, fix.x, fix.y) if self.follower is not None and seen else None
+        if self.sent and now - self.sent[-1].sent_t < 1.0 / STEER_HZ:
             return
-        if fix is not None and fix.status == "ok":
-            self._send(self.follower.update(fix.t, fix.x, fix.y), fix.t)
+        if self.follower is None:  # the open-loop gait until tick 0 is known: its replies place it
+            self._send(0.0, fix.t if fix is not None else now)
+        elif signal is not None:
+            self._send(signal, fix.t)
 
     def _place_tick0(self) -> None:
         """The line, once tick 0 is known and a fix after it has come (the start pose's frames are all in)."""
