@@ -211,7 +211,7 @@ class Steer(Request[Steered]):
     signal: float = rule("a number in [-1, 1] (+1: turn left, -1: right)", lambda v: -1 <= v <= 1)
 
 
-STEER_HZ = 20.0  # the host's closed loop sends at most this often; robotd refuses more than 1.5x it
+STEER_HZ = 20.0  # the host's closed loop sends at most this often; robotd refuses more than 1.5x it in any second
 STEER_TIMEOUT_S = 0.5  # no signal for this long: back to the open-loop gait (signal 0, slewed)
 
 

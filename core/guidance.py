@@ -8,6 +8,7 @@ at the camera's rate) updates it:
     theta  = the bearing of the travel over the last `window_s` (a gait's wiggle averages out over a few cycles)
     e      = the signed distance of the robot left of the line
     wanted = the line's bearing - atan(e / lookahead_m)   (pure pursuit: back onto the line, lookahead_m on)
+             or, closer than lookahead_m to a line's end (a walk's point), the bearing to the end itself
     u      = clip((wanted - theta) / saturation, -1, 1)   (+1: turn left; `core.steering`)
 
 The travel bearing, not the core's heading, is what is held: a modular robot's core swings by tens of degrees
@@ -37,19 +38,31 @@ def wrap(angle: float) -> float:
 
 @dataclass(frozen=True)
 class Line:
-    """A directed line on the floor: through (x, y), at `bearing` (radians, counter-clockwise from +x)."""
+    """A directed line on the floor: through (x, y), at `bearing` (radians, counter-clockwise from +x); `end`: the
+    point it leads to, if it ends (a walk's), else it runs on (a trial's direction)."""
 
     x: float
     y: float
     bearing: float
+    end: tuple[float, float] | None = None
 
     @classmethod
     def through(cls, start: tuple[float, float], end: tuple[float, float]) -> Line:
-        return cls(start[0], start[1], math.atan2(end[1] - start[1], end[0] - start[0]))
+        return cls(start[0], start[1], math.atan2(end[1] - start[1], end[0] - start[0]), end)
 
     def offset(self, x: float, y: float) -> float:
         """How far (x, y) lies left of the line (negative: right of it)."""
         return math.cos(self.bearing) * (y - self.y) - math.sin(self.bearing) * (x - self.x)
+
+    def aim(self, x: float, y: float, lookahead: float) -> float:
+        """The bearing to steer for from (x, y): the pure-pursuit point `lookahead` on along the line, or its end
+        once that is nearer (the two agree where they meet, so the law does not jump)."""
+        if self.end is not None:
+            ex, ey = self.end
+            to_go = math.cos(self.bearing) * (ex - x) + math.sin(self.bearing) * (ey - y)
+            if to_go < lookahead:
+                return math.atan2(ey - y, ex - x)
+        return self.bearing - math.atan2(self.offset(x, y), lookahead)
 
 
 class LineFollower:
@@ -67,6 +80,6 @@ class LineFollower:
         if t - t0 < self.settings.window_s or (x, y) == (x0, y0):
             return self.signal
         travel = math.atan2(y - y0, x - x0)
-        wanted = self.line.bearing - math.atan2(self.line.offset(x, y), self.settings.lookahead_m)
+        wanted = self.line.aim(x, y, self.settings.lookahead_m)
         self.signal = max(-1.0, min(1.0, wrap(wanted - travel) / math.radians(self.settings.saturation_deg)))
         return self.signal

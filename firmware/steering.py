@@ -2,31 +2,38 @@
 
 The request handler (the link's thread) `take`s a signal; the control loop reads `signal(now)` every tick: the
 latest, or 0 (the open-loop gait) once none has come for `STEER_TIMEOUT_S`, from where the heartbeat rules take
-over as before. A signal sooner than the stream's rate allows after the last is refused, not dropped silently.
+over as before. The stream's rate is judged over a second, not between two signals: a host at STEER_HZ jitters
+(one signal delayed on the link, the next on time, arrive 24 ms apart), one that floods the link sends more than
+MAX_PER_S in a second, and its signal is refused, not dropped silently.
 """
 
 from __future__ import annotations
 
+import collections
 import threading
 
 from ..core.contract import STEER_HZ, STEER_TIMEOUT_S
 from ..core.errors import CommandError
 
-MIN_INTERVAL_S = 1.0 / (1.5 * STEER_HZ)  # a host at STEER_HZ jitters; one at twice it floods the link
+MAX_PER_S = int(1.5 * STEER_HZ)
 
 
 class SteeringInput:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._signal, self._at = 0.0, None  # the latest signal and its arrival (monotonic s); None: none yet
+        self._arrivals: collections.deque[float] = collections.deque()  # of the signals taken in the last second
 
     def take(self, signal: float, now: float) -> None:
         with self._lock:
-            if self._at is not None and now - self._at < MIN_INTERVAL_S:
+            while self._arrivals and now - self._arrivals[0] >= 1.0:
+                self._arrivals.popleft()
+            if len(self._arrivals) >= MAX_PER_S:
                 raise CommandError(
-                    f"steer: {1000 * (now - self._at):.0f} ms after the last signal; robotd takes at most "
-                    f"{1.5 * STEER_HZ:g} a second (the closed loop sends {STEER_HZ:g})"
+                    f"steer: {len(self._arrivals) + 1} signals within a second; robotd takes at most {MAX_PER_S} "
+                    f"a second (the closed loop sends {STEER_HZ:g})"
                 )
+            self._arrivals.append(now)
             self._signal, self._at = signal, now
 
     def signal(self, now: float) -> float:

@@ -22,7 +22,7 @@ from robotctl.core.steering import MAX_GAIN, SLEW_PER_S, Steering
 from robotctl.firmware.loop import ControlLoop
 from robotctl.firmware.servos.fake_pca9685 import FakeI2C, FakePCA9685
 from robotctl.firmware.servos.pca9685 import Pca9685Servos
-from robotctl.firmware.steering import MIN_INTERVAL_S, SteeringInput
+from robotctl.firmware.steering import MAX_PER_S, SteeringInput
 
 GAINS = (0.2, -0.2, 0.1, -0.1, 0.3, -0.3)  # gecko7's six oscillators
 
@@ -137,6 +137,15 @@ def test_parallel_but_off_the_line_it_steers_back_toward_it():
     assert follow(Line(0, 0, 0.0), beside) == pytest.approx(max(-1.0, wanted / math.radians(20)))
 
 
+def test_near_a_walks_point_it_steers_for_the_point_itself():
+    line = Line.through((0.0, 0.0), (1.0, 0.0))
+    assert line.aim(0.2, 0.1, 0.5) == pytest.approx(-math.atan2(0.1, 0.5))  # far from it: pure pursuit
+    assert line.aim(0.7, 0.1, 0.5) == pytest.approx(math.atan2(-0.1, 0.3))  # 0.3 m to go: the point
+    assert line.aim(0.5, 0.1, 0.5) == pytest.approx(Line(0, 0, 0.0).aim(0.5, 0.1, 0.5))  # they meet, no jump
+    assert line.aim(1.2, 0.0, 0.5) == pytest.approx(math.pi)  # past it: back to it
+    assert Line(0, 0, 0.0).aim(5.0, 0.1, 0.5) == pytest.approx(-math.atan2(0.1, 0.5))  # a direction runs on
+
+
 def test_no_signal_before_a_window_of_travel_is_seen():
     assert follow(Line(0, 0, 0.0), [(t, 0.05 * t, 0.1 * t) for t in np.arange(0, 2.9, 0.1)]) == 0.0
 
@@ -193,12 +202,19 @@ def test_sim_and_robot_give_bit_identical_outputs_for_the_same_steering():
     assert np.array_equal(runtime.steering.applied, log.steering[log.ticks - 1])
 
 
-def test_the_stream_refuses_a_flood():
+def test_the_stream_takes_jitter_and_refuses_a_flood():
     stream = SteeringInput()
-    stream.take(0.3, 10.0)
-    with pytest.raises(Exception, match="robotd takes at most 30 a second"):
-        stream.take(0.4, 10.0 + MIN_INTERVAL_S / 2)
-    assert stream.signal(10.1) == 0.3
+    for k in range(40):  # 20 a second, every other one late on the link: 26 ms then 74 ms apart
+        stream.take(k / 10, 10.0 + 0.05 * k + (0.026 if k % 2 else 0.0))
+    assert stream.signal(12.0) == 3.9
+    flood = SteeringInput()
+    for k in range(MAX_PER_S):
+        flood.take(0.3, 10.0 + k * 0.02)
+    with pytest.raises(Exception, match=f"robotd takes at most {MAX_PER_S} a second"):
+        flood.take(0.4, 10.0 + MAX_PER_S * 0.02)
+    assert flood.signal(10.7) == 0.3
+    flood.take(0.5, 11.0)  # a second after the first: the window has room again
+    assert flood.signal(11.0) == 0.5
 
 
 def test_robotd_refuses_steering_without_a_steerable_trial(robot):

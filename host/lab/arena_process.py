@@ -2,8 +2,8 @@
 own process renders the camera: in one process, the rendering threads held the interpreter lock the physics
 thread waited for, and on a busy host a thread that holds it is often off the cpu.
 
-The arena process asks the scheduler for a higher priority (a lower nice value) when it is permitted to (root
-or CAP_SYS_NICE), as the lab does for its robotd processes; what it got is in `priority`. The lab's process asks it
+The arena process asks the scheduler for a higher priority (`host.priority`), as the lab does for its robotd
+processes; what it got is in `priority`. The lab's process asks it
 for scenes (the camera), its status and for robots put back, over one pipe.
 """
 
@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 import signal
 import threading
 from collections.abc import Sequence
 
+from ..priority import raise_priority
 from .world import LabWorld, RobotSpec
 
-NICE = -10  # the arena's scheduling priority, if permitted: ahead of the host's other work (learning at 0)
 log = logging.getLogger("robotctl.lab")
 
 
@@ -69,19 +68,6 @@ class ArenaProcess:
         if self._process.is_alive():
             self._process.kill()
             self._process.join()
-
-
-def raise_priority(pid: int = 0) -> dict:
-    """Process `pid` (0: this one) at nice NICE, if permitted; what it got. The lab's robotd processes get it too:
-    a real robot's controller has its computer to itself."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, pid, NICE)
-        return {"nice": NICE}
-    except PermissionError:
-        return {
-            "nice": os.getpriority(os.PRIO_PROCESS, pid),
-            "asked": f"nice {NICE}: not permitted (run the lab as root or give Python CAP_SYS_NICE)",
-        }
 
 
 def _serve(pipe, robots: list[RobotSpec], stand: bool) -> None:

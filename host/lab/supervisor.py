@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .arena_process import raise_priority
+from ..priority import raise_priority
 from .running import STOP_S, LabError
 
 READY_S = 90.0  # for a robotd to get ready (a loaded machine imports numpy slowly)

@@ -28,6 +28,7 @@ from ..tracking.tracker import Fix
 
 LOST_S = 1.0  # no fix of the marker for this long, mid-trial: the trial is stopped
 START_POSE_S = 0.25  # as the trial's score takes the start pose (trial.START_POSE_S)
+BEHIND_S, CATCH_UP_S = 0.1, 5.0  # see caught_up
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,21 @@ def toward(direction_deg: float) -> LineMaker:
 def to_point(x: float, y: float) -> LineMaker:
     """The straight way from the start pose's position to the arena point (x, y)."""
     return lambda pose: Line.through((pose.x, pose.y), (x, y))
+
+
+def caught_up(stamp: float, now: float, waited_s: float) -> bool:
+    """Whether the host has caught up with the camera (the frame stamped `stamp` handled at `now` within
+    BEHIND_S), so that a robot may be started: the rest's end can find the host a second behind (the camera's
+    solve over its first frames, on a busy host), and a closed loop started then steers from frames that old
+    until the queue drains. `waited_s`: how long the start has waited for it; after CATCH_UP_S, refused."""
+    if now - stamp <= BEHIND_S:
+        return True
+    if waited_s >= CATCH_UP_S:
+        raise TrialError(
+            f"the host is {now - stamp:.2f} s behind the camera {CATCH_UP_S:g} s after the rest (at most "
+            f"{BEHIND_S:g} s to start the robot): the host is too busy; stop what loads it and try again"
+        )
+    return False
 
 
 class CameraLoop:

@@ -16,6 +16,7 @@ together by `write_trial` once the trial is scored.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import time
 from collections.abc import Callable
@@ -41,13 +42,14 @@ from ...core.contract import (
 from ...core.controller import parse_controller
 from ...core.errors import CaptureError, LinkError, NoReply, TrackingError, TrialError
 from ...core.schema import dump
+from ..priority import raised_priority
 from ..robots.heartbeat import HEARTBEAT_S, Heartbeat
 from ..robots.link import Link, RobotRefused
 from ..robots.registry import RobotEntry
 from ..robots.upload import for_direction
 from ..tracking.track import TrialTrack
 from ..tracking.tracker import Fix
-from .camera_loop import CameraLoop, toward
+from .camera_loop import CameraLoop, caught_up, toward
 from .trial_record import TrialResult, write_trial
 from .trials_db import TrialsDB
 
@@ -166,7 +168,8 @@ class Lifecycle:
         if self.first is None:
             self.first = stamp
         if self.phase is Phase.REST and stamp - self.first >= self.plan.rest_s:
-            return self._start()
+            if caught_up(stamp, now, stamp - self.first - self.plan.rest_s):
+                return self._start()
         if self.phase.moving and now - self.started_at >= self.plan.duration_s:
             self.phase = Phase.ENDING
             if now - self.polled_at >= HEARTBEAT_S:
@@ -246,7 +249,8 @@ def run_trial(
     folder.parent.mkdir(parents=True, exist_ok=True)
     video = _Video(folder.parent / f".{folder.name}.video.mp4", source)
     try:
-        _capture(source, trial, track, video, progress, loop)
+        with raised_priority() if loop is not None else contextlib.nullcontext({}) as priority:  # frames to signals
+            _capture(source, trial, track, video, progress, loop)
         trial.heartbeat.stop()
         video.release()
         log = _ended_log(link, trial.heartbeat.longest_gap)
@@ -255,7 +259,7 @@ def run_trial(
         _align(track, log, clock[0])
         info = _info(trial, entry, db, track, log, clock, source)
         if loop is not None:
-            info["closed_loop"] = loop.summary()
+            info["closed_loop"] = {**loop.summary(), "priority": priority}
         result = _scored(track, plan, info)
         write_trial(folder, result, track, video.path, db, loop.sent if loop else None)  # both or neither
         return result

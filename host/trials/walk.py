@@ -23,12 +23,13 @@ from ...calibration.capture import FrameSource
 from ...core.contract import GetStatus, List, Start, Stop
 from ...core.errors import TrialError
 from ...core.guidance import wrap
+from ..priority import raised_priority
 from ..robots.heartbeat import HEARTBEAT_S, Heartbeat
 from ..robots.link import Link
 from ..robots.registry import RobotEntry
 from ..tracking.track import TrialTrack, start_pose
 from ..tracking.tracker import Fix
-from .camera_loop import CameraLoop, Sent, to_point
+from .camera_loop import CameraLoop, Sent, caught_up, to_point
 from .trial_record import steering_csv
 
 
@@ -92,10 +93,11 @@ def walk(
     legs: list[Leg] = []
     sent: list[Sent] = []
     try:
-        for point in plan.points:
-            legs.append(_leg(link, frames, track, plan, point, sent, progress))
-            if not legs[-1].reached:
-                break
+        with raised_priority():  # the camera in the loop: frames to signals (`host.priority`)
+            for point in plan.points:
+                legs.append(_leg(link, frames, track, plan, point, sent, progress))
+                if not legs[-1].reached:
+                    break
     finally:
         _write(folder, plan, legs, track, sent)
     return legs
@@ -142,7 +144,7 @@ def _rest(frames, track: TrialTrack, rest_s: float) -> list[Fix]:
         first = stamp if first is None else first
         if fix is not None and fix.status == "ok":
             fixes.append(fix)
-        if stamp - first >= rest_s and fixes:
+        if stamp - first >= rest_s and fixes and caught_up(stamp, time.time(), stamp - first - rest_s):
             return fixes
     raise TrialError("walk: the frames ended before the robot was seen at rest")
 
