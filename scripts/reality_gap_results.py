@@ -104,6 +104,31 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
                 + " | ".join(cells)
                 + f" | {ratio} |"
             )
+    for phase, seed in sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: ps[1]):
+        print(_summary(phase, seed, [r for r in rows if (r["phase"], r.get("seed", 0)) == (phase, seed)]))
+
+
+def _summary(phase: str, seed: int, rows: list[dict]) -> str:
+    """A phase's cases in a line: how many keep 0.8, the median and lowest lab / sim, and the deviations beside
+    the distances (which of the two a gait loses on the robot)."""
+    scored = sorted(((_ratio(r), r) for r in rows if _ratio(r) is not None), key=lambda rr: rr[0])
+    if not scored:
+        return f"{phase}, seed {seed}: {len(rows)} cases, none scored"
+    lowest, worst = scored[0]
+    moved = [r for _, r in scored if "lab_displacement_m" in r]
+    line = (
+        f"{phase}, seed {seed}: {len(rows)} cases, {len(rows) - len(scored)} refused, "
+        f"{sum(ratio >= 0.8 for ratio, _ in scored)} keep >= 0.8 of the simulator's fitness, lab / sim median "
+        f"{statistics.median(ratio for ratio, _ in scored):.2f}, lowest {lowest:.2f} ({worst['body']} "
+        f"{worst['direction']:+g} deg)"
+    )
+    if moved:
+        line += (
+            f"; deviation median {statistics.median(r['lab_deviation_deg'] for r in moved):.1f} deg in the lab, "
+            f"{statistics.median(r['sim_deviation_deg'] for r in moved):.1f} in the simulator; displacement lab / "
+            f"sim median {statistics.median(r['lab_displacement_m'] / r['sim_displacement_m'] for r in moved):.2f}"
+        )
+    return line
 
 
 def _lab(row: dict) -> float | None:
