@@ -88,9 +88,7 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
                 for d in DIRECTIONS
             ]
             print(f"| sim, noisy | {body} | " + " | ".join(cells) + " | |")
-    for phase, seed in sorted(
-        {(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1])
-    ):
+    for phase, seed in _phases(rows):
         label = phase if seed == 0 else f"{phase}, seed {seed}"
         for body in sorted({r["body"] for r in rows}):
             mine = {r["direction"]: r for r in rows if (r["phase"], r.get("seed", 0), r["body"]) == (phase, seed, body)}
@@ -104,8 +102,13 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
                 + " | ".join(cells)
                 + f" | {ratio} |"
             )
-    for phase, seed in sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: ps[1]):
+    for phase, seed in _phases(rows):
         print(_summary(phase, seed, [r for r in rows if (r["phase"], r.get("seed", 0)) == (phase, seed)]))
+
+
+def _phases(rows: list[dict]) -> list[tuple[str, int]]:
+    """The (phase, seed) pairs of `rows`, in the phases' order."""
+    return sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1]))
 
 
 def _summary(phase: str, seed: int, rows: list[dict]) -> str:
