@@ -14,7 +14,8 @@ the robot's state with its calibration, its trials and their database); the robo
 (`robotctl lab reset`) before each trial (`robotctl trial`, through the lab's camera). Resumable: each trial's
 result is appended to RESULTS (JSON lines) as soon as it is measured, and a (phase, seed, body, direction) already
 there is not run again. `--refine CASES` runs `robotctl refine` (10 trials of 60 s) on cases (BODY:DIRECTION) of
-one phase and seed, from their controller under CONTROLLERS, and appends each refinement's trials.
+one phase and seed, from their controller under CONTROLLERS, and appends each refinement's trials and one more
+trial of the refined gait (its confirmation).
 
     python scripts/reality_gap.py docs/data/reality-gap-controllers [--phases none,default,wizard]   # the 2026 study
     python scripts/reality_gap.py examples/gaits --phases wizard,servos,floor --results docs/data/shipped-gaits.jsonl \
@@ -184,7 +185,7 @@ def measure(
         tuple, set
     ] = {}  # each case measured: the weights it was measured with (None: a row from before they were kept)
     for r in trials_of(results):
-        if "refine" not in r:
+        if "refine" not in r and "confirm" not in r:
             done.setdefault((r["phase"], r.get("seed", 0), r["body"], r["direction"]), set()).add(
                 r.get("weights_sha256")
             )
@@ -262,58 +263,71 @@ def trial(folder: Path, camera: str, controller: Controller, duration: float, wo
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
     """`robotctl refine` on each case not refined yet, in the phase's lab (calibrated as measured), from its
-    controller."""
-    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in trials_of(results) if "refine" in r}
+    controller; then one more trial of what it uploaded (`confirm`): the best of ten noisy trials is an optimistic
+    figure, a fresh trial of the winner is not."""
+    rows = trials_of(results)
+    done = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in rows if "refine" in r}
+    confirmed = {(r["phase"], r.get("seed", 0), r["body"], r["direction"]) for r in rows if "confirm" in r}
     for path, controller in controllers_of(controllers):
         body, direction = controller.body_name, controller.direction_deg
+        case = (phase, seed, body, direction)
         folder = folder_of(work, phase, seed, body)
-        if (
-            (body, direction) not in cases
-            or (phase, seed, body, direction) in done
-            or not ready(folder, body, phase, seed, results)
-        ):
+        if (body, direction) not in cases or case in confirmed or not ready(folder, body, phase, seed, results):
             continue
+        nominal = simulated(controller, duration)  # the shipped gait's: what the refined one is held to
         with lab(folder, body, phase, seed) as state:
-            summary = json.loads(
-                robotctl(
-                    folder,
-                    "refine",
-                    body,
-                    "--direction",
-                    f"{direction:g}",
-                    "--from",
-                    str(path),
-                    "--trials",
-                    str(REFINE_TRIALS),
-                    "--duration",
-                    f"{duration:g}",
-                    "--rest",
-                    "1",
-                    "--camera",
-                    state["camera"],
-                    "-o",
-                    "refine",
-                    "--json",
-                )
-            )
-        nominal = simulated(controller, duration)["sim_fitness"]
-        row = {
-            "phase": phase,
-            "seed": seed,
-            "body": body,
-            "direction": direction,
-            "duration_s": duration,
-            "refine": summary,
-            "sim_fitness": nominal,
-            "trials": [t["fitness"] for t in summary["trials"]],
-        }
-        append(results, row)
-        print(
-            f"refined {phase} s{seed} {body} {direction:+g} deg: "
-            + ", ".join(f"{f:.3f}" for f in row["trials"])
-            + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)",
-            flush=True,
+            if case not in done:
+                _refined(folder, state["camera"], path, controller, duration, nominal["sim_fitness"], results, case)
+            again = trial(folder, state["camera"], controller, duration, work)  # the direction's gait: the refined one
+        keys = dict(zip(("phase", "seed", "body", "direction"), case))
+        append(results, {**keys, "duration_s": duration, **nominal, **again, "confirm": True})
+        print(f"confirmed {phase} s{seed} {body} {direction:+g} deg: {again.get('lab_fitness', 'refused')}", flush=True)
+
+
+def _refined(
+    folder: Path, camera: str, path: Path, controller: Controller, duration: float, nominal: float, results: Path, case
+) -> None:
+    """One `robotctl refine` run, its trials appended to RESULTS."""
+    phase, seed, body, direction = case
+    summary = json.loads(
+        robotctl(
+            folder,
+            "refine",
+            body,
+            "--direction",
+            f"{direction:g}",
+            "--from",
+            str(path),
+            "--trials",
+            str(REFINE_TRIALS),
+            "--duration",
+            f"{duration:g}",
+            "--rest",
+            "1",
+            "--camera",
+            camera,
+            "-o",
+            "refine",
+            "--json",
         )
+    )
+    row = {
+        "phase": phase,
+        "seed": seed,
+        "body": body,
+        "direction": direction,
+        "duration_s": duration,
+        "refine": summary,
+        "sim_fitness": nominal,
+        "trials": [t["fitness"] for t in summary["trials"]],
+    }
+    append(results, row)
+    print(
+        f"refined {phase} s{seed} {body} {direction:+g} deg: "
+        + ", ".join(f"{f:.3f}" for f in row["trials"])
+        + f" (nominal sim {nominal:.3f}; best {summary['after']['robot_fitness'] / nominal:.2f} of it)",
+        flush=True,
+    )
 
 
 def _cases(text: str | None) -> set | None:

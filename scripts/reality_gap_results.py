@@ -88,39 +88,41 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
                 for d in DIRECTIONS
             ]
             print(f"| sim, noisy | {body} | " + " | ".join(cells) + " | |")
-    for phase, seed in _phases(rows):
-        label = phase if seed == 0 else f"{phase}, seed {seed}"
+    for group in _groups(rows):
+        label = group[0] if group[1] == 0 else f"{group[0]}, seed {group[1]}"
         for body in sorted({r["body"] for r in rows}):
-            mine = {r["direction"]: r for r in rows if (r["phase"], r.get("seed", 0), r["body"]) == (phase, seed, body)}
+            mine = {r["direction"]: r for r in rows if (*_group(r), r["body"]) == (*group, body)}
             if not mine:
                 continue
             cells = [_cell(mine[d]) if d in mine else "-" for d in DIRECTIONS]
             ratios = [_ratio(r) for r in mine.values() if _ratio(r) is not None]
             ratio = f"{statistics.median(ratios):.2f}, {min(ratios):.2f}" if ratios else "-"
-            print(
-                f"| {label}{', refined' if any('refine' in r for r in mine.values()) else ''} | {body} | "
-                + " | ".join(cells)
-                + f" | {ratio} |"
-            )
-    for phase, seed in _phases(rows):
-        print(_summary(phase, seed, [r for r in rows if (r["phase"], r.get("seed", 0)) == (phase, seed)]))
+            print(f"| {label}{group[2]} | {body} | " + " | ".join(cells) + f" | {ratio} |")
+    for group in _groups(rows):
+        print(_summary(*group, [r for r in rows if _group(r) == group]))
 
 
-def _phases(rows: list[dict]) -> list[tuple[str, int]]:
-    """The (phase, seed) pairs of `rows`, in the phases' order."""
-    return sorted({(r["phase"], r.get("seed", 0)) for r in rows}, key=lambda ps: (list(PHASES).index(ps[0]), ps[1]))
+def _group(row: dict) -> tuple[str, int, str]:
+    """(phase, seed, kind): a trial of the phase, a refinement's best trial, or its refined gait tried again."""
+    kind = ", refined (best trial)" if "refine" in row else ", refined, tried again" if "confirm" in row else ""
+    return row["phase"], row.get("seed", 0), kind
 
 
-def _summary(phase: str, seed: int, rows: list[dict]) -> str:
+def _groups(rows: list[dict]) -> list[tuple[str, int, str]]:
+    """The groups of `rows`, in the phases' order."""
+    return sorted({_group(r) for r in rows}, key=lambda g: (list(PHASES).index(g[0]), g[1], g[2]))
+
+
+def _summary(phase: str, seed: int, kind: str, rows: list[dict]) -> str:
     """A phase's cases in a line: how many keep 0.8, the median and lowest lab / sim, and the deviations beside
     the distances (which of the two a gait loses on the robot)."""
     scored = sorted(((_ratio(r), r) for r in rows if _ratio(r) is not None), key=lambda rr: rr[0])
     if not scored:
-        return f"{phase}, seed {seed}: {len(rows)} cases, none scored"
+        return f"{phase}, seed {seed}{kind}: {len(rows)} cases, none scored"
     lowest, worst = scored[0]
     moved = [r for _, r in scored if "lab_displacement_m" in r]
     line = (
-        f"{phase}, seed {seed}: {len(rows)} cases, {len(rows) - len(scored)} refused, "
+        f"{phase}, seed {seed}{kind}: {len(rows)} cases, {len(rows) - len(scored)} refused, "
         f"{sum(ratio >= 0.8 for ratio, _ in scored)} keep >= 0.8 of the simulator's fitness, lab / sim median "
         f"{statistics.median(ratio for ratio, _ in scored):.2f}, lowest {lowest:.2f} ({worst['body']} "
         f"{worst['direction']:+g} deg)"
