@@ -236,19 +236,7 @@ def trial(folder: Path, camera: str, controller: Controller, duration: float, wo
     try:
         done = json.loads(
             robotctl(
-                folder,
-                "trial",
-                controller.body_name,
-                "--direction",
-                f"{controller.direction_deg:g}",
-                "--duration",
-                f"{duration:g}",
-                "--rest",
-                "1",
-                "--camera",
-                camera,
-                "--yes",
-                "--json",
+                folder, *_walked("trial", controller.body_name, controller.direction_deg, duration, camera), "--yes"
             )
         )[0]
     except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
@@ -259,6 +247,15 @@ def trial(folder: Path, camera: str, controller: Controller, duration: float, wo
         "lab_deviation_deg": done["score"]["deviation_deg"],
         "trial": str((folder / done["folder"]).relative_to(work.resolve())),
     }
+
+
+def _walked(command: str, body: str, direction: float, duration: float, camera: str) -> list[str]:
+    """A `robotctl trial` or `refine` of BODY toward a direction through the lab's camera, as every case runs it."""
+    return [
+        command,
+        body,
+        *("--direction", f"{direction:g}", "--duration", f"{duration:g}", "--rest", "1", "--camera", camera, "--json"),
+    ]
 
 
 def refine(controllers: Path, results: Path, work: Path, duration: float, phase: str, seed: int, cases: set) -> None:
@@ -277,38 +274,21 @@ def refine(controllers: Path, results: Path, work: Path, duration: float, phase:
         nominal = simulated(controller, duration)  # the shipped gait's: what the refined one is held to
         with lab(folder, body, phase, seed) as state:
             if case not in done:
-                _refined(folder, state["camera"], path, controller, duration, nominal["sim_fitness"], results, case)
+                _refined(folder, state["camera"], path, duration, nominal["sim_fitness"], results, case)
             again = trial(folder, state["camera"], controller, duration, work)  # the direction's gait: the refined one
         keys = dict(zip(("phase", "seed", "body", "direction"), case))
         append(results, {**keys, "duration_s": duration, **nominal, **again, "confirm": True})
         print(f"confirmed {phase} s{seed} {body} {direction:+g} deg: {again.get('lab_fitness', 'refused')}", flush=True)
 
 
-def _refined(
-    folder: Path, camera: str, path: Path, controller: Controller, duration: float, nominal: float, results: Path, case
-) -> None:
+def _refined(folder: Path, camera: str, path: Path, duration: float, nominal: float, results: Path, case) -> None:
     """One `robotctl refine` run, its trials appended to RESULTS."""
     phase, seed, body, direction = case
     summary = json.loads(
         robotctl(
             folder,
-            "refine",
-            body,
-            "--direction",
-            f"{direction:g}",
-            "--from",
-            str(path),
-            "--trials",
-            str(REFINE_TRIALS),
-            "--duration",
-            f"{duration:g}",
-            "--rest",
-            "1",
-            "--camera",
-            camera,
-            "-o",
-            "refine",
-            "--json",
+            *_walked("refine", body, direction, duration, camera),
+            *("--from", str(path), "--trials", str(REFINE_TRIALS), "-o", "refine"),
         )
     )
     row = {
