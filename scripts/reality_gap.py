@@ -179,13 +179,20 @@ def ready(folder: Path, body: str, phase: str, seed: int, results: Path) -> bool
 
 
 def measure(
-    controllers: Path, results: Path, work: Path, duration: float, phases: list[str], seed: int, cases: set | None
+    controllers: Path,
+    results: Path,
+    work: Path,
+    duration: float,
+    phases: list[str],
+    seed: int,
+    cases: set | None,
+    closed_loop: bool = False,
 ) -> None:
     done: dict[
         tuple, set
     ] = {}  # each case measured: the weights it was measured with (None: a row from before they were kept)
     for r in trials_of(results):
-        if "refine" not in r and "confirm" not in r:
+        if "refine" not in r and "confirm" not in r and r.get("closed_loop", False) == closed_loop:
             done.setdefault((r["phase"], r.get("seed", 0), r["body"], r["direction"]), set()).add(
                 r.get("weights_sha256")
             )
@@ -214,7 +221,8 @@ def measure(
                         "controller": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
                         "weights_sha256": controller.weights_sha256,
                         **simulated(controller, duration),
-                        **trial(folder, state["camera"], controller, duration, work),
+                        **({"closed_loop": True} if closed_loop else {}),
+                        **trial(folder, state["camera"], controller, duration, work, closed_loop),
                     }
                     append(results, row)
                     lab_result = (
@@ -229,14 +237,20 @@ def measure(
                     )
 
 
-def trial(folder: Path, camera: str, controller: Controller, duration: float, work: Path) -> dict:
-    """One trial in the lab, the robot carried back to its start first: its figures, or why it was refused."""
+def trial(
+    folder: Path, camera: str, controller: Controller, duration: float, work: Path, closed_loop: bool = False
+) -> dict:
+    """One trial in the lab, the robot carried back to its start first (closed loop: steered by the camera): its
+    figures, or why it was refused."""
     robotctl(folder, "lab", "reset")
     time.sleep(1.5)  # at rest on the floor again
     try:
         done = json.loads(
             robotctl(
-                folder, *_walked("trial", controller.body_name, controller.direction_deg, duration, camera), "--yes"
+                folder,
+                *_walked("trial", controller.body_name, controller.direction_deg, duration, camera),
+                "--yes",
+                *(["--closed-loop"] if closed_loop else []),
             )
         )[0]
     except RuntimeError as exc:  # refused (the robot walked out of view, fell over...): said, and on to the next
@@ -330,6 +344,9 @@ def main() -> None:
     parser.add_argument(
         "--refine", metavar="CASES", help="refine these cases (BODY:DIRECTION,...) in the one phase given"
     )
+    parser.add_argument(
+        "--closed-loop", action="store_true", help="Steered trials (the gaits' steering gains, the lab's camera)."
+    )
     parser.add_argument("--table", action="store_true", help="Print the table of the results so far.")
     parser.add_argument(
         "--figures", type=Path, metavar="OUT", help="Fig. 13 and 14 of each phase's trials, into OUT/PHASE."
@@ -352,7 +369,16 @@ def main() -> None:
             parser.error("--refine: give the one phase whose labs the cases are refined in (--phases wizard)")
         refine(args.controllers, args.results, args.work, args.duration, phases[0], args.seed, _cases(args.refine))
     else:
-        measure(args.controllers, args.results, args.work, args.duration, phases, args.seed, _cases(args.cases))
+        measure(
+            args.controllers,
+            args.results,
+            args.work,
+            args.duration,
+            phases,
+            args.seed,
+            _cases(args.cases),
+            args.closed_loop,
+        )
 
 
 if __name__ == "__main__":
