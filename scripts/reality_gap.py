@@ -23,6 +23,8 @@ trial of the refined gait (its confirmation).
     python scripts/reality_gap.py examples/gaits --phases wizard --seed 1 --cases gecko7:+40,babyA:-20 --results ...
     python scripts/reality_gap.py examples/gaits --phases wizard --refine babyA:+40,... \
         --results docs/data/shipped-refined.jsonl ...
+    python scripts/reality_gap.py examples/gaits --phases wizard --closed-loop --results docs/data/steered-gaits.jsonl \
+        --work shipped-gaits   # steered trials (`trial --closed-loop`), in the same calibrated labs
     python scripts/reality_gap.py --table [--results ...] [--spread CONTROLLERS]
     python scripts/reality_gap.py --figures OUT [--work reality-gap]  # Fig. 13, 14 per phase (`robotctl report trials`)
 
