@@ -1,18 +1,20 @@
 """Steering gains for the shipped gaits (issue 28), and what the closed loop does with them in the simulator.
 
-    python scripts/steering_library.py learn    # learn each gait's gains (resumable; one process per core)
-    python scripts/steering_library.py judge    # open and closed loop on held-out robots as built
-    python scripts/steering_library.py table    # the per-case table of RESULTS
-    python scripts/steering_library.py write    # the gains into examples/gaits (version 3 files, same weights)
+    python scripts/steering_library.py learn [--objective authority]  # each gait's gains (resumable; a process/core)
+    python scripts/steering_library.py judge [--objective ...]      # open and closed loop on held-out robots as built
+    python scripts/steering_library.py table [--objective ...]      # the per-case table of RESULTS
+    python scripts/steering_library.py write [--objective ...]      # the gains into examples/gaits (same weights)
 
-RESULTS (docs/data/steering-library.jsonl) holds a JSON line per learned gait (`gains`) and per judged robot
-(`judged`); a line once written is final, so a killed run continues where it stopped. The held-out robots are
+RESULTS holds a JSON line per learned gait (`gains`) and per judged robot (`judged`), one file per objective
+(`sim.steering_learning`; docs/data/steering-library.jsonl for the closed loop's, steering-library-authority.jsonl);
+a line once written is final, so a killed run continues where it stopped. The held-out robots are
 neither the learner's nor the gait library's validation robots: the closed loop must hold robots it never met.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -28,11 +30,12 @@ from robotctl.core.steering import Steering
 from robotctl.sim.closed_loop import ClosedLoop
 from robotctl.sim.learning.robust import Robust
 from robotctl.sim.simulator import evaluate
-from robotctl.sim.steering_learning import learn_steering
+from robotctl.sim.steering_learning import OBJECTIVES, learn_steering
 
 ROOT = Path(__file__).resolve().parent.parent
 GAITS = ROOT / "examples" / "gaits"
-RESULTS = ROOT / "docs" / "data" / "steering-library.jsonl"
+DATA = ROOT / "docs" / "data"
+RESULTS = {"closed-loop": DATA / "steering-library.jsonl", "authority": DATA / "steering-library-authority.jsonl"}
 EVALUATIONS, ROBOTS, SEED = 40, 2, 0
 HELD_OUT = Robust(robots=4)
 HELD_OUT_SEED = 3000  # neither the learner's robots (seed 0) nor the gait library's validation robots (2000)
@@ -42,12 +45,13 @@ def cases() -> list[Path]:
     return sorted(GAITS.glob("*/*.json"))
 
 
-def rows() -> list[dict]:
-    return [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()] if RESULTS.exists() else []
+def rows(objective: str) -> list[dict]:
+    path = RESULTS[objective]
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
-def append(row: dict) -> None:
-    with RESULTS.open("a") as f:
+def append(objective: str, row: dict) -> None:
+    with RESULTS[objective].open("a") as f:
         f.write(json.dumps(row) + "\n")
 
 
@@ -55,31 +59,32 @@ def key(path: Path) -> str:
     return f"{path.parent.name} {path.stem}"
 
 
-def learn() -> None:
-    done = {r["case"] for r in rows() if "gains" in r}
+def learn(objective: str) -> None:
+    done = {r["case"] for r in rows(objective) if "gains" in r}
     todo = [path for path in cases() if key(path) not in done]
-    print(f"steering learn: {len(todo)} of {len(cases())} gaits to learn", flush=True)
+    print(f"steering learn ({objective}): {len(todo)} of {len(cases())} gaits to learn", flush=True)
     with ProcessPoolExecutor(os.cpu_count()) as pool:
-        for row in pool.map(_learn, todo):
-            append(row)
-            print(f"  {row['case']}: closed-loop fitness {row['provenance']['closed_loop_fitness']:.3f}", flush=True)
+        for row in pool.map(functools.partial(_learn, objective=objective), todo):
+            append(objective, row)
+            value = {k: v for k, v in row["provenance"].items() if k in ("closed_loop_fitness", "authority_deg_per_s")}
+            print(f"  {row['case']}: {value}", flush=True)
 
 
-def _learn(path: Path) -> dict:
+def _learn(path: Path, objective: str) -> dict:
     body, controller = load_body(path.parent.name), load_controller(path)
-    steering = learn_steering(body, controller, EVALUATIONS, Robust(robots=ROBOTS), SEED)
+    steering = learn_steering(body, controller, EVALUATIONS, Robust(robots=ROBOTS), SEED, objective=objective)
     return {"case": key(path), "gains": list(steering.gains), "provenance": steering.provenance}
 
 
-def judge() -> None:
-    gains = {r["case"]: r["gains"] for r in rows() if "gains" in r}
-    done = {(r["case"], r["robot"]) for r in rows() if "judged" in r}
+def judge(objective: str) -> None:
+    gains = {r["case"]: r["gains"] for r in rows(objective) if "gains" in r}
+    done = {(r["case"], r["robot"]) for r in rows(objective) if "judged" in r}
     jobs = [(path, k) for path in cases() if key(path) in gains for k in range(-1, HELD_OUT.robots)]
     jobs = [(path, k, gains[key(path)]) for path, k in jobs if (key(path), k) not in done]
     print(f"steering judge: {len(jobs)} (gait, robot) pairs to judge", flush=True)
     with ProcessPoolExecutor(os.cpu_count()) as pool:
         for row in pool.map(_judge, jobs):
-            append(row)
+            append(objective, row)
             o, c = row["judged"]["open"], row["judged"]["closed"]
             print(
                 f"  {row['case']} robot {row['robot']}: open {o['fitness']:.2f} ({o['deviation_deg']:.1f} deg), "
@@ -104,8 +109,8 @@ def _judge(job: tuple[Path, int, list[float]]) -> dict:
     return {"case": key(path), "robot": k, "judged": judged}
 
 
-def table() -> list[str]:
-    judged = [r for r in rows() if "judged" in r]
+def table(objective: str) -> list[str]:
+    judged = [r for r in rows(objective) if "judged" in r]
     lines = ["| case | open fitness | closed fitness | open deviation (deg) | closed deviation (deg) |"]
     lines.append("| --- | --- | --- | --- | --- |")
     within, better, total = 0, 0, 0
@@ -125,8 +130,8 @@ def table() -> list[str]:
     return lines
 
 
-def write() -> list[str]:
-    gains = {r["case"]: r for r in rows() if "gains" in r}
+def write(objective: str) -> list[str]:
+    gains = {r["case"]: r for r in rows(objective) if "gains" in r}
     written = []
     for path in cases():
         if key(path) in gains:
@@ -140,13 +145,14 @@ def write() -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("action", choices=("learn", "judge", "table", "write"))
-    action = parser.parse_args().action
-    if action == "learn":
-        learn()
-    elif action == "judge":
-        judge()
+    parser.add_argument("--objective", choices=OBJECTIVES, default="closed-loop")
+    args = parser.parse_args()
+    if args.action == "learn":
+        learn(args.objective)
+    elif args.action == "judge":
+        judge(args.objective)
     else:
-        print("\n".join(table() if action == "table" else write()))
+        print("\n".join(table(args.objective) if args.action == "table" else write(args.objective)))
     sys.stdout.flush()
 
 

@@ -31,6 +31,22 @@ class ClosedLoop:
     sensor: PoseSensor = PoseSensor()
     guidance: Guidance = Guidance()
 
+    def run(self, start: tuple[float, float], bearing: float, seed: int) -> LoopRun:
+        return LoopRun(self, start, bearing, seed)
+
+
+class Held:
+    """A signal held for the whole run, no law: what a gait's steering can do (`steering_learning.turn_rate`)."""
+
+    def __init__(self, signal: float) -> None:
+        self.signal = signal
+
+    def run(self, start: tuple[float, float], bearing: float, seed: int) -> Held:
+        return self
+
+    def update(self, t: float, x: float, y: float) -> float:
+        return self.signal
+
 
 class LoopRun:
     """One evaluation's loop: fed the true core position at every control tick, it returns the signal to ask for."""

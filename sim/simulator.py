@@ -34,7 +34,7 @@ from ..core.runtime import RAMP_SPEED_RAD_S, REST_S, ControllerRuntime
 from ..core.topology import topology
 from ..core.trajectory import Trajectory
 from .as_built import AsBuilt, TrueServos, vary
-from .closed_loop import ClosedLoop, LoopRun
+from .closed_loop import ClosedLoop, Held, LoopRun
 from .world import World
 
 
@@ -114,7 +114,7 @@ def evaluate(
     observer: Observer | None = None,
     pulse_map: PulseMap | None = None,
     as_built: AsBuilt | None = None,
-    loop: ClosedLoop | None = None,
+    loop: ClosedLoop | Held | None = None,
 ) -> Evaluation:
     """Run `controller` on `body` for `duration` seconds and score it for `direction` (degrees; default:
     the controller's own). Deterministic: the same inputs and seed give the same trajectory.
@@ -123,7 +123,8 @@ def evaluate(
     robot's (its robotd.toml mappings and calibration); by default, uncalibrated servos of `as_built`'s
     mappings, or default ones. `as_built`: a robot as built (`sim.as_built`) instead of the nominal one: its
     gap's servo model, its servos' true neutrals and directions, its friction and link masses. `loop`: steer
-    toward `direction` from the start pose with the controller's steering gains (`closed_loop`).
+    toward `direction` from the start pose with the controller's steering gains (`closed_loop`), or hold a signal
+    (`closed_loop.Held`).
     """
     controller.check_body(topology(body))
     if loop is not None and controller.steering is None:
@@ -160,7 +161,7 @@ def evaluate(
         run = None
         if loop is not None:
             x, y, _, heading = world.core_pose()
-            run = LoopRun(loop, (x, y), heading + math.radians(direction), seed)
+            run = loop.run((x, y), heading + math.radians(direction), seed)
         core = world.core_poses(_trial(world, runtime, ticks, dt, observer, run, steering))
     finally:
         world.close()
@@ -174,7 +175,7 @@ def _trial(
     ticks: int,
     dt: float,
     observer: Observer | None,
-    loop: LoopRun | None = None,
+    loop: LoopRun | Held | None = None,
     steering: np.ndarray | None = None,
 ) -> np.ndarray:
     """The trial from t = 0 (the start pose) to `ticks` control periods: the base pose at every tick (rows:

@@ -9,11 +9,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from support import FakeClock, controller_bytes, random_controller, upload, wait_until
+from support import ROOT, FakeClock, controller_bytes, random_controller, upload, wait_until
 
 from robotctl.core.body import load_body
 from robotctl.core.contract import STEER_TIMEOUT_S
-from robotctl.core.controller import parse_controller
+from robotctl.core.controller import load_controller, parse_controller
 from robotctl.core.errors import ControllerError
 from robotctl.core.guidance import Guidance, Line, LineFollower
 from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
@@ -267,6 +267,18 @@ def test_the_closed_loop_is_deterministic_and_holds_spider9_on_its_line():
         evaluate(body, random_controller("spider9"), duration=1.0, loop=ClosedLoop())
 
 
+def test_authority_tells_gains_that_turn_the_gait_from_gains_that_turn_it_the_wrong_way():
+    from robotctl.sim.steering_learning import authority, turn_rate
+
+    body, gait = load_body("spider9"), load_controller(ROOT / "examples" / "gaits" / "spider9" / "+0.json")
+    side = np.array([0.15 * np.sign(o.cell[1]) for o in gait.topology.oscillators])
+    drift = turn_rate(body, gait, None, 0.0, 0)
+    left = authority(body, replace(gait, steering=Steering(tuple(side))), None, drift, 0)
+    assert left > 0.3  # deg/s both ways beyond the drift: its left side's hinges up turn spider9 left
+    assert authority(body, replace(gait, steering=Steering(tuple(-side))), None, drift, 0) < 0  # the wrong way
+    assert authority(body, replace(gait, steering=Steering(tuple(side))), None, drift, 0) == left  # deterministic
+
+
 # --- the command -----------------------------------------------------------------------------------------------
 
 
@@ -301,6 +313,7 @@ def test_steering_learn_writes_the_gains_beside_the_same_weights_and_is_determin
         ("--evaluations", 0, "0 is not a positive number of evaluations"),
         ("--robots", 0, "0 is not in the range x>=1"),
         ("--duration", -1, "-1 is not a positive number of seconds"),
+        ("--objective", "speed", "'speed' is not one of 'closed-loop', 'authority'"),
     ],
 )
 def test_steering_learn_refuses_a_bad_option(tmp_path, option, value, message):
@@ -308,6 +321,16 @@ def test_steering_learn_refuses_a_bad_option(tmp_path, option, value, message):
     random_controller("gecko7").save(gait)
     result = run("steering", "learn", "gecko7", gait, "-o", tmp_path / "out.json", option, value)
     assert result.exit_code == 2 and message in result.output and not (tmp_path / "out.json").exists()
+
+
+def test_steering_learn_for_authority_says_so(tmp_path):
+    gait = tmp_path / "gait.json"
+    random_controller("gecko7", 1, 0.0).save(gait)
+    args = ("steering", "learn", "gecko7", gait, "-o", tmp_path / "a.json", "--evaluations", 2, "--robots", 1)
+    result = run(*args, "--objective", "authority", "--json")
+    assert result.exit_code == 0, result.output
+    provenance = json.loads(result.stdout)["steering"]["provenance"]
+    assert provenance["objective"] == "authority" and isinstance(provenance["authority_deg_per_s"], float)
 
 
 def test_steering_learn_refuses_another_bodys_gait(tmp_path):

@@ -33,9 +33,17 @@ def steering() -> None:
 @click.option("--evaluations", type=EVALUATIONS, default=40, show_default=True, help="Candidates judged.")
 @count_option("--robots", default=2, help="Robots as built (after the servo wizard) each candidate is judged on.")
 @click.option("--duration", type=SECONDS, default=60.0, show_default=True, help="Each closed-loop evaluation's length.")
+@click.option(
+    "--objective",
+    type=click.Choice(["closed-loop", "authority"]),
+    default="closed-loop",
+    show_default=True,
+    help="What a candidate is judged by: the closed loop's fitness (its --duration), or the worst turn rate, "
+    "left at +1 and right at -1, beyond the open-loop drift, over the robots (30-s runs).",
+)
 @seed_option("The robots' draw and the search's.")
 @json_option("Print the learned steering section as JSON.")
-def learn_command(body, controller_file, output, evaluations, robots, duration, seed, as_json) -> None:
+def learn_command(body, controller_file, output, evaluations, robots, duration, objective, seed, as_json) -> None:
     """Learn CONTROLLER.json's steering gains on BODY and write the controller with them to --output; its
     weights are unchanged, so robots and results that know the gait by its weights still do."""
     from ...sim.learning.robust import Robust
@@ -49,7 +57,14 @@ def learn_command(body, controller_file, output, evaluations, robots, duration, 
 
     try:
         learned = learn_steering(
-            load_body(body), controller, evaluations, Robust(robots=robots), seed, duration, progress=progress
+            load_body(body),
+            controller,
+            evaluations,
+            Robust(robots=robots),
+            seed,
+            duration,
+            progress=progress,
+            objective=objective,
         )
     finally:
         line.done()
@@ -57,7 +72,10 @@ def learn_command(body, controller_file, output, evaluations, robots, duration, 
     if as_json:
         echo_json({"steering": {"gains": list(learned.gains), "provenance": learned.provenance}, "output": str(output)})
     else:
-        click.echo(
-            f"steering gains written to {output}: closed-loop fitness {learned.provenance['closed_loop_fitness']:.3f} "
-            f"(mean of {robots} robots as built)"
+        what = (
+            f"closed-loop fitness {learned.provenance['closed_loop_fitness']:.3f} (mean of {robots} robots as built)"
+            if objective == "closed-loop"
+            else f"authority {learned.provenance['authority_deg_per_s']:.2f} deg/s (the worst of {robots} robots "
+            "as built)"
         )
+        click.echo(f"steering gains written to {output}: {what}")
