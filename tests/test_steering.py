@@ -3,6 +3,7 @@ stream on a simulated clock, and the simulator's closed loop."""
 
 import json
 import math
+import os
 import threading
 import time
 from dataclasses import replace
@@ -14,7 +15,7 @@ from support import ROOT, FakeClock, controller_bytes, random_controller, upload
 from robotctl.core.body import load_body
 from robotctl.core.contract import STEER_TIMEOUT_S
 from robotctl.core.controller import load_controller, parse_controller
-from robotctl.core.errors import ControllerError
+from robotctl.core.errors import ControllerError, TrialError
 from robotctl.core.guidance import Guidance, Line, LineFollower
 from robotctl.core.pulses import PulseMap, ServoCalibration, ServoMapping
 from robotctl.core.runtime import ControllerRuntime
@@ -242,6 +243,28 @@ def test_robotd_takes_steering_and_logs_it(robot):
     robot.trials.join(timeout=20)
     log = robot.handle({"cmd": "log"})["log"]
     assert len(log["steering"]) == len(log["times"]) and min(log["steering"]) == pytest.approx(-0.5)
+
+
+# --- the camera in the loop, on the host ----------------------------------------------------------------------
+
+
+def test_a_robot_is_started_only_once_the_host_has_caught_up_with_the_camera():
+    from robotctl.host.trials.camera_loop import BEHIND_S, CATCH_UP_S, caught_up
+
+    assert caught_up(10.0, 10.0 + BEHIND_S / 2, 0.0)
+    assert not caught_up(10.0, 10.0 + 2 * BEHIND_S, CATCH_UP_S / 2)  # behind: the start waits
+    with pytest.raises(TrialError, match=r"the host is 0\.20 s behind the camera 5 s after the rest"):
+        caught_up(10.0, 10.0 + 2 * BEHIND_S, CATCH_UP_S)
+
+
+def test_the_loop_runs_at_a_raised_priority_where_permitted_and_gives_it_back():
+    from robotctl.host.priority import NICE, raised_priority
+
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    with raised_priority() as got:
+        assert os.getpriority(os.PRIO_PROCESS, 0) == got["nice"]
+        assert got["nice"] == NICE or "not permitted" in got["asked"]
+    assert os.getpriority(os.PRIO_PROCESS, 0) == before
 
 
 # --- the simulator's closed loop -------------------------------------------------------------------------------
