@@ -98,6 +98,11 @@ def parse_body(text: str, source: str = "<string>", name: str = "body") -> Body:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc)
         raise BodyError(f"{source}: malformed YAML{where}: {problem}") from None
+    return body_from_document(document, source, name)
+
+
+def body_from_document(document: object, source: str = "<string>", name: str = "body") -> Body:
+    """A body from a loaded YAML document (`parse_body`), or from one built in memory (`body_generator`)."""
     if not isinstance(document, dict) or not isinstance(document.get("body"), dict):
         raise BodyError(f"{source}: field 'body': expected a module tree under a top-level 'body' key")
     refuse_unknown_keys(document, DOCUMENT_KEYS, f"{source}: top level", BodyError)

@@ -70,6 +70,7 @@ def cli() -> None:
 
 cli.add_command(bodies.robots)
 cli.add_command(bodies.inspect)
+cli.add_command(bodies.body)
 cli.add_command(controller.controller)
 cli.add_command(fitness.fitness)
 cli.add_command(sim.sim)

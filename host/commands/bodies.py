@@ -1,4 +1,4 @@
-"""`robotctl robots` and `robotctl inspect`."""
+"""`robotctl robots`, `robotctl inspect` and `robotctl body random|cross`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import click
 
 from ...core.body import SUITE, load_body
 from ...sim.describe import body_summary, inspect_body
-from .common import echo_json, json_option, modules_option, path_option
+from .common import FILE, echo_json, json_option, modules_option, path_option, seed_option
 
 
 @click.command()
@@ -60,3 +60,47 @@ def inspect(body: str, modules: str | None, as_json: bool, urdf_path: Path | Non
     click.echo(f"  weights: {counts['weights']} ({counts['hinges']} oscillators + {counts['couplings']} couplings)")
     if urdf_path is not None:
         click.echo(f"  URDF written to {urdf_path}")
+
+
+@click.group()
+def body() -> None:
+    """Newborn bodies: random, or a child of two parents (`core.body_generator`), written as body YAML."""
+
+
+@body.command("random")
+@click.option("--output", "-o", type=FILE, required=True, help="The body YAML file to write.")
+@seed_option("The body's draw: the same seed, the same body.")
+@modules_option
+@json_option("Print the body's summary as JSON.")
+def random_command(output: Path, seed: int, modules: str | None, as_json: bool) -> None:
+    """A random body of 6-30 modules (at most 16 hinges), valid in the module set: no overlap, nothing into the
+    floor."""
+    from ...core.body_generator import random_body
+
+    _write(random_body(seed, output.stem, modules), output, modules, as_json)
+
+
+@body.command("cross")
+@click.argument("parent_a")
+@click.argument("parent_b")
+@click.option("--output", "-o", type=FILE, required=True, help="The child's body YAML file to write.")
+@seed_option("The exchange's draw: the same seed, the same child.")
+@modules_option
+@json_option("Print the child's summary as JSON.")
+def cross_command(parent_a: str, parent_b: str, output: Path, seed: int, modules: str | None, as_json: bool) -> None:
+    """A child of PARENT_A and PARENT_B (suite names or body YAML files): A with one of its subtrees replaced by
+    one of B's."""
+    from ...core.body_generator import cross
+
+    _write(cross(load_body(parent_a), load_body(parent_b), seed, output.stem, modules), output, modules, as_json)
+
+
+def _write(made, output: Path, modules: str | None, as_json: bool) -> None:
+    from ...core.body_generator import to_yaml
+
+    output.write_text(to_yaml(made))
+    summary = body_summary(load_body(output), modules)
+    if as_json:
+        echo_json({**summary, "file": str(output)})
+    else:
+        click.echo(f"{output}: {summary['bricks']} bricks, {summary['hinges']} hinges, {summary['mass_kg']:.3f} kg")
