@@ -200,44 +200,42 @@ def _cmaes(data: Curves) -> list[str]:
 
 
 def _goals(measured: list[Case], total: int) -> list[str]:
-    """Issue 15's goals on the mean over the complete cases, with a Wilcoxon signed-rank test across cases."""
+    """Issue 15's goals on the mean over the complete cases. Each is tested on its unit of replication: a case for
+    the learners that run once per case (Wilcoxon signed-rank test across the cases), a body for turbo x5, whose
+    one run per body serves its five directions (sign test across the bodies, each the mean of its directions).
+    A difference that is not significant (p >= 0.05) is called a tie."""
     if not measured:
         return ["No case is complete yet: the goals are not measured."]
-    from scipy.stats import wilcoxon
 
-    def mean_at(learner: str, n: int) -> list[float]:
-        return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in measured]
+    def mean_at(learner: str, n: int, cases: list[Case] = measured) -> list[float]:
+        return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in cases]
 
     bo300, turbo100, turbo300 = mean_at("bo", 300), mean_at("turbo", 100), mean_at("turbo", 300)
     hn50, turbo50 = mean_at("hyperneat", 50), mean_at("turbo", 50)
-
-    def line(goal: str, ours: list[float], theirs: list[float]) -> str:
-        mine, baseline = statistics.fmean(ours), statistics.fmean(theirs)
-        test = (
-            wilcoxon(ours, theirs).pvalue if len(ours) >= 6 and any(a != b for a, b in zip(ours, theirs)) else math.nan
-        )
-        met = "missed" if mine <= baseline else "met" if test < 0.05 else "met on the mean, not significantly"
-        p = f", Wilcoxon p = {test:.3f}" if not math.isnan(test) else ""
-        return (
-            f"- {goal}: {mine:.3f} against {baseline:.3f}, {met} "
-            f"(ahead in {sum(a > b for a, b in zip(ours, theirs))} of {len(ours)} cases{p})"
-        )
-
     lines = [
         f"Goals (issue 15) on the mean over the {len(measured)} complete cases of {total}:",
-        line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
-        line("turbo at 300 against BO at 300", turbo300, bo300),
-        line("turbo at 50 against HyperNEAT at 50", turbo50, hn50),
+        _line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
+        _line("turbo at 300 against BO at 300", turbo300, bo300),
+        _line("turbo at 50 against HyperNEAT at 50", turbo50, hn50),
     ]
-    together = [(b, d, row) for b, d, row in measured if _complete(row["turbo x5"], TOGETHER)]
+    together = [c for c in measured if _complete(c[2]["turbo x5"], TOGETHER)]
     if together:
-        ours = [at(row["turbo x5"][0]["fitness"], TOGETHER) for _, _, row in together]
-        theirs = [at(row["bo"][0]["fitness"], 300) for _, _, row in together]
-        lines.append(
-            line(
-                f"turbo x5 at {TOGETHER} in total against BO at 300 per direction ({len(together)} cases)", ours, theirs
+        bodies = [b for b, _, _ in together]
+        per_direction = TOGETHER // len(PAPER_DIRECTIONS)  # BO's trials per direction that make x5's total
+        for what, ours, theirs in (
+            ("equal trials per direction: turbo x5 at 300 in total against BO at 300", 300, 300),
+            (f"equal trials in total: turbo x5 at {TOGETHER} against BO at {per_direction} per direction", TOGETHER,
+             per_direction),
+            (f"turbo x5 at {TOGETHER} in total against BO at 300 per direction", TOGETHER, 300),
+        ):  # fmt: skip
+            lines.append(
+                _line(
+                    f"{what} ({len(together)} cases, one x5 run per body)",
+                    mean_at("turbo x5", ours, together),
+                    mean_at("bo", theirs, together),
+                    bodies,
+                )
             )
-        )
     misses = [
         f"{b} {d:+g} ("
         + ", ".join(
@@ -252,6 +250,38 @@ def _goals(measured: list[Case], total: int) -> list[str]:
         + (f"missed in {len(misses)}: " + "; ".join(misses) if misses else "met")
     )
     return lines
+
+
+def _line(goal: str, ours: list[float], theirs: list[float], bodies: list[str] | None = None) -> str:
+    """A goal's line: the means, who is ahead in how many cases, and the test on the unit of replication (the
+    case, or with `bodies` the body: the mean of its cases)."""
+    from scipy.stats import binomtest, wilcoxon
+
+    mine, baseline = statistics.fmean(ours), statistics.fmean(theirs)
+    ahead = f"ahead in {sum(a > b for a, b in zip(ours, theirs))} of {len(ours)} cases"
+    if bodies is None:
+        pairs, unit = list(zip(ours, theirs)), "Wilcoxon across cases"
+        differs = len(pairs) >= 6 and any(a != b for a, b in pairs)
+        p = wilcoxon(ours, theirs).pvalue if differs else math.nan
+    else:
+        names = sorted(set(bodies))
+        pairs = [
+            (
+                statistics.fmean(a for a, b_ in zip(ours, bodies) if b_ == name),
+                statistics.fmean(t for t, b_ in zip(theirs, bodies) if b_ == name),
+            )
+            for name in names
+        ]
+        wins, untied = sum(a > b for a, b in pairs), sum(a != b for a, b in pairs)
+        p = binomtest(wins, untied).pvalue if untied else math.nan
+        ahead += f"; per body ahead on {wins} of {len(pairs)}"
+        unit = "sign test across bodies"
+    if math.isnan(p) or p >= 0.05:
+        verdict = "a tie (the difference is not significant)"
+    else:
+        verdict = "met" if mine > baseline else "missed"
+    shown = f", {unit} p = {p:.3f}" if not math.isnan(p) else ""
+    return f"- {goal}: {mine:.3f} against {baseline:.3f}, {verdict} ({ahead}{shown})"
 
 
 def _figure(body: str, data: Curves, path: Path) -> Path:
