@@ -203,7 +203,7 @@ def _goals(measured: list[Case], total: int) -> list[str]:
     """Issue 15's goals on the mean over the complete cases. Each is tested on its unit of replication: a case for
     the learners that run once per case (Wilcoxon signed-rank test across the cases), a body for turbo x5, whose
     one run per body serves its five directions (sign test across the bodies, each the mean of its directions).
-    A difference that is not significant (p >= 0.05) is called a tie."""
+    A difference that is not significant (p >= 0.05) is called a tie; with fewer than 6 units none can be."""
     if not measured:
         return ["No case is complete yet: the goals are not measured."]
 
@@ -273,10 +273,15 @@ def _line(goal: str, ours: list[float], theirs: list[float], bodies: list[str] |
             for name in names
         ]
         wins, untied = sum(a > b for a, b in pairs), sum(a != b for a, b in pairs)
-        p = binomtest(wins, untied).pvalue if untied else math.nan
+        differs = untied >= 6  # fewer can never reach p < 0.05
+        p = binomtest(wins, untied).pvalue if differs else math.nan
         ahead += f"; per body ahead on {wins} of {len(pairs)}"
         unit = "sign test across bodies"
-    if math.isnan(p) or p >= 0.05:
+    if all(a == b for a, b in pairs):
+        verdict = "a tie"
+    elif math.isnan(p):
+        verdict = f"{'ahead' if mine > baseline else 'behind'} on the mean, too few to test"
+    elif p >= 0.05:
         verdict = "a tie (the difference is not significant)"
     else:
         verdict = "met" if mine > baseline else "missed"

@@ -102,18 +102,18 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - |" in text
     assert "on the mean over the 2 complete cases of 45" in text
     assert (
-        "- turbo at 100 evaluations against the paper's BO at 300: 1.133 against 3.000, missed (ahead in 0 of 2 cases)"
-        in text
+        "- turbo at 100 evaluations against the paper's BO at 300: 1.133 against 3.000, behind on the mean, too few "
+        "to test (ahead in 0 of 2 cases)" in text
     )
     # two cases are too few for a signed-rank test: ahead on the mean, not shown to be significant
+    assert "- turbo at 300 against BO at 300: 3.400 against 3.000, ahead on the mean, too few to test" in text
+    # the together run's unit is the body: one here, whatever its two cases say
     assert (
-        "- turbo at 300 against BO at 300: 3.400 against 3.000, met on the mean, not significantly "
-        "(ahead in 2 of 2 cases)" in text
-    )
-    assert (
-        "turbo x5 at 600 in total against BO at 300 per direction (2 cases): 3.600 against 3.000, met on the mean"
+        "- equal trials per direction: turbo x5 at 300 in total against BO at 300 (2 cases, one x5 run per body): "
+        "1.800 against 3.000, behind on the mean, too few to test (ahead in 0 of 2 cases; per body ahead on 0 of 1)"
         in text
     )
+    assert "turbo x5 at 600 in total against BO at 300 per direction (2 cases, one x5 run per body): 3.600" in text
     assert "deviation <= 10 deg and speed >= 1 m/min (turbo's final controllers, each seed's): met" in text
     assert "43 of 45 cases" in text and "gecko7 +0" in text.split("Not measured yet")[1]
     assert "| spider9 | +0 | 0.40 / 0.80 / 2.40 | 0.57 / 1.13 / 3.40 (2) | 0.50 / 1.00 / 3.00 |" in text
@@ -125,7 +125,7 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     assert "![gecko7](learning-table/gecko7.png)" in text
 
 
-def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(rendering):
+def test_a_goal_is_met_when_ahead_significantly_and_level_is_a_tie(rendering):
     def runs(top: float, n: int = 300) -> list[dict]:
         return [{"fitness": np.asarray(ramp(top, n)), "speed": np.full(n, 2.0), "deviation": np.full(n, 5.0)}]
 
@@ -135,13 +135,24 @@ def test_a_goal_to_beat_is_met_when_ahead_significantly_and_missed_when_level(re
     ]
     lines = rendering._goals(ahead, 45)
     assert (
-        "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon p = 0.031)"
-        in lines
+        "- turbo at 300 against BO at 300: 3.035 against 3.000, met (ahead in 6 of 6 cases, Wilcoxon across cases "
+        "p = 0.031)" in lines
     )
     level = [(b, d, {**row, "turbo": runs(3.0)}) for b, d, row in ahead]
-    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, missed (ahead in 0 of 6 cases)" in rendering._goals(
+    assert "- turbo at 300 against BO at 300: 3.000 against 3.000, a tie (ahead in 0 of 6 cases)" in rendering._goals(
         level, 45
     )
+    mixed = [(b, d, {**row, "turbo": runs(3.0 + (d / 100 if d % 2 else -d / 100))}) for b, d, row in ahead]
+    assert (
+        "2.995 against 3.000, a tie (the difference is not significant) (ahead in 3 of 6 cases"
+        in (rendering._goals(mixed, 45)[2])
+    )
+    x5 = {"fitness": np.asarray(ramp(3.6, 600)), "speed": np.full(600, 2.0), "deviation": np.full(600, 5.0)}
+    bodies = [(f"body{k}", 0.0, {**row, "turbo x5": [x5]}) for k, (_, _, row) in enumerate(ahead)]
+    assert (
+        "- turbo x5 at 600 in total against BO at 300 per direction (6 cases, one x5 run per body): 3.600 against "
+        "3.000, met (ahead in 6 of 6 cases; per body ahead on 6 of 6, sign test across bodies p = 0.031)"
+    ) in rendering._goals(bodies, 45)
     crooked = {"fitness": np.asarray(ramp(3.0, 300)), "speed": np.full(300, 2.5), "deviation": np.full(300, 12.0)}
     one_seed_off = [("spider9", 0.0, {**ahead[0][2], "turbo": [*runs(3.0), crooked]})]  # the mean, 8.5 deg, would pass
     assert rendering._goals(one_seed_off, 45)[-1] == (
