@@ -25,7 +25,7 @@ from .commands import (
 )
 
 SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in the order of a lab's work
-    "Bodies and controllers": ("robots", "inspect", "controller", "fitness"),
+    "Bodies and controllers": ("robots", "inspect", "body", "controller", "fitness"),
     "Simulation and learning": ("sim", "learn", "steering", "experiment", "report", "db"),
     "Robots": ("status", "stop", "upload", "delete"),
     "Calibration": ("calibrate", "markers"),
