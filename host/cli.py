@@ -25,7 +25,7 @@ from .commands import (
 )
 
 SECTIONS = {  # `robotctl --help` lists the commands in the README's groups, in the order of a lab's work
-    "Bodies and controllers": ("robots", "inspect", "controller", "fitness"),
+    "Bodies and controllers": ("robots", "inspect", "body", "controller", "fitness"),
     "Simulation and learning": ("sim", "learn", "steering", "experiment", "report", "db"),
     "Robots": ("status", "stop", "upload", "delete"),
     "Calibration": ("calibrate", "markers"),
@@ -70,6 +70,7 @@ def cli() -> None:
 
 cli.add_command(bodies.robots)
 cli.add_command(bodies.inspect)
+cli.add_command(bodies.body)
 cli.add_command(controller.controller)
 cli.add_command(fitness.fitness)
 cli.add_command(sim.sim)
