@@ -63,15 +63,15 @@ def cross(a: Body, b: Body, seed: int, name: str | None = None, modules: str | N
     rng = np.random.default_rng(seed)
     checker = _Checker(modules)
     tree_a, tree_b = tree_of(a), tree_of(b)
-    slots_a, hung_b, rolls_b = _hung(tree_a), _hung(tree_b), _rolls(tree_b)
+    slots_a, hung_b, rolls_b = len(_hung(tree_a)), _hung(tree_b), _rolls(tree_b)
     for _ in range(TRIES):
         child = copy.deepcopy(tree_a)
-        parent, slot, _ = _hung(child)[int(rng.integers(len(slots_a)))]
+        parent, slot, _ = _hung(child)[int(rng.integers(slots_a))]
         b_parent, _, b_part = hung_b[int(rng.integers(len(hung_b)))]
         part = copy.deepcopy(b_part)
         part["orientation"] += rolls_b[b_parent["id"]] - _rolls(child)[parent["id"]]  # the part's rolls kept
         parent["children"][slot] = part
-        _rename(part, {m["id"] for m in _modules(child) if m is not part and not _within(m, part)})
+        _rename(part, {m["id"] for m in _modules(child) if not _within(m, part)})  # the rest of the body
         if _hinges(child) and checker.valid(child):
             return _body(child, name or f"{a.name}x{b.name}")
     raise BodyError(
