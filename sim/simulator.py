@@ -67,6 +67,7 @@ class Evaluation:
     score: Score
     config: SimConfig
     steering: np.ndarray | None = None  # with a closed loop: the signal applied at every control tick
+    stopped: bool = False  # ended early by its `Stop`: trajectory and score cover the first `Stop.at_s` only
 
     def to_dict(self) -> dict:
         data = self.score.to_dict()
@@ -104,6 +105,15 @@ class SimJoints:
 Observer = Callable[[World, float], None]
 
 
+@dataclass(frozen=True)
+class Stop:
+    """Stop a trial at `at_s` if `when` says so of its trajectory so far: a learner's early stop
+    (`sim.learning.early_stop`), which saves the rest of a trial that cannot win."""
+
+    at_s: float
+    when: Callable[[Trajectory], bool]
+
+
 def evaluate(
     body: Body,
     controller: Controller,
@@ -115,6 +125,7 @@ def evaluate(
     pulse_map: PulseMap | None = None,
     as_built: AsBuilt | None = None,
     loop: ClosedLoop | Held | None = None,
+    stop: Stop | None = None,
 ) -> Evaluation:
     """Run `controller` on `body` for `duration` seconds and score it for `direction` (degrees; default:
     the controller's own). Deterministic: the same inputs and seed give the same trajectory.
@@ -124,7 +135,7 @@ def evaluate(
     mappings, or default ones. `as_built`: a robot as built (`sim.as_built`) instead of the nominal one: its
     gap's servo model, its servos' true neutrals and directions, its friction and link masses. `loop`: steer
     toward `direction` from the start pose with the controller's steering gains (`closed_loop`), or hold a signal
-    (`closed_loop.Held`).
+    (`closed_loop.Held`). `stop`: end the trial early if its rule says so (`Evaluation.stopped`).
     """
     controller.check_body(topology(body))
     if loop is not None and controller.steering is None:
@@ -162,11 +173,20 @@ def evaluate(
         if loop is not None:
             x, y, _, heading = world.core_pose()
             run = loop.run((x, y), heading + math.radians(direction), seed)
-        core = world.core_poses(_trial(world, runtime, ticks, dt, observer, run, steering))
+        check = None if stop is None else (int(round(stop.at_s * controller.rate_hz)), stop.when)
+        core = world.core_poses(_trial(world, runtime, ticks, dt, observer, run, steering, check))
     finally:
         world.close()
-    trajectory = Trajectory(np.arange(ticks + 1) * dt, core[:, 0], core[:, 1], np.unwrap(core[:, 3]))
-    return Evaluation(trajectory, score(trajectory, direction), config, steering)
+    trajectory = _trajectory(core, dt)
+    stopped = len(core) < ticks + 1
+    if stopped and steering is not None:
+        steering = steering[: len(core)]
+    return Evaluation(trajectory, score(trajectory, direction), config, steering, stopped)
+
+
+def _trajectory(core: np.ndarray, dt: float) -> Trajectory:
+    """The core's trajectory from its poses at every control tick (rows: x, y, z, heading)."""
+    return Trajectory(np.arange(len(core)) * dt, core[:, 0], core[:, 1], np.unwrap(core[:, 3]))
 
 
 def _trial(
@@ -177,10 +197,12 @@ def _trial(
     observer: Observer | None,
     loop: LoopRun | Held | None = None,
     steering: np.ndarray | None = None,
+    check: tuple[int, Callable[[Trajectory], bool]] | None = None,
 ) -> np.ndarray:
     """The trial from t = 0 (the start pose) to `ticks` control periods: the base pose at every tick (rows:
     position xyz, quaternion xyzw), the safety checks every tenth tick and at the end, the observer at each;
-    with a loop, the signal it asks for before each tick, and the one applied (`steering`) at each."""
+    with a loop, the signal it asks for before each tick, and the one applied (`steering`) at each. With
+    `check` (a tick, a rule): at that tick the rule may end the trial, which then returns the poses so far."""
     poses = np.empty((ticks + 1, 7))
     for k in range(ticks + 1):
         t = k * dt
@@ -196,6 +218,11 @@ def _trial(
             steering[k] = runtime.steering.applied
         if k == ticks:
             break
+        if check is not None and k == check[0] and 0 < k:
+            if k % 10:
+                world.check(t)  # the end of a trial is checked
+            if check[1](_trajectory(world.core_poses(poses[: k + 1]), dt)):
+                return poses[: k + 1]
         if k == 0:
             runtime.start()
         else:

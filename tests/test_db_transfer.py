@@ -141,25 +141,39 @@ def test_a_conflicting_run_or_evaluation_is_refused_and_nothing_is_written(expor
 
 
 def _as_version_1(lines) -> None:
-    """An export as version 1 wrote it: no ahead and left."""
+    """An export as version 1 wrote it: no ahead, left and cut_s."""
+    _as_version_2(lines)
     lines[0]["version"] = 1
     for line in lines[1:]:
         if "evaluation" in line:
             del line["evaluation"]["ahead"], line["evaluation"]["left"]
 
 
-def test_a_version_1_export_and_a_database_from_before_the_outcome_columns_gain_them_empty(exported, tmp_path):
+def _as_version_2(lines) -> None:
+    """An export as version 2 wrote it: no cut_s."""
+    lines[0]["version"] = 2
+    for line in lines[1:]:
+        if "evaluation" in line:
+            del line["evaluation"]["cut_s"]
+
+
+def test_older_exports_and_a_database_from_before_the_outcome_columns_gain_them_empty(exported, tmp_path):
     folder, _, _ = exported
     assert all(r[15] is not None and r[16] is not None for r in rows(folder / "a.sqlite"))  # ahead and left stored
     _rewritten(folder / "a.jsonl.gz", tmp_path / "v1.jsonl.gz", _as_version_1)
     old = tmp_path / "old.sqlite"
-    with sqlite3.connect(old) as con:  # the database as it was before: evaluations without ahead and left
-        con.executescript(SCHEMA.replace(", ahead REAL, left REAL", ""))
+    with sqlite3.connect(old) as con:  # the database as it was before: evaluations without ahead, left and cut_s
+        con.executescript(SCHEMA.replace(", ahead REAL, left REAL, cut_s REAL", ""))
     store = Store(old)
     assert merge_runs(store, tmp_path / "v1.jsonl.gz")["evaluations_added"] == 4
     store.close()
     assert [r[:15] for r in rows(old)] == [r[:15] for r in rows(folder / "a.sqlite")]
-    assert all(r[15:] == (None, None) for r in rows(old))
+    assert all(r[15:] == (None, None, None) for r in rows(old))
+    _rewritten(folder / "a.jsonl.gz", tmp_path / "v2.jsonl.gz", _as_version_2)
+    store = Store(tmp_path / "v2.sqlite")
+    assert merge_runs(store, tmp_path / "v2.jsonl.gz")["evaluations_added"] == 4
+    store.close()
+    assert rows(tmp_path / "v2.sqlite") == rows(folder / "a.sqlite")  # full trials: cut_s NULL
     _rewritten(folder / "a.jsonl.gz", tmp_path / "bad.jsonl.gz", lambda lines: lines[2]["evaluation"].pop("ahead"))
     with pytest.raises(
         FileFormatError, match="line 3: an evaluation needs the columns .*; without ahead, with unknown -"
@@ -173,7 +187,7 @@ def test_a_version_1_export_and_a_database_from_before_the_outcome_columns_gain_
         (lambda path: path.write_bytes(b"not gzip"), "not a gzipped export of runs"),
         (
             lambda path: _rewritten(path, path, lambda lines: lines[0].update(schema="other")),
-            "line 1: expected a robotctl/runs header of version 1 to 2",
+            "line 1: expected a robotctl/runs header of version 1 to 3",
         ),
         (
             lambda path: _rewritten(path, path, lambda lines: lines[1]["run"].pop("identity")),

@@ -14,7 +14,7 @@ from click.core import ParameterSource
 
 from ...sim.learners import LEARNERS
 from .common import EXISTING_FILE, FOLDER, path_option
-from .learning_options import common_options, robust_from_options, robust_options
+from .learning_options import common_options, early_stop_option, robust_from_options, robust_options
 from .learning_progress import Bar, interrupted
 
 
@@ -50,6 +50,7 @@ def _csv(kind):
     help="One run per body, learner and seed learning every direction from the same evaluations (turbo).",
 )
 @robust_options
+@early_stop_option
 @path_option("-o", "--output", "out", kind=FOLDER, help="Write each run's best controller to this folder.")
 def experiment(
     config_file,
@@ -69,6 +70,7 @@ def experiment(
     robots,
     gap,
     aggregate,
+    early_stop,
     out,
 ) -> None:
     """Run a grid of learning runs (resumable); the paper's protocol is
@@ -89,6 +91,7 @@ def experiment(
         "modules": modules,
         "together": together,
         "robust": robust_from_options(robust, robots, gap, aggregate),
+        "early_stop": early_stop,
     }
     grid = _grid(config_file, duration, flags)
     runs = grid.runs()

@@ -13,7 +13,13 @@ from ...core.controller import load_controller
 from ...core.errors import ControllerError, SettingsError
 from ...sim.learners import LEARNERS, MULTI_DIRECTION, check_settings
 from .common import DIRECTION, EVALUATIONS, FOLDER, echo_json, json_option, path_option, seed_option
-from .learning_options import common_options, results_db_option, robust_from_options, robust_options
+from .learning_options import (
+    common_options,
+    early_stop_option,
+    results_db_option,
+    robust_from_options,
+    robust_options,
+)
 from .learning_progress import Bar, interrupted
 
 
@@ -99,6 +105,7 @@ def _check_output(output: Path, run_id: str, force: bool) -> None:
 )
 @click.option("--force", is_flag=True, help="Overwrite an output file that holds the best of another run.")
 @robust_options
+@early_stop_option
 @json_option("Print the result as JSON.")
 def learn(
     body,
@@ -119,6 +126,7 @@ def learn(
     robots,
     gap,
     aggregate,
+    early_stop,
     as_json,
 ) -> None:
     """Learn a controller for BODY and a target direction (or several at once); resumes the same run if it
@@ -141,6 +149,7 @@ def learn(
         _settings(settings),
         together,
         robust_from_options(robust, robots, gap, aggregate),
+        early_stop,
     )
     spec.config()  # refuses an unknown body before anything is written
     views = spec.views()

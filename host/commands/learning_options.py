@@ -1,4 +1,4 @@
-"""The options `learn` and `experiment` share: where and how long evaluations run, and robust learning."""
+"""The options `learn` and `experiment` share: where and how long evaluations run, robust learning, early stops."""
 
 from __future__ import annotations
 
@@ -63,3 +63,23 @@ def robust_from_options(robust: bool | None, robots: int | None, gap: str | None
         return Robust.named(robots or DEFAULT_ROBOTS, gap or "default", aggregate or "mean")
     except (SettingsError, FileFormatError) as exc:
         raise click.BadParameter(str(exc), param_hint="--gap") from None
+
+
+def _early_stop(ctx, param, value: str | None):
+    from ...sim.learning.early_stop import EarlyStop
+
+    if value is None:
+        return None
+    try:
+        return EarlyStop.parse(value)
+    except SettingsError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
+early_stop_option = click.option(
+    "--early-stop",
+    metavar="AT,BELOW",
+    callback=_early_stop,
+    help="Stop a trial at AT of its duration if, projected to its end, it stays below BELOW of the run's best "
+    "(e.g. 0.5,0.3; docs/learning.md). Every reported fitness stays a full trial's.",
+)

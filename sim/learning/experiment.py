@@ -20,6 +20,7 @@ from ...core.errors import FileFormatError, GridError, RunChanged, SettingsError
 from ...core.files import read_toml
 from ...core.schema import load
 from ..learners import LEARNERS, MULTI_DIRECTION, check_settings
+from .early_stop import EarlyStop
 from .executors import FairShare
 from .robust import DEFAULT_ROBOTS, Robust
 from .run import Progress, RunSpec, learn_together, resumable
@@ -42,6 +43,7 @@ class Grid:
     settings: dict[LearnerName, dict[str, Any]] = field(default_factory=dict)  # [settings.LEARNER] tables
     together: bool = False  # each body, learner and seed: one run learning every direction from the same evaluations
     robust: Robust | None = None  # every run judges its candidates on robots as built (a `[robust]` table in TOML)
+    early_stop: EarlyStop | None = None  # every run stops hopeless trials part way (an `[early_stop]` table)
 
     def __post_init__(self) -> None:
         if self.bodies == ["suite"]:
@@ -87,6 +89,7 @@ class Grid:
                 self.settings.get(learner, {}),
                 together,
                 self.robust,
+                self.early_stop,
             )
             for body in self.bodies
             for direction in (self.directions[:1] if self.together else self.directions)
@@ -106,10 +109,16 @@ class _RobustTable:
 
 def load_grid(path: str | Path, **overrides) -> Grid:
     """A grid from a TOML file (keys as `Grid`'s fields, `[settings.bo]` tables for learner settings, a `[robust]`
-    table), loaded with `Grid` as its schema: a key the format does not know is refused, naming its table. The
-    setting names inside a `[settings.NAME]` table are the learner's to check."""
+    table, an `[early_stop]` table of `at` and `below`), loaded with `Grid` as its schema: a key the format does
+    not know is refused, naming its table. The setting names inside a `[settings.NAME]` table are the learner's
+    to check."""
     data = read_toml(path, GridError, "experiment grid")
-    robust = data.pop("robust", None)
+    robust, early_stop = data.pop("robust", None), data.pop("early_stop", None)
+    if early_stop is not None:
+        try:
+            early_stop = load(EarlyStop, early_stop, str(path), GridError, "early_stop")
+        except SettingsError as exc:
+            raise GridError(f"{path}: field 'early_stop': {exc}") from None
     if robust is not None:
         table = load(_RobustTable, robust, str(path), GridError, "robust")
         try:
@@ -117,7 +126,8 @@ def load_grid(path: str | Path, **overrides) -> Grid:
         except (SettingsError, FileFormatError) as exc:
             raise GridError(f"{path}: field 'robust': {exc}") from None
     grid = load(Grid, data, str(path), GridError)
-    return replace(grid, robust=robust, **{k: v for k, v in overrides.items() if v is not None})
+    fields = {"robust": robust, "early_stop": early_stop} | {k: v for k, v in overrides.items() if v is not None}
+    return replace(grid, **fields)
 
 
 def run_experiment(

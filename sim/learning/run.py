@@ -32,6 +32,7 @@ from ...core.modules import load_module_set
 from ...core.topology import topology
 from ..learners import learner_class, make_learner
 from ..learners.base import OUTCOME, Learner
+from .early_stop import EarlyStop
 from .identity import CheckedTask, check_stored, run_identity
 from .robust import Robust
 from .store import Store
@@ -52,6 +53,7 @@ class RunSpec:
     settings: dict = field(default_factory=dict)  # learner settings overriding the paper's
     together: tuple[float, ...] = ()  # directions learned at once from the same evaluations, `direction` among them
     robust: Robust | None = None  # each candidate judged on robots as built, not on the nominal one
+    early_stop: EarlyStop | None = None  # a trial that cannot near the incumbent stops part way (`early_stop`)
 
     def __post_init__(self) -> None:
         if self.robust and self.robust.aggregate != "mean" and learner_class(self.learner).told_outcomes:
@@ -72,6 +74,10 @@ class RunSpec:
             data["robust"] = self.robust.config()
         else:
             del data["robust"]  # nor those of nominal runs before `robust`
+        if self.early_stop:
+            data["early_stop"] = self.early_stop.config()
+        else:
+            del data["early_stop"]  # nor those of runs whose trials all run to their end
         data.update(body=body.name, fingerprint=topology(body).fingerprint, modules=load_module_set(self.modules).name)
         return data
 
@@ -87,7 +93,8 @@ class RunSpec:
     def label(self) -> str:
         directions = ",".join(f"{d:+g}" for d in self.together) if self.together else f"{self.direction:+g}"
         robust = f" robust x{self.robust.robots} {self.robust.aggregate}" if self.robust else ""
-        return f"{load_body(self.body).name} {directions} deg {self.learner}{robust} seed {self.seed}"
+        stop = f" early stop {self.early_stop.at:g},{self.early_stop.below:g}" if self.early_stop else ""
+        return f"{load_body(self.body).name} {directions} deg {self.learner}{robust}{stop} seed {self.seed}"
 
 
 @dataclass
@@ -142,6 +149,7 @@ def learn_together(
         store.ensure_run(view.run_id, view.config(), spec.evaluations, identity)
     evaluate = CheckedTask(views[0].run_id, identity)
     stored = _stored_together(store, views)
+    incumbents: list[float | None] = [None] * len(views)
     index = 0
     while index < spec.evaluations:
         size = min(learner.batch_size, spec.evaluations - index)
@@ -149,15 +157,16 @@ def learn_together(
             batch = [stored[i] for i in range(index, index + size)]
             learner.replay(np.array([b[0]["params"] for b in batch]), _told(learner, [b[0] for b in batch]))
             for b in batch:
-                progress.update(b[0]["fitness"])
-            index += size
-            continue
-        points = learner.ask()[:size]
-        results = _evaluate_batch(
-            spec, views, body, amplitude, robots, points, index, stored, store, pool, evaluate, progress
-        )
-        if size == learner.batch_size:
-            learner.tell(points, _told(learner, results))
+                progress.update(_full(b[0]))
+        else:
+            points = learner.ask()[:size]
+            thresholds = spec.early_stop.thresholds(incumbents) if spec.early_stop else ()
+            batch = _evaluate_batch(
+                spec, views, body, amplitude, robots, points, index, stored, store, pool, evaluate, progress, thresholds
+            )
+            if size == learner.batch_size:
+                learner.tell(points, _told(learner, [b[0] for b in batch]))
+        incumbents = [_best(incumbent, [b[v] for b in batch]) for v, incumbent in enumerate(incumbents)]
         index += size
     for view in views:
         store.finish_run(view.run_id)
@@ -168,6 +177,19 @@ def _stored_together(store: Store, views: list[RunSpec]) -> dict[int, list[dict]
     """The evaluations stored for every view (they are written together), by index: one entry per view."""
     each = [store.evaluations(view.run_id) for view in views]
     return {i: [e[i] for e in each] for i in each[0] if all(i in e for e in each)}
+
+
+def _full(evaluation: dict) -> float | None:
+    """An evaluation's fitness if it is a measurement: none for a broken one or one stopped early."""
+    return None if evaluation.get("cut_s") is not None else evaluation.get("fitness")
+
+
+def _best(incumbent: float | None, evaluations: list[dict]) -> float | None:
+    """The best full evaluation's fitness, with these evaluations (of one view) too."""
+    values = [f for f in (_full(e) for e in evaluations) if f is not None]
+    if incumbent is not None:
+        values.append(incumbent)
+    return max(values, default=None)
 
 
 def _told(learner: Learner, evaluations: list[dict]) -> np.ndarray:
@@ -194,10 +216,11 @@ def _view_results(result: dict, views: list[RunSpec]) -> list[dict]:
 
 
 def _evaluate_batch(
-    spec, views, body, amplitude, robots, points, start, stored, store, pool, evaluate, progress
-) -> list[dict]:
-    """The batch's evaluations (those stored, and the rest evaluated and stored), each as the run's direction has it."""
-    evaluations: list[dict] = [{}] * len(points)
+    spec, views, body, amplitude, robots, points, start, stored, store, pool, evaluate, progress, thresholds
+) -> list[list[dict]]:
+    """The batch's evaluations (those stored, and the rest evaluated and stored), each as every view has it
+    (the run's direction first); `thresholds`: what a trial must reach to run to its end (`early_stop`)."""
+    evaluations: list[list[dict]] = [[]] * len(points)
     pending: dict[Future, int] = {}
     for k, point in enumerate(points):
         i = start + k
@@ -207,8 +230,8 @@ def _evaluate_batch(
                     f"run {views[0].run_id}: stored evaluation {i} is not what the learner proposes; the stored "
                     "run is inconsistent"
                 )
-            evaluations[k] = stored[i][0]
-            progress.update(stored[i][0]["fitness"])
+            evaluations[k] = stored[i]
+            progress.update(_full(stored[i][0]))
             continue
         task = EvaluationTask(
             body,
@@ -220,6 +243,8 @@ def _evaluate_batch(
             together=tuple(float(d) for d in spec.together),
             robots=robots,
             aggregate=spec.robust.aggregate if spec.robust else "mean",
+            early_stop=spec.early_stop,
+            thresholds=thresholds,
         )
         pending[pool.submit(evaluate, task)] = k
     submitted = dict(pending)
@@ -230,8 +255,8 @@ def _evaluate_batch(
                 k = pending.pop(future)
                 results = _view_results(future.result(), views)
                 store.add_evaluations([(view.run_id, start + k, points[k], r) for view, r in zip(views, results)])
-                evaluations[k] = results[0]
-                progress.update(results[0].get("fitness"))
+                evaluations[k] = results
+                progress.update(_full(results[0]))
     except BaseException:  # Ctrl-C, a stopped executor, a worker's error (or refusal: `CheckedTask`)
         _store_finished(submitted, start, points, store, views)
         raise

@@ -3,13 +3,15 @@
 Tables:
   runs(id, body, fingerprint, direction, learner, seed, duration, budget, config, created, finished, identity)
   evaluations(run_id, idx, params, weights, fitness, speed, deviation, distance, path_length, heading,
-              trajectory, error, wall_s, worker, created, ahead, left)
+              trajectory, error, wall_s, worker, created, ahead, left, cut_s)
 `params` (unit cube), `weights` and `trajectory` ([t, x, y, heading] at 2 Hz) are JSON arrays; `config`
 is the run's whole configuration as JSON (its id is a hash of it); `identity` is what else its evaluations
 depend on (`identity.run_identity`: code, settings, module specs, library versions) as JSON, NULL in runs
 stored before it was recorded. `ahead` and `left` are the displacement (m) in the start heading's frame,
-NULL in evaluations stored before they were recorded. A database from before a column gains it when opened.
-A failed evaluation has NULL fitness and its error text.
+NULL in evaluations stored before they were recorded. `cut_s` is when an evaluation stopped early
+(`early_stop`): its scores are the projection its learner was told, never a run's best or on its curve; NULL for
+a full evaluation. A database from before a column gains it when opened. A failed evaluation has NULL fitness and
+its error text.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS evaluations (
     run_id TEXT REFERENCES runs(id), idx INTEGER, params TEXT, weights TEXT, fitness REAL, speed REAL,
     deviation REAL, distance REAL, path_length REAL, heading REAL, trajectory TEXT, error TEXT,
-    wall_s REAL, worker TEXT, created REAL, ahead REAL, left REAL, PRIMARY KEY (run_id, idx)
+    wall_s REAL, worker TEXT, created REAL, ahead REAL, left REAL, cut_s REAL, PRIMARY KEY (run_id, idx)
 );
 """
 
@@ -53,6 +55,7 @@ EVALUATION_COLUMNS = (
     "created",
     "ahead",
     "left",
+    "cut_s",
 )
 
 
@@ -67,6 +70,7 @@ class Store:
                 ("runs", "identity TEXT"),
                 ("evaluations", "ahead REAL"),
                 ("evaluations", "left REAL"),
+                ("evaluations", "cut_s REAL"),
             ):
                 if column.split()[0] not in {row[1] for row in self.db.execute(f"PRAGMA table_info({table})")}:
                     self.db.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
@@ -145,6 +149,7 @@ class Store:
                         time.time(),
                         result.get("ahead"),
                         result.get("left"),
+                        result.get("cut_s"),
                     )
                     for run_id, idx, params, result in rows
                 ],
@@ -154,7 +159,7 @@ class Store:
         """Stored evaluations of a run by index."""
         with self.lock:
             rows = self.db.execute(
-                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length, wall_s FROM "
+                "SELECT idx, params, fitness, speed, deviation, error, ahead, left, path_length, wall_s, cut_s FROM "
                 "evaluations WHERE run_id = ? ORDER BY idx",
                 (run_id,),
             ).fetchall()
@@ -169,6 +174,7 @@ class Store:
                 "left": r[7],
                 "path_length": r[8],
                 "wall_s": r[9],
+                "cut_s": r[10],
             }
             for r in rows
         }
@@ -179,12 +185,12 @@ class Store:
         return [{"id": r[0], "config": json.loads(r[1]), "budget": r[2], "finished": r[3]} for r in rows]
 
     def best(self, run_id: str, limit: int = 1) -> list[dict]:
-        """The run's best evaluations, highest fitness first (ties: earliest); `trajectory` is None for one
+        """The run's best full evaluations, highest fitness first (ties: earliest); `trajectory` is None for one
         merged without it (`transfer`)."""
         with self.lock:
             rows = self.db.execute(
                 "SELECT idx, params, weights, fitness, speed, deviation, trajectory FROM evaluations"
-                " WHERE run_id = ? AND fitness IS NOT NULL ORDER BY fitness DESC, idx LIMIT ?",
+                " WHERE run_id = ? AND fitness IS NOT NULL AND cut_s IS NULL ORDER BY fitness DESC, idx LIMIT ?",
                 (run_id, limit),
             ).fetchall()
         return [
@@ -201,8 +207,11 @@ class Store:
         ]
 
     def series(self, run_id: str) -> list[tuple]:
-        """(idx, fitness, speed, deviation) of every evaluation in order."""
+        """(idx, fitness, speed, deviation) of every evaluation in order; fitness None for one stopped early (its
+        projection is not a measurement)."""
         with self.lock:
             return self.db.execute(
-                "SELECT idx, fitness, speed, deviation FROM evaluations WHERE run_id = ? ORDER BY idx", (run_id,)
+                "SELECT idx, CASE WHEN cut_s IS NULL THEN fitness END, speed, deviation FROM evaluations"
+                " WHERE run_id = ? ORDER BY idx",
+                (run_id,),
             ).fetchall()

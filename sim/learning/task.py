@@ -14,6 +14,7 @@ from ...core.controller import Controller
 from ...core.topology import topology
 from ..as_built import AsBuilt
 from ..learners.base import to_weights
+from .early_stop import EarlyStop, hopeless, projected, projection
 from .robust import combine
 
 TRAJECTORY_HZ = 2.0  # stored trajectory rate (the fitness itself uses every control tick)
@@ -31,6 +32,8 @@ class EvaluationTask:
     together: tuple[float, ...] = ()  # directions all scored from this one trajectory (`direction` first)
     robots: tuple[AsBuilt, ...] = ()  # judged on these robots as built (`robust`), not on the nominal one
     aggregate: str = "mean"  # how their scores make one (`robust.combine`)
+    early_stop: EarlyStop | None = None  # stop a trial that cannot reach `thresholds` (one per direction scored)
+    thresholds: tuple[float, ...] = ()  # none: the trial runs to its end
 
 
 def sim_config(modules: str | None):
@@ -43,16 +46,24 @@ def sim_config(modules: str | None):
 
 def run_task(task: EvaluationTask) -> dict:
     """Evaluate one point (on each of its robots as built, scores combined); a broken simulation is reported,
-    never scored."""
+    never scored. With thresholds, the first robot's trial may be stopped early (`early_stop`): the point is then
+    told its projection, the other robots are not tried, and the result says when it stopped (`cut_s`)."""
     from ...core.errors import SimulationError
     from ...core.fitness import score
-    from ..simulator import evaluate
+    from ..simulator import Stop, evaluate
 
     started = time.perf_counter()
     weights = to_weights(np.array(task.point))
     controller = Controller(topology(task.body), weights, task.direction, task.amplitude_rad)
     result = {"weights": [float(w) for w in weights], "worker": f"{socket.gethostname()}:{os.getpid()}"}
     rows, together = [], []
+    stop = None
+    if task.early_stop is not None and task.thresholds:
+        directions = task.together or (task.direction,)
+        stop = Stop(
+            task.early_stop.at * task.duration,
+            lambda partial: hopeless(partial, task.duration, directions, task.thresholds),
+        )
     for k, robot in enumerate(task.robots or (None,)):
         try:
             evaluation = evaluate(
@@ -63,6 +74,7 @@ def run_task(task: EvaluationTask) -> dict:
                 task.seed,
                 sim_config(task.modules),
                 as_built=robot,
+                stop=stop if k == 0 else None,
             )
         except SimulationError as exc:
             result.update(
@@ -77,8 +89,12 @@ def run_task(task: EvaluationTask) -> dict:
                 [round(float(v), 5) for v in row]
                 for row in zip(traj.t[::step], traj.x[::step], traj.y[::step], traj.yaw[::step])
             ]
-        rows.append(_fields(evaluation.score))
-        together.append([_fields(score(evaluation.trajectory, d)) for d in task.together])
+        factor = projection(evaluation.trajectory, task.duration) if evaluation.stopped else 1.0
+        rows.append(projected(_fields(evaluation.score), factor))
+        together.append([projected(_fields(score(evaluation.trajectory, d)), factor) for d in task.together])
+        if evaluation.stopped:
+            result["cut_s"] = evaluation.trajectory.duration
+            break
     result.update(combine(rows, task.aggregate))
     if task.together:
         result["scores"] = [

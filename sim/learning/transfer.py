@@ -3,10 +3,11 @@ file, `merge_runs` adds such a file's runs to a database. So results from severa
 cluster come together, and a long experiment continues on a fresh machine (a merged run resumes like one
 that never moved: its identity and every stored evaluation came along).
 
-The file: one JSON object per line, {"schema": "robotctl/runs", "version": 2, "trajectories": bool} first,
+The file: one JSON object per line, {"schema": "robotctl/runs", "version": 3, "trajectories": bool} first,
 then per run {"run": {...the runs row...}} followed by its {"evaluation": {...}} rows. Without trajectories
 (`trajectories=False`) each evaluation's is null: a fifth of the size or less, and everything but the
-plotted paths of the best evaluations. A version 1 file (before `ahead` and `left`) merges with those NULL.
+plotted paths of the best evaluations. An older file merges with the columns added since NULL: version 1 came
+before `ahead` and `left`, version 2 before `cut_s`.
 
 Merging loses nothing and mixes nothing: a run already in the database must have the same configuration
 and identity, an evaluation already there must be the same (its trajectory aside when either side has
@@ -24,8 +25,11 @@ from pathlib import Path
 from ...core.errors import FileFormatError, StoreError
 from .store import EVALUATION_COLUMNS, Store
 
-SCHEMA, VERSION = "robotctl/runs", 2
-ADDED = {2: ("ahead", "left")}  # evaluation columns by the version that added them: an older export's rows lack them
+SCHEMA, VERSION = "robotctl/runs", 3
+ADDED = {
+    2: ("ahead", "left"),
+    3: ("cut_s",),
+}  # evaluation columns by the version that added them: an older export's rows lack them
 RUN_COLUMNS = (
     "id",
     "body",
