@@ -11,7 +11,8 @@ continues on a fresh machine:
     python scripts/learning_table.py status [--db ...]        # each part's evaluations done, and the core-hours left
 
 A part is `baselines:BODY` (bo and hyperneat), `cmaes:BODY` (seed 0; measured on the two smallest bodies),
-`turbo:BODY` (2 seeds) or `together:BODY` (turbo x5, seed 0); `run all` runs every body's parts, smallest
+`turbo:BODY` (2 seeds), `together:BODY` (turbo x5, seed 0) or `kin:BODY` (kin x5, 100 evaluations, 2 seeds: the
+other bodies' gaits, never its own); `run all` runs every body's parts, smallest
 bodies first, piece by piece (a direction of a part, or a together run whole): several `run all`s on one
 database share the pieces, each taking the next that no other holds, so they finish together.
 On a fresh machine: install the versions of docs/data/learning-table-versions.txt (a run made with other
@@ -34,7 +35,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from learning_table_rendering import CMAES_BODIES, EVALUATIONS, EXPORTS, ORDER, ROOT, TOGETHER, write
+from learning_table_rendering import CMAES_BODIES, EVALUATIONS, EXPORTS, KIN, ORDER, ROOT, TOGETHER, write
 
 from robotctl.core.body import load_body
 from robotctl.core.topology import topology
@@ -47,12 +48,15 @@ PARTS = {
     "cmaes": len(PAPER_DIRECTIONS) * EVALUATIONS,
     "turbo": 2 * len(PAPER_DIRECTIONS) * EVALUATIONS,
     "together": TOGETHER,
+    "kin": 2 * KIN,
 }
+WHOLE = ("together", "kin")  # parts whose run learns the five directions at once: one piece per body
 LEARNER_ARGS = {
     "baselines": ["--learners", "bo,hyperneat", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
     "cmaes": ["--learners", "cmaes", "--repetitions", "1", "--evaluations", str(EVALUATIONS)],
     "turbo": ["--learners", "turbo", "--repetitions", "2", "--evaluations", str(EVALUATIONS)],
     "together": ["--learners", "turbo", "--repetitions", "1", "--evaluations", str(TOGETHER), "--together"],
+    "kin": ["--learners", "kin", "--repetitions", "2", "--evaluations", str(KIN), "--together"],
 }
 Piece = tuple[str, str, float | None]  # (part, body, direction; None: a together run, one piece for all five)
 
@@ -68,7 +72,7 @@ def pieces(selection: str) -> list[Piece]:
     return [
         (part, body, direction)
         for part, body in chosen
-        for direction in ((None,) if part == "together" else PAPER_DIRECTIONS)
+        for direction in ((None,) if part in WHOLE else PAPER_DIRECTIONS)
     ]
 
 
@@ -138,13 +142,15 @@ def _scan(db: Path) -> tuple[dict[Piece, int], dict[str, list[float]]]:
             if c.get("together") and c["direction"] != c["together"][0]:
                 continue  # a together run's evaluations are stored once per direction: count its first direction's
             part = (
-                "together"
+                "kin"
+                if c["learner"] == "kin"
+                else "together"
                 if c.get("together")
                 else "baselines"
                 if c["learner"] in ("bo", "hyperneat")
                 else c["learner"]
             )
-            piece = (part, c["body"], None if part == "together" else c["direction"])
+            piece = (part, c["body"], None if part in WHOLE else c["direction"])
             evaluations = store.evaluations(run["id"])
             done[piece] = done.get(piece, 0) + min(len(evaluations), run["budget"])
             seconds.setdefault(c["body"], []).extend(
@@ -205,7 +211,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("action", choices=("run", "export", "write", "status"))
     parser.add_argument(
-        "part", nargs="?", help="run: all, or one part: baselines:BODY, cmaes:BODY, turbo:BODY or together:BODY"
+        "part",
+        nargs="?",
+        help="run: all, or one part: baselines:BODY, cmaes:BODY, turbo:BODY, together:BODY or kin:BODY",
     )
     parser.add_argument("--db", type=Path, default=ROOT / "learning-table" / "learning-table.sqlite")
     parser.add_argument("--workers", type=int, default=1)

@@ -18,14 +18,15 @@ from robotctl.sim.learning.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPORTS = ROOT / "docs" / "data" / "learning-table"
-EVALUATIONS, TOGETHER = 300, 600
-LEARNERS = ("bo", "hyperneat", "turbo", "turbo x5")
+EVALUATIONS, TOGETHER, KIN = 300, 600, 100
+LEARNERS = ("bo", "hyperneat", "turbo", "turbo x5", "kin x5")
 COLOURS = {
     "bo": "tab:blue",
     "hyperneat": "tab:orange",
     "cmaes": "tab:purple",
     "turbo": "tab:green",
     "turbo x5": "tab:red",
+    "kin x5": "tab:brown",
 }
 STYLES = dict(zip(PAPER_DIRECTIONS, ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))))
 CHECKPOINTS = (50, 100, 300)
@@ -50,9 +51,12 @@ HEADER = (
     "evaluation's code, so no earlier run continues); the table before, with turbo modelling the fitness, is",
     "the export of commit dd83a3f.",
     "",
+    "kin x5 (the five directions together, from the other bodies' gaits: `sim/learners/kin.py`) at 50 and 100",
+    "evaluations in total, the mean of its seeds.",
+    "",
     "| body | direction | bo @50 / @100 / @300 | hyperneat @50 / @100 / @300 | turbo @50 / @100 / @300 (seeds) "
-    "| turbo x5 @100 / @300 / @600 | turbo's best: m/min, deg |",
-    "| --- | --- | --- | --- | --- | --- | --- |",
+    "| turbo x5 @100 / @300 / @600 | kin x5 @50 / @100 (seeds) | turbo's best: m/min, deg |",
+    "| --- | --- | --- | --- | --- | --- | --- | --- |",
 )
 
 
@@ -78,7 +82,7 @@ def write(db: Path, out: Path) -> None:
     figures.mkdir(parents=True, exist_ok=True)
     cases = [(b, d) for b in SUITE for d in PAPER_DIRECTIONS]
     rows, measured, missing = _rows(data, cases)
-    lines = [*HEADER, *rows, "", *_goals(measured, len(cases)), "", *_cmaes(data)]
+    lines = [*HEADER, *rows, "", *_goals(measured, len(cases)), "", *_kin(measured), *_cmaes(data)]
     if missing:
         lines += [
             f"Not measured yet (bo, hyperneat and turbo not all there): {len(missing)} of {len(cases)} cases: "
@@ -117,6 +121,7 @@ def _row(body: str, direction: float, row: dict[str, list[dict[str, np.ndarray]]
         _cell(row["hyperneat"]),
         _cell(row["turbo"], seeds=True),
         _cell(row["turbo x5"], (100, 300, TOGETHER)),
+        _cell(row["kin x5"], (50, KIN), seeds=True),
     ]
     final = [r for r in row["turbo"] if len(r["fitness"]) >= EVALUATIONS]
     quality = (
@@ -250,6 +255,33 @@ def _goals(measured: list[Case], total: int) -> list[str]:
         + (f"missed in {len(misses)}: " + "; ".join(misses) if misses else "met")
     )
     return lines
+
+
+def _kin(measured: list[Case]) -> list[str]:
+    """Issue 29's goals: kin x5 (each body learning from the other bodies' gaits only: leave one body out) at 100
+    evaluations in total against the paper's BO at 300 per direction, and at 50 against HyperNEAT at 50; the
+    median over the cases and the cases ahead, with the test on the body (one kin run serves five directions)."""
+    cases = [c for c in measured if _complete(c[2]["kin x5"], KIN)]
+    if not cases:
+        return ["kin x5: no case measured yet.", ""]
+    bodies = [b for b, _, _ in cases]
+
+    def mean_at(learner: str, n: int) -> list[float]:
+        return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in cases]
+
+    lines = [f"Goals (issue 29), leaving each body out, on the {len(cases)} cases kin x5 has measured:"]
+    for goal, ours, theirs, needed in (
+        ("kin x5 at 100 in total against the paper's BO at 300 per direction", mean_at("kin x5", KIN),
+         mean_at("bo", 300), 35),
+        ("kin x5 at 50 in total against HyperNEAT at 50", mean_at("kin x5", 50), mean_at("hyperneat", 50), 40),
+    ):  # fmt: skip
+        ahead = sum(a > b for a, b in zip(ours, theirs))
+        lines.append(
+            f"- {goal}: median {statistics.median(ours):.2f} against {statistics.median(theirs):.2f}, ahead in "
+            f"{ahead} of {len(cases)} (goal: the median, and {needed} of 45)"
+        )
+        lines.append(_line(f"{goal}, on the mean", ours, theirs, bodies))
+    return [*lines, ""]
 
 
 def _line(goal: str, ours: list[float], theirs: list[float], bodies: list[str] | None = None) -> str:

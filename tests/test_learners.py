@@ -136,6 +136,9 @@ def test_same_seed_same_proposals_different_seed_different(name):
     for a, b in zip(first, again):
         assert np.array_equal(a, b)
     other = trace(make_learner(name, TOPOLOGY, 4), rounds_for(name))
+    if name == "kin":  # its first batch is the body's transplants, whatever the seed
+        assert np.array_equal(first[0], other[0])
+        first, other = first[1:], other[1:]
     for a, b in zip(first, other):
         assert a.shape == b.shape and not np.allclose(a, b)
 
@@ -293,7 +296,7 @@ def test_batch_size_is_the_length_of_ask_and_points_lie_in_the_cube(name):
         assert np.all((points >= 0.0) & (points <= 1.0))
         if name == "bo":
             assert size == (50 if r == 0 else 1)
-        elif name == "turbo":
+        elif name in ("turbo", "kin"):
             assert size == (10 if r == 0 else 1)
         else:
             assert size == EXPECTED_BATCH[name]
@@ -497,6 +500,6 @@ def test_hyperneat_tournament_and_mutation_settings_are_honoured():
 def test_make_learner_names_the_known_learners():
     with pytest.raises(ValueError, match="unknown learner 'nope'") as error:
         make_learner("nope", TOPOLOGY, 0)
-    for name in ("bo", "turbo", "hyperneat", "cmaes", "random"):
+    for name in ("bo", "turbo", "kin", "hyperneat", "cmaes", "random"):
         assert name in str(error.value)
-    assert LEARNERS == ("bo", "turbo", "hyperneat", "cmaes", "random")
+    assert LEARNERS == ("bo", "turbo", "kin", "hyperneat", "cmaes", "random")

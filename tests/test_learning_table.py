@@ -87,6 +87,17 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
             ramp(3.6, 600),
             together=[40.0, 20.0, 0.0, -20.0, -40.0],
         )
+        for seed, top in ((0, 2.0), (1, 3.0)):  # kin x5: 100 evaluations, the mean of its seeds 1.25 at 50, 2.5 at 100
+            add_run(
+                store,
+                f"kin{direction}{seed}",
+                "spider9",
+                direction,
+                "kin",
+                seed,
+                ramp(top, 100),
+                together=[40.0, 20.0, 0.0, -20.0, -40.0],
+            )
     add_run(store, "half", "gecko7", 0.0, "bo", 0, ramp(1.0, 120))  # a case under way
     add_run(store, "cm", "spider9", 0.0, "cmaes", 0, ramp(2.4, 300))
     store.close()
@@ -97,9 +108,17 @@ def test_the_table_gives_each_learners_checkpoints_the_goals_and_what_is_missing
     # bo climbs linearly to 3.0 at 300: 0.50 at 50, 1.00 at 100; turbo's seeds' mean (3.4 at 300)
     assert (
         "| spider9 | +0 | 0.50 / 1.00 / 3.00 | 0.33 / 0.67 / 2.00 | 0.57 / 1.13 / 3.40 (2) | 0.60 / 1.80 / 3.60 "
-        "| 6.80, 1.1 |" in text
+        "| 1.25 / 2.50 (2) | 6.80, 1.1 |" in text
     )
-    assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - |" in text
+    assert "| gecko7 | +0 | 0.42 / 0.83 / - | - | - | - | - |" in text
+    assert (
+        "- kin x5 at 100 in total against the paper's BO at 300 per direction: median 2.50 against 3.00, ahead in 0 "
+        "of 2 (goal: the median, and 35 of 45)" in text
+    )
+    assert "- kin x5 at 50 in total against HyperNEAT at 50: median 1.25 against 0.33, ahead in 2 of 2" in text
+    assert (
+        "on the mean: 1.250 against 0.333, ahead on the mean, too few to test (ahead in 2 of 2 cases; per body" in text
+    )
     assert "on the mean over the 2 complete cases of 45" in text
     assert (
         "- turbo at 100 evaluations against the paper's BO at 300: 1.133 against 3.000, behind on the mean, too few "
@@ -180,14 +199,18 @@ def test_status_counts_each_parts_evaluations_and_the_core_hours_left(table, tmp
     store.close()
     lines = table.status(tmp_path / "t.sqlite")
     spider9 = next(line for line in lines if line.startswith("spider9"))
-    assert "baselines  420/3000  cmaes    0/1500  turbo   50/3000  together   80/600  1.00 s per evaluation" in spider9
+    assert (
+        "baselines  420/3000  cmaes    0/1500  turbo   50/3000  together   80/600  kin    0/200  1.00 s per evaluation"
+        in spider9
+    )
     # every other body: all its evaluations, at spider9's 1.00 s for 8 hinges scaled to its own hinges;
     # cmaes on gecko7 too
     assert (
-        "spider17  baselines    0/3000  turbo    0/3000  together    0/600  2.00 s per evaluation (estimated)" in lines
+        "spider17  baselines    0/3000  turbo    0/3000  together    0/600  kin    0/200  2.00 s per evaluation "
+        "(estimated)" in lines
     )
-    left = 9 * 6600 + 2 * 1500 - 420 - 50 - 80
-    hours = (8100 - 550) + 8100 * 6 / 8 + sum(6600 * hinges / 8 for hinges in (8, 10, 11, 12, 16, 16, 16))
+    left = 9 * 6800 + 2 * 1500 - 420 - 50 - 80
+    hours = (8300 - 550) + 8300 * 6 / 8 + sum(6800 * hinges / 8 for hinges in (8, 10, 11, 12, 16, 16, 16))
     assert lines[-1] == f"left: {left} evaluations, about {hours / 3600:.1f} core-hours"
 
 
@@ -230,7 +253,9 @@ def test_run_all_takes_every_piece_smallest_body_first_and_cmaes_on_the_two_smal
     ]
     assert pieces[14] == ("turbo", "gecko7", "-40") and pieces[15] == ("turbo", "gecko7", "40,20,0,-20,-40")
     assert "--together" in commands[15] and "--together" not in commands[14]
-    assert len(pieces) == 9 * (5 + 5 + 1) + 2 * 5
+    assert pieces[16] == ("kin", "gecko7", "40,20,0,-20,-40") and "--together" in commands[16]
+    assert commands[16][commands[16].index("--evaluations") + 1] == "100"
+    assert len(pieces) == 9 * (5 + 5 + 1 + 1) + 2 * 5
     assert {body for learners, body, _ in pieces if learners == "cmaes"} == {"gecko7", "spider9"}
 
 

@@ -11,14 +11,16 @@ from ...core.files import suggestions
 from ...core.topology import Topology
 from .base import Learner
 
-LEARNERS = ("bo", "turbo", "hyperneat", "cmaes", "random")
+LEARNERS = ("bo", "turbo", "kin", "hyperneat", "cmaes", "random")
 MULTI_DIRECTION = (
     "turbo",
+    "kin",
 )  # learners told each point's outcome (`Learner.told_outcomes`), which scores every direction
 DATA_FILES = {
-    "hyperneat": ("neat_config.ini",)
+    "hyperneat": ("neat_config.ini",),
+    "kin": ("kin_gaits.json",),
 }  # files of this package a learner reads: part of its code for a run's identity
-_NOT_SETTINGS = ("self", "dim", "seed", "coordinates", "directions")  # what make_learner passes itself
+_NOT_SETTINGS = ("self", "dim", "seed", "coordinates", "directions", "prior")  # what make_learner passes itself
 
 
 def learner_class(name: str) -> type[Learner]:
@@ -31,6 +33,10 @@ def learner_class(name: str) -> type[Learner]:
         from .turbo import TrustRegionBO
 
         return TrustRegionBO
+    if name == "kin":
+        from .kin import Kin
+
+        return Kin
     if name == "hyperneat":
         from .hyperneat import HyperNeat
 
@@ -97,6 +103,11 @@ def make_learner(
     score each outcome for each direction themselves); `settings` override the learner's defaults."""
     check_settings(name, settings)
     cls, dim = learner_class(name), topology.n_weights
+    if name == "kin":
+        from .kin import kin_design
+
+        prior = kin_design(topology, settings.get("initial_samples", settings_of(name)["initial_samples"][1]))
+        return cls(dim, seed, directions=tuple(directions), prior=prior, **settings)
     if name in MULTI_DIRECTION:
         return cls(dim, seed, directions=tuple(directions), **settings)
     if len(directions) > 1:

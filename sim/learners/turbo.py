@@ -75,6 +75,7 @@ class TrustRegionBO(Learner):
         local_size: int = 120,  # the GP's observations: those nearest the centre
         fit_iterations: int = 40,  # marginal-likelihood optimiser iterations
         refit_every: int = 10,  # new observations before the hyperparameters are fitted again
+        prior: np.ndarray | None = None,  # unit-cube points the initial design starts with (`kin`)
     ) -> None:
         super().__init__(dim, seed)
         if (
@@ -105,6 +106,7 @@ class TrustRegionBO(Learner):
         self._fits: dict[int, tuple[int, np.ndarray]] = {}  # task -> (observations fitted on, kernel parameters)
         self._x, self._outcomes, self._y = np.empty((64, dim)), np.empty((64, len(OUTCOME))), np.empty((64, self.tasks))
         self.n = 0
+        self.prior = np.empty((0, dim)) if prior is None else np.asarray(prior, dtype=float)[:initial_samples]
         self.regions = [_Region(length) for _ in self.directions]
         self.turn = 0  # the direction whose proposal is next
 
@@ -126,7 +128,8 @@ class TrustRegionBO(Learner):
 
     def ask(self) -> np.ndarray:
         if self.n < self.initial_samples:
-            return self._design(self.initial_samples, 0)[self.n :]
+            rest = self.initial_samples - len(self.prior)
+            return np.vstack([self.prior, self._design(rest, 0)] if rest else [self.prior])[self.n :]
         region = self.regions[self.turn]
         if region.design is not None:
             return region.design[:1]
