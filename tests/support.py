@@ -6,7 +6,8 @@ OpenCV and the tracker, and conftest renders its walk video from it in a process
 - `wait_until`, the one polling helper;
 - controllers and uploads for the robot and the links;
 - `FakeClock`, a simulated clock;
-- learners: an executor handing out given futures, a store interrupted once, outcomes a learner is told;
+- learners: an executor handing out given futures, a store interrupted once, outcomes a learner is told, a
+  learning run on the command line;
 - the servo wizard on a pty, a cuttable cable to robotd, the chip's pulses;
 - the virtual lab started, and killed after a failed test.
 """
@@ -302,6 +303,36 @@ def outcomes(values) -> np.ndarray:
 
 def told(learner, values) -> np.ndarray:
     return outcomes(values) if learner.told_outcomes else np.asarray(values, dtype=float)
+
+
+def learn_json(db: Path, body: str, evaluations: int, duration: float, *options: str) -> dict | list:
+    """`robotctl learn BODY ... --json` on one worker, its controller beside the database, as parsed JSON."""
+    from click.testing import CliRunner
+
+    from robotctl.host.cli import cli
+
+    result = CliRunner().invoke(
+        cli,
+        [
+            "learn",
+            body,
+            *options,
+            "--evaluations",
+            str(evaluations),
+            "--duration",
+            f"{duration:g}",
+            "--workers",
+            "1",
+            "--db",
+            str(db),
+            "-o",
+            str(db.with_suffix(".json")),
+            "--force",
+            "--json",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
 
 
 # --- the servo wizard, a cable to robotd, the chip's pulses ------------------------------------------------

@@ -1,13 +1,13 @@
 """Early stopping (`--early-stop AT,BELOW`): a trial that, projected to its end, cannot near the run's best stops
 part way; its learner is told the projection, and no reported fitness is one."""
 
-import json
 import math
 import sqlite3
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support import learn_json
 
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller
@@ -91,34 +91,8 @@ def test_on_robots_as_built_the_first_robot_decides_and_the_others_are_not_tried
 
 
 def learn(tmp_path, db: str, evaluations: int, *extra: str) -> dict:
-    result = CliRunner().invoke(
-        cli,
-        [
-            "learn",
-            "gecko7",
-            "--direction",
-            "0",
-            "--learner",
-            "random",
-            "--set",
-            "batch=4",
-            "--evaluations",
-            str(evaluations),
-            "--duration",
-            "4",
-            "--workers",
-            "1",
-            "--db",
-            str(tmp_path / db),
-            "-o",
-            str(tmp_path / f"{db}.json"),
-            "--force",
-            "--json",
-            *extra,
-        ],
-    )
-    assert result.exit_code == 0, result.output
-    return json.loads(result.stdout)
+    options = ("--direction", "0", "--learner", "random", "--set", "batch=4", *extra)
+    return learn_json(tmp_path / db, "gecko7", evaluations, 4, *options)
 
 
 def test_a_run_with_early_stops_reports_only_full_trials_is_deterministic_and_resumes(tmp_path):

@@ -3,18 +3,15 @@ never a body's own gaits."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
-from click.testing import CliRunner
+from support import learn_json
 
 from robotctl.core.body import SUITE, load_body
 from robotctl.core.body_generator import cross
 from robotctl.core.controller import MAX_WEIGHT
 from robotctl.core.cpg import cpg_matrix
 from robotctl.core.topology import topology
-from robotctl.host.cli import cli
 from robotctl.sim.learners import make_learner
 from robotctl.sim.learners.kin import MIN_SHARE, kin_design, load_bank, transplant
 
@@ -89,33 +86,8 @@ def test_kin_proposes_its_transplants_first_then_turbo_and_a_seed_is_a_seed():
 
 def test_kin_learns_on_the_command_line_and_resumes(tmp_path):
     def learn(db: str, evaluations: int) -> list[dict]:
-        result = CliRunner().invoke(
-            cli,
-            [
-                "learn",
-                "babyC",
-                "--directions",
-                "40,-40",
-                "--learner",
-                "kin",
-                "--set",
-                "initial_samples=4",
-                "--evaluations",
-                str(evaluations),
-                "--duration",
-                "3",
-                "--workers",
-                "1",
-                "--db",
-                str(tmp_path / db),
-                "-o",
-                str(tmp_path / f"{db}.json"),
-                "--force",
-                "--json",
-            ],
-        )
-        assert result.exit_code == 0, result.output
-        return json.loads(result.stdout)
+        options = ("--directions", "40,-40", "--learner", "kin", "--set", "initial_samples=4")
+        return learn_json(tmp_path / db, "babyC", evaluations, 3, *options)
 
     learn("a.sqlite", 5)
     resumed = learn("a.sqlite", 6)

@@ -7,6 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support import learn_json
 
 from robotctl.core.body import load_body
 from robotctl.core.controller import Controller
@@ -81,32 +82,7 @@ def test_a_nominal_run_keeps_its_id_and_a_robust_run_is_another_by_its_robots_ga
 
 def test_robust_learning_on_the_command_line_is_deterministic_and_resumes(tmp_path):
     def learn(db, evaluations):
-        result = CliRunner().invoke(
-            cli,
-            [
-                "learn",
-                "gecko7",
-                "--direction",
-                "20",
-                "--learner",
-                "random",
-                "--evaluations",
-                str(evaluations),
-                "--duration",
-                "3",
-                "--workers",
-                "1",
-                "--db",
-                str(db),
-                "-o",
-                str(tmp_path / f"{db.stem}.json"),
-                "--force",
-                "--robust",
-                "--json",
-            ],
-        )
-        assert result.exit_code == 0, result.output
-        return json.loads(result.stdout)
+        return learn_json(db, "gecko7", evaluations, 3, "--direction", "20", "--learner", "random", "--robust")
 
     first = learn(tmp_path / "a.sqlite", 3)
     resumed = learn(tmp_path / "a.sqlite", 4)  # the first three replayed, one more evaluated
