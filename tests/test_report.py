@@ -366,7 +366,7 @@ def grid_file(tmp_path, extra=""):
         (
             ["learn", "spider9", "--direction", "0", "--learner", "nope"],
             2,
-            "'nope' is not one of 'bo', 'turbo', 'hyperneat', 'cmaes', 'random'",
+            "'nope' is not one of 'bo', 'turbo', 'kin', 'hyperneat', 'cmaes', 'random'",
         ),
         (
             ["learn", "nobody", "--direction", "0", "--learner", "bo", "--evaluations", "1", "--db", "{tmp}/db.sqlite"],
