@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 from pathlib import Path
 
@@ -24,8 +23,9 @@ import numpy as np
 from scipy.stats import wilcoxon
 
 from robotctl.core.body import SUITE
-from robotctl.core.fitness import displacement_fitness
-from robotctl.sim.learning.early_stop import EarlyStop
+from robotctl.core.fitness import score
+from robotctl.core.trajectory import Trajectory
+from robotctl.sim.learning.early_stop import EarlyStop, projection
 from robotctl.sim.learning.executors import executor, one_blas_thread
 from robotctl.sim.learning.run import Progress, RunSpec, learn
 from robotctl.sim.learning.store import Store
@@ -36,19 +36,14 @@ RULE, LEARNER, DIRECTION, SEEDS, EVALUATIONS = EarlyStop(0.5, 0.3), "turbo", 0.0
 GRID = [(at, below) for at in (0.25, 0.33, 0.5) for below in (0.3, 0.5, 0.7)]
 
 
-def _fitness(trajectory: np.ndarray, until: float, duration: float, direction: float) -> float:
-    """The fitness of a stored 2-Hz trajectory's first `until` seconds, projected to `duration`."""
-    t, x, y = trajectory[:, 0], trajectory[:, 1], trajectory[:, 2]
-    times = np.linspace(0.0, until, 11)
-    points = np.column_stack([np.interp(times, t, x), np.interp(times, t, y)])
-    heading = trajectory[0, 3]
-    d = points[-1] - points[0]
-    ahead_left = np.array(
-        [math.cos(heading) * d[0] + math.sin(heading) * d[1], math.cos(heading) * d[1] - math.sin(heading) * d[0]]
-    )
-    length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-    factor = duration / until
-    return float(displacement_fitness(ahead_left * factor, length * factor, math.radians(direction))[0])
+def _projected(stored: np.ndarray, until: float, duration: float, direction: float) -> float:
+    """The fitness of a stored 2-Hz trajectory's first `until` seconds, projected to `duration` as the early stop
+    projects a trial (`early_stop.projection`)."""
+    t = stored[:, 0]
+    times = np.append(t[t < until], until)
+    x, y = Trajectory(t, stored[:, 1], stored[:, 2]).positions_at(times).T
+    partial = Trajectory(times, x, y, np.full(len(times), stored[0, 3]))
+    return score(partial, direction).fitness * projection(partial, duration)
 
 
 def offline(db: Path) -> dict:
@@ -63,19 +58,22 @@ def offline(db: Path) -> dict:
             np.array(json.loads(t))
             for (t,) in con.execute("SELECT trajectory FROM evaluations WHERE run_id = ? ORDER BY idx", (run_id,))
         ]
-        full = np.array([_fitness(t, duration, duration, direction) if t.ndim == 2 else np.nan for t in trials])
+        full = np.array([_projected(t, duration, duration, direction) if t.ndim == 2 else np.nan for t in trials])
         final = np.nanmax(full)
-        for at, below in GRID:
-            c = counts[(at, below)]
-            for i in range(1, len(full)):
-                incumbent = np.nanmax(full[:i]) if np.isfinite(full[:i]).any() else np.nan
-                if not (np.isfinite(full[i]) and incumbent > 0):
-                    continue
-                c["judged"] += 1
-                if _fitness(trials[i], at * duration, duration, direction) < below * incumbent:
-                    c["stopped"] += 1
-                    c["false_stops"] += int(full[i] > incumbent)
-                    c["final_bests_lost"] += int(full[i] >= final)
+        incumbents = np.fmax.accumulate(full)  # the best before trial i is incumbents[i - 1]
+        for at in sorted({at for at, _ in GRID}):
+            partial = [_projected(t, at * duration, duration, direction) if t.ndim == 2 else np.nan for t in trials]
+            for below in (b for a, b in GRID if a == at):
+                c = counts[(at, below)]
+                for i in range(1, len(full)):
+                    incumbent = incumbents[i - 1]
+                    if not (np.isfinite(full[i]) and incumbent > 0):
+                        continue
+                    c["judged"] += 1
+                    if partial[i] < below * incumbent:
+                        c["stopped"] += 1
+                        c["false_stops"] += int(full[i] > incumbent)
+                        c["final_bests_lost"] += int(full[i] >= final)
     return {"db": str(db), "runs": len(views), "rules": [{"at": a, "below": b, **counts[(a, b)]} for a, b in GRID]}
 
 
