@@ -13,9 +13,9 @@ docs/data/kin-transplants.json.
 from __future__ import annotations
 
 import argparse
-import gzip
 import json
 import statistics
+import tempfile
 from pathlib import Path
 
 from robotctl.core.body import SUITE, load_body
@@ -25,6 +25,8 @@ from robotctl.core.modules import load_module_set
 from robotctl.core.topology import topology
 from robotctl.sim.learners.kin import BANK, SCHEMA, VERSION, kin_design, load_bank
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
+from robotctl.sim.learning.store import Store
+from robotctl.sim.learning.transfer import merge_runs
 from robotctl.sim.simulator import evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,21 +35,17 @@ TABLE = ROOT / "docs" / "data" / "learning-table"
 
 def best_gaits() -> dict[tuple[str, float], dict]:
     """(body, direction) -> the best full trial of every run of the table for it."""
-    runs: dict[str, tuple[str, float]] = {}
     best: dict[tuple[str, float], dict] = {}
-    for path in sorted(TABLE.glob("*.jsonl.gz")):
-        with gzip.open(path, "rt", encoding="utf-8") as f:
-            for line in f:
-                item = json.loads(line)
-                if "run" in item:
-                    runs[item["run"]["id"]] = (item["run"]["body"], float(item["run"]["direction"]))
-                elif "evaluation" in item:
-                    e = item["evaluation"]
-                    if e["fitness"] is None or e.get("cut_s") is not None:
-                        continue
-                    key = runs[e["run_id"]]
-                    if key not in best or e["fitness"] > best[key]["fitness"]:
-                        best[key] = {"fitness": e["fitness"], "weights": json.loads(e["weights"]), "run": e["run_id"]}
+    with tempfile.TemporaryDirectory() as folder:
+        store = Store(Path(folder) / "table.sqlite")
+        for path in sorted(TABLE.glob("*.jsonl.gz")):
+            merge_runs(store, path)
+        for run in store.runs():
+            key = (run["config"]["body"], float(run["config"]["direction"]))
+            top = store.best(run["id"])
+            if top and (key not in best or top[0]["fitness"] > best[key]["fitness"]):
+                best[key] = {**top[0], "run": run["id"]}
+        store.close()
     return best
 
 
