@@ -17,13 +17,12 @@ import argparse
 import statistics
 from pathlib import Path
 
-from learning_table_rendering import at
+from learning_table_rendering import _cell, _complete, at, curves
 
 from robotctl.core.body import load_body
 from robotctl.core.body_generator import cross, to_yaml
 from robotctl.sim.learning.executors import executor, one_blas_thread
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
-from robotctl.sim.learning.report import best_so_far
 from robotctl.sim.learning.run import Progress, RunSpec, learn_together
 from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.transfer import export_runs
@@ -81,26 +80,17 @@ def export(db: Path) -> None:
 
 
 def table(db: Path) -> list[str]:
-    """Per case: BO at 300, kin at 100 (the mean of its seeds); then the goal's median and cases ahead."""
-    store = Store(db)
+    """Per case: BO at 300, kin at 50 and 100 (the mean of its seeds); then the goal's median and cases ahead."""
+    data = curves(db)
     lines = ["| body | direction | bo @300 | kin x5 @50 / @100 (seeds) |", "| --- | --- | --- | --- |"]
     ours, theirs = [], []
     for name in names():
-        path = str(BODIES / f"{name}.yaml")
         for d in PAPER_DIRECTIONS:
-            bo = _curves(store, [RunSpec(path, d, "bo", 0, BO)])
-            kin = _curves(store, [RunSpec(path, d, "kin", s, KIN, together=PAPER_DIRECTIONS) for s in KIN_SEEDS])
-            cells = [f"{at(bo[0], BO):.2f}" if bo else "-"]
-            cells.append(
-                " / ".join(f"{statistics.fmean(at(c, n) for c in kin):.2f}" for n in (50, KIN)) + f" ({len(kin)})"
-                if kin
-                else "-"
-            )
-            lines.append(f"| {name} | {d:+g} | " + " | ".join(cells) + " |")
-            if bo and len(bo[0]) >= BO and len(kin) == len(KIN_SEEDS) and all(len(c) >= KIN for c in kin):
-                ours.append(statistics.fmean(at(c, KIN) for c in kin))
-                theirs.append(at(bo[0], BO))
-    store.close()
+            bo, kin = data.get((name, d, "bo"), []), data.get((name, d, "kin x5"), [])
+            lines.append(f"| {name} | {d:+g} | {_cell(bo, (BO,))} | {_cell(kin, (50, KIN), seeds=True)} |")
+            if _complete(bo, BO) and len(kin) == len(KIN_SEEDS) and _complete(kin, KIN):
+                ours.append(statistics.fmean(at(r["fitness"], KIN) for r in kin))
+                theirs.append(at(bo[0]["fitness"], BO))
     if ours:
         lines.append(
             f"kin x5 at {KIN} in total against BO at {BO} per direction, {len(ours)} cases: median "
@@ -108,17 +98,6 @@ def table(db: Path) -> list[str]:
             f"{sum(a > b for a, b in zip(ours, theirs))} of {len(ours)}"
         )
     return lines
-
-
-def _curves(store: Store, specs: list[RunSpec]) -> list:
-    """Each stored run's best fitness so far (its direction's view, for a run of several)."""
-    out = []
-    for spec in specs:
-        view = next(v for v in spec.views() if v.direction == spec.direction)
-        series = store.series(view.run_id)
-        if series:
-            out.append(best_so_far(series)["fitness"])
-    return out
 
 
 def main() -> None:
