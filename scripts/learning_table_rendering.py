@@ -212,11 +212,12 @@ def _goals(measured: list[Case], total: int) -> list[str]:
     if not measured:
         return ["No case is complete yet: the goals are not measured."]
 
-    def mean_at(learner: str, n: int, cases: list[Case] = measured) -> list[float]:
-        return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in cases]
-
-    bo300, turbo100, turbo300 = mean_at("bo", 300), mean_at("turbo", 100), mean_at("turbo", 300)
-    hn50, turbo50 = mean_at("hyperneat", 50), mean_at("turbo", 50)
+    bo300, turbo100, turbo300 = (
+        _means_at("bo", 300, measured),
+        _means_at("turbo", 100, measured),
+        _means_at("turbo", 300, measured),
+    )
+    hn50, turbo50 = _means_at("hyperneat", 50, measured), _means_at("turbo", 50, measured)
     lines = [
         f"Goals (issue 15) on the mean over the {len(measured)} complete cases of {total}:",
         _line("turbo at 100 evaluations against the paper's BO at 300", turbo100, bo300),
@@ -236,8 +237,8 @@ def _goals(measured: list[Case], total: int) -> list[str]:
             lines.append(
                 _line(
                     f"{what} ({len(together)} cases, one x5 run per body)",
-                    mean_at("turbo x5", ours, together),
-                    mean_at("bo", theirs, together),
+                    _means_at("turbo x5", ours, together),
+                    _means_at("bo", theirs, together),
                     bodies,
                 )
             )
@@ -257,6 +258,11 @@ def _goals(measured: list[Case], total: int) -> list[str]:
     return lines
 
 
+def _means_at(learner: str, n: int, cases: list[Case]) -> list[float]:
+    """Per case, the learner's best fitness after n evaluations, the mean over its runs (seeds)."""
+    return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in cases]
+
+
 def _kin(measured: list[Case]) -> list[str]:
     """Issue 29's goals: kin x5 (each body learning from the other bodies' gaits only: leave one body out) at 100
     evaluations in total against the paper's BO at 300 per direction, and at 50 against HyperNEAT at 50; the
@@ -266,14 +272,12 @@ def _kin(measured: list[Case]) -> list[str]:
         return ["kin x5: no case measured yet.", ""]
     bodies = [b for b, _, _ in cases]
 
-    def mean_at(learner: str, n: int) -> list[float]:
-        return [statistics.fmean(at(r["fitness"], n) for r in row[learner]) for _, _, row in cases]
-
     lines = [f"Goals (issue 29), leaving each body out, on the {len(cases)} cases kin x5 has measured:"]
     for goal, ours, theirs, needed in (
-        ("kin x5 at 100 in total against the paper's BO at 300 per direction", mean_at("kin x5", KIN),
-         mean_at("bo", 300), 35),
-        ("kin x5 at 50 in total against HyperNEAT at 50", mean_at("kin x5", 50), mean_at("hyperneat", 50), 40),
+        ("kin x5 at 100 in total against the paper's BO at 300 per direction", _means_at("kin x5", KIN, cases),
+         _means_at("bo", 300, cases), 35),
+        ("kin x5 at 50 in total against HyperNEAT at 50", _means_at("kin x5", 50, cases),
+         _means_at("hyperneat", 50, cases), 40),
     ):  # fmt: skip
         ahead = sum(a > b for a, b in zip(ours, theirs))
         lines.append(
