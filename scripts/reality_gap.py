@@ -47,7 +47,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from reality_gap_results import PHASES, append, controllers_of, figures, spreads, table, trials_of
+from reality_gap_results import PHASES, against, append, controllers_of, figures, spreads, table, trials_of
 
 from robotctl.calibration.servo_wizard import ServoWizard
 from robotctl.core.body import load_body
@@ -356,12 +356,20 @@ def main() -> None:
     parser.add_argument(
         "--spread", type=Path, metavar="CONTROLLERS", help="With --table: the simulator's own spread too."
     )
+    parser.add_argument(
+        "--against",
+        type=Path,
+        metavar="OPEN_LOOP",
+        help="With --table: closed-loop trials beside these open-loop ones.",
+    )
     args = parser.parse_args()
     phases = args.phases.split(",")
     if unknown := [p for p in phases if p not in PHASES]:
         parser.error(f"unknown phase(s) {', '.join(unknown)}: the phases are {', '.join(PHASES)}")
     if args.figures:
         figures(args.work, args.figures)
+    elif args.table and args.against:
+        against(args.results, args.against)
     elif args.table:
         table(args.results, spreads(args.spread, args.results, args.duration) if args.spread else None)
     elif args.controllers is None:

@@ -102,6 +102,46 @@ def table(results: Path, spread: dict[str, list[float]] | None = None) -> None:
         print(_summary(*group, [r for r in rows if _group(r) == group]))
 
 
+def against(results: Path, open_loop: Path) -> None:
+    """Each closed-loop trial of RESULTS beside the open-loop trial of the same case, phase and seed in OPEN_LOOP
+    (issue 28's lab goal: deviation <= 3 deg with fitness >= the open loop's, in every case)."""
+    opened = {_case(r): r for r in trials_of(open_loop) if _group(r)[2] == "" and "lab_fitness" in r}
+    pairs = [(r, opened[_case(r)]) for r in trials_of(results) if r.get("closed_loop") and _case(r) in opened]
+    print("| phase | case | fitness, open / closed loop | deviation, open / closed loop (deg) |")
+    print("| --- | --- | --- | --- |")
+    for c, o in pairs:
+        label = c["phase"] if c.get("seed", 0) == 0 else f"{c['phase']}, seed {c['seed']}"
+        print(
+            f"| {label} | {c['body']} {c['direction']:+g} | {o['lab_fitness']:.2f} / {_cell_fitness(c)} | "
+            f"{o['lab_deviation_deg']:.1f} / {_cell_deviation(c)} |"
+        )
+    steered = [(c, o) for c, o in pairs if "lab_fitness" in c]
+    held = sum(c["lab_deviation_deg"] <= 3.0 for c, _ in steered)
+    kept = sum(c["lab_fitness"] >= o["lab_fitness"] for c, o in steered)
+    both = sum(c["lab_deviation_deg"] <= 3.0 and c["lab_fitness"] >= o["lab_fitness"] for c, o in steered)
+    if steered:
+        ratio = statistics.median(c["lab_fitness"] / o["lab_fitness"] for c, o in steered if o["lab_fitness"] > 0)
+        print(
+            f"{len(pairs)} cases, {len(pairs) - len(steered)} refused closed loop; deviation <= 3 deg in {held}, "
+            f"fitness >= open loop's in {kept}, both in {both}; deviation median "
+            f"{statistics.median(o['lab_deviation_deg'] for _, o in steered):.1f} deg open loop, "
+            f"{statistics.median(c['lab_deviation_deg'] for c, _ in steered):.1f} closed; closed / open fitness "
+            f"median {ratio:.2f}"
+        )
+
+
+def _case(row: dict) -> tuple[str, int, str, float]:
+    return row["phase"], row.get("seed", 0), row["body"], row["direction"]
+
+
+def _cell_fitness(row: dict) -> str:
+    return f"{row['lab_fitness']:.2f}" if "lab_fitness" in row else "refused"
+
+
+def _cell_deviation(row: dict) -> str:
+    return f"{row['lab_deviation_deg']:.1f}" if "lab_deviation_deg" in row else "-"
+
+
 def _group(row: dict) -> tuple[str, int, str]:
     """(phase, seed, kind): a trial of the phase, a refinement's best trial, or its refined gait tried again."""
     kind = ", refined (best trial)" if "refine" in row else ", refined, tried again" if "confirm" in row else ""
