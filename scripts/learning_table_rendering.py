@@ -278,11 +278,13 @@ def _kin(measured: list[Case]) -> list[str]:
          _means_at("bo", 300, cases), 35),
         ("kin x5 at 50 in total against HyperNEAT at 50", _means_at("kin x5", 50, cases),
          _means_at("hyperneat", 50, cases), 40),
+        ("kin x5 at 100 against turbo x5 at 100 (the same learner, its first trials not transplanted)",
+         _means_at("kin x5", KIN, cases), _means_at("turbo x5", KIN, cases), None),
     ):  # fmt: skip
         ahead = sum(a > b for a, b in zip(ours, theirs))
         lines.append(
             f"- {goal}: median {statistics.median(ours):.2f} against {statistics.median(theirs):.2f}, ahead in "
-            f"{ahead} of {len(cases)} (goal: the median, and {needed} of 45)"
+            f"{ahead} of {len(cases)}" + (f" (goal: the median, and {needed} of 45)" if needed else "")
         )
         lines.append(_line(f"{goal}, on the mean", ours, theirs, bodies))
     return [*lines, ""]
