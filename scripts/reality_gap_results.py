@@ -111,9 +111,12 @@ def against(results: Path, open_loop: Path) -> None:
     print("| --- | --- | --- | --- |")
     for c, o in pairs:
         label = c["phase"] if c.get("seed", 0) == 0 else f"{c['phase']}, seed {c['seed']}"
+        closed = (
+            ("refused", "-") if "lab_fitness" not in c else (f"{c['lab_fitness']:.2f}", f"{c['lab_deviation_deg']:.1f}")
+        )
         print(
-            f"| {label} | {c['body']} {c['direction']:+g} | {o['lab_fitness']:.2f} / {_cell_fitness(c)} | "
-            f"{o['lab_deviation_deg']:.1f} / {_cell_deviation(c)} |"
+            f"| {label} | {c['body']} {c['direction']:+g} | {o['lab_fitness']:.2f} / {closed[0]} | "
+            f"{o['lab_deviation_deg']:.1f} / {closed[1]} |"
         )
     steered = [(c, o) for c, o in pairs if "lab_fitness" in c]
     held = sum(c["lab_deviation_deg"] <= 3.0 for c, _ in steered)
@@ -132,14 +135,6 @@ def against(results: Path, open_loop: Path) -> None:
 
 def _case(row: dict) -> tuple[str, int, str, float]:
     return row["phase"], row.get("seed", 0), row["body"], row["direction"]
-
-
-def _cell_fitness(row: dict) -> str:
-    return f"{row['lab_fitness']:.2f}" if "lab_fitness" in row else "refused"
-
-
-def _cell_deviation(row: dict) -> str:
-    return f"{row['lab_deviation_deg']:.1f}" if "lab_deviation_deg" in row else "-"
 
 
 def _group(row: dict) -> tuple[str, int, str]:
