@@ -15,26 +15,21 @@ import json
 import statistics
 import tempfile
 import time
-from concurrent.futures import wait
 from pathlib import Path
 
-from robotctl.core.body import load_body
-from robotctl.core.topology import topology
-from robotctl.sim.learning.executors import executor, one_blas_thread
+from learning_throughput import warmed_pool
+
+from robotctl.sim.learning.executors import one_blas_thread
 from robotctl.sim.learning.experiment import PAPER_DIRECTIONS
 from robotctl.sim.learning.run import RunSpec, learn
 from robotctl.sim.learning.store import Store
-from robotctl.sim.learning.task import EvaluationTask, run_task
 
 LEARNERS = ("kin", "turbo")
 
 
 def seconds_per_evaluation(body: str, learner: str, evaluations: int, workers: int, folder: Path) -> float:
     spec = RunSpec(body, 0.0, learner, evaluations=evaluations, together=PAPER_DIRECTIONS)
-    loaded = load_body(body)
-    warm = EvaluationTask(loaded, tuple([0.5] * topology(loaded).n_weights), 0.0, 0.5, 1.0)
-    with executor(workers, None) as pool, one_blas_thread():
-        wait([pool.submit(run_task, warm) for _ in range(2 * workers)])  # start and import in every worker
+    with warmed_pool(body, workers) as pool, one_blas_thread():
         start = time.perf_counter()
         learn(spec, Store(folder / f"{body}-{learner}.sqlite"), pool)
         return (time.perf_counter() - start) / evaluations

@@ -11,7 +11,9 @@ import argparse
 import json
 import tempfile
 import time
-from concurrent.futures import wait
+from collections.abc import Iterator
+from concurrent.futures import Executor, wait
+from contextlib import contextmanager
 from pathlib import Path
 
 from robotctl.core.body import load_body
@@ -22,12 +24,20 @@ from robotctl.sim.learning.store import Store
 from robotctl.sim.learning.task import EvaluationTask, run_task
 
 
-def measure(body: str, kind: str, workers: int, evaluations: int, folder: Path) -> float:
-    spec = RunSpec(body, 0.0, "random", seed=workers, evaluations=evaluations, settings={"batch": evaluations})
+@contextmanager
+def warmed_pool(body: str, workers: int, cluster: str | None = None) -> Iterator[Executor]:
+    """A learning pool whose workers have started and imported the simulator, so that a clock started inside
+    measures the run, not the pool's start."""
     loaded = load_body(body)
     warm = EvaluationTask(loaded, tuple([0.5] * topology(loaded).n_weights), 0.0, 0.5, 1.0)
-    with executor(workers, "local" if kind == "dask" else None) as pool:
+    with executor(workers, cluster) as pool:
         wait([pool.submit(run_task, warm) for _ in range(2 * workers)])  # start and import in every worker
+        yield pool
+
+
+def measure(body: str, kind: str, workers: int, evaluations: int, folder: Path) -> float:
+    spec = RunSpec(body, 0.0, "random", seed=workers, evaluations=evaluations, settings={"batch": evaluations})
+    with warmed_pool(body, workers, "local" if kind == "dask" else None) as pool:
         store = Store(folder / f"{body}-{kind}{workers}.sqlite")
         start = time.perf_counter()
         learn(spec, store, pool)
